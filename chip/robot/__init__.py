@@ -1,0 +1,1 @@
+"""Robot descriptions (currently the Unitree G1 29-DoF)."""
