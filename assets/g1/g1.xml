@@ -4,7 +4,7 @@
   Collision: primitives only (capsules/spheres; two thin capsules under each foot).
   Actuators: position servos, kp = armature*w^2, kv = 2*zeta*armature*w with w = 2*pi*10 Hz, zeta = 2.
   Actuator order == joint order == Unitree's 29-joint order (chip.robot.g1.JOINT_NAMES).
-  Contact bits: robot geoms contype=1 conaffinity=2 (no self-collision by default); world/objects use bit 2.
+  Contact bits: 1 robot, 2 floor, 4 scene, 8 objects. Robot: contype=1 conaffinity=14 (no self-collision by default).
   Visual meshes are optional and attached by chip.sim.builder when a mesh cache exists.
 -->
 <mujoco model="chip_g1_29dof">
@@ -13,7 +13,7 @@
 
   <default>
     <default class="g1">
-      <geom contype="1" conaffinity="2" condim="3" friction="0.8 0.02 0.01" density="0" rgba="0.3 0.55 0.75 1"/>
+      <geom contype="1" conaffinity="14" condim="3" friction="0.8 0.02 0.01" density="0" rgba="0.3 0.55 0.75 1"/>
       <site size="0.01" rgba="1 0 0 1" group="5"/>
       <default class="collision">
         <geom group="3"/>
