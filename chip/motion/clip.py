@@ -1,0 +1,264 @@
+"""The CHIP motion clip: one self-describing ``.npz`` per clip (format version 1).
+
+Fields (T frames at ``fps``, O objects, O may be 0; quaternions wxyz, world z-up, metres, radians):
+
+=================  ============  ==========================================================
+field              shape/dtype   meaning
+=================  ============  ==========================================================
+format_version     int           ``FORMAT_VERSION`` (1)
+fps                float         frames per second, > 0
+root_pos           (T, 3)        pelvis (free joint) position in the world
+root_quat          (T, 4)        pelvis orientation, wxyz, unit norm
+joint_pos          (T, 29)       joint angles, columns named by ``joint_names``
+joint_names        (29,) str     must be a permutation of ``chip.robot.g1.JOINT_NAMES``
+object_names       (O,) str      instance names (unique)
+object_assets      (O,) str      asset ids, e.g. "trashcan", "plasticbox", "largetable", "woodchair", "box"
+object_pos         (O, T, 3)     object body origin in the world
+object_quat        (O, T, 4)     object orientation, wxyz, unit norm
+object_active      (O, T) bool   whether the object takes part in the motion at that frame
+scene_id           str           "" = no scene, else e.g. "room_007"
+text               str           free-text description
+category           str           one of ``chip.motion.categories.CATEGORIES``
+source, license    str           provenance of the motion
+name               str           clip name ("" on disk = file stem on load)
+=================  ============  ==========================================================
+
+Body poses and velocities are never stored: they are recomputed by forward kinematics on CHIP's G1 model
+(``chip.motion.kinematics``). In memory, joint columns are always in ``JOINT_NAMES`` order (a permuted file is
+reordered by name on load/construction). Arrays are stored as float32 and held as float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from chip.motion.categories import CATEGORIES
+from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
+
+FORMAT_VERSION = 1
+QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| allowed before a quaternion counts as not unit; accepted ones are renormalised
+
+REQUIRED_FIELDS = ("format_version", "fps", "root_pos", "root_quat", "joint_pos", "joint_names", "category")
+STRING_FIELDS = ("scene_id", "text", "category", "source", "license", "name")
+
+
+class MotionFormatError(ValueError):
+    """A motion file or clip is malformed; the message names the file, the field and what was expected."""
+
+    def __init__(self, where: str | Path, field_name: str, expected: str):
+        self.where, self.field, self.expected = str(where), field_name, expected
+        super().__init__(f"{where}: field '{field_name}': {expected}")
+
+
+def _float_array(where: str, name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a finite float64 array of ``shape`` (None = any size)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise MotionFormatError(where, name, f"expected a numeric array, got {type(value).__name__}") from e
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise MotionFormatError(where, name, f"expected shape {want}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0].tolist()
+        raise MotionFormatError(where, name, f"expected finite values, found NaN/Inf at index {bad}")
+    return arr
+
+
+def check_unit_quats(where: str, name: str, quat: np.ndarray, tol: float = QUAT_NORM_TOL) -> np.ndarray:
+    """Raise unless every quaternion in ``quat (..., 4)`` has unit norm within ``tol``; return them renormalised."""
+    norm = np.linalg.norm(quat, axis=-1)  # (...)
+    bad = np.abs(norm - 1.0) > tol
+    if np.any(bad):
+        idx = np.argwhere(bad)[0].tolist()
+        raise MotionFormatError(
+            where, name, f"expected unit quaternions (wxyz), norm {norm[tuple(idx)]:.4f} at index {idx}"
+        )
+    return quat / norm[..., None]
+
+
+def _string_tuple(where: str, name: str, value, length: int | None = None) -> tuple[str, ...]:
+    arr = np.asarray(value)
+    if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "US"):
+        raise MotionFormatError(where, name, f"expected a 1-D array of strings, got {arr.dtype} {arr.shape}")
+    out = tuple(str(s) for s in arr.tolist())
+    if length is not None and len(out) != length:
+        raise MotionFormatError(where, name, f"expected {length} names, got {len(out)}")
+    return out
+
+
+def joint_permutation(where: str, names: tuple[str, ...]) -> np.ndarray:
+    """Column indices ``perm`` so that ``joint_pos[:, perm]`` is in ``JOINT_NAMES`` order; raises if not a permutation."""
+    if len(names) != NUM_JOINTS:
+        raise MotionFormatError(where, "joint_names", f"expected {NUM_JOINTS} G1 joint names, got {len(names)}")
+    unknown = [n for n in names if n not in JOINT_NAMES]
+    missing = [n for n in JOINT_NAMES if n not in names]
+    if unknown or missing or len(set(names)) != len(names):
+        raise MotionFormatError(
+            where,
+            "joint_names",
+            f"expected a permutation of chip.robot.g1.JOINT_NAMES; unknown {unknown}, missing {missing}",
+        )
+    return np.array([names.index(n) for n in JOINT_NAMES], dtype=np.int64)
+
+
+@dataclass(kw_only=True)
+class MotionClip:
+    """One reference motion; see the module docstring for fields, units and frames.
+
+    Construction validates every field (``MotionFormatError``), renormalises quaternions, and reorders
+    ``joint_pos`` columns into ``JOINT_NAMES`` order when ``joint_names`` is a permutation.
+    """
+
+    fps: float
+    root_pos: np.ndarray  # (T, 3)
+    root_quat: np.ndarray  # (T, 4) wxyz
+    joint_pos: np.ndarray  # (T, 29)
+    category: str
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    object_names: tuple[str, ...] = ()
+    object_assets: tuple[str, ...] = ()
+    object_pos: np.ndarray | None = None  # (O, T, 3); None = no objects
+    object_quat: np.ndarray | None = None  # (O, T, 4) wxyz
+    object_active: np.ndarray | None = None  # (O, T) bool; None = always active
+    scene_id: str = ""
+    text: str = ""
+    source: str = ""
+    license: str = ""
+    name: str = ""
+    origin: str = field(default="<MotionClip>", repr=False, compare=False)  # file or label used in errors
+
+    def __post_init__(self) -> None:
+        w = self.origin
+        try:
+            self.fps = float(self.fps)
+        except (TypeError, ValueError) as e:
+            raise MotionFormatError(w, "fps", f"expected a number, got {self.fps!r}") from e
+        if not np.isfinite(self.fps) or self.fps <= 0:
+            raise MotionFormatError(w, "fps", f"expected a finite frame rate > 0, got {self.fps}")
+        self.root_pos = _float_array(w, "root_pos", self.root_pos, (None, 3))
+        t = self.root_pos.shape[0]
+        if t < 1:
+            raise MotionFormatError(w, "root_pos", "expected at least one frame, got 0")
+        self.root_quat = check_unit_quats(w, "root_quat", _float_array(w, "root_quat", self.root_quat, (t, 4)))
+        self.joint_names = _string_tuple(w, "joint_names", self.joint_names)
+        perm = joint_permutation(w, self.joint_names)
+        self.joint_pos = _float_array(w, "joint_pos", self.joint_pos, (t, NUM_JOINTS))[:, perm]
+        self.joint_names = JOINT_NAMES
+        self._check_objects(t)
+        for name in STRING_FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray) and value.ndim == 0:
+                value = value.item()
+            if not isinstance(value, str):
+                raise MotionFormatError(w, name, f"expected a string, got {type(value).__name__}")
+            setattr(self, name, value)
+        if self.category not in CATEGORIES:
+            raise MotionFormatError(w, "category", f"expected one of {list(CATEGORIES)}, got {self.category!r}")
+
+    def _check_objects(self, t: int) -> None:
+        w = self.origin
+        self.object_names = _string_tuple(w, "object_names", self.object_names)
+        o = len(self.object_names)
+        if len(set(self.object_names)) != o:
+            raise MotionFormatError(w, "object_names", f"expected unique names, got {list(self.object_names)}")
+        self.object_assets = _string_tuple(w, "object_assets", self.object_assets, length=o)
+        if o == 0 and self.object_pos is None and self.object_quat is None:
+            self.object_pos, self.object_quat = np.zeros((0, t, 3)), np.zeros((0, t, 4))
+        if self.object_pos is None or self.object_quat is None:
+            raise MotionFormatError(w, "object_pos", f"expected object_pos and object_quat for {o} objects")
+        self.object_pos = _float_array(w, "object_pos", self.object_pos, (o, t, 3))
+        quat = _float_array(w, "object_quat", self.object_quat, (o, t, 4))
+        self.object_quat = check_unit_quats(w, "object_quat", quat)
+        if self.object_active is None:
+            self.object_active = np.ones((o, t), dtype=bool)
+        active = np.asarray(self.object_active)
+        if active.shape != (o, t) or active.dtype.kind not in "bui":
+            raise MotionFormatError(w, "object_active", f"expected a bool array ({o}, {t}), got {active.dtype} {active.shape}")
+        self.object_active = active.astype(bool)
+
+    @property
+    def num_frames(self) -> int:
+        return self.root_pos.shape[0]
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.object_names)
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last frame, ``(T - 1) / fps``."""
+        return (self.num_frames - 1) / self.fps
+
+    def qpos(self) -> np.ndarray:
+        """MuJoCo robot qpos per frame (T, 36): root xyz, root wxyz, 29 joints."""
+        return np.concatenate([self.root_pos, self.root_quat, self.joint_pos], axis=1)
+
+    def replace(self, **changes) -> MotionClip:
+        """A validated copy with ``changes`` applied (e.g. resampled arrays and a new fps)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The on-disk dict of arrays (float32 numbers, unicode strings, no pickles)."""
+        f32 = np.float32
+        return {
+            "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+            "fps": np.array(self.fps, dtype=np.float64),
+            "root_pos": self.root_pos.astype(f32),
+            "root_quat": self.root_quat.astype(f32),
+            "joint_pos": self.joint_pos.astype(f32),
+            "joint_names": np.array(self.joint_names, dtype=str),
+            "object_names": np.array(self.object_names, dtype="U64"),
+            "object_assets": np.array(self.object_assets, dtype="U64"),
+            "object_pos": self.object_pos.astype(f32),
+            "object_quat": self.object_quat.astype(f32),
+            "object_active": self.object_active.astype(bool),
+            **{k: np.array(getattr(self, k), dtype=str) for k in STRING_FIELDS},
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the clip to ``path`` (``.npz`` appended if missing, parent dirs created); returns the path."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **self.to_arrays())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> MotionClip:
+        """Read and validate a clip file; raises ``MotionFormatError`` naming the file and field on bad input."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+        except (OSError, ValueError, EOFError) as e:
+            raise MotionFormatError(path, "<file>", f"expected a readable .npz clip ({e})") from e
+        return cls.from_arrays(arrays, origin=str(path))
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], origin: str = "<arrays>") -> MotionClip:
+        """Build a clip from the on-disk dict (see ``to_arrays``)."""
+        for name in REQUIRED_FIELDS:
+            if name not in arrays:
+                raise MotionFormatError(origin, name, "required field is missing")
+        version = int(np.asarray(arrays["format_version"]).item())
+        if version != FORMAT_VERSION:
+            raise MotionFormatError(origin, "format_version", f"expected {FORMAT_VERSION}, got {version}")
+        fps = np.asarray(arrays["fps"])
+        if fps.size != 1:
+            raise MotionFormatError(origin, "fps", f"expected a scalar, got shape {fps.shape}")
+        kwargs = {k: arrays[k] for k in ("root_pos", "root_quat", "joint_pos", "joint_names")}
+        for k in ("object_names", "object_assets", "object_pos", "object_quat", "object_active"):
+            if k in arrays:
+                kwargs[k] = arrays[k]
+        for k in STRING_FIELDS:
+            if k in arrays:
+                kwargs[k] = np.asarray(arrays[k]).item() if np.asarray(arrays[k]).ndim == 0 else arrays[k]
+        if not kwargs.get("name") and origin.endswith(".npz"):
+            kwargs["name"] = Path(origin).stem
+        return cls(fps=fps.item(), origin=origin, **kwargs)
