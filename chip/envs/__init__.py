@@ -1,0 +1,1 @@
+"""Batched RL environments: pure term functions (rewards, observations, terminations) + env classes."""

@@ -1,0 +1,1 @@
+"""Stage-I motion-tracking environment (``env.TrackingEnv``) and its pure reward/observation/termination terms."""

@@ -1,0 +1,68 @@
+"""Stage-I kinematic early termination and time-outs (pure functions of tensors).
+
+Thresholds (defaults in ``TerminationConfig``, documented in docs/results/stage1.md):
+    anchor height    |p_a*^z − p_a^z| > 0.25 m                       (fell / jumped off the reference)
+    body position    max_b ||p̃_b* − p_b|| > 0.5 m after the reference alignment (pose diverged; the planar
+                     drift is removed by the alignment and handled by the anchor reward, not by termination)
+    object position  max over active objects of e_o^p > 0.5 m        (object lost; only where m_o = 1)
+    bad world        the simulator flagged the world (NaN / overflow) in the last step
+Time-outs (bootstrapped, rsl-rl ``time_outs``): the clip reached its end, or the episode reached its cap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass
+class TerminationConfig:
+    """Kinematic early-termination thresholds; ``<= 0`` disables a check."""
+
+    anchor_height: float = 0.25  # m
+    body_position: float = 0.5  # m
+    object_position: float = 0.5  # m
+
+
+def anchor_height_exceeded(ref_anchor_z: torch.Tensor, anchor_z: torch.Tensor, threshold: float) -> torch.Tensor:
+    """|p_a*^z − p_a^z| > threshold (N,) bool."""
+    return (ref_anchor_z - anchor_z).abs() > threshold
+
+
+def body_position_exceeded(body_pos_err: torch.Tensor, threshold: float) -> torch.Tensor:
+    """max_b e_b^p > threshold for aligned body position errors (N, B) → (N,) bool."""
+    return body_pos_err.amax(dim=-1) > threshold
+
+
+def object_position_exceeded(obj_pos_err: torch.Tensor, obj_mask: torch.Tensor, threshold: float) -> torch.Tensor:
+    """Any active object (mask (N, M)) with relative position error (N, M) > threshold → (N,) bool."""
+    return ((obj_pos_err > threshold) & obj_mask).any(dim=-1)
+
+
+def early_terminations(
+    cfg: TerminationConfig,
+    ref_anchor_z: torch.Tensor,  # (N,)
+    anchor_z: torch.Tensor,  # (N,)
+    body_pos_err: torch.Tensor,  # (N, B)
+    obj_pos_err: torch.Tensor,  # (N, M)
+    obj_mask: torch.Tensor,  # (N, M) bool
+    bad_world: torch.Tensor,  # (N,) bool
+) -> dict[str, torch.Tensor]:
+    """Each termination reason (N,) bool, keyed by name; disabled checks are all-False."""
+    none = torch.zeros_like(bad_world, dtype=torch.bool)
+    return {
+        "anchor_height": anchor_height_exceeded(ref_anchor_z, anchor_z, cfg.anchor_height)
+        if cfg.anchor_height > 0
+        else none,
+        "body_position": body_position_exceeded(body_pos_err, cfg.body_position) if cfg.body_position > 0 else none,
+        "object_position": object_position_exceeded(obj_pos_err, obj_mask, cfg.object_position)
+        if cfg.object_position > 0 and obj_pos_err.shape[-1] > 0
+        else none,
+        "bad_world": bad_world.bool(),
+    }
+
+
+def time_outs(clip_finished: torch.Tensor, episode_length: torch.Tensor, max_episode_length: int) -> torch.Tensor:
+    """Clip ended or the episode reached its step cap (N,) bool (bootstrapped, not a failure)."""
+    return clip_finished | (episode_length >= max_episode_length)

@@ -1,0 +1,1 @@
+"""Small shared helpers: rotations, checkpoint IO, configs, logging."""
