@@ -1,0 +1,329 @@
+"""Importers of G1-retargeted motion formats into ``MotionClip`` (resampled to 50 Hz).
+
+Formats (``FORMATS``):
+
+- ``beyondmimic``: mjlab / BeyondMimic / holosoma whole-body-tracking ``.npz``: ``fps``, ``joint_pos`` (T, 29)
+  or the full qpos (T, 36) = root xyz, root wxyz, 29 joints; ``body_pos_w`` (T, B, 3), ``body_quat_w``
+  (T, B, 4) wxyz; optional ``joint_names``, ``body_names``, ``object_pos_w`` (T, 3) or (T, O, 3),
+  ``object_quat_w`` (T, 4) or (T, O, 4) wxyz. With 29-D ``joint_pos`` the root is the body named ``pelvis``
+  (or the first body when there are no ``body_names``). Body poses are otherwise ignored (recomputed by FK).
+- ``omniretarget``: ``.npz`` with ``qpos`` (T, 36 + 7 O): root xyz, root wxyz, 29 joints, then per object
+  xyz + wxyz; ``fps`` from the file or the ``fps`` argument.
+- ``gmr``: GMR pickle dict: ``fps``, ``root_pos`` (T, 3), ``root_rot`` (T, 4) **xyzw**, ``dof_pos`` (T, 29).
+  Read with a restricted unpickler (numpy arrays and builtins only).
+- ``unitree_csv``: LAFAN1-style csv without header, 36 columns per row: root xyz, quaternion **xyzw**,
+  29 joint angles; 30 fps unless ``fps`` is given.
+
+Joints are assumed in Unitree order (``JOINT_NAMES``) unless the file names them. Quaternions must be unit
+within ``IMPORT_QUAT_TOL`` (then renormalised). Every problem raises ``MotionFormatError`` naming the file, the
+field and what was expected.
+"""
+
+from __future__ import annotations
+
+import csv
+import pickle
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from chip.motion.clip import MotionClip, MotionFormatError, check_unit_quats, joint_permutation
+from chip.motion.resample import TARGET_FPS, resample_clip
+from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
+
+IMPORT_QUAT_TOL = 1e-2  # source files often store float32 / rounded quaternions
+UNITREE_CSV_FPS = 30.0
+QPOS_DIM = 7 + NUM_JOINTS  # 36
+
+
+@dataclass
+class ClipMeta:
+    """Metadata the source formats do not carry (set from the command line)."""
+
+    category: str = "locomotion"
+    object_assets: tuple[str, ...] = ()  # one asset id per object track; default "object"
+    scene_id: str = ""
+    text: str = ""
+    source: str = ""
+    license: str = ""
+    name: str = ""  # "" = file stem
+    fps: float | None = None  # overrides / supplies the source frame rate
+
+
+@dataclass
+class RawMotion:
+    """What a format reader extracts before validation into a clip."""
+
+    fps: float
+    root_pos: np.ndarray  # (T, 3)
+    root_quat: np.ndarray  # (T, 4) wxyz
+    joint_pos: np.ndarray  # (T, 29), columns named by joint_names
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    object_pos: np.ndarray | None = None  # (O, T, 3)
+    object_quat: np.ndarray | None = None  # (O, T, 4) wxyz
+
+
+# ---------------------------------------------------------------------------------------------- field checks
+def _require(path: Path, data, name: str):
+    if name not in data:
+        have = sorted(data.keys()) if hasattr(data, "keys") else []
+        raise MotionFormatError(path, name, f"required field is missing (file has {have})")
+    return data[name]
+
+
+def _numeric(path: Path, name: str, value, ndim: int, last: int | None = None) -> np.ndarray:
+    """``value`` as a finite float64 array with ``ndim`` dims and last dim ``last``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise MotionFormatError(path, name, f"expected a numeric array, got {type(value).__name__}") from e
+    if arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
+        want = f"{ndim}-D" + (f" with last dimension {last}" if last is not None else "")
+        raise MotionFormatError(path, name, f"expected a {want} array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        idx = np.argwhere(~np.isfinite(arr))[0].tolist()
+        raise MotionFormatError(path, name, f"expected finite values, found NaN/Inf at index {idx}")
+    return arr
+
+
+def _fps(path: Path, value, override: float | None) -> float:
+    if override is not None:
+        value = override
+    if value is None:
+        raise MotionFormatError(path, "fps", "frame rate missing from the file; pass it explicitly (--fps)")
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.size != 1 or not np.isfinite(arr[0]) or arr[0] <= 0:
+        raise MotionFormatError(path, "fps", f"expected one finite frame rate > 0, got {value!r}")
+    return float(arr[0])
+
+
+def _quats(path: Path, name: str, q: np.ndarray, xyzw: bool = False) -> np.ndarray:
+    """Unit-checked wxyz quaternions from a (..., 4) array stored as wxyz or xyzw."""
+    q = np.roll(q, 1, axis=-1) if xyzw else q
+    order = "xyzw" if xyzw else "wxyz"
+    try:
+        return check_unit_quats(path, name, q, tol=IMPORT_QUAT_TOL)
+    except MotionFormatError as e:
+        raise MotionFormatError(path, name, e.expected.replace("(wxyz)", f"(stored {order})")) from None
+
+
+def _joints(path: Path, name: str, value) -> np.ndarray:
+    arr = _numeric(path, name, value, 2)
+    if arr.shape[1] != NUM_JOINTS:
+        raise MotionFormatError(path, name, f"expected {NUM_JOINTS} G1 joint columns, got {arr.shape[1]}")
+    return arr
+
+
+def _same_length(path: Path, **arrays: np.ndarray) -> None:
+    lengths = {k: len(v) for k, v in arrays.items()}
+    if len(set(lengths.values())) > 1:
+        raise MotionFormatError(path, ",".join(lengths), f"expected the same number of frames, got {lengths}")
+
+
+def _names(path: Path, name: str, value) -> tuple[str, ...]:
+    arr = np.asarray(value)
+    if arr.ndim != 1 or arr.dtype.kind not in "USO":
+        raise MotionFormatError(path, name, f"expected a 1-D array of strings, got {arr.dtype} {arr.shape}")
+    return tuple(str(s) for s in arr.tolist())
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as e:
+        raise MotionFormatError(path, "<file>", f"expected a readable .npz without pickled objects ({e})") from e
+
+
+# ---------------------------------------------------------------------------------------------- readers
+def read_beyondmimic(path: Path, meta: ClipMeta) -> RawMotion:
+    """mjlab / BeyondMimic / holosoma motion npz (see module docstring)."""
+    data = _load_npz(path)
+    fps = _fps(path, data.get("fps"), meta.fps)
+    jp = _numeric(path, "joint_pos", _require(path, data, "joint_pos"), 2)
+    names = _names(path, "joint_names", data["joint_names"]) if "joint_names" in data else JOINT_NAMES
+    if jp.shape[1] == QPOS_DIM:
+        root_pos, root_quat, jp = jp[:, :3], _quats(path, "joint_pos[:, 3:7]", jp[:, 3:7]), jp[:, 7:]
+    elif jp.shape[1] == NUM_JOINTS:
+        body_pos = _numeric(path, "body_pos_w", _require(path, data, "body_pos_w"), 3, 3)
+        body_quat = _numeric(path, "body_quat_w", _require(path, data, "body_quat_w"), 3, 4)
+        root = 0
+        if "body_names" in data:
+            bodies = _names(path, "body_names", data["body_names"])
+            if "pelvis" not in bodies:
+                raise MotionFormatError(path, "body_names", f"expected a body named 'pelvis', got {list(bodies)}")
+            root = bodies.index("pelvis")
+        if body_pos.shape[1] <= root or body_quat.shape[1] <= root:
+            raise MotionFormatError(path, "body_pos_w", f"expected at least {root + 1} bodies, got {body_pos.shape}")
+        _same_length(path, joint_pos=jp, body_pos_w=body_pos, body_quat_w=body_quat)
+        root_pos, root_quat = body_pos[:, root], _quats(path, "body_quat_w", body_quat[:, root])
+    else:
+        raise MotionFormatError(
+            path, "joint_pos", f"expected {NUM_JOINTS} joint columns or a {QPOS_DIM}-D qpos, got {jp.shape[1]}"
+        )
+    obj_pos = obj_quat = None
+    if "object_pos_w" in data or "object_quat_w" in data:
+        obj_pos = np.asarray(_require(path, data, "object_pos_w"))
+        obj_quat = np.asarray(_require(path, data, "object_quat_w"))
+        obj_pos = obj_pos[:, None] if obj_pos.ndim == 2 else obj_pos
+        obj_quat = obj_quat[:, None] if obj_quat.ndim == 2 else obj_quat
+        obj_pos = _numeric(path, "object_pos_w", obj_pos, 3, 3).transpose(1, 0, 2)  # (O, T, 3)
+        obj_quat = _quats(path, "object_quat_w", _numeric(path, "object_quat_w", obj_quat, 3, 4)).transpose(1, 0, 2)
+        _same_length(path, joint_pos=jp, object_pos_w=obj_pos[0], object_quat_w=obj_quat[0])
+    return RawMotion(fps, root_pos, root_quat, jp, names, obj_pos, obj_quat)
+
+
+def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
+    """OmniRetarget npz: ``qpos`` rows = root xyz, root wxyz, 29 joints, then xyz + wxyz per object."""
+    data = _load_npz(path)
+    qpos = _numeric(path, "qpos", _require(path, data, "qpos"), 2)
+    extra = qpos.shape[1] - QPOS_DIM
+    if extra < 0 or extra % 7:
+        raise MotionFormatError(
+            path, "qpos", f"expected {QPOS_DIM} + 7 * num_objects columns (root 7, 29 joints, objects), got {qpos.shape[1]}"
+        )
+    fps = _fps(path, data.get("fps"), meta.fps)
+    obj = qpos[:, QPOS_DIM:].reshape(len(qpos), extra // 7, 7).transpose(1, 0, 2)  # (O, T, 7)
+    return RawMotion(
+        fps=fps,
+        root_pos=qpos[:, :3],
+        root_quat=_quats(path, "qpos[:, 3:7]", qpos[:, 3:7]),
+        joint_pos=qpos[:, 7:QPOS_DIM],
+        object_pos=obj[..., :3],
+        object_quat=_quats(path, "qpos[:, 39:43] (object quaternion)", obj[..., 3:]),
+    )
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    """Unpickles dicts of numpy arrays and plain Python values only (no arbitrary code)."""
+
+    ALLOWED = {
+        ("numpy", "ndarray"), ("numpy", "dtype"),
+        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+        ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
+        ("builtins", "list"), ("builtins", "dict"), ("builtins", "tuple"), ("builtins", "float"),
+        ("collections", "OrderedDict"), ("_codecs", "encode"),
+    }  # fmt: skip
+
+    def find_class(self, module: str, name: str):
+        if (module, name) not in self.ALLOWED:
+            raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name} (only numpy arrays allowed)")
+        return super().find_class(module, name)
+
+
+def read_gmr(path: Path, meta: ClipMeta) -> RawMotion:
+    """GMR pickle: ``fps``, ``root_pos`` (T, 3), ``root_rot`` (T, 4) xyzw, ``dof_pos`` (T, 29)."""
+    try:
+        with open(path, "rb") as f:
+            data = _ArrayUnpickler(f).load()
+    except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError) as e:
+        raise MotionFormatError(path, "<file>", f"expected a GMR pickle of numpy arrays ({e})") from e
+    if not isinstance(data, dict):
+        raise MotionFormatError(path, "<file>", f"expected a dict, got {type(data).__name__}")
+    fps = _fps(path, data.get("fps"), meta.fps)
+    root_pos = _numeric(path, "root_pos", _require(path, data, "root_pos"), 2, 3)
+    root_rot = _numeric(path, "root_rot", _require(path, data, "root_rot"), 2, 4)
+    dof = _joints(path, "dof_pos", _require(path, data, "dof_pos"))
+    _same_length(path, root_pos=root_pos, root_rot=root_rot, dof_pos=dof)
+    return RawMotion(fps, root_pos, _quats(path, "root_rot", root_rot, xyzw=True), dof)
+
+
+def read_unitree_csv(path: Path, meta: ClipMeta) -> RawMotion:
+    """LAFAN1-style csv (no header): root xyz, quaternion xyzw, 29 joints per row; 30 fps by default."""
+    try:
+        with open(path, newline="") as f:
+            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError) as e:
+        raise MotionFormatError(path, "<file>", f"expected a readable csv ({e})") from e
+    if not rows:
+        raise MotionFormatError(path, "<rows>", "expected at least one row, the file is empty")
+    widths = {len(r) for r in rows}
+    if widths != {QPOS_DIM}:
+        raise MotionFormatError(
+            path, "<columns>", f"expected {QPOS_DIM} columns per row (xyz, quat xyzw, 29 joints), got {sorted(widths)}"
+        )
+    try:
+        arr = np.array(rows, dtype=np.float64)
+    except ValueError as e:
+        raise MotionFormatError(path, "<values>", f"expected numbers only, no header row ({e})") from e
+    arr = _numeric(path, "<values>", arr, 2, QPOS_DIM)
+    fps = _fps(path, UNITREE_CSV_FPS, meta.fps)
+    return RawMotion(fps, arr[:, :3], _quats(path, "columns 3:7 (quat xyzw)", arr[:, 3:7], xyzw=True), arr[:, 7:])
+
+
+READERS: dict[str, Callable[[Path, ClipMeta], RawMotion]] = {
+    "beyondmimic": read_beyondmimic,
+    "omniretarget": read_omniretarget,
+    "gmr": read_gmr,
+    "unitree_csv": read_unitree_csv,
+}
+FORMATS = tuple(READERS)
+EXTENSIONS = {"beyondmimic": (".npz",), "omniretarget": (".npz",), "gmr": (".pkl", ".pickle"), "unitree_csv": (".csv",)}
+
+
+# ---------------------------------------------------------------------------------------------- assembly
+def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS) -> MotionClip:
+    """Validate ``raw`` into a clip in ``JOINT_NAMES`` order and resample it to ``fps``."""
+    _same_length(path, root_pos=raw.root_pos, root_quat=raw.root_quat, joint_pos=raw.joint_pos)
+    perm = joint_permutation(str(path), tuple(raw.joint_names))
+    if raw.joint_pos.shape[1] != NUM_JOINTS:
+        raise MotionFormatError(path, "joint_pos", f"expected {NUM_JOINTS} joint columns, got {raw.joint_pos.shape[1]}")
+    num_obj = 0 if raw.object_pos is None else raw.object_pos.shape[0]
+    assets = tuple(meta.object_assets) or ("object",) * num_obj
+    if len(assets) != num_obj:
+        raise MotionFormatError(path, "object_assets", f"expected {num_obj} asset ids (one per object track), got {list(assets)}")
+    clip = MotionClip(
+        fps=raw.fps,
+        root_pos=raw.root_pos,
+        root_quat=raw.root_quat,
+        joint_pos=raw.joint_pos[:, perm],
+        object_names=tuple(f"{a}_{i}" for i, a in enumerate(assets)),
+        object_assets=assets,
+        object_pos=raw.object_pos,
+        object_quat=raw.object_quat,
+        category=meta.category,
+        scene_id=meta.scene_id,
+        text=meta.text,
+        source=meta.source,
+        license=meta.license,
+        name=meta.name or path.stem,
+        origin=str(path),
+    )
+    return resample_clip(clip, fps)
+
+
+def import_file(path: str | Path, fmt: str, meta: ClipMeta | None = None) -> MotionClip:
+    """Read one file of format ``fmt`` (see ``FORMATS``) into a validated 50 Hz clip."""
+    if fmt not in READERS:
+        raise ValueError(f"unknown motion format {fmt!r}; expected one of {list(FORMATS)}")
+    path, meta = Path(path), meta or ClipMeta()
+    if not path.is_file():
+        raise MotionFormatError(path, "<file>", "expected an existing file")
+    return to_clip(path, READERS[fmt](path, meta), meta)
+
+
+def import_path(
+    src: str | Path, dst: str | Path, fmt: str, meta: ClipMeta | None = None, progress: bool = True
+) -> tuple[list[Path], dict[Path, str]]:
+    """Import a file to ``dst`` (.npz), or every ``fmt`` file under directory ``src`` into directory ``dst``.
+
+    Returns (written clip paths, {bad input file: error message}); bad files are reported, the rest converted.
+    """
+    src, dst, meta = Path(src), Path(dst), meta or ClipMeta()
+    if src.is_file():
+        return [import_file(src, fmt, meta).save(dst)], {}
+    if not src.is_dir():
+        raise FileNotFoundError(f"{src}: no such file or directory")
+    files = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in EXTENSIONS[fmt])
+    written, failed = [], {}
+    for path in tqdm(files, desc=f"import {fmt}", unit="file", disable=not progress):
+        try:
+            clip = import_file(path, fmt, replace(meta, name=""))  # each clip named after its file
+            written.append(clip.save(dst / path.relative_to(src).with_suffix(".npz")))
+        except MotionFormatError as e:
+            failed[path] = str(e)
+    return written, failed
