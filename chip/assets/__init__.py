@@ -1,0 +1,1 @@
+"""Object assets (meshes, collision primitives, mass, licence) and procedural furnished rooms."""
