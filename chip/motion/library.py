@@ -1,0 +1,341 @@
+"""Batched motion library: all clips of a corpus on one device as packed tensors, sampled and queried in one call.
+
+Corpus layout. ``corpus`` is one of
+
+- a directory: every ``*.npz`` clip below it (recursively). If ``corpus.yaml`` sits at its root it lists the
+  sources (as below); otherwise the whole directory is one source of weight 1.
+- a yaml file ``sources: [{name: locomotion, path: locomotion/, weight: 0.05}, ...]``; each ``path`` (a
+  directory searched recursively, or one ``.npz``) is relative to the yaml file.
+- a list of ``MotionClip`` objects (one source of weight 1), handy for tests and benchmarks.
+
+Sampling. A source is drawn with probability proportional to its ``weight`` (renormalised over the sources
+that keep clips after the ``categories`` filter); within a source a clip is drawn with probability proportional
+to its duration, so every second of a source's motion is equally likely. The start time is uniform in
+``[0, length)``.
+
+Query. For clip ids and times (seconds from the clip start, clamped to ``[0, length]``) ``query`` returns a
+``MotionFrame`` interpolated linearly between the two neighbouring frames (quaternions by normalised lerp on
+the shorter arc; at 50 Hz its deviation from slerp is far below 1e-4 rad). All quantities are in the world frame
+(z-up, metres, radians, seconds; quaternions wxyz). Body poses are MuJoCo body frames of CHIP's G1 model
+recomputed by FK at load time; velocities are central finite differences at the clip's fps
+(``chip.motion.kinematics``). Object slots beyond a clip's own objects are padded: position 0, identity
+quaternion, zero velocity, inactive. ``object_active`` takes the nearest frame.
+
+Load cost: FK runs on ``device`` in chunks (no cache; ~7 us/frame on a slow 2-core CPU, i.e. ~15 s for a 12 h
+corpus at 50 Hz, much less on a GPU), with progress bars for reading files and for FK.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from chip.motion.categories import CATEGORIES, category_index
+from chip.motion.clip import MotionClip
+from chip.motion.kinematics import angular_velocity, fk_torch, linear_velocity, neighbour_frames
+from chip.robot.g1 import NUM_JOINTS, TRACKING_BODIES, body_indices
+
+CORPUS_YAML = "corpus.yaml"
+FK_FRAMES_PER_CHUNK = 65536
+NUM_TRACK = len(TRACKING_BODIES)  # 14
+
+
+@dataclass
+class MotionFrame:
+    """Reference state for a batch of B queries (world frame, wxyz, SI units); O = library ``max_objects``."""
+
+    root_pos: torch.Tensor  # (B, 3)
+    root_quat: torch.Tensor  # (B, 4)
+    root_lin_vel: torch.Tensor  # (B, 3)
+    root_ang_vel: torch.Tensor  # (B, 3)
+    joint_pos: torch.Tensor  # (B, 29)
+    joint_vel: torch.Tensor  # (B, 29)
+    body_pos: torch.Tensor  # (B, 14, 3) TRACKING_BODIES
+    body_quat: torch.Tensor  # (B, 14, 4)
+    body_lin_vel: torch.Tensor  # (B, 14, 3)
+    body_ang_vel: torch.Tensor  # (B, 14, 3)
+    object_pos: torch.Tensor  # (B, O, 3)
+    object_quat: torch.Tensor  # (B, O, 4)
+    object_lin_vel: torch.Tensor  # (B, O, 3)
+    object_ang_vel: torch.Tensor  # (B, O, 3)
+    object_active: torch.Tensor  # (B, O) bool
+    scene_index: torch.Tensor  # (B,) long, -1 = no scene, else index into MotionLibrary.scene_ids
+    category: torch.Tensor  # (B,) long, index into CATEGORIES
+
+
+@dataclass
+class Source:
+    name: str
+    weight: float
+    files: list[Path]
+
+
+# ------------------------------------------------------------------------------------------- corpus discovery
+def _clip_files(path: Path) -> list[Path]:
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: corpus source path does not exist")
+    return sorted(p for p in path.rglob("*.npz") if not any(part.startswith(".") for part in p.parts[-2:]))
+
+
+def read_corpus_yaml(path: Path) -> list[Source]:
+    """Sources listed in a corpus yaml (paths relative to the yaml file)."""
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise ValueError(f"{path}: cannot read corpus yaml ({e})") from e
+    if not isinstance(spec, dict) or not isinstance(spec.get("sources"), list) or not spec["sources"]:
+        raise ValueError(f"{path}: field 'sources': expected a non-empty list of {{name, path, weight}}")
+    sources = []
+    for i, entry in enumerate(spec["sources"]):
+        if not isinstance(entry, dict) or "path" not in entry:
+            raise ValueError(f"{path}: field 'sources[{i}]': expected a mapping with 'path' (and 'name', 'weight')")
+        weight = float(entry.get("weight", 1.0))
+        if not np.isfinite(weight) or weight < 0:
+            raise ValueError(f"{path}: field 'sources[{i}].weight': expected a finite weight >= 0, got {weight}")
+        src_path = (path.parent / str(entry["path"])).resolve()
+        sources.append(Source(str(entry.get("name", entry["path"])), weight, _clip_files(src_path)))
+    return sources
+
+
+def discover_sources(corpus: str | Path) -> list[Source]:
+    """Sources of a corpus directory or yaml file (see module docstring)."""
+    corpus = Path(corpus)
+    if corpus.is_file() and corpus.suffix in (".yaml", ".yml"):
+        return read_corpus_yaml(corpus)
+    if corpus.is_dir() and (corpus / CORPUS_YAML).is_file():
+        return read_corpus_yaml(corpus / CORPUS_YAML)
+    if corpus.is_dir():
+        return [Source(corpus.name or "corpus", 1.0, _clip_files(corpus))]
+    raise FileNotFoundError(f"{corpus}: expected a corpus directory or a .yaml source list")
+
+
+# ------------------------------------------------------------------------------------------- packing
+class _Layout:
+    """Column layout of the packed per-frame tensor: linearly interpolated block, then quaternions."""
+
+    def __init__(self, num_objects: int):
+        o = num_objects
+        lin = [
+            ("root_pos", (3,)), ("root_lin_vel", (3,)), ("root_ang_vel", (3,)),
+            ("joint_pos", (NUM_JOINTS,)), ("joint_vel", (NUM_JOINTS,)),
+            ("body_pos", (NUM_TRACK, 3)), ("body_lin_vel", (NUM_TRACK, 3)), ("body_ang_vel", (NUM_TRACK, 3)),
+            ("object_pos", (o, 3)), ("object_lin_vel", (o, 3)), ("object_ang_vel", (o, 3)),
+            ("object_active", (o,)),
+        ]  # fmt: skip
+        self.slices: dict[str, tuple[slice, tuple[int, ...]]] = {}
+        col = 0
+        for name, shape in lin:
+            size = int(np.prod(shape))
+            self.slices[name] = (slice(col, col + size), shape)
+            col += size
+        self.num_lin = col
+        self.num_quat = 1 + NUM_TRACK + o  # root, bodies, objects
+        self.width = col + 4 * self.num_quat
+
+
+def _clip_rows(clip: MotionClip, body_pos, body_quat, layout: _Layout, max_objects: int) -> np.ndarray:
+    """Packed rows (T, width) of one clip from its FK results (T, 14, 3) / (T, 14, 4)."""
+    t = clip.num_frames
+    prev, nxt = neighbour_frames(np.array([t]))
+    dt = 1.0 / clip.fps
+    o = clip.num_objects
+    obj_pos = np.zeros((t, max_objects, 3))
+    obj_quat = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (t, max_objects, 1))
+    obj_lin, obj_ang = np.zeros((t, max_objects, 3)), np.zeros((t, max_objects, 3))
+    active = np.zeros((t, max_objects))
+    if o:
+        obj_pos[:, :o] = clip.object_pos.transpose(1, 0, 2)
+        obj_quat[:, :o] = clip.object_quat.transpose(1, 0, 2)
+        obj_lin[:, :o] = linear_velocity(obj_pos[:, :o], prev, nxt, dt)
+        obj_ang[:, :o] = angular_velocity(obj_quat[:, :o], prev, nxt, dt)
+        active[:, :o] = clip.object_active.T
+    values = {
+        "root_pos": clip.root_pos,
+        "root_lin_vel": linear_velocity(clip.root_pos, prev, nxt, dt),
+        "root_ang_vel": angular_velocity(clip.root_quat, prev, nxt, dt),
+        "joint_pos": clip.joint_pos,
+        "joint_vel": linear_velocity(clip.joint_pos, prev, nxt, dt),
+        "body_pos": body_pos,
+        "body_lin_vel": linear_velocity(body_pos, prev, nxt, dt),
+        "body_ang_vel": angular_velocity(body_quat, prev, nxt, dt),
+        "object_pos": obj_pos,
+        "object_lin_vel": obj_lin,
+        "object_ang_vel": obj_ang,
+        "object_active": active,
+    }
+    rows = np.empty((t, layout.width), dtype=np.float32)
+    for name, (sl, _) in layout.slices.items():
+        rows[:, sl] = values[name].reshape(t, -1)
+    quats = np.concatenate([clip.root_quat[:, None], body_quat, obj_quat], axis=1)  # (T, Q, 4)
+    rows[:, layout.num_lin :] = quats.reshape(t, -1)
+    return rows
+
+
+def _nlerp(q0: torch.Tensor, q1: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
+    """Normalised lerp of (B, Q, 4) quaternions on the shorter arc; alpha (B, 1, 1)."""
+    sign = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+    q = q0 + alpha * (sign * q1 - q0)
+    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+class MotionLibrary:
+    """All clips of a corpus on ``device`` as packed tensors; see the module docstring for semantics.
+
+    Attributes: ``num_clips``, ``clip_names``, ``clip_length_s (C,)``, ``clip_fps (C,)``,
+    ``clip_num_frames (C,)``, ``clip_category (C,) long``, ``clip_source (C,) long``, ``source_names``,
+    ``source_weights``, ``clip_weights (C,)`` (sampling probabilities), ``clip_scene_ids``, ``scene_ids``,
+    ``clip_scene_index (C,)``, ``clip_object_assets``, ``max_objects``, ``tracking_body_names``.
+    """
+
+    tracking_body_names: tuple[str, ...] = TRACKING_BODIES
+
+    def __init__(
+        self,
+        corpus: str | Path | Sequence[MotionClip],
+        device: str | torch.device = "cpu",
+        categories: Sequence[str] | None = None,
+        progress: bool = True,
+    ):
+        self.device = torch.device(device)
+        clips, clip_source, names, weights = self._load(corpus, categories, progress)
+        self.source_names, self.source_weights = names, weights
+        self._index_clips(clips, clip_source)
+        self._pack(clips, progress)
+
+    # ---------------------------------------------------------------------------------------- loading
+    @staticmethod
+    def _load(corpus, categories, progress) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
+        if categories is not None:
+            for c in categories:
+                category_index(c)  # raises on an unknown name
+        if isinstance(corpus, (str, Path)):
+            sources = discover_sources(corpus)
+            total = sum(len(s.files) for s in sources)
+            bar = tqdm(total=total, desc="loading clips", unit="clip", disable=not progress)
+            per_source = []
+            for s in sources:
+                loaded = []
+                for f in s.files:
+                    loaded.append(MotionClip.load(f))
+                    bar.update()
+                per_source.append((s.name, s.weight, loaded))
+            bar.close()
+        else:
+            per_source = [("clips", 1.0, list(corpus))]
+        clips, clip_source, names, weights = [], [], [], []
+        for name, weight, loaded in per_source:
+            kept = [c for c in loaded if categories is None or c.category in categories]
+            if not kept:
+                continue
+            clip_source += [len(names)] * len(kept)
+            clips += kept
+            names.append(name)
+            weights.append(weight)
+        if not clips:
+            raise ValueError(f"motion corpus {corpus if isinstance(corpus, (str, Path)) else '<clips>'}: "
+                             f"no clips found (categories filter {categories})")
+        if sum(weights) <= 0:
+            raise ValueError(f"motion corpus {corpus}: all source weights are zero")
+        total = sum(weights)
+        return clips, clip_source, names, [w / total for w in weights]
+
+    def _index_clips(self, clips: list[MotionClip], clip_source: list[int]) -> None:
+        dev = self.device
+        self.num_clips = len(clips)
+        self.clip_names = [c.name for c in clips]
+        self.clip_scene_ids = [c.scene_id for c in clips]
+        self.scene_ids = sorted({s for s in self.clip_scene_ids if s})
+        self.clip_object_assets = [list(c.object_assets) for c in clips]
+        self.max_objects = max(c.num_objects for c in clips)
+        lengths = np.array([c.num_frames for c in clips], dtype=np.int64)
+        offsets = np.cumsum(lengths) - lengths
+        fps = np.array([c.fps for c in clips])
+        duration = (lengths - 1) / fps
+        source = np.array(clip_source)
+        # P(clip) = w_source * duration / source duration (uniform within a source if all have zero length)
+        src_dur = np.bincount(source, weights=duration, minlength=len(self.source_names))
+        src_cnt = np.bincount(source, minlength=len(self.source_names))
+        share = np.where(src_dur[source] > 0, duration / np.maximum(src_dur[source], 1e-12), 1.0 / src_cnt[source])
+        prob = np.array(self.source_weights)[source] * share
+        self.clip_weights = torch.tensor(prob / prob.sum(), dtype=torch.float32, device=dev)  # (C,)
+        self.clip_num_frames = torch.tensor(lengths, device=dev)  # (C,) long
+        self.clip_offsets = torch.tensor(offsets, device=dev)  # (C,) long
+        self.clip_fps = torch.tensor(fps, dtype=torch.float32, device=dev)  # (C,)
+        self.clip_length_s = torch.tensor(duration, dtype=torch.float32, device=dev)  # (C,)
+        self.clip_category = torch.tensor([category_index(c.category) for c in clips], device=dev)  # (C,) long
+        self.clip_source = torch.tensor(source, device=dev)  # (C,) long
+        scene_of = {s: i for i, s in enumerate(self.scene_ids)}
+        self.clip_scene_index = torch.tensor([scene_of.get(s, -1) for s in self.clip_scene_ids], device=dev)
+        self.num_frames = int(lengths.sum())
+
+    def _pack(self, clips: list[MotionClip], progress: bool) -> None:
+        layout = self._layout = _Layout(self.max_objects)
+        track = torch.as_tensor(body_indices(TRACKING_BODIES), device=self.device)
+        packed = np.empty((self.num_frames, layout.width), dtype=np.float32)
+        bar = tqdm(total=self.num_frames, desc="forward kinematics", unit="frame", disable=not progress)
+        row, start = 0, 0
+        while start < len(clips):  # chunks of whole clips, ~FK_FRAMES_PER_CHUNK frames each
+            end, frames = start, 0
+            while end < len(clips) and (end == start or frames + clips[end].num_frames <= FK_FRAMES_PER_CHUNK):
+                frames += clips[end].num_frames
+                end += 1
+            qpos = torch.from_numpy(np.concatenate([c.qpos() for c in clips[start:end]]))
+            pos, quat = fk_torch(qpos.to(self.device, torch.float64))
+            pos = pos[:, track].double().cpu().numpy()  # (frames, 14, 3)
+            quat = quat[:, track].double().cpu().numpy()  # (frames, 14, 4)
+            local = 0
+            for clip in clips[start:end]:
+                t = clip.num_frames
+                rows = _clip_rows(clip, pos[local : local + t], quat[local : local + t], layout, self.max_objects)
+                packed[row : row + t] = rows
+                row, local = row + t, local + t
+            bar.update(frames)
+            start = end
+        bar.close()
+        self.frames = torch.from_numpy(packed).to(self.device)  # (F, width) float32
+
+    # ---------------------------------------------------------------------------------------- batched API
+    def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` (clip id (n,) long, start time (n,) s): clip by source weight and duration, time uniform."""
+        clip_ids = torch.multinomial(self.clip_weights, n, replacement=True, generator=generator)
+        u = torch.rand(n, generator=generator, device=self.device)
+        return clip_ids, u * self.clip_length_s[clip_ids]
+
+    def is_finished(self, clip_ids: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+        """(B,) bool: ``times`` reached the clip's last frame (t >= length - one frame period)."""
+        return times >= self.clip_length_s[clip_ids] - 1.0 / self.clip_fps[clip_ids]
+
+    def query(self, clip_ids: torch.Tensor, times: torch.Tensor) -> MotionFrame:
+        """Interpolated reference for clips (B,) long at times (B,) seconds (clamped to the clip)."""
+        layout, b = self._layout, clip_ids.shape[0]
+        t = torch.minimum(times.clamp_min(0.0), self.clip_length_s[clip_ids])
+        u = t * self.clip_fps[clip_ids]  # (B,) fractional frame
+        last = self.clip_num_frames[clip_ids] - 1
+        i0 = torch.minimum(u.floor().long(), last)
+        alpha = (u - i0).clamp(0.0, 1.0).unsqueeze(1)  # (B, 1)
+        base = self.clip_offsets[clip_ids]
+        f0 = self.frames[base + i0]  # (B, width)
+        f1 = self.frames[base + torch.minimum(i0 + 1, last)]  # (B, width)
+        n = layout.num_lin
+        lin = torch.lerp(f0[:, :n], f1[:, :n], alpha)  # (B, num_lin)
+        quat = _nlerp(f0[:, n:].view(b, -1, 4), f1[:, n:].view(b, -1, 4), alpha.unsqueeze(2))  # (B, Q, 4)
+        out = {name: lin[:, sl].view(b, *shape) for name, (sl, shape) in layout.slices.items()}
+        out["object_active"] = out["object_active"] > 0.5
+        out["root_quat"] = quat[:, 0]
+        out["body_quat"] = quat[:, 1 : 1 + NUM_TRACK]
+        out["object_quat"] = quat[:, 1 + NUM_TRACK :]
+        out["scene_index"] = self.clip_scene_index[clip_ids]
+        out["category"] = self.clip_category[clip_ids]
+        return MotionFrame(**{f.name: out[f.name] for f in fields(MotionFrame)})
+
+    @property
+    def categories(self) -> tuple[str, ...]:
+        return CATEGORIES
