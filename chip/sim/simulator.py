@@ -87,6 +87,7 @@ class Simulator:
         heightmap_in_step: ray-cast the heightmap inside every ``step()`` (captured in the graph).
         heightmap_size / heightmap_extent: grid cells per side / side length [m] of the heightmap.
         heightmap_objects: whether object geoms show in the heightmap (floor and scene always do).
+        track_contacts: accumulate per-body contact forces every substep (``contact_forces``).
         use_cuda_graph: capture ``step()`` as one CUDA graph (GPU only).
     """
 
@@ -102,6 +103,7 @@ class Simulator:
         heightmap_size: int = 16,
         heightmap_extent: float = 1.6,
         heightmap_objects: bool = True,
+        track_contacts: bool = True,
         use_cuda_graph: bool = True,
     ) -> None:
         if num_worlds < 1:
@@ -115,6 +117,7 @@ class Simulator:
         self.decimation = decimation
         self.dt = decimation * world.model.opt.timestep
         self.heightmap_in_step = heightmap_in_step
+        self.track_contacts = track_contacts
         mjm = world.model
         self.nconmax = nconmax or 24 + 8 * world.num_objects + (16 if world.num_scene_boxes else 0)
         self.njmax = njmax or 4 * self.nconmax + 40
@@ -234,6 +237,8 @@ class Simulator:
                     dim=(self.num_worlds, w.num_objects),
                     inputs=[self._parked, self._obj_qpos_adr, self._obj_dof_adr, self._park_pose, d.qpos, d.qvel],
                 )
+            if not self.track_contacts:
+                continue
             self._contact_count.zero_()
             wp.launch(
                 kernels.accumulate_contact_forces,
