@@ -1,0 +1,1 @@
+"""Rollouts and metrics (Stage-I tracking evaluation, video)."""

@@ -1,0 +1,1 @@
+"""Networks: the Stage-I MLP actor (tanh output) on top of rsl-rl's models."""

@@ -1,0 +1,24 @@
+"""Training stages, one module each; ``run`` dispatches the CLI on the plain-int ``stage`` field."""
+
+from __future__ import annotations
+
+IMPLEMENTED_STAGES = (1,)
+ALL_STAGES = (1, 2, 3)
+
+
+def run(cfg, mode: str):
+    """Run ``mode`` ('train' or 'eval') of stage ``cfg.stage``."""
+    stage = cfg.stage
+    if stage not in ALL_STAGES:
+        raise ValueError(f"unknown stage={stage!r}; valid stages: {list(ALL_STAGES)}")
+    if stage not in IMPLEMENTED_STAGES:
+        raise NotImplementedError(
+            f"stage={stage} is not implemented yet in this release (implemented: {list(IMPLEMENTED_STAGES)})"
+        )
+    from chip.stages import stage1
+
+    if mode == "train":
+        return stage1.train(cfg)
+    if mode == "eval":
+        return stage1.evaluate(cfg)
+    raise ValueError(f"unknown mode {mode!r}; expected 'train' or 'eval'")

@@ -1,0 +1,284 @@
+"""Stage I: physics-based motion-imitation experts trained with rsl-rl PPO (paper Sec. 3.3, supplement).
+
+Top to bottom: the PPO variant (AdamW), the rsl-rl config built from ``PPOConfig``, the runner that writes
+CHIP checkpoints, then ``train`` and ``evaluate`` (the two CLI entry points).
+
+rsl-rl 5.5.1 notes. ``PPO`` builds its optimizer from a name with the learning rate only (AdamW would get
+torch's default weight decay 0.01), so ``ChipPPO`` sets the paper's weight decay 1e-6 on every parameter group
+right after construction. Its "adaptive" schedule changes the lr from the measured KL (target ``desired_kl``).
+The actor's tanh output comes from ``chip.models.actor_critic.TanhMLPModel``; observations are normalised by
+rsl-rl's ``EmpiricalNormalization`` (its statistics live in the actor/critic state dicts, so checkpoints and
+``resume`` carry them).
+"""
+
+from __future__ import annotations
+
+import datetime
+import time
+from pathlib import Path
+
+import torch
+import yaml
+from omegaconf import DictConfig, OmegaConf
+from rsl_rl.algorithms import PPO
+from rsl_rl.runners import OnPolicyRunner
+
+from chip import REPO_ROOT
+from chip.envs.tracking.config import TrackingEnvConfig
+from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
+from chip.envs.tracking.experts import expert_categories
+from chip.utils.checkpoint import (
+    CheckpointError,
+    atomic_write_text,
+    load_checkpoint,
+    prune_checkpoints,
+    save_checkpoint,
+)
+
+CHECKPOINT_KIND = "chip.stage1"
+POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
+# config fields that must match between a checkpoint and the run that resumes or evaluates it
+ARCH_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization", "env.obs_objects")
+
+
+class ChipPPO(PPO):
+    """rsl-rl PPO with AdamW and an explicit weight decay (paper: AdamW, weight decay 1e-6)."""
+
+    def __init__(self, *args, weight_decay: float = 1.0e-6, **kwargs) -> None:
+        kwargs["optimizer"] = "adamw"
+        super().__init__(*args, **kwargs)
+        for group in self.optimizer.param_groups:
+            group["weight_decay"] = weight_decay
+
+
+def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
+    """The rsl-rl runner dict for ``ppo`` (a ``PPOConfig``); mini-batches = num_envs·horizon / minibatch size."""
+    num_mini_batches = max(1, (num_envs * ppo.num_steps_per_env) // ppo.minibatch_size)
+    dist = {"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"}
+    net = {"hidden_dims": list(ppo.hidden_dims), "activation": ppo.activation,
+           "obs_normalization": ppo.obs_normalization}  # fmt: skip
+    return {
+        "num_steps_per_env": ppo.num_steps_per_env,
+        "save_interval": save_interval,
+        "check_for_nan": ppo.check_for_nan,
+        "obs_groups": {"actor": list(ACTOR_GROUPS), "critic": list(CRITIC_GROUPS)},
+        "logger": "tensorboard",
+        "actor": {"class_name": "chip.models.actor_critic:TanhMLPModel", **net, "distribution_cfg": dist},
+        "critic": {"class_name": "rsl_rl.models:MLPModel", **net},
+        "algorithm": {
+            "class_name": "chip.stages.stage1:ChipPPO",
+            "num_learning_epochs": ppo.num_learning_epochs,
+            "num_mini_batches": num_mini_batches,
+            "clip_param": ppo.clip_param,
+            "gamma": ppo.gamma,
+            "lam": ppo.lam,
+            "value_loss_coef": ppo.value_loss_coef,
+            "entropy_coef": ppo.entropy_coef,
+            "learning_rate": ppo.learning_rate,
+            "max_grad_norm": ppo.max_grad_norm,
+            "use_clipped_value_loss": ppo.use_clipped_value_loss,
+            "schedule": ppo.schedule,
+            "desired_kl": ppo.desired_kl,
+            "weight_decay": ppo.weight_decay,
+        },
+    }
+
+
+def obs_dims(env: TrackingEnv) -> dict[str, int]:
+    """Width of every observation group of ``env``."""
+    return {k: int(v.shape[-1]) for k, v in env.get_observations().items()}
+
+
+class ChipRunner(OnPolicyRunner):
+    """``OnPolicyRunner`` writing CHIP checkpoints (atomic, schema-versioned, with the resolved config)."""
+
+    def __init__(self, env: TrackingEnv, train_cfg: dict, log_dir: str | None, device: str, run_config: dict,
+                 keep_checkpoints: int = 3) -> None:  # fmt: skip
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.run_config = run_config
+        self.keep_checkpoints = keep_checkpoints
+        self.last_checkpoint: Path | None = None
+        self.add_git_repo_to_log(str(REPO_ROOT / "chip"))
+        if log_dir is not None:
+            atomic_write_text(Path(log_dir) / "config.yaml", yaml.safe_dump(run_config, sort_keys=False))
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        state = self.alg.save()
+        state["infos"] = infos
+        state["obs_dims"] = obs_dims(self.env)
+        state["learning_rate"] = self.alg.learning_rate
+        state["elapsed_steps"] = int(self.logger.tot_timesteps)
+        it = self.current_learning_iteration
+        self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
+        policy = {k: state[k] for k in ("actor_state_dict", "obs_dims", "elapsed_steps")}
+        save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
+                        CHECKPOINT_KIND, it)  # fmt: skip
+        prune_checkpoints(Path(path).parent, "model_*.pt", self.keep_checkpoints)
+
+    def load_checkpoint(self, ckpt: dict) -> None:
+        """Restore actor, critic (incl. normalisers), optimizer and lr; continue after its iteration."""
+        self.alg.load(ckpt, load_cfg=None, strict=True)
+        self.alg.learning_rate = float(ckpt.get("learning_rate", self.alg.learning_rate))
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = self.alg.learning_rate
+        self.current_learning_iteration = int(ckpt["iteration"]) + 1
+
+
+# ------------------------------------------------------------------------------------------- shared setup
+def resolve_device(device: str) -> str:
+    """'auto' → 'cuda' if available else 'cpu'; other values are validated by the sim layer."""
+    from chip.sim import resolve_device as sim_resolve
+
+    if device == "auto":
+        return "cuda:0" if torch.cuda.is_available() else "cpu"
+    return sim_resolve(device)
+
+
+def load_library(corpus: str, expert: str, device: str):
+    """The motion library of ``expert``'s categories from ``corpus``, with clear errors."""
+    from chip.motion.library import MotionLibrary, discover_sources
+
+    categories = expert_categories(expert)
+    path = Path(corpus)
+    if not path.is_absolute() and not path.exists():
+        path = REPO_ROOT / corpus
+    if not path.exists():
+        raise FileNotFoundError(
+            f"motion corpus {corpus!r} not found (also looked in {REPO_ROOT}); build it with "
+            "`python scripts/make_data.py` or pass corpus=PATH (a clip directory or a corpus .yaml)"
+        )
+    try:
+        return MotionLibrary(path, device, categories=list(categories))
+    except ValueError as e:
+        from chip.motion.clip import MotionClip
+
+        found = sorted({MotionClip.load(f).category for s in discover_sources(path) for f in s.files[:200]})
+        raise ValueError(
+            f"corpus {path} has no clips for expert {expert!r} (categories {list(categories)}); "
+            f"categories present: {found}"
+        ) from e
+
+
+def env_config(cfg: DictConfig) -> TrackingEnvConfig:
+    """The typed env config from the Hydra node ``cfg.env``."""
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), cfg.env))
+
+
+def _get(d: dict, dotted: str):
+    for key in dotted.split("."):
+        d = d.get(key, {}) if isinstance(d, dict) else {}
+    return d if d != {} else None
+
+
+def check_compatible(ckpt: dict, run_config: dict, dims: dict[str, int], path: str) -> None:
+    """Raise ``CheckpointError`` if the checkpoint's expert, network or observation layout differs."""
+    saved = ckpt.get("config", {})
+    diffs = [f"{f}: checkpoint {_get(saved, f)!r} vs this run {_get(run_config, f)!r}"
+             for f in ARCH_FIELDS if _get(saved, f) != _get(run_config, f)]  # fmt: skip
+    if ckpt.get("obs_dims") != dims:
+        diffs.append(f"observation dims: checkpoint {ckpt.get('obs_dims')} vs this run {dims}")
+    if diffs:
+        raise CheckpointError(
+            f"checkpoint {path} was trained with a different config:\n  " + "\n  ".join(diffs)
+            + f"\nit is a Stage-I '{saved.get('expert')}' checkpoint; pass expert={saved.get('expert')} "
+            "(and the same env/ppo settings) or a checkpoint of this expert"
+        )
+
+
+# ------------------------------------------------------------------------------------------- train
+def train(cfg: DictConfig) -> Path:
+    """Train (or resume) one Stage-I expert; returns the last checkpoint path."""
+    expert_categories(cfg.expert)  # fail fast on a typo
+    device = resolve_device(cfg.device)
+    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
+    if ckpt is not None and ckpt.get("policy_only"):
+        raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
+                              f"{sorted(p.name for p in Path(cfg.resume).parent.glob('model_*.pt'))}")  # fmt: skip
+    torch.manual_seed(cfg.seed)
+    run_config = OmegaConf.to_container(cfg, resolve=True)
+    lib = load_library(cfg.corpus, cfg.expert, device)
+    env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
+    if ckpt is not None:
+        check_compatible(ckpt, run_config, obs_dims(env), cfg.resume)
+        run_dir = Path(cfg.resume).resolve().parent
+    elif cfg.run_dir:
+        run_dir = Path(cfg.run_dir)
+    else:
+        stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+        run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
+    run_dir.mkdir(parents=True, exist_ok=True)
+    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs, cfg.save_interval)
+    runner = ChipRunner(env, train_cfg, str(run_dir), device, run_config, cfg.keep_checkpoints)
+    if ckpt is not None:
+        runner.load_checkpoint(ckpt)
+        print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
+    print(f"[stage1] expert={cfg.expert} clips={lib.num_clips} envs={cfg.num_envs} device={device} "
+          f"obs={obs_dims(env)} run_dir={run_dir}")  # fmt: skip
+    start = time.time()
+    runner.learn(num_learning_iterations=cfg.max_iterations)
+    print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
+    return runner.last_checkpoint
+
+
+# ------------------------------------------------------------------------------------------- evaluate
+def build_actor(obs, ppo, num_actions: int, device: str):
+    """The Stage-I actor network for observations ``obs`` (a ``PPOConfig``-shaped ``ppo``)."""
+    from chip.models.actor_critic import TanhMLPModel
+
+    cfg = rsl_rl_config(ppo, 1, 1)
+    actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
+    return TanhMLPModel(obs, cfg["obs_groups"], "actor", num_actions, **actor_cfg).to(device)
+
+
+def load_policy(ckpt: dict, env: TrackingEnv, device: str):
+    """The deterministic actor (with its observation normaliser) of a Stage-I checkpoint, in eval mode."""
+    from chip.utils.config import PPOConfig
+
+    ppo = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PPOConfig), ckpt["config"].get("ppo", {})))
+    actor = build_actor(env.get_observations(), ppo, env.num_actions, device)
+    actor.load_state_dict(ckpt["actor_state_dict"], strict=True)
+    actor.eval()
+    return actor
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Roll out the checkpoint's policy over the expert's clips; writes and returns the metrics JSON."""
+    from chip.eval.tracking import evaluate_tracking, write_report
+
+    if not cfg.checkpoint:
+        raise ValueError("eval needs checkpoint=PATH (a model_*.pt written by scripts/train.py)")
+    expert_categories(cfg.expert)
+    device = resolve_device(cfg.device)
+    ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
+    saved = ckpt["config"]
+    if saved.get("expert") != cfg.expert:
+        raise CheckpointError(
+            f"checkpoint {cfg.checkpoint} is a Stage-I '{saved.get('expert')}' expert, not '{cfg.expert}'; "
+            f"pass expert={saved.get('expert')}"
+        )
+    corpus = cfg.corpus or saved.get("corpus")
+    lib = load_library(corpus, cfg.expert, device)
+    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), saved.get("env", {})))
+    env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
+    num_episodes = cfg.num_episodes or lib.num_clips
+    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
+    dims = obs_dims(env)
+    if ckpt.get("obs_dims") != dims:
+        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation dims {ckpt.get('obs_dims')} do not "
+                              f"match this env {dims} (different env.obs_objects or code version)")  # fmt: skip
+    policy = load_policy(ckpt, env, device)
+    ckpt_dir = Path(cfg.checkpoint).resolve().parent
+    video = None
+    if cfg.video:
+        video = Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4"
+    report = evaluate_tracking(env, policy, num_episodes, cfg.horizon_s, video_path=video,
+                               video_size=(cfg.video_width, cfg.video_height))  # fmt: skip
+    report.update({"expert": cfg.expert, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
+                   "corpus": str(corpus), "device": device})  # fmt: skip
+    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}.json"
+    write_report(out, report)
+    print(f"[stage1] eval written to {out}")
+    return report
+
+
+__all__ = ["ChipPPO", "ChipRunner", "rsl_rl_config", "train", "evaluate", "CHECKPOINT_KIND"]

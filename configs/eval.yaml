@@ -1,0 +1,10 @@
+# python scripts/eval.py stage=1 expert=trashcan checkpoint=PATH [num_episodes=... video=true device=cpu]
+defaults:
+  - eval_schema
+  - _self_
+  - override hydra/job_logging: stdout
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null

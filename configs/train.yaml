@@ -1,0 +1,11 @@
+# python scripts/train.py stage=1 expert=trashcan [num_envs=4096 max_iterations=... device=cuda seed=0
+#   resume=PATH corpus=PATH]; every field of chip.utils.config.TrainConfig can be overridden (env.*, ppo.*).
+defaults:
+  - train_schema
+  - _self_
+  - override hydra/job_logging: stdout
+
+hydra:
+  run:
+    dir: .
+  output_subdir: null
