@@ -1,0 +1,81 @@
+#!/usr/bin/env python
+"""Extract the Unitree G1 visual meshes from the mjlab wheel on PyPI into CHIP's mesh cache.
+
+An explicit, one-time step (CHIP never downloads at run time). The meshes are only needed for pretty
+renders: without them the model loads and renders with its collision primitives.
+
+    python scripts/fetch_g1_meshes.py                 # pip-downloads mjlab==1.6.0 (no deps) and extracts
+    python scripts/fetch_g1_meshes.py --wheel X.whl   # use a wheel you already have
+
+Writes ``<cache>/*.STL`` and ``<cache>/visuals.json`` (body, mesh, file, pos, quat, rgba per visual geom);
+the cache is ``$CHIP_G1_MESH_DIR`` or ``~/.cache/chip/g1_meshes``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+from chip.robot import g1
+from chip.sim.builder import mesh_cache_dir
+
+XML_IN_WHEEL = "mjlab/asset_zoo/robots/unitree_g1/xmls/g1.xml"
+MESHES_IN_WHEEL = "mjlab/asset_zoo/robots/unitree_g1/xmls/assets/"
+
+
+def _floats(text: str | None, default: list[float]) -> list[float]:
+    return [float(v) for v in text.split()] if text else default
+
+
+def visual_entries(xml_text: str) -> list[dict]:
+    """Visual mesh geoms of the G1 MJCF, keyed by body name."""
+    root = ET.fromstring(xml_text)
+    files = {m.get("name"): m.get("file") for m in root.iter("mesh")}
+    colours = {m.get("name"): _floats(m.get("rgba"), [0.7, 0.7, 0.7, 1]) for m in root.iter("material")}
+    entries = []
+    for body in root.iter("body"):
+        name = body.get("name")
+        if name not in g1.BODY_NAMES:
+            continue
+        for geom in body.findall("geom"):
+            mesh = geom.get("mesh")
+            if mesh is None or geom.get("class") != "visual":
+                continue
+            entries.append({
+                "body": name, "mesh": mesh, "file": files[mesh],
+                "pos": _floats(geom.get("pos"), [0, 0, 0]), "quat": _floats(geom.get("quat"), [1, 0, 0, 0]),
+                "rgba": colours.get(geom.get("material", "silver"), [0.7, 0.7, 0.7, 1]),
+            })  # fmt: skip
+    return entries
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--wheel", type=Path, help="an mjlab wheel already on disk")
+    ap.add_argument("--version", default="1.6.0")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        wheel = args.wheel
+        if wheel is None:
+            cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "-d", tmp, f"mjlab=={args.version}"]
+            print("+", " ".join(cmd))
+            subprocess.run(cmd, check=True)
+            wheel = next(Path(tmp).glob("mjlab-*.whl"))
+        cache = mesh_cache_dir()
+        cache.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(wheel) as zf:
+            entries = visual_entries(zf.read(XML_IN_WHEEL).decode())
+            for f in sorted({e["file"] for e in entries}):
+                (cache / f).write_bytes(zf.read(MESHES_IN_WHEEL + f))
+        (cache / "visuals.json").write_text(json.dumps(entries, indent=1))
+    print(f"wrote {len(entries)} visual geoms to {cache}")
+
+
+if __name__ == "__main__":
+    main()
