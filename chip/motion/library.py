@@ -14,8 +14,9 @@ to its duration, so every second of a source's motion is equally likely. The sta
 ``[0, length)``.
 
 Query. For clip ids and times (seconds from the clip start, clamped to ``[0, length]``) ``query`` returns a
-``MotionFrame`` interpolated linearly between the two neighbouring frames (quaternions by normalised lerp on
-the shorter arc; at 50 Hz its deviation from slerp is far below 1e-4 rad). All quantities are in the world frame
+``MotionFrame`` interpolated linearly between the two neighbouring frames (quaternions by normalised lerp;
+they are stored sign-continuous so this is the shorter arc; at 50 Hz nlerp deviates from slerp by far less
+than 1e-4 rad). All quantities are in the world frame
 (z-up, metres, radians, seconds; quaternions wxyz). Body poses are MuJoCo body frames of CHIP's G1 model
 recomputed by FK at load time; velocities are central finite differences at the clip's fps
 (``chip.motion.kinematics``). Object slots beyond a clip's own objects are padded: position 0, identity
@@ -39,6 +40,7 @@ from tqdm import tqdm
 from chip.motion.categories import CATEGORIES, category_index
 from chip.motion.clip import MotionClip
 from chip.motion.kinematics import angular_velocity, fk_torch, linear_velocity, neighbour_frames
+from chip.motion.rotations import quat_continuous
 from chip.robot.g1 import NUM_JOINTS, TRACKING_BODIES, body_indices
 
 CORPUS_YAML = "corpus.yaml"
@@ -174,16 +176,9 @@ def _clip_rows(clip: MotionClip, body_pos, body_quat, layout: _Layout, max_objec
     rows = np.empty((t, layout.width), dtype=np.float32)
     for name, (sl, _) in layout.slices.items():
         rows[:, sl] = values[name].reshape(t, -1)
-    quats = np.concatenate([clip.root_quat[:, None], body_quat, obj_quat], axis=1)  # (T, Q, 4)
+    quats = quat_continuous(np.concatenate([clip.root_quat[:, None], body_quat, obj_quat], axis=1))  # (T, Q, 4)
     rows[:, layout.num_lin :] = quats.reshape(t, -1)
     return rows
-
-
-def _nlerp(q0: torch.Tensor, q1: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
-    """Normalised lerp of (B, Q, 4) quaternions on the shorter arc; alpha (B, 1, 1)."""
-    sign = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -1.0, 1.0)
-    q = q0 + alpha * (sign * q1 - q0)
-    return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True).clamp_min(1e-12)
 
 
 class MotionLibrary:
@@ -275,6 +270,10 @@ class MotionLibrary:
         scene_of = {s: i for i, s in enumerate(self.scene_ids)}
         self.clip_scene_index = torch.tensor([scene_of.get(s, -1) for s in self.clip_scene_ids], device=dev)
         self.num_frames = int(lengths.sum())
+        # per-clip lookup tables for query: one gather each (float64 holds frame offsets exactly)
+        table = np.stack([offsets, lengths - 1, fps, duration], axis=1)
+        self._clip_table = torch.tensor(table, dtype=torch.float64, device=dev)  # (C, 4)
+        self._clip_labels = torch.stack([self.clip_scene_index, self.clip_category], dim=1)  # (C, 2) long
 
     def _pack(self, clips: list[MotionClip], progress: bool) -> None:
         layout = self._layout = _Layout(self.max_objects)
@@ -314,26 +313,30 @@ class MotionLibrary:
         return times >= self.clip_length_s[clip_ids] - 1.0 / self.clip_fps[clip_ids]
 
     def query(self, clip_ids: torch.Tensor, times: torch.Tensor) -> MotionFrame:
-        """Interpolated reference for clips (B,) long at times (B,) seconds (clamped to the clip)."""
+        """Interpolated reference for clips (B,) long at times (B,) seconds (clamped to the clip).
+
+        About 20 tensor ops for the whole batch: one gather of both neighbour frames, one lerp over all
+        columns, then the quaternion block renormalised (nlerp; stored quaternions are sign-continuous).
+        """
         layout, b = self._layout, clip_ids.shape[0]
-        t = torch.minimum(times.clamp_min(0.0), self.clip_length_s[clip_ids])
-        u = t * self.clip_fps[clip_ids]  # (B,) fractional frame
-        last = self.clip_num_frames[clip_ids] - 1
-        i0 = torch.minimum(u.floor().long(), last)
-        alpha = (u - i0).clamp(0.0, 1.0).unsqueeze(1)  # (B, 1)
-        base = self.clip_offsets[clip_ids]
-        f0 = self.frames[base + i0]  # (B, width)
-        f1 = self.frames[base + torch.minimum(i0 + 1, last)]  # (B, width)
-        n = layout.num_lin
-        lin = torch.lerp(f0[:, :n], f1[:, :n], alpha)  # (B, num_lin)
-        quat = _nlerp(f0[:, n:].view(b, -1, 4), f1[:, n:].view(b, -1, 4), alpha.unsqueeze(2))  # (B, Q, 4)
-        out = {name: lin[:, sl].view(b, *shape) for name, (sl, shape) in layout.slices.items()}
+        info = self._clip_table[clip_ids]  # (B, 4) offset, last frame, fps, length
+        t = torch.minimum(times.double().clamp_min(0.0), info[:, 3])
+        u = t * info[:, 2]  # (B,) fractional frame
+        k = torch.minimum(u.floor(), info[:, 1])
+        alpha = (u - k).float().clamp_(0.0, 1.0).unsqueeze(1)  # (B, 1)
+        i0 = (info[:, 0] + k).long()
+        i1 = i0 + (k < info[:, 1]).long()
+        f = self.frames[torch.stack([i0, i1])]  # (2, B, width)
+        x = torch.lerp(f[0], f[1], alpha)  # (B, width)
+        quat = x[:, layout.num_lin :].view(b, -1, 4)
+        quat = quat / torch.linalg.vector_norm(quat, dim=-1, keepdim=True)  # (B, Q, 4)
+        out = {name: x[:, sl].view(b, *shape) for name, (sl, shape) in layout.slices.items()}
         out["object_active"] = out["object_active"] > 0.5
         out["root_quat"] = quat[:, 0]
         out["body_quat"] = quat[:, 1 : 1 + NUM_TRACK]
         out["object_quat"] = quat[:, 1 + NUM_TRACK :]
-        out["scene_index"] = self.clip_scene_index[clip_ids]
-        out["category"] = self.clip_category[clip_ids]
+        labels = self._clip_labels[clip_ids]  # (B, 2)
+        out["scene_index"], out["category"] = labels[:, 0], labels[:, 1]
         return MotionFrame(**{f.name: out[f.name] for f in fields(MotionFrame)})
 
     @property
