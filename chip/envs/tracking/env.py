@@ -252,10 +252,15 @@ class TrackingEnv(VecEnv):
             contact_force=self.sim.contact_forces.sum(-1), undesired=self.undesired,
         )  # fmt: skip
         reward, contrib = weighted_reward(terms, self.weights, self.dt)
+        # a bad world's kinematics are from the failed substep (NaN/garbage): no reward, finite logs
+        bad = self.sim.bad_worlds
+        reward = torch.where(bad, 0.0, torch.nan_to_num(reward))
+        contrib = {k: torch.where(bad, 0.0, torch.nan_to_num(v)) for k, v in contrib.items()}
+        err = {k: torch.nan_to_num(v) for k, v in err.items()}
         reasons = early_terminations(self.cfg.termination, ref.body_pos[:, 0, 2], body_pos[:, 0, 2],
                                      err["body_pos"], err["object_pos"], r_active, self.sim.bad_worlds)  # fmt: skip
         err["object_mask"] = r_active
-        err["body_pos_global"] = torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1)  # (N, B)
+        err["body_pos_global"] = torch.nan_to_num(torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1))
         return reward, contrib, err, reasons
 
     def _compute_obs(self) -> TensorDict:
