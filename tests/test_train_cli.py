@@ -1,0 +1,124 @@
+"""End-to-end Stage-I CLI: train → checkpoint → eval → resume, plus the clear-error paths."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from chip import CONFIGS_DIR, REPO_ROOT
+from chip.stages import run
+from chip.stages.stage1 import CHECKPOINT_KIND, check_compatible
+from chip.utils.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from chip.utils.config import register_configs
+from chip.utils.synthetic_corpus import write_synthetic_corpus
+
+register_configs()
+
+
+def cli(script: str, *overrides: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
+    assert out.returncode == 0, f"{script} failed:\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}"
+    return out
+
+
+def config(name: str, *overrides: str):
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory) -> Path:
+    return write_synthetic_corpus(tmp_path_factory.mktemp("corpus"), ("trashcan", "locomotion"), 2, 2.0)
+
+
+def test_train_eval_resume_end_to_end(corpus, tmp_path):
+    run_dir = tmp_path / "run"
+    cli("train.py", "stage=1", "expert=trashcan", "num_envs=4", "max_iterations=2", "device=cpu",
+        f"corpus={corpus}", f"run_dir={run_dir}")  # fmt: skip
+    ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)
+    assert ckpt["iteration"] == 1 and ckpt["config"]["expert"] == "trashcan"
+    assert ckpt["config"]["ppo"]["weight_decay"] == 1e-6
+    assert (run_dir / "config.yaml").read_text().count("expert: trashcan") == 1
+    assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
+    assert (run_dir / "policy.pt").stat().st_size < 4e6
+
+    out = tmp_path / "eval.json"
+    cli("eval.py", "stage=1", "expert=trashcan", f"checkpoint={run_dir / 'policy.pt'}", "device=cpu",
+        "num_envs=2", "horizon_s=1.0", f"output={out}")  # fmt: skip
+    report = json.loads(out.read_text())
+    assert report["num_episodes"] == 2 and report["iteration"] == 1
+    for key in ("success_rate", "fall_rate", "mean_body_pos_error_m", "mean_anchor_error_m"):
+        assert 0.0 <= report[key] < 10.0, key
+    assert all(0 < e["steps"] <= 50 for e in report["episodes"])  # 1 s horizon at 50 Hz
+
+    cli("train.py", "stage=1", "expert=trashcan", "num_envs=4", "max_iterations=1", "device=cpu",
+        f"corpus={corpus}", f"resume={run_dir / 'model_1.pt'}")  # fmt: skip
+    resumed = load_checkpoint(run_dir / "model_2.pt", CHECKPOINT_KIND)
+    assert resumed["iteration"] == 2  # continued the iteration counter
+    step = lambda c: max(int(s["step"]) for s in c["optimizer_state_dict"]["state"].values())  # noqa: E731
+    assert step(resumed) > step(ckpt)  # optimizer state carried over, not restarted
+    norm = "obs_normalizer.count"
+    assert int(resumed["actor_state_dict"][norm]) > int(ckpt["actor_state_dict"][norm])
+
+
+@pytest.mark.parametrize("stage", [2, 3])
+def test_later_stages_dispatch_with_clear_error(stage):
+    with pytest.raises(NotImplementedError, match=f"stage={stage} is not implemented yet in this release"):
+        run(config("train", f"stage={stage}"), "train")
+
+
+def test_unknown_stage_and_expert_list_choices(corpus):
+    with pytest.raises(ValueError, match=r"valid stages: \[1, 2, 3\]"):
+        run(config("train", "stage=7"), "train")
+    with pytest.raises(KeyError, match="available experts: .*'locomotion'.*'trashcan'"):
+        run(config("train", "stage=1", "expert=dustbin", f"corpus={corpus}", "device=cpu"), "train")
+
+
+def test_missing_corpus_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="motion corpus .* not found.*make_data.py"):
+        run(config("train", "stage=1", "expert=trashcan", f"corpus={tmp_path / 'nope'}", "device=cpu"), "train")
+
+
+def test_corpus_without_the_experts_clips_lists_categories(corpus):
+    with pytest.raises(ValueError, match=r"no clips for expert 'woodchair'.*present: \['locomotion', 'trashcan'\]"):
+        run(config("train", "stage=1", "expert=woodchair", f"corpus={corpus}", "device=cpu"), "train")
+
+
+def test_checkpoint_from_another_config_is_rejected(tmp_path):
+    ckpt = {"config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}}, "obs_dims": {"a": 1}}
+    run_config = {"expert": "trashcan", "ppo": {"hidden_dims": [256, 256]}}
+    with pytest.raises(CheckpointError, match="expert: checkpoint 'locomotion' vs this run 'trashcan'") as e:
+        check_compatible(ckpt, run_config, {"a": 1}, "x.pt")
+    assert "hidden_dims" in str(e.value) and "pass expert=locomotion" in str(e.value)
+    path = save_checkpoint(tmp_path / "m.pt", {"actor_state_dict": {}}, ckpt["config"], CHECKPOINT_KIND, 3)
+    with pytest.raises(CheckpointError, match="Stage-I 'locomotion' expert, not 'trashcan'"):
+        run(config("eval", "stage=1", "expert=trashcan", f"checkpoint={path}", "device=cpu"), "eval")
+    with pytest.raises(CheckpointError, match="field 'kind'"):
+        load_checkpoint(path, "chip.stage2")
+    with pytest.raises(CheckpointError, match="does not exist; checkpoints in .*m.pt"):
+        load_checkpoint(tmp_path / "model_9.pt", CHECKPOINT_KIND)
+
+
+def test_killed_write_leaves_last_good_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "model_1.pt"
+    save_checkpoint(path, {"w": torch.ones(3)}, {"expert": "trashcan"}, CHECKPOINT_KIND, 1)
+
+    def killed(*_args, **_kw):
+        raise KeyboardInterrupt("killed mid-write")
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(path, {"w": torch.zeros(3)}, {"expert": "trashcan"}, CHECKPOINT_KIND, 2)
+    monkeypatch.undo()
+    ckpt = load_checkpoint(path, CHECKPOINT_KIND)
+    assert ckpt["iteration"] == 1 and torch.equal(ckpt["w"], torch.ones(3))
+    assert not list(tmp_path.glob("model_*.pt.tmp"))  # the partial file is hidden, never a model_*.pt
