@@ -17,6 +17,7 @@ class TrackingEnvConfig:
     obs_objects: int = 1  # object slots K in the observation (fixed so all experts share one o^E layout)
     scene_boxes: int = 0  # furniture slots per world; 0 = as many as the expert's largest scene needs
     self_collision: bool = False  # robot-robot contacts (also feed P_contact when on)
+    cuda_graph: bool = True  # on CUDA, replay the per-step reward/observation tensor work as CUDA graphs
     failure_log_interval: int = 24  # control steps between reads of sim.failure_counts (each read syncs)
     reward: RewardConfig = field(default_factory=RewardConfig)
     termination: TerminationConfig = field(default_factory=TerminationConfig)

@@ -25,6 +25,7 @@ from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.rewards import TERM_NAMES, align_reference, tracking_terms, weighted_reward
 from chip.envs.tracking.terminations import early_terminations, time_outs
 from chip.robot import g1
+from chip.utils.cuda_graph import GraphedFn
 
 OBS_GROUPS = ("proprio", "reference", "object", "privileged")
 ACTOR_GROUPS = ["proprio", "reference", "object"]
@@ -101,12 +102,15 @@ class TrackingEnv(VecEnv):
         self._steps = 0
         self._failure_log: dict[str, float] = {}
         self.extras: dict = {"log": {}}
+        self._log_names: list[str] = []
+        # the per-step tensor work (reward/termination, next reference + observations) as two CUDA graphs
+        self._graph_post = GraphedFn(self._post_step, device, enabled=cfg.cuda_graph)
+        self._graph_next = GraphedFn(self._next_step, device, enabled=cfg.cuda_graph)
         if self.num_objects and not self._mixed_presence:  # every clip has every object: activate them once
             self.sim.set_active_objects(torch.arange(n, device=device),
                                         torch.ones(n, self.num_objects, dtype=torch.bool, device=device))  # fmt: skip
         self.reset_envs(torch.arange(n, device=device))
-        self._ref_next = self._query_next()
-        self._obs = self._compute_obs()
+        self._refresh()
 
     # ------------------------------------------------------------------ setup helpers
     def _load_scenes(self, scene_ids: list[str], scene_boxes: int) -> int:
@@ -144,9 +148,14 @@ class TrackingEnv(VecEnv):
         return (g(frame.object_pos), g(frame.object_quat), g(frame.object_lin_vel), g(frame.object_ang_vel),
                 active, present)  # fmt: skip
 
-    def _query_next(self):
-        """Reference frame at t + Δt for every env (what the next action should reach)."""
-        return self.lib.query(self.clip_ids, self.times + self.dt)
+    def _next_step(self):
+        """Reference frame at t + Δt for every env (what the next action should reach) and the observations."""
+        ref = self.lib.query(self.clip_ids, self.times + self.dt)
+        return ref, self._compute_obs(ref)
+
+    def _refresh(self) -> None:
+        self._ref_next, groups = self._graph_next()
+        self._obs = TensorDict(dict(groups), batch_size=[self.num_envs], device=self.device)
 
     # ------------------------------------------------------------------ reset (RSI)
     def reset_envs(self, env_ids: torch.Tensor, clip_ids=None, times=None) -> None:
@@ -190,8 +199,7 @@ class TrackingEnv(VecEnv):
     def reset_to(self, env_ids: torch.Tensor, clip_ids: torch.Tensor, times: torch.Tensor) -> TensorDict:
         """Start ``env_ids`` at given clips and times (evaluation); returns the new observations."""
         self.reset_envs(env_ids, clip_ids, times)
-        self._ref_next = self._query_next()
-        self._obs = self._compute_obs()
+        self._refresh()
         return self._obs
 
     # ------------------------------------------------------------------ robot state
@@ -211,30 +219,40 @@ class TrackingEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        self.actions = actions.detach().to(self.device, torch.float32)
+        self.actions.copy_(actions.detach())
         self.sim.ctrl.copy_(self.default_joint_pos + self.action_scale * self.actions)
         self.sim.step()
         self.times += self.dt
         self.episode_length_buf += 1
         self._steps += 1
 
-        ref = self._ref_next  # reference frame at the new time
-        reward, terms, err, reasons = self._reward_and_terminations(ref)
+        out = self._graph_post()  # reward and terminations against the reference at the new time
+        self.last_reasons, self.last_terminated, self.last_time_outs = out["reasons"], out["terminated"], out["truncated"]
+        self.last_errors = out["err"]  # per-env errors of this step (before any reset), for evaluation
+        log_values = out["log"].clone()  # the logger keeps the step's values: detach them from the graph
+        log = dict(zip(self._log_names, log_values.unbind(0)))
+        if self._steps % max(self.cfg.failure_log_interval, 1) == 0:  # reading the counts syncs the device
+            self._failure_log = {f"Sim/failures_{k}": float(v) for k, v in self.sim.failure_counts.items()}
+        log.update(self._failure_log)
+        self.extras = {"time_outs": out["truncated"], "log": log}
+        self.last_actions.copy_(self.actions)
+
+        env_ids = out["dones"].nonzero().squeeze(-1)  # the one host sync per step
+        if env_ids.numel():
+            self.reset_envs(env_ids)
+        self._refresh()
+        return self._obs, out["reward"], out["dones"], self.extras
+
+    def _post_step(self) -> dict:
+        """Reward, terminations, time-outs and the stacked log values of the step just simulated."""
+        reward, terms, err, reasons = self._reward_and_terminations(self._ref_next)
         terminated = torch.stack(list(reasons.values())).any(0)
         truncated = time_outs(self.lib.is_finished(self.clip_ids, self.times), self.episode_length_buf,
                               self.max_episode_length) & ~terminated  # fmt: skip
-        dones = terminated | truncated
-        self.extras = {"time_outs": truncated, "log": self._log(terms, err, reasons, terminated, truncated)}
-        self.last_reasons, self.last_terminated, self.last_time_outs = reasons, terminated, truncated
-        self.last_errors = err  # per-env errors of this step (before any reset), for evaluation
-        self.last_actions = self.actions
-
-        env_ids = dones.nonzero().squeeze(-1)  # the one host sync per step
-        if env_ids.numel():
-            self.reset_envs(env_ids)
-        self._ref_next = self._query_next()
-        self._obs = self._compute_obs()
-        return self._obs, reward, dones, self.extras
+        log = self._log(terms, err, reasons, terminated, truncated)
+        self._log_names = list(log)
+        return {"reward": reward, "terminated": terminated, "truncated": truncated, "dones": terminated | truncated,
+                "reasons": reasons, "err": err, "log": torch.stack(list(log.values()))}  # fmt: skip
 
     # ------------------------------------------------------------------ terms
     def _reward_and_terminations(self, ref):
@@ -263,8 +281,8 @@ class TrackingEnv(VecEnv):
         err["body_pos_global"] = torch.nan_to_num(torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1))
         return reward, contrib, err, reasons
 
-    def _compute_obs(self) -> TensorDict:
-        sim, ref = self.sim, self._ref_next
+    def _compute_obs(self, ref) -> dict[str, torch.Tensor]:
+        sim = self.sim
         body_pos, body_quat, body_lin, body_ang = self._tracked_state()
         anchor_pos, anchor_quat = body_pos[:, 0], body_quat[:, 0]
         proprio = O.proprio_obs(sim.root_quat, sim.root_lin_vel_w, sim.root_ang_vel_w, sim.joint_pos,
@@ -283,14 +301,10 @@ class TrackingEnv(VecEnv):
         priv = O.privileged_obs(body_pos, body_quat, body_lin, body_ang, aligned, sim.contact_forces,
                                 pad(o_lin), pad(o_ang), present_k)  # fmt: skip
         groups = {"proprio": proprio, "reference": reference, "object": obj, "privileged": priv}
-        return TensorDict(
-            {k: torch.nan_to_num(v).clamp(-OBS_CLIP, OBS_CLIP) for k, v in groups.items()},
-            batch_size=[self.num_envs],
-            device=self.device,
-        )
+        return {k: torch.nan_to_num(v).clamp(-OBS_CLIP, OBS_CLIP) for k, v in groups.items()}
 
     # ------------------------------------------------------------------ logging
-    def _log(self, contrib, err, reasons, terminated, truncated) -> dict:
+    def _log(self, contrib, err, reasons, terminated, truncated) -> dict[str, torch.Tensor]:
         log = {f"Reward/{k}": contrib[k].mean() for k in TERM_NAMES}
         m = err["object_mask"]
         log.update({
@@ -307,9 +321,6 @@ class TrackingEnv(VecEnv):
         log.update({f"Termination/{k}": v.float().mean() for k, v in reasons.items()})
         log["Termination/any"] = terminated.float().mean()
         log["Termination/time_out"] = truncated.float().mean()
-        if self._steps % max(self.cfg.failure_log_interval, 1) == 0:
-            self._failure_log = {f"Sim/failures_{k}": float(v) for k, v in self.sim.failure_counts.items()}
-        log.update(self._failure_log)
         return log
 
 

@@ -59,7 +59,8 @@ def proprio_obs(
     last_action: torch.Tensor,  # (N, J)
 ) -> torch.Tensor:
     """s^prop = [R(q)ᵀ g, R(q)ᵀ v, R(q)ᵀ ω, q - q_default, q̇, u_{t-1}] (N, 9 + 3J)."""
-    g = torch.tensor(GRAVITY_W, device=root_quat.device, dtype=root_quat.dtype).expand(root_quat.shape[0], 3)
+    g = torch.zeros_like(root_lin_vel_w)
+    g[:, 2] = GRAVITY_W[2]
     return torch.cat(
         (
             quat_apply_inv(root_quat, g),
