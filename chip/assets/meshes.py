@@ -55,7 +55,9 @@ def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.n
     import fast_simplification  # optional, only for converting new meshes
 
     ratio = 1.0 - max_faces / len(faces)
-    v, f = fast_simplification.simplify(verts.astype(np.float32), faces.astype(np.int32), target_reduction=ratio)
+    v, f = fast_simplification.simplify(
+        verts.astype(np.float32), faces.astype(np.int32), target_reduction=ratio
+    )
     return np.asarray(v, np.float64), np.asarray(f, np.int64)
 
 

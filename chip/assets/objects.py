@@ -85,7 +85,9 @@ class ObjectAsset:
             geoms.append(g)
         if mesh is not None:
             mesh_name = f"{prefix}{self.name}_mesh"
-            spec.add_mesh(name=mesh_name, uservert=mesh[0].ravel().tolist(), userface=mesh[1].ravel().tolist())
+            spec.add_mesh(
+                name=mesh_name, uservert=mesh[0].ravel().tolist(), userface=mesh[1].ravel().tolist()
+            )
             body.add_geom(
                 name=f"{prefix}{self.name}_visual",
                 type=mujoco.mjtGeom.mjGEOM_MESH,
@@ -140,7 +142,9 @@ def chair_primitives(
     for sx in (-1, 1):
         for sy in (-1, 1):
             cx, cy = sx * (hx - leg / 2), sy * (hy - leg / 2)
-            prims.append(box_prim((cx - leg / 2, cy - leg / 2, -hz), (cx + leg / 2, cy + leg / 2, z_seat - seat_t)))
+            prims.append(
+                box_prim((cx - leg / 2, cy - leg / 2, -hz), (cx + leg / 2, cy + leg / 2, z_seat - seat_t))
+            )
     return tuple(prims)
 
 

@@ -67,7 +67,7 @@ def locomotion_commands(rng: np.random.Generator, duration: float) -> tuple[list
     return cmds, words
 
 
-def gen_locomotion(rng: np.random.Generator, duration: float = 20.0) -> MotionClip:
+def gen_locomotion(rng: np.random.Generator, duration: float = 60.0) -> MotionClip:
     cmds, words = locomotion_commands(rng, duration)
     xy, yaw = base.integrate_commands(cmds, FPS, yaw0=float(rng.uniform(-np.pi, np.pi)))
     qpos, _ = solve_motion(xy, yaw, FPS)

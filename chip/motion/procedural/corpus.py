@@ -1,0 +1,165 @@
+"""Build the procedural corpus: generate clips in parallel, quality-gate them, write npz + yaml + statistics.
+
+Layout written under ``out``: ``<category>/<category>_<index>.npz``, ``corpus.yaml`` (sources with weights
+and paths, read by ``chip.motion.library``), ``stats.md`` / ``stats.json`` (the paper's data-statistics
+table) and ``quality.json`` (per-clip metrics, regenerations and drops).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from chip.motion.categories import CATEGORIES, category_index
+
+# Clips per category at --scale 1 and the paper's source weights (objects share 0.45 equally).
+DEFAULT_COUNTS = {
+    "locomotion": 6,
+    "box_transport": 40,
+    "scene": 120,
+    "trashcan": 30,
+    "plasticbox": 30,
+    "largetable": 30,
+    "woodchair": 30,
+}
+WEIGHTS = {"locomotion": 0.05, "box_transport": 0.05, "scene": 0.45} | {
+    c: 0.45 / 4 for c in ("trashcan", "plasticbox", "largetable", "woodchair")
+}
+MAX_ATTEMPTS = 3
+HAS_OBJECT = {c: c not in ("locomotion", "scene") for c in CATEGORIES}
+HAS_SCENE = {c: c == "scene" for c in CATEGORIES}
+
+
+@dataclass
+class Job:
+    category: str
+    index: int
+    seed: int
+    out: str
+
+
+def _run_job(job: Job) -> dict:
+    """Generate one clip (up to MAX_ATTEMPTS tries until it passes quality); returns its record."""
+    from chip.motion.procedural.generators import GENERATORS
+    from chip.motion.procedural.quality import check_clip_quality
+
+    record = {"category": job.category, "index": job.index, "attempts": []}
+    for attempt in range(MAX_ATTEMPTS):
+        rng = np.random.default_rng([job.seed, category_index(job.category), job.index, attempt])
+        t0 = time.time()
+        try:
+            clip = GENERATORS[job.category](rng)
+        except Exception as err:  # a planner dead end: try another seed, and report it
+            record["attempts"].append({"error": f"{type(err).__name__}: {err}"})
+            continue
+        metrics = check_clip_quality(clip)
+        metrics["gen_s"] = round(time.time() - t0, 2)
+        record["attempts"].append(metrics)
+        if metrics["passed"]:
+            name = f"{job.category}_{job.index:04d}"
+            clip = clip.replace(name=name)
+            path = clip.save(Path(job.out) / job.category / f"{name}.npz")
+            record.update(path=str(path), duration=clip.duration, scene_id=clip.scene_id)
+            return record
+    record["dropped"] = True
+    return record
+
+
+def make_jobs(out: Path, scale: float, seed: int, counts: dict[str, int] | None = None) -> list[Job]:
+    """One job per clip; ``scale`` multiplies the per-category counts (at least one clip each)."""
+    counts = DEFAULT_COUNTS if counts is None else counts
+    jobs = [Job(c, i, seed, str(out)) for c, n in counts.items() for i in range(max(1, round(n * scale)))]
+    return sorted(jobs, key=lambda j: -int(j.category == "scene"))  # long scene clips first
+
+
+def build_corpus(
+    out: str | Path, scale: float = 1.0, seed: int = 0, workers: int = 2, counts: dict[str, int] | None = None
+) -> dict:
+    """Generate the corpus into ``out``; returns the statistics dict (also written as stats.json/.md)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = make_jobs(out, scale, seed, counts)
+    for cat in {j.category for j in jobs}:  # stale clips of an earlier run would join the sources
+        for old in (out / cat).glob(f"{cat}_*.npz"):
+            old.unlink()
+    records = []
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for rec in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc="corpus"):
+                records.append(rec)
+    else:
+        for job in tqdm(jobs, desc="corpus"):
+            records.append(_run_job(job))
+    records.sort(key=lambda r: (category_index(r["category"]), r["index"]))
+    stats = corpus_stats(records)
+    write_outputs(out, records, stats)
+    return stats
+
+
+def corpus_stats(records: list[dict]) -> dict:
+    """Per-category files, weight, average / total length, object / scene flags, regenerated and dropped."""
+    rows = {}
+    for cat in CATEGORIES:
+        recs = [r for r in records if r["category"] == cat]
+        if not recs:
+            continue
+        kept = [r for r in recs if "path" in r]
+        dur = [r["duration"] for r in kept]
+        rows[cat] = {
+            "files": len(kept),
+            "weight": WEIGHTS[cat],
+            "avg_len_s": float(np.mean(dur)) if dur else 0.0,
+            "has_object": HAS_OBJECT[cat],
+            "has_scene": HAS_SCENE[cat],
+            "total_h": float(np.sum(dur)) / 3600.0,
+            "regenerated": sum(len(r["attempts"]) > 1 for r in kept),
+            "dropped": sum(bool(r.get("dropped")) for r in recs),
+        }
+    files = sum(r["files"] for r in rows.values())
+    total_s = sum(r["total_h"] for r in rows.values()) * 3600.0
+    total = {"files": files, "weight": sum(r["weight"] for r in rows.values()), "total_h": total_s / 3600.0}
+    total["avg_len_s"] = total_s / max(files, 1)
+    total["dropped"] = sum(r["dropped"] for r in rows.values())
+    total["regenerated"] = sum(r["regenerated"] for r in rows.values())
+    return {"sources": rows, "total": total}
+
+
+def stats_markdown(stats: dict) -> str:
+    """The paper's data-statistics table (markdown)."""
+    yn = {True: "Yes", False: "No"}
+    lines = [
+        "| Data source | Files | Weight | Avg. Len. (s) | Has Object | Has Scene | Total Len. (h) |",
+        "|---|---:|---:|---:|:---:|:---:|---:|",
+    ]
+    for cat, r in stats["sources"].items():
+        lines.append(
+            f"| `{cat}` | {r['files']} | {r['weight']:.4g} | {r['avg_len_s']:.2f} | {yn[r['has_object']]} "
+            f"| {yn[r['has_scene']]} | {r['total_h']:.2f} |"
+        )
+    t = stats["total"]
+    lines.append(
+        f"| Total | {t['files']} | {t['weight']:.2f} | {t['avg_len_s']:.2f} | -- | -- | {t['total_h']:.2f} |"
+    )
+    lines.append("")
+    lines.append(f"Regenerated after a failed quality check: {t['regenerated']}; dropped: {t['dropped']}.")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out: Path, records: list[dict], stats: dict) -> None:
+    """corpus.yaml, stats.md, stats.json, quality.json."""
+    sources = [
+        {"name": cat, "path": f"{cat}/", "weight": r["weight"], "files": r["files"]}
+        for cat, r in stats["sources"].items()
+        if r["files"] > 0
+    ]
+    (out / "corpus.yaml").write_text(yaml.safe_dump({"sources": sources}, sort_keys=False))
+    (out / "stats.json").write_text(json.dumps(stats, indent=2))
+    (out / "stats.md").write_text(stats_markdown(stats))
+    (out / "quality.json").write_text(json.dumps(records, indent=1, default=float))

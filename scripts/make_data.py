@@ -1,0 +1,34 @@
+"""Generate CHIP's procedural G1 motion corpus (six groups) into data/corpus/.
+
+    python scripts/make_data.py                 # default corpus (~10 min budget on 2 cores)
+    python scripts/make_data.py --scale 4 --seed 1 --out data/corpus_big
+
+Writes ``<out>/<category>/*.npz``, ``corpus.yaml``, ``stats.md`` / ``stats.json`` (data-statistics table)
+and ``quality.json`` (per-clip quality metrics; clips failing them are regenerated or dropped, and counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from chip.motion.procedural.corpus import build_corpus, stats_markdown
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="data/corpus", help="output directory")
+    ap.add_argument("--scale", type=float, default=1.0, help="multiplies every group's clip count")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    if args.scale <= 0:
+        ap.error(f"--scale must be > 0, got {args.scale}")
+    t0 = time.time()
+    stats = build_corpus(args.out, scale=args.scale, seed=args.seed, workers=args.workers)
+    print(stats_markdown(stats))
+    print(f"wrote {args.out}/ in {time.time() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
