@@ -73,7 +73,7 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], cols: int = 4) ->
     sheet = Image.new("RGB", (cols * w, rows * h), "white")
     for i, (img, lab) in enumerate(zip(images, labels)):
         tile = Image.fromarray(img)
-        ImageDraw.Draw(tile).text((6, 6), lab, fill=(0, 0, 0))
+        ImageDraw.Draw(tile).text((6, 6), lab, fill=(255, 255, 255), stroke_width=2, stroke_fill=(0, 0, 0))
         sheet.paste(tile, ((i % cols) * w, (i // cols) * h))
     return sheet
 

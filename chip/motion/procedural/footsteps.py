@@ -74,7 +74,7 @@ def plan_footsteps(
         mid = min(t_len - 1, land + (n_swing + 2 * n_double) // 2)
         targets = [nominal(xy, yaw, mid, s) for s in sides]
         err = [error(k, targets[k]) for k in range(2)]
-        if land >= t_len or (next_foot is None and max(err) < tol):
+        if land >= t_len or (next_foot is None and max(err) < 1.7 * tol):  # start only for a real step
             for k in range(2):
                 pos[t, k, :2], fyaw[t, k] = feet[k]
             t += 1

@@ -44,8 +44,10 @@ def build_world_spec(
         body = wb.add_body(name=f"obj{i}", mocap=True)
         for g in get_object(asset_id).add_to_body(spec, body, f"obj{i}_", visual=visual):
             g.contype, g.conaffinity = OBJECT, ROBOT | FLOOR | SCENE
-    for light_z in (4.0,):
-        wb.add_light(pos=[0, 0, light_z], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+    if visual:
+        spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+        spec.visual.headlight.diffuse = [0.55, 0.55, 0.55]
+        wb.add_light(pos=[0, 0, 4.0], dir=[0, 0, -1], diffuse=[0.4, 0.4, 0.4])
     return spec
 
 
