@@ -12,7 +12,7 @@ import pytest
 
 from chip import REPO_ROOT
 from chip.motion.clip import MotionClip, MotionFormatError
-from chip.motion.importers import ClipMeta, import_file, import_path
+from chip.motion.importers import ISAACLAB_JOINT_ORDER, ClipMeta, import_file, import_path
 from chip.motion.kinematics import clip_kinematics
 from chip.robot import g1
 
@@ -79,6 +79,23 @@ def test_beyondmimic_29_joints_named_and_permuted_bodies(tmp_path):
     # FK on the imported joints reproduces the bodies C MuJoCo computed from the original qpos
     kin = clip_kinematics(clip.root_pos, clip.root_quat, clip.joint_pos, clip.fps)
     np.testing.assert_allclose(kin.body_pos, body_pos, atol=1e-5)  # float32 joints on file
+
+
+def test_beyondmimic_isaaclab_joint_order_detected_by_fk(tmp_path):
+    assert sorted(ISAACLAB_JOINT_ORDER) == sorted(g1.JOINT_NAMES)
+    assert ISAACLAB_JOINT_ORDER[:3] == ("left_hip_pitch_joint", "right_hip_pitch_joint", "waist_yaw_joint")
+    assert ISAACLAB_JOINT_ORDER[-1] == "right_wrist_yaw_joint"
+    pos, quat, joints = _truth(50.0, 20)
+    body_pos, body_quat = _mj_bodies(pos, quat, joints)
+    isaac = [g1.JOINT_NAMES.index(n) for n in ISAACLAB_JOINT_ORDER]
+    path = tmp_path / "isaac.npz"
+    np.savez(path, fps=50, joint_pos=joints[:, isaac], body_pos_w=body_pos, body_quat_w=body_quat,
+             body_names=np.array(g1.BODY_NAMES))  # fmt: skip
+    with pytest.raises(MotionFormatError, match="do not reproduce body_pos_w") as e:
+        import_file(path, "beyondmimic")  # read as Unitree order: FK misses the stored bodies
+    assert e.value.field == "joint_pos"
+    clip = import_file(path, "beyondmimic", ClipMeta(joint_order="isaaclab"))
+    _assert_matches(clip, pos, quat, joints, atol=1e-9)
 
 
 def test_beyondmimic_full_qpos_with_object_resampled(tmp_path):

@@ -14,7 +14,9 @@ Formats (``FORMATS``):
 - ``unitree_csv``: LAFAN1-style csv without header, 36 columns per row: root xyz, quaternion **xyzw**,
   29 joint angles; 30 fps unless ``fps`` is given.
 
-Joints are assumed in Unitree order (``JOINT_NAMES``) unless the file names them. Quaternions must be unit
+Joints are assumed in Unitree order (``JOINT_NAMES``) unless the file names them or ``ClipMeta.joint_order``
+says ``isaaclab``; a beyondmimic file with ``body_names`` is also checked by FK against its ``body_pos_w``
+(a wrong joint order raises). Quaternions must be unit
 within ``IMPORT_QUAT_TOL`` (then renormalised). Every problem raises ``MotionFormatError`` naming the file, the
 field and what was expected.
 """
@@ -31,10 +33,34 @@ import numpy as np
 from tqdm import tqdm
 
 from chip.motion.clip import MotionClip, MotionFormatError, check_unit_quats, joint_permutation
+from chip.motion.kinematics import fk_batched
 from chip.motion.resample import TARGET_FPS, resample_clip
-from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
+from chip.robot.g1 import BODY_NAMES, JOINT_NAMES, NUM_JOINTS
 
 IMPORT_QUAT_TOL = 1e-2  # source files often store float32 / rounded quaternions
+BODY_CHECK_TOL = 0.05  # m, median FK-vs-file body position error above which the joint order is rejected
+BODY_CHECK_FRAMES = 50  # frames (evenly spaced) used for that check
+# IsaacLab's breadth-first order of the G1 29-DoF joints (BeyondMimic / IsaacLab exports without joint_names).
+ISAACLAB_JOINT_ORDER: tuple[str, ...] = tuple(
+    f"{side}_{j}_joint" if side else f"waist_{j}_joint"
+    for group in (
+        [("left", "hip_pitch"), ("right", "hip_pitch"), ("", "yaw")],
+        [("left", "hip_roll"), ("right", "hip_roll"), ("", "roll")],
+        [("left", "hip_yaw"), ("right", "hip_yaw"), ("", "pitch")],
+        [("left", "knee"), ("right", "knee")],
+        [("left", "shoulder_pitch"), ("right", "shoulder_pitch")],
+        [("left", "ankle_pitch"), ("right", "ankle_pitch")],
+        [("left", "shoulder_roll"), ("right", "shoulder_roll")],
+        [("left", "ankle_roll"), ("right", "ankle_roll")],
+        [("left", "shoulder_yaw"), ("right", "shoulder_yaw")],
+        [("left", "elbow"), ("right", "elbow")],
+        [("left", "wrist_roll"), ("right", "wrist_roll")],
+        [("left", "wrist_pitch"), ("right", "wrist_pitch")],
+        [("left", "wrist_yaw"), ("right", "wrist_yaw")],
+    )
+    for side, j in group
+)
+JOINT_ORDERS = {"unitree": JOINT_NAMES, "isaaclab": ISAACLAB_JOINT_ORDER}
 UNITREE_CSV_FPS = 30.0
 QPOS_DIM = 7 + NUM_JOINTS  # 36
 
@@ -51,6 +77,7 @@ class ClipMeta:
     license: str = ""
     name: str = ""  # "" = file stem
     fps: float | None = None  # overrides / supplies the source frame rate
+    joint_order: str = "unitree"  # column order of files without joint_names: a key of JOINT_ORDERS
 
 
 @dataclass
@@ -61,9 +88,11 @@ class RawMotion:
     root_pos: np.ndarray  # (T, 3)
     root_quat: np.ndarray  # (T, 4) wxyz
     joint_pos: np.ndarray  # (T, 29), columns named by joint_names
-    joint_names: tuple[str, ...] = JOINT_NAMES
+    joint_names: tuple[str, ...] | None = None  # None: the file does not name them (ClipMeta.joint_order)
     object_pos: np.ndarray | None = None  # (O, T, 3)
     object_quat: np.ndarray | None = None  # (O, T, 4) wxyz
+    body_names: tuple[str, ...] | None = None  # bodies the file stores (used only to check the joint order)
+    body_pos: np.ndarray | None = None  # (T, B, 3) world positions from the file
 
 
 # ---------------------------------------------------------------------------------------------- field checks
@@ -144,15 +173,15 @@ def read_beyondmimic(path: Path, meta: ClipMeta) -> RawMotion:
     data = _load_npz(path)
     fps = _fps(path, data.get("fps"), meta.fps)
     jp = _numeric(path, "joint_pos", _require(path, data, "joint_pos"), 2)
-    names = _names(path, "joint_names", data["joint_names"]) if "joint_names" in data else JOINT_NAMES
+    names = _names(path, "joint_names", data["joint_names"]) if "joint_names" in data else None
+    bodies = _names(path, "body_names", data["body_names"]) if "body_names" in data else None
     if jp.shape[1] == QPOS_DIM:
         root_pos, root_quat, jp = jp[:, :3], _quats(path, "joint_pos[:, 3:7]", jp[:, 3:7]), jp[:, 7:]
     elif jp.shape[1] == NUM_JOINTS:
         body_pos = _numeric(path, "body_pos_w", _require(path, data, "body_pos_w"), 3, 3)
         body_quat = _numeric(path, "body_quat_w", _require(path, data, "body_quat_w"), 3, 4)
         root = 0
-        if "body_names" in data:
-            bodies = _names(path, "body_names", data["body_names"])
+        if bodies is not None:
             if "pelvis" not in bodies:
                 raise MotionFormatError(path, "body_names", f"expected a body named 'pelvis', got {list(bodies)}")
             root = bodies.index("pelvis")
@@ -173,7 +202,12 @@ def read_beyondmimic(path: Path, meta: ClipMeta) -> RawMotion:
         obj_pos = _numeric(path, "object_pos_w", obj_pos, 3, 3).transpose(1, 0, 2)  # (O, T, 3)
         obj_quat = _quats(path, "object_quat_w", _numeric(path, "object_quat_w", obj_quat, 3, 4)).transpose(1, 0, 2)
         _same_length(path, joint_pos=jp, object_pos_w=obj_pos[0], object_quat_w=obj_quat[0])
-    return RawMotion(fps, root_pos, root_quat, jp, names, obj_pos, obj_quat)
+    body_pos = None
+    if bodies is not None and "body_pos_w" in data:
+        body_pos = _numeric(path, "body_pos_w", data["body_pos_w"], 3, 3)
+        if body_pos.shape[:2] != (len(jp), len(bodies)):
+            raise MotionFormatError(path, "body_pos_w", f"expected shape ({len(jp)}, {len(bodies)}, 3), got {body_pos.shape}")
+    return RawMotion(fps, root_pos, root_quat, jp, names, obj_pos, obj_quat, bodies, body_pos)
 
 
 def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
@@ -269,9 +303,15 @@ EXTENSIONS = {"beyondmimic": (".npz",), "omniretarget": (".npz",), "gmr": (".pkl
 def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS) -> MotionClip:
     """Validate ``raw`` into a clip in ``JOINT_NAMES`` order and resample it to ``fps``."""
     _same_length(path, root_pos=raw.root_pos, root_quat=raw.root_quat, joint_pos=raw.joint_pos)
-    perm = joint_permutation(str(path), tuple(raw.joint_names))
+    if meta.joint_order not in JOINT_ORDERS:
+        raise ValueError(f"joint_order {meta.joint_order!r}: expected one of {list(JOINT_ORDERS)}")
+    names = raw.joint_names if raw.joint_names is not None else JOINT_ORDERS[meta.joint_order]
+    perm = joint_permutation(str(path), tuple(names))
     if raw.joint_pos.shape[1] != NUM_JOINTS:
         raise MotionFormatError(path, "joint_pos", f"expected {NUM_JOINTS} joint columns, got {raw.joint_pos.shape[1]}")
+    if raw.body_pos is not None:
+        what = "joint_names" if raw.joint_names is not None else f"{meta.joint_order} joint order"
+        check_against_bodies(path, raw.root_pos, raw.root_quat, raw.joint_pos[:, perm], raw.body_names, raw.body_pos, what)
     num_obj = 0 if raw.object_pos is None else raw.object_pos.shape[0]
     assets = tuple(meta.object_assets) or ("object",) * num_obj
     if len(assets) != num_obj:
@@ -294,6 +334,29 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
         origin=str(path),
     )
     return resample_clip(clip, fps)
+
+
+def check_against_bodies(
+    path: Path, root_pos, root_quat, joint_pos, body_names, body_pos, what: str = "joint order"
+) -> float:
+    """Raise unless FK of the joints (JOINT_NAMES order) lands on the file's bodies; returns the median error (m).
+
+    Catches a wrong joint order (e.g. IsaacLab order read as Unitree order); bodies are matched by name.
+    """
+    shared = [b for b in body_names if b in BODY_NAMES]
+    if not shared:
+        return 0.0
+    frames = np.unique(np.linspace(0, len(root_pos) - 1, min(BODY_CHECK_FRAMES, len(root_pos))).astype(int))
+    fk_pos, _ = fk_batched(np.concatenate([root_pos, root_quat, joint_pos], axis=1)[frames])  # (F, 30, 3)
+    ours = fk_pos[:, [BODY_NAMES.index(b) for b in shared]]
+    theirs = body_pos[frames][:, [body_names.index(b) for b in shared]]
+    err = float(np.median(np.linalg.norm(ours - theirs, axis=-1)))
+    if err > BODY_CHECK_TOL:
+        raise MotionFormatError(
+            path, "joint_pos", f"joints read with the {what} do not reproduce body_pos_w (median FK error {err:.3f} m "
+            f"> {BODY_CHECK_TOL} m); pass the right joint order (--joint-order {'/'.join(JOINT_ORDERS)})",
+        )  # fmt: skip
+    return err
 
 
 def import_file(path: str | Path, fmt: str, meta: ClipMeta | None = None) -> MotionClip:
