@@ -155,6 +155,10 @@ def test_sampling_matches_source_weights_and_durations(tmp_path):
     frac = times / lib.clip_length_s[ids]
     assert (frac >= 0).all() and (frac < 1).all()
     assert abs(frac.mean().item() - 0.5) < 0.005 and abs(frac.var().item() - 1 / 12) < 0.002  # uniform
+    if torch.cuda.is_available():  # a CPU generator with a CUDA library still works
+        cuda_lib = MotionLibrary(tmp_path, "cuda", progress=False)
+        ids_c, _ = cuda_lib.sample(7, generator=torch.Generator().manual_seed(3))
+        assert ids_c.device.type == "cuda"
     again = lib.sample(5, generator=torch.Generator().manual_seed(3))
     assert torch.equal(again[0], lib.sample(5, generator=torch.Generator().manual_seed(3))[0])
 

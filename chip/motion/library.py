@@ -304,8 +304,10 @@ class MotionLibrary:
     # ---------------------------------------------------------------------------------------- batched API
     def sample(self, n: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``n`` (clip id (n,) long, start time (n,) s): clip by source weight and duration, time uniform."""
-        clip_ids = torch.multinomial(self.clip_weights, n, replacement=True, generator=generator)
-        u = torch.rand(n, generator=generator, device=self.device)
+        dev = generator.device if generator is not None else self.device  # a generator may live elsewhere
+        weights = self.clip_weights if dev == self.device else self.clip_weights.to(dev)
+        clip_ids = torch.multinomial(weights, n, replacement=True, generator=generator).to(self.device)
+        u = torch.rand(n, generator=generator, device=dev).to(self.device)
         return clip_ids, u * self.clip_length_s[clip_ids]
 
     def is_finished(self, clip_ids: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
