@@ -125,3 +125,12 @@ def test_balance_hand_computation():
     assert r["balance_double_support_frac"] == pytest.approx(0.5)
     com[5:, 0] = 0.11  # within the margin
     assert _balance(com, sole, contact, feet, 50.0)["balance_static_frac"] == pytest.approx(1.0)
+
+
+def test_object_sunk_into_floor_fails(clips):
+    clip = clips["plasticbox"]
+    pos = clip.object_pos.copy()
+    pos[0, :, 2] -= 0.05  # the resting box sinks 5 cm into the floor
+    m = check_clip_quality(clip.replace(object_pos=pos))
+    assert "object_penetration_max" in m["failures"]
+    assert m["object_penetration_max"] == pytest.approx(0.05, abs=1e-3)

@@ -86,14 +86,7 @@ def check_clip_quality(
     assets = [get_object(a) for a in clip.object_assets]
     if object is not None and assets:
         assets[0] = object
-    spec = build_world_spec(scene, ())
-    bodies = []
-    for i, asset in enumerate(assets):
-        body = spec.worldbody.add_body(name=f"obj{i}", mocap=True)
-        for g in asset.add_to_body(spec, body, f"obj{i}_"):
-            g.contype, g.conaffinity = 8, 1 | 2 | 4
-        bodies.append(body)
-    model = spec.compile()
+    model = build_world_spec(scene, tuple(assets)).compile()
     data = mujoco.MjData(model)
     cls = _geom_classes(model)
     qpos = clip.qpos()
@@ -128,8 +121,9 @@ def check_clip_quality(
     m["scene_penetration_max"] = pen[(0, 2)]
     m["object_penetration_max"] = max(pen[(3, 1)], pen[(3, 2)])
     m["robot_object_penetration_max"] = pen[(0, 3)]  # reported only: grasps press into the object
-    lo, hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
     q = clip.joint_pos
+    q_n = q.shape[1]
+    lo, hi = model.jnt_range[1 : 1 + q_n, 0], model.jnt_range[1 : 1 + q_n, 1]  # robot hinges only
     m["joint_limit_violation_max"] = float(np.maximum(np.maximum(lo - q, q - hi), 0.0).max())
     m.update(_balance(com, sole, np.stack(contacts, 1), feet, clip.fps))
     m["hand_object_dist_max"] = _hand_object(clip, assets, hands)

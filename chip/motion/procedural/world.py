@@ -1,7 +1,9 @@
-"""A plain C-MuJoCo world for checking and rendering clips: robot + floor + scene boxes + mocap objects.
+"""A plain C-MuJoCo world for checking and rendering clips: robot + floor + scene boxes + objects.
 
-Not the batched sim builder: objects are mocap bodies (poses set from the clip), scene boxes are static
-geoms. Contact bits follow the project convention (1 robot, 2 floor, 4 scene, 8 objects).
+Not the batched sim builder: objects are free bodies whose poses are written from the clip (not mocap
+bodies: MuJoCo skips collisions between static/mocap bodies and the world, which would hide object-floor
+penetration), scene boxes are static geoms. Contact bits follow the project convention (1 robot, 2 floor,
+4 scene, 8 objects).
 """
 
 from __future__ import annotations
@@ -17,9 +19,12 @@ ROBOT, FLOOR, SCENE, OBJECT = 1, 2, 4, 8
 
 
 def build_world_spec(
-    scene: SceneLayout | None = None, object_assets: tuple[str, ...] = (), visual: bool = False
+    scene: SceneLayout | None = None, object_assets: tuple = (), visual: bool = False
 ) -> mujoco.MjSpec:
-    """MjSpec with the G1, a floor plane, the scene's boxes and one mocap body per object (``obj{i}``)."""
+    """MjSpec with the G1, a floor plane, the scene's boxes and one free body per object (``obj{i}``).
+
+    ``object_assets``: asset ids or ``ObjectAsset`` instances.
+    """
     spec = g1.load_spec()
     wb = spec.worldbody
     floor = wb.add_geom(
@@ -40,9 +45,11 @@ def build_world_spec(
                 else [0.45, 0.6, 0.7, 1.0],
             )
             g.contype, g.conaffinity = SCENE, ROBOT | OBJECT
-    for i, asset_id in enumerate(object_assets):
-        body = wb.add_body(name=f"obj{i}", mocap=True)
-        for g in get_object(asset_id).add_to_body(spec, body, f"obj{i}_", visual=visual):
+    for i, asset in enumerate(object_assets):
+        asset = get_object(asset) if isinstance(asset, str) else asset
+        body = wb.add_body(name=f"obj{i}")
+        body.add_freejoint(name=f"obj{i}_free")
+        for g in asset.add_to_body(spec, body, f"obj{i}_", visual=visual):
             g.contype, g.conaffinity = OBJECT, ROBOT | FLOOR | SCENE
     if visual:
         spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
@@ -55,8 +62,9 @@ def set_frame(
     model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, obj_pos=None, obj_quat=None
 ) -> None:
     """Write robot qpos (36,) and object poses (O, 3)/(O, 4) into ``data`` (no kinematics run)."""
-    data.qpos[: len(qpos)] = qpos
+    n = len(qpos)
+    data.qpos[:n] = qpos
     if obj_pos is not None:
         for i in range(len(obj_pos)):
-            data.mocap_pos[i] = obj_pos[i]
-            data.mocap_quat[i] = obj_quat[i]
+            data.qpos[n + 7 * i : n + 7 * i + 3] = obj_pos[i]
+            data.qpos[n + 7 * i + 3 : n + 7 * i + 7] = obj_quat[i]
