@@ -52,9 +52,13 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
     assert (run_dir / "policy.pt").stat().st_size < 4e6
 
     out = tmp_path / "eval.json"
-    cli("eval.py", "stage=1", "expert=trashcan", f"checkpoint={run_dir / 'policy.pt'}", "device=cpu",
-        "num_envs=2", "horizon_s=1.0", f"output={out}")  # fmt: skip
+    res = cli("eval.py", "stage=1", "expert=trashcan", f"checkpoint={run_dir / 'policy.pt'}", "device=cpu",
+              "num_envs=2", "horizon_s=1.0", f"output={out}", "video=true", f"video_path={tmp_path / 'v.mp4'}")  # fmt: skip
     report = json.loads(out.read_text())
+    if "video" in report:  # a GL backend was available: MP4 (ffmpeg) or GIF fallback with frames
+        assert Path(report["video"]).stat().st_size > 1000
+    else:  # no GL backend: skipped with a clear message, evaluation still complete
+        assert "[video] skipped: no OpenGL backend" in res.stdout
     assert report["num_episodes"] == 2 and report["iteration"] == 1
     for key in ("success_rate", "fall_rate", "mean_body_pos_error_m", "mean_anchor_error_m"):
         assert 0.0 <= report[key] < 10.0, key

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import shutil
 import subprocess
 from pathlib import Path
@@ -18,7 +19,10 @@ class VideoRecorder:
 
     def __init__(self, sim, env_id: int = 0, width: int = 640, height: int = 480) -> None:
         self.sim, self.env_id = sim, env_id
-        self.model = sim.world.model
+        # a copy: parked objects far away inflate stat.extent (~500 m), which scales the clip planes (znear
+        # = 0.01·extent would hide everything within 5 m); rendering uses a room-sized extent instead
+        self.model = copy.deepcopy(sim.world.model)
+        self.model.stat.extent = 4.0
         self.data = mujoco.MjData(self.model)
         self.frames: list[np.ndarray] = []
         self.ok, self.reason = True, ""
@@ -28,6 +32,8 @@ class VideoRecorder:
             self.ok, self.reason = False, f"no OpenGL backend for offscreen rendering ({type(e).__name__}: {e}); " \
                 "try MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU)"
             return
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[:] = 1  # robot (group 3) and object (group 4) collision geoms are the visuals
         self.camera = mujoco.MjvCamera()
         self.camera.distance, self.camera.azimuth, self.camera.elevation = 3.5, 135.0, -20.0
 
@@ -45,7 +51,7 @@ class VideoRecorder:
             self.model.geom_size[geoms] = s._geom_size[i, geoms].detach().cpu().numpy()
         mujoco.mj_forward(self.model, self.data)
         self.camera.lookat[:] = self.data.qpos[:3]
-        self.renderer.update_scene(self.data, camera=self.camera)
+        self.renderer.update_scene(self.data, camera=self.camera, scene_option=self.option)
         self.frames.append(self.renderer.render().copy())
 
     def save(self, path: str | Path, fps: float) -> Path | None:
