@@ -69,6 +69,7 @@ def render_frames(clip: MotionClip, frames: np.ndarray, width: int, height: int)
 def contact_sheet(images: list[np.ndarray], labels: list[str], cols: int = 4) -> Image.Image:
     """Tile images in a grid with a caption on each."""
     h, w = images[0].shape[:2]
+    cols = min(cols, len(images))
     rows = int(np.ceil(len(images) / cols))
     sheet = Image.new("RGB", (cols * w, rows * h), "white")
     for i, (img, lab) in enumerate(zip(images, labels)):

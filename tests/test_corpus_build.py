@@ -103,3 +103,36 @@ def test_render_fallback_sheet(tmp_path):
     path = clip.save(tmp_path / "c.npz")
     mod.main([str(path), "--sheet", str(tmp_path / "s.png"), "--fallback", "--tiles", "3"])
     assert (tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_render_gl_sheet_in_a_subprocess(tmp_path):
+    """MuJoCo offscreen rendering (OSMesa) of a clip with an object; skipped where no GL backend exists."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    t = 10
+    clip = MotionClip(
+        fps=50.0,
+        root_pos=np.tile([0.0, 0.0, 0.757], (t, 1)),
+        root_quat=np.tile([1.0, 0, 0, 0], (t, 1)),
+        joint_pos=np.zeros((t, 29)),
+        category="box_transport",
+        object_names=("box",),
+        object_assets=("box",),
+        object_pos=np.tile([0.6, 0.0, 0.2], (1, t, 1)),
+        object_quat=np.tile([1.0, 0, 0, 0], (1, t, 1)),
+    )
+    path = clip.save(tmp_path / "c.npz")
+    script = Path(__file__).parents[1] / "scripts" / "render_motion.py"
+    env = dict(os.environ, MUJOCO_GL="osmesa", PYOPENGL_PLATFORM="osmesa")
+    cmd = [sys.executable, str(script), str(path), "--sheet", str(tmp_path / "s.png"), "--tiles", "2"]
+    out = subprocess.run(cmd + ["--size", "64", "48"], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    if "rendering failed" in out.stdout:
+        pytest.skip("no MuJoCo GL backend (OSMesa) on this machine")
+    from PIL import Image
+
+    img = np.asarray(Image.open(tmp_path / "s.png"))
+    assert img.shape[:2] == (48, 128) and img.std() > 1.0
