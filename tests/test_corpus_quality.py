@@ -35,6 +35,12 @@ def test_generated_clip_passes_quality(clips, group):
     assert m["passed"], {k: m[k] for k in m["failures"]}
     if group == "scene":
         assert clip.scene_id in SCENE_IDS_TRAIN
+        gap = get_scene(clip.scene_id).gaps[0]
+        t = np.argmin(np.linalg.norm(clip.root_pos[:, :2] - gap[:2], axis=1))
+        assert np.linalg.norm(clip.root_pos[t, :2] - gap[:2]) < 0.2  # walks through the opening
+        w, z = clip.root_quat[t, 0], clip.root_quat[t, 3]
+        heading = np.array([np.cos(2 * np.arctan2(z, w)), np.sin(2 * np.arctan2(z, w))])
+        assert abs(heading @ gap[3:5]) < 0.35  # ... turned sideways (facing along the wall)
     if group in ("locomotion", "scene"):
         assert clip.num_objects == 0
     else:

@@ -33,10 +33,27 @@ class SceneLayout:
     box_pos: np.ndarray  # (K, 3) box centres (z = half height: boxes stand on the floor)
     box_half: np.ndarray  # (K, 3) half extents
     box_yaw: np.ndarray  # (K,) rotation about z [rad]
-    box_kind: tuple[str, ...]  # (K,) wall|partition|table|chair_seat|chair_back|shelf|cabinet
-    gaps: np.ndarray  # (G, 5) centre x, centre y, width, passage normal nx, ny
-    room_half: np.ndarray  # (2,) interior half extents of the room
+    box_kind: tuple[str, ...] = ()  # (K,) wall|partition|table|chair_seat|chair_back|shelf|cabinet
+    gaps: np.ndarray | None = None  # (G, 5) centre x, centre y, width, passage normal nx, ny
+    room_half: np.ndarray | None = None  # (2,) interior half extents of the room (default: 4 m)
     _grid: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        self.box_pos = np.asarray(self.box_pos, dtype=np.float64).reshape(-1, 3)
+        k = len(self.box_pos)
+        self.box_half = np.asarray(self.box_half, dtype=np.float64).reshape(k, 3)
+        self.box_yaw = np.asarray(self.box_yaw, dtype=np.float64).reshape(k)
+        self.box_kind = tuple(self.box_kind) or ("box",) * k
+        if len(self.box_kind) != k:
+            raise ValueError(
+                f"scene {self.scene_id}: box_kind has {len(self.box_kind)} entries, expected {k}"
+            )
+        self.gaps = (
+            np.zeros((0, 5)) if self.gaps is None else np.asarray(self.gaps, dtype=np.float64).reshape(-1, 5)
+        )
+        self.room_half = (
+            np.full(2, GRID_HALF) if self.room_half is None else np.asarray(self.room_half, float)
+        )
 
     @property
     def num_boxes(self) -> int:
