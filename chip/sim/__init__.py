@@ -1,11 +1,14 @@
 """Batched MuJoCo-Warp simulation of the G1 with objects and furniture (see ``simulator`` for the contract)."""
 
-import warp as _wp
+import os as _os
 
-_wp.config.quiet = True  # no per-module compile chatter
+import warp as _wp
 
 from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
 from chip.sim.simulator import Simulator, quat_rotate, quat_rotate_inverse, resolve_device
+
+if not _os.environ.get("CHIP_WARP_VERBOSE"):
+    _wp.config.log_level = _wp.LOG_WARNING  # no per-module compile chatter
 
 __all__ = [
     "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "Simulator",

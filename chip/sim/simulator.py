@@ -21,7 +21,6 @@ Step contract
 
 from __future__ import annotations
 
-
 import mujoco
 import mujoco_warp as mjw
 import numpy as np
