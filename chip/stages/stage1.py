@@ -215,7 +215,14 @@ def train(cfg: DictConfig) -> Path:
     print(f"[stage1] expert={cfg.expert} clips={lib.num_clips} envs={cfg.num_envs} device={device} "
           f"obs={obs_dims(env)} run_dir={run_dir}")  # fmt: skip
     start = time.time()
-    runner.learn(num_learning_iterations=cfg.max_iterations)
+    try:
+        runner.learn(num_learning_iterations=cfg.max_iterations)
+    except KeyboardInterrupt:  # Ctrl-C / `timeout -s INT`: keep what was learned so far
+        path = run_dir / f"model_{runner.current_learning_iteration}.pt"
+        runner.save(str(path))
+        if runner.logger.writer is not None:
+            runner.logger.writer.flush()
+        print(f"[stage1] interrupted after iteration {runner.current_learning_iteration}; saved {path}")
     print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
     return runner.last_checkpoint
 
