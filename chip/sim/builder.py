@@ -203,6 +203,9 @@ def build_world(config: WorldConfig, object_assets: dict[str, ObjectAssetLike] |
                 geom.group = GROUP_OBJECT
         rest_heights.append(float(getattr(asset, "rest_height", 0.0)))
 
+    # parked objects sit hundreds of metres away: keep viewers and renderers framed on the robot's area
+    spec.stat.center = [0.0, 0.0, 0.8]
+    spec.stat.extent = 4.0
     model = spec.compile()
     return _index_world(config, spec, model, np.array(rest_heights))
 

@@ -331,7 +331,8 @@ class Simulator:
             ids = ids.nonzero().squeeze(-1)
         if ids.dtype not in (torch.int32, torch.int64) or ids.dim() != 1:
             raise TypeError(f"env_ids must be a 1-D integer tensor or an (N,) bool mask, got {ids.dtype} {tuple(ids.shape)}")
-        if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_worlds):
+        # range check on host-side ids only: on the GPU it would cost a device sync on every reset
+        if ids.device.type == "cpu" and ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_worlds):
             raise IndexError(f"env_ids out of range [0, {self.num_worlds})")
         return ids.long()
 
