@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from chip.robot import g1
-from chip.sim import Simulator, quat_rotate
+from chip.sim import Simulator
 from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE
+from chip.utils.rotations import quat_apply
 
 FEET = [g1.BODY_NAMES.index(b) for b in g1.FOOT_BODIES]
 
@@ -134,7 +135,7 @@ def test_heightmap_reads_box_height(sim3):
     sim3.reset(None, root_quat=torch.tensor([[math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]]).repeat(3, 1))
     top = 0.42
     # a box ahead of the robot in its heading frame, covering local x in [0.3, 0.7], y in [-0.5, 0.5]
-    centre = quat_rotate(sim3.root_quat[:1], torch.tensor([[0.5, 0.0, 0.0]]))[0]
+    centre = quat_apply(sim3.root_quat[:1], torch.tensor([[0.5, 0.0, 0.0]]))[0]
     centre[2] = top / 2
     sim3.set_scene(torch.tensor([0]), centre.view(1, 1, 3), torch.tensor([[[0.2, 0.5, top / 2]]]), torch.tensor([[yaw]]))
     hm = sim3.heightmap()  # (3, 16, 16), rows = local x, cols = local y

@@ -5,12 +5,11 @@ import os as _os
 import warp as _wp
 
 from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
-from chip.sim.simulator import Simulator, quat_rotate, quat_rotate_inverse, resolve_device
+from chip.sim.simulator import Simulator, resolve_device
 
 if not _os.environ.get("CHIP_WARP_VERBOSE"):
     _wp.config.log_level = _wp.LOG_WARNING  # no per-module compile chatter
 
 __all__ = [
-    "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "Simulator",
-    "quat_rotate", "quat_rotate_inverse", "resolve_device",
+    "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "Simulator", "resolve_device",
 ]  # fmt: skip

@@ -30,6 +30,7 @@ import warp as wp
 from chip.robot import g1
 from chip.sim import kernels
 from chip.sim.builder import GROUP_FLOOR, GROUP_OBJECT, GROUP_SCENE, World
+from chip.utils.rotations import quat_apply, quat_apply_inv, quat_from_yaw
 
 _VIEW_NAMES = (
     "qpos", "qvel", "ctrl", "qacc", "qacc_warmstart", "xpos", "xquat", "cvel", "subtree_com",
@@ -51,26 +52,6 @@ def resolve_device(device: str) -> str:
             raise ValueError(f"device {device!r} does not exist; {torch.cuda.device_count()} CUDA device(s) found")
         return f"cuda:{index}"
     raise ValueError(f"unknown device {device!r}; expected 'cpu', 'cuda' or 'cuda:N'")
-
-
-def _yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
-    """(..., 4) wxyz quaternion of a rotation by ``yaw`` about z."""
-    half = 0.5 * yaw
-    zeros = torch.zeros_like(yaw)
-    return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
-
-
-def quat_rotate(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)`` (wxyz)."""
-    w, xyz = q[..., :1], q[..., 1:]
-    t = 2.0 * torch.cross(xyz, v, dim=-1)
-    return v + w * t + torch.cross(xyz, t, dim=-1)
-
-
-def quat_rotate_inverse(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors ``v (..., 3)`` by the inverse of unit quaternions ``q (..., 4)`` (wxyz)."""
-    conj = torch.cat([q[..., :1], -q[..., 1:]], dim=-1)
-    return quat_rotate(conj, v)
 
 
 class Simulator:
@@ -380,7 +361,7 @@ class Simulator:
         if root_lin_vel is not None:
             qvel[:, 0:3] = self._check("root_lin_vel", root_lin_vel, (e, 3))
         if root_ang_vel is not None:  # free-joint angular velocity is in the body frame
-            qvel[:, 3:6] = quat_rotate_inverse(qpos[:, 3:7], self._check("root_ang_vel", root_ang_vel, (e, 3)))
+            qvel[:, 3:6] = quat_apply_inv(qpos[:, 3:7], self._check("root_ang_vel", root_ang_vel, (e, 3)))
         if joint_vel is not None:
             qvel[:, self._joint_dadr] = self._check("joint_vel", joint_vel, (e, g1.NUM_JOINTS))
         for i in range(m):
@@ -395,7 +376,7 @@ class Simulator:
                 qvel[:, dv : dv + 3] = self._check("object_lin_vel", object_lin_vel, (e, m, 3))[:, i]
             if object_ang_vel is not None:
                 w_ang = self._check("object_ang_vel", object_ang_vel, (e, m, 3))[:, i]
-                qvel[:, dv + 3 : dv + 6] = quat_rotate_inverse(qpos[:, a + 3 : a + 7], w_ang)
+                qvel[:, dv + 3 : dv + 6] = quat_apply_inv(qpos[:, a + 3 : a + 7], w_ang)
         self.qpos[ids] = qpos
         self.qvel[ids] = qvel
         self.qacc_warmstart[ids] = 0.0
@@ -453,7 +434,7 @@ class Simulator:
         mocap = torch.as_tensor(self.world.scene_mocap_ids, device=self.device)
         geoms = torch.as_tensor(self.world.scene_geom_ids, device=self.device)
         self.mocap_pos[ids[:, None], mocap[None, :]] = pos
-        self.mocap_quat[ids[:, None], mocap[None, :]] = _yaw_quat(yaw)
+        self.mocap_quat[ids[:, None], mocap[None, :]] = quat_from_yaw(yaw)
         self._geom_size[ids[:, None], geoms[None, :]] = half
         self._geom_rbound[ids[:, None], geoms[None, :]] = half.norm(dim=-1)
         aabb = torch.stack([torch.zeros_like(half), half], dim=2)  # (E, K, 2, 3) centre, half size
@@ -483,7 +464,7 @@ class Simulator:
 
     @property
     def root_ang_vel_w(self) -> torch.Tensor:  # (N, 3)
-        return quat_rotate(self.root_quat, self.qvel[:, 3:6])
+        return quat_apply(self.root_quat, self.qvel[:, 3:6])
 
     @property
     def body_pos_w(self) -> torch.Tensor:  # (N, 30, 3)
@@ -532,4 +513,4 @@ class Simulator:
         return torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
 
 
-__all__ = ["Simulator", "resolve_device", "quat_rotate", "quat_rotate_inverse"]
+__all__ = ["Simulator", "resolve_device"]
