@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Train the Stage-I experts named in $EXPERTS (default: locomotion trashcan) one after another, each for at most
 # $SECONDS_PER_EXPERT seconds of wall time (periodic atomic checkpoints; the timeout keeps the last good one),
-# then copy each run's policy, newest checkpoint and logs to $OUT. RESUME=1 continues /tmp/runs/<expert>.
+# then copy each run's policy, newest checkpoint and logs to $OUT. RESUME=1 continues /tmp/runs/<expert>;
+# EVAL=1 evaluates each policy (JSON inside runs_logs.tgz).
 set -uo pipefail
 out=${OUT:-/tmp/out}
 mkdir -p "$out"
@@ -19,6 +20,10 @@ for e in ${EXPERTS:-locomotion trashcan}; do
   cp "$run/policy.pt" "$out/policy_$e.pt" 2>/dev/null
   last=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1)
   [ -n "$last" ] && cp "$last" "$out/model_$e.pt"
+  if [ -n "${EVAL:-}" ] && [ -f "$run/policy.pt" ]; then
+    timeout "${EVAL_SECONDS:-60}" python scripts/eval.py stage=1 expert="$e" checkpoint="$run/policy.pt" device=cuda \
+      corpus="${CORPUS:-data/corpus}" output="$run/eval_$e.json" 2>&1 | grep -v '^Module' | tail -n 15
+  fi
 done
 tar czf "$out/runs_logs.tgz" --exclude='*.pt' -C /tmp runs -C "$out" $(cd "$out" && ls train_*.log)
 rm -f "$out"/train_*.log
