@@ -13,7 +13,7 @@ for e in ${EXPERTS:-locomotion trashcan}; do
     last=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1)
     [ -n "$last" ] && extra="resume=$last"
   fi
-  timeout -s INT "${SECONDS_PER_EXPERT:-270}" python scripts/train.py stage=1 expert="$e" device=cuda \
+  timeout -s INT "${SECONDS_PER_EXPERT:-270}" python scripts/train.py stage=1 expert="$e" device="${DEVICE:-cuda}" \
     num_envs="${NUM_ENVS:-4096}" max_iterations="${MAX_ITERS:-100000}" save_interval="${SAVE_INTERVAL:-20}" \
     run_dir="$run" corpus="${CORPUS:-data/corpus}" $extra 2>&1 | grep -v '^Module' > "$out/train_$e.log"
   tail -n 12 "$out/train_$e.log"
@@ -21,7 +21,7 @@ for e in ${EXPERTS:-locomotion trashcan}; do
   last=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1)
   [ -n "$last" ] && cp "$last" "$out/model_$e.pt"
   if [ -n "${EVAL:-}" ] && [ -f "$run/policy.pt" ]; then
-    timeout "${EVAL_SECONDS:-60}" python scripts/eval.py stage=1 expert="$e" checkpoint="$run/policy.pt" device=cuda \
+    timeout "${EVAL_SECONDS:-60}" python scripts/eval.py stage=1 expert="$e" checkpoint="$run/policy.pt" device="${DEVICE:-cuda}" \
       corpus="${CORPUS:-data/corpus}" output="$run/eval_$e.json" 2>&1 | grep -v '^Module' | tail -n 15
   fi
 done
