@@ -85,9 +85,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200, help="control steps timed per measurement")
     ap.add_argument("--out", default="docs/benchmarks/sim.json")
     args = ap.parse_args()
-    wp.config.quiet = True
     world = build_world(WorldConfig())
-    results = []
+    device = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu (warp)"
+    out = {"device": device, "date": datetime.date.today().isoformat(), "results": []}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     for n in args.worlds:
         for heightmap, contacts in ((False, False), (False, True), (True, True)):
             sim = Simulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap, track_contacts=contacts)
@@ -96,12 +97,9 @@ def main() -> None:
             row = dict(num_worlds=n, heightmap=heightmap, contacts=contacts, raw_physics_steps_per_s=raw,
                        env_physics_steps_per_s=env, ratio=env / raw)  # fmt: skip
             print(json.dumps(row), flush=True)
-            results.append(row)
+            out["results"].append(row)
+            Path(args.out).write_text(json.dumps(out, indent=2) + "\n")  # after every row: a cut-short run keeps its rows
             del sim
-    device = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu (warp)"
-    out = {"device": device, "date": datetime.date.today().isoformat(), "results": results}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
