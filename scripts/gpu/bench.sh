@@ -6,6 +6,7 @@ set -uo pipefail
 out=${OUT:-docs/benchmarks}
 mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
+timeout 120 python scripts/gpu/check_cuda.py 2>&1 | tee "$out/check_cuda.log"
 timeout "${SIM_T:-240}" python scripts/bench_sim.py --device cuda --worlds 1024 4096 8192 --steps "${SIM_STEPS:-200}" \
   --out "$out/sim.json" 2>&1 | tee "$out/bench.log"
 timeout "${MOTION_T:-90}" python scripts/bench_motion.py --device cuda --cuda-graph --out "$out/motion.json" 2>&1 | tee -a "$out/bench.log"
