@@ -248,11 +248,11 @@ class Simulator:
                 return
             graph = getattr(self, graph_attr)
             if graph is None:
-                fn()  # warm-up: compiles kernels and allocates scratch before capture
-                with wp.ScopedCapture() as capture:
+                fn()  # this call's work, eagerly: also compiles kernels and allocates scratch before capture
+                with wp.ScopedCapture() as capture:  # records for later calls; executes nothing now
                     fn()
-                graph = capture.graph
-                object.__setattr__(self, graph_attr, graph)
+                object.__setattr__(self, graph_attr, capture.graph)
+                return
             wp.capture_launch(graph)
 
     def step(self) -> None:
