@@ -67,7 +67,9 @@ class Simulator:
         heightmap_in_step: ray-cast the heightmap inside every ``step()`` (captured in the graph).
         heightmap_size / heightmap_extent: grid cells per side / side length [m] of the heightmap.
         heightmap_objects: whether object geoms show in the heightmap (floor and scene always do).
-        track_contacts: accumulate per-body contact forces every substep (``contact_forces``).
+        track_contacts: accumulate per-body contact forces every substep (``contact_forces``); the per-world
+            contact counts behind contact-overflow detection come from the same kernel, so with ``False``
+            only non-finite/runaway state and constraint overflow are detected.
         use_cuda_graph: capture ``step()`` as one CUDA graph (GPU only).
     """
 
