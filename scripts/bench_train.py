@@ -5,9 +5,9 @@
         [--corpus data/corpus] [--output docs/benchmarks/stage1_train.json]
 
 Without ``--corpus`` a synthetic corpus (standing/walking clips of the expert's categories) is used, so it
-runs on a bare GPU host. Warm-up iterations (kernel compilation, CUDA-graph capture) are excluded. On CUDA it
-also steps a small env with and without the env's CUDA graphs and reports the largest reward/observation
-difference (should be ~0; physics is the same, so only float reassociation in contact sums may differ).
+runs on a bare GPU host. Warm-up iterations (kernel compilation, CUDA-graph capture) are excluded. Correctness
+of the env's CUDA graphs is checked by ``scripts/gpu/check_cuda.py`` (graph vs eager on the same state), not
+here: two rollouts diverge chaotically through resets, so their difference cannot tell a bug from float noise.
 """
 
 from __future__ import annotations
@@ -26,26 +26,6 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def graph_vs_eager(lib, device: str, num_envs: int = 64, steps: int = 60) -> dict:
-    """Max |difference| of rewards and observations between the CUDA-graphed and the eager env."""
-    from chip.envs.tracking.config import TrackingEnvConfig
-    from chip.envs.tracking.env import TrackingEnv
-
-    runs = []
-    for graph in (False, True):
-        env = TrackingEnv(TrackingEnvConfig(cuda_graph=graph), lib, num_envs=num_envs, device=device, seed=0)
-        g = torch.Generator(device=device).manual_seed(1)
-        rewards = []
-        for _ in range(steps):
-            obs, r, _, _ = env.step(0.3 * torch.randn(num_envs, env.num_actions, device=device, generator=g))
-            rewards.append(r.clone())
-        runs.append((torch.stack(rewards), {k: v.clone() for k, v in obs.items()}))
-    (r0, o0), (r1, o1) = runs
-    out = {"reward": float((r0 - r1).abs().max())}
-    out.update({f"obs_{k}": float((o0[k] - o1[k]).abs().max()) for k in o0})
-    return out
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default="cuda")
@@ -55,7 +35,6 @@ def main() -> None:
     p.add_argument("--expert", default="trashcan")
     p.add_argument("--corpus", default=None)
     p.add_argument("--output", default=None, help="JSON file (default: print only)")
-    p.add_argument("--no-check", action="store_true", help="skip the CUDA-graph vs eager consistency check")
     args = p.parse_args()
 
     from omegaconf import OmegaConf
@@ -113,7 +92,6 @@ def main() -> None:
     _sync(device)
     physics_sps = steps * args.num_envs / (time.perf_counter() - t0)
 
-    check = graph_vs_eager(lib, device) if device.startswith("cuda") and not args.no_check else None
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu"
     result = {
         "device": name,
@@ -128,7 +106,6 @@ def main() -> None:
         "raw_physics_control_steps_per_s": round(physics_sps),
         "train_vs_raw_physics": round(train_sps / physics_sps, 3),
         "failure_counts": sim.failure_counts,
-        "graph_vs_eager_max_abs_diff": check,
     }
     text = json.dumps(result, indent=2)
     print(text)

@@ -4,29 +4,67 @@ step to one graph launch).
 The function must only read fixed buffers (tensors updated in place between calls) and return tensors; the
 returned objects are the graph's static outputs, overwritten by every replay — consumers that keep a value
 across calls must clone it. On CPU, or with ``enabled=False``, the function simply runs eagerly.
+``static_outputs=True`` reproduces the graph's output semantics eagerly (results copied into the same buffers
+on every call), so the aliasing contract can be tested on CPU.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Callable
 
 import torch
 
 
+def _clone_tree(x):
+    if isinstance(x, torch.Tensor):
+        return x.clone()
+    if isinstance(x, dict):
+        return {k: _clone_tree(v) for k, v in x.items()}
+    if isinstance(x, (tuple, list)):
+        return type(x)(_clone_tree(v) for v in x)
+    if dataclasses.is_dataclass(x):
+        return dataclasses.replace(x, **{f.name: _clone_tree(getattr(x, f.name)) for f in dataclasses.fields(x)})
+    return x
+
+
+def _copy_tree(dst, src) -> None:
+    if isinstance(dst, torch.Tensor):
+        dst.copy_(src)
+    elif isinstance(dst, dict):
+        for k in dst:
+            _copy_tree(dst[k], src[k])
+    elif isinstance(dst, (tuple, list)):
+        for d, s in zip(dst, src):
+            _copy_tree(d, s)
+    elif dataclasses.is_dataclass(dst):
+        for f in dataclasses.fields(dst):
+            _copy_tree(getattr(dst, f.name), getattr(src, f.name))
+
+
 class GraphedFn:
     """``fn()`` captured on its first call (after a warm-up on a side stream), replayed on later calls."""
 
-    def __init__(self, fn: Callable[[], object], device: str, enabled: bool = True, warmup: int = 2) -> None:
+    def __init__(self, fn: Callable[[], object], device: str, enabled: bool = True, warmup: int = 2,
+                 static_outputs: bool = False) -> None:  # fmt: skip
         self.fn = fn
         self.enabled = enabled and str(device).startswith("cuda")
+        self.static_outputs = static_outputs
         self.warmup = warmup
         self.graph: torch.cuda.CUDAGraph | None = None
         self.out = None
 
     def __call__(self):
         if not self.enabled:
-            return self.fn()
+            if not self.static_outputs:
+                return self.fn()
+            result = self.fn()
+            if self.out is None:
+                self.out = _clone_tree(result)
+            else:
+                _copy_tree(self.out, result)
+            return self.out
         if self.graph is None:
             try:
                 self._capture()

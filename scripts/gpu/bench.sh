@@ -6,7 +6,9 @@ set -uo pipefail
 out=${OUT:-docs/benchmarks}
 mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
-timeout 120 python scripts/gpu/check_cuda.py 2>&1 | tee "$out/check_cuda.log"
+# correctness first (its first MJWarp step compiles kernels for about a minute on a fresh host); stop on failure
+timeout "${CHECK_T:-300}" python scripts/gpu/check_cuda.py 2>&1 | grep -v '^Module' | tee "$out/check_cuda.log"
+if [ "${PIPESTATUS[0]}" != 0 ]; then echo "check_cuda failed or timed out: no benchmarks run" >&2; exit 1; fi
 timeout "${SIM_T:-240}" python scripts/bench_sim.py --device cuda --worlds 1024 4096 8192 --steps "${SIM_STEPS:-200}" \
   --out "$out/sim.json" 2>&1 | tee "$out/bench.log"
 timeout "${MOTION_T:-90}" python scripts/bench_motion.py --device cuda --cuda-graph --out "$out/motion.json" 2>&1 | tee -a "$out/bench.log"

@@ -1,13 +1,20 @@
 #!/usr/bin/env python
-"""GPU correctness smoke check: graph-captured vs eager ``Simulator.step`` on CUDA, and CUDA vs C MuJoCo.
+"""GPU correctness check, run first on a fresh host (exits 1 on any mismatch):
 
-    python scripts/gpu/check_cuda.py [--device cuda]    # exits non-zero on a mismatch
+1. ``Simulator.step`` graph-captured vs eager on CUDA, and CUDA vs C MuJoCo (robot qpos after 40 physics steps);
+2. the env's CUDA graphs vs the same functions run eagerly on the same state (rewards, terminations,
+   observations): deterministic, so it must agree to float tolerance (a rollout-level comparison cannot:
+   contact sums are reassociated and the divergence grows chaotically through resets);
+3. rsl-rl's rollout storage holds, for every transition, the observation the action was computed from.
+
+    python scripts/gpu/check_cuda.py [--device cuda]
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import mujoco
 import numpy as np
@@ -25,10 +32,7 @@ def run(sim: Simulator, targets: torch.Tensor, steps: int) -> torch.Tensor:
     return sim.qpos.clone()
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--device", default="cuda")
-    dev = ap.parse_args().device
+def check_sim(dev: str) -> list[str]:
     world = build_world(WorldConfig(objects=("box",), scene_boxes=4))
     n, steps = 64, 10
     gen = torch.Generator(device=dev).manual_seed(0)
@@ -47,10 +51,81 @@ def main() -> int:
     for _ in range(steps * sim.decimation):
         mujoco.mj_step(m, d)
     d_c = float(np.abs(graphed[0, robot].double().cpu().numpy() - d.qpos[robot]).max())
-    print(f"max |qpos| graph vs eager: {d_graph:.2e}; {dev} vs C MuJoCo (world 0, {steps * 4} physics steps): {d_c:.2e}")
-    ok = d_graph < 1e-4 and d_c < 5e-3 and torch.isfinite(graphed).all().item()
-    print("OK" if ok else "MISMATCH")
-    return 0 if ok else 1
+    print(f"[sim] max |qpos| graph vs eager: {d_graph:.2e}; {dev} vs C MuJoCo ({steps * 4} physics steps): {d_c:.2e}")
+    bad = []
+    if not (d_graph < 1e-4 and torch.isfinite(graphed).all().item()):
+        bad.append(f"sim graph vs eager {d_graph:.2e}")
+    if not d_c < 5e-3:
+        bad.append(f"sim vs C MuJoCo {d_c:.2e}")
+    return bad
+
+
+def _max_diff(a, b) -> float:
+    if isinstance(a, torch.Tensor):
+        return float((a.float() - b.float()).abs().max()) if a.numel() else 0.0
+    if isinstance(a, dict):
+        return max((_max_diff(a[k], b[k]) for k in a), default=0.0)
+    if isinstance(a, (tuple, list)):
+        return max((_max_diff(x, y) for x, y in zip(a, b)), default=0.0)
+    return 0.0
+
+
+def check_env(dev: str, num_envs: int = 256, steps: int = 30) -> list[str]:
+    from omegaconf import OmegaConf
+
+    from chip.envs.tracking.config import TrackingEnvConfig
+    from chip.envs.tracking.env import TrackingEnv
+    from chip.motion.library import MotionLibrary
+    from chip.stages.stage1 import ChipRunner, rsl_rl_config
+    from chip.utils.config import PPOConfig
+    from chip.utils.cuda_graph import _clone_tree
+    from chip.utils.synthetic_corpus import synthetic_clips
+
+    lib = MotionLibrary(synthetic_clips(("locomotion", "box_transport"), per_category=4, duration_s=4.0), dev,
+                        progress=False)  # fmt: skip
+    env = TrackingEnv(TrackingEnvConfig(cuda_graph=True), lib, num_envs=num_envs, device=dev, seed=0)
+    gen = torch.Generator(device=dev).manual_seed(1)
+    worst = {"post": 0.0, "next": 0.0}
+    for _ in range(steps):
+        env.step(0.3 * torch.randn(num_envs, env.num_actions, device=dev, generator=gen))
+        graphed_post = env._graph_post()
+        post = _clone_tree({k: graphed_post[k] for k in ("reward", "terminated", "truncated", "err")})
+        eager_post = env._post_step()
+        worst["post"] = max(worst["post"], _max_diff(post, {k: eager_post[k] for k in post}))
+        _, graphed_obs = env._graph_next()
+        graphed_obs = _clone_tree(graphed_obs)
+        worst["next"] = max(worst["next"], _max_diff(graphed_obs, env._next_step()[1]))
+    print(f"[env] graph vs eager on the same state, max |diff| over {steps} steps: reward/terminations/errors "
+          f"{worst['post']:.2e}, observations {worst['next']:.2e}")  # fmt: skip
+    bad = [f"env graph vs eager ({k}) {v:.2e}" for k, v in worst.items() if not v < 1e-4]
+
+    # rsl-rl stores the observation each action was computed from
+    ppo = OmegaConf.structured(PPOConfig(num_steps_per_env=8))
+    runner = ChipRunner(env, rsl_rl_config(ppo, num_envs, 10**9), log_dir=None, device=dev, run_config={})
+    alg, seen, act = runner.alg, [], runner.alg.act
+    alg.act = lambda o: (seen.append(o.clone()), act(o))[1]
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(8):
+            obs, r, d, x = env.step(alg.act(obs))
+            alg.process_env_step(obs, r, d, x)
+    diff = max(_max_diff(alg.storage.observations[t].to_dict(), s.to_dict()) for t, s in enumerate(seen))
+    print(f"[ppo] stored vs acted-on observations, max |diff|: {diff:.2e}")
+    if diff != 0.0:
+        bad.append(f"rollout storage holds other observations than acted on ({diff:.2e})")
+    return bad
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cuda")
+    dev = ap.parse_args().device
+    t0 = time.time()
+    bad = check_sim(dev)
+    print(f"[check] sim done in {time.time() - t0:.0f} s (includes kernel compilation on a fresh host)")
+    bad += check_env(dev)
+    print(f"[check] {'OK' if not bad else 'MISMATCH: ' + '; '.join(bad)} ({time.time() - t0:.0f} s)")
+    return 0 if not bad else 1
 
 
 if __name__ == "__main__":

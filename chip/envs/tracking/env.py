@@ -155,7 +155,10 @@ class TrackingEnv(VecEnv):
 
     def _refresh(self) -> None:
         self._ref_next, groups = self._graph_next()
-        self._obs = TensorDict(dict(groups), batch_size=[self.num_envs], device=self.device)
+        # the graph's outputs are overwritten by its next replay: the caller gets its own copies (rsl-rl keeps
+        # the observation of act() and stores it only after the next env.step())
+        self._obs = TensorDict({k: v.clone() for k, v in groups.items()}, batch_size=[self.num_envs],
+                               device=self.device)  # fmt: skip
 
     # ------------------------------------------------------------------ reset (RSI)
     def reset_envs(self, env_ids: torch.Tensor, clip_ids=None, times=None) -> None:
@@ -234,14 +237,15 @@ class TrackingEnv(VecEnv):
         if self._steps % max(self.cfg.failure_log_interval, 1) == 0:  # reading the counts syncs the device
             self._failure_log = {f"Sim/failures_{k}": float(v) for k, v in self.sim.failure_counts.items()}
         log.update(self._failure_log)
-        self.extras = {"time_outs": out["truncated"], "log": log}
+        reward, dones, truncated = out["reward"].clone(), out["dones"].clone(), out["truncated"].clone()
+        self.extras = {"time_outs": truncated, "log": log}
         self.last_actions.copy_(self.actions)
 
-        env_ids = out["dones"].nonzero().squeeze(-1)  # the one host sync per step
+        env_ids = dones.nonzero().squeeze(-1)  # the one host sync per step
         if env_ids.numel():
             self.reset_envs(env_ids)
         self._refresh()
-        return self._obs, out["reward"], out["dones"], self.extras
+        return self._obs, reward, dones, self.extras
 
     def _post_step(self) -> dict:
         """Reward, terminations, time-outs and the stacked log values of the step just simulated."""
