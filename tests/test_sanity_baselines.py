@@ -1,0 +1,53 @@
+"""Stage-I sanity baselines without a policy: kinematic playback (~0 error) and PD playback (how long open-loop PD follows)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from chip.envs.tracking.config import TrackingEnvConfig
+from chip.envs.tracking.env import TrackingEnv
+from chip.eval.sanity import PDPlayback, kinematic_playback
+from chip.eval.tracking import evaluate_tracking
+from chip.motion.library import MotionLibrary
+from chip.utils.synthetic_corpus import synthetic_clip
+
+CLIPS = [
+    synthetic_clip("locomotion", 2.0, speed=0.3, yaw=0.5, name="walk"),
+    synthetic_clip("box_transport", 3.0, name="box_stand"),
+    synthetic_clip("scene", 2.0, speed=0.2, yaw=-0.3, name="scene_walk", scene_id="room_000"),
+    synthetic_clip("box_transport", 2.0, speed=0.3, yaw=1.0, name="box_walk"),
+]
+
+
+@pytest.fixture(scope="module")
+def env():
+    lib = MotionLibrary(CLIPS, "cpu", progress=False)
+    cfg = TrackingEnvConfig(episode_length_s=10.0)
+    return TrackingEnv(cfg, lib, num_envs=4, device="cpu", seed=0)
+
+
+def test_kinematic_playback_has_no_error(env):
+    out = kinematic_playback(env, step_s=0.25)
+    assert out["frames"] == 8 + 12 + 8 + 8
+    err = out["max_error"]
+    assert err["body_pos"] < 1e-3 and err["anchor_pos"] < 1e-4 and err["body_rot"] < 1e-3
+    assert err["body_lin_vel"] < 1e-2 and err["body_ang_vel"] < 1e-2
+    assert err["terminated"] == 0
+
+
+def test_pd_playback_of_a_standing_clip_is_not_terminated_at_once(env):
+    """PD targets on the standing pose, no balance control: the G1 tips over after ~1.3 s (measured: 67 steps,
+    body_position); a shorter survival means thresholds too tight or a wrong reference frame or timing."""
+    report = evaluate_tracking(env, PDPlayback(env), 4, horizon_s=5.0)
+    stand = next(e for e in report["episodes"] if e["clip"] == "box_stand")
+    assert 50 <= stand["steps"] < 149 and stand["termination"] == "body_position"
+
+
+def test_pd_playback_targets_the_next_reference_frame(env):
+    ids = torch.arange(4)
+    env.reset_to(ids, torch.tensor([0, 1, 2, 3]), torch.full((4,), 0.5))
+    u = PDPlayback(env)(env.get_observations())
+    target = env.default_joint_pos + env.action_scale * u
+    want = env.lib.query(ids, torch.full((4,), 0.5 + env.dt)).joint_pos
+    torch.testing.assert_close(target, want, atol=1e-5, rtol=0)
