@@ -48,6 +48,6 @@ def test_pd_playback_targets_the_next_reference_frame(env):
     ids = torch.arange(4)
     env.reset_to(ids, torch.tensor([0, 1, 2, 3]), torch.full((4,), 0.5))
     u = PDPlayback(env)(env.get_observations())
-    target = env.default_joint_pos + env.action_scale * u
+    target = env.targets_from_actions(u)
     want = env.lib.query(ids, torch.full((4,), 0.5 + env.dt)).joint_pos
     torch.testing.assert_close(target, want, atol=1e-5, rtol=0)

@@ -194,3 +194,25 @@ def test_unknown_device_raises(test_world):
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="no CUDA device"):
             Simulator(test_world, num_worlds=1, device="cuda")
+
+
+def test_solver_limits_are_counted_per_world_step_not_printed(sim3):
+    import mujoco_warp as mjw
+
+    from chip.sim.simulator import SOLVER_LIMITS
+
+    assert not int(sim3.m.opt.warn_overflow) & int(sum(SOLVER_LIMITS.values()))  # printing off for these two
+    assert int(sim3.m.opt.warn_overflow) & int(mjw.OverflowType.NEFC)  # real overflows still warn
+    _stand(sim3)
+    sim3.step()
+    before = sim3.solver_limit_counts
+    # what MJWarp's solver writes when world 1 runs out of iterations and world 2 out of linesearch steps
+    sim3._overflow[1] = int(mjw.OverflowType.ITERATIONS)
+    sim3._overflow[2] = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+    sim3._handle_failures()
+    after = sim3.solver_limit_counts
+    assert after["solver_iterations"] - before["solver_iterations"] == 2
+    assert after["linesearch_iterations"] - before["linesearch_iterations"] == 1
+    assert not sim3.bad_worlds.any()  # a solver limit is not a failure
+    sim3.step()  # the bitmask is per control step: the next (calm) step adds nothing
+    assert sim3.solver_limit_counts == after

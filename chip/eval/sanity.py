@@ -43,5 +43,4 @@ class PDPlayback:
         self.env = env
 
     def __call__(self, obs) -> torch.Tensor:
-        env = self.env
-        return (env._ref_next.joint_pos - env.default_joint_pos) / env.action_scale
+        return self.env.actions_for_targets(self.env._ref_next.joint_pos)

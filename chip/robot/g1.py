@@ -99,8 +99,8 @@ ARMATURE = np.array([MOTOR_CLASSES[motor_class(j)][0] for j in JOINT_NAMES])  # 
 EFFORT_LIMIT = np.array([MOTOR_CLASSES[motor_class(j)][1] for j in JOINT_NAMES])  # (29,)
 KP = ARMATURE * NATURAL_FREQ**2  # (29,)
 KD = 2.0 * DAMPING_RATIO * ARMATURE * NATURAL_FREQ  # (29,)
-# PD-target scale per joint: a unit action moves the target by a quarter of the effort-limited range.
-ACTION_SCALE = 0.25 * EFFORT_LIMIT / KP  # (29,)
+# PD offset at which each motor saturates (the unit of the env's action scale, chip.envs.actions)
+EFFORT_RANGE = EFFORT_LIMIT / KP  # (29,) rad
 
 STAND_ROOT_POS = np.array([0.0, 0.0, 0.757])
 STAND_ROOT_QUAT = np.array([1.0, 0.0, 0.0, 0.0])  # wxyz

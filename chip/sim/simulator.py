@@ -38,6 +38,8 @@ _VIEW_NAMES = (
 )  # fmt: skip
 
 FAILURE_KINDS = ("nonfinite", "runaway", "constraint_overflow", "contact_overflow")
+# solver limits: not failures (the step is still usable), counted per world and step instead of printed
+SOLVER_LIMITS = {"solver_iterations": mjw.OverflowType.ITERATIONS, "linesearch_iterations": mjw.OverflowType.LS_ITERATIONS}
 
 
 def resolve_device(device: str) -> str:
@@ -115,6 +117,8 @@ class Simulator:
             if world.num_scene_boxes:
                 batch = {"geom_size": num_worlds, "geom_rbound": num_worlds, "geom_aabb": num_worlds}
             self.m = mjw.put_model(mjm, batch_sizes=batch)
+            # MJWarp printf's every world that hits a solver limit (thousands of lines); count them instead
+            self.m.opt.warn_overflow = int(self.m.opt.warn_overflow) & ~int(sum(SOLVER_LIMITS.values()))
             self.d = mjw.put_data(mjm, mjd, nworld=num_worlds, nconmax=self.nconmax, njmax=self.njmax)
             self._alloc_buffers(heightmap_size, heightmap_extent, heightmap_objects)
         self._make_views()
@@ -196,6 +200,9 @@ class Simulator:
         self._joint_dadr = torch.as_tensor(self.world.robot_joint_dof_adr, device=dev)
         self.bad_worlds = torch.zeros(self.num_worlds, dtype=torch.bool, device=dev)
         self._failure_counts = torch.zeros(len(FAILURE_KINDS), dtype=torch.long, device=dev)
+        self._overflow = t(d.overflow)  # (N,) int bitmask of the last control step
+        self._limit_bits = torch.tensor([int(b) for b in SOLVER_LIMITS.values()], dtype=torch.int32, device=dev)
+        self._limit_counts = torch.zeros(len(SOLVER_LIMITS), dtype=torch.long, device=dev)
 
     def __setattr__(self, name: str, value) -> None:
         if name in _VIEW_NAMES and getattr(self, "_ready", False):
@@ -211,6 +218,7 @@ class Simulator:
         d = self.d
         self._force_max.zero_()
         self._contact_count.zero_()
+        d.overflow.zero_()  # MJWarp only ever ORs bits in: per control step
         for _ in range(self.decimation):
             mjw.step(self.m, d)
             if w.num_objects:
@@ -288,6 +296,7 @@ class Simulator:
         contact = (self._nacon >= self.d.naconmax) & (self._contact_count_t >= self.nconmax)
         kinds = torch.stack([nonfinite, runaway & ~nonfinite, cons, contact])  # (4, N)
         self._failure_counts += kinds.sum(1)
+        self._limit_counts += ((self._overflow[None, :].int() & self._limit_bits[:, None]) != 0).sum(1)
         bad = kinds.any(0)
         self.bad_worlds.copy_(bad)
         # branch-free reset (no host sync): bad worlds go back to the home state
@@ -302,6 +311,11 @@ class Simulator:
     def failure_counts(self) -> dict[str, int]:
         """Cumulative number of bad worlds per failure kind (syncs the device; call at logging time)."""
         return dict(zip(FAILURE_KINDS, self._failure_counts.tolist()))
+
+    @property
+    def solver_limit_counts(self) -> dict[str, int]:
+        """Cumulative world-steps whose solver hit its iteration / linesearch limit (syncs the device)."""
+        return dict(zip(SOLVER_LIMITS, self._limit_counts.tolist()))
 
     # ------------------------------------------------------------------ reset / per-world layout
     def _ids(self, env_ids) -> torch.Tensor:

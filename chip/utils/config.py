@@ -19,7 +19,8 @@ class PPOConfig:
 
     hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])
     activation: str = "elu"
-    init_noise_std: float = 0.5  # not in the paper; 1.0 makes the action-rate penalty outweigh tracking at init
+    # not in the paper: 0.25 at env.action_scale 1 is BeyondMimic's joint-space exploration noise (chip.envs.actions)
+    init_noise_std: float = 0.25
     obs_normalization: bool = True  # rsl-rl empirical normalisation of actor and critic inputs
     learning_rate: float = 1.0e-3
     schedule: str = "adaptive"

@@ -12,6 +12,7 @@ from chip.envs.tracking.terminations import TerminationConfig
 class TrackingEnvConfig:
     """Stage-I tracking env settings; defaults follow the paper (200 Hz physics, 50 Hz control)."""
 
+    action_scale: float = 1.0  # PD offset per unit action in units of τ_max/k_p (chip.envs.actions; mjlab: 0.25)
     decimation: int = 4  # physics steps per control step (Δt = 4 × 0.005 s)
     episode_length_s: float = 20.0  # episode cap [s]; reaching it (or the clip end) is a bootstrapped time-out
     obs_objects: int = 1  # object slots K in the observation (fixed so all experts share one o^E layout)

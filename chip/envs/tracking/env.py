@@ -1,6 +1,6 @@
 """Stage-I motion-tracking environment: N G1 worlds imitating clips of one expert's motion library.
 
-One control step (50 Hz): PD targets ``q_default + ACTION_SCALE · u`` → ``sim.step()`` (4 physics steps) →
+One control step (50 Hz): PD targets ``q_default + s·(τ_max/k_p)·u`` (``chip.envs.actions``) → ``sim.step()`` (4 physics steps) →
 advance the clip time → reward r^E and kinematic early termination against the reference frame at the new
 time → reference-state initialisation (RSI) of the finished worlds → observations with the *next* reference
 frame. Everything is batched over worlds; the only host sync per step is the index list of worlds to reset.
@@ -20,6 +20,7 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from chip.envs import actions as A
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.rewards import TERM_NAMES, align_reference, tracking_terms, weighted_reward
@@ -57,6 +58,8 @@ class TrackingEnv(VecEnv):
     def __init__(self, cfg: TrackingEnvConfig, library, num_envs: int, device: str = "cpu", seed: int = 0):
         from chip.sim import Simulator, WorldConfig, build_world
 
+        if not cfg.action_scale > 0:
+            raise ValueError(f"env.action_scale must be > 0 (PD offset per unit action in τ_max/k_p), got {cfg.action_scale}")
         self.cfg = cfg
         self.lib = library
         self.num_envs = num_envs
@@ -82,7 +85,7 @@ class TrackingEnv(VecEnv):
         # robot constants
         f32 = dict(dtype=torch.float32, device=device)
         self.default_joint_pos = torch.as_tensor(g1.DEFAULT_JOINT_POS, **f32)
-        self.action_scale = torch.as_tensor(g1.ACTION_SCALE, **f32)
+        self.action_scale = cfg.action_scale * torch.as_tensor(g1.EFFORT_RANGE, **f32)  # (J,)
         jnt = [world.model.joint(n).id for n in g1.JOINT_NAMES]
         self.joint_low = torch.as_tensor(world.model.jnt_range[jnt, 0], **f32)
         self.joint_high = torch.as_tensor(world.model.jnt_range[jnt, 1], **f32)
@@ -217,13 +220,22 @@ class TrackingEnv(VecEnv):
         s = self.sim
         return s.object_pos_w, s.object_quat_w, s.object_lin_vel_w, s.object_ang_vel_w
 
+    # ------------------------------------------------------------------ actions
+    def targets_from_actions(self, u: torch.Tensor) -> torch.Tensor:
+        """PD targets (N, J) of actions ``u`` (N, J)."""
+        return A.pd_targets(u, self.default_joint_pos, self.action_scale)
+
+    def actions_for_targets(self, q: torch.Tensor) -> torch.Tensor:
+        """The actions (N, J) whose PD targets are ``q`` (N, J)."""
+        return A.actions_for_targets(q, self.default_joint_pos, self.action_scale)
+
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self.actions.copy_(actions.detach())
-        self.sim.ctrl.copy_(self.default_joint_pos + self.action_scale * self.actions)
+        self.sim.ctrl.copy_(self.targets_from_actions(self.actions))
         self.sim.step()
         self.times += self.dt
         self.episode_length_buf += 1
@@ -236,6 +248,7 @@ class TrackingEnv(VecEnv):
         log = dict(zip(self._log_names, log_values.unbind(0)))
         if self._steps % max(self.cfg.failure_log_interval, 1) == 0:  # reading the counts syncs the device
             self._failure_log = {f"Sim/failures_{k}": float(v) for k, v in self.sim.failure_counts.items()}
+            self._failure_log.update({f"Sim/limit_{k}": float(v) for k, v in self.sim.solver_limit_counts.items()})
         log.update(self._failure_log)
         reward, dones, truncated = out["reward"].clone(), out["dones"].clone(), out["truncated"].clone()
         self.extras = {"time_outs": truncated, "log": log}
