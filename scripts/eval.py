@@ -1,6 +1,12 @@
 #!/usr/bin/env python
 """Evaluate a CHIP checkpoint: ``python scripts/eval.py stage=1 expert=NAME checkpoint=PATH [num_episodes=…
-video=true device=…]`` (schema: ``chip.utils.config.EvalConfig``); writes a JSON report."""
+video=true device=…]`` (schema: ``chip.utils.config.EvalConfig``); writes a JSON report.
+Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
+(``HYDRA_FULL_ERROR=1`` shows the traceback).
+"""
+
+import os
+import sys
 
 import hydra
 from omegaconf import DictConfig
@@ -14,8 +20,18 @@ register_configs()
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name="eval")
 def main(cfg: DictConfig) -> None:
     from chip.stages import run
+    from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
 
-    run(cfg, "eval")
+    try:
+        run(cfg, "eval")
+    except TrainingInterrupted as e:
+        print(f"[stage1] {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except USER_ERRORS as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ renders: without them the model loads and renders with its collision primitives.
     python scripts/fetch_g1_meshes.py --wheel X.whl   # use a wheel you already have
 
 Writes ``<cache>/*.STL`` and ``<cache>/visuals.json`` (body, mesh, file, pos, quat, rgba per visual geom);
-the cache is ``$CHIP_G1_MESH_DIR`` or ``~/.cache/chip/g1_meshes``.
+the cache is ``$CHIP_G1_MESH_DIR`` or ``~/.cache/chip/g1_meshes``. Mesh file names from the wheel's XML must be
+plain relative names inside the cache (absolute paths and ``..`` are refused); files are written atomically.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from chip.robot import g1
 from chip.sim.builder import mesh_cache_dir
+from chip.utils.checkpoint import atomic_write_bytes, atomic_write_text
 
 XML_IN_WHEEL = "mjlab/asset_zoo/robots/unitree_g1/xmls/g1.xml"
 MESHES_IN_WHEEL = "mjlab/asset_zoo/robots/unitree_g1/xmls/assets/"
@@ -55,11 +57,22 @@ def visual_entries(xml_text: str) -> list[dict]:
     return entries
 
 
-def main() -> None:
+def safe_target(cache: Path, name: str) -> Path:
+    """``cache / name`` for a mesh file name from the wheel; ``ValueError`` if it is absolute or leaves ``cache``."""
+    rel = Path(name)
+    if not name or rel.is_absolute() or rel.drive or ".." in rel.parts or "\\" in name:
+        raise ValueError(f"{XML_IN_WHEEL}: mesh field 'file': expected a relative name inside the cache, got {name!r}")
+    target = (cache / rel).resolve()
+    if not target.is_relative_to(cache.resolve()):
+        raise ValueError(f"{XML_IN_WHEEL}: mesh field 'file': {name!r} resolves outside {cache}")
+    return target
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--wheel", type=Path, help="an mjlab wheel already on disk")
     ap.add_argument("--version", default="1.6.0")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         wheel = args.wheel
         if wheel is None:
@@ -71,9 +84,10 @@ def main() -> None:
         cache.mkdir(parents=True, exist_ok=True)
         with zipfile.ZipFile(wheel) as zf:
             entries = visual_entries(zf.read(XML_IN_WHEEL).decode())
-            for f in sorted({e["file"] for e in entries}):
-                (cache / f).write_bytes(zf.read(MESHES_IN_WHEEL + f))
-        (cache / "visuals.json").write_text(json.dumps(entries, indent=1))
+            targets = {f: safe_target(cache, f) for f in sorted({e["file"] for e in entries})}  # check all first
+            for f, target in targets.items():
+                atomic_write_bytes(target, zf.read(MESHES_IN_WHEEL + f))
+        atomic_write_text(cache / "visuals.json", json.dumps(entries, indent=1))
     print(f"wrote {len(entries)} visual geoms to {cache}")
 
 

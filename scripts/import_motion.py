@@ -5,7 +5,10 @@
 
 FORMAT is one of beyondmimic, omniretarget, gmr, unitree_csv (see ``chip.motion.importers``). A directory
 INPUT converts every file of that format below it into the OUTPUT directory (same relative paths) and reports
-each bad file; the exit status is 1 when any file failed, 0 otherwise.
+each bad file; the exit status is 1 when any file failed, 0 otherwise. The output may not be (or overwrite)
+the input; a file INPUT needs an output file path, not an existing directory. Source frame rates must lie in
+[2.5, 1000] Hz and the 50 Hz clip must have at least 2 frames; ``--object-asset`` / ``--scene-id`` are checked
+against the registered assets and rooms.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     try:
         written, failed = import_path(a.input, a.output, a.format, meta)
-    except (MotionFormatError, FileNotFoundError) as e:
+    except (MotionFormatError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     for msg in failed.values():

@@ -5,6 +5,7 @@
 
 Writes ``<out>/<category>/*.npz``, ``corpus.yaml``, ``stats.md`` / ``stats.json`` (data-statistics table)
 and ``quality.json`` (per-clip quality metrics; clips failing them are regenerated or dropped, and counted).
+Every file is written atomically; ``.*.tmp`` leftovers of a killed earlier run are removed at the start.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import argparse
 import time
 
 from chip.motion.procedural.corpus import build_corpus, stats_markdown
+from chip.utils.checkpoint import clean_stale_tmp
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,6 +27,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.scale <= 0:
         ap.error(f"--scale must be > 0, got {args.scale}")
     t0 = time.time()
+    removed = clean_stale_tmp(args.out, recursive=True)
+    if removed:
+        print(f"removed {len(removed)} partial file(s) of a killed earlier run")
     stats = build_corpus(args.out, scale=args.scale, seed=args.seed, workers=args.workers)
     print(stats_markdown(stats))
     print(f"wrote {args.out}/ in {time.time() - t0:.0f} s")

@@ -1,6 +1,12 @@
 #!/usr/bin/env python
 """Train a CHIP stage: ``python scripts/train.py stage=1 expert=trashcan [num_envs=… max_iterations=…
-device=cpu|cuda seed=… resume=PATH corpus=PATH]`` (schema: ``chip.utils.config.TrainConfig``)."""
+device=cpu|cuda seed=… resume=PATH corpus=PATH]`` (schema: ``chip.utils.config.TrainConfig``).
+Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
+(``HYDRA_FULL_ERROR=1`` shows the traceback); SIGINT/SIGTERM save a checkpoint and exit 130/143.
+"""
+
+import os
+import sys
 
 import hydra
 from omegaconf import DictConfig
@@ -14,8 +20,18 @@ register_configs()
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name="train")
 def main(cfg: DictConfig) -> None:
     from chip.stages import run
+    from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
 
-    run(cfg, "train")
+    try:
+        run(cfg, "train")
+    except TrainingInterrupted as e:
+        print(f"[stage1] {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except USER_ERRORS as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from chip.utils.checkpoint import atomic_write_text
+from chip.utils.checkpoint import atomic_write_text, clean_stale_tmp
 
 
 @torch.inference_mode()
@@ -25,6 +25,10 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
     """Metrics over ``num_episodes`` episodes (clip ``i % num_clips`` for episode i); see the module docstring."""
     from tqdm import tqdm
 
+    if not (isinstance(horizon_s, (int, float)) and math.isfinite(horizon_s) and horizon_s > 0):
+        raise ValueError(f"evaluate_tracking: field 'horizon_s': expected a finite number > 0, got {horizon_s!r}")
+    if num_episodes < 1:
+        raise ValueError(f"evaluate_tracking: field 'num_episodes': expected >= 1, got {num_episodes}")
     lib, n, dev = env.lib, env.num_envs, env.device
     all_clips = torch.arange(num_episodes, device=dev) % lib.num_clips
     reasons_total: dict[str, int] = {}
@@ -103,5 +107,7 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
 
 
 def write_report(path: str | Path, report: dict) -> Path:
-    """Write ``report`` as indented JSON (atomically)."""
+    """Write ``report`` as indented JSON (atomically; stale temp files of this report are removed first)."""
+    path = Path(path)
+    clean_stale_tmp(path.parent, pattern=f".{path.name}.*.tmp")
     return atomic_write_text(path, json.dumps(report, indent=2) + "\n")

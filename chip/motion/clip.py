@@ -26,11 +26,17 @@ name               str           clip name ("" on disk = file stem on load)
 Body poses and velocities are never stored: they are recomputed by forward kinematics on CHIP's G1 model
 (``chip.motion.kinematics``). In memory, joint columns are always in ``JOINT_NAMES`` order (a permuted file is
 reordered by name on load/construction). Arrays are stored as float32 and held as float64.
+
+A clip file (``load``) and an imported clip have at least ``MIN_FRAMES`` (2) frames (in memory, one frame
+is allowed for tests of edge cases). ``MotionClip.load`` turns every decode problem of a file
+(truncated or corrupt zip/zlib data, missing or mistyped fields) into one ``MotionFormatError`` naming the
+file; ``save`` writes atomically (a hidden temp file, then a rename).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +46,7 @@ from chip.motion.categories import CATEGORIES
 from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
 
 FORMAT_VERSION = 1
+MIN_FRAMES = 2  # clip files and imports: a 1-frame clip has zero duration, every episode on it would time out
 QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| allowed before a quaternion counts as not unit; accepted ones are renormalised
 
 REQUIRED_FIELDS = ("format_version", "fps", "root_pos", "root_quat", "joint_pos", "joint_names", "category")
@@ -222,23 +229,29 @@ class MotionClip:
 
     def save(self, path: str | Path) -> Path:
         """Write the clip to ``path`` (``.npz`` appended if missing, parent dirs created); returns the path."""
+        from chip.utils.checkpoint import atomic_write_bytes
+
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, **self.to_arrays())
-        return path
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **self.to_arrays())
+        return atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
     def load(cls, path: str | Path) -> MotionClip:
         """Read and validate a clip file; raises ``MotionFormatError`` naming the file and field on bad input."""
         path = Path(path)
+        arrays = read_npz(path, "a readable .npz clip")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError, EOFError) as e:
-            raise MotionFormatError(path, "<file>", f"expected a readable .npz clip ({e})") from e
-        return cls.from_arrays(arrays, origin=str(path))
+            clip = cls.from_arrays(arrays, origin=str(path))
+        except MotionFormatError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any other decode problem of the contents
+            raise MotionFormatError(path, "<contents>", f"expected a valid clip ({_reason(e)})") from e
+        if clip.num_frames < MIN_FRAMES:
+            raise MotionFormatError(path, "root_pos", f"expected at least {MIN_FRAMES} frames, got {clip.num_frames}")
+        return clip
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], origin: str = "<arrays>") -> MotionClip:
@@ -262,3 +275,28 @@ class MotionClip:
         if not kwargs.get("name") and origin.endswith(".npz"):
             kwargs["name"] = Path(origin).stem
         return cls(fps=fps.item(), origin=origin, **kwargs)
+
+
+def _reason(e: BaseException) -> str:
+    """``Type: first line of the message`` of an exception, for one-line errors."""
+    msg = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {msg[0]}" if msg else type(e).__name__
+
+
+def read_npz(path: str | Path, expected: str = "a readable .npz file") -> dict[str, np.ndarray]:
+    """All arrays of an ``.npz`` (no pickles); any read/decode error becomes ``MotionFormatError(path)``."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except Exception as e:  # noqa: BLE001 - BadZipFile, zlib.error, EOFError, ValueError, OSError, ...
+        raise MotionFormatError(path, "<file>", f"expected {expected} ({_reason(e)})") from e
+
+
+def peek_category(path: str | Path) -> str | None:
+    """The ``category`` of a clip file, reading only that field; None if it cannot be read."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            value = data["category"]
+        return str(value.item()) if value.ndim == 0 else None
+    except Exception:  # noqa: BLE001 - the full load names the problem
+        return None

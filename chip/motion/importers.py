@@ -18,7 +18,11 @@ Joints are assumed in Unitree order (``JOINT_NAMES``) unless the file names them
 says ``isaaclab``; a beyondmimic file with ``body_names`` is also checked by FK against its ``body_pos_w``
 (a wrong joint order raises). Quaternions must be unit
 within ``IMPORT_QUAT_TOL`` (then renormalised). Every problem raises ``MotionFormatError`` naming the file, the
-field and what was expected.
+field and what was expected; any other decode error of a file is converted to one at this boundary.
+
+Bounds: the source frame rate must lie in ``SOURCE_FPS_RANGE`` (a resample factor of at most 20 either way),
+and the 50 Hz output must have at least ``MIN_FRAMES`` (2) frames. ``--object-asset`` ids must be registered
+(``chip.assets.objects.OBJECT_ASSETS``) and ``--scene-id`` must be a valid room id (``chip.assets.scenes``).
 """
 
 from __future__ import annotations
@@ -32,7 +36,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from chip.motion.clip import MotionClip, MotionFormatError, check_unit_quats, joint_permutation
+from chip.motion.clip import (
+    MIN_FRAMES,
+    MotionClip,
+    MotionFormatError,
+    _reason,
+    check_unit_quats,
+    joint_permutation,
+    read_npz,
+)
 from chip.motion.kinematics import fk_batched
 from chip.motion.resample import TARGET_FPS, resample_clip
 from chip.robot.g1 import BODY_NAMES, JOINT_NAMES, NUM_JOINTS
@@ -62,6 +74,7 @@ ISAACLAB_JOINT_ORDER: tuple[str, ...] = tuple(
 )
 JOINT_ORDERS = {"unitree": JOINT_NAMES, "isaaclab": ISAACLAB_JOINT_ORDER}
 UNITREE_CSV_FPS = 30.0
+SOURCE_FPS_RANGE = (TARGET_FPS / 20.0, TARGET_FPS * 20.0)  # 2.5 .. 1000 Hz: resample factor within 20x
 QPOS_DIM = 7 + NUM_JOINTS  # 36
 
 
@@ -123,9 +136,13 @@ def _fps(path: Path, value, override: float | None) -> float:
         value = override
     if value is None:
         raise MotionFormatError(path, "fps", "frame rate missing from the file; pass it explicitly (--fps)")
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.size != 1 or not np.isfinite(arr[0]) or arr[0] <= 0:
-        raise MotionFormatError(path, "fps", f"expected one finite frame rate > 0, got {value!r}")
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        arr = np.array([np.nan, np.nan])
+    lo, hi = SOURCE_FPS_RANGE
+    if arr.size != 1 or not np.isfinite(arr[0]) or not lo <= arr[0] <= hi:
+        raise MotionFormatError(path, "fps", f"expected one frame rate > 0, within [{lo:g}, {hi:g}] Hz, got {value!r}")
     return float(arr[0])
 
 
@@ -160,11 +177,7 @@ def _names(path: Path, name: str, value) -> tuple[str, ...]:
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError) as e:
-        raise MotionFormatError(path, "<file>", f"expected a readable .npz without pickled objects ({e})") from e
+    return read_npz(path, "a readable .npz without pickled objects")
 
 
 # ---------------------------------------------------------------------------------------------- readers
@@ -254,8 +267,8 @@ def read_gmr(path: Path, meta: ClipMeta) -> RawMotion:
     try:
         with open(path, "rb") as f:
             data = _ArrayUnpickler(f).load()
-    except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError) as e:
-        raise MotionFormatError(path, "<file>", f"expected a GMR pickle of numpy arrays ({e})") from e
+    except Exception as e:  # noqa: BLE001 - refused globals, truncation, UnicodeDecodeError, ...
+        raise MotionFormatError(path, "<file>", f"expected a GMR pickle of numpy arrays ({_reason(e)})") from e
     if not isinstance(data, dict):
         raise MotionFormatError(path, "<file>", f"expected a dict, got {type(data).__name__}")
     fps = _fps(path, data.get("fps"), meta.fps)
@@ -333,7 +346,11 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
         name=meta.name or path.stem,
         origin=str(path),
     )
-    return resample_clip(clip, fps)
+    out = resample_clip(clip, fps)
+    if out.num_frames < MIN_FRAMES:
+        raise MotionFormatError(path, "fps", f"expected at least {MIN_FRAMES} frames at {fps:g} Hz, got "
+                                f"{out.num_frames} from {clip.num_frames} frames at {clip.fps:g} Hz (too short)")  # fmt: skip
+    return out
 
 
 def check_against_bodies(
@@ -366,7 +383,29 @@ def import_file(path: str | Path, fmt: str, meta: ClipMeta | None = None) -> Mot
     path, meta = Path(path), meta or ClipMeta()
     if not path.is_file():
         raise MotionFormatError(path, "<file>", "expected an existing file")
-    return to_clip(path, READERS[fmt](path, meta), meta)
+    try:
+        return to_clip(path, READERS[fmt](path, meta), meta)
+    except MotionFormatError:
+        raise
+    except Exception as e:  # noqa: BLE001 - an unforeseen decode problem still names the file
+        raise MotionFormatError(path, "<file>", f"expected a valid {fmt} file ({_reason(e)})") from e
+
+
+def validate_meta(meta: ClipMeta) -> None:
+    """Raise ``ValueError`` for unregistered object assets, a bad scene id or an unknown joint order."""
+    from chip.assets.objects import OBJECT_ASSETS
+    from chip.assets.scenes import get_scene
+
+    bad = [a for a in meta.object_assets if a not in OBJECT_ASSETS]
+    if bad:
+        raise ValueError(f"--object-asset {bad}: unknown object asset id; valid ids: {sorted(OBJECT_ASSETS)}")
+    if meta.scene_id:
+        try:
+            get_scene(meta.scene_id)
+        except KeyError as e:
+            raise ValueError(f"--scene-id: {e.args[0]}") from None
+    if meta.joint_order not in JOINT_ORDERS:
+        raise ValueError(f"--joint-order {meta.joint_order!r}: expected one of {list(JOINT_ORDERS)}")
 
 
 def import_path(
@@ -375,13 +414,31 @@ def import_path(
     """Import a file to ``dst`` (.npz), or every ``fmt`` file under directory ``src`` into directory ``dst``.
 
     Returns (written clip paths, {bad input file: error message}); bad files are reported, the rest converted.
+    Refuses (``ValueError``) an output that would overwrite an input, and an existing directory as the
+    output of a file input. Stale ``.*.tmp`` files of killed writes in ``dst`` are removed first.
     """
+    from chip.utils.checkpoint import clean_stale_tmp
+
     src, dst, meta = Path(src), Path(dst), meta or ClipMeta()
+    validate_meta(meta)
     if src.is_file():
-        return [import_file(src, fmt, meta).save(dst)], {}
+        out = dst if dst.suffix == ".npz" else dst.with_name(dst.name + ".npz")
+        if dst.is_dir():
+            raise ValueError(f"output {dst} is an existing directory; a file input needs an output .npz path")
+        if out.resolve() == src.resolve():
+            raise ValueError(f"output {out} is the input file; choose another output path")
+        clean_stale_tmp(out.parent)
+        return [import_file(src, fmt, meta).save(out)], {}
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: no such file or directory")
+    if dst.exists() and not dst.is_dir():
+        raise ValueError(f"output {dst} is an existing file; a directory input needs an output directory")
     files = sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in EXTENSIONS[fmt])
+    inputs = {p.resolve() for p in files}
+    clash = [p for p in files if (dst / p.relative_to(src).with_suffix(".npz")).resolve() in inputs]
+    if clash:
+        raise ValueError(f"output {dst} would overwrite input files (e.g. {clash[0]}); choose another output directory")
+    clean_stale_tmp(dst, recursive=True)
     written, failed = [], {}
     for path in tqdm(files, desc=f"import {fmt}", unit="file", disable=not progress):
         try:

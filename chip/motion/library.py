@@ -8,6 +8,11 @@ Corpus layout. ``corpus`` is one of
   directory searched recursively, or one ``.npz``) is relative to the yaml file.
 - a list of ``MotionClip`` objects (one source of weight 1), handy for tests and benchmarks.
 
+Loading reads each file's ``category`` field first and fully loads only the clips the ``categories`` filter
+keeps, so a corrupt clip of another category does not stop training; a bad file that is needed raises
+``MotionFormatError`` naming it. Corpus-level problems (unreadable yaml, bad fields, no clips, all weights
+zero) raise ``CorpusError`` (one line naming the file and the field).
+
 Sampling. A source is drawn with probability proportional to its ``weight`` (renormalised over the sources
 that keep clips after the ``categories`` filter); within a source a clip is drawn with probability proportional
 to its duration, so every second of a source's motion is equally likely. The start time is uniform in
@@ -38,7 +43,7 @@ import yaml
 from tqdm import tqdm
 
 from chip.motion.categories import CATEGORIES, category_index
-from chip.motion.clip import MotionClip
+from chip.motion.clip import MotionClip, peek_category
 from chip.motion.kinematics import angular_velocity, fk_torch, linear_velocity, neighbour_frames
 from chip.motion.rotations import quat_continuous
 from chip.robot.g1 import NUM_JOINTS, TRACKING_BODIES, body_indices
@@ -71,6 +76,14 @@ class MotionFrame:
     category: torch.Tensor  # (B,) long, index into CATEGORIES
 
 
+class CorpusError(ValueError):
+    """A corpus (yaml or directory) is malformed; the message names the file and the field."""
+
+
+class EmptyCorpusError(CorpusError):
+    """No clip of the requested categories in the corpus."""
+
+
 @dataclass
 class Source:
     name: str
@@ -87,23 +100,40 @@ def _clip_files(path: Path) -> list[Path]:
     return sorted(p for p in path.rglob("*.npz") if not any(part.startswith(".") for part in p.parts[-2:]))
 
 
+def _yaml_error(e: yaml.YAMLError) -> str:
+    """One line for a YAML error: problem and position."""
+    mark = getattr(e, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    what = getattr(e, "problem", None) or " ".join(str(e).split())
+    return f"{what}{where}"
+
+
 def read_corpus_yaml(path: Path) -> list[Source]:
-    """Sources listed in a corpus yaml (paths relative to the yaml file)."""
+    """Sources listed in a corpus yaml (paths relative to the yaml file); ``CorpusError`` on a bad file."""
     try:
-        spec = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise ValueError(f"{path}: cannot read corpus yaml ({e})") from e
+        spec = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise CorpusError(f"{path}: cannot read corpus yaml (not UTF-8 text)") from None
+    except OSError as e:
+        raise CorpusError(f"{path}: cannot read corpus yaml ({e.strerror})") from None
+    except yaml.YAMLError as e:
+        raise CorpusError(f"{path}: invalid corpus yaml ({_yaml_error(e)})") from None
     if not isinstance(spec, dict) or not isinstance(spec.get("sources"), list) or not spec["sources"]:
-        raise ValueError(f"{path}: field 'sources': expected a non-empty list of {{name, path, weight}}")
+        raise CorpusError(f"{path}: field 'sources': expected a non-empty list of {{name, path, weight}}")
     sources = []
     for i, entry in enumerate(spec["sources"]):
         if not isinstance(entry, dict) or "path" not in entry:
-            raise ValueError(f"{path}: field 'sources[{i}]': expected a mapping with 'path' (and 'name', 'weight')")
-        weight = float(entry.get("weight", 1.0))
+            raise CorpusError(f"{path}: field 'sources[{i}]': expected a mapping with 'path' (and 'name', 'weight')")
+        raw = entry.get("weight", 1.0)
+        weight = float(raw) if isinstance(raw, (int, float)) and not isinstance(raw, bool) else float("nan")
         if not np.isfinite(weight) or weight < 0:
-            raise ValueError(f"{path}: field 'sources[{i}].weight': expected a finite weight >= 0, got {weight}")
+            raise CorpusError(f"{path}: field 'sources[{i}].weight': expected a finite number >= 0, got {raw!r}")
         src_path = (path.parent / str(entry["path"])).resolve()
-        sources.append(Source(str(entry.get("name", entry["path"])), weight, _clip_files(src_path)))
+        try:
+            files = _clip_files(src_path)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{path}: field 'sources[{i}].path': {src_path} does not exist") from None
+        sources.append(Source(str(entry.get("name", entry["path"])), weight, files))
     return sources
 
 
@@ -219,7 +249,9 @@ class MotionLibrary:
             for s in sources:
                 loaded = []
                 for f in s.files:
-                    loaded.append(MotionClip.load(f))
+                    cat = peek_category(f) if categories is not None else None
+                    if categories is None or cat is None or cat in categories:  # unreadable: load names the error
+                        loaded.append(MotionClip.load(f))
                     bar.update()
                 per_source.append((s.name, s.weight, loaded))
             bar.close()
@@ -234,11 +266,12 @@ class MotionLibrary:
             clips += kept
             names.append(name)
             weights.append(weight)
+        where = corpus if isinstance(corpus, (str, Path)) else "<clips>"
         if not clips:
-            raise ValueError(f"motion corpus {corpus if isinstance(corpus, (str, Path)) else '<clips>'}: "
-                             f"no clips found (categories filter {categories})")
+            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories})")
         if sum(weights) <= 0:
-            raise ValueError(f"motion corpus {corpus}: all source weights are zero")
+            raise CorpusError(f"motion corpus {where}: field 'weight': every source with clips of categories "
+                              f"{categories} has weight 0 ({names}); give at least one a weight > 0")
         total = sum(weights)
         return clips, clip_source, names, [w / total for w in weights]
 

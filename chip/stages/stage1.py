@@ -14,6 +14,8 @@ rsl-rl's ``EmpiricalNormalization`` (its statistics live in the actor/critic sta
 from __future__ import annotations
 
 import datetime
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -27,18 +29,27 @@ from chip import REPO_ROOT
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
 from chip.envs.tracking.experts import expert_categories
+from chip.motion.clip import MotionFormatError
+from chip.motion.library import CorpusError
 from chip.utils.checkpoint import (
     CheckpointError,
+    RunDirLock,
+    RunDirLocked,
     atomic_write_text,
+    clean_stale_tmp,
     load_checkpoint,
     prune_checkpoints,
     save_checkpoint,
 )
+from chip.utils.config import ConfigError, validate_eval_config, validate_train_config
 
 CHECKPOINT_KIND = "chip.stage1"
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
 # config fields that must match between a checkpoint and the run that resumes or evaluates it
 ARCH_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization", "env.obs_objects")
+# errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
+USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
+               NotImplementedError)  # fmt: skip
 
 
 class ChipPPO(PPO):
@@ -90,17 +101,23 @@ def obs_dims(env: TrackingEnv) -> dict[str, int]:
 
 
 class ChipRunner(OnPolicyRunner):
-    """``OnPolicyRunner`` writing CHIP checkpoints (atomic, schema-versioned, with the resolved config)."""
+    """``OnPolicyRunner`` writing CHIP checkpoints (atomic, schema-versioned, with the resolved config).
+
+    Pruning keeps the ``keep_checkpoints`` newest ``model_*.pt`` that this runner wrote (``self.written``);
+    ``log_git_diff=False`` stops rsl-rl writing ``<log_dir>/git/*.diff`` (commit, status, uncommitted diff).
+    """
 
     def __init__(self, env: TrackingEnv, train_cfg: dict, log_dir: str | None, device: str, run_config: dict,
-                 keep_checkpoints: int = 3) -> None:  # fmt: skip
+                 keep_checkpoints: int = 3, log_git_diff: bool = True) -> None:  # fmt: skip
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_config = run_config
         self.keep_checkpoints = keep_checkpoints
         self.last_checkpoint: Path | None = None
-        self.add_git_repo_to_log(str(REPO_ROOT / "chip"))
-        if log_dir is not None:
-            atomic_write_text(Path(log_dir) / "config.yaml", yaml.safe_dump(run_config, sort_keys=False))
+        self.written: list[Path] = []  # model_*.pt written by this runner, oldest first
+        if log_git_diff:
+            self.add_git_repo_to_log(str(REPO_ROOT / "chip"))
+        else:
+            self.logger.git_status_repos.clear()  # rsl-rl lists its own package (inside this repo's .venv) too
 
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
@@ -113,7 +130,8 @@ class ChipRunner(OnPolicyRunner):
         policy = {k: state[k] for k in ("actor_state_dict", "obs_dims", "elapsed_steps")}
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
                         CHECKPOINT_KIND, it)  # fmt: skip
-        prune_checkpoints(Path(path).parent, "model_*.pt", self.keep_checkpoints)
+        self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
+        self.written = prune_checkpoints(self.written, self.keep_checkpoints)
 
     def load_checkpoint(self, ckpt: dict) -> None:
         """Restore actor, critic (incl. normalisers), optimizer and lr; continue after its iteration."""
@@ -136,7 +154,8 @@ def resolve_device(device: str) -> str:
 
 def load_library(corpus: str, expert: str, device: str):
     """The motion library of ``expert``'s categories from ``corpus``, with clear errors."""
-    from chip.motion.library import MotionLibrary, discover_sources
+    from chip.motion.clip import peek_category
+    from chip.motion.library import EmptyCorpusError, MotionLibrary, discover_sources
 
     categories = expert_categories(expert)
     path = Path(corpus)
@@ -149,11 +168,9 @@ def load_library(corpus: str, expert: str, device: str):
         )
     try:
         return MotionLibrary(path, device, categories=list(categories))
-    except ValueError as e:
-        from chip.motion.clip import MotionClip
-
-        found = sorted({MotionClip.load(f).category for s in discover_sources(path) for f in s.files[:200]})
-        raise ValueError(
+    except EmptyCorpusError as e:
+        found = sorted({c for s in discover_sources(path) for f in s.files[:200] if (c := peek_category(f))})
+        raise EmptyCorpusError(
             f"corpus {path} has no clips for expert {expert!r} (categories {list(categories)}); "
             f"categories present: {found}"
         ) from e
@@ -186,43 +203,106 @@ def check_compatible(ckpt: dict, run_config: dict, dims: dict[str, int], path: s
 
 
 # ------------------------------------------------------------------------------------------- train
+class TrainingInterrupted(Exception):
+    """Training stopped by SIGINT/SIGTERM after saving ``checkpoint``; ``exit_code`` is 128 + signal (130/143)."""
+
+    def __init__(self, signum: int, checkpoint: Path | None) -> None:
+        self.signum, self.checkpoint, self.exit_code = signum, checkpoint, 128 + signum
+        super().__init__(f"training interrupted by {signal.Signals(signum).name}; checkpoint {checkpoint}")
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM turned into an exception (handled like Ctrl-C)."""
+
+    signum = signal.SIGTERM
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated()
+
+
+def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None) -> None:
+    """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start)."""
+    hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
+    history = []
+    if hist_path.is_file():
+        try:
+            history = yaml.safe_load(hist_path.read_text())
+            assert isinstance(history, list)
+        except Exception:  # noqa: BLE001 - keep the unreadable file aside, start a new history
+            hist_path.replace(hist_path.with_name(hist_path.name + ".unreadable"))
+            print(f"[stage1] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
+            history = []
+    elif cfg_path.is_file():  # a run dir from before the history existed: keep its config as the first entry
+        history = [{"started": None, "start_iteration": None, "resumed_from": None,
+                    "config": yaml.safe_load(cfg_path.read_text())}]  # fmt: skip
+    history.append({"started": datetime.datetime.now().isoformat(timespec="seconds"),
+                    "start_iteration": start_iteration, "resumed_from": resumed_from, "config": run_config})  # fmt: skip
+    atomic_write_text(hist_path, yaml.safe_dump(history, sort_keys=False))
+    atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
+
+
 def train(cfg: DictConfig) -> Path:
-    """Train (or resume) one Stage-I expert; returns the last checkpoint path."""
+    """Train (or resume) one Stage-I expert; returns the last checkpoint path.
+
+    The run dir is ``run_dir=`` if given, else the resumed checkpoint's directory, else a new timestamped one;
+    it is locked for the run (``RunDirLock``). SIGINT and SIGTERM save a checkpoint, then raise
+    ``TrainingInterrupted`` (the CLI exits 130 / 143).
+    """
+    validate_train_config(cfg)
     expert_categories(cfg.expert)  # fail fast on a typo
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
                               f"{sorted(p.name for p in Path(cfg.resume).parent.glob('model_*.pt'))}")  # fmt: skip
+    if cfg.run_dir:
+        run_dir = Path(cfg.run_dir)
+    elif ckpt is not None:
+        run_dir = Path(cfg.resume).resolve().parent
+    else:
+        stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+        run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
+    in_main = threading.current_thread() is threading.main_thread()
+    prev_sigterm = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
+    try:
+        with RunDirLock(run_dir):
+            clean_stale_tmp(run_dir)
+            return _train_locked(cfg, device, ckpt, run_dir, prev_sigterm)
+    except KeyboardInterrupt as e:  # before the runner existed: nothing to save
+        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, prev_sigterm)
+
+
+def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path, prev_sigterm) -> Path:
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
     lib = load_library(cfg.corpus, cfg.expert, device)
     env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
     if ckpt is not None:
         check_compatible(ckpt, run_config, obs_dims(env), cfg.resume)
-        run_dir = Path(cfg.resume).resolve().parent
-    elif cfg.run_dir:
-        run_dir = Path(cfg.run_dir)
-    else:
-        stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
-        run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
-    run_dir.mkdir(parents=True, exist_ok=True)
     train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs, cfg.save_interval)
-    runner = ChipRunner(env, train_cfg, str(run_dir), device, run_config, cfg.keep_checkpoints)
+    runner = ChipRunner(env, train_cfg, str(run_dir), device, run_config, cfg.keep_checkpoints, cfg.log_git_diff)
     if ckpt is not None:
         runner.load_checkpoint(ckpt)
         print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
+    record_config(run_dir, run_config, runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None)
     print(f"[stage1] expert={cfg.expert} clips={lib.num_clips} envs={cfg.num_envs} device={device} "
           f"obs={obs_dims(env)} run_dir={run_dir}")  # fmt: skip
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
-    except KeyboardInterrupt:  # Ctrl-C / `timeout -s INT`: keep what was learned so far
+    except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM (preemption): keep what was learned so far
+        if prev_sigterm is not None:
+            signal.signal(signal.SIGTERM, prev_sigterm)  # a second SIGTERM kills; the write is atomic
         path = run_dir / f"model_{runner.current_learning_iteration}.pt"
         runner.save(str(path))
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
         print(f"[stage1] interrupted after iteration {runner.current_learning_iteration}; saved {path}")
+        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
     print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
     return runner.last_checkpoint
 
@@ -254,6 +334,7 @@ def evaluate(cfg: DictConfig) -> dict:
 
     if not cfg.checkpoint:
         raise ValueError("eval needs checkpoint=PATH (a model_*.pt written by scripts/train.py)")
+    validate_eval_config(cfg)
     expert_categories(cfg.expert)
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
@@ -288,4 +369,4 @@ def evaluate(cfg: DictConfig) -> dict:
     return report
 
 
-__all__ = ["ChipPPO", "ChipRunner", "rsl_rl_config", "train", "evaluate", "CHECKPOINT_KIND"]
+__all__ = ["ChipPPO", "ChipRunner", "rsl_rl_config", "train", "evaluate", "CHECKPOINT_KIND", "TrainingInterrupted"]

@@ -6,6 +6,7 @@ typed and ``chip.stages.run`` dispatches on it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
@@ -54,7 +55,8 @@ class TrainConfig:
     resume: str | None = None  # checkpoint path; continues its run (iteration, optimizer, normaliser)
     run_dir: str | None = None  # default runs/stage1/<expert>/<timestamp>
     save_interval: int = 50
-    keep_checkpoints: int = 3  # newest model_*.pt kept per run (0 = all)
+    keep_checkpoints: int = 3  # newest model_*.pt written by this invocation kept (0 = all); others never deleted
+    log_git_diff: bool = True  # rsl-rl writes <run_dir>/git/*.diff: commit, status and uncommitted diff of the repo
     env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
@@ -77,6 +79,45 @@ class EvalConfig:
     video_path: str | None = None  # default <checkpoint dir>/eval_<expert>.mp4
     video_width: int = 640
     video_height: int = 480
+
+
+class ConfigError(ValueError):
+    """A config value is out of range; the message names the field and what was expected."""
+
+
+def _get(cfg, dotted: str):
+    for key in dotted.split("."):
+        cfg = cfg[key]
+    return cfg
+
+
+def _check(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> None:
+    """Raise ``ConfigError`` for the first field not of ``type`` or not ``op`` (">=" or ">") its bound."""
+    for name, (kind, op, bound) in rules.items():
+        v = _get(cfg, name)
+        typed = (isinstance(v, int) if kind is int else isinstance(v, (int, float)) and math.isfinite(v))
+        if isinstance(v, bool) or not typed or not (v >= bound if op == ">=" else v > bound):
+            num = "an integer" if kind is int else "a finite number"
+            raise ConfigError(f"{what}: field '{name}': expected {num} {op} {bound}, got {v!r}")
+
+
+TRAIN_RULES = {
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "keep_checkpoints": (int, ">=", 0), "ppo.num_steps_per_env": (int, ">=", 1),
+    "ppo.minibatch_size": (int, ">=", 1), "ppo.num_learning_epochs": (int, ">=", 1),
+    "ppo.learning_rate": (float, ">", 0), "env.episode_length_s": (float, ">", 0),
+}  # fmt: skip
+EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0)}
+
+
+def validate_train_config(cfg) -> None:
+    """Check a ``TrainConfig``-shaped config before any work (``ConfigError`` naming the field)."""
+    _check(cfg, "train config", TRAIN_RULES)
+
+
+def validate_eval_config(cfg) -> None:
+    """Check an ``EvalConfig``-shaped config before any work (``ConfigError`` naming the field)."""
+    _check(cfg, "eval config", EVAL_RULES)
 
 
 def register_configs() -> None:

@@ -153,13 +153,15 @@ def stats_markdown(stats: dict) -> str:
 
 
 def write_outputs(out: Path, records: list[dict], stats: dict) -> None:
-    """corpus.yaml, stats.md, stats.json, quality.json."""
+    """corpus.yaml, stats.md, stats.json, quality.json (each written atomically)."""
     sources = [
         {"name": cat, "path": f"{cat}/", "weight": r["weight"], "files": r["files"]}
         for cat, r in stats["sources"].items()
         if r["files"] > 0
     ]
-    (out / "corpus.yaml").write_text(yaml.safe_dump({"sources": sources}, sort_keys=False))
-    (out / "stats.json").write_text(json.dumps(stats, indent=2))
-    (out / "stats.md").write_text(stats_markdown(stats))
-    (out / "quality.json").write_text(json.dumps(records, indent=1, default=float))
+    from chip.utils.checkpoint import atomic_write_text
+
+    atomic_write_text(out / "corpus.yaml", yaml.safe_dump({"sources": sources}, sort_keys=False))
+    atomic_write_text(out / "stats.json", json.dumps(stats, indent=2))
+    atomic_write_text(out / "stats.md", stats_markdown(stats))
+    atomic_write_text(out / "quality.json", json.dumps(records, indent=1, default=float))
