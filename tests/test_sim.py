@@ -216,3 +216,18 @@ def test_solver_limits_are_counted_per_world_step_not_printed(sim3):
     assert not sim3.bad_worlds.any()  # a solver limit is not a failure
     sim3.step()  # the bitmask is per control step: the next (calm) step adds nothing
     assert sim3.solver_limit_counts == after
+
+
+def test_body_poses_after_step_are_those_of_the_new_state(sim3):
+    """xpos/xquat after step() = C MuJoCo's kinematics of the post-step qpos (not of the last substep's start)."""
+    _stand(sim3)
+    sim3.ctrl[:] = sim3.ctrl + 0.3
+    for _ in range(3):
+        sim3.step()
+    m = sim3.world.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = sim3.qpos[1].double().numpy()
+    mujoco.mj_kinematics(m, d)
+    ids = sim3.world.robot_body_ids
+    np.testing.assert_allclose(sim3.body_pos_w[1].numpy(), d.xpos[ids], atol=1e-5)
+    np.testing.assert_allclose(sim3.body_quat_w[1].numpy(), d.xquat[ids], atol=1e-5)

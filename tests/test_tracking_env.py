@@ -124,3 +124,33 @@ def test_observation_groups(env):
     obj = env.get_observations()["object"]
     assert obj[0].abs().max() == 0 and obj[2].abs().max() == 0  # no object in these clips
     assert obj[1].abs().max() > 0 and obj[3, -1] == 1.0  # box clip 3 at 1.5 s: reference object active
+
+
+def test_nonfinite_action_fails_only_its_world(env):
+    """NaN/inf actions: that world holds its pose, ends as bad_world, is counted; the others are untouched."""
+    clips, times = [0, 1, 2, 3], [0.4, 0.4, 0.4, 0.4]
+    u = 0.3 * torch.ones(4, 29)
+    start(env, clips, times)
+    ref_obs, ref_reward, _, _ = env.step(u)
+    bad = u.clone()
+    bad[1, 3], bad[3, 0] = float("nan"), float("inf")
+    start(env, clips, times)
+    before = int(env._bad_action_count)
+    obs, reward, dones, _ = env.step(bad)
+    assert env.last_reasons["bad_world"].tolist() == [False, True, False, True]
+    assert dones[1] and dones[3] and reward[1] == 0 and reward[3] == 0
+    assert int(env._bad_action_count) - before == 2
+    for k in obs.keys():
+        assert torch.isfinite(obs[k]).all()
+        torch.testing.assert_close(obs[k][[0, 2]], ref_obs[k][[0, 2]], rtol=0, atol=0)
+    torch.testing.assert_close(reward[[0, 2]], ref_reward[[0, 2]], rtol=0, atol=0)
+
+
+def test_actions_are_clamped_to_the_documented_range(env):
+    from chip.envs.tracking.env import ACTION_CLIP
+
+    start(env, [0, 1, 2, 3], [0.4] * 4)
+    env.step(torch.full((4, 29), 50.0))
+    assert float(env.actions.max()) == ACTION_CLIP
+    torch.testing.assert_close(env.sim.ctrl[:, :29] if env.sim.ctrl.shape[1] > 29 else env.sim.ctrl,
+                               env.targets_from_actions(torch.full((4, 29), ACTION_CLIP)))  # fmt: skip

@@ -8,10 +8,12 @@ Step contract
 2. ``sim.step()`` advances ``decimation`` physics steps (one CUDA graph on GPU). Inside, parked objects are
    pinned after every physics step and per-body contact forces are accumulated; optionally the heightmap is
    ray-cast at the end (``heightmap_in_step``).
-3. After ``step()``: ``qpos``/``qvel`` hold the new state; ``xpos``, ``xquat``, ``cvel``, ``subtree_com``,
-   ``sensordata`` hold the kinematics computed *at the start of the last physics substep* (MuJoCo's usual
-   ``mj_step`` semantics); ``contact_forces`` holds, per robot body and contact category, the maximum over
-   the substeps of the net contact-force norm [N].
+3. After ``step()``: ``qpos``/``qvel`` hold the new state and ``xpos``, ``xquat``, ``cvel``, ``subtree_com``
+   hold its kinematics (recomputed after the last substep, inside the graph: plain ``mj_step`` would leave
+   them at the start of that substep, 5 ms stale, and a reset of *any* world would refresh them for all, so a
+   world's observation would depend on its neighbours' resets); ``sensordata`` is from the last substep;
+   ``contact_forces`` holds, per robot body and contact category, the maximum over the substeps of the net
+   contact-force norm [N].
 4. Failure handling: worlds with non-finite or runaway state, a full constraint buffer, or contacts lost to a
    full contact buffer are flagged in ``bad_worlds`` ``(N,) bool``, reset to the home state (stand keyframe,
    objects parked) and counted in ``failure_counts``. Other worlds are untouched. Callers terminate the
@@ -241,6 +243,7 @@ class Simulator:
                 ],
             )  # fmt: skip
             wp.launch(kernels.reduce_contact_forces, dim=self._force_sum.shape, inputs=[self._force_sum, self._force_max])
+        self._kinematics()  # body poses/velocities of the new state (see the step contract)
         if self.heightmap_in_step:
             self._cast_heightmap()
 

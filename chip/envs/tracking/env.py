@@ -32,6 +32,8 @@ OBS_GROUPS = ("proprio", "reference", "object", "privileged")
 ACTOR_GROUPS = ["proprio", "reference", "object"]
 CRITIC_GROUPS = ["proprio", "reference", "object", "privileged"]
 OBS_CLIP = 100.0  # observations are clamped to ±OBS_CLIP (guards the normaliser against outliers)
+# actions are clamped to ±ACTION_CLIP: twice the tanh mean's range, so only exploration noise is ever cut
+ACTION_CLIP = 2.0
 
 
 def object_slot_table(clip_object_assets: list[list[str]], max_objects: int) -> tuple[tuple[str, ...], np.ndarray]:
@@ -101,6 +103,8 @@ class TrackingEnv(VecEnv):
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=device)
         self.actions = torch.zeros(n, self.num_actions, **f32)
         self.last_actions = torch.zeros(n, self.num_actions, **f32)
+        self.bad_actions = torch.zeros(n, dtype=torch.bool, device=device)
+        self._bad_action_count = torch.zeros((), dtype=torch.long, device=device)
         self.present = torch.zeros(n, self.num_objects, dtype=torch.bool, device=device)
         self._steps = 0
         self._failure_log: dict[str, float] = {}
@@ -234,7 +238,16 @@ class TrackingEnv(VecEnv):
         return self._obs
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
-        self.actions.copy_(actions.detach())
+        """One control step. Everything returned belongs to the caller (copies, never overwritten later).
+
+        A world given a non-finite action holds its default pose this step, then ends its episode as a
+        ``bad_world`` (counted in ``Sim/failures_nonfinite_action``).
+        """
+        actions = actions.detach()
+        self.bad_actions.copy_(~torch.isfinite(actions).all(-1))
+        self.actions.copy_(torch.nan_to_num(actions, nan=0.0, posinf=0.0, neginf=0.0).clamp(-ACTION_CLIP, ACTION_CLIP))
+        self.actions.masked_fill_(self.bad_actions[:, None], 0.0)
+        self._bad_action_count += self.bad_actions.sum()
         self.sim.ctrl.copy_(self.targets_from_actions(self.actions))
         self.sim.step()
         self.times += self.dt
@@ -249,6 +262,7 @@ class TrackingEnv(VecEnv):
         if self._steps % max(self.cfg.failure_log_interval, 1) == 0:  # reading the counts syncs the device
             self._failure_log = {f"Sim/failures_{k}": float(v) for k, v in self.sim.failure_counts.items()}
             self._failure_log.update({f"Sim/limit_{k}": float(v) for k, v in self.sim.solver_limit_counts.items()})
+            self._failure_log["Sim/failures_nonfinite_action"] = float(self._bad_action_count)
         log.update(self._failure_log)
         reward, dones, truncated = out["reward"].clone(), out["dones"].clone(), out["truncated"].clone()
         self.extras = {"time_outs": truncated, "log": log}
@@ -288,12 +302,12 @@ class TrackingEnv(VecEnv):
         )  # fmt: skip
         reward, contrib = weighted_reward(terms, self.weights, self.dt)
         # a bad world's kinematics are from the failed substep (NaN/garbage): no reward, finite logs
-        bad = self.sim.bad_worlds
+        bad = self.sim.bad_worlds | self.bad_actions
         reward = torch.where(bad, 0.0, torch.nan_to_num(reward))
         contrib = {k: torch.where(bad, 0.0, torch.nan_to_num(v)) for k, v in contrib.items()}
         err = {k: torch.nan_to_num(v) for k, v in err.items()}
         reasons = early_terminations(self.cfg.termination, ref.body_pos[:, 0, 2], body_pos[:, 0, 2],
-                                     err["body_pos"], err["object_pos"], r_active, self.sim.bad_worlds)  # fmt: skip
+                                     err["body_pos"], err["object_pos"], r_active, bad)  # fmt: skip
         err["object_mask"] = r_active
         err["body_pos_global"] = torch.nan_to_num(torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1))
         return reward, contrib, err, reasons
