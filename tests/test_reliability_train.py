@@ -1,0 +1,183 @@
+"""Issue 9, training side: safe checkpoint loading, pruning only own checkpoints, run-dir lock, resume history
+and ``run_dir``, SIGINT/SIGTERM save + exit codes, config validation before any work, git-diff logging switch."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from hydra import compose, initialize_config_dir
+
+from chip import CONFIGS_DIR, REPO_ROOT
+from chip.stages import run
+from chip.stages.stage1 import CHECKPOINT_KIND
+from chip.utils.checkpoint import (
+    CheckpointError,
+    RunDirLock,
+    RunDirLocked,
+    clean_stale_tmp,
+    load_checkpoint,
+    prune_checkpoints,
+    save_checkpoint,
+)
+from chip.utils.config import ConfigError, register_configs
+from chip.utils.synthetic_corpus import write_synthetic_corpus
+
+register_configs()
+TINY = ["stage=1", "expert=trashcan", "num_envs=2", "device=cpu", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[16]"]
+
+
+def config(name: str, *overrides: str):
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        return compose(config_name=name, overrides=list(overrides))
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory) -> Path:
+    return write_synthetic_corpus(tmp_path_factory.mktemp("corpus"), ("trashcan",), 1, 1.0)
+
+
+# ------------------------------------------------------------------------------------------- checkpoint files
+class _Payload:
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def test_checkpoint_with_reduce_payload_is_refused(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "model_1.pt"
+    torch.save({"schema_version": 1, "kind": CHECKPOINT_KIND, "x": _Payload(marker)}, path)
+    with pytest.raises(CheckpointError, match=f"checkpoint {path} is not readable as a weights-only checkpoint"):
+        load_checkpoint(path, CHECKPOINT_KIND)
+    assert not marker.exists()  # the payload never ran
+    good = save_checkpoint(tmp_path / "ok.pt", {"w": torch.ones(2)}, {"expert": "trashcan"}, CHECKPOINT_KIND, 3)
+    assert load_checkpoint(good, CHECKPOINT_KIND)["iteration"] == 3
+
+
+def test_prune_touches_only_own_files_and_keeps_the_newest(tmp_path):
+    foreign = [tmp_path / "model_99.pt", tmp_path / "model_best.pt"]
+    own = [tmp_path / f"model_{i}.pt" for i in (5, 6, 7)]
+    for p in foreign + own:
+        p.write_bytes(b"x")
+    assert prune_checkpoints(own, 2) == own[1:]
+    assert all(p.exists() for p in foreign + own[1:]) and not own[0].exists()
+    assert prune_checkpoints(own[2:], 1) == own[2:] and own[2].exists()
+
+
+def test_run_dir_lock_live_and_stale(tmp_path):
+    with RunDirLock(tmp_path):
+        with pytest.raises(RunDirLocked, match=f"in use by process {os.getpid()}"):
+            RunDirLock(tmp_path).acquire()
+    assert not (tmp_path / ".lock").exists()  # released
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / ".lock").write_text(f"{holder.pid} {os.uname().nodename}\n")
+        with pytest.raises(RunDirLocked, match=f"process {holder.pid}"):
+            RunDirLock(tmp_path).acquire()
+    finally:
+        holder.kill()
+        holder.wait()
+    (tmp_path / ".lock").write_text(f"{_dead_pid()} {os.uname().nodename}\n")  # stale: taken over
+    lock = RunDirLock(tmp_path).acquire()
+    assert (tmp_path / ".lock").read_text().split()[0] == str(os.getpid())
+    lock.release()
+
+
+def test_stale_tmp_files_are_cleaned(tmp_path):
+    dead = tmp_path / f".model_3.pt.{_dead_pid()}.tmp"
+    live = tmp_path / f".model_4.pt.{os.getppid()}.tmp"
+    other = tmp_path / ".notes.tmp"  # not ours (no pid): kept
+    for p in (dead, live, other):
+        p.write_bytes(b"x")
+    assert clean_stale_tmp(tmp_path) == [dead]
+    assert live.exists() and other.exists()
+
+
+# ------------------------------------------------------------------------------------------- config
+@pytest.mark.parametrize("override,field", [
+    ("save_interval=0", "save_interval"), ("ppo.minibatch_size=0", "ppo.minibatch_size"),
+    ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"), ("max_iterations=0", "max_iterations"),
+    ("max_iterations=-3", "max_iterations"), ("env.episode_length_s=0", "env.episode_length_s"),
+    ("env.episode_length_s=-1.5", "env.episode_length_s"),
+])  # fmt: skip
+def test_bad_train_config_is_refused_before_any_work(tmp_path, override, field):
+    run_dir = tmp_path / "run"
+    with pytest.raises(ConfigError, match=f"field '{field}': expected") as e:
+        run(config("train", *TINY, f"corpus={tmp_path / 'no_corpus'}", f"run_dir={run_dir}", override), "train")
+    assert "\n" not in str(e.value) and not run_dir.exists()
+
+
+def test_bad_eval_horizon_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="field 'horizon_s': expected a finite number > 0"):
+        run(config("eval", "stage=1", "expert=trashcan", f"checkpoint={tmp_path / 'm.pt'}", "horizon_s=0"), "eval")
+
+
+def test_locked_run_dir_refuses_a_second_training(tmp_path, corpus):
+    with RunDirLock(tmp_path):
+        with pytest.raises(RunDirLocked, match=f"{tmp_path / '.lock'}: run directory is in use by process"):
+            run(config("train", *TINY, f"corpus={corpus}", f"run_dir={tmp_path}", "max_iterations=1"), "train")
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
+
+
+# ------------------------------------------------------------------------------------------- training runs
+def test_resume_keeps_foreign_checkpoints_history_and_honours_run_dir(tmp_path, corpus):
+    r1, r2 = tmp_path / "r1", tmp_path / "r2"
+    base = [*TINY, f"corpus={corpus}", "save_interval=1", "keep_checkpoints=2"]
+    run(config("train", *base, f"run_dir={r1}", "max_iterations=3"), "train")
+    assert sorted(p.name for p in r1.glob("model_*.pt")) == ["model_1.pt", "model_2.pt"]
+    assert list((r1 / "git").glob("*.diff"))  # rsl-rl's code-state logging is on by default
+    (r1 / "model_best.pt").write_bytes((r1 / "model_1.pt").read_bytes())
+    stale = r1 / f".model_7.pt.{_dead_pid()}.tmp"
+    stale.write_bytes(b"partial")
+
+    last = run(config("train", *base, f"resume={r1 / 'model_1.pt'}", "max_iterations=3"), "train")
+    names = sorted(p.name for p in r1.glob("model_*.pt"))
+    assert names == ["model_1.pt", "model_3.pt", "model_4.pt", "model_best.pt"], names  # resumed-from + best kept
+    assert Path(last) == r1 / "model_4.pt" and Path(last).is_file()
+    assert not stale.exists() and not (r1 / ".lock").exists()
+    history = yaml.safe_load((r1 / "config_history.yaml").read_text())
+    assert [h["start_iteration"] for h in history] == [0, 2]
+    assert history[0]["resumed_from"] is None and history[1]["resumed_from"] == str(r1 / "model_1.pt")
+    assert yaml.safe_load((r1 / "config.yaml").read_text())["resume"] == str(r1 / "model_1.pt")
+
+    run(config("train", *base, f"resume={last}", f"run_dir={r2}", "max_iterations=1", "log_git_diff=false"), "train")
+    assert (r2 / "model_5.pt").is_file() and not (r1 / "model_5.pt").exists()
+    assert load_checkpoint(r2 / "model_5.pt", CHECKPOINT_KIND)["iteration"] == 5
+    assert not list(r2.rglob("*.diff"))  # git logging off: no diff of the working tree in the run dir
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_saves_a_checkpoint_and_exits_nonzero(tmp_path, corpus, sig, code):
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *TINY, f"corpus={corpus}",
+           f"run_dir={run_dir}", "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
+    seen = []
+    for line in proc.stdout:  # wait until training runs (an iteration was logged)
+        seen.append(line)
+        if "Learning iteration" in line:
+            break
+    proc.send_signal(sig)
+    rest, _ = proc.communicate(timeout=600)
+    assert proc.returncode == code, "".join(seen[-20:]) + rest[-3000:]
+    m = re.search(r"interrupted after iteration (\d+); saved (\S+)", rest)
+    assert m, rest[-3000:]
+    assert load_checkpoint(m.group(2), CHECKPOINT_KIND)["iteration"] == int(m.group(1))
+    assert not (run_dir / ".lock").exists()
