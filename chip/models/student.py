@@ -1,0 +1,88 @@
+"""VQ-VAE student (paper Sec. 3.4): encoder E_η(o^E) → z ∈ R^D, EMA quantiser, decoder D_ψ(s^prop, z̃) → action.
+
+The action is the Stage-I action u (29 normalised PD-target offsets; the env maps u to PD targets), so the
+teacher's labels are used as they are. Decoder loss: squared error to the teacher's mean action, summed over
+joints and averaged over the batch — the NLL of a fixed-variance Gaussian up to scale and constant; the
+decoder is deterministic. L_VQ = L_bc + β · mean ‖z − sg[e_q]‖².
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from rsl_rl.modules import EmpiricalNormalization
+from torch import nn
+
+from chip.models.vq import EMAQuantizer, VQConfig, VQOut
+
+
+def relu_mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
+    layers, d = [], in_dim
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    return nn.Sequential(*layers, nn.Linear(d, out_dim))
+
+
+@dataclass
+class StudentConfig:
+    obs_dim: int  # o^E: the Stage-I actor observation (object inputs zero-padded)
+    prop_dim: int  # s^prop
+    action_dim: int = 29
+    encoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
+    decoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
+    vq: VQConfig = field(default_factory=VQConfig)
+    obs_normalization: bool = True  # running mean/std of o^E and s^prop, updated in training mode
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> StudentConfig:
+        d = dict(d)
+        return cls(**{**d, "vq": VQConfig(**d["vq"]),
+                      "encoder_hidden": tuple(d["encoder_hidden"]), "decoder_hidden": tuple(d["decoder_hidden"])})  # fmt: skip
+
+
+class VQStudent(nn.Module):
+    def __init__(self, cfg: StudentConfig):
+        super().__init__()
+        self.cfg = cfg
+        norm = EmpiricalNormalization if cfg.obs_normalization else (lambda _: nn.Identity())
+        self.obs_norm, self.prop_norm = norm(cfg.obs_dim), norm(cfg.prop_dim)
+        self.encoder = relu_mlp(cfg.obs_dim, cfg.encoder_hidden, cfg.vq.dim)
+        self.quantizer = EMAQuantizer(cfg.vq)
+        self.decoder = relu_mlp(cfg.prop_dim + cfg.vq.dim, cfg.decoder_hidden, cfg.action_dim)
+
+    def _normalize(
+        self, obs: torch.Tensor | None, prop: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        if self.training and self.cfg.obs_normalization:
+            self.prop_norm.update(prop)
+            if obs is not None:
+                self.obs_norm.update(obs)
+        return (None if obs is None else self.obs_norm(obs)), self.prop_norm(prop)
+
+    def forward(self, obs: torch.Tensor, prop: torch.Tensor) -> tuple[torch.Tensor, VQOut]:
+        """Reference-conditioned action (B, A) and the quantiser output, from o^E (B, O) and s^prop (B, P)."""
+        obs, prop = self._normalize(obs, prop)
+        vq = self.quantizer(self.encoder(obs))
+        return self.decoder(torch.cat((prop, vq.z_q), -1)), vq
+
+    def loss(self, obs, prop, teacher_action) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """L_VQ and its parts (detached): bc, commit, perplexity, codes_used."""
+        action, vq = self(obs, prop)
+        bc = (action - teacher_action).square().sum(-1).mean()
+        stats = {"bc": bc.detach(), "commit": vq.commit_loss.detach(), "perplexity": vq.perplexity,
+                 "codes_used": vq.codes_used}  # fmt: skip
+        return bc + vq.commit_loss, stats
+
+    @torch.no_grad()
+    def codes(self, obs: torch.Tensor) -> torch.Tensor:
+        """Teacher tokens q = Q(E(o^E)) (B,) for the prior; no normaliser or codebook update."""
+        return self.quantizer.nearest(self.encoder(self.obs_norm(obs)))
+
+    def decode(self, prop: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+        """Action (B, A) of skill tokens (B,) (prior acting, no reference)."""
+        return self.decoder(torch.cat((self.prop_norm(prop), self.quantizer.lookup(codes)), -1))
