@@ -1,30 +1,37 @@
 #!/usr/bin/env bash
-# Train the Stage-I experts named in $EXPERTS (default: locomotion trashcan) one after another, each for at most
-# $SECONDS_PER_EXPERT seconds of wall time (periodic atomic checkpoints; the timeout keeps the last good one),
-# then copy each run's policy, newest checkpoint and logs to $OUT. RESUME=1 continues /tmp/runs/<expert>;
-# EVAL=1 evaluates each policy (JSON inside runs_logs.tgz).
+# Train the Stage-I experts named in $EXPERTS (default: locomotion trashcan) concurrently on one GPU (one
+# 4096-env run leaves it partly idle), each for at most $SECONDS_PER_EXPERT s of wall time (SIGINT at the end:
+# the run saves its checkpoint), then evaluate each policy (EVAL=0 skips) and copy policy, newest checkpoint,
+# eval JSON and logs to $OUT. RESUME=1 continues /tmp/runs/<expert> from its newest model_*.pt.
+# Extra train.py overrides: $TRAIN_ARGS (e.g. "ppo.init_noise_std=0.5 env.action_scale=0.25").
 set -uo pipefail
 out=${OUT:-/tmp/out}
 mkdir -p "$out"
-for e in ${EXPERTS:-locomotion trashcan}; do
-  run=/tmp/runs/$e
-  extra=""
+dev=${DEVICE:-cuda}
+train_one() {
+  local e=$1 run=/tmp/runs/$1 extra=""
   if [ -n "${RESUME:-}" ]; then
+    local last
     last=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1)
     [ -n "$last" ] && extra="resume=$last"
   fi
-  timeout -s INT "${SECONDS_PER_EXPERT:-270}" python scripts/train.py stage=1 expert="$e" device="${DEVICE:-cuda}" \
-    num_envs="${NUM_ENVS:-4096}" max_iterations="${MAX_ITERS:-100000}" save_interval="${SAVE_INTERVAL:-20}" \
-    run_dir="$run" corpus="${CORPUS:-data/corpus}" $extra 2>&1 | grep -v '^Module' > "$out/train_$e.log"
-  tail -n 12 "$out/train_$e.log"
+  timeout -s INT "${SECONDS_PER_EXPERT:-270}" python scripts/train.py stage=1 expert="$e" device="$dev" \
+    num_envs="${NUM_ENVS:-4096}" max_iterations="${MAX_ITERS:-100000}" save_interval="${SAVE_INTERVAL:-25}" \
+    run_dir="$run" corpus="${CORPUS:-data/corpus}" $extra ${TRAIN_ARGS:-} 2>&1 | grep -v '^Module' > "$out/train_$e.log"
+  if [ "${EVAL:-1}" != 0 ] && [ -f "$run/policy.pt" ]; then
+    timeout "${EVAL_SECONDS:-90}" python scripts/eval.py stage=1 expert="$e" checkpoint="$run/policy.pt" device="$dev" \
+      corpus="${CORPUS:-data/corpus}" output="$out/eval_$e.json" 2>&1 | grep -v '^Module' | tail -n 15 > "$out/eval_$e.log"
+  fi
   cp "$run/policy.pt" "$out/policy_$e.pt" 2>/dev/null
+  local last
   last=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1)
   [ -n "$last" ] && cp "$last" "$out/model_$e.pt"
-  if [ -n "${EVAL:-}" ] && [ -f "$run/policy.pt" ]; then
-    timeout "${EVAL_SECONDS:-60}" python scripts/eval.py stage=1 expert="$e" checkpoint="$run/policy.pt" device="${DEVICE:-cuda}" \
-      corpus="${CORPUS:-data/corpus}" output="$run/eval_$e.json" 2>&1 | grep -v '^Module' | tail -n 15
-  fi
+}
+for e in ${EXPERTS:-locomotion trashcan}; do train_one "$e" & done
+wait
+for e in ${EXPERTS:-locomotion trashcan}; do
+  echo "== $e"; grep -E "Learning iteration|Mean episode length|Mean reward" "$out/train_$e.log" | tail -n 3
+  python -c "import json,sys; r=json.load(open(sys.argv[1])); print({k: r[k] for k in ('success_rate','mean_body_pos_error_m','fall_rate','terminations')})" "$out/eval_$e.json" 2>/dev/null
 done
-tar czf "$out/runs_logs.tgz" --exclude='*.pt' -C /tmp runs -C "$out" $(cd "$out" && ls train_*.log)
-rm -f "$out"/train_*.log
+tar czf "$out/runs_logs.tgz" --exclude='*.pt' -C /tmp runs
 ls -la "$out"
