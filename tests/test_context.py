@@ -141,6 +141,13 @@ def test_tokens_of_absent_modalities_are_flagged_and_finite():
     assert all(torch.isfinite(p.grad).all() for p in tok.parameters() if p.grad is not None)
 
 
+def test_prox_covers_every_g1_body_without_padding():
+    from chip.robot.g1 import BODY_NAMES
+
+    assert ContextSchema().prox == (len(BODY_NAMES), 3) == (30, 3)
+    assert ContextSchema().dim("prox") == 90
+
+
 def test_schema_travels_in_state_dict():
     tok = ContextTokenizer(ContextSchema(), d_model=8, hidden=8)
     state = tok.state_dict()

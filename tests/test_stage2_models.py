@@ -199,17 +199,20 @@ def test_vq_reconstruction_loss_falls_tenfold_on_a_fixed_batch():
     g = torch.Generator().manual_seed(0)
     b, obs_dim, prop_dim = 128, 48, 16
     obs = torch.randn(b, obs_dim, generator=g)
-    prop = obs[:, :prop_dim]
+    obs[:, :prop_dim] = torch.randn(4, prop_dim, generator=g).repeat(
+        b // 4, 1
+    )  # 4 robot states, 32 refs each:
+    prop = obs[:, :prop_dim]  # s^prop alone cannot tell the samples apart, the skill code has to
     teacher = torch.nn.Sequential(torch.nn.Linear(obs_dim, 64), torch.nn.ELU(), torch.nn.Linear(64, 29))
-    with torch.no_grad():  # a random teacher: tanh actions of the whole observation, not of s^prop alone
+    with torch.no_grad():  # a random teacher: tanh actions of the whole observation
         action = torch.tanh(2.0 * teacher(obs))
     cfg = StudentConfig(
-        obs_dim, prop_dim, encoder_hidden=(128, 128), decoder_hidden=(128, 128), vq=VQConfig(64, 16)
+        obs_dim, prop_dim, encoder_hidden=(128, 128), decoder_hidden=(128, 128), vq=VQConfig(128, 16)
     )
     student = VQStudent(cfg).train()
-    opt = torch.optim.AdamW(student.parameters(), lr=1e-3)
+    opt = torch.optim.AdamW(student.parameters(), lr=2e-3)
     first = None
-    for _ in range(150):  # fewer codes (64) than samples (128): the decoder needs both s^prop and the code
+    for _ in range(150):
         loss, stats = student.loss(obs, prop, action)
         first = float(stats["bc"]) if first is None else first
         opt.zero_grad()

@@ -103,7 +103,7 @@ def cfg_logits(
     w = torch.tensor([weights.get(n, 0.0) if isinstance(weights, dict) else weights for n in names],
                      dtype=prop.dtype, device=prop.device)  # (M,)  # fmt: skip
     only = torch.cat((torch.zeros(1, m, dtype=torch.bool), torch.eye(m, dtype=torch.bool))).to(avail.device)
-    masks = (only.unsqueeze(1) & avail.unsqueeze(0)).reshape(-1, m)  # ((1 + M)·B, M)
+    masks = only.unsqueeze(1).expand(-1, b, -1).reshape(-1, m)  # ((1 + M)·B, M); unavailable m: gain 0 below
     rep = lambda t: t.repeat(1 + m, *([1] * (t.dim() - 1)))  # noqa: E731
     logits = prior(rep(prop), {k: rep(v) for k, v in ctx.items()}, masks, drop=False).view(1 + m, b, -1)
     uncond = logits[0]
