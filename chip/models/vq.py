@@ -2,9 +2,9 @@
 
 Codebook updates (training mode only, no gradients): EMA of per-code assignment counts N_k and sums S_k with
 ``decay``, Laplace-smoothed counts, e_k = S_k / N_k. Initialisation: k-means++ (D² sampling) on the first
-training batch, N_k := B / K. Dead-code rule: after every update, each code whose EMA count N_k is below ``dead_threshold``
-(assignments per update) is moved to a random encoder output z of the current batch, with N_k := threshold and
-S_k := threshold · z; a restarted code that then wins nothing is moved again on the next update.
+training batch, N_k := B / K. Dead-code rule: after every update, each code whose EMA count N_k is below
+``dead_threshold`` (assignments per update) is moved to a random encoder output z of the current batch, with
+N_k := threshold and S_k := threshold · z; a restarted code that then wins nothing is moved again next update.
 """
 
 from __future__ import annotations
