@@ -154,3 +154,23 @@ def test_actions_are_clamped_to_the_documented_range(env):
     assert float(env.actions.max()) == ACTION_CLIP
     torch.testing.assert_close(env.sim.ctrl[:, :29] if env.sim.ctrl.shape[1] > 29 else env.sim.ctrl,
                                env.targets_from_actions(torch.full((4, 29), ACTION_CLIP)))  # fmt: skip
+
+
+@pytest.mark.parametrize("when, expected", [("present", True), ("active", False)])
+def test_drift_from_an_inactive_object_terminates_when_present(when, expected):
+    """Box clip before the pick-up (m_o = 0): robot 0.6 m sideways of its reference, box where the clip has it."""
+    lib = MotionLibrary(CLIPS, "cpu", progress=False)
+    cfg = TrackingEnvConfig()
+    cfg.termination.object_position_when = when
+    env = TrackingEnv(cfg, lib, num_envs=2, device="cpu", seed=0)
+    ids, clips, times = torch.arange(2), torch.tensor([1, 1]), torch.tensor([0.2, 0.2])  # box_stand, first half
+    env.reset_to(ids, clips, times)
+    f = env.lib.query(clips, times)
+    moved = f.root_pos[1:2].clone()
+    moved[:, 1] += 0.6
+    env.sim.reset(torch.tensor([1]), root_pos=moved, root_quat=f.root_quat[1:2], joint_pos=f.joint_pos[1:2],
+                  object_pos=f.object_pos[1:2], object_quat=f.object_quat[1:2])  # fmt: skip
+    _, _, err, reasons = env._reward_and_terminations(f)
+    assert not err["object_mask"].any()  # the reference object is not active yet
+    assert reasons["object_position"].tolist() == [False, expected]
+    assert not reasons["body_position"].any()  # the aligned pose is perfect: only the object check can fire

@@ -60,6 +60,9 @@ class TrackingEnv(VecEnv):
     def __init__(self, cfg: TrackingEnvConfig, library, num_envs: int, device: str = "cpu", seed: int = 0):
         from chip.sim import Simulator, WorldConfig, build_world
 
+        if cfg.termination.object_position_when not in ("present", "active"):
+            raise ValueError(f"env.termination.object_position_when={cfg.termination.object_position_when!r}; "
+                             "expected 'present' or 'active'")  # fmt: skip
         if not cfg.action_scale > 0:
             raise ValueError(f"env.action_scale must be > 0 (PD offset per unit action in τ_max/k_p), got {cfg.action_scale}")
         self.cfg = cfg
@@ -289,7 +292,7 @@ class TrackingEnv(VecEnv):
     def _reward_and_terminations(self, ref):
         body_pos, body_quat, body_lin, body_ang = self._tracked_state()
         obj_pos, obj_quat, _, _ = self._object_state()
-        r_pos, r_quat, _, _, r_active, _ = self._objects_in_slots(ref, self.clip_ids)
+        r_pos, r_quat, _, _, r_active, r_present = self._objects_in_slots(ref, self.clip_ids)
         terms, err = tracking_terms(
             cfg=self.cfg.reward,
             body_pos=body_pos, body_quat=body_quat, body_lin_vel=body_lin, body_ang_vel=body_ang,
@@ -306,8 +309,9 @@ class TrackingEnv(VecEnv):
         reward = torch.where(bad, 0.0, torch.nan_to_num(reward))
         contrib = {k: torch.where(bad, 0.0, torch.nan_to_num(v)) for k, v in contrib.items()}
         err = {k: torch.nan_to_num(v) for k, v in err.items()}
+        obj_checked = r_present if self.cfg.termination.object_position_when == "present" else r_active
         reasons = early_terminations(self.cfg.termination, ref.body_pos[:, 0, 2], body_pos[:, 0, 2],
-                                     err["body_pos"], err["object_pos"], r_active, bad)  # fmt: skip
+                                     err["body_pos"], err["object_pos"], obj_checked, bad)  # fmt: skip
         err["object_mask"] = r_active
         err["body_pos_global"] = torch.nan_to_num(torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1))
         return reward, contrib, err, reasons

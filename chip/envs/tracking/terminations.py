@@ -4,7 +4,11 @@ Thresholds (defaults in ``TerminationConfig``, documented in docs/results/stage1
     anchor height    |p_a*^z − p_a^z| > 0.25 m                       (fell / jumped off the reference)
     body position    max_b ||p̃_b* − p_b|| > 0.5 m after the reference alignment (pose diverged; the planar
                      drift is removed by the alignment and handled by the anchor reward, not by termination)
-    object position  max over active objects of e_o^p > 0.5 m        (object lost; only where m_o = 1)
+    object position  max over the clip's objects of e_o^p > 0.5 m    (object lost, or the robot drifted away from
+                     where the clip meets it). ``object_position_when="present"`` (default) checks every object
+                     the clip has, also before it is picked up (m_o = 0): measured on an H200, with the check
+                     only where m_o = 1 the robot drifted 0.2-0.7 m from the box during the approach and 34 of
+                     40 box clips ended at the moment of the pick-up; "active" is that older behaviour.
     bad world        the simulator flagged the world (NaN / overflow) in the last step
 Time-outs (bootstrapped, rsl-rl ``time_outs``): the clip reached its end, or the episode reached its cap.
 """
@@ -23,6 +27,7 @@ class TerminationConfig:
     anchor_height: float = 0.25  # m
     body_position: float = 0.5  # m
     object_position: float = 0.5  # m
+    object_position_when: str = "present"  # "present": whenever the clip has the object; "active": only m_o = 1
 
 
 def anchor_height_exceeded(ref_anchor_z: torch.Tensor, anchor_z: torch.Tensor, threshold: float) -> torch.Tensor:
