@@ -2,7 +2,7 @@
 # Train the Stage-I experts named in $EXPERTS (default: locomotion trashcan) concurrently on one GPU (one
 # 4096-env run leaves it partly idle), each for at most $SECONDS_PER_EXPERT s of wall time (SIGINT at the end:
 # the run saves its checkpoint), then evaluate each policy (EVAL=0 skips) and copy policy, newest checkpoint,
-# eval JSON and logs to $OUT. RESUME=1 continues /tmp/runs/<expert> from its newest model_*.pt.
+# eval JSON and one tarball of logs + TensorBoard events to $OUT (≤ 8 files for two experts). RESUME=1 continues /tmp/runs/<expert> from its newest model_*.pt.
 # Extra train.py overrides: $TRAIN_ARGS (e.g. "ppo.init_noise_std=0.5 env.action_scale=0.25").
 set -uo pipefail
 out=${OUT:-/tmp/out}
@@ -33,5 +33,7 @@ for e in ${EXPERTS:-locomotion trashcan}; do
   echo "== $e"; grep -E "Learning iteration|Mean episode length|Mean reward" "$out/train_$e.log" | tail -n 3
   python -c "import json,sys; r=json.load(open(sys.argv[1])); print({k: r[k] for k in ('success_rate','mean_body_pos_error_m','fall_rate','terminations')})" "$out/eval_$e.json" 2>/dev/null
 done
+# the device returns at most 8 files: logs and TensorBoard events travel as one tarball
+mkdir -p /tmp/runs/_logs && mv "$out"/train_*.log "$out"/eval_*.log /tmp/runs/_logs/ 2>/dev/null
 tar czf "$out/runs_logs.tgz" --exclude='*.pt' -C /tmp runs
 ls -la "$out"
