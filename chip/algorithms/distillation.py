@@ -1,0 +1,133 @@
+"""Stage-II distillation (paper Sec. 3.4): DAgger from the Stage-I experts into the VQ-VAE student and the prior.
+
+Readable top to bottom, as rsl-rl's algorithms: the rollout buffer, the action the env executes (teacher
+forcing annealed into the student), then ``update`` — per mini-batch one AdamW step on
+
+    L = L_VQ(student; teacher actions) + w_prior · CE(prior(s^prop_{t-4:t}, context, δ), sg[Q(E(o^E_t))])
+
+Choices where the paper is silent (docs/stage2.md): one joint phase, the prior's targets are the *current*
+student's tokens, detached, so the prior never shapes the codebook; teacher forcing: each env executes the
+teacher's action with probability β_k = max(0, 1 − k / K_tf) at iteration k, else the student's (per env and
+step), and every state is labelled by the teacher either way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+@dataclass
+class DistillationConfig:
+    """Supplement, Stage II: horizon 32, mini-batch 8192, 3 mini-epochs, AdamW 2e-4, gradient clip 1.0."""
+
+    num_steps_per_env: int = 32
+    minibatch_size: int = 8192
+    num_learning_epochs: int = 3
+    learning_rate: float = 2.0e-4
+    weight_decay: float = 1.0e-6
+    max_grad_norm: float = 1.0
+    prior_weight: float = 1.0
+    teacher_forcing_iterations: int = 100  # K_tf: β falls linearly from 1 to 0 over these iterations
+
+
+class DistillationBuffer:
+    """Fixed (T, N, ...) tensors of one rollout: student input o^E, s^prop history, context, δ, teacher action."""
+
+    def __init__(self, horizon: int, num_envs: int, obs_dim: int, history: int, prop_dim: int,
+                 context_shapes: dict[str, tuple[int, ...]], num_modalities: int, action_dim: int,
+                 device: str) -> None:  # fmt: skip
+        t, n, f = horizon, num_envs, dict(device=device)
+        self.obs = torch.zeros(t, n, obs_dim, **f)
+        self.prop_hist = torch.zeros(t, n, history, prop_dim, **f)  # oldest first; the last frame is s_t
+        self.context = {k: torch.zeros(t, n, *s, **f) for k, s in context_shapes.items()}
+        self.avail = torch.zeros(t, n, num_modalities, dtype=torch.bool, **f)
+        self.teacher_action = torch.zeros(t, n, action_dim, **f)
+        self.horizon, self.step = horizon, 0
+
+    def add(self, obs, prop_hist, context: dict[str, torch.Tensor], avail, teacher_action) -> None:
+        if self.step >= self.horizon:
+            raise RuntimeError(f"DistillationBuffer is full ({self.horizon} steps); call clear() after update()")
+        i = self.step
+        self.obs[i].copy_(obs)
+        self.prop_hist[i].copy_(prop_hist)
+        for k, v in self.context.items():
+            v[i].copy_(context[k])
+        self.avail[i].copy_(avail)
+        self.teacher_action[i].copy_(teacher_action)
+        self.step += 1
+
+    def clear(self) -> None:
+        self.step = 0
+
+    def minibatches(self, minibatch_size: int, epochs: int, generator: torch.Generator | None = None) -> Iterator[dict]:
+        """Shuffled mini-batches over the filled steps; every sample exactly once per epoch."""
+        flat = lambda x: x[: self.step].flatten(0, 1)  # noqa: E731
+        data = {"obs": flat(self.obs), "prop_hist": flat(self.prop_hist), "avail": flat(self.avail),
+                "teacher_action": flat(self.teacher_action), "context": {k: flat(v) for k, v in self.context.items()}}  # fmt: skip
+        total = data["obs"].shape[0]
+        for _ in range(epochs):
+            perm = torch.randperm(total, device=data["obs"].device, generator=generator)
+            for start in range(0, total, minibatch_size):
+                idx = perm[start : start + minibatch_size]
+                yield {k: ({c: x[idx] for c, x in v.items()} if isinstance(v, dict) else v[idx]) for k, v in data.items()}
+
+
+def teacher_forcing_probability(iteration: int, cfg: DistillationConfig) -> float:
+    """β_k = max(0, 1 − k / K_tf); K_tf = 0 means the student acts from the start."""
+    if cfg.teacher_forcing_iterations <= 0:
+        return 0.0
+    return max(0.0, 1.0 - iteration / cfg.teacher_forcing_iterations)
+
+
+class Distillation:
+    """Student (``chip.models.student.VQStudent``) and prior (``chip.models.prior.InteractionPrior``) trained jointly."""
+
+    def __init__(self, student: nn.Module, prior: nn.Module, cfg: DistillationConfig) -> None:
+        self.student, self.prior, self.cfg = student, prior, cfg
+        params = list(student.parameters()) + list(prior.parameters())
+        self.optimizer = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, prop: torch.Tensor, teacher_action: torch.Tensor, iteration: int,
+            generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+        """The action (N, A) the env executes: the teacher's with probability β_k per env, else the student's."""
+        beta = teacher_forcing_probability(iteration, self.cfg)
+        if beta >= 1.0:
+            return teacher_action
+        was_training = self.student.training
+        self.student.eval()
+        student_action, _ = self.student(obs, prop)
+        self.student.train(was_training)
+        use_teacher = torch.rand(obs.shape[0], 1, device=obs.device, generator=generator) < beta
+        return torch.where(use_teacher, teacher_action, student_action)
+
+    def update(self, buffer: DistillationBuffer, generator: torch.Generator | None = None) -> dict[str, float]:
+        """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics."""
+        self.student.train()
+        self.prior.train()
+        sums: dict[str, float] = {}
+        n = 0
+        for mb in buffer.minibatches(self.cfg.minibatch_size, self.cfg.num_learning_epochs, generator):
+            prop = mb["prop_hist"][:, -1]
+            vq_loss, stats = self.student.loss(mb["obs"], prop, mb["teacher_action"])
+            codes = self.student.codes(mb["obs"])  # (B,) detached targets
+            logits = self.prior(mb["prop_hist"], mb["context"], mb["avail"])
+            prior_loss = nn.functional.cross_entropy(logits, codes)
+            loss = vq_loss + self.cfg.prior_weight * prior_loss
+            self.optimizer.zero_grad()
+            loss.backward()
+            # clipped separately: a joint norm would let the prior's gradients scale the student's step
+            nn.utils.clip_grad_norm_(self.student.parameters(), self.cfg.max_grad_norm)
+            nn.utils.clip_grad_norm_(self.prior.parameters(), self.cfg.max_grad_norm)
+            self.optimizer.step()
+            top1 = (logits.argmax(-1) == codes).float().mean()
+            values = {"loss_vq": vq_loss, "loss_prior": prior_loss, "prior_top1": top1, **stats}
+            for k, v in values.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            n += 1
+        buffer.clear()
+        return {k: v / max(n, 1) for k, v in sums.items()}
