@@ -278,11 +278,6 @@ class Simulator:
         mjw.com_pos(self.m, self.d)
         mjw.com_vel(self.m, self.d)
 
-    def forward(self) -> None:
-        """Full ``mj_forward`` for all worlds (positions, velocities, contacts, sensors)."""
-        with wp.ScopedDevice(self.device):
-            mjw.forward(self.m, self.d)
-
     def heightmap(self) -> torch.Tensor:
         """(N, S, S) scene height minus robot base height on the heading-aligned grid (x rows, y columns)."""
         if not self.heightmap_in_step:
@@ -526,10 +521,6 @@ class Simulator:
     @property
     def object_active(self) -> torch.Tensor:  # (N, M) bool
         return self._parked_t[:, : self.world.num_objects] == 0
-
-    def heading_yaw(self) -> torch.Tensor:  # (N,)
-        q = self.root_quat
-        return torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
 
 
 __all__ = ["Simulator", "resolve_device"]
