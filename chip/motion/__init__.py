@@ -1,7 +1,7 @@
 """Motion data: clip format, importers, resampling, forward kinematics and the batched motion library.
 
 - ``clip``: ``MotionClip`` (one self-describing ``.npz`` per clip), ``MotionFormatError``.
-- ``categories``: ``CATEGORIES`` (the expert groups) and their integer ids.
+- ``categories``: the one category table (object asset, scene, source weight, expert) and the views derived from it.
 - ``importers``: ``import_file`` / ``import_path`` for beyondmimic, omniretarget, gmr and unitree_csv files
   (CLI: ``scripts/import_motion.py``).
 - ``resample``: ``resample_clip`` to 50 Hz (lerp / slerp).

@@ -10,12 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from chip.motion.categories import CATEGORY_OBJECT
 from chip.motion.clip import MotionClip
 from chip.robot import g1
-
-# object assets per motion category that has one
-CATEGORY_OBJECT = {"box_transport": "box", "trashcan": "trashcan", "plasticbox": "plasticbox",
-                   "largetable": "largetable", "woodchair": "woodchair"}  # fmt: skip
 
 
 def synthetic_clip(category: str, duration_s: float = 2.0, speed: float = 0.0, yaw: float = 0.0,

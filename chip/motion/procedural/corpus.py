@@ -17,9 +17,9 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from chip.motion.categories import CATEGORIES, category_index
+from chip.motion.categories import CATEGORIES, HAS_OBJECT, HAS_SCENE, SOURCE_WEIGHTS, category_index
 
-# Clips per category at --scale 1 and the paper's source weights (objects share 0.45 equally).
+# Clips per category at --scale 1; source weights, object and scene flags come from the category table.
 DEFAULT_COUNTS = {
     "locomotion": 6,
     "box_transport": 40,
@@ -29,12 +29,8 @@ DEFAULT_COUNTS = {
     "largetable": 30,
     "woodchair": 30,
 }
-WEIGHTS = {"locomotion": 0.05, "box_transport": 0.05, "scene": 0.45} | {
-    c: 0.45 / 4 for c in ("trashcan", "plasticbox", "largetable", "woodchair")
-}
+WEIGHTS = SOURCE_WEIGHTS  # the paper's source weights (objects share 0.45 equally)
 MAX_ATTEMPTS = 3
-HAS_OBJECT = {c: c not in ("locomotion", "scene") for c in CATEGORIES}
-HAS_SCENE = {c: c == "scene" for c in CATEGORIES}
 
 
 @dataclass

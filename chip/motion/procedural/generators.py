@@ -8,12 +8,14 @@ trashcan: push or drag; largetable: push; woodchair: push or pull (hands on the 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from chip.assets.objects import get_object
 from chip.assets.scenes import SCENE_IDS_TRAIN, get_scene
+from chip.motion.categories import CATEGORIES, CATEGORY_OBJECT, OBJECT_CATEGORY
 from chip.motion.clip import MotionClip
 from chip.motion.procedural import base
 from chip.motion.procedural.assemble import STAND_Z, solve_motion
@@ -246,7 +248,7 @@ def gen_object(rng: np.random.Generator, asset_id: str) -> MotionClip:
         pelvis_weight=1.0 - 0.8 * squat,
     )  # fmt: skip
     obj_quat = np.stack([np.cos(obj_yaw / 2), 0 * obj_yaw, 0 * obj_yaw, np.sin(obj_yaw / 2)], -1)
-    category = "box_transport" if asset_id == "box" else asset_id
+    category = OBJECT_CATEGORY[asset_id]
     verb = "lifts, carries and places" if it.lift else ("drags" if tl["backwards"] else "pushes")
     return _clip(
         qpos,
@@ -260,12 +262,6 @@ def gen_object(rng: np.random.Generator, asset_id: str) -> MotionClip:
     )
 
 
-GENERATORS = {
-    "locomotion": gen_locomotion,
-    "box_transport": lambda rng: gen_object(rng, "box"),
-    "scene": gen_scene,
-    "trashcan": lambda rng: gen_object(rng, "trashcan"),
-    "plasticbox": lambda rng: gen_object(rng, "plasticbox"),
-    "largetable": lambda rng: gen_object(rng, "largetable"),
-    "woodchair": lambda rng: gen_object(rng, "woodchair"),
-}
+# one generator per category, in table order; object categories share ``gen_object`` with their table asset
+_NO_OBJECT = {"locomotion": gen_locomotion, "scene": gen_scene}
+GENERATORS = {c: _NO_OBJECT.get(c) or functools.partial(gen_object, asset_id=CATEGORY_OBJECT[c]) for c in CATEGORIES}
