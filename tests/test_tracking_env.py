@@ -161,7 +161,7 @@ def test_drift_from_an_inactive_object_terminates_when_present(when, expected):
     """Box clip before the pick-up (m_o = 0): robot 0.6 m sideways of its reference, box where the clip has it."""
     lib = MotionLibrary(CLIPS, "cpu", progress=False)
     cfg = TrackingEnvConfig()
-    cfg.termination.object_position_when = when
+    cfg.terminations["object_position"].params["when"] = when
     env = TrackingEnv(cfg, lib, num_envs=2, device="cpu", seed=0)
     ids, clips, times = torch.arange(2), torch.tensor([1, 1]), torch.tensor([0.2, 0.2])  # box_stand, first half
     env.reset_to(ids, clips, times)

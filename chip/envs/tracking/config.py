@@ -1,24 +1,66 @@
-"""Typed configuration of the Stage-I tracking environment (also the Hydra schema of ``env.*``)."""
+"""Typed configuration of the Stage-I tracking environment (also the Hydra schema of ``env.*``).
+
+Terms are config entries ``{name: TermConfig(weight, params)}`` (``chip.envs.terms``); the defaults are the
+paper's (``RewardConfig``, ``TerminationConfig``). ``upgrade_env_config`` reads the flat layout of checkpoints
+written before the term registry (``reward.w_*``/``sigma_*``, ``termination.*``).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
-from chip.envs.tracking.rewards import RewardConfig
+from chip.envs.core import EnvConfig
+from chip.envs.terms import TermConfig
+from chip.envs.tracking.rewards import TERM_NAMES, RewardConfig
 from chip.envs.tracking.terminations import TerminationConfig
+
+# the rewards whose term is an RBF kernel of an error (parameter sigma)
+KERNEL_TERMS = ("anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel",
+                "object_pos", "object_rot")  # fmt: skip
+
+
+def reward_terms(r: RewardConfig) -> dict[str, TermConfig]:
+    """The Stage-I reward entries of the paper's table, in its order (``TERM_NAMES``)."""
+    params = {k: {"sigma": getattr(r, f"sigma_{k}")} for k in KERNEL_TERMS}
+    params["undesired_contacts"] = {"threshold": r.contact_threshold}
+    return {k: TermConfig(weight=getattr(r, f"w_{k}"), params=params.get(k, {})) for k in TERM_NAMES}
+
+
+def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
+    """The Stage-I termination entries (``threshold <= 0`` disables one)."""
+    return {
+        "anchor_height": TermConfig(params={"threshold": t.anchor_height}),
+        "body_position": TermConfig(params={"threshold": t.body_position}),
+        "object_position": TermConfig(params={"threshold": t.object_position, "when": t.object_position_when}),
+        "bad_world": TermConfig(),
+    }
+
+
+def observation_groups() -> dict[str, dict[str, TermConfig]]:
+    """Stage-I observation groups, one term each (layout in ``chip.envs.tracking.observations``)."""
+    return {g: {g: TermConfig()} for g in ("proprio", "reference", "object", "privileged")}
 
 
 @dataclass
-class TrackingEnvConfig:
-    """Stage-I tracking env settings; defaults follow the paper (200 Hz physics, 50 Hz control)."""
+class TrackingEnvConfig(EnvConfig):
+    """Stage-I tracking env settings: the core's plus the motion command's and the Stage-I terms."""
 
-    action_scale: float = 1.0  # PD offset per unit action in units of τ_max/k_p (chip.envs.actions; mjlab: 0.25)
-    decimation: int = 4  # physics steps per control step (Δt = 4 × 0.005 s)
-    episode_length_s: float = 20.0  # episode cap [s]; reaching it (or the clip end) is a bootstrapped time-out
     obs_objects: int = 1  # object slots K in the observation (fixed so all experts share one o^E layout)
     scene_boxes: int = 0  # furniture slots per world; 0 = as many as the expert's largest scene needs
-    self_collision: bool = False  # robot-robot contacts (also feed P_contact when on)
-    cuda_graph: bool = True  # on CUDA, replay the per-step reward/observation tensor work as CUDA graphs
-    failure_log_interval: int = 24  # control steps between reads of sim.failure_counts (each read syncs)
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    termination: TerminationConfig = field(default_factory=TerminationConfig)
+    rewards: dict[str, TermConfig] = field(default_factory=lambda: reward_terms(RewardConfig()))
+    terminations: dict[str, TermConfig] = field(default_factory=lambda: termination_terms(TerminationConfig()))
+    observations: dict[str, dict[str, TermConfig]] = field(default_factory=observation_groups)
+
+
+def upgrade_env_config(env: dict) -> dict:
+    """A saved ``env`` config in the current layout: the flat ``reward``/``termination`` of older checkpoints
+    become ``rewards``/``terminations`` term entries (same values)."""
+    env = dict(env)
+    if "reward" in env:
+        names = {f.name for f in fields(RewardConfig)}
+        env["rewards"] = reward_terms(RewardConfig(**{k: v for k, v in env.pop("reward").items() if k in names}))
+    if "termination" in env:
+        names = {f.name for f in fields(TerminationConfig)}
+        t = TerminationConfig(**{k: v for k, v in env.pop("termination").items() if k in names})
+        env["terminations"] = termination_terms(t)
+    return env

@@ -125,6 +125,42 @@ def undesired_contact_penalty(
     return hit.to(force.dtype).sum(-1)
 
 
+def tracking_errors(
+    body_pos: torch.Tensor,  # (N, B, 3) tracked bodies, world; body 0 = pelvis anchor
+    body_quat: torch.Tensor,  # (N, B, 4)
+    body_lin_vel: torch.Tensor,  # (N, B, 3)
+    body_ang_vel: torch.Tensor,  # (N, B, 3)
+    ref_body_pos: torch.Tensor,  # (N, B, 3)
+    ref_body_quat: torch.Tensor,  # (N, B, 4)
+    ref_body_lin_vel: torch.Tensor,  # (N, B, 3)
+    ref_body_ang_vel: torch.Tensor,  # (N, B, 3)
+    obj_pos: torch.Tensor,  # (N, M, 3)
+    obj_quat: torch.Tensor,  # (N, M, 4)
+    ref_obj_pos: torch.Tensor,  # (N, M, 3)
+    ref_obj_quat: torch.Tensor,  # (N, M, 4)
+) -> dict[str, torch.Tensor]:
+    """The raw tracking errors: ``anchor_pos``, ``anchor_rot`` (N,), ``body_pos``, ``body_rot``,
+    ``body_lin_vel``, ``body_ang_vel`` (N, B) with p, R after ``align_reference`` and v, ω global,
+    ``object_pos``, ``object_rot`` (N, M), ``aligned_ref_pos`` (N, B, 3)."""
+    anchor_pos, anchor_quat = body_pos[:, 0], body_quat[:, 0]
+    ref_anchor_pos, ref_anchor_quat = ref_body_pos[:, 0], ref_body_quat[:, 0]
+    aligned_pos, aligned_quat = align_reference(
+        anchor_pos, anchor_quat, ref_anchor_pos, ref_anchor_quat, ref_body_pos, ref_body_quat
+    )
+    err = {
+        "anchor_pos": torch.linalg.vector_norm(ref_anchor_pos - anchor_pos, dim=-1),
+        "anchor_rot": quat_angle(ref_anchor_quat, anchor_quat),
+        "body_pos": body_position_errors(aligned_pos, body_pos),
+        "body_rot": quat_angle(aligned_quat, body_quat),
+        "body_lin_vel": torch.linalg.vector_norm(ref_body_lin_vel - body_lin_vel, dim=-1),
+        "body_ang_vel": torch.linalg.vector_norm(ref_body_ang_vel - body_ang_vel, dim=-1),
+        "object_pos": object_relative_position_errors(anchor_pos, ref_anchor_pos, obj_pos, ref_obj_pos),
+        "object_rot": quat_angle(ref_obj_quat, obj_quat),
+        "aligned_ref_pos": aligned_pos,
+    }
+    return err
+
+
 def tracking_terms(
     *,
     cfg: RewardConfig,
@@ -156,22 +192,8 @@ def tracking_terms(
     Errors: ``anchor_pos``, ``anchor_rot`` (N,), ``body_pos``, ``body_rot``, ``body_lin_vel``,
     ``body_ang_vel`` (N, B), ``object_pos``, ``object_rot`` (N, M), ``aligned_ref_pos`` (N, B, 3).
     """
-    anchor_pos, anchor_quat = body_pos[:, 0], body_quat[:, 0]
-    ref_anchor_pos, ref_anchor_quat = ref_body_pos[:, 0], ref_body_quat[:, 0]
-    aligned_pos, aligned_quat = align_reference(
-        anchor_pos, anchor_quat, ref_anchor_pos, ref_anchor_quat, ref_body_pos, ref_body_quat
-    )
-    err = {
-        "anchor_pos": torch.linalg.vector_norm(ref_anchor_pos - anchor_pos, dim=-1),
-        "anchor_rot": quat_angle(ref_anchor_quat, anchor_quat),
-        "body_pos": body_position_errors(aligned_pos, body_pos),
-        "body_rot": quat_angle(aligned_quat, body_quat),
-        "body_lin_vel": torch.linalg.vector_norm(ref_body_lin_vel - body_lin_vel, dim=-1),
-        "body_ang_vel": torch.linalg.vector_norm(ref_body_ang_vel - body_ang_vel, dim=-1),
-        "object_pos": object_relative_position_errors(anchor_pos, ref_anchor_pos, obj_pos, ref_obj_pos),
-        "object_rot": quat_angle(ref_obj_quat, obj_quat),
-        "aligned_ref_pos": aligned_pos,
-    }
+    err = tracking_errors(body_pos, body_quat, body_lin_vel, body_ang_vel, ref_body_pos, ref_body_quat,
+                          ref_body_lin_vel, ref_body_ang_vel, obj_pos, obj_quat, ref_obj_pos, ref_obj_quat)
     terms = {
         "anchor_pos": rbf(err["anchor_pos"], cfg.sigma_anchor_pos),
         "anchor_rot": rbf(err["anchor_rot"], cfg.sigma_anchor_rot),

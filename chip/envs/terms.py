@@ -1,0 +1,149 @@
+"""Reward, termination and observation terms registered by name and bound to config entries.
+
+A term is one function ``func(env, **params)`` registered under a name, plus one config entry naming it:
+
+    @reward_term("stand_height")
+    def stand_height(env, sigma: float) -> torch.Tensor:  # (N,)
+        return rbf(env.sim.root_pos[:, 2] - env.command.height, sigma)
+
+    rewards = {"stand_height": TermConfig(weight=1.0, params={"sigma": 0.1})}
+
+The env core evaluates the configured terms in config order and logs each one (``Reward/<name>``,
+``Termination/<name>``) without further wiring. Observation terms also register their width
+(``size(env, **params) -> int``), so observation groups know their sizes without stepping the env.
+The functions registered here are thin adapters: they read the env and call the pure tensor functions
+(e.g. ``chip.envs.tracking.rewards``), which stay testable without an env.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+
+@dataclass
+class TermConfig:
+    """One configured term: the registered ``func`` name (default: the entry's key), weight and params."""
+
+    weight: float = 1.0  # rewards only: contribution Δt · weight · term
+    params: dict[str, Any] = field(default_factory=dict)
+    func: str | None = None
+
+
+@dataclass(frozen=True)
+class ObservationTermSpec:
+    func: Callable[..., torch.Tensor]  # (env, **params) -> (N, size)
+    size: Callable[..., int]  # (env, **params) -> width, without stepping the env
+
+
+REWARD_TERMS: dict[str, Callable[..., torch.Tensor]] = {}
+TERMINATION_TERMS: dict[str, Callable[..., torch.Tensor]] = {}
+OBSERVATION_TERMS: dict[str, ObservationTermSpec] = {}
+
+
+def _register(table: dict, name: str, value) -> None:
+    if name in table and table[name] is not value:
+        raise ValueError(f"term {name!r} is registered twice")
+    table[name] = value
+
+
+def reward_term(name: str):
+    """Register ``func(env, **params) -> (N,)`` as reward term ``name``."""
+
+    def deco(func):
+        _register(REWARD_TERMS, name, func)
+        return func
+
+    return deco
+
+
+def termination_term(name: str):
+    """Register ``func(env, **params) -> (N,) bool`` as termination term ``name``."""
+
+    def deco(func):
+        _register(TERMINATION_TERMS, name, func)
+        return func
+
+    return deco
+
+
+def observation_term(name: str, size: Callable[..., int]):
+    """Register ``func(env, **params) -> (N, size)`` as observation term ``name`` of width ``size(env, **params)``."""
+
+    def deco(func):
+        _register(OBSERVATION_TERMS, name, ObservationTermSpec(func, size))
+        return func
+
+    return deco
+
+
+def _lookup(table: dict, kind: str, key: str, cfg: TermConfig):
+    name = cfg.func or key
+    if name not in table:
+        raise KeyError(f"unknown {kind} term {name!r} (config entry {key!r}); registered: {sorted(table)}")
+    return table[name]
+
+
+@dataclass
+class BoundTerm:
+    """A registered function bound to its config entry."""
+
+    name: str
+    func: Callable
+    weight: float
+    params: dict[str, Any]
+
+    def __call__(self, env):
+        return self.func(env, **self.params)
+
+
+def bind_rewards(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
+    return [BoundTerm(k, _lookup(REWARD_TERMS, "reward", k, c), float(c.weight), dict(c.params)) for k, c in cfg.items()]
+
+
+def bind_terminations(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
+    return [BoundTerm(k, _lookup(TERMINATION_TERMS, "termination", k, c), 1.0, dict(c.params)) for k, c in cfg.items()]
+
+
+@dataclass
+class ObservationGroup:
+    """Named observation terms concatenated in order; ``size`` is known before any step."""
+
+    name: str
+    terms: list[BoundTerm]
+    sizes: list[int]
+
+    @property
+    def size(self) -> int:
+        return sum(self.sizes)
+
+    def __call__(self, env) -> torch.Tensor:
+        parts = [t(env) for t in self.terms]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+def bind_observations(cfg: dict[str, dict[str, TermConfig]], env) -> dict[str, ObservationGroup]:
+    """Observation groups ``{group: {term: TermConfig}}`` bound to ``env`` (sizes evaluated now)."""
+    groups = {}
+    for group, terms in cfg.items():
+        bound, sizes = [], []
+        for k, c in terms.items():
+            spec = _lookup(OBSERVATION_TERMS, "observation", k, c)
+            bound.append(BoundTerm(k, spec.func, 1.0, dict(c.params)))
+            sizes.append(int(spec.size(env, **c.params)))
+        groups[group] = ObservationGroup(group, bound, sizes)
+    return groups
+
+
+def obs_schema(groups: dict[str, ObservationGroup]) -> dict[str, dict]:
+    """The checkpointed layout ``{group: {"terms": [names], "size": int}}``."""
+    return {g.name: {"terms": [t.name for t in g.terms], "size": g.size} for g in groups.values()}
+
+
+def weighted_sum(terms: list[BoundTerm], values: list[torch.Tensor], dt: float):
+    """r = Σ_k Δt w_k term_k (N,) and each contribution Δt w_k term_k (N,), keyed by term name."""
+    contrib = {t.name: (dt * t.weight) * v for t, v in zip(terms, values)}
+    return torch.stack(list(contrib.values()), dim=0).sum(0), contrib
