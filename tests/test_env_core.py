@@ -1,0 +1,120 @@
+"""The env core: a toy task env is one command class + one config; obs schema without stepping; object slots
+follow the clip in a world holding all five object assets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+import torch
+
+from chip.envs.core import Env, EnvConfig
+from chip.envs.terms import TermConfig, reward_term
+from chip.envs.tracking import observations as O
+from chip.envs.tracking.config import TrackingEnvConfig
+from chip.envs.tracking.env import TrackingEnv
+from chip.motion.library import MotionLibrary
+from chip.robot import g1
+from chip.utils.synthetic_corpus import synthetic_clip
+
+OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox": "plasticbox",
+                     "largetable": "largetable", "woodchair": "woodchair"}  # fmt: skip
+
+
+# ------------------------------------------------------------------ a toy task: stand at a base height
+@reward_term("base_height")
+def base_height(env, sigma: float) -> torch.Tensor:  # (N,)
+    return torch.exp(-torch.square(env.command.metrics["height_error"] / sigma))
+
+
+class StandCommand:
+    """Stand still; the goal is the pelvis height ``height``."""
+
+    def __init__(self, height: float = float(g1.STAND_ROOT_POS[2])) -> None:
+        self.height = height
+
+    def world_config(self, cfg, device):
+        from chip.sim import WorldConfig
+
+        return WorldConfig(self_collision=cfg.self_collision)
+
+    def bind(self, env) -> None:
+        self.env = env
+        self.goal = torch.full((env.num_envs,), self.height, device=env.device)
+
+    def resample(self, env_ids):
+        e, dev = env_ids.numel(), self.env.device
+        return dict(root_pos=torch.as_tensor(g1.STAND_ROOT_POS, dtype=torch.float32, device=dev).expand(e, 3),
+                    root_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=dev).expand(e, 4),
+                    joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1))
+
+    def advance(self, dt: float) -> None:
+        pass
+
+    def next_target(self):
+        return self.goal
+
+    def compute_metrics(self, goal) -> None:
+        self.metrics = {"height_error": torch.nan_to_num(self.env.sim.root_pos[:, 2] - goal)}
+
+    def metrics_log(self):
+        return {"Error/height": self.metrics["height_error"].abs().mean()}
+
+    def finished(self):
+        return torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.env.device)
+
+
+@dataclass
+class StandEnvConfig(EnvConfig):
+    episode_length_s: float = 1.0
+    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(weight=1.0, params={"sigma": 0.1})})
+    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig()})
+    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig()}})
+
+
+def test_toy_task_env_is_one_command_and_one_config():
+    env = Env(StandEnvConfig(), StandCommand(), num_envs=2)
+    assert env.obs_schema == {"proprio": {"terms": ["proprio"], "size": 96}}
+    obs, reward, dones, extras = env.step(torch.zeros(2, env.num_actions))
+    assert obs["proprio"].shape == (2, 96)
+    assert torch.all(reward > 0.9 * env.dt)  # standing at the goal height from the start
+    assert set(extras["log"]) >= {"Reward/base_height", "Error/height", "Termination/bad_world"}
+    for _ in range(env.max_episode_length - 1):
+        obs, reward, dones, extras = env.step(torch.zeros(2, env.num_actions))
+    assert dones.all() and extras["time_outs"].all()  # the episode cap is the core's, not the command's
+
+
+def test_unknown_term_names_the_registered_ones():
+    cfg = StandEnvConfig(rewards={"base_hieght": TermConfig()})
+    with pytest.raises(KeyError, match="unknown reward term 'base_hieght'.*'base_height'"):
+        Env(cfg, StandCommand(), num_envs=1)
+
+
+# ------------------------------------------------------------------ object slots follow the clip
+@pytest.fixture(scope="module")
+def mixed_env():
+    clips = [synthetic_clip(cat, 2.0, yaw=0.3 * i, name=cat) for i, cat in enumerate(OBJECT_CATEGORIES)]
+    lib = MotionLibrary(clips, "cpu", progress=False)
+    return TrackingEnv(TrackingEnvConfig(), lib, num_envs=len(clips), device="cpu", seed=0)
+
+
+def test_schema_sizes_are_known_without_stepping(mixed_env):
+    obs = mixed_env.get_observations()
+    assert {g: s["size"] for g, s in mixed_env.obs_schema.items()} == {k: v.shape[-1] for k, v in obs.items()}
+    assert mixed_env.obs_schema["object"] == {"terms": ["object"], "size": 22}
+
+
+def test_object_slot_zero_holds_the_clips_own_object(mixed_env):
+    env, n = mixed_env, mixed_env.num_envs
+    assert sorted(env.object_assets) == sorted(OBJECT_CATEGORIES.values())  # every world holds all five
+    clips, times = torch.arange(n), torch.full((n,), 1.5)  # second half: the clip's object is active
+    obs = env.reset_to(torch.arange(n), clips, times)["object"]  # (N, 22)
+    ref = env.lib.query(clips, times + env.dt)
+    anchor_pos, anchor_quat = env.sim.body_pos_w[:, 0], env.sim.body_quat_w[:, 0]
+    slot = torch.tensor([env.object_assets.index(a) for a in OBJECT_CATEGORIES.values()])  # each clip's world slot
+    sim_pos, sim_quat = env.sim.object_pos_w[torch.arange(n), slot], env.sim.object_quat_w[torch.arange(n), slot]
+    want = O.object_obs(anchor_pos, anchor_quat, ref.object_pos[:, :1], ref.object_quat[:, :1],
+                        ref.object_lin_vel[:, :1], sim_pos[:, None], sim_quat[:, None],
+                        ref.object_active[:, :1], torch.ones(n, 1, dtype=torch.bool))  # fmt: skip
+    torch.testing.assert_close(obs, want, rtol=1e-5, atol=1e-5)
+    assert torch.all(obs[:, :3].norm(dim=-1) > 0.3) and torch.all(obs[:, -1] == 1.0)  # every clip sees its object
