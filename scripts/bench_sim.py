@@ -85,13 +85,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200, help="control steps timed per measurement")
     ap.add_argument("--out", default="docs/benchmarks/sim.json")
     args = ap.parse_args()
-    world = build_world(WorldConfig())
+    world = build_world(WorldConfig(scene_boxes=8))  # furniture slots, so both heightmap paths have boxes to see
     device = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu (warp)"
     out = {"device": device, "date": datetime.date.today().isoformat(), "results": []}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     for n in args.worlds:
-        for heightmap, contacts in ((False, False), (False, True), (True, True)):
-            sim = Simulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap, track_contacts=contacts)
+        for heightmap, contacts in (("none", False), ("none", True), ("rays", True), ("closed_form", True)):
+            sim = Simulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap != "none",
+                            heightmap_objects=heightmap == "rays", track_contacts=contacts)  # fmt: skip
             raw = bench_raw(sim, args.steps, seed=0)
             env = bench_env(sim, args.steps, seed=0)
             row = dict(num_worlds=n, heightmap=heightmap, contacts=contacts, raw_physics_steps_per_s=raw,

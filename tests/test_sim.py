@@ -231,3 +231,23 @@ def test_body_poses_after_step_are_those_of_the_new_state(sim3):
     ids = sim3.world.robot_body_ids
     np.testing.assert_allclose(sim3.body_pos_w[1].numpy(), d.xpos[ids], atol=1e-5)
     np.testing.assert_allclose(sim3.body_quat_w[1].numpy(), d.xquat[ids], atol=1e-5)
+
+
+def test_closed_form_heightmap_equals_ray_casting(sim3):
+    """Floor + yawed furniture boxes: the closed-form heightmap (used without objects) = MJWarp's ray casting."""
+    _stand(sim3)
+    g = torch.Generator().manual_seed(5)
+    yaw = torch.tensor([0.3, -1.2, 2.5])
+    root = torch.tensor([[0.1, -0.2, 0.757], [1.0, 0.5, 0.757], [-0.4, 0.3, 0.757]])
+    sim3.reset(None, root_pos=root, root_quat=torch.stack([torch.cos(yaw / 2), 0 * yaw, 0 * yaw, torch.sin(yaw / 2)], -1))
+    k = 4
+    pos = root[:, None, :2] + 0.8 * (torch.rand(3, k, 2, generator=g) - 0.5)
+    half = 0.05 + 0.3 * torch.rand(3, k, 3, generator=g)
+    pos = torch.cat((pos, half[..., 2:] + 0.2 * torch.rand(3, k, 1, generator=g)), -1)  # some boxes float (tables)
+    sim3.set_scene(None, pos, half, 3.0 * torch.randn(3, k, generator=g))
+    sim3._heightmap_from_rays()
+    rays = sim3.heights.clone()
+    sim3._heightmap_from_boxes()
+    boxes = sim3.heights.clone()
+    assert float((rays - boxes).abs().max()) < 1e-4
+    assert float(rays.max() - rays.min()) > 0.1  # the grids do cover boxes

@@ -111,3 +111,41 @@ def heightmap_from_hits(
     if dist[w, r] >= 0.0:
         hit_z = z_top - dist[w, r]
     heights[w, r] = hit_z - qpos[w, 2]
+
+
+@wp.kernel
+def heightmap_from_boxes(
+    qpos: wp.array2d[float],  # (N, nq) robot root at 0:7
+    grid_xy: wp.array[wp.vec2],  # (R,) offsets in the heading frame
+    mocap_pos: wp.array2d[wp.vec3],  # (N, nmocap)
+    mocap_quat: wp.array2d[wp.quat],  # (N, nmocap) wxyz, yaw only for furniture
+    geom_size: wp.array2d[wp.vec3],  # (N, ngeom) per-world half sizes
+    box_mocap: wp.array[int],  # (K,) mocap id of each furniture slot
+    box_geom: wp.array[int],  # (K,) geom id of each furniture slot (at its body's origin)
+    heights: wp.array2d[float],  # (N, R) out: top surface height minus robot base height
+):
+    """What a downward ray grid sees of the floor (z = 0) and yawed furniture boxes, without casting rays."""
+    w, r = wp.tid()
+    qw = qpos[w, 3]
+    qx = qpos[w, 4]
+    qy = qpos[w, 5]
+    qz = qpos[w, 6]
+    yaw = wp.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    c = wp.cos(yaw)
+    s = wp.sin(yaw)
+    o = grid_xy[r]
+    px = qpos[w, 0] + c * o[0] - s * o[1]
+    py = qpos[w, 1] + s * o[0] + c * o[1]
+    top = float(0.0)
+    for k in range(box_mocap.shape[0]):
+        centre = mocap_pos[w, box_mocap[k]]
+        q = mocap_quat[w, box_mocap[k]]  # warp quat layout (x, y, z, w) holds MuJoCo's (w, x, y, z) order here
+        byaw = wp.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
+        half = geom_size[w, box_geom[k]]
+        dx = px - centre[0]
+        dy = py - centre[1]
+        lx = wp.cos(byaw) * dx + wp.sin(byaw) * dy
+        ly = -wp.sin(byaw) * dx + wp.cos(byaw) * dy
+        if wp.abs(lx) <= half[0] and wp.abs(ly) <= half[1]:
+            top = wp.max(top, centre[2] + half[2])
+    heights[w, r] = top - qpos[w, 2]

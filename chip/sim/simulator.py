@@ -70,7 +70,8 @@ class Simulator:
         njmax: constraint rows per world.
         heightmap_in_step: ray-cast the heightmap inside every ``step()`` (captured in the graph).
         heightmap_size / heightmap_extent: grid cells per side / side length [m] of the heightmap.
-        heightmap_objects: whether object geoms show in the heightmap (floor and scene always do).
+        heightmap_objects: whether object geoms show in the heightmap (floor and scene always do); without them
+                the heightmap is computed in closed form from the furniture boxes (exact, no ray casting).
         track_contacts: accumulate per-body contact forces every substep (``contact_forces``); the per-world
             contact counts behind contact-overflow detection come from the same kernel, so with ``False``
             only non-finite/runaway state and constraint overflow are detected.
@@ -171,6 +172,11 @@ class Simulator:
         groups[GROUP_FLOOR] = groups[GROUP_SCENE] = 1
         groups[GROUP_OBJECT] = int(hm_objects)
         self._ray_groups = wp.types.vector(6, dtype=int)(*groups)
+        # without objects the heightmap sees only the floor and the yawed furniture boxes: computed in closed
+        # form (exact, no ray casting) when the world has furniture slots with batched sizes
+        self._heightmap_boxes = not hm_objects and self.world.num_scene_boxes > 0
+        self._box_mocap = wp.array(np.asarray(self.world.scene_mocap_ids, dtype=np.int32), dtype=int)
+        self._box_geom = wp.array(np.asarray(self.world.scene_geom_ids, dtype=np.int32), dtype=int)
         self._z_top = 3.0
 
     def _make_views(self) -> None:
@@ -248,6 +254,18 @@ class Simulator:
             self._cast_heightmap()
 
     def _cast_heightmap(self) -> None:
+        if self._heightmap_boxes:
+            self._heightmap_from_boxes()
+        else:
+            self._heightmap_from_rays()
+
+    def _heightmap_from_boxes(self) -> None:
+        n, r = self._ray_pnt.shape
+        wp.launch(kernels.heightmap_from_boxes, dim=(n, r),
+                  inputs=[self.d.qpos, self._grid, self.d.mocap_pos, self.d.mocap_quat, self.m.geom_size,
+                          self._box_mocap, self._box_geom, self._heights])  # fmt: skip
+
+    def _heightmap_from_rays(self) -> None:
         n, r = self._ray_pnt.shape
         wp.launch(kernels.heightmap_ray_origins, dim=(n, r), inputs=[self.d.qpos, self._grid, self._z_top, self._ray_pnt, self._ray_vec])
         mjw.rays(self.m, self.d, self._ray_pnt, self._ray_vec, self._ray_groups, True, self._ray_exclude,
