@@ -136,7 +136,7 @@ def heightmap_from_boxes(
     o = grid_xy[r]
     px = qpos[w, 0] + c * o[0] - s * o[1]
     py = qpos[w, 1] + s * o[0] + c * o[1]
-    top = float(0.0)
+    top = float(0.0)  # noqa: UP018 (warp: a variable the loop below reassigns must be declared dynamic)
     for k in range(box_mocap.shape[0]):
         centre = mocap_pos[w, box_mocap[k]]
         q = mocap_quat[w, box_mocap[k]]  # warp quat layout (x, y, z, w) holds MuJoCo's (w, x, y, z) order here
