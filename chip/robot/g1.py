@@ -45,7 +45,6 @@ BODY_NAMES: tuple[str, ...] = (
     "right_wrist_roll_link", "right_wrist_pitch_link", "right_wrist_yaw_link",
 )  # fmt: skip
 
-ANCHOR_BODY = "pelvis"
 # The 14 equally weighted tracking bodies of the Stage-I reward (paper supplement).
 TRACKING_BODIES: tuple[str, ...] = (
     "pelvis",
@@ -77,7 +76,6 @@ MOTOR_CLASSES: dict[str, tuple[float, float]] = {
     "m5020x2": (2 * _A5020, 50.0),  # waist pitch/roll and ankles: two 5020s through a linkage
 }
 NATURAL_FREQ = 2 * math.pi * 10.0  # rad/s
-DAMPING_RATIO = 2.0
 
 
 def motor_class(joint_name: str) -> str:
@@ -97,8 +95,7 @@ def motor_class(joint_name: str) -> str:
 
 ARMATURE = np.array([MOTOR_CLASSES[motor_class(j)][0] for j in JOINT_NAMES])  # (29,)
 EFFORT_LIMIT = np.array([MOTOR_CLASSES[motor_class(j)][1] for j in JOINT_NAMES])  # (29,)
-KP = ARMATURE * NATURAL_FREQ**2  # (29,)
-KD = 2.0 * DAMPING_RATIO * ARMATURE * NATURAL_FREQ  # (29,)
+KP = ARMATURE * NATURAL_FREQ**2  # (29,) = the MJCF actuators' kp; their damping kv is set in the MJCF only
 # PD offset at which each motor saturates (the unit of the env's action scale, chip.envs.actions)
 EFFORT_RANGE = EFFORT_LIMIT / KP  # (29,) rad
 

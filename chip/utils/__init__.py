@@ -1,1 +1,1 @@
-"""Small shared helpers: rotations, checkpoint IO, configs, logging."""
+"""Small shared helpers: rotations, checkpoint IO, configs, CUDA graphs, a synthetic test corpus."""
