@@ -118,3 +118,38 @@ def test_object_slot_zero_holds_the_clips_own_object(mixed_env):
                         ref.object_active[:, :1], torch.ones(n, 1, dtype=torch.bool))  # fmt: skip
     torch.testing.assert_close(obs, want, rtol=1e-5, atol=1e-5)
     assert torch.all(obs[:, :3].norm(dim=-1) > 0.3) and torch.all(obs[:, -1] == 1.0)  # every clip sees its object
+
+
+def test_legacy_checkpoints_load_and_fit_the_schema(mixed_env):
+    """checkpoints/*/policy.pt predate the term registry: flat reward/termination config and ``obs_dims`` only."""
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    from chip.envs.tracking.config import upgrade_env_config
+    from chip.stages.stage1 import checkpoint_obs_schema, schema_mismatch
+    from chip.utils.checkpoint import load_checkpoint
+
+    paths = sorted(Path(__file__).parents[1].glob("checkpoints/*/policy.pt"))
+    if not paths:
+        pytest.skip("no committed checkpoints")
+    for path in paths:
+        ckpt = load_checkpoint(path, "chip.stage1")
+        env = OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), upgrade_env_config(ckpt["config"]["env"]))
+        cfg = OmegaConf.to_object(env)
+        assert cfg.rewards["body_pos"].weight == 1.0 and cfg.rewards["body_pos"].params == {"sigma": 0.3}
+        assert cfg.terminations["object_position"].params == {"threshold": 0.5, "when": "present"}
+        assert schema_mismatch(checkpoint_obs_schema(ckpt), mixed_env.obs_schema) is None
+    wrong = {**mixed_env.obs_schema, "object": {"terms": ["object"], "size": 44}}
+    assert "object" in schema_mismatch(checkpoint_obs_schema(ckpt), wrong)
+
+
+def test_chip_ppo_lives_in_algorithms_and_old_paths_resolve():
+    from rsl_rl.utils import resolve_callable
+
+    import chip.stages.stage1 as stage1
+    from chip.algorithms.ppo import ChipPPO
+
+    assert resolve_callable("chip.algorithms.ppo:ChipPPO") is ChipPPO is stage1.ChipPPO
+    assert stage1.rsl_rl_config(stage1.PPOConfig() if hasattr(stage1, "PPOConfig") else __import__(
+        "chip.utils.config", fromlist=["PPOConfig"]).PPOConfig(), 4, 1)["algorithm"]["class_name"] is ChipPPO

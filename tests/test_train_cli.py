@@ -46,7 +46,8 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
         f"corpus={corpus}", f"run_dir={run_dir}")  # fmt: skip
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)
     assert ckpt["iteration"] == 1 and ckpt["config"]["expert"] == "trashcan"
-    assert ckpt["config"]["ppo"]["weight_decay"] == 1e-6
+    groups = ckpt["optimizer_state_dict"]["param_groups"]  # the optimizer that trained, not the config echo
+    assert groups and all(g["weight_decay"] == 1e-6 for g in groups)  # AdamW's own default is 1e-2
     assert (run_dir / "config.yaml").read_text().count("expert: trashcan") == 1
     assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
     assert (run_dir / "policy.pt").stat().st_size < 4e6
@@ -101,7 +102,7 @@ def test_checkpoint_from_another_config_is_rejected(tmp_path):
     ckpt = {"config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}}, "obs_dims": {"a": 1}}
     run_config = {"expert": "trashcan", "ppo": {"hidden_dims": [256, 256]}}
     with pytest.raises(CheckpointError, match="expert: checkpoint 'locomotion' vs this run 'trashcan'") as e:
-        check_compatible(ckpt, run_config, {"a": 1}, "x.pt")
+        check_compatible(ckpt, run_config, {"a": {"terms": ["a"], "size": 1}}, "x.pt")  # legacy obs_dims fit
     assert "hidden_dims" in str(e.value) and "pass expert=locomotion" in str(e.value)
     path = save_checkpoint(tmp_path / "m.pt", {"actor_state_dict": {}}, ckpt["config"], CHECKPOINT_KIND, 3)
     with pytest.raises(CheckpointError, match="Stage-I 'locomotion' expert, not 'trashcan'"):
@@ -115,8 +116,10 @@ def test_checkpoint_from_another_config_is_rejected(tmp_path):
 def test_killed_write_leaves_last_good_checkpoint(tmp_path, monkeypatch):
     path = tmp_path / "model_1.pt"
     save_checkpoint(path, {"w": torch.ones(3)}, {"expert": "trashcan"}, CHECKPOINT_KIND, 1)
+    partial = []
 
-    def killed(*_args, **_kw):
+    def killed(src, _dst):
+        partial.append((Path(src), Path(src).stat().st_size > 0))  # fully written, not yet renamed
         raise KeyboardInterrupt("killed mid-write")
 
     monkeypatch.setattr(os, "replace", killed)
@@ -125,4 +128,6 @@ def test_killed_write_leaves_last_good_checkpoint(tmp_path, monkeypatch):
     monkeypatch.undo()
     ckpt = load_checkpoint(path, CHECKPOINT_KIND)
     assert ckpt["iteration"] == 1 and torch.equal(ckpt["w"], torch.ones(3))
-    assert not list(tmp_path.glob("model_*.pt.tmp"))  # the partial file is hidden, never a model_*.pt
+    # the writer's partial file is hidden (.model_1.pt.<pid>.tmp, never a model_*.pt) and removed on the kill
+    assert partial == [(tmp_path / f".model_1.pt.{os.getpid()}.tmp", True)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model_1.pt"]

@@ -1,1 +1,5 @@
-"""Learning algorithms: PPO (Stage I, III) and distillation (Stage II); no env or sim imports."""
+"""Learning algorithms (rsl-rl based): ``ChipPPO`` (Stage I); distillation and prior-regularised PPO later."""
+
+from chip.algorithms.ppo import ChipPPO
+
+__all__ = ["ChipPPO"]

@@ -1,11 +1,10 @@
 """Stage I: physics-based motion-imitation experts trained with rsl-rl PPO (paper Sec. 3.3, supplement).
 
-Top to bottom: the PPO variant (AdamW), the rsl-rl config built from ``PPOConfig``, the runner that writes
-CHIP checkpoints, then ``train`` and ``evaluate`` (the two CLI entry points).
+Top to bottom: the rsl-rl config built from ``PPOConfig`` (algorithm ``chip.algorithms.ChipPPO``: AdamW with
+the paper's weight decay), the runner that writes CHIP checkpoints, then ``train`` and ``evaluate`` (the two CLI
+entry points). Checkpoints carry the env's observation schema (``obs_schema``), checked on resume and eval.
 
-rsl-rl 5.5.1 notes. ``PPO`` builds its optimizer from a name with the learning rate only (AdamW would get
-torch's default weight decay 0.01), so ``ChipPPO`` sets the paper's weight decay 1e-6 on every parameter group
-right after construction. Its "adaptive" schedule changes the lr from the measured KL (target ``desired_kl``).
+rsl-rl 5.5.1 notes. PPO's "adaptive" schedule changes the lr from the measured KL (target ``desired_kl``).
 The actor's tanh output comes from ``chip.models.actor_critic.TanhMLPModel``; observations are normalised by
 rsl-rl's ``EmpiricalNormalization`` (its statistics live in the actor/critic state dicts, so checkpoints and
 ``resume`` carry them).
@@ -22,13 +21,16 @@ from pathlib import Path
 import torch
 import yaml
 from omegaconf import DictConfig, OmegaConf
-from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
 from rsl_rl.runners import OnPolicyRunner
 
 from chip import REPO_ROOT
-from chip.envs.tracking.config import TrackingEnvConfig
+from chip.algorithms.ppo import ChipPPO
+from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
 from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
 from chip.envs.tracking.experts import expert_categories
+from chip.envs.vecenv import RslRlVecEnv
+from chip.models.actor_critic import TanhMLPModel
 from chip.motion.clip import MotionFormatError
 from chip.motion.library import CorpusError
 from chip.utils.checkpoint import (
@@ -45,21 +47,11 @@ from chip.utils.config import ConfigError, validate_eval_config, validate_train_
 
 CHECKPOINT_KIND = "chip.stage1"
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
-# config fields that must match between a checkpoint and the run that resumes or evaluates it
-ARCH_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization", "env.obs_objects")
+# config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
+NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
                NotImplementedError)  # fmt: skip
-
-
-class ChipPPO(PPO):
-    """rsl-rl PPO with AdamW and an explicit weight decay (paper: AdamW, weight decay 1e-6)."""
-
-    def __init__(self, *args, weight_decay: float = 1.0e-6, **kwargs) -> None:
-        kwargs["optimizer"] = "adamw"
-        super().__init__(*args, **kwargs)
-        for group in self.optimizer.param_groups:
-            group["weight_decay"] = weight_decay
 
 
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
@@ -74,10 +66,10 @@ def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
         "check_for_nan": ppo.check_for_nan,
         "obs_groups": {"actor": list(ACTOR_GROUPS), "critic": list(CRITIC_GROUPS)},
         "logger": "tensorboard",
-        "actor": {"class_name": "chip.models.actor_critic:TanhMLPModel", **net, "distribution_cfg": dist},
-        "critic": {"class_name": "rsl_rl.models:MLPModel", **net},
+        "actor": {"class_name": TanhMLPModel, **net, "distribution_cfg": dist},
+        "critic": {"class_name": MLPModel, **net},
         "algorithm": {
-            "class_name": "chip.stages.stage1:ChipPPO",
+            "class_name": ChipPPO,
             "num_learning_epochs": ppo.num_learning_epochs,
             "num_mini_batches": num_mini_batches,
             "clip_param": ppo.clip_param,
@@ -95,9 +87,24 @@ def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
     }
 
 
-def obs_dims(env: TrackingEnv) -> dict[str, int]:
-    """Width of every observation group of ``env``."""
-    return {k: int(v.shape[-1]) for k, v in env.get_observations().items()}
+def checkpoint_obs_schema(ckpt: dict) -> dict | None:
+    """The checkpoint's ``obs_schema``; checkpoints from before it carry ``obs_dims`` (sizes only, legacy)."""
+    if "obs_schema" in ckpt:
+        return ckpt["obs_schema"]
+    if "obs_dims" in ckpt:
+        return {g: {"size": int(d)} for g, d in ckpt["obs_dims"].items()}
+    return None
+
+
+def schema_mismatch(saved: dict | None, schema: dict) -> str | None:
+    """Why a checkpoint's schema does not fit ``schema`` (legacy schemas compare sizes only), or None."""
+    if saved is None:
+        return "checkpoint has no observation schema"
+    if all("terms" in s for s in saved.values()):
+        return None if saved == schema else f"checkpoint {saved} vs this run {schema}"
+    sizes = {g: s["size"] for g, s in schema.items()}
+    saved_sizes = {g: s["size"] for g, s in saved.items()}
+    return None if saved_sizes == sizes else f"checkpoint sizes {saved_sizes} vs this run {sizes}"
 
 
 class ChipRunner(OnPolicyRunner):
@@ -109,7 +116,8 @@ class ChipRunner(OnPolicyRunner):
 
     def __init__(self, env: TrackingEnv, train_cfg: dict, log_dir: str | None, device: str, run_config: dict,
                  keep_checkpoints: int = 3, log_git_diff: bool = True) -> None:  # fmt: skip
-        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        super().__init__(env if isinstance(env, RslRlVecEnv) else RslRlVecEnv(env), train_cfg, log_dir=log_dir,
+                         device=device)  # fmt: skip
         self.run_config = run_config
         self.keep_checkpoints = keep_checkpoints
         self.last_checkpoint: Path | None = None
@@ -122,12 +130,12 @@ class ChipRunner(OnPolicyRunner):
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
         state["infos"] = infos
-        state["obs_dims"] = obs_dims(self.env)
+        state["obs_schema"] = self.env.unwrapped.obs_schema
         state["learning_rate"] = self.alg.learning_rate
         state["elapsed_steps"] = int(self.logger.tot_timesteps)
         it = self.current_learning_iteration
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
-        policy = {k: state[k] for k in ("actor_state_dict", "obs_dims", "elapsed_steps")}
+        policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "elapsed_steps")}
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
                         CHECKPOINT_KIND, it)  # fmt: skip
         self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
@@ -187,13 +195,13 @@ def _get(d: dict, dotted: str):
     return d if d != {} else None
 
 
-def check_compatible(ckpt: dict, run_config: dict, dims: dict[str, int], path: str) -> None:
-    """Raise ``CheckpointError`` if the checkpoint's expert, network or observation layout differs."""
+def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> None:
+    """Raise ``CheckpointError`` if the checkpoint's expert, network or observation schema differs."""
     saved = ckpt.get("config", {})
     diffs = [f"{f}: checkpoint {_get(saved, f)!r} vs this run {_get(run_config, f)!r}"
-             for f in ARCH_FIELDS if _get(saved, f) != _get(run_config, f)]  # fmt: skip
-    if ckpt.get("obs_dims") != dims:
-        diffs.append(f"observation dims: checkpoint {ckpt.get('obs_dims')} vs this run {dims}")
+             for f in NETWORK_FIELDS if _get(saved, f) != _get(run_config, f)]  # fmt: skip
+    if (why := schema_mismatch(checkpoint_obs_schema(ckpt), schema)) is not None:
+        diffs.append(f"observation schema: {why}")
     if diffs:
         raise CheckpointError(
             f"checkpoint {path} was trained with a different config:\n  " + "\n  ".join(diffs)
@@ -282,7 +290,7 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
     lib = load_library(cfg.corpus, cfg.expert, device)
     env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
     if ckpt is not None:
-        check_compatible(ckpt, run_config, obs_dims(env), cfg.resume)
+        check_compatible(ckpt, run_config, env.obs_schema, cfg.resume)
     train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs, cfg.save_interval)
     runner = ChipRunner(env, train_cfg, str(run_dir), device, run_config, cfg.keep_checkpoints, cfg.log_git_diff)
     if ckpt is not None:
@@ -290,7 +298,7 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
         print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
     record_config(run_dir, run_config, runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None)
     print(f"[stage1] expert={cfg.expert} clips={lib.num_clips} envs={cfg.num_envs} device={device} "
-          f"obs={obs_dims(env)} run_dir={run_dir}")  # fmt: skip
+          f"obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
@@ -310,8 +318,6 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
 # ------------------------------------------------------------------------------------------- evaluate
 def build_actor(obs, ppo, num_actions: int, device: str):
     """The Stage-I actor network for observations ``obs`` (a ``PPOConfig``-shaped ``ppo``)."""
-    from chip.models.actor_critic import TanhMLPModel
-
     cfg = rsl_rl_config(ppo, 1, 1)
     actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
     return TanhMLPModel(obs, cfg["obs_groups"], "actor", num_actions, **actor_cfg).to(device)
@@ -346,14 +352,14 @@ def evaluate(cfg: DictConfig) -> dict:
         )
     corpus = cfg.corpus or saved.get("corpus")
     lib = load_library(corpus, cfg.expert, device)
-    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), saved.get("env", {})))
+    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig),
+                                                  upgrade_env_config(saved.get("env", {}))))
     env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
     num_episodes = cfg.num_episodes or lib.num_clips
     env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
-    dims = obs_dims(env)
-    if ckpt.get("obs_dims") != dims:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation dims {ckpt.get('obs_dims')} do not "
-                              f"match this env {dims} (different env.obs_objects or code version)")  # fmt: skip
+    if (why := schema_mismatch(checkpoint_obs_schema(ckpt), env.obs_schema)) is not None:
+        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
+                              "(different env.obs_objects or code version)")  # fmt: skip
     policy = load_policy(ckpt, env, device)
     ckpt_dir = Path(cfg.checkpoint).resolve().parent
     video = None
