@@ -18,6 +18,8 @@ object_quat        (O, T, 4)     object orientation, wxyz, unit norm
 object_active      (O, T) bool   whether the object takes part in the motion at that frame
 scene_id           str           "" = no scene, else e.g. "room_007"
 text               str           free-text description
+text_embedding     (384,) or (0,) L2-normalised sentence embedding of ``text`` (``scripts/embed_text.py``);
+                                 empty = none. Training reads it; it never loads the text model
 category           str           one of ``chip.motion.categories.CATEGORIES``
 source, license    str           provenance of the motion
 name               str           clip name ("" on disk = file stem on load)
@@ -47,6 +49,7 @@ from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
 
 FORMAT_VERSION = 1
 MIN_FRAMES = 2  # clip files and imports: a 1-frame clip has zero duration, every episode on it would time out
+TEXT_DIM = 384  # all-MiniLM-L6-v2 (the paper's CLIP weights cannot be had here)
 QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| allowed before a quaternion counts as not unit; accepted ones are renormalised
 
 REQUIRED_FIELDS = ("format_version", "fps", "root_pos", "root_quat", "joint_pos", "joint_names", "category")
@@ -134,6 +137,7 @@ class MotionClip:
     object_active: np.ndarray | None = None  # (O, T) bool; None = always active
     scene_id: str = ""
     text: str = ""
+    text_embedding: np.ndarray | None = None  # (TEXT_DIM,) unit norm, or None / (0,) = no embedding
     source: str = ""
     license: str = ""
     name: str = ""
@@ -157,6 +161,7 @@ class MotionClip:
         self.joint_pos = _float_array(w, "joint_pos", self.joint_pos, (t, NUM_JOINTS))[:, perm]
         self.joint_names = JOINT_NAMES
         self._check_objects(t)
+        self._check_text_embedding()
         for name in STRING_FIELDS:
             value = getattr(self, name)
             if isinstance(value, np.ndarray) and value.ndim == 0:
@@ -187,6 +192,17 @@ class MotionClip:
         if active.shape != (o, t) or active.dtype.kind not in "bui":
             raise MotionFormatError(w, "object_active", f"expected a bool array ({o}, {t}), got {active.dtype} {active.shape}")
         self.object_active = active.astype(bool)
+
+    def _check_text_embedding(self) -> None:
+        e = np.zeros(0) if self.text_embedding is None else np.asarray(self.text_embedding, dtype=np.float64)
+        if e.size == 0:
+            self.text_embedding = np.zeros(0)
+            return
+        if e.shape != (TEXT_DIM,) or not np.isfinite(e).all():
+            raise MotionFormatError(self.origin, "text_embedding", f"expected ({TEXT_DIM},) finite values or (0,), got shape {e.shape}")
+        if abs(np.linalg.norm(e) - 1.0) > 1e-3:
+            raise MotionFormatError(self.origin, "text_embedding", f"expected unit norm, got {np.linalg.norm(e):.4f}")
+        self.text_embedding = e
 
     @property
     def num_frames(self) -> int:
@@ -224,6 +240,7 @@ class MotionClip:
             "object_pos": self.object_pos.astype(f32),
             "object_quat": self.object_quat.astype(f32),
             "object_active": self.object_active.astype(bool),
+            "text_embedding": self.text_embedding.astype(f32),
             **{k: np.array(getattr(self, k), dtype=str) for k in STRING_FIELDS},
         }
 
@@ -266,7 +283,7 @@ class MotionClip:
         if fps.size != 1:
             raise MotionFormatError(origin, "fps", f"expected a scalar, got shape {fps.shape}")
         kwargs = {k: arrays[k] for k in ("root_pos", "root_quat", "joint_pos", "joint_names")}
-        for k in ("object_names", "object_assets", "object_pos", "object_quat", "object_active"):
+        for k in ("object_names", "object_assets", "object_pos", "object_quat", "object_active", "text_embedding"):
             if k in arrays:
                 kwargs[k] = arrays[k]
         for k in STRING_FIELDS:

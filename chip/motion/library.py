@@ -217,7 +217,8 @@ class MotionLibrary:
     Attributes: ``num_clips``, ``clip_names``, ``clip_length_s (C,)``, ``clip_fps (C,)``,
     ``clip_num_frames (C,)``, ``clip_category (C,) long``, ``clip_source (C,) long``, ``source_names``,
     ``source_weights``, ``clip_weights (C,)`` (sampling probabilities), ``clip_scene_ids``, ``scene_ids``,
-    ``clip_scene_index (C,)``, ``clip_object_assets``, ``max_objects``, ``tracking_body_names``.
+    ``clip_scene_index (C,)``, ``clip_object_assets``, ``clip_texts``, ``clip_text_embedding (C, 384)`` (zero rows
+    where a clip has none), ``max_objects``, ``tracking_body_names``.
     """
 
     tracking_body_names: tuple[str, ...] = TRACKING_BODIES
@@ -282,6 +283,11 @@ class MotionLibrary:
         self.clip_scene_ids = [c.scene_id for c in clips]
         self.scene_ids = sorted({s for s in self.clip_scene_ids if s})
         self.clip_object_assets = [list(c.object_assets) for c in clips]
+        self.clip_texts = [c.text for c in clips]
+        from chip.motion.clip import TEXT_DIM
+
+        emb = [c.text_embedding if c.text_embedding.size else np.zeros(TEXT_DIM) for c in clips]
+        self.clip_text_embedding = torch.tensor(np.stack(emb), dtype=torch.float32, device=dev)  # (C, 384); 0 = none
         self.max_objects = max(c.num_objects for c in clips)
         lengths = np.array([c.num_frames for c in clips], dtype=np.int64)
         offsets = np.cumsum(lengths) - lengths
