@@ -60,15 +60,16 @@ def test_from_checkpoint_acts_as_the_trained_actor(trained):
     assert not torch.equal(policy.act(noisy, deterministic=False), policy.act(noisy))
 
 
-def test_obs_schema_is_read_and_a_wrong_layout_refused(trained, tmp_path):
+def test_legacy_obs_dims_are_read_and_a_wrong_layout_refused(trained, tmp_path):
     run_dir, corpus = trained
     ckpt = load_checkpoint(run_dir / "policy.pt", CHECKPOINT_KIND)
-    dims = ckpt.pop("obs_dims")
-    state = {"actor_state_dict": ckpt["actor_state_dict"],
-             "obs_schema": {g: {"terms": [f"{g}_term"], "size": s} for g, s in dims.items()}}  # fmt: skip
-    path = save_checkpoint(tmp_path / "schema.pt", state, ckpt["config"], CHECKPOINT_KIND, 1)
+    schema = ckpt["obs_schema"]  # {group: {"terms": [...], "size": int}}
+    assert set(schema) >= {"proprio", "reference", "object"} and all(s["terms"] for s in schema.values())
+    legacy = {"actor_state_dict": ckpt["actor_state_dict"], "obs_dims": {g: s["size"] for g, s in schema.items()}}
+    path = save_checkpoint(tmp_path / "legacy.pt", legacy, ckpt["config"], CHECKPOINT_KIND, 1)
     obs, _ = _env_obs(corpus)
     assert torch.equal(Policy.from_checkpoint(path).act(obs), Policy.from_checkpoint(run_dir / "policy.pt").act(obs))
+    state = {"actor_state_dict": ckpt["actor_state_dict"], "obs_schema": schema}
     state["obs_schema"]["object"]["size"] += 1
     bad = save_checkpoint(tmp_path / "bad.pt", state, ckpt["config"], CHECKPOINT_KIND, 1)
     with pytest.raises(CheckpointError, match="bad.pt: 'actor_state_dict' does not fit"):
