@@ -131,11 +131,12 @@ class ChipRunner(OnPolicyRunner):
         state = self.alg.save()
         state["infos"] = infos
         state["obs_schema"] = self.env.unwrapped.obs_schema
+        state["obs_dims"] = {g: v["size"] for g, v in state["obs_schema"].items()}  # legacy readers
         state["learning_rate"] = self.alg.learning_rate
         state["elapsed_steps"] = int(self.logger.tot_timesteps)
         it = self.current_learning_iteration
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
-        policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "elapsed_steps")}
+        policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "obs_dims", "elapsed_steps")}
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
                         CHECKPOINT_KIND, it)  # fmt: skip
         self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
