@@ -325,7 +325,8 @@ def build_actor(obs, ppo, num_actions: int, device: str):
 
 
 def load_policy(ckpt: dict, env: TrackingEnv, device: str):
-    """The deterministic actor (with its observation normaliser) of a Stage-I checkpoint, in eval mode."""
+    """The deterministic actor of a Stage-I checkpoint built against a live env, in eval mode (an independent
+    reference for ``chip.policies.Policy.from_checkpoint`` in tests/test_policies.py; eval uses ``Policy``)."""
     from chip.utils.config import PPOConfig
 
     ppo = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PPOConfig), ckpt["config"].get("ppo", {})))
@@ -361,7 +362,9 @@ def evaluate(cfg: DictConfig) -> dict:
     if (why := schema_mismatch(checkpoint_obs_schema(ckpt), env.obs_schema)) is not None:
         raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
                               "(different env.obs_objects or code version)")  # fmt: skip
-    policy = load_policy(ckpt, env, device)
+    from chip.policies import Policy
+
+    policy = Policy.from_checkpoint(cfg.checkpoint, device)
     ckpt_dir = Path(cfg.checkpoint).resolve().parent
     video = None
     if cfg.video:
