@@ -16,8 +16,8 @@ from chip.motion.kinematics import (
     linear_velocity,
     neighbour_frames,
 )
-from chip.motion.rotations import quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
 from chip.robot import g1
+from chip.utils.rotations_np import quat_apply, quat_conj, quat_from_axis_angle, quat_mul
 
 
 def _random_qpos(n: int, seed: int = 0) -> np.ndarray:
@@ -97,7 +97,7 @@ def _trajectory(t: np.ndarray):
     phase = np.arange(29) * 0.4
     joint_pos = g1.DEFAULT_JOINT_POS + 0.3 * np.sin(2.0 * t[:, None] + phase)
     joint_vel = 0.6 * np.cos(2.0 * t[:, None] + phase)
-    local_w = quat_rotate(quat_conj(root_quat), np.tile(w, (len(t), 1)))
+    local_w = quat_apply(quat_conj(root_quat), np.tile(w, (len(t), 1)))
     qvel = np.concatenate([root_vel, local_w, joint_vel], axis=1)  # (T, 35)
     return root_pos, root_quat, joint_pos, qvel, w
 

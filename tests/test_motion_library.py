@@ -11,8 +11,8 @@ import yaml
 from chip.motion.categories import CATEGORIES
 from chip.motion.clip import MotionClip
 from chip.motion.library import MotionLibrary
-from chip.motion.rotations import quat_from_axis_angle, quat_mul, quat_slerp
 from chip.robot import g1
+from chip.utils.rotations_np import quat_from_axis_angle, quat_mul, quat_slerp
 
 FPS = 50.0
 TRACK = g1.body_indices(g1.TRACKING_BODIES)

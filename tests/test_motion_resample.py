@@ -7,8 +7,8 @@ import pytest
 
 from chip.motion.clip import MotionClip
 from chip.motion.resample import resample_clip, sample_points
-from chip.motion.rotations import quat_from_axis_angle, quat_mul
 from chip.robot.g1 import DEFAULT_JOINT_POS
+from chip.utils.rotations_np import quat_from_axis_angle, quat_mul
 
 AMP, OMEGA = 0.4, 2 * np.pi * 1.5  # joint sine amplitude (rad) and angular frequency (rad/s)
 AXIS = np.array([1.0, 2.0, 2.0]) / 3.0

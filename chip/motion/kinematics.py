@@ -22,8 +22,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from chip.motion.rotations import quat_conj, quat_mul, quat_to_rotvec
 from chip.robot import g1
+from chip.utils.rotations_np import quat_conj, quat_mul, quat_to_rotvec
 
 FK_CHUNK = 65536  # frames per vectorised FK chunk (~60 MB of float64 temporaries)
 

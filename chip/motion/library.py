@@ -45,8 +45,8 @@ from tqdm import tqdm
 from chip.motion.categories import CATEGORIES, category_index
 from chip.motion.clip import MotionClip, peek_category
 from chip.motion.kinematics import angular_velocity, fk_torch, linear_velocity, neighbour_frames
-from chip.motion.rotations import quat_continuous
 from chip.robot.g1 import NUM_JOINTS, TRACKING_BODIES, body_indices
+from chip.utils.rotations_np import quat_continuous
 
 CORPUS_YAML = "corpus.yaml"
 FK_FRAMES_PER_CHUNK = 65536

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from chip.motion.clip import MotionClip
-from chip.motion.rotations import quat_continuous, quat_slerp
+from chip.utils.rotations_np import quat_continuous, quat_slerp
 
 TARGET_FPS = 50.0
 FPS_TOL = 1e-6  # a source within this of the target keeps its frames

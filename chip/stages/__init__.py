@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-IMPLEMENTED_STAGES = (1,)
+IMPLEMENTED_STAGES = (1, 2)
 ALL_STAGES = (1, 2, 3)
 
 
@@ -15,10 +15,13 @@ def run(cfg, mode: str):
         raise NotImplementedError(
             f"stage={stage} is not implemented yet in this release (implemented: {list(IMPLEMENTED_STAGES)})"
         )
-    from chip.stages import stage1
+    if stage == 2:
+        from chip.stages import stage2 as module
+    else:
+        from chip.stages import stage1 as module
 
     if mode == "train":
-        return stage1.train(cfg)
+        return module.train(cfg)
     if mode == "eval":
-        return stage1.evaluate(cfg)
+        return module.evaluate(cfg)
     raise ValueError(f"unknown mode {mode!r}; expected 'train' or 'eval'")

@@ -120,8 +120,115 @@ def validate_eval_config(cfg) -> None:
     _check(cfg, "eval config", EVAL_RULES)
 
 
+# ------------------------------------------------------------------------------------------- Stage II
+@dataclass
+class StudentNetConfig:
+    """Sizes of the VQ-VAE student (``chip.models.student.StudentConfig`` without the data-given dims)."""
+
+    encoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
+    decoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
+    n_codes: int = 1024
+    code_dim: int = 64
+    decay: float = 0.99
+    beta: float = 0.25
+    dead_threshold: float = 1.0
+
+
+@dataclass
+class PriorNetConfig:
+    """Sizes of the interaction prior (``chip.models.prior.PriorConfig`` without ``prop_dim`` / ``n_codes``)."""
+
+    history: int = 5
+    d_model: int = 512
+    n_layers: int = 4
+    n_heads: int = 8
+    d_ff: int = 1536
+    p_mask: float = 0.3
+    tokenizer_hidden: int = 512
+
+
+@dataclass
+class DistillConfig:
+    """Mirror of ``chip.algorithms.distillation.DistillationConfig`` (supplement, Stage II)."""
+
+    num_steps_per_env: int = 32
+    minibatch_size: int = 8192
+    num_learning_epochs: int = 3
+    learning_rate: float = 2.0e-4
+    weight_decay: float = 1.0e-6
+    max_grad_norm: float = 1.0
+    prior_weight: float = 1.0
+    teacher_forcing_iterations: int = 100
+
+
+@dataclass
+class Stage2Config:
+    """``python scripts/train.py stage=2 experts=DIR [teachers=[locomotion,trashcan] num_envs=… max_iterations=…]``.
+
+    ``experts``: a directory with ``<expert>/policy.pt`` (Stage I's layout, e.g. ``checkpoints``). ``teachers``:
+    the experts to distil; null = every expert with a ``policy.pt`` in ``experts`` (at least one); a listed
+    expert without its checkpoint is an error naming the file."""
+
+    stage: int = 2
+    experts: str = "checkpoints"
+    teachers: list[str] | None = None
+    corpus: str = "data/corpus"
+    num_envs: int = 4096
+    max_iterations: int = 500
+    device: str = "auto"
+    seed: int = 0
+    run_dir: str | None = None  # default runs/stage2/<timestamp>
+    save_interval: int = 50
+    env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
+    student: StudentNetConfig = field(default_factory=StudentNetConfig)
+    prior: PriorNetConfig = field(default_factory=PriorNetConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
+    human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
+
+
+@dataclass
+class Stage2EvalConfig:
+    """``python scripts/eval.py stage=2 checkpoint=PATH [experts=DIR corpus=PATH num_episodes=… horizon_s=…]``."""
+
+    stage: int = 2
+    checkpoint: str | None = None
+    experts: str | None = None  # default: the directory the checkpoint was distilled from
+    corpus: str | None = None  # default: the checkpoint's corpus
+    device: str = "auto"
+    seed: int = 0
+    num_envs: int = 256
+    num_episodes: int = 0  # 0 = one episode per clip
+    horizon_s: float = 20.0  # tracking episodes (student and teachers)
+    accuracy_steps: int = 100  # student-driven steps whose states score the prior's top-k
+    prior_horizon_s: float = 20.0  # the prior acting alone
+    prior_temperature: float = 0.05
+    fall_height_m: float = 0.4  # prior alone: fell = pelvis below this height
+    output: str | None = None  # default <checkpoint dir>/eval_stage2.json
+
+
+STAGE2_TRAIN_RULES = {
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "distill.num_steps_per_env": (int, ">=", 1), "distill.minibatch_size": (int, ">=", 1),
+    "distill.num_learning_epochs": (int, ">=", 1), "distill.learning_rate": (float, ">", 0),
+    "student.n_codes": (int, ">=", 1), "prior.history": (int, ">=", 1), "human_goal_horizon_s": (float, ">=", 0),
+}  # fmt: skip
+STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
+                     "accuracy_steps": (int, ">=", 1), "prior_horizon_s": (float, ">", 0),
+                     "prior_temperature": (float, ">", 0)}  # fmt: skip
+
+
+def validate_stage2_config(cfg) -> None:
+    _check(cfg, "stage-2 train config", STAGE2_TRAIN_RULES)
+
+
+def validate_stage2_eval_config(cfg) -> None:
+    _check(cfg, "stage-2 eval config", STAGE2_EVAL_RULES)
+
+
 def register_configs() -> None:
     """Register the schemas under the names used by ``configs/train.yaml`` and ``configs/eval.yaml``."""
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="train_stage2_schema", node=Stage2Config)
+    cs.store(name="eval_stage2_schema", node=Stage2EvalConfig)

@@ -26,11 +26,6 @@ from chip.utils.rotations import quat_apply_inv, quat_conj, quat_mul, quat_to_ro
 GRAVITY_W = (0.0, 0.0, -1.0)
 
 
-def heading_quat(anchor_quat: torch.Tensor) -> torch.Tensor:
-    """Yaw-only part of the pelvis orientation (N, 4)."""
-    return yaw_quat(anchor_quat)
-
-
 def points_in_heading(anchor_pos: torch.Tensor, q_heading: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """R(q_h)ᵀ (p - p_a) for points (N, K, 3) → (N, K·3)."""
     q = q_heading.unsqueeze(1).expand(points.shape[:-1] + (4,))
@@ -85,7 +80,7 @@ def reference_obs(
     default_joint_pos: torch.Tensor,  # (J,)
 ) -> torch.Tensor:
     """Next reference frame relative to the current pelvis heading frame (N, 15B + J)."""
-    qh = heading_quat(anchor_quat)
+    qh = yaw_quat(anchor_quat)
     return torch.cat(
         (
             points_in_heading(anchor_pos, qh, ref_body_pos),
@@ -111,7 +106,7 @@ def object_obs(
 ) -> torch.Tensor:
     """Per slot [ref pos, ref rot6, ref lin vel, pos, rot6, m] in the heading frame, zeroed if absent (N, 22K)."""
     n, k = present.shape
-    qh = heading_quat(anchor_quat)
+    qh = yaw_quat(anchor_quat)
     feats = torch.cat(
         (
             points_in_heading(anchor_pos, qh, ref_obj_pos).view(n, k, 3),
@@ -138,7 +133,7 @@ def privileged_obs(
     present: torch.Tensor,  # (N, K) bool
 ) -> torch.Tensor:
     """Critic-only state (N, 15B + 3B + 4L + 1 + 6K); see the module docstring."""
-    anchor_pos, qh = body_pos[:, 0], heading_quat(body_quat[:, 0])
+    anchor_pos, qh = body_pos[:, 0], yaw_quat(body_quat[:, 0])
     m = present.to(body_pos.dtype).unsqueeze(-1)
     return torch.cat(
         (

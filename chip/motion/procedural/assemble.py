@@ -6,8 +6,9 @@ import numpy as np
 
 from chip.motion.procedural.base import base_speed, moving_average
 from chip.motion.procedural.footsteps import FootPlan, plan_footsteps
-from chip.motion.procedural.ik import G1IK, IKTargets, yaw_quat
+from chip.motion.procedural.ik import G1IK, IKTargets
 from chip.robot import g1
+from chip.utils.rotations_np import quat_from_yaw_pitch
 
 STAND_Z = float(g1.STAND_ROOT_POS[2])
 _SOLVER: G1IK | None = None
@@ -66,11 +67,11 @@ def solve_motion(
     pelvis_xy = xy - shift[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], -1)
     if posture is None:
         posture = arm_swing_posture(plan, xy, yaw) if arm_swing else np.tile(g1.DEFAULT_JOINT_POS, (t_len, 1))
-    foot_quat = np.stack([yaw_quat(plan.yaw[:, 0]), yaw_quat(plan.yaw[:, 1])], 1)
+    foot_quat = np.stack([quat_from_yaw_pitch(plan.yaw[:, 0]), quat_from_yaw_pitch(plan.yaw[:, 1])], 1)
     targets = IKTargets(
         pelvis_pos=np.concatenate([pelvis_xy, z[:, None]], 1),
-        pelvis_quat=yaw_quat(yaw, pitch),
-        torso_quat=yaw_quat(yaw, 1.6 * pitch),
+        pelvis_quat=quat_from_yaw_pitch(yaw, pitch),
+        torso_quat=quat_from_yaw_pitch(yaw, 1.6 * pitch),
         foot_pos=plan.pos,
         foot_quat=foot_quat,
         posture=posture,

@@ -31,14 +31,6 @@ class IKTargets:
     pelvis_weight: np.ndarray | None = None  # (T,) scales the pelvis position cost (1 default)
 
 
-def yaw_quat(yaw: np.ndarray, pitch: np.ndarray | float = 0.0) -> np.ndarray:
-    """(T, 4) wxyz for a yaw (about z) followed by a pitch (about the new y)."""
-    yaw = np.asarray(yaw, float)
-    pitch = np.broadcast_to(np.asarray(pitch, float), yaw.shape)
-    cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
-    return np.stack([cy * cp, -sy * sp, cy * sp, sy * cp], -1)
-
-
 class G1IK:
     """Reusable IK solver (one mink configuration and task set per process)."""
 

@@ -1,4 +1,5 @@
-"""Batched quaternion helpers in numpy (wxyz, Hamilton product, active rotations)."""
+"""Batched quaternion helpers in numpy (wxyz, Hamilton product, active rotations): the mirror of
+``chip.utils.rotations`` (torch) under the same names, plus what only the offline motion tools need."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def quat_apply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``."""
     w, u = q[..., :1], q[..., 1:]
     t = 2.0 * np.cross(u, v)
@@ -72,3 +73,11 @@ def quat_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
         sign = np.concatenate([np.ones_like(flips[:1], dtype=np.float64), 1.0 - 2.0 * (np.cumsum(flips, 0) % 2)])
         q = q * sign[..., None]
     return np.moveaxis(q, 0, axis)
+
+
+def quat_from_yaw_pitch(yaw: np.ndarray, pitch: np.ndarray | float = 0.0) -> np.ndarray:
+    """(..., 4) wxyz for a yaw (about z) followed by a pitch (about the new y)."""
+    yaw = np.asarray(yaw, float)
+    pitch = np.broadcast_to(np.asarray(pitch, float), yaw.shape)
+    cy, sy, cp, sp = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(pitch / 2), np.sin(pitch / 2)
+    return np.stack([cy * cp, -sy * sp, cy * sp, sy * cp], -1)
