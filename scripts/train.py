@@ -15,9 +15,11 @@ from chip import CONFIGS_DIR
 from chip.utils.config import register_configs
 
 register_configs()
+# ``stage=2`` has its own schema (chip.utils.config.Stage2Config); every other stage uses configs/train.yaml
+CONFIG_NAME = "train_stage2" if "stage=2" in sys.argv[1:] else "train"
 
 
-@hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name="train")
+@hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
     from chip.stages import run
     from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted

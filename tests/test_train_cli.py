@@ -75,7 +75,7 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
     assert int(resumed["actor_state_dict"][norm]) > int(ckpt["actor_state_dict"][norm])
 
 
-@pytest.mark.parametrize("stage", [2, 3])
+@pytest.mark.parametrize("stage", [3])  # stage 2: tests/test_stage2_cli.py
 def test_later_stages_dispatch_with_clear_error(stage):
     with pytest.raises(NotImplementedError, match=f"stage={stage} is not implemented yet in this release"):
         run(config("train", f"stage={stage}"), "train")

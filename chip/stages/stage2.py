@@ -1,0 +1,390 @@
+"""Stage II: distil the Stage-I experts into the VQ-VAE student and the interaction prior (paper Sec. 3.4).
+
+Top to bottom: the teachers and the mixed env, the per-step inputs (student input o^E, the s^prop history, the
+context from the clip and the sim), the models, ``train`` (DAgger with annealed teacher forcing, the loop of
+``chip.algorithms.distillation``), the checkpoint, then ``evaluate``. Choices are listed in docs/stage2.md
+("Stage-II wiring").
+
+Per control step: the teacher (``ExpertMixture``, each env routed to the expert of its clip's category) labels
+the state; the env executes ``Distillation.act`` (the teacher's action with probability β_k, else the student's).
+"""
+
+from __future__ import annotations
+
+import datetime
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from chip import REPO_ROOT
+from chip.algorithms.distillation import Distillation, DistillationBuffer, DistillationConfig
+from chip.context import BPS, ContextSchema, ObjectShapes
+from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT, ContextObserver
+from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
+from chip.envs.tracking.env import ACTOR_GROUPS, TrackingEnv
+from chip.models.prior import InteractionPrior, PriorConfig
+from chip.models.student import StudentConfig, VQStudent
+from chip.models.vq import VQConfig
+from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
+from chip.policies import ExpertMixture
+from chip.stages.stage1 import resolve_device
+from chip.utils.checkpoint import (
+    CheckpointError,
+    RunDirLock,
+    clean_stale_tmp,
+    load_checkpoint,
+    save_checkpoint,
+)
+from chip.utils.config import ConfigError, validate_stage2_config, validate_stage2_eval_config
+
+CHECKPOINT_KIND = "chip.stage2"
+POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
+
+
+# ------------------------------------------------------------------------------------------- teachers + env
+def find_teachers(experts_dir: str, teachers) -> tuple[str, ...]:
+    """The experts to distil: ``teachers`` if given (each must exist), else every ``DIR/<expert>/policy.pt``."""
+    root = Path(experts_dir)
+    if not root.is_absolute() and not root.exists():
+        root = REPO_ROOT / experts_dir
+    if teachers:
+        unknown = [t for t in teachers if t not in EXPERTS]
+        if unknown:
+            raise ConfigError(f"teachers: unknown experts {unknown}; available experts: {sorted(EXPERTS)}")
+        missing = [f"{root / t / POLICY_FILE}" for t in teachers if not (root / t / POLICY_FILE).is_file()]
+        if missing:
+            raise FileNotFoundError(f"expert checkpoint(s) not found: {missing} (train them with `python "
+                                    "scripts/train.py stage=1 expert=NAME` and copy policy.pt there)")  # fmt: skip
+        return tuple(teachers)
+    found = tuple(e for e in EXPERTS if (root / e / POLICY_FILE).is_file())
+    if not found:
+        raise FileNotFoundError(f"no expert checkpoints in {root}: expected {root}/<expert>/{POLICY_FILE} for some "
+                                f"of {list(EXPERTS)}")  # fmt: skip
+    return found
+
+
+def experts_root(experts_dir: str) -> Path:
+    root = Path(experts_dir)
+    return root if root.is_absolute() or root.exists() else REPO_ROOT / experts_dir
+
+
+def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str):
+    """One motion library over every category of ``teachers`` (the corpus's source weights, as in Stage I)."""
+    from chip.motion.library import EmptyCorpusError, MotionLibrary
+
+    path = Path(corpus)
+    if not path.is_absolute() and not path.exists():
+        path = REPO_ROOT / corpus
+    if not path.exists():
+        raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
+    categories = [c for t in teachers for c in expert_categories(t)]
+    try:
+        return MotionLibrary(path, device, categories=categories)
+    except EmptyCorpusError as e:
+        raise EmptyCorpusError(f"corpus {path} has no clips for experts {list(teachers)} ({categories})") from e
+
+
+def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
+    """Every teacher must read the env's observation groups at their sizes (same ``env.obs_objects``)."""
+    sizes = {g: s["size"] for g, s in env.obs_schema.items()}
+    for name, policy in zip(mixture.names, mixture.experts, strict=True):
+        bad = {g: (n, sizes.get(g)) for g, n in policy.obs_sizes.items() if sizes.get(g) != n}
+        if bad:
+            raise CheckpointError(f"expert '{name}' was trained on other observation sizes than this env "
+                                  f"(group: (checkpoint, env)) {bad}; use the env settings it was trained with")  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------- per-step inputs
+def student_input(obs) -> torch.Tensor:
+    """o^E (N, O): the Stage-I actor input, proprio ‖ reference ‖ object (object slot 0 = the clip's own object)."""
+    return torch.cat([obs[g] for g in ACTOR_GROUPS], -1)
+
+
+def push_history(hist: torch.Tensor, prop: torch.Tensor, reset: torch.Tensor | None = None) -> torch.Tensor:
+    """s^prop history (N, H, P), oldest first: drop the oldest, append ``prop``; envs in ``reset`` restart
+    with ``prop`` repeated H times (episode start)."""
+    hist = torch.cat((hist[:, 1:], prop[:, None]), 1)
+    if reset is not None:
+        hist = torch.where(reset[:, None, None], prop[:, None].expand_as(hist), hist)
+    return hist
+
+
+class ClipContext:
+    """The prior's context for each env from its clip and the sim (``ContextObserver`` does the features).
+
+    height: ``sim.heightmap()`` (floor + furniture + objects: the env core builds the sim, so the heightmap
+    cannot be told to leave objects out here); bps/prox: the clip's own object (observation slot 0) where the
+    clip has one; goal: object clips → that object's position at the clip's last frame (object goal), other
+    clips → the clip's root position ``horizon_s`` ahead, clamped to the clip's end (human goal); text: the
+    clip's stored embedding.
+    """
+
+    def __init__(self, env: TrackingEnv, schema: ContextSchema, bps: BPS, horizon_s: float) -> None:
+        from chip.assets.objects import get_object
+
+        shapes = ObjectShapes.from_assets([get_object(a) for a in env.object_assets]).to(env.device) \
+            if env.num_objects else None  # fmt: skip
+        self.env, self.horizon_s = env, horizon_s
+        self.observer = ContextObserver(schema, bps, shapes)
+
+    def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        env, cmd, sim, lib = self.env, self.env.command, self.env.sim, self.env.lib
+        clips, n = env.clip_ids, env.num_envs
+        body_pos = sim.body_pos_w  # (N, 30, 3)
+        root_pos, root_quat = body_pos[:, 0], sim.body_quat_w[:, 0]
+        ahead = lib.query(clips, torch.minimum(env.times + self.horizon_s, lib.clip_length_s[clips]))
+        target, kind = ahead.root_pos, torch.full((n,), GOAL_HUMAN, dtype=torch.long, device=env.device)
+        obj = dict(object_index=None)
+        if env.num_objects:
+            has = cmd.obs_present()[:, 0]  # (N,) the clip has an object in observation slot 0
+            slots = torch.arange(env.num_objects, device=env.device).expand(n, -1)
+            index = torch.where(has, cmd.to_obs_slots(slots)[:, 0], -1)
+            obj = dict(object_index=index, object_pos=cmd.to_obs_slots(sim.object_pos_w)[:, 0],
+                       object_quat=cmd.to_obs_slots(sim.object_quat_w)[:, 0])  # fmt: skip
+            end_pos = cmd.objects_in_slots(lib.query(clips, lib.clip_length_s[clips]), clips)[0]  # (N, M, 3)
+            target = torch.where(has[:, None], cmd.to_obs_slots(end_pos)[:, 0], target)
+            kind = torch.where(has, GOAL_OBJECT, kind)
+        if "goal" not in self.observer.schema.names:
+            kind = torch.full_like(kind, GOAL_NONE)
+        return self.observer(root_pos, root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
+                             goal_target=target, text=lib.clip_text_embedding[clips], **obj)  # fmt: skip
+
+
+def teacher_index(mixture: ExpertMixture, env: TrackingEnv) -> torch.Tensor:
+    """(N,) index into ``mixture.names`` of each env's expert (its clip's category)."""
+    return mixture.expert_index(env.lib.clip_category[env.clip_ids])
+
+
+# ------------------------------------------------------------------------------------------- models
+def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tuple[VQStudent, InteractionPrior]:
+    s, p = cfg.student, cfg.prior
+    vq = VQConfig(n_codes=s.n_codes, dim=s.code_dim, decay=s.decay, beta=s.beta, dead_threshold=s.dead_threshold)
+    student_cfg = StudentConfig(obs_dim=obs_dim, prop_dim=prop_dim, encoder_hidden=tuple(s.encoder_hidden),
+                                decoder_hidden=tuple(s.decoder_hidden), vq=vq)  # fmt: skip
+    prior_cfg = PriorConfig(prop_dim=prop_dim, history=p.history, n_codes=s.n_codes, d_model=p.d_model,
+                            n_layers=p.n_layers, n_heads=p.n_heads, d_ff=p.d_ff, p_mask=p.p_mask,
+                            tokenizer_hidden=p.tokenizer_hidden)  # fmt: skip
+    return VQStudent(student_cfg), InteractionPrior(prior_cfg, schema)
+
+
+def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int) -> Path:
+    """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs."""
+    state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
+             "bps_state_dict": bps.state_dict(), "context_schema": schema.to_dict(),
+             "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict(),
+             "obs_schema": obs_schema, "teachers": list(teachers)}  # fmt: skip
+    state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
+    state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
+    return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
+
+
+def load_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionPrior, BPS, ContextSchema]:
+    schema = ContextSchema.from_dict(ckpt["context_schema"])
+    student = VQStudent(StudentConfig.from_dict(ckpt["student_config"])).to(device)
+    prior = InteractionPrior(PriorConfig(**ckpt["prior_config"]), schema).to(device)
+    student.load_state_dict(ckpt["student_state_dict"])
+    prior.load_state_dict(ckpt["prior_state_dict"])
+    bps = BPS(n_points=schema.dim("bps")).to(device)
+    bps.load_state_dict(ckpt["bps_state_dict"])
+    return student.eval(), prior.eval(), bps, schema
+
+
+# ------------------------------------------------------------------------------------------- train
+def env_config(node) -> TrackingEnvConfig:
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), node))
+
+
+def train(cfg: DictConfig) -> Path:
+    """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    validate_stage2_config(cfg)
+    device = resolve_device(cfg.device)
+    teachers = find_teachers(cfg.experts, cfg.teachers)
+    torch.manual_seed(cfg.seed)
+    run_config = OmegaConf.to_container(cfg, resolve=True)
+    run_config["teachers"] = list(teachers)
+    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
+        REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")  # fmt: skip
+
+    mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
+    lib = load_mixed_library(cfg.corpus, teachers, device)
+    env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
+    check_teacher_layout(mixture, env)
+    schema, bps = ContextSchema(), BPS(seed=cfg.seed).to(device)
+    context = ClipContext(env, schema, bps, cfg.human_goal_horizon_s)
+
+    obs = env.get_observations()
+    prop_dim, obs_dim = obs["proprio"].shape[-1], student_input(obs).shape[-1]
+    student, prior = build_models(cfg, obs_dim, prop_dim, schema)
+    student, prior = student.to(device), prior.to(device)
+    alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
+    horizon, hist_len = cfg.distill.num_steps_per_env, cfg.prior.history
+    shapes = {m: schema.shape(m) for m in schema.names}
+    buffer = DistillationBuffer(horizon, env.num_envs, obs_dim, hist_len, prop_dim, shapes, len(schema.names),
+                                env.num_actions, device)  # fmt: skip
+    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)  # (N, H, P)
+    print(f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
+          f"o^E={obs_dim} s^prop={prop_dim} run_dir={run_dir}")  # fmt: skip
+
+    with RunDirLock(run_dir):
+        clean_stale_tmp(run_dir)
+        writer = SummaryWriter(str(run_dir))
+        path = None
+        bar = tqdm(range(cfg.max_iterations), desc="stage2", unit="it")
+        for it in bar:
+            start = time.time()
+            for _ in range(horizon):
+                o_e = student_input(obs)
+                ctx, avail = context()
+                teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
+                buffer.add(o_e, hist, ctx, avail, teacher_action)
+                obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, it))
+                hist = push_history(hist, obs["proprio"], dones)
+            collect = time.time() - start
+            stats = alg.update(buffer)
+            stats["teacher_forcing_beta"] = max(0.0, 1.0 - it / cfg.distill.teacher_forcing_iterations) \
+                if cfg.distill.teacher_forcing_iterations > 0 else 0.0  # fmt: skip
+            stats["active_codes"] = float(student.quantizer.active_codes())
+            stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
+            for k, v in stats.items():
+                writer.add_scalar(f"Stage2/{k}", v, it)
+            bar.set_postfix(bc=f"{stats['bc']:.3f}", top1=f"{stats['prior_top1']:.2f}",
+                            ppl=f"{stats['perplexity']:.1f}")  # fmt: skip
+            if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:
+                path = save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers,
+                            run_config, it)  # fmt: skip
+        bar.close()
+        writer.close()
+    print(f"[stage2] done; checkpoint {path}")
+    return path
+
+
+# ------------------------------------------------------------------------------------------- evaluate
+def summarize(episodes: list[dict]) -> dict:
+    """Success, fall rate, frame-weighted MPJPE and anchor error of ``episodes`` (``evaluate_tracking`` rows)."""
+    n, steps = max(len(episodes), 1), max(sum(e["steps"] for e in episodes), 1)
+    fw = lambda k: sum(e[k] * e["steps"] for e in episodes) / steps  # noqa: E731
+    return {"num_episodes": len(episodes), "success_rate": sum(e["success"] for e in episodes) / n,
+            "fall_rate": sum(e["fell"] for e in episodes) / n, "mpjpe_m": fw("mpjpe_m"),
+            "anchor_error_m": fw("anchor_error_m")}  # fmt: skip
+
+
+def per_category(report: dict, lib) -> dict[str, dict]:
+    cat_of = {name: CATEGORY_TABLE[int(c)].name for name, c in zip(lib.clip_names, lib.clip_category.tolist())}
+    groups: dict[str, list] = {}
+    for e in report["episodes"]:
+        groups.setdefault(cat_of[e["clip"]], []).append(e)
+    return {c: summarize(eps) for c, eps in sorted(groups.items())}
+
+
+@torch.inference_mode()
+def prior_accuracy(env, student, prior, context, steps: int, hist_len: int) -> dict[str, float]:
+    """Top-1/top-5 of the prior against the student's tokens on states the student visits (from clip starts)."""
+    from chip.eval.prior import code_accuracy
+
+    n = env.num_envs
+    obs = env.reset_to(torch.arange(n, device=env.device), torch.arange(n, device=env.device) % env.lib.num_clips,
+                       torch.zeros(n, device=env.device))  # fmt: skip
+    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)
+    rows = {"hist": [], "avail": [], "codes": [], "ctx": []}
+    for _ in range(steps):
+        o_e = student_input(obs)
+        ctx, avail = context()
+        rows["hist"].append(hist)
+        rows["avail"].append(avail)
+        rows["ctx"].append(ctx)
+        rows["codes"].append(student.codes(o_e))
+        obs, _, dones, _ = env.step(student(o_e, obs["proprio"])[0])
+        hist = push_history(hist, obs["proprio"], dones)
+    ctx = {k: torch.cat([c[k] for c in rows["ctx"]]) for k in rows["ctx"][0]}
+    return code_accuracy(prior, torch.cat(rows["hist"]), ctx, torch.cat(rows["avail"]), torch.cat(rows["codes"]))
+
+
+@torch.inference_mode()
+def prior_alone(env, student, prior, context, horizon_s: float, temperature: float, fall_height: float,
+                hist_len: int, seed: int) -> dict:  # fmt: skip
+    """The prior acting without a reference: tokens sampled from softmax(logits / T), decoded by D_ψ. The env
+    keeps only the bad-world termination; an env's rollout ends at its first done (clip end) or the horizon;
+    fell = pelvis below ``fall_height`` (or a failed world)."""
+    n, dev = env.num_envs, env.device
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    obs = env.reset_to(torch.arange(n, device=dev), torch.arange(n, device=dev) % env.lib.num_clips,
+                       torch.zeros(n, device=dev))  # fmt: skip
+    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)
+    alive = torch.ones(n, dtype=torch.bool, device=dev)
+    fell, steps = torch.zeros_like(alive), torch.zeros(n, device=dev)
+    for _ in range(max(1, int(horizon_s / env.dt))):
+        ctx, avail = context()
+        logits = prior(hist, ctx, avail, drop=False)
+        codes = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
+        obs, _, dones, _ = env.step(student.decode(obs["proprio"], codes))
+        fell |= alive & ((env.sim.body_pos_w[:, 0, 2] < fall_height) | env.last_terminated)
+        steps += alive.float()
+        alive &= ~(dones | fell)
+        hist = push_history(hist, obs["proprio"], dones)
+        if not bool(alive.any()):
+            break
+    return {"num_envs": n, "horizon_s": horizon_s, "temperature": temperature, "fall_height_m": fall_height,
+            "fall_rate": float(fell.float().mean()), "mean_steps": float(steps.mean())}  # fmt: skip
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Student vs teachers (per category, same clips), prior top-k per modality subset, prior acting alone."""
+    from chip.eval.tracking import evaluate_tracking, write_report
+
+    if not cfg.checkpoint:
+        raise ConfigError("eval stage=2 needs checkpoint=PATH (a model_*.pt written by train.py stage=2)")
+    validate_stage2_eval_config(cfg)
+    device = resolve_device(cfg.device)
+    ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
+    saved = ckpt["config"]
+    student, prior, bps, schema = load_models(ckpt, device)
+    teachers = tuple(ckpt["teachers"])
+    experts_dir = cfg.experts or saved["experts"]
+    find_teachers(experts_dir, teachers)
+    mixture = ExpertMixture.from_dir(experts_root(experts_dir), teachers, device)
+    lib = load_mixed_library(cfg.corpus or saved["corpus"], teachers, device)
+    env_cfg = env_config(upgrade_env_config(saved.get("env", {})))
+    env_cfg.episode_length_s = max(cfg.horizon_s, cfg.prior_horizon_s) + 1.0
+    num_episodes = cfg.num_episodes or lib.num_clips
+    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
+    if {g: s["size"] for g, s in env.obs_schema.items()} != {g: s["size"] for g, s in ckpt["obs_schema"].items()}:
+        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env")
+    check_teacher_layout(mixture, env)
+    context = ClipContext(env, schema, bps, saved.get("human_goal_horizon_s", 2.0))
+    hist_len = prior.cfg.history
+
+    student_fn = lambda obs: student(student_input(obs), obs["proprio"])[0]  # noqa: E731
+    teacher_fn = lambda obs: mixture.act(obs, teacher_index(mixture, env))  # noqa: E731
+    torch.manual_seed(cfg.seed)
+    rep_s = evaluate_tracking(env, student_fn, num_episodes, cfg.horizon_s)
+    torch.manual_seed(cfg.seed)
+    rep_t = evaluate_tracking(env, teacher_fn, num_episodes, cfg.horizon_s)
+    tracking = {"student": {"all": summarize(rep_s["episodes"]), **per_category(rep_s, lib)},
+                "teacher": {"all": summarize(rep_t["episodes"]), **per_category(rep_t, lib)}}
+    accuracy = prior_accuracy(env, student, prior, context, cfg.accuracy_steps, hist_len)
+
+    free_cfg = env_config(upgrade_env_config(saved.get("env", {})))
+    # no reference to deviate from: only a failed (bad) world ends an episode; falls are measured below
+    free_cfg.terminations = {k: v for k, v in free_cfg.terminations.items() if k == "bad_world"}
+    free_cfg.episode_length_s = cfg.prior_horizon_s + 1.0
+    free_env = TrackingEnv(free_cfg, lib, num_envs=env.num_envs, device=device, seed=cfg.seed)
+    free = prior_alone(free_env, student, prior, ClipContext(free_env, schema, bps, context.horizon_s),
+                       cfg.prior_horizon_s, cfg.prior_temperature, cfg.fall_height_m, hist_len, cfg.seed)  # fmt: skip
+
+    report = {"checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"], "teachers": list(teachers),
+              "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
+              "prior_alone": free, "student_episodes": rep_s["episodes"], "teacher_episodes": rep_t["episodes"]}  # fmt: skip
+    out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
+    write_report(out, report)
+    print(f"[stage2] student success {tracking['student']['all']['success_rate']:.2f} vs teacher "
+          f"{tracking['teacher']['all']['success_rate']:.2f}; prior top1 {accuracy.get('all/top1', float('nan')):.2f};"
+          f" prior-alone fall rate {free['fall_rate']:.2f}; eval written to {out}")  # fmt: skip
+    return report
+
+
+__all__ = ["CHECKPOINT_KIND", "ClipContext", "find_teachers", "push_history", "student_input", "train", "evaluate"]

@@ -1,0 +1,111 @@
+"""Stage-II CLI end to end on CPU: two tiny random experts → one distillation run → checkpoint → eval report."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from chip import CONFIGS_DIR, REPO_ROOT
+from chip.envs.tracking.config import TrackingEnvConfig
+from chip.envs.tracking.env import TrackingEnv
+from chip.motion.library import MotionLibrary
+from chip.stages import run
+from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
+from chip.stages.stage1 import build_actor
+from chip.stages.stage2 import CHECKPOINT_KIND, push_history
+from chip.utils.checkpoint import load_checkpoint, save_checkpoint
+from chip.utils.config import PPOConfig, register_configs
+from chip.utils.synthetic_corpus import write_synthetic_corpus
+
+register_configs()
+EXPERTS = ("locomotion", "trashcan")
+TINY = ["num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1", "distill.num_steps_per_env=4",
+        "distill.minibatch_size=16", "distill.num_learning_epochs=1", "distill.teacher_forcing_iterations=2",
+        "student.encoder_hidden=[32]", "student.decoder_hidden=[32]", "student.n_codes=8", "student.code_dim=8",
+        "prior.d_model=32", "prior.n_layers=1", "prior.n_heads=2", "prior.d_ff=64", "prior.tokenizer_hidden=32"]  # fmt: skip
+
+
+def cli(script: str, *overrides: str, full_error: bool = True) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    if full_error:
+        env["HYDRA_FULL_ERROR"] = "1"
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory) -> Path:
+    return write_synthetic_corpus(tmp_path_factory.mktemp("corpus"), EXPERTS, 2, 1.0)
+
+
+@pytest.fixture(scope="module")
+def experts(corpus, tmp_path_factory) -> Path:
+    """``DIR/<expert>/policy.pt`` of two freshly built (random) tiny Stage-I actors, as Stage I writes them."""
+    root = tmp_path_factory.mktemp("experts")
+    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, "cpu", progress=False), num_envs=2)
+    ppo = PPOConfig(hidden_dims=[16])
+    for i, name in enumerate(EXPERTS):
+        torch.manual_seed(i)
+        actor = build_actor(env.get_observations(), ppo, env.num_actions, "cpu")
+        state = {"actor_state_dict": actor.state_dict(), "obs_schema": env.obs_schema, "policy_only": True,
+                 "obs_dims": {g: s["size"] for g, s in env.obs_schema.items()}}  # fmt: skip
+        save_checkpoint(root / name / "policy.pt", state, {"expert": name, "ppo": {"hidden_dims": [16]}},
+                        STAGE1_KIND, 0)  # fmt: skip
+    return root
+
+
+def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, experts, tmp_path):
+    run_dir = tmp_path / "run"
+    out = cli("train.py", "stage=2", f"experts={experts}", f"corpus={corpus}", f"run_dir={run_dir}", *TINY)
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
+    assert ckpt["teachers"] == list(EXPERTS) and ckpt["iteration"] == 1
+    assert ckpt["context_schema"]["names"] == ["height", "bps", "prox", "goal", "text"]
+    assert ckpt["bps_state_dict"]["points"].shape == (512, 3)
+    assert int(ckpt["student_state_dict"]["quantizer.initialized"]) == 1  # the student was trained
+    assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
+
+    report_path = tmp_path / "eval.json"
+    out = cli("eval.py", "stage=2", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu", "num_envs=4",
+              "horizon_s=0.3", "accuracy_steps=3", "prior_horizon_s=0.3", f"output={report_path}")  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(report_path.read_text())
+    cats = {"locomotion", "trashcan"}  # the synthetic corpus's categories of the two experts
+    for who in ("student", "teacher"):
+        assert cats <= set(report["tracking"][who]), report["tracking"][who].keys()
+        for row in report["tracking"][who].values():
+            assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["mpjpe_m"] < 5.0
+    assert [e["clip"] for e in report["student_episodes"]] == [e["clip"] for e in report["teacher_episodes"]]
+    acc = report["prior_accuracy"]
+    for key in ("all/top1", "all/top5", "none/top1", "only_height/top1", "only_goal/top5", "only_bps/top1"):
+        assert 0.0 <= acc[key] <= 1.0, key
+    assert acc["all/top5"] >= acc["all/top1"]
+    assert 0.0 <= report["prior_alone"]["fall_rate"] <= 1.0 and report["prior_alone"]["mean_steps"] > 0
+
+
+def test_missing_expert_is_a_clear_error(corpus, experts, tmp_path):
+    cfg = compose_stage2(f"experts={experts}", f"corpus={corpus}", "teachers=[locomotion,woodchair]",
+                         f"run_dir={tmp_path / 'r'}", *TINY)  # fmt: skip
+    with pytest.raises(FileNotFoundError, match=r"woodchair/policy\.pt"):
+        run(cfg, "train")
+    out = cli("train.py", "stage=2", f"experts={tmp_path / 'empty'}", f"corpus={corpus}", *TINY, full_error=False)
+    assert out.returncode == 1 and "error: no expert checkpoints in" in out.stderr.splitlines()[-1]
+
+
+def test_history_restarts_on_episode_end():
+    hist = torch.arange(6.0).view(2, 3, 1)  # (N=2, H=3, P=1)
+    new = push_history(hist, torch.tensor([[10.0], [20.0]]), torch.tensor([False, True]))
+    assert new[0, :, 0].tolist() == [1.0, 2.0, 10.0]  # shifted, newest last
+    assert new[1, :, 0].tolist() == [20.0, 20.0, 20.0]  # episode start: the first frame repeated
+
+
+def compose_stage2(*overrides: str):
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        return compose(config_name="train_stage2", overrides=["stage=2", *overrides])
