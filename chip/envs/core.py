@@ -54,6 +54,7 @@ class EnvConfig:
     self_collision: bool = False  # robot-robot contacts
     cuda_graph: bool = True  # on CUDA, replay the per-step reward/observation tensor work as CUDA graphs
     failure_log_interval: int = 24  # control steps between reads of sim.failure_counts (each read syncs)
+    heightmap_objects: bool = False  # objects in sim.heightmap(); False = closed form from the furniture (exact, fast)
     rewards: dict[str, TermConfig] = field(default_factory=dict)
     terminations: dict[str, TermConfig] = field(default_factory=dict)
     observations: dict[str, dict[str, TermConfig]] = field(default_factory=dict)
@@ -80,7 +81,8 @@ class Env:
         self.generator = torch.Generator(device=device).manual_seed(seed)
 
         world = build_world(command.world_config(cfg, device))
-        self.sim = Simulator(world, num_worlds=num_envs, device=device, decimation=cfg.decimation)
+        self.sim = Simulator(world, num_worlds=num_envs, device=device, decimation=cfg.decimation,
+                             heightmap_objects=cfg.heightmap_objects)  # fmt: skip
         self.dt = float(self.sim.dt)
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
 

@@ -114,8 +114,8 @@ def push_history(hist: torch.Tensor, prop: torch.Tensor, reset: torch.Tensor | N
 class ClipContext:
     """The prior's context for each env from its clip and the sim (``ContextObserver`` does the features).
 
-    height: ``sim.heightmap()`` (floor + furniture + objects: the env core builds the sim, so the heightmap
-    cannot be told to leave objects out here); bps/prox: the clip's own object (observation slot 0) where the
+    height: ``sim.heightmap()`` (floor + furniture, in closed form: ``EnvConfig.heightmap_objects`` is False, the
+    objects reach the prior through bps/prox); bps/prox: the clip's own object (observation slot 0) where the
     clip has one; goal: object clips → that object's position at the clip's last frame (object goal), other
     clips → the clip's root position ``horizon_s`` ahead, clamped to the clip's end (human goal); text: the
     clip's stored embedding.
