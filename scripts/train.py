@@ -5,7 +5,6 @@ Expected errors (bad config, corpus, clip or checkpoint) print one line ``error:
 (``HYDRA_FULL_ERROR=1`` shows the traceback); SIGINT/SIGTERM save a checkpoint and exit 130/143.
 """
 
-import os
 import sys
 
 import hydra
@@ -21,19 +20,9 @@ CONFIG_NAME = "train_stage2" if "stage=2" in sys.argv[1:] else "train"
 
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)
 def main(cfg: DictConfig) -> None:
-    from chip.stages import run
-    from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
+    from chip.stages import run_cli
 
-    try:
-        run(cfg, "train")
-    except TrainingInterrupted as e:
-        print(f"[stage1] {e}", file=sys.stderr)
-        sys.exit(e.exit_code)
-    except USER_ERRORS as e:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(1)
+    run_cli(cfg, "train")
 
 
 if __name__ == "__main__":

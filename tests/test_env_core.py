@@ -131,8 +131,7 @@ def test_legacy_checkpoints_load_and_fit_the_schema(mixed_env):
     from chip.utils.checkpoint import load_checkpoint
 
     paths = sorted(Path(__file__).parents[1].glob("checkpoints/*/policy.pt"))
-    if not paths:
-        pytest.skip("no committed checkpoints")
+    assert paths, "checkpoints/<expert>/policy.pt are committed: this test checks they still load"
     for path in paths:
         ckpt = load_checkpoint(path, "chip.stage1")
         env = OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), upgrade_env_config(ckpt["config"]["env"]))

@@ -1,4 +1,4 @@
-"""Learning algorithms (rsl-rl based): ``ChipPPO`` (Stage I); distillation and prior-regularised PPO later."""
+"""Learning algorithms: ``ChipPPO`` (Stage I, rsl-rl based) and ``distillation`` (Stage II); no env or sim imports."""
 
 from chip.algorithms.ppo import ChipPPO
 

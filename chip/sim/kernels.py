@@ -77,6 +77,21 @@ def reduce_contact_forces(
     force_sum[w, b, c] = wp.vec3(0.0, 0.0, 0.0)
 
 
+@wp.func
+def yaw_of(qw: float, qx: float, qy: float, qz: float) -> float:
+    """Heading (rotation about z) of a wxyz quaternion."""
+    return wp.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+@wp.func
+def heading_grid_point(qpos: wp.array2d[float], w: int, o: wp.vec2) -> wp.vec2:
+    """World xy of the grid offset ``o`` given in world ``w``'s heading frame (robot root at qpos 0:7)."""
+    yaw = yaw_of(qpos[w, 3], qpos[w, 4], qpos[w, 5], qpos[w, 6])
+    c = wp.cos(yaw)
+    s = wp.sin(yaw)
+    return wp.vec2(qpos[w, 0] + c * o[0] - s * o[1], qpos[w, 1] + s * o[0] + c * o[1])
+
+
 @wp.kernel
 def heightmap_ray_origins(
     qpos: wp.array2d[float],  # (N, nq) robot root at 0:7
@@ -87,15 +102,8 @@ def heightmap_ray_origins(
 ):
     """Downward rays on a grid aligned with the robot's heading (yaw), starting at height ``z_top``."""
     w, r = wp.tid()
-    qw = qpos[w, 3]
-    qx = qpos[w, 4]
-    qy = qpos[w, 5]
-    qz = qpos[w, 6]
-    yaw = wp.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    c = wp.cos(yaw)
-    s = wp.sin(yaw)
-    o = grid_xy[r]
-    pnt[w, r] = wp.vec3(qpos[w, 0] + c * o[0] - s * o[1], qpos[w, 1] + s * o[0] + c * o[1], z_top)
+    p = heading_grid_point(qpos, w, grid_xy[r])
+    pnt[w, r] = wp.vec3(p[0], p[1], z_top)
     vec[w, r] = wp.vec3(0.0, 0.0, -1.0)
 
 
@@ -126,21 +134,14 @@ def heightmap_from_boxes(
 ):
     """What a downward ray grid sees of the floor (z = 0) and yawed furniture boxes, without casting rays."""
     w, r = wp.tid()
-    qw = qpos[w, 3]
-    qx = qpos[w, 4]
-    qy = qpos[w, 5]
-    qz = qpos[w, 6]
-    yaw = wp.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    c = wp.cos(yaw)
-    s = wp.sin(yaw)
-    o = grid_xy[r]
-    px = qpos[w, 0] + c * o[0] - s * o[1]
-    py = qpos[w, 1] + s * o[0] + c * o[1]
+    p = heading_grid_point(qpos, w, grid_xy[r])
+    px = p[0]
+    py = p[1]
     top = float(0.0)  # noqa: UP018 (warp: a variable the loop below reassigns must be declared dynamic)
     for k in range(box_mocap.shape[0]):
         centre = mocap_pos[w, box_mocap[k]]
-        q = mocap_quat[w, box_mocap[k]]  # warp quat layout (x, y, z, w) holds MuJoCo's (w, x, y, z) order here
-        byaw = wp.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] * q[2] + q[3] * q[3]))
+        q = mocap_quat[w, box_mocap[k]]  # MuJoCo's (w, x, y, z) order in the four components
+        byaw = yaw_of(q[0], q[1], q[2], q[3])
         half = geom_size[w, box_geom[k]]
         dx = px - centre[0]
         dy = py - centre[1]

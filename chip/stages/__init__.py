@@ -25,3 +25,24 @@ def run(cfg, mode: str):
     if mode == "eval":
         return module.evaluate(cfg)
     raise ValueError(f"unknown mode {mode!r}; expected 'train' or 'eval'")
+
+
+def run_cli(cfg, mode: str) -> None:
+    """``run`` for ``scripts/train.py`` / ``scripts/eval.py``: an expected error (bad config, corpus, clip,
+    checkpoint) prints one line ``error: ...`` and exits 1 (``HYDRA_FULL_ERROR=1`` re-raises it); an interrupted
+    training exits 130 (SIGINT) / 143 (SIGTERM) after its checkpoint is saved."""
+    import os
+    import sys
+
+    from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
+
+    try:
+        run(cfg, mode)
+    except TrainingInterrupted as e:
+        print(f"[stage1] {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except USER_ERRORS as e:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)

@@ -19,7 +19,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from chip import REPO_ROOT
-from chip.algorithms.distillation import Distillation, DistillationBuffer, DistillationConfig
+from chip.algorithms.distillation import (
+    Distillation,
+    DistillationBuffer,
+    DistillationConfig,
+    teacher_forcing_probability,
+)
 from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT, ContextObserver
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
@@ -246,8 +251,7 @@ def train(cfg: DictConfig) -> Path:
                 hist = push_history(hist, obs["proprio"], dones)
             collect = time.time() - start
             stats = alg.update(buffer)
-            stats["teacher_forcing_beta"] = max(0.0, 1.0 - it / cfg.distill.teacher_forcing_iterations) \
-                if cfg.distill.teacher_forcing_iterations > 0 else 0.0  # fmt: skip
+            stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
             stats["active_codes"] = float(student.quantizer.active_codes())
             stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
             for k, v in stats.items():

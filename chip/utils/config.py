@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 
+from chip.algorithms.distillation import DistillationConfig
 from chip.envs.tracking.config import TrackingEnvConfig
 
 
@@ -148,20 +149,6 @@ class PriorNetConfig:
 
 
 @dataclass
-class DistillConfig:
-    """Mirror of ``chip.algorithms.distillation.DistillationConfig`` (supplement, Stage II)."""
-
-    num_steps_per_env: int = 32
-    minibatch_size: int = 8192
-    num_learning_epochs: int = 3
-    learning_rate: float = 2.0e-4
-    weight_decay: float = 1.0e-6
-    max_grad_norm: float = 1.0
-    prior_weight: float = 1.0
-    teacher_forcing_iterations: int = 100
-
-
-@dataclass
 class Stage2Config:
     """``python scripts/train.py stage=2 experts=DIR [teachers=[locomotion,trashcan] num_envs=… max_iterations=…]``.
 
@@ -182,7 +169,7 @@ class Stage2Config:
     env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
     student: StudentNetConfig = field(default_factory=StudentNetConfig)
     prior: PriorNetConfig = field(default_factory=PriorNetConfig)
-    distill: DistillConfig = field(default_factory=DistillConfig)
+    distill: DistillationConfig = field(default_factory=DistillationConfig)
     human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
 
 
