@@ -1,0 +1,57 @@
+"""The prior's / task policy's context in a task env, per phase (``ContextObserver`` does the features).
+
+Phase 0 (navigation): height + the planar goal (heading frame, clipped to 4 m); bps, prox and text absent.
+Phase 1 (relocation): height + the 3-D object goal (heading frame, unclipped) + bps + prox of the env's object
++ text (one of the four prompts per env, when prompt embeddings are given).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from chip.context import BPS, ContextSchema, ObjectShapes
+from chip.context.observe import GOAL_HUMAN, GOAL_OBJECT, ContextObserver
+from chip.envs.tasks.command import RELOC
+
+PROMPTS: tuple[str, ...] = ("push the object to the target", "lift and move the object to the target",
+                            "pull the object to the target", "kick the object to the target")  # fmt: skip
+
+
+def prompt_embeddings(dim: int = 384) -> torch.Tensor:
+    """(4, dim) L2-normalised embeddings of ``PROMPTS`` by the corpus's text encoder (``chip.motion.text``)."""
+    from chip.motion.text import TextEncoder
+
+    emb = torch.as_tensor(TextEncoder()(list(PROMPTS)), dtype=torch.float32)
+    if emb.shape[1] != dim:
+        raise ValueError(f"text encoder gives {emb.shape[1]}-D embeddings, the prior's schema expects {dim}")
+    return emb
+
+
+class TaskContext:
+    """``__call__() -> (ctx {modality: (N, ...)}, δ (N, M) bool)`` of ``env`` (a task env) in schema order."""
+
+    def __init__(self, env, schema: ContextSchema, bps: BPS, prompts: torch.Tensor | None = None) -> None:
+        from chip.assets.objects import get_object
+
+        cmd = env.command
+        shapes = ObjectShapes.from_assets([get_object(o) for o in cmd.objects]).to(env.device) \
+            if cmd.uses_objects else None  # fmt: skip
+        self.env, self.observer = env, ContextObserver(schema, bps, shapes)
+        self.prompts = None if prompts is None else prompts.to(env.device)
+
+    def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        env, cmd, sim = self.env, self.env.command, self.env.sim
+        reloc = cmd.phase == RELOC  # (N,)
+        body_pos = sim.body_pos_w
+        obj_pos, obj_quat = cmd.object_pose()
+        nav_target = torch.cat((cmd.nav_goal_xy(obj_pos), torch.zeros_like(obj_pos[:, :1])), -1)
+        goal_target = torch.where(reloc[:, None], cmd.target, nav_target)
+        kind = torch.where(reloc, GOAL_OBJECT, GOAL_HUMAN)
+        obj = dict(object_index=None)
+        if cmd.uses_objects:
+            obj = dict(object_index=torch.where(reloc, cmd.object_index, -1), object_pos=obj_pos, object_quat=obj_quat)
+        text = None
+        if self.prompts is not None:
+            text = self.prompts[cmd.prompt] * reloc[:, None]
+        return self.observer(sim.root_pos, sim.root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
+                             goal_target=goal_target, text=text, **obj)  # fmt: skip
