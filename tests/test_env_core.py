@@ -121,7 +121,8 @@ def test_object_slot_zero_holds_the_clips_own_object(mixed_env):
 
 
 def test_legacy_checkpoints_load_and_fit_the_schema(mixed_env):
-    """checkpoints/*/policy.pt predate the term registry: flat reward/termination config and ``obs_dims`` only."""
+    """The committed checkpoints/*/policy.pt and tests/data/legacy_policy_stage1.pt (written before the term
+    registry: flat reward/termination config and ``obs_dims`` only) load and fit the env's schema."""
     from pathlib import Path
 
     from omegaconf import OmegaConf
@@ -132,6 +133,9 @@ def test_legacy_checkpoints_load_and_fit_the_schema(mixed_env):
 
     paths = sorted(Path(__file__).parents[1].glob("checkpoints/*/policy.pt"))
     assert paths, "checkpoints/<expert>/policy.pt are committed: this test checks they still load"
+    legacy = Path(__file__).parent / "data" / "legacy_policy_stage1.pt"
+    assert "rewards" not in load_checkpoint(legacy, "chip.stage1")["config"]["env"]  # really the old layout
+    paths.append(legacy)
     for path in paths:
         ckpt = load_checkpoint(path, "chip.stage1")
         env = OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), upgrade_env_config(ckpt["config"]["env"]))

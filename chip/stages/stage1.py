@@ -137,6 +137,7 @@ class ChipRunner(OnPolicyRunner):
         it = self.current_learning_iteration
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
         policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "obs_dims", "elapsed_steps")}
+        policy["actor_state_dict"] = {k: v.cpu() for k, v in policy["actor_state_dict"].items()}  # loads anywhere
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
                         CHECKPOINT_KIND, it)  # fmt: skip
         self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
