@@ -11,11 +11,15 @@ import hydra
 from omegaconf import DictConfig
 
 from chip import CONFIGS_DIR
+from chip.stages.stage3_config import register_stage3_configs
 from chip.utils.config import register_configs
 
 register_configs()
-# ``stage=2`` has its own schema (chip.utils.config.Stage2EvalConfig); every other stage uses configs/eval.yaml
-CONFIG_NAME = "eval_stage2" if "stage=2" in sys.argv[1:] else "eval"
+register_stage3_configs()
+# ``stage=2`` / ``stage=3`` have their own schemas (chip.utils.config.Stage2EvalConfig, chip.stages.stage3_config);
+# every other stage uses configs/eval.yaml
+STAGE_CONFIGS = {"stage=2": "eval_stage2", "stage=3": "eval_stage3"}
+CONFIG_NAME = next((STAGE_CONFIGS[a] for a in sys.argv[1:] if a in STAGE_CONFIGS), "eval")
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)

@@ -11,11 +11,15 @@ import hydra
 from omegaconf import DictConfig
 
 from chip import CONFIGS_DIR
+from chip.stages.stage3_config import register_stage3_configs
 from chip.utils.config import register_configs
 
 register_configs()
-# ``stage=2`` has its own schema (chip.utils.config.Stage2Config); every other stage uses configs/train.yaml
-CONFIG_NAME = "train_stage2" if "stage=2" in sys.argv[1:] else "train"
+register_stage3_configs()
+# ``stage=2`` / ``stage=3`` have their own schemas (chip.utils.config.Stage2Config, chip.stages.stage3_config);
+# every other stage uses configs/train.yaml
+STAGE_CONFIGS = {"stage=2": "train_stage2", "stage=3": "train_stage3"}
+CONFIG_NAME = next((STAGE_CONFIGS[a] for a in sys.argv[1:] if a in STAGE_CONFIGS), "train")
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)

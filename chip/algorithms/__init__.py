@@ -1,4 +1,5 @@
-"""Learning algorithms: ``ChipPPO`` (Stage I, rsl-rl based) and ``distillation`` (Stage II); no env or sim imports."""
+"""Learning algorithms: ``ChipPPO`` (Stage I, rsl-rl based), ``distillation`` (Stage II), ``post_training``
+(Stage III: prior-regularised PPO over skill tokens); no env or sim imports."""
 
 from chip.algorithms.ppo import ChipPPO
 

@@ -55,6 +55,7 @@ class EnvConfig:
     cuda_graph: bool = True  # on CUDA, replay the per-step reward/observation tensor work as CUDA graphs
     failure_log_interval: int = 24  # control steps between reads of sim.failure_counts (each read syncs)
     heightmap_objects: bool = False  # objects in sim.heightmap(); False = closed form from the furniture (exact, fast)
+    sim_backend: str = "auto"  # auto | warp | mujoco; auto = C MuJoCo on cpu, MuJoCo-Warp on cuda (chip.sim.backends)
     rewards: dict[str, TermConfig] = field(default_factory=dict)
     terminations: dict[str, TermConfig] = field(default_factory=dict)
     observations: dict[str, dict[str, TermConfig]] = field(default_factory=dict)
@@ -69,7 +70,7 @@ class Env:
     """Batched G1 env = core + ``command`` + configured terms; observation groups ``cfg.observations``."""
 
     def __init__(self, cfg: EnvConfig, command, num_envs: int, device: str = "cpu", seed: int = 0):
-        from chip.sim import Simulator, build_world
+        from chip.sim import build_world, make_simulator
 
         if not cfg.action_scale > 0:
             raise ValueError(f"env.action_scale must be > 0 (PD offset per unit action in τ_max/k_p), got {cfg.action_scale}")
@@ -81,8 +82,8 @@ class Env:
         self.generator = torch.Generator(device=device).manual_seed(seed)
 
         world = build_world(command.world_config(cfg, device))
-        self.sim = Simulator(world, num_worlds=num_envs, device=device, decimation=cfg.decimation,
-                             heightmap_objects=cfg.heightmap_objects)  # fmt: skip
+        self.sim = make_simulator(world, num_worlds=num_envs, device=device, backend=cfg.sim_backend,
+                                  decimation=cfg.decimation, heightmap_objects=cfg.heightmap_objects)  # fmt: skip
         self.dt = float(self.sim.dt)
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
 
@@ -143,6 +144,12 @@ class Env:
         self.last_actions[env_ids] = 0.0
         state = self.command.resample(env_ids, **command_args)
         self.sim.reset(env_ids, **state)
+
+    def reset_and_observe(self, env_ids: torch.Tensor, **command_args) -> TensorDict:
+        """``reset_envs(env_ids, **command_args)``, then the new observations of every env (evaluation)."""
+        self.reset_envs(env_ids, **command_args)
+        self._refresh()
+        return self._obs
 
     def _refresh(self) -> None:
         self.target, groups = self._graph_next()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-IMPLEMENTED_STAGES = (1, 2)
+IMPLEMENTED_STAGES = (1, 2, 3)
 ALL_STAGES = (1, 2, 3)
 
 
@@ -15,7 +15,9 @@ def run(cfg, mode: str):
         raise NotImplementedError(
             f"stage={stage} is not implemented yet in this release (implemented: {list(IMPLEMENTED_STAGES)})"
         )
-    if stage == 2:
+    if stage == 3:
+        from chip.stages import stage3 as module
+    elif stage == 2:
         from chip.stages import stage2 as module
     else:
         from chip.stages import stage1 as module
@@ -39,7 +41,7 @@ def run_cli(cfg, mode: str) -> None:
     try:
         run(cfg, mode)
     except TrainingInterrupted as e:
-        print(f"[stage1] {e}", file=sys.stderr)
+        print(f"[train] {e}", file=sys.stderr)
         sys.exit(e.exit_code)
     except USER_ERRORS as e:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":

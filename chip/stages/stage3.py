@@ -1,0 +1,288 @@
+"""Stage III: post-train the Stage-II prior on a task with prior-regularised PPO (paper Sec. 3.5), and evaluate.
+
+Top to bottom: loading Stage II (prior p_θ, decoder D_ψ, codebook, BPS, schema), the task env and the policy
+context, ``train`` (the rollout/update loop of ``chip.algorithms.post_training``), the checkpoint, then
+``evaluate`` (the paper's Succ / Dist / Coll / Fail). Choices are listed in docs/stage3.md.
+
+Per control step: the context (``TaskContext``) and the s^prop history → π_φ samples a token → D_ψ(s^prop, e_q)
+gives the Stage-I action u → ``env.step(u)`` (the env maps u to PD targets).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from chip import REPO_ROOT
+from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+from chip.envs.tasks.config import TaskEnvConfig, check_task
+from chip.envs.tasks.context import TaskContext, prompt_embeddings
+from chip.envs.tasks.env import make_task_env
+from chip.models.prior import InteractionPrior, PriorConfig
+from chip.stages.stage1 import resolve_device
+from chip.stages.stage2 import CHECKPOINT_KIND as STAGE2_KIND
+from chip.stages.stage2 import load_models, push_history
+from chip.stages.stage3_config import validate_stage3_config, validate_stage3_eval_config
+from chip.utils.checkpoint import CheckpointError, RunDirLock, clean_stale_tmp, load_checkpoint, save_checkpoint
+from chip.utils.config import ConfigError
+
+CHECKPOINT_KIND = "chip.stage3"
+CRITIC_GROUPS = ("privileged", "goal", "height")
+STAGE2_KEYS = ("student_state_dict", "student_config", "prior_state_dict", "prior_config", "bps_state_dict",
+               "context_schema")  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------- Stage II + env
+def _path(p: str) -> Path:
+    path = Path(p)
+    return path if path.is_absolute() or path.exists() else REPO_ROOT / p
+
+
+def load_stage2(path: str, device: str):
+    """(ckpt, student, prior, bps, schema) of a Stage-II checkpoint; the student (decoder + codebook) frozen."""
+    ckpt = load_checkpoint(_path(path), STAGE2_KIND, map_location=device)
+    student, prior, bps, schema = load_models(ckpt, device)
+    return ckpt, student.requires_grad_(False), prior, bps, schema
+
+
+def env_config(node) -> TaskEnvConfig:
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TaskEnvConfig), node))
+
+
+def build_env(task: str, env_cfg: TaskEnvConfig, prior: InteractionPrior, num_envs: int, device: str, seed: int):
+    env = make_task_env(task, env_cfg, num_envs, device, seed)
+    size = env.obs_schema["proprio"]["size"]
+    if size != prior.cfg.prop_dim:
+        raise CheckpointError(f"the prior reads s^prop of size {prior.cfg.prop_dim}, the task env gives {size}")
+    return env
+
+
+def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
+    """(4, D) prompt embeddings when the relocation phase uses text (``env.text`` and a text modality)."""
+    if not env_cfg.text or "text" not in schema.names:
+        return None
+    try:
+        return prompt_embeddings(schema.dim("text"))
+    except ImportError as e:
+        raise ConfigError(f"env.text=true needs the text encoder ({e}); or run with env.text=false") from e
+
+
+def critic_inputs(obs) -> dict[str, torch.Tensor]:
+    return {g: obs[g] for g in CRITIC_GROUPS}
+
+
+# ------------------------------------------------------------------------------------------- train
+def train(cfg: DictConfig) -> Path:
+    """Post-train the prior of ``cfg.prior`` on ``cfg.task``; returns the last checkpoint path."""
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    validate_stage3_config(cfg)
+    check_task(cfg.task)
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    run_config = OmegaConf.to_container(cfg, resolve=True)
+    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
+        REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")  # fmt: skip
+
+    ckpt2, student, prior, bps, schema = load_stage2(cfg.prior, device)
+    env_cfg = env_config(cfg.env)
+    env = build_env(cfg.task, env_cfg, prior, cfg.num_envs, device, cfg.seed)
+    prompts = task_prompts(env_cfg, schema)
+    context = TaskContext(env, schema, bps, prompts)
+    obs = env.get_observations()
+    c = cfg.critic
+    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, c.d_model, c.n_layers, c.n_heads,
+                        c.d_ff, tuple(c.head)).to(device)  # fmt: skip
+    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)))
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    hist_len, horizon = prior.cfg.history, cfg.ppo.num_steps_per_env
+    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)  # (N, H, P)
+    ep_return = torch.zeros(env.num_envs, device=device)
+    print(f"[stage3] task={cfg.task} envs={env.num_envs} device={device} rooms={env.command.pools.num_scenes} "
+          f"({env_cfg.split}) kl_coef={cfg.ppo.kl_coef} prior_context={cfg.ppo.prior_context} run_dir={run_dir}")  # fmt: skip
+
+    with RunDirLock(run_dir):
+        clean_stale_tmp(run_dir)
+        writer = SummaryWriter(str(run_dir))
+        path = None
+        for it in tqdm(range(cfg.max_iterations), desc=f"stage3 {cfg.task}", unit="it"):
+            start, finished, logs = time.time(), [], {}
+            for _ in range(horizon):
+                ctx, avail = context()
+                tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
+                with torch.no_grad():
+                    action = student.decode(obs["proprio"], tokens)
+                obs, reward, dones, extras = env.step(action)
+                alg.process_env_step(reward, dones, extras["time_outs"])
+                hist = push_history(hist, obs["proprio"], dones)
+                ep_return += reward
+                finished.append(ep_return[dones])
+                ep_return = torch.where(dones, 0.0, ep_return)
+                for k, v in extras["log"].items():
+                    logs[k] = logs.get(k, 0.0) + float(v) / horizon
+            collect = time.time() - start
+            alg.compute_returns(critic_inputs(obs))
+            stats = alg.update()
+            done_returns = torch.cat(finished)
+            stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
+            if done_returns.numel():
+                stats["episode_return"] = float(done_returns.mean())
+            for k, v in {**{f"Stage3/{k}": v for k, v in stats.items()}, **logs}.items():
+                writer.add_scalar(k, v, it)
+            if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:
+                path = save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it)
+        writer.close()
+    print(f"[stage3] done; checkpoint {path}")
+    return path
+
+
+def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
+         iteration: int) -> Path:  # fmt: skip
+    """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts."""
+    state = {**alg.state_dict(), **{k: ckpt2[k] for k in STAGE2_KEYS}, "obs_schema": obs_schema, "task": task,
+             "prompts": prompts, "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
+    return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
+
+
+def load_policy(ckpt: dict, device: str) -> InteractionPrior:
+    """π_φ of a Stage-III checkpoint (the prior's architecture with the post-trained weights)."""
+    from chip.context import ContextSchema
+
+    policy = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(ckpt["context_schema"]))
+    policy.load_state_dict(ckpt["policy_state_dict"])
+    return policy.to(device).eval()
+
+
+# ------------------------------------------------------------------------------------------- evaluate
+def episode_outcome(task: str, reached: torch.Tensor, d_nav: torch.Tensor, d_obj_xy: torch.Tensor,
+                    fell: torch.Tensor, radius: float) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Success (E,) bool and Dist (E,) [m] of finished rollouts (docs/stage3.md, "metrics").
+
+    navigation: reached the 0.15 m region (xy) and did not fall; Dist = final base→target xy distance.
+    relocation: final object→target xy distance < 0.15 m, no fall; compositional: the navigation phase
+    completed *and* the relocation criterion; Dist = final object→target xy distance."""
+    if task == "navigation":
+        return reached & ~fell, d_nav
+    ok = (d_obj_xy < radius) & ~fell
+    return (ok & reached if task == "compositional" else ok), d_obj_xy
+
+
+@torch.inference_mode()
+def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, temperature: float, seed: int) -> list:
+    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode."""
+    n, dev, rows = env.num_envs, env.device, []
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    radius = env.cfg.success_radius
+    for wave in scenes.split(n):
+        e = wave.numel()
+        ids = torch.arange(e, device=dev)
+        obs = env.reset_and_observe(ids, scene_ids=wave.to(dev))
+        hist = obs["proprio"][:, None].repeat(1, policy.cfg.history, 1)
+        alive = torch.zeros(n, dtype=torch.bool, device=dev)
+        alive[:e] = True
+        z = lambda dt=torch.float32: torch.zeros(n, dtype=dt, device=dev)  # noqa: E731
+        frames, coll, d_nav, d_obj = z(), z(), z(), z()
+        fell, reached, bad = z(torch.bool), z(torch.bool), z(torch.bool)
+        for _ in range(env.max_episode_length + 1):
+            ctx, avail = context()
+            logits = policy(hist, ctx, avail, drop=False)
+            tokens = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
+            obs, _, dones, _ = env.step(student.decode(obs["proprio"], tokens))
+            m = env.command.metrics  # this step's values, before any reset
+            frames += alive.float()
+            coll += (alive & m["collision_frame"]).float()
+            fell |= alive & m["fallen"]
+            bad |= alive & env.failed
+            reached |= alive & m["nav_success"]
+            d_nav = torch.where(alive, m["d_nav"], d_nav)
+            d_obj = torch.where(alive, m["d_obj_xy"], d_obj)
+            alive &= ~dones
+            hist = push_history(hist, obs["proprio"], dones)
+            if not bool(alive.any()):
+                break
+        success, dist = episode_outcome(task, reached, d_nav, d_obj, fell, radius)
+        for i in range(e):
+            rows.append({"scene": env.command.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
+                         "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
+                         "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
+                         "nav_reached": bool(reached[i])})  # fmt: skip
+    return rows
+
+
+def summarize(rows: list[dict]) -> dict:
+    """The paper's metrics over episodes: Succ (%), Dist (m), Coll (fraction of frames), Fail (%)."""
+    k = max(len(rows), 1)
+    return {"episodes": len(rows), "succ_pct": 100.0 * sum(r["success"] for r in rows) / k,
+            "dist_m": sum(r["dist_m"] for r in rows) / k, "coll": sum(r["coll"] for r in rows) / k,
+            "fail_pct": 100.0 * sum(r["fell"] for r in rows) / k,
+            "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k}  # fmt: skip
+
+
+def markdown_table(task: str, summary: dict, label: str) -> str:
+    """One row in the paper's Table-1 layout (columns of ``task`` only)."""
+    cols = {"navigation": ("Scene Nav.", True), "relocation": ("Object Reloc.", False),
+            "compositional": ("Compositional", True)}  # fmt: skip
+    name, coll = cols[task]
+    head = ["Succ. ↑", "Dist. ↓"] + (["Coll. ↓"] if coll else []) + ["Fail. ↓"]
+    vals = [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"] + \
+        ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
+    return (f"| Method | {name}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
+            f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Roll out π_φ (or, with ``prior=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
+    validate_stage3_eval_config(cfg)
+    check_task(cfg.task)
+    device = resolve_device(cfg.device)
+    if cfg.checkpoint:
+        ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
+        student, _, bps, schema = load_models(ckpt, device)
+        policy, label = load_policy(ckpt, device), f"CHIP (post-trained on {ckpt['task']})"
+        env_node = dict(ckpt["config"].get("env", {}))
+        if ckpt["task"] != cfg.task:  # another task's defaults (episode length, rewards, terminations)
+            env_node.update(episode_length_s=0.0, rewards={}, terminations={})
+        prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
+    else:
+        ckpt, student, policy, bps, schema = load_stage2(cfg.prior, device)
+        env_node, prompts, label = {}, None, "Pretrained prior only"
+        out_dir = Path(cfg.prior).resolve().parent
+    env_cfg = env_config(env_node)
+    env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
+    if cfg.text is not None:
+        env_cfg.text = bool(cfg.text)
+    if env_cfg.text and prompts is None:
+        prompts = task_prompts(env_cfg, schema)
+    if not env_cfg.text:
+        prompts = None
+    scenes_n = len(env_cfg.scenes) if env_cfg.scenes else None
+    num = cfg.num_episodes or 100 * (scenes_n or (40 if cfg.split == "train" else 10))
+    env = build_env(cfg.task, env_cfg, policy, min(cfg.num_envs, num), device, cfg.seed)
+    context = TaskContext(env, schema, bps, prompts)
+    scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
+    rows = rollouts(env, policy, student, context, cfg.task, scenes, cfg.temperature, cfg.seed)
+    per_scene = {}
+    for r in rows:
+        per_scene.setdefault(r["scene"], []).append(r)
+    summary = summarize(rows)
+    report = {"task": cfg.task, "split": cfg.split, "label": label, "checkpoint": cfg.checkpoint, "prior": cfg.prior,
+              "device": device, "temperature": cfg.temperature, "episode_length_s": env_cfg.episode_length_s,
+              "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
+              "episodes": rows}  # fmt: skip
+    out = Path(cfg.output) if cfg.output else out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    out.with_suffix(".md").write_text(f"{cfg.task}, split={cfg.split}, {summary['episodes']} episodes, "
+                                      f"device={device}\n\n" + markdown_table(cfg.task, summary, label))  # fmt: skip
+    print(f"[stage3] {cfg.task} ({cfg.split}): Succ {summary['succ_pct']:.1f}% Dist {summary['dist_m']:.2f} m "
+          f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {out}")  # fmt: skip
+    return report
+
+
+__all__ = ["CHECKPOINT_KIND", "evaluate", "train"]

@@ -1,0 +1,92 @@
+"""Typed Hydra configs of Stage III (``python scripts/train.py stage=3 …`` / ``scripts/eval.py stage=3 …``).
+
+Ablations are overrides: ``ppo.kl_coef=0`` (w/o prior regularisation), ``ppo.prior_context=false`` (KL to the
+unconditional prior), ``eval.py stage=3 prior=STAGE2.pt`` without ``checkpoint`` (pretrained prior only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+from chip.algorithms.post_training import PostTrainingConfig
+from chip.envs.tasks.config import TaskEnvConfig
+from chip.utils.config import ConfigError, _check
+
+
+@dataclass
+class CriticNetConfig:
+    """The Stage-III critic (``chip.algorithms.post_training.TaskCritic``); defaults = the paper's table."""
+
+    d_model: int = 512
+    n_layers: int = 2
+    n_heads: int = 4
+    d_ff: int = 1024
+    head: list[int] = field(default_factory=lambda: [512, 256])
+
+
+@dataclass
+class Stage3Config:
+    """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior=STAGE2.pt [num_envs=…]``."""
+
+    stage: int = 3
+    task: str = "navigation"
+    prior: str | None = None  # the Stage-II checkpoint (model_*.pt of train.py stage=2): prior, decoder, codebook
+    num_envs: int = 4096
+    max_iterations: int = 1000
+    device: str = "auto"
+    seed: int = 0
+    run_dir: str | None = None  # default runs/stage3/<task>/<timestamp>
+    save_interval: int = 50
+    env: TaskEnvConfig = field(default_factory=TaskEnvConfig)
+    ppo: PostTrainingConfig = field(default_factory=PostTrainingConfig)
+    critic: CriticNetConfig = field(default_factory=CriticNetConfig)
+
+
+@dataclass
+class Stage3EvalConfig:
+    """``python scripts/eval.py stage=3 task=… checkpoint=STAGE3.pt [split=heldout num_episodes=…]``; with
+    ``prior=STAGE2.pt`` and no checkpoint: the Stage-II prior acting without RL ("pretrained prior only")."""
+
+    stage: int = 3
+    task: str = "compositional"
+    checkpoint: str | None = None
+    prior: str | None = None
+    split: str = "train"  # train = in-distribution rooms, heldout = the 10 held-out rooms
+    scenes: list[str] | None = None  # a subset of the split's rooms
+    device: str = "auto"
+    seed: int = 0
+    num_envs: int = 256
+    num_episodes: int = 0  # 0 = 100 per room of the split (the paper's held-out protocol); else spread over rooms
+    temperature: float = 0.05  # token sampling temperature (paper: 0.05)
+    text: bool | None = None  # relocation-phase text prompts; null = as trained
+    output: str | None = None  # JSON; default <checkpoint dir>/eval_stage3_<task>_<split>.json (+ .md table)
+
+
+STAGE3_TRAIN_RULES = {
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "ppo.num_steps_per_env": (int, ">=", 1), "ppo.minibatch_size": (int, ">=", 1),
+    "ppo.num_learning_epochs": (int, ">=", 1), "ppo.learning_rate": (float, ">", 0), "ppo.kl_coef": (float, ">=", 0),
+    "ppo.cfg_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0), "env.hold_s": (float, ">=", 0),
+}  # fmt: skip
+STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">", 0)}
+
+
+def validate_stage3_config(cfg) -> None:
+    _check(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
+    if not cfg.prior:
+        raise ConfigError("train.py stage=3 needs prior=PATH (a Stage-II model_*.pt written by train.py stage=2)")
+
+
+def validate_stage3_eval_config(cfg) -> None:
+    _check(cfg, "stage-3 eval config", STAGE3_EVAL_RULES)
+    if not cfg.checkpoint and not cfg.prior:
+        raise ConfigError("eval.py stage=3 needs checkpoint=PATH (train.py stage=3) or prior=PATH (Stage II, "
+                          "the pretrained-prior-only baseline)")  # fmt: skip
+
+
+def register_stage3_configs() -> None:
+    cs = ConfigStore.instance()
+    cs.store(name="train_stage3_schema", node=Stage3Config)
+    cs.store(name="eval_stage3_schema", node=Stage3EvalConfig)
