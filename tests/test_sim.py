@@ -1,4 +1,7 @@
-"""The sim layer against independent references: C MuJoCo, analytic heights, hand-built states."""
+"""The sim layer against independent references: C MuJoCo, analytic heights, hand-built states.
+
+Every test runs on both backends: ``sim3`` is the session's warp sim or a 3-world C MuJoCo sim of the same world.
+"""
 
 from __future__ import annotations
 
@@ -10,11 +13,21 @@ import pytest
 import torch
 
 from chip.robot import g1
-from chip.sim import Simulator
+from chip.sim import MujocoSimulator, Simulator
 from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE
 from chip.utils.rotations import quat_apply
 
 FEET = [g1.BODY_NAMES.index(b) for b in g1.FOOT_BODIES]
+
+
+@pytest.fixture(scope="module")
+def mujoco_sim3(test_world):
+    return MujocoSimulator(test_world, num_worlds=3)
+
+
+@pytest.fixture(params=["warp", "mujoco"])
+def sim3(request, sim3):  # overrides conftest's warp sim3 in this module: each test runs on both backends
+    return sim3 if request.param == "warp" else request.getfixturevalue("mujoco_sim3")
 
 
 def _stand(sim: Simulator, z: float = 0.757) -> None:
@@ -197,6 +210,8 @@ def test_unknown_device_raises(test_world):
 
 
 def test_solver_limits_are_counted_per_world_step_not_printed(sim3):
+    if isinstance(sim3, MujocoSimulator):
+        pytest.skip("warp's overflow bitmask; the C MuJoCo count is tested in test_sim_backends.py")
     import mujoco_warp as mjw
 
     from chip.sim.simulator import SOLVER_LIMITS

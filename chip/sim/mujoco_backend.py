@@ -1,0 +1,377 @@
+"""Batched G1 simulation on C MuJoCo (``mujoco.batch.Batch``): the ``Simulator`` contract for CPU training.
+
+Same contract as ``chip.sim.simulator`` (read its step contract): the same float32 torch buffers under the
+same names and shapes, the same ``reset``/``set_active_objects``/``set_scene`` (inherited: they only write
+those buffers), per-world furniture and objects, per-category contact forces, the heightmap and failure
+handling. What differs is underneath:
+
+* State lives in the batch's float64 rows (``mjSTATE_INTEGRATION``). The public float32 buffers are mirrors:
+  before a step, every element the caller changed since the last step is written into the rows (a reset
+  writes its worlds' whole rows), so unchanged state keeps its float64 precision; after a step the rows are
+  copied back. ``ctrl`` and ``mocap_*`` are inputs and are written every step.
+* Substeps run on ``nthread`` threads (default: the CPUs this process may use), one batch call each; the last
+  one also computes kinematics at the new state (``mjSTAGE_VEL``), as the warp path does.
+* Contact forces by category come from MuJoCo contact sensors added to a copy of the model (one net-force
+  sensor per robot body and contact partner: the world body, each furniture slot, each object, the robot's
+  own subtree with self-collision); ``sensordata`` shows only the world's own sensors.
+* Per-world furniture sizes: ``geom_size``/``geom_rbound``/``geom_aabb`` expanded per world in the batch.
+* Parked objects: held by an anti-gravity ``xfrc_applied`` during the substeps and pinned to their hover
+  pose after every substep, so they never move, as with the warp path's per-substep pin.
+* Failures are what C MuJoCo reports (its bad-qpos/qvel/qacc/ctrl warnings and resets, full arena) plus the
+  same non-finite/runaway checks; there are no fixed per-world contact/constraint buffers, so ``nconmax``
+  and ``njmax`` are accepted and ignored. Solver limits: only ``solver_iterations`` is observable
+  (``solver_niter``); ``linesearch_iterations`` stays 0.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+import torch
+import warp as wp
+from mujoco.batch import Batch, SimulationError
+
+from chip.robot import g1
+from chip.sim import kernels
+from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE, CAT_SELF, GROUP_FLOOR, GROUP_OBJECT, GROUP_SCENE, World
+from chip.sim.simulator import _VIEW_NAMES, Simulator
+
+_W = mujoco.mjtWarning
+_NONFINITE_WARNINGS = [int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)]
+_STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
+
+
+def available_cpus() -> int:
+    """CPUs this process may run on (the default thread count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, int]:
+    """``world.model`` plus one net-contact-force sensor per (robot body, partner).
+
+    Returns the model, the partners' categories ``(P,)`` (sorted: floor, scene, object, self) and the
+    sensordata address of the block ``(30, P, 3)``: world-frame net force on the partner's side.
+    """
+    m = world.model
+    name = lambda b: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b))  # noqa: E731
+    body, subtree = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_XBODY
+    partners = [(CAT_FLOOR, body, name(0))]  # the world body holds the floor (and only static geoms)
+    partners += [(CAT_SCENE, body, name(m.geom_bodyid[g])) for g in world.scene_geom_ids]
+    partners += [(CAT_OBJECT, subtree, name(b)) for b in world.object_body_ids]
+    if world.config.self_collision:
+        partners.append((CAT_SELF, subtree, name(world.robot_body_ids[0])))
+    spec = world.spec.copy()
+    for b in world.robot_body_ids:
+        for _, reftype, refname in partners:
+            s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b),
+                                reftype=reftype, refname=refname)  # fmt: skip
+            s.intprm = [1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE), 3, 1]  # force, reduce=netforce, num=1
+    model = spec.compile()
+    for field in ("nq", "nv", "nu", "nbody", "ngeom", "nmocap"):
+        if getattr(model, field) != getattr(m, field):
+            raise RuntimeError(f"adding contact sensors changed the model's {field}: {getattr(m, field)} -> {getattr(model, field)}")
+    return model, np.array([c for c, _, _ in partners]), int(model.sensor_adr[m.nsensor])
+
+
+class MujocoSimulator(Simulator):
+    """``num_worlds`` copies of a ``World`` on C MuJoCo, stepped on ``nthread`` threads (CPU only).
+
+    Arguments as ``Simulator`` (``nconmax``, ``njmax`` and ``use_cuda_graph`` are accepted and unused), plus
+    ``nthread``: worker threads, default all available CPUs.
+    """
+
+    backend = "mujoco"
+
+    def __init__(
+        self,
+        world: World,
+        num_worlds: int,
+        device: str = "cpu",
+        decimation: int = 4,
+        nconmax: int | None = None,
+        njmax: int | None = None,
+        heightmap_in_step: bool = False,
+        heightmap_size: int = 16,
+        heightmap_extent: float = 1.6,
+        heightmap_objects: bool = True,
+        track_contacts: bool = True,
+        use_cuda_graph: bool = True,
+        nthread: int | None = None,
+    ) -> None:
+        if device != "cpu":
+            raise ValueError(f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)")
+        if num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
+        if decimation < 1:
+            raise ValueError(f"decimation must be >= 1, got {decimation}")
+        nthread = available_cpus() if nthread is None else nthread
+        if nthread < 1:
+            raise ValueError(f"nthread must be >= 1, got {nthread}")
+        self._ready = False
+        self.world, self.num_worlds, self.device, self.decimation = world, num_worlds, "cpu", decimation
+        self.dt = decimation * world.model.opt.timestep
+        self.heightmap_in_step, self.track_contacts, self.nthread = heightmap_in_step, track_contacts, nthread
+        self.nconmax, self.njmax = nconmax, njmax
+        self._home_qpos_np = self._home_qpos(world.model)
+        if track_contacts:
+            self.model, partner_cat, self._sensor_adr = contact_sensor_model(world)
+            self._partner_cat = partner_cat
+        else:
+            self.model, self._partner_cat, self._sensor_adr = world.model, np.zeros(0, int), 0
+        self._cats = np.unique(self._partner_cat, return_index=True)  # partners are sorted by category
+        self.batch = Batch(self.model, num_worlds, nthread=nthread)
+        self._init_batch()
+        self._init_buffers(heightmap_size, heightmap_extent, heightmap_objects)
+        self._ready = True
+        self.reset(None)
+
+    # ------------------------------------------------------------------ setup
+    def _init_batch(self) -> None:
+        b, w = self.batch, self.world
+        # state rows (float64, writable views) and outputs (copied out after every call)
+        self._state = {k: b.bind(k) for k in ("qpos", "qvel", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat")}
+        self._out = {k: b.bind(k) for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")}
+        self._xfrc = b.bind("xfrc_applied") if w.num_objects else None
+        self._state["ctrl"][:] = g1.DEFAULT_JOINT_POS
+        mocap_body = np.nonzero(self.model.body_mocapid >= 0)[0][np.argsort(self.model.body_mocapid[self.model.body_mocapid >= 0])]
+        self._state["mocap_pos"][:] = self.model.body_pos[mocap_body]
+        self._state["mocap_quat"][:] = self.model.body_quat[mocap_body]
+        self._geom = {}
+        if w.num_scene_boxes:  # per-world furniture sizes (measured: scripts/bench_sim.py)
+            self._geom = {k: b.expand(k) for k in ("geom_size", "geom_rbound", "geom_aabb")}
+            # the broadphase also reads each body's bounding volume: a slot body's is its one box geom's aabb
+            self._bvh = b.expand("bvh_aabb")  # (N, nbvh, 6)
+            self._slot_bvh = self.model.body_bvhadr[self.model.geom_bodyid[w.scene_geom_ids]]  # (K,)
+        self._warn_seen = b.warning[:, :, 1].copy()  # (N, mjNWARNING) cumulative counts
+        # parked objects: pose, free-joint addresses, anti-gravity weight [N]
+        self._park = w.object_park_pose()  # (M, 7)
+        self._obj_weight = -self.model.opt.gravity[2] * self.model.body_subtreemass[w.object_body_ids]  # (M,)
+
+    def _init_buffers(self, hm_size: int, hm_extent: float, hm_objects: bool) -> None:
+        n, w, s = self.num_worlds, self.world, self._state
+        f32 = lambda a: np.zeros(a.shape, np.float32)  # noqa: E731  (outputs: written by the first pull)
+        nsd = w.model.nsensordata
+        mirrors = {k: np.asarray(v, np.float32).copy() for k, v in s.items()}
+        mirrors.update({k: f32(self._out[k]) for k in ("xpos", "xquat", "cvel", "subtree_com", "qacc")})
+        mirrors["sensordata"] = np.zeros((n, nsd), np.float32)
+        mirrors["contact_forces"] = np.zeros((n, len(g1.BODY_NAMES), 4), np.float32)
+        mirrors["heights"] = np.zeros((n, hm_size, hm_size), np.float32)
+        self._np = mirrors
+        for name in _VIEW_NAMES:
+            object.__setattr__(self, name, torch.from_numpy(mirrors[name]))
+        # what the batch rows held when last copied to the mirrors: a mirror element that differs was written
+        self._published = {k: mirrors[k].copy() for k in ("qpos", "qvel", "qacc_warmstart")}
+        self._full_rows = np.zeros(n, bool)  # worlds whose whole state rows are written next (resets)
+        self._geom_np = {k: np.asarray(v, np.float32).copy() for k, v in self._geom.items()}
+        self._geom_pub = {k: v.copy() for k, v in self._geom_np.items()}
+        if w.num_scene_boxes:
+            self._geom_size = torch.from_numpy(self._geom_np["geom_size"])  # (N, ngeom, 3)
+            self._geom_rbound = torch.from_numpy(self._geom_np["geom_rbound"])  # (N, ngeom)
+            self._geom_aabb = torch.from_numpy(self._geom_np["geom_aabb"]).view(n, -1, 2, 3)  # (N, ngeom, 2, 3)
+        m = max(w.num_objects, 1)
+        self._parked_t = torch.ones(n, m, dtype=torch.int32)
+        self.home_qpos = torch.tensor(self._home_qpos_np, dtype=torch.float32)
+        self._robot_bodies = torch.as_tensor(w.robot_body_ids)
+        self._object_bodies = torch.as_tensor(w.object_body_ids)
+        self._joint_qadr = torch.as_tensor(w.robot_joint_qpos_adr)
+        self._joint_dadr = torch.as_tensor(w.robot_joint_dof_adr)
+        self.bad_worlds = torch.zeros(n, dtype=torch.bool)
+        self._failure_counts = torch.zeros(4, dtype=torch.long)
+        self._limit_counts = torch.zeros(2, dtype=torch.long)
+        self._limit_hit = np.zeros(n, bool)
+        # heightmap: the warp path's grid, origins and closed-form kernel (run on warp's CPU device)
+        self.heightmap_size, self.heightmap_extent = hm_size, hm_extent
+        c = (np.arange(hm_size) + 0.5) / hm_size * hm_extent - hm_extent / 2
+        gx, gy = np.meshgrid(c, c, indexing="ij")
+        self.heightmap_grid = np.stack([gx.ravel(), gy.ravel()], -1)  # (R, 2)
+        self._z_top = 3.0
+        groups = np.zeros(mujoco.mjNGROUP, np.uint8)
+        groups[GROUP_FLOOR] = groups[GROUP_SCENE] = 1
+        groups[GROUP_OBJECT] = int(hm_objects)
+        self._ray_groups = groups
+        self._heightmap_boxes = not hm_objects and w.num_scene_boxes > 0
+        if w.num_scene_boxes:
+            wp.init()  # no-op once warp is up
+            self._wp_boxes = [
+                wp.from_torch(self.qpos), wp.array(self.heightmap_grid.astype(np.float32), dtype=wp.vec2, device="cpu"),
+                wp.from_torch(self.mocap_pos, dtype=wp.vec3), wp.from_torch(self.mocap_quat, dtype=wp.quat),
+                wp.from_torch(self._geom_size, dtype=wp.vec3),
+                wp.array(np.asarray(w.scene_mocap_ids, np.int32), dtype=int, device="cpu"),
+                wp.array(np.asarray(w.scene_geom_ids, np.int32), dtype=int, device="cpu"),
+                wp.from_torch(self.heights.view(n, -1)),
+            ]  # fmt: skip
+
+    def __setattr__(self, name: str, value) -> None:
+        if name in _VIEW_NAMES and getattr(self, "_ready", False):
+            raise AttributeError(
+                f"Simulator.{name} is a fixed buffer mirrored into the MuJoCo batch; write in place instead, "
+                f"e.g. sim.{name}[:] = value or sim.{name}.copy_(value)"
+            )
+        object.__setattr__(self, name, value)
+
+    # ------------------------------------------------------------------ mirrors <-> batch rows
+    def _push(self) -> np.ndarray:
+        """Write the caller's changes into the batch; return the worlds whose state or model changed (N,) bool."""
+        rows = self._full_rows.copy()
+        for k, pub in self._published.items():
+            mirror, dst = self._np[k], self._state[k]
+            if rows.any():
+                dst[rows] = mirror[rows]
+            changed = mirror != pub  # NaN != NaN: a written NaN is always pushed
+            changed[rows] = False
+            if changed.any():
+                dst[changed] = mirror[changed]
+                rows |= changed.any(1)
+            pub[:] = mirror
+        self._full_rows[:] = False
+        for k in ("ctrl", "mocap_pos", "mocap_quat"):  # inputs only: no precision to keep
+            np.copyto(self._state[k], self._np[k])
+        for k, mirror in self._geom_np.items():
+            changed = (mirror != self._geom_pub[k]).reshape(self.num_worlds, -1).any(1)
+            if changed.any():
+                self._geom[k][changed] = mirror[changed]
+                self._geom_pub[k][changed] = mirror[changed]
+                rows |= changed
+                if k == "geom_aabb":
+                    ids = np.nonzero(changed)[0]
+                    self._bvh[np.ix_(ids, self._slot_bvh)] = mirror[np.ix_(ids, self.world.scene_geom_ids)]
+        if self.world.num_objects:
+            parked = self._parked_t.numpy()[:, : self.world.num_objects].astype(bool)  # (N, M)
+            self._xfrc[:, self.world.object_body_ids, 2] = parked * self._obj_weight
+            self._pin(parked)
+        return rows
+
+    def _pin(self, parked: np.ndarray) -> None:
+        """Hold parked objects at their hover pose with zero velocity, in the batch rows."""
+        q, v = self._state["qpos"], self._state["qvel"]
+        for i, (a, d) in enumerate(zip(self.world.object_qpos_adr, self.world.object_dof_adr)):
+            sel = parked[:, i]
+            if sel.any():
+                q[sel, a : a + 7] = self._park[i]
+                v[sel, d : d + 6] = 0.0
+
+    def _pull(self, rows: np.ndarray | None = None) -> None:
+        """Copy the batch's state and kinematics into the mirrors (all worlds, or ``rows``)."""
+        sel = slice(None) if rows is None else rows
+        for k, pub in self._published.items():
+            self._np[k][sel] = self._state[k][sel]
+            pub[sel] = self._np[k][sel]
+        for k in ("xpos", "xquat", "cvel", "subtree_com", "qacc"):
+            self._np[k][sel] = self._out[k][sel]
+        self._np["sensordata"][sel] = self._out["sensordata"][sel, : self.world.model.nsensordata]
+
+    def _run(self, fn, graph_attr: str) -> None:  # no graphs on this backend
+        fn()
+
+    def _kinematics(self) -> None:
+        """Kinematics of the worlds whose state the caller changed (reset, set_scene)."""
+        rows = self._push()
+        if rows.any():
+            ids = np.nonzero(rows)[0]
+            self._call(self.batch.forward, ids, stage=_STAGE_VEL)
+            self._pull(rows)
+
+    def _call(self, fn, ids=None, **kw) -> np.ndarray:
+        """Run a batch call; return the worlds where MuJoCo raised (they keep their state) (N,) bool."""
+        failed = np.zeros(self.num_worlds, bool)
+        try:
+            fn(ids=ids, **kw)
+        except SimulationError as e:
+            failed[e.ids] = True
+        return failed
+
+    # ------------------------------------------------------------------ stepping
+    def step(self) -> None:
+        """One control step (``decimation`` physics steps), then failure detection and reset of bad worlds."""
+        self._push()
+        cf = self._np["contact_forces"]
+        cf[:] = 0.0
+        errored = np.zeros(self.num_worlds, bool)
+        self._limit_hit[:] = False
+        iterations = self.model.opt.iterations
+        parked = self._parked_t.numpy()[:, : self.world.num_objects].astype(bool)
+        for s in range(self.decimation):
+            last = s == self.decimation - 1
+            errored |= self._call(self.batch.step, nstep=1, stage=_STAGE_VEL if last else 0)
+            if self.world.num_objects:
+                self._pin(parked)
+            if self.track_contacts:
+                self._accumulate_contacts(cf)
+            self._limit_hit |= self._out["solver_niter"][:, 0] >= iterations
+        self._pull()
+        if self.heightmap_in_step:
+            self._cast_heightmap()
+        self._handle_failures(errored)
+
+    def _accumulate_contacts(self, cf: np.ndarray) -> None:
+        """Running max over substeps of the net contact-force norm per robot body and category (N, 30, 4)."""
+        n, p = self.num_worlds, len(self._partner_cat)
+        nb = len(g1.BODY_NAMES)
+        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 3].reshape(n, nb, p, 3)
+        cats, starts = self._cats
+        f = np.add.reduceat(block, starts, axis=2)  # (N, 30, C, 3) net force per category present
+        norm = np.sqrt((f * f).sum(-1))
+        np.maximum(cf[:, :, cats], norm, out=norm)
+        cf[:, :, cats] = norm
+
+    # ------------------------------------------------------------------ heightmap
+    def _heightmap_from_boxes(self) -> None:
+        n, r = self.num_worlds, self.heightmap_size**2
+        wp.launch(kernels.heightmap_from_boxes, dim=(n, r), inputs=self._wp_boxes, device="cpu")
+
+    def _heightmap_from_rays(self) -> None:
+        self._push()  # rays see the batch's state: include the caller's writes
+        q = self.qpos.double()
+        yaw = torch.atan2(2 * (q[:, 3] * q[:, 6] + q[:, 4] * q[:, 5]), 1 - 2 * (q[:, 5] ** 2 + q[:, 6] ** 2))
+        c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]  # (N, 1)
+        g = torch.as_tensor(self.heightmap_grid)  # (R, 2)
+        pnt = torch.stack([q[:, :1] + c * g[:, 0] - s * g[:, 1], q[:, 1:2] + s * g[:, 0] + c * g[:, 1],
+                           torch.full_like(c * g[:, 0], self._z_top)], -1)  # fmt: skip  # (N, R, 3)
+        dist, _ = self.batch.ray(pnt.numpy(), np.array([0.0, 0.0, -1.0]), geomgroup=self._ray_groups, flg_static=True)
+        hit_z = np.where(dist >= 0, self._z_top - dist, 0.0)  # no hit: the floor plane
+        self._np["heights"].reshape(self.num_worlds, -1)[:] = hit_z - self._np["qpos"][:, 2:3]
+
+    # ------------------------------------------------------------------ failures
+    def _handle_failures(self, errored: np.ndarray | None = None) -> None:
+        n = self.num_worlds
+        errored = np.zeros(n, bool) if errored is None else errored
+        warn = self.batch.warning[:, :, 1]
+        new = warn - self._warn_seen  # (N, mjNWARNING) warnings raised during this step
+        self._warn_seen[:] = warn
+        qpos, qvel = self.qpos, self.qvel
+        finite = torch.isfinite(qpos).all(1) & torch.isfinite(qvel).all(1) & torch.isfinite(self.qacc).all(1)
+        nonfinite = ~finite | torch.from_numpy(new[:, _NONFINITE_WARNINGS].any(1))
+        runaway = ((qvel.abs() > 1e3).any(1) | (qpos[:, :3].abs() > 1e4).any(1)) & ~nonfinite
+        cons = torch.from_numpy(errored | (new[:, int(_W.mjWARN_CNSTRFULL)] > 0))
+        contact = torch.from_numpy(new[:, int(_W.mjWARN_CONTACTFULL)] > 0)
+        kinds = torch.stack([nonfinite, runaway, cons, contact])  # (4, N)
+        self._failure_counts += kinds.sum(1)
+        self._limit_counts[0] += int(self._limit_hit.sum())
+        self._limit_hit[:] = False
+        bad = kinds.any(0)
+        self.bad_worlds.copy_(bad)
+        if not bad.any():
+            return
+        m = bad[:, None]
+        qpos.copy_(torch.where(m, self.home_qpos, qpos))
+        qvel.masked_fill_(m, 0.0)
+        self.qacc.masked_fill_(m, 0.0)
+        self.qacc_warmstart.masked_fill_(m, 0.0)
+        self.contact_forces.masked_fill_(bad[:, None, None], 0.0)
+        self._full_rows |= bad.numpy()
+        self._kinematics()  # the home state's kinematics (the warp path leaves the failed substep's)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, env_ids, **state) -> None:
+        """As ``Simulator.reset``; the reset worlds' whole float64 state rows are rewritten."""
+        ids = self._ids(env_ids)
+        self._full_rows[ids.numpy()] = True
+        super().reset(ids, **state)
+
+
+__all__ = ["MujocoSimulator", "available_cpus", "contact_sensor_model"]
