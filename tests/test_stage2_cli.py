@@ -109,3 +109,43 @@ def test_history_restarts_on_episode_end():
 def compose_stage2(*overrides: str):
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         return compose(config_name="train_stage2", overrides=["stage=2", *overrides])
+
+
+def test_resume_continues_models_optimizer_and_iteration(corpus, experts, tmp_path):
+    r1, r2 = tmp_path / "r1", tmp_path / "r2"
+    base = [f"experts={experts}", f"corpus={corpus}", *TINY]
+    run(compose_stage2(*base, f"run_dir={r1}"), "train")
+    first = load_checkpoint(r1 / "model_1.pt", CHECKPOINT_KIND)
+    assert first["optimizer_state_dict"]["state"], "the optimizer state is saved for resume"
+    run(compose_stage2(*base, f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", "max_iterations=1"), "train")
+    second = load_checkpoint(r2 / "model_2.pt", CHECKPOINT_KIND)
+    assert second["iteration"] == 2 and not (r2 / "model_0.pt").exists()
+    steps = lambda c: max(int(s["step"]) for s in c["optimizer_state_dict"]["state"].values())  # noqa: E731
+    assert steps(second) > steps(first)  # AdamW continued (a fresh optimizer would restart its step count)
+    assert torch.equal(second["bps_state_dict"]["points"], first["bps_state_dict"]["points"])  # same BPS set
+    wrong = compose_stage2(*base, f"resume={r1 / 'model_1.pt'}", "teachers=[trashcan]", f"run_dir={tmp_path / 'x'}")
+    with pytest.raises(Exception, match="teachers=.*distils"):
+        run(wrong, "train")
+
+
+def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):
+    import re
+    import signal
+
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=2", f"experts={experts}",
+           f"corpus={corpus}", f"run_dir={run_dir}", *TINY, "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
+    buf = ""
+    while not re.search(r"stage2:\s+0%.*\| [1-9]\d*/", buf):  # tqdm shows a finished iteration
+        ch = proc.stdout.read(1)
+        assert ch, buf[-3000:]
+        buf += ch
+    proc.send_signal(signal.SIGTERM)
+    rest, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 143, (buf + rest)[-3000:]
+    m = re.search(r"saved (\S+model_(\d+)\.pt)", rest)
+    assert m, (buf + rest)[-3000:]
+    assert load_checkpoint(m.group(1), CHECKPOINT_KIND)["iteration"] == int(m.group(2))
+    assert not (run_dir / ".lock").exists()

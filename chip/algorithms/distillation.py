@@ -109,7 +109,7 @@ class Distillation:
         """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics."""
         self.student.train()
         self.prior.train()
-        sums: dict[str, float] = {}
+        sums: dict[str, torch.Tensor] = {}  # on the device: one host sync per update, not per mini-batch
         n = 0
         for mb in buffer.minibatches(self.cfg.minibatch_size, self.cfg.num_learning_epochs, generator):
             prop = mb["prop_hist"][:, -1]
@@ -127,7 +127,11 @@ class Distillation:
             top1 = (logits.argmax(-1) == codes).float().mean()
             values = {"loss_vq": vq_loss, "loss_prior": prior_loss, "prior_top1": top1, **stats}
             for k, v in values.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach())
+                v = torch.as_tensor(v, device=loss.device).detach().float()
+                sums[k] = sums[k] + v if k in sums else v
             n += 1
         buffer.clear()
-        return {k: v / max(n, 1) for k, v in sums.items()}
+        if not sums:
+            return {}
+        means = (torch.stack(list(sums.values())) / n).tolist()
+        return dict(zip(sums, means, strict=True))

@@ -54,6 +54,11 @@ class EMAQuantizer(nn.Module):
         self.register_buffer("ema_count", torch.ones(k))  # (K,)
         self.register_buffer("ema_sum", self.codebook.clone())  # (K, D)
         self.register_buffer("initialized", torch.tensor(False))
+        self._known_initialized = False  # host-side mirror: read the buffer (a device sync) until it is True
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._known_initialized = False
+        super()._load_from_state_dict(*args, **kwargs)
 
     def nearest(self, z: torch.Tensor) -> torch.Tensor:
         """Index (B,) of the nearest code to each z (B, D)."""
@@ -65,8 +70,10 @@ class EMAQuantizer(nn.Module):
         return self.codebook[codes]
 
     def forward(self, z: torch.Tensor) -> VQOut:
-        if self.training and not bool(self.initialized):
-            self._init(z.detach())
+        if self.training and not self._known_initialized:
+            if not bool(self.initialized):
+                self._init(z.detach())
+            self._known_initialized = True
         codes = self.nearest(z.detach())
         z_q = self.codebook[codes]  # the pre-update codebook
         counts = torch.bincount(codes, minlength=self.cfg.n_codes).to(z.dtype)  # (K,)

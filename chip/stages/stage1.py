@@ -12,6 +12,7 @@ rsl-rl's ``EmpiricalNormalization`` (its statistics live in the actor/critic sta
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import signal
 import threading
@@ -231,6 +232,24 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated()
 
 
+@contextlib.contextmanager
+def interrupt_handler():
+    """SIGTERM raises like Ctrl-C (``KeyboardInterrupt`` with ``signum``) inside the block (main thread only);
+    yields the previous SIGTERM handler (None off the main thread), restored on exit; an interrupt that escapes
+    the block becomes ``TrainingInterrupted`` with no checkpoint."""
+    in_main = threading.current_thread() is threading.main_thread()
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
+    try:
+        yield prev
+    except TrainingInterrupted:
+        raise
+    except KeyboardInterrupt as e:
+        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, prev)
+
+
 def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None) -> None:
     """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start)."""
     hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
@@ -273,17 +292,9 @@ def train(cfg: DictConfig) -> Path:
     else:
         stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
         run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
-    in_main = threading.current_thread() is threading.main_thread()
-    prev_sigterm = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
-    try:
-        with RunDirLock(run_dir):
-            clean_stale_tmp(run_dir)
-            return _train_locked(cfg, device, ckpt, run_dir, prev_sigterm)
-    except KeyboardInterrupt as e:  # before the runner existed: nothing to save
-        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
-    finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, prev_sigterm)
+    with interrupt_handler() as prev_sigterm, RunDirLock(run_dir):  # an interrupt before the runner: nothing saved
+        clean_stale_tmp(run_dir)
+        return _train_locked(cfg, device, ckpt, run_dir, prev_sigterm)
 
 
 def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path, prev_sigterm) -> Path:

@@ -12,6 +12,7 @@ the state; the env executes ``Distillation.act`` (the teacher's action with prob
 from __future__ import annotations
 
 import datetime
+import signal
 import time
 from pathlib import Path
 
@@ -34,7 +35,7 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
-from chip.stages.stage1 import resolve_device
+from chip.stages.stage1 import TrainingInterrupted, interrupt_handler, resolve_device
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
@@ -174,12 +175,16 @@ def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tup
     return VQStudent(student_cfg), InteractionPrior(prior_cfg, schema)
 
 
-def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int) -> Path:
-    """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs."""
+def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int,
+         optimizer: torch.optim.Optimizer | None = None) -> Path:  # fmt: skip
+    """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs, and
+    the optimizer state (for ``resume``)."""
     state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
              "bps_state_dict": bps.state_dict(), "context_schema": schema.to_dict(),
              "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict(),
              "obs_schema": obs_schema, "teachers": list(teachers)}  # fmt: skip
+    if optimizer is not None:
+        state["optimizer_state_dict"] = optimizer.state_dict()
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
     state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
@@ -208,12 +213,23 @@ def train(cfg: DictConfig) -> Path:
 
     validate_stage2_config(cfg)
     device = resolve_device(cfg.device)
-    teachers = find_teachers(cfg.experts, cfg.teachers)
+    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    if ckpt is not None and "optimizer_state_dict" not in ckpt:
+        raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
+                              "start a new run, or pass it to eval instead")  # fmt: skip
+    teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
+    if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
+        raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
     torch.manual_seed(cfg.seed)
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
     run_config = OmegaConf.to_container(cfg, resolve=True)
     run_config["teachers"] = list(teachers)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
-        REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")  # fmt: skip
+    if cfg.run_dir:
+        run_dir = Path(cfg.run_dir)
+    elif ckpt is not None:
+        run_dir = Path(cfg.resume).resolve().parent
+    else:
+        run_dir = REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
 
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device)
@@ -224,9 +240,22 @@ def train(cfg: DictConfig) -> Path:
 
     obs = env.get_observations()
     prop_dim, obs_dim = obs["proprio"].shape[-1], student_input(obs).shape[-1]
-    student, prior = build_models(cfg, obs_dim, prop_dim, schema)
-    student, prior = student.to(device), prior.to(device)
+    if ckpt is None:
+        student, prior = build_models(cfg, obs_dim, prop_dim, schema)
+        student, prior = student.to(device), prior.to(device)
+    else:
+        if {g: v["size"] for g, v in ckpt["obs_schema"].items()} != {g: v["size"] for g, v in env.obs_schema.items()}:
+            raise CheckpointError(f"{cfg.resume}: observation schema {ckpt['obs_schema']} does not match this env's "
+                                  f"{env.obs_schema}; resume with the env settings of that run")  # fmt: skip
+        student, prior, bps, schema = load_models(ckpt, device)
+        student.train(), prior.train()
+        context = ClipContext(env, schema, bps, cfg.human_goal_horizon_s)
     alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
+    start_it = 0
+    if ckpt is not None:
+        alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+        start_it = int(ckpt["iteration"]) + 1
+        print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
     horizon, hist_len = cfg.distill.num_steps_per_env, cfg.prior.history
     shapes = {m: schema.shape(m) for m in schema.names}
     buffer = DistillationBuffer(horizon, env.num_envs, obs_dim, hist_len, prop_dim, shapes, len(schema.names),
@@ -235,34 +264,53 @@ def train(cfg: DictConfig) -> Path:
     print(f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
           f"o^E={obs_dim} s^prop={prop_dim} run_dir={run_dir}")  # fmt: skip
 
-    with RunDirLock(run_dir):
+    rollout = {"obs": obs, "hist": hist}
+
+    def _iteration(it: int) -> Path | None:
+        """Collect ``horizon`` steps (teacher labels, β-mixed actions), update, log; the checkpoint if saved."""
+        start, obs, hist = time.time(), rollout["obs"], rollout["hist"]
+        for _ in range(horizon):
+            o_e = student_input(obs)
+            ctx, avail = context()
+            teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
+            buffer.add(o_e, hist, ctx, avail, teacher_action)
+            obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, it))
+            hist = push_history(hist, obs["proprio"], dones)
+        rollout["obs"], rollout["hist"] = obs, hist
+        collect = time.time() - start
+        stats = alg.update(buffer)
+        stats["collect_s"], stats["update_s"] = collect, time.time() - start - collect
+        stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
+        stats["active_codes"] = float(student.quantizer.active_codes())
+        stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
+        for k, v in stats.items():
+            writer.add_scalar(f"Stage2/{k}", v, it)
+        bar.set_postfix(bc=f"{stats['bc']:.3f}", top1=f"{stats['prior_top1']:.2f}", ppl=f"{stats['perplexity']:.1f}")
+        last = it + 1 == start_it + cfg.max_iterations
+        return checkpoint(it) if (it + 1) % cfg.save_interval == 0 or last else None
+
+    def checkpoint(it: int) -> Path:
+        return save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers, run_config,
+                    it, alg.optimizer)  # fmt: skip
+
+    with RunDirLock(run_dir), interrupt_handler() as prev_sigterm:
         clean_stale_tmp(run_dir)
         writer = SummaryWriter(str(run_dir))
-        path = None
-        bar = tqdm(range(cfg.max_iterations), desc="stage2", unit="it")
-        for it in bar:
-            start = time.time()
-            for _ in range(horizon):
-                o_e = student_input(obs)
-                ctx, avail = context()
-                teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
-                buffer.add(o_e, hist, ctx, avail, teacher_action)
-                obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, it))
-                hist = push_history(hist, obs["proprio"], dones)
-            collect = time.time() - start
-            stats = alg.update(buffer)
-            stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
-            stats["active_codes"] = float(student.quantizer.active_codes())
-            stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
-            for k, v in stats.items():
-                writer.add_scalar(f"Stage2/{k}", v, it)
-            bar.set_postfix(bc=f"{stats['bc']:.3f}", top1=f"{stats['prior_top1']:.2f}",
-                            ppl=f"{stats['perplexity']:.1f}")  # fmt: skip
-            if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:
-                path = save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers,
-                            run_config, it)  # fmt: skip
-        bar.close()
-        writer.close()
+        path, it = None, start_it - 1
+        bar = tqdm(range(start_it, start_it + cfg.max_iterations), desc="stage2", unit="it")
+        try:
+            for it in bar:
+                path = _iteration(it) or path
+        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep what was learned (the last finished iteration)
+            if prev_sigterm is not None:
+                signal.signal(signal.SIGTERM, prev_sigterm)
+            path = checkpoint(it - 1) if it - 1 >= start_it else path
+            writer.flush()
+            print(f"[stage2] interrupted in iteration {it}; saved {path}")
+            raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
+        finally:
+            bar.close()
+            writer.close()
     print(f"[stage2] done; checkpoint {path}")
     return path
 

@@ -164,13 +164,15 @@ class Stage2Config:
     max_iterations: int = 500
     device: str = "auto"
     seed: int = 0
-    run_dir: str | None = None  # default runs/stage2/<timestamp>
+    run_dir: str | None = None  # default runs/stage2/<timestamp>; with resume: the checkpoint's directory
+    resume: str | None = None  # a stage-2 model_*.pt: continues its run (models, optimizer, iteration, β schedule)
     save_interval: int = 50
     env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
     student: StudentNetConfig = field(default_factory=StudentNetConfig)
     prior: PriorNetConfig = field(default_factory=PriorNetConfig)
     distill: DistillationConfig = field(default_factory=DistillationConfig)
     human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
+    tf32: bool = True  # TF32 matmuls on CUDA (the prior's transformer dominates the update); no effect on CPU
 
 
 @dataclass
