@@ -82,7 +82,10 @@ class MujocoSimulator(Simulator):
     """``num_worlds`` copies of a ``World`` on C MuJoCo, stepped on ``nthread`` threads (CPU only).
 
     Arguments as ``Simulator`` (``nconmax``, ``njmax`` and ``use_cuda_graph`` are accepted and unused), plus
-    ``nthread``: worker threads, default all available CPUs.
+    ``nthread``: worker threads, default all available CPUs; ``torch_threads``: torch's intra-op thread count
+    to set (process-wide), default 1, None leaves it. Torch's OpenMP workers and the batch's threads compete
+    for the same cores: on 2 cores at 64 envs the env ran 700 env steps/s with torch's default 2 threads and
+    3600 with 1 (the env's tensors are small); ``scripts/bench_train.py`` records both.
     """
 
     backend = "mujoco"
@@ -102,6 +105,7 @@ class MujocoSimulator(Simulator):
         track_contacts: bool = True,
         use_cuda_graph: bool = True,
         nthread: int | None = None,
+        torch_threads: int | None = 1,
     ) -> None:
         if device != "cpu":
             raise ValueError(f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)")
@@ -112,6 +116,8 @@ class MujocoSimulator(Simulator):
         nthread = available_cpus() if nthread is None else nthread
         if nthread < 1:
             raise ValueError(f"nthread must be >= 1, got {nthread}")
+        if torch_threads is not None:
+            torch.set_num_threads(torch_threads)
         self._ready = False
         self.world, self.num_worlds, self.device, self.decimation = world, num_worlds, "cpu", decimation
         self.dt = decimation * world.model.opt.timestep
