@@ -79,7 +79,9 @@ class TaskCommand:
         self.phase = z(**long)
         self.target = z(3)  # (N, 3) navigation target (z = 0) or object target (z = rest height)
         self.nav_radius = z()  # (N,) navigation success radius (compositional: the object's reach radius)
-        self.nav_prev, self.obj_prev, self.hold = z(), z(), z()
+        self.nav_prev, self.obj_prev = z(), z()
+        self.hold = z(**long)  # control steps the object has stayed within the success radius
+        self.hold_steps = int(round(c.hold_s / env.dt))
         self.nav_done = z(dtype=torch.bool, device=dev)
         k = self.pools.box_pos.shape[1]
         self.box_pos, self.box_half, self.box_yaw = z(k, 3), z(k, 3), z(k)
@@ -161,7 +163,7 @@ class TaskCommand:
             obj_pos, nav_goal = torch.zeros(e, 3, device=dev), tgt_xy
         self.phase[env_ids] = RELOC if self.task == "relocation" else NAV
         self.nav_done[env_ids] = False
-        self.hold[env_ids] = 0.0
+        self.hold[env_ids] = 0
         self.prompt[env_ids] = torch.randint(NUM_PROMPTS, (e,), device=dev, generator=gen)
         self.nav_prev[env_ids] = (start - nav_goal).norm(dim=-1)
         self.obj_prev[env_ids] = (obj_pos - self.target[env_ids]).norm(dim=-1)
@@ -191,13 +193,13 @@ class TaskCommand:
         in_nav = d_nav < self.nav_radius
         nav_success = (phase == NAV) & in_nav & ~self.nav_done
         in_reloc = (phase == RELOC) & (d_obj < c.success_radius)
-        hold = torch.where(in_reloc, self.hold + env.dt, 0.0)
+        hold = torch.where(in_reloc, self.hold + 1, 0)
         scene_force = sim.contact_forces[..., 1]  # (N, L) against furniture
         intersect = points_in_boxes(sim.body_pos_w, self.box_pos, self.box_half, self.box_yaw, self.box_valid)
         self.metrics = {
             "phase": phase, "d_nav": d_nav, "d_nav_prev": self.nav_prev.clone(), "in_nav": in_nav,
             "d_obj": d_obj, "d_obj_prev": self.obj_prev.clone(), "d_obj_xy": d_obj_xy,
-            "nav_success": nav_success, "reloc_success": (phase == RELOC) & (hold >= c.hold_s),
+            "nav_success": nav_success, "reloc_success": (phase == RELOC) & (hold >= self.hold_steps),
             "fallen": base[:, 2] < c.fall_height, "scene_force": scene_force, "intersect": intersect,
             "collision_frame": ((scene_force > 1.0) & ~self.foot).any(-1),  # the paper's Coll. frame
         }  # fmt: skip

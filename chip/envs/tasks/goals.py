@@ -78,10 +78,11 @@ def sample_point(points: torch.Tensor, admissible: torch.Tensor, centre: torch.T
     """One pool point per row (E, 2): uniform among ``admissible`` (E, P) points of ``points`` (E, P, 2) at planar
     distance [d_min, d_max] from ``centre`` (E, 2); where none is in range, the admissible point nearest the range."""
     d = (points - centre[:, None]).norm(dim=-1)  # (E, P)
-    in_range = admissible & (d >= d_min) & (d <= d_max)
+    lo, hi = (torch.as_tensor(x, dtype=d.dtype, device=d.device).reshape(-1, 1) for x in (d_min, d_max))  # (E|1, 1)
+    in_range = admissible & (d >= lo) & (d <= hi)
     score = torch.rand(d.shape, device=d.device, generator=generator)
     pick = torch.where(in_range, score, -1.0).argmax(-1)  # (E,) uniform among the in-range points
-    miss = (torch.as_tensor(d_min, device=d.device) - d).clamp(min=0) + (d - torch.as_tensor(d_max, device=d.device)).clamp(min=0)
+    miss = (lo - d).clamp(min=0) + (d - hi).clamp(min=0)
     nearest = torch.where(admissible, miss, torch.inf).argmin(-1)
     pick = torch.where(in_range.any(-1), pick, nearest)
     return points.gather(1, pick[:, None, None].expand(-1, 1, 2))[:, 0]

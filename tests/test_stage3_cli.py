@@ -1,0 +1,100 @@
+"""Stage-III CLI end to end on CPU: a tiny Stage-II checkpoint (random tiny student + prior, written by Stage II's
+``save``) → ``train.py stage=3 task=navigation`` (4 envs, 2 iterations) → ``eval.py stage=3 task=compositional``
+JSON + markdown; the pretrained-prior-only evaluation; clear errors. One warp model shape for every task."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from chip import REPO_ROOT
+from chip.context import BPS, ContextSchema
+from chip.models.prior import InteractionPrior, PriorConfig
+from chip.models.student import StudentConfig, VQStudent
+from chip.models.vq import VQConfig
+from chip.stages.stage2 import save as save_stage2
+from chip.stages.stage3 import CHECKPOINT_KIND
+from chip.utils.checkpoint import load_checkpoint
+
+ROOMS = "env.scenes=[room_000,room_001]"
+TINY = ["num_envs=4", "max_iterations=2", "device=cpu", ROOMS, "env.pool_points=256", "env.text=false",
+        "ppo.num_steps_per_env=4", "ppo.minibatch_size=8", "critic.d_model=16", "critic.n_heads=2", "critic.d_ff=32",
+        "critic.head=[16]"]  # fmt: skip
+
+
+def cli(script: str, *overrides: str, full_error: bool = True) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    if full_error:
+        env["HYDRA_FULL_ERROR"] = "1"
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def stage2_checkpoint(tmp_path_factory) -> Path:
+    """A Stage-II checkpoint of a random tiny student (K = 8) and prior (s^prop = 96, H = 2)."""
+    torch.manual_seed(0)
+    schema = ContextSchema()
+    student = VQStudent(StudentConfig(obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,),
+                                      vq=VQConfig(n_codes=8, dim=4)))  # fmt: skip
+    prior = InteractionPrior(PriorConfig(prop_dim=96, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2,
+                                         d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
+    path = tmp_path_factory.mktemp("stage2") / "model_0.pt"
+    return save_stage2(path, student, prior, BPS(), schema, {"proprio": {"terms": ["proprio"], "size": 96}},
+                       ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+
+
+def test_train_navigation_then_eval_compositional(stage2_checkpoint, tmp_path):
+    run_dir = tmp_path / "run"
+    out = cli("train.py", "stage=3", "task=navigation", f"prior={stage2_checkpoint}", f"run_dir={run_dir}", *TINY)
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
+    s2 = load_checkpoint(stage2_checkpoint, "chip.stage2")
+    assert ckpt["task"] == "navigation" and ckpt["iteration"] == 1
+    assert ckpt["obs_schema"]["proprio"]["size"] == 96 and ckpt["prompts"] is None
+    moved = [k for k, v in ckpt["policy_state_dict"].items() if torch.is_tensor(v)
+             and not torch.equal(v, s2["prior_state_dict"][k])]  # fmt: skip
+    assert moved, "π_φ did not change"
+    assert all(torch.equal(v, s2["prior_state_dict"][k]) for k, v in ckpt["prior_state_dict"].items()
+               if torch.is_tensor(v))  # the frozen reference  # fmt: skip
+    assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
+
+    report_path = tmp_path / "eval.json"
+    out = cli("eval.py", "stage=3", "task=compositional", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu",
+              "num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]", f"output={report_path}")  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads(report_path.read_text())
+    s = report["summary"]
+    assert report["task"] == "compositional" and s["episodes"] == 4 and report["episode_length_s"] == 25.0
+    assert 0 <= s["succ_pct"] <= 100 and 0 <= s["fail_pct"] <= 100 and 0 <= s["coll"] <= 1 and s["dist_m"] >= 0
+    assert {e["scene"] for e in report["episodes"]} == {"room_000", "room_001"}  # rooms round-robin
+    assert all(e["steps"] >= 1 for e in report["episodes"])
+    assert "| Compositional: Succ. ↑ | Dist. ↓ | Coll. ↓ | Fail. ↓ |" in report_path.with_suffix(".md").read_text()
+
+
+def test_pretrained_prior_only_and_clear_errors(stage2_checkpoint, tmp_path):
+    from hydra import compose, initialize_config_dir
+
+    from chip import CONFIGS_DIR
+    from chip.stages import run
+    from chip.stages.stage3_config import register_stage3_configs
+    from chip.utils.config import ConfigError
+
+    register_stage3_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        cfg = compose(config_name="eval_stage3", overrides=["stage=3", "task=relocation", f"prior={stage2_checkpoint}",
+                      "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false",
+                      f"output={tmp_path / 'prior.json'}"])  # fmt: skip
+        report = run(cfg, "eval")
+        assert report["label"] == "Pretrained prior only" and report["summary"]["episodes"] == 2
+        assert report["episode_length_s"] == 15.0
+        with pytest.raises(ConfigError, match="needs prior=PATH"):
+            run(compose(config_name="train_stage3", overrides=["stage=3"]), "train")
+        with pytest.raises(ValueError, match="task='swim'"):
+            run(compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior=x.pt"]), "train")
