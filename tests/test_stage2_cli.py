@@ -16,6 +16,7 @@ from chip import CONFIGS_DIR, REPO_ROOT
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
+from chip.motion.split import is_heldout
 from chip.stages import run
 from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
 from chip.stages.stage1 import build_actor
@@ -63,14 +64,19 @@ def experts(corpus, tmp_path_factory) -> Path:
 
 def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, experts, tmp_path):
     run_dir = tmp_path / "run"
-    out = cli("train.py", "stage=2", f"experts={experts}", f"corpus={corpus}", f"run_dir={run_dir}", *TINY)
+    out = cli("train.py", "stage=2", f"experts={experts}", f"corpus={corpus}", f"run_dir={run_dir}", *TINY,
+              "heldout_fraction=0.5")  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
+    held = sorted(n for n in MotionLibrary(corpus, progress=False).clip_names if is_heldout(n, 0.5))
+    assert held, "the synthetic corpus should hold some clips out at 0.5"
+    assert f"clips={4 - len(held)} " in out.stdout  # distillation saw only the training clips
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
     assert ckpt["teachers"] == list(EXPERTS) and ckpt["iteration"] == 1
     assert ckpt["context_schema"]["names"] == ["height", "bps", "prox", "goal", "text"]
     assert ckpt["bps_state_dict"]["points"].shape == (512, 3)
     assert int(ckpt["student_state_dict"]["quantizer.initialized"]) == 1  # the student was trained
     assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
+    check_policies_load(run_dir / "model_1.pt", corpus)
 
     report_path = tmp_path / "eval.json"
     out = cli("eval.py", "stage=2", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu", "num_envs=4",
@@ -83,11 +89,35 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
         for row in report["tracking"][who].values():
             assert 0.0 <= row["success_rate"] <= 1.0 and 0.0 <= row["mpjpe_m"] < 5.0
     assert [e["clip"] for e in report["student_episodes"]] == [e["clip"] for e in report["teacher_episodes"]]
+    assert report["prior_accuracy_clips"]["split"] == "heldout"
+    assert sorted(report["prior_accuracy_clips"]["clips"]) == held
     acc = report["prior_accuracy"]
     for key in ("all/top1", "all/top5", "none/top1", "only_height/top1", "only_goal/top5", "only_bps/top1"):
         assert 0.0 <= acc[key] <= 1.0, key
     assert acc["all/top5"] >= acc["all/top1"]
-    assert 0.0 <= report["prior_alone"]["fall_rate"] <= 1.0 and report["prior_alone"]["mean_steps"] > 0
+    alone = report["prior_alone"]
+    assert 0.0 <= alone["fall_rate"] <= 1.0 and alone["mean_steps"] > 0
+    assert alone["goal_envs_human"] + alone["goal_envs_object"] <= alone["num_envs"]
+    for kind in ("human", "object"):
+        d = alone[f"goal_distance_{kind}_m"]
+        assert (d is None) == (alone[f"goal_envs_{kind}"] == 0) and (d is None or 0.0 <= d < 50.0)
+
+
+def test_goal_distance_by_goal_kind():
+    from types import SimpleNamespace
+
+    from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT
+    from chip.stages.stage2 import goal_distance
+
+    body = torch.zeros(3, 30, 3)
+    body[:, 0] = torch.tensor([[1.0, 2.0, 0.8], [0.0, 0.0, 0.8], [5.0, 5.0, 0.8]])
+    objects = torch.tensor([[[9.0, 9.0, 9.0]], [[1.0, 0.0, 0.5]], [[0.0, 0.0, 0.0]]])  # (N, M=1, 3)
+    env = SimpleNamespace(sim=SimpleNamespace(body_pos_w=body, object_pos_w=objects), num_objects=1,
+                          command=SimpleNamespace(to_obs_slots=lambda x: x))  # fmt: skip
+    ctx = SimpleNamespace(goal_kind=torch.tensor([GOAL_HUMAN, GOAL_OBJECT, GOAL_NONE]),
+                          goal_target=torch.tensor([[4.0, 6.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]]))  # fmt: skip
+    d = goal_distance(env, ctx)
+    assert torch.allclose(d[:2], torch.tensor([5.0, 2.5])) and torch.isnan(d[2])  # 3-4-5 planar; |(0,2,1.5)|
 
 
 def test_missing_expert_is_a_clear_error(corpus, experts, tmp_path):
@@ -149,3 +179,25 @@ def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):
     assert m, (buf + rest)[-3000:]
     assert load_checkpoint(m.group(1), CHECKPOINT_KIND)["iteration"] == int(m.group(2))
     assert not (run_dir / ".lock").exists()
+
+
+def check_policies_load(path: Path, corpus: Path) -> None:
+    """Policy interfaces of a Stage-II checkpoint, built without an env, act on a live env's observations."""
+    from chip.envs.tracking.env import ACTOR_GROUPS
+    from chip.policies.skill import PriorPolicy, StudentPolicy
+
+    student = StudentPolicy.from_checkpoint(path)
+    prior = PriorPolicy.from_checkpoint(path)
+    assert list(student.obs_groups) == list(ACTOR_GROUPS)  # the env's actor groups, in its order
+    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, progress=False), num_envs=2)
+    obs = env.get_observations()
+    action = student.act(obs)
+    assert action.shape == (2, env.num_actions) and torch.isfinite(action).all()
+    hist = obs["proprio"][:, None].repeat(1, prior.history, 1)
+    ctx = {m: torch.zeros(2, *prior.schema.shape(m)) for m in prior.schema.names}
+    avail = torch.zeros(2, len(prior.schema.names), dtype=torch.bool)
+    codes, act = prior.act(hist, ctx, avail, temperature=0.0)
+    assert torch.equal(codes, prior.logits(hist, ctx, avail).argmax(-1))  # temperature 0 = the mode
+    assert torch.allclose(act, prior.student.decode(obs["proprio"], codes))
+    with pytest.raises(Exception, match="chip.stage2"):
+        StudentPolicy.from_checkpoint(Path(REPO_ROOT) / "checkpoints" / "trashcan" / "policy.pt")

@@ -33,7 +33,7 @@ corpus at 50 Hz, much less on a GPU), with progress bars for reading files and f
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -229,16 +229,18 @@ class MotionLibrary:
         device: str | torch.device = "cpu",
         categories: Sequence[str] | None = None,
         progress: bool = True,
+        clip_filter: Callable[[str], bool] | None = None,
     ):
+        """``clip_filter(name)`` keeps only the clips it accepts (e.g. a train / held-out split)."""
         self.device = torch.device(device)
-        clips, clip_source, names, weights = self._load(corpus, categories, progress)
+        clips, clip_source, names, weights = self._load(corpus, categories, progress, clip_filter)
         self.source_names, self.source_weights = names, weights
         self._index_clips(clips, clip_source)
         self._pack(clips, progress)
 
     # ---------------------------------------------------------------------------------------- loading
     @staticmethod
-    def _load(corpus, categories, progress) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
+    def _load(corpus, categories, progress, clip_filter=None) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
         if categories is not None:
             for c in categories:
                 category_index(c)  # raises on an unknown name
@@ -260,7 +262,8 @@ class MotionLibrary:
             per_source = [("clips", 1.0, list(corpus))]
         clips, clip_source, names, weights = [], [], [], []
         for name, weight, loaded in per_source:
-            kept = [c for c in loaded if categories is None or c.category in categories]
+            kept = [c for c in loaded if (categories is None or c.category in categories)
+                    and (clip_filter is None or clip_filter(c.name))]  # fmt: skip
             if not kept:
                 continue
             clip_source += [len(names)] * len(kept)
@@ -269,7 +272,8 @@ class MotionLibrary:
             weights.append(weight)
         where = corpus if isinstance(corpus, (str, Path)) else "<clips>"
         if not clips:
-            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories})")
+            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories}"
+                                   f"{', with a clip filter' if clip_filter else ''})")  # fmt: skip
         if sum(weights) <= 0:
             raise CorpusError(f"motion corpus {where}: field 'weight': every source with clips of categories "
                               f"{categories} has weight 0 ({names}); give at least one a weight > 0")

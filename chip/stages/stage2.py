@@ -29,12 +29,13 @@ from chip.algorithms.distillation import (
 from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT, ContextObserver
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
-from chip.envs.tracking.env import ACTOR_GROUPS, TrackingEnv
+from chip.envs.tracking.env import TrackingEnv
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
+from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
 from chip.stages.stage1 import TrainingInterrupted, interrupt_handler, resolve_device
 from chip.utils.checkpoint import (
     CheckpointError,
@@ -76,9 +77,12 @@ def experts_root(experts_dir: str) -> Path:
     return root if root.is_absolute() or root.exists() else REPO_ROOT / experts_dir
 
 
-def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str):
-    """One motion library over every category of ``teachers`` (the corpus's source weights, as in Stage I)."""
+def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, split: str = "all",
+                       heldout_fraction: float = 0.0):  # fmt: skip
+    """One motion library over every category of ``teachers`` (the corpus's source weights, as in Stage I);
+    ``split`` 'train' / 'heldout' keeps the clips of that side of ``chip.motion.split`` at ``heldout_fraction``."""
     from chip.motion.library import EmptyCorpusError, MotionLibrary
+    from chip.motion.split import split_filter
 
     path = Path(corpus)
     if not path.is_absolute() and not path.exists():
@@ -87,9 +91,10 @@ def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str):
         raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
     categories = [c for t in teachers for c in expert_categories(t)]
     try:
-        return MotionLibrary(path, device, categories=categories)
+        return MotionLibrary(path, device, categories=categories, clip_filter=split_filter(split, heldout_fraction))
     except EmptyCorpusError as e:
-        raise EmptyCorpusError(f"corpus {path} has no clips for experts {list(teachers)} ({categories})") from e
+        raise EmptyCorpusError(f"corpus {path} has no {'' if split == 'all' else split + ' '}clips for experts "
+                               f"{list(teachers)} ({categories}; held-out fraction {heldout_fraction})") from e
 
 
 def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
@@ -103,11 +108,6 @@ def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
 
 
 # ------------------------------------------------------------------------------------------- per-step inputs
-def student_input(obs) -> torch.Tensor:
-    """o^E (N, O): the Stage-I actor input, proprio ‖ reference ‖ object (object slot 0 = the clip's own object)."""
-    return torch.cat([obs[g] for g in ACTOR_GROUPS], -1)
-
-
 def push_history(hist: torch.Tensor, prop: torch.Tensor, reset: torch.Tensor | None = None) -> torch.Tensor:
     """s^prop history (N, H, P), oldest first: drop the oldest, append ``prop``; envs in ``reset`` restart
     with ``prop`` repeated H times (episode start)."""
@@ -154,6 +154,7 @@ class ClipContext:
             kind = torch.where(has, GOAL_OBJECT, kind)
         if "goal" not in self.observer.schema.names:
             kind = torch.full_like(kind, GOAL_NONE)
+        self.goal_kind, self.goal_target = kind, target  # (N,), (N, 3) world frame: read by the prior-alone eval
         return self.observer(root_pos, root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
                              goal_target=target, text=lib.clip_text_embedding[clips], **obj)  # fmt: skip
 
@@ -190,15 +191,7 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
-def load_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionPrior, BPS, ContextSchema]:
-    schema = ContextSchema.from_dict(ckpt["context_schema"])
-    student = VQStudent(StudentConfig.from_dict(ckpt["student_config"])).to(device)
-    prior = InteractionPrior(PriorConfig(**ckpt["prior_config"]), schema).to(device)
-    student.load_state_dict(ckpt["student_state_dict"])
-    prior.load_state_dict(ckpt["prior_state_dict"])
-    bps = BPS(n_points=schema.dim("bps")).to(device)
-    bps.load_state_dict(ckpt["bps_state_dict"])
-    return student.eval(), prior.eval(), bps, schema
+load_models = load_stage2_models  # (ckpt, device) -> student, prior, bps, schema; chip.policies.skill owns it
 
 
 # ------------------------------------------------------------------------------------------- train
@@ -232,7 +225,7 @@ def train(cfg: DictConfig) -> Path:
         run_dir = REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
 
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
-    lib = load_mixed_library(cfg.corpus, teachers, device)
+    lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
     check_teacher_layout(mixture, env)
     schema, bps = ContextSchema(), BPS(seed=cfg.seed).to(device)
@@ -334,13 +327,16 @@ def per_category(report: dict, lib) -> dict[str, dict]:
 
 
 @torch.inference_mode()
-def prior_accuracy(env, student, prior, context, steps: int, hist_len: int) -> dict[str, float]:
-    """Top-1/top-5 of the prior against the student's tokens on states the student visits (from clip starts)."""
+def prior_accuracy(env, student, prior, context, steps: int, hist_len: int,
+                   clip_ids: torch.Tensor | None = None) -> dict[str, float]:  # fmt: skip
+    """Top-1/top-5 of the prior against the student's tokens on states the student visits, from the starts of
+    ``clip_ids`` (indices into ``env.lib``, cycled over the envs; default every clip)."""
     from chip.eval.prior import code_accuracy
 
-    n = env.num_envs
-    obs = env.reset_to(torch.arange(n, device=env.device), torch.arange(n, device=env.device) % env.lib.num_clips,
-                       torch.zeros(n, device=env.device))  # fmt: skip
+    n, dev = env.num_envs, env.device
+    clip_ids = torch.arange(env.lib.num_clips, device=dev) if clip_ids is None else clip_ids.to(dev)
+    obs = env.reset_to(torch.arange(n, device=dev), clip_ids[torch.arange(n, device=dev) % clip_ids.numel()],
+                       torch.zeros(n, device=dev))  # fmt: skip
     hist = obs["proprio"][:, None].repeat(1, hist_len, 1)
     rows = {"hist": [], "avail": [], "codes": [], "ctx": []}
     for _ in range(steps):
@@ -357,8 +353,8 @@ def prior_accuracy(env, student, prior, context, steps: int, hist_len: int) -> d
 
 
 @torch.inference_mode()
-def prior_alone(env, student, prior, context, horizon_s: float, temperature: float, fall_height: float,
-                hist_len: int, seed: int) -> dict:  # fmt: skip
+def prior_alone(env, policy: PriorPolicy, context, horizon_s: float, temperature: float, fall_height: float,
+                seed: int) -> dict:  # fmt: skip
     """The prior acting without a reference: tokens sampled from softmax(logits / T), decoded by D_ψ. The env
     keeps only the bad-world termination; an env's rollout ends at its first done (clip end) or the horizon;
     fell = pelvis below ``fall_height`` (or a failed world)."""
@@ -366,22 +362,39 @@ def prior_alone(env, student, prior, context, horizon_s: float, temperature: flo
     gen = torch.Generator(device=dev).manual_seed(seed)
     obs = env.reset_to(torch.arange(n, device=dev), torch.arange(n, device=dev) % env.lib.num_clips,
                        torch.zeros(n, device=dev))  # fmt: skip
-    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)
+    hist = obs["proprio"][:, None].repeat(1, policy.history, 1)
     alive = torch.ones(n, dtype=torch.bool, device=dev)
     fell, steps = torch.zeros_like(alive), torch.zeros(n, device=dev)
+    goal_dist = torch.full((n,), float("nan"), device=dev)  # at each env's last alive step
     for _ in range(max(1, int(horizon_s / env.dt))):
         ctx, avail = context()
-        logits = prior(hist, ctx, avail, drop=False)
-        codes = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
-        obs, _, dones, _ = env.step(student.decode(obs["proprio"], codes))
+        goal_dist = torch.where(alive, goal_distance(env, context), goal_dist)
+        _, action = policy.act(hist, ctx, avail, temperature, gen)
+        obs, _, dones, _ = env.step(action)
         fell |= alive & ((env.sim.body_pos_w[:, 0, 2] < fall_height) | env.last_terminated)
         steps += alive.float()
         alive &= ~(dones | fell)
         hist = push_history(hist, obs["proprio"], dones)
         if not bool(alive.any()):
             break
+    kind = context.goal_kind
+    by_kind = {name: goal_dist[(kind == k) & ~fell] for name, k in (("human", GOAL_HUMAN), ("object", GOAL_OBJECT))}
     return {"num_envs": n, "horizon_s": horizon_s, "temperature": temperature, "fall_height_m": fall_height,
-            "fall_rate": float(fell.float().mean()), "mean_steps": float(steps.mean())}  # fmt: skip
+            "fall_rate": float(fell.float().mean()), "mean_steps": float(steps.mean()),
+            # distance to the goal token's target where the rollout ended, envs that did not fall
+            **{f"goal_distance_{k}_m": float(d.mean()) if d.numel() else None for k, d in by_kind.items()},
+            **{f"goal_envs_{k}": int(d.numel()) for k, d in by_kind.items()}}  # fmt: skip
+
+
+def goal_distance(env, context: ClipContext) -> torch.Tensor:
+    """(N,) distance to the context's goal target: human goal = pelvis to target in the plane; object goal = the
+    clip's object (observation slot 0) to its target in 3-D; NaN without a goal."""
+    root = env.sim.body_pos_w[:, 0]
+    dist = (root[:, :2] - context.goal_target[:, :2]).norm(dim=-1)
+    if env.num_objects:
+        obj = env.command.to_obs_slots(env.sim.object_pos_w)[:, 0]
+        dist = torch.where(context.goal_kind == GOAL_OBJECT, (obj - context.goal_target).norm(dim=-1), dist)
+    return torch.where(context.goal_kind == GOAL_NONE, torch.nan, dist)
 
 
 def evaluate(cfg: DictConfig) -> dict:
@@ -410,7 +423,7 @@ def evaluate(cfg: DictConfig) -> dict:
     context = ClipContext(env, schema, bps, saved.get("human_goal_horizon_s", 2.0))
     hist_len = prior.cfg.history
 
-    student_fn = lambda obs: student(student_input(obs), obs["proprio"])[0]  # noqa: E731
+    student_fn = StudentPolicy(student)
     teacher_fn = lambda obs: mixture.act(obs, teacher_index(mixture, env))  # noqa: E731
     torch.manual_seed(cfg.seed)
     rep_s = evaluate_tracking(env, student_fn, num_episodes, cfg.horizon_s)
@@ -418,18 +431,28 @@ def evaluate(cfg: DictConfig) -> dict:
     rep_t = evaluate_tracking(env, teacher_fn, num_episodes, cfg.horizon_s)
     tracking = {"student": {"all": summarize(rep_s["episodes"]), **per_category(rep_s, lib)},
                 "teacher": {"all": summarize(rep_t["episodes"]), **per_category(rep_t, lib)}}
-    accuracy = prior_accuracy(env, student, prior, context, cfg.accuracy_steps, hist_len)
+    # the prior's code accuracy on clips distillation never saw (all clips if the split held none of these)
+    from chip.motion.split import is_heldout
+
+    fraction = float(saved.get("heldout_fraction", 0.0))
+    held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
+    accuracy = prior_accuracy(env, student, prior, context, cfg.accuracy_steps, hist_len,
+                              torch.tensor(held or list(range(lib.num_clips))))  # fmt: skip
+    accuracy_clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
+                      "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
 
     free_cfg = env_config(upgrade_env_config(saved.get("env", {})))
     # no reference to deviate from: only a failed (bad) world ends an episode; falls are measured below
     free_cfg.terminations = {k: v for k, v in free_cfg.terminations.items() if k == "bad_world"}
     free_cfg.episode_length_s = cfg.prior_horizon_s + 1.0
     free_env = TrackingEnv(free_cfg, lib, num_envs=env.num_envs, device=device, seed=cfg.seed)
-    free = prior_alone(free_env, student, prior, ClipContext(free_env, schema, bps, context.horizon_s),
-                       cfg.prior_horizon_s, cfg.prior_temperature, cfg.fall_height_m, hist_len, cfg.seed)  # fmt: skip
+    free = prior_alone(free_env, PriorPolicy(student, prior, bps, schema),
+                       ClipContext(free_env, schema, bps, context.horizon_s), cfg.prior_horizon_s,
+                       cfg.prior_temperature, cfg.fall_height_m, cfg.seed)  # fmt: skip
 
     report = {"checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"], "teachers": list(teachers),
               "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
+              "prior_accuracy_clips": accuracy_clips,
               "prior_alone": free, "student_episodes": rep_s["episodes"], "teacher_episodes": rep_t["episodes"]}  # fmt: skip
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
     write_report(out, report)

@@ -173,6 +173,8 @@ class Stage2Config:
     distill: DistillationConfig = field(default_factory=DistillationConfig)
     human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
     tf32: bool = True  # TF32 matmuls on CUDA (the prior's transformer dominates the update); no effect on CPU
+    heldout_fraction: float = 0.1  # clips held out of distillation by name hash (chip.motion.split); eval scores
+    # the prior's code accuracy on them
 
 
 @dataclass

@@ -1,0 +1,101 @@
+"""The Stage-II policies, rebuilt from a Stage-II checkpoint alone (no env):
+
+``StudentPolicy``  the reference-conditioned VQ-VAE student: o^E → E_η → nearest code → D_ψ(s^prop, z̃) → PD targets.
+``PriorPolicy``    the context-conditioned prior + decoder, no reference: (5 s^prop frames, context tokens, δ) →
+                   p_θ logits → a sampled code → D_ψ. Stage III starts from it; its decoder and codebook stay frozen.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from chip.context import BPS, ContextSchema
+from chip.models.prior import InteractionPrior, PriorConfig
+from chip.models.student import StudentConfig, VQStudent
+from chip.policies.policy import ACTOR_GROUPS
+from chip.utils.checkpoint import CheckpointError, load_checkpoint
+
+STAGE2_KIND = "chip.stage2"  # = chip.stages.stage2.CHECKPOINT_KIND (stages sit above policies)
+MODEL_FIELDS = ("student_state_dict", "prior_state_dict", "bps_state_dict", "context_schema", "student_config",
+                "prior_config")  # fmt: skip
+
+
+def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionPrior, BPS, ContextSchema]:
+    """Student, prior (eval mode), BPS point set and context schema of a loaded Stage-II checkpoint dict."""
+    missing = [k for k in MODEL_FIELDS if k not in ckpt]
+    if missing:
+        raise CheckpointError(f"Stage-II checkpoint lacks fields {missing}; it has {sorted(ckpt)}")
+    schema = ContextSchema.from_dict(ckpt["context_schema"])
+    student = VQStudent(StudentConfig.from_dict(ckpt["student_config"])).to(device)
+    prior = InteractionPrior(PriorConfig(**ckpt["prior_config"]), schema).to(device)
+    try:
+        student.load_state_dict(ckpt["student_state_dict"])
+        prior.load_state_dict(ckpt["prior_state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"Stage-II weights do not fit the models their configs describe "
+                              f"({str(e).splitlines()[0]})") from e  # fmt: skip
+    bps = BPS(n_points=schema.dim("bps")).to(device)
+    bps.load_state_dict(ckpt["bps_state_dict"])
+    return student.eval(), prior.eval(), bps, schema
+
+
+def student_input(obs: TensorDict) -> torch.Tensor:
+    """o^E (N, O): the Stage-I actor input, proprio ‖ reference ‖ object."""
+    return torch.cat([obs[g] for g in ACTOR_GROUPS], -1)
+
+
+class StudentPolicy:
+    """``act(obs)``: the student's PD-target actions (N, 29) from the tracking env's observation groups."""
+
+    obs_groups = ACTOR_GROUPS
+
+    def __init__(self, student: VQStudent) -> None:
+        self.student = student.eval()
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> StudentPolicy:
+        student, _, _, _ = load_stage2_models(load_checkpoint(path, STAGE2_KIND, map_location=device), device)
+        return cls(student)
+
+    @torch.inference_mode()
+    def act(self, obs: TensorDict, deterministic: bool = True) -> torch.Tensor:
+        return self.student(student_input(obs), obs["proprio"])[0]  # the decoder is deterministic (MSE head)
+
+    __call__ = act
+
+    def reset(self, dones: torch.Tensor | None = None) -> None:
+        """No recurrent state."""
+
+
+class PriorPolicy:
+    """The prior acting alone: ``act(prop_hist, context, avail)`` → (codes (N,), actions (N, 29)).
+
+    ``prop_hist`` (N, H, P) oldest first; ``context`` {modality: (N, ...)} as ``chip.context`` builds it with this
+    policy's ``bps`` and ``schema``; ``avail`` (N, M) bool, the modalities present. ``temperature`` 0 = argmax.
+    """
+
+    def __init__(self, student: VQStudent, prior: InteractionPrior, bps: BPS, schema: ContextSchema) -> None:
+        self.student, self.prior, self.bps, self.schema = student.eval(), prior.eval(), bps, schema
+        self.history = prior.cfg.history
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> PriorPolicy:
+        return cls(*load_stage2_models(load_checkpoint(path, STAGE2_KIND, map_location=device), device))
+
+    @torch.inference_mode()
+    def logits(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
+        """(N, K) code logits, no modality dropout."""
+        return self.prior(prop_hist, context, avail, drop=False)
+
+    @torch.inference_mode()
+    def act(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor,
+            temperature: float = 0.05, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        logits = self.logits(prop_hist, context, avail)
+        if temperature <= 0:
+            codes = logits.argmax(-1)
+        else:
+            codes = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=generator)[:, 0]
+        return codes, self.student.decode(prop_hist[:, -1], codes)
