@@ -51,13 +51,17 @@ def available_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, int]:
-    """``world.model`` plus one net-contact-force sensor per (robot body, partner).
+def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray, int]:
+    """``world.model`` plus one net-contact-force sensor per (colliding robot body, partner).
 
-    Returns the model, the partners' categories ``(P,)`` (sorted: floor, scene, object, self) and the
-    sensordata address of the block ``(30, P, 3)``: world-frame net force on the partner's side.
+    Returns the model, the sensed robot bodies ``(B,)`` (indices into ``g1.BODY_NAMES``: those with a
+    colliding geom; the others never touch anything), the partners' categories ``(P,)`` (sorted: floor,
+    scene, object, self) and the sensordata address of the block ``(B, P, 3)``: world-frame net force on
+    the partner's side. Each sensor costs time in every substep (all 30 bodies: ~30 % of a step).
     """
     m = world.model
+    colliding = (m.geom_contype | m.geom_conaffinity) > 0
+    sensed = np.unique(world.geom_robot_body[colliding & (world.geom_robot_body >= 0)])
     name = lambda b: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b))  # noqa: E731
     body, subtree = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_XBODY
     partners = [(CAT_FLOOR, body, name(0))]  # the world body holds the floor (and only static geoms)
@@ -66,7 +70,7 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, int]
     if world.config.self_collision:
         partners.append((CAT_SELF, subtree, name(world.robot_body_ids[0])))
     spec = world.spec.copy()
-    for b in world.robot_body_ids:
+    for b in world.robot_body_ids[sensed]:
         for _, reftype, refname in partners:
             s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b),
                                 reftype=reftype, refname=refname)  # fmt: skip
@@ -75,7 +79,7 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, int]
     for field in ("nq", "nv", "nu", "nbody", "ngeom", "nmocap"):
         if getattr(model, field) != getattr(m, field):
             raise RuntimeError(f"adding contact sensors changed the model's {field}: {getattr(m, field)} -> {getattr(model, field)}")
-    return model, np.array([c for c, _, _ in partners]), int(model.sensor_adr[m.nsensor])
+    return model, sensed, np.array([c for c, _, _ in partners]), int(model.sensor_adr[m.nsensor])
 
 
 class MujocoSimulator(Simulator):
@@ -125,10 +129,9 @@ class MujocoSimulator(Simulator):
         self.nconmax, self.njmax = nconmax, njmax
         self._home_qpos_np = self._home_qpos(world.model)
         if track_contacts:
-            self.model, partner_cat, self._sensor_adr = contact_sensor_model(world)
-            self._partner_cat = partner_cat
+            self.model, self._sensed, self._partner_cat, self._sensor_adr = contact_sensor_model(world)
         else:
-            self.model, self._partner_cat, self._sensor_adr = world.model, np.zeros(0, int), 0
+            self.model, self._sensed, self._partner_cat, self._sensor_adr = world.model, np.zeros(0, int), np.zeros(0, int), 0
         self._cats = np.unique(self._partner_cat, return_index=True)  # partners are sorted by category
         self.batch = Batch(self.model, num_worlds, nthread=nthread)
         self._init_batch()
@@ -316,14 +319,13 @@ class MujocoSimulator(Simulator):
 
     def _accumulate_contacts(self, cf: np.ndarray) -> None:
         """Running max over substeps of the net contact-force norm per robot body and category (N, 30, 4)."""
-        n, p = self.num_worlds, len(self._partner_cat)
-        nb = len(g1.BODY_NAMES)
+        n, p, nb = self.num_worlds, len(self._partner_cat), len(self._sensed)
         block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 3].reshape(n, nb, p, 3)
         cats, starts = self._cats
-        f = np.add.reduceat(block, starts, axis=2)  # (N, 30, C, 3) net force per category present
+        f = np.add.reduceat(block, starts, axis=2)  # (N, B, C, 3) net force per category present
         norm = np.sqrt((f * f).sum(-1))
-        np.maximum(cf[:, :, cats], norm, out=norm)
-        cf[:, :, cats] = norm
+        sel = np.ix_(np.arange(n), self._sensed, cats)
+        cf[sel] = np.maximum(cf[sel], norm)
 
     # ------------------------------------------------------------------ heightmap
     def _heightmap_from_boxes(self) -> None:
