@@ -84,6 +84,7 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(report_path.read_text())
     cats = {"locomotion", "trashcan"}  # the synthetic corpus's categories of the two experts
+    assert set(report["tracking"]["student_vs_teacher"]) == set(report["tracking"]["teacher"])
     for who in ("student", "teacher"):
         assert cats <= set(report["tracking"][who]), report["tracking"][who].keys()
         for row in report["tracking"][who].values():
@@ -201,3 +202,15 @@ def check_policies_load(path: Path, corpus: Path) -> None:
     assert torch.allclose(act, prior.student.decode(obs["proprio"], codes))
     with pytest.raises(Exception, match="chip.stage2"):
         StudentPolicy.from_checkpoint(Path(REPO_ROOT) / "checkpoints" / "trashcan" / "policy.pt")
+
+
+def test_student_vs_teacher_ratios_by_hand():
+    from chip.stages.stage2 import student_vs_teacher
+
+    row = lambda s, m: {"success_rate": s, "mpjpe_m": m}  # noqa: E731
+    tracking = {"teacher": {"all": row(0.8, 0.05), "trashcan": row(0.0, 0.04), "box": row(1.0, 0.04)},
+                "student": {"all": row(0.72, 0.06), "trashcan": row(0.5, 0.04), "box": row(0.95, 0.05)}}  # fmt: skip
+    r = student_vs_teacher(tracking)
+    assert r["all"] == {"success_ratio": pytest.approx(0.9), "mpjpe_ratio": pytest.approx(1.2), "meets_goal": True}
+    assert r["trashcan"]["success_ratio"] is None and not r["trashcan"]["meets_goal"]  # teacher never succeeds
+    assert r["box"]["success_ratio"] == pytest.approx(0.95) and not r["box"]["meets_goal"]  # MPJPE 1.25x

@@ -318,6 +318,20 @@ def summarize(episodes: list[dict]) -> dict:
             "anchor_error_m": fw("anchor_error_m")}  # fmt: skip
 
 
+def student_vs_teacher(tracking: dict, min_success_ratio: float = 0.9, max_mpjpe_ratio: float = 1.2) -> dict:
+    """Per category (and 'all'): the student's success as a fraction of the teacher's and its MPJPE as a multiple
+    of the teacher's, with the issue's goal (≥ 0.9 and ≤ 1.2) checked; a teacher at 0 % success gives ratio None."""
+    out = {}
+    for cat, t in tracking["teacher"].items():
+        s = tracking["student"][cat]
+        success = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None
+        mpjpe = s["mpjpe_m"] / t["mpjpe_m"] if t["mpjpe_m"] > 0 else None
+        out[cat] = {"success_ratio": success, "mpjpe_ratio": mpjpe,
+                    "meets_goal": success is not None and mpjpe is not None
+                    and success >= min_success_ratio - 1e-9 and mpjpe <= max_mpjpe_ratio + 1e-9}  # fmt: skip
+    return out
+
+
 def per_category(report: dict, lib) -> dict[str, dict]:
     cat_of = {name: CATEGORY_TABLE[int(c)].name for name, c in zip(lib.clip_names, lib.clip_category.tolist())}
     groups: dict[str, list] = {}
@@ -431,6 +445,7 @@ def evaluate(cfg: DictConfig) -> dict:
     rep_t = evaluate_tracking(env, teacher_fn, num_episodes, cfg.horizon_s)
     tracking = {"student": {"all": summarize(rep_s["episodes"]), **per_category(rep_s, lib)},
                 "teacher": {"all": summarize(rep_t["episodes"]), **per_category(rep_t, lib)}}
+    tracking["student_vs_teacher"] = student_vs_teacher(tracking)
     # the prior's code accuracy on clips distillation never saw (all clips if the split held none of these)
     from chip.motion.split import is_heldout
 
