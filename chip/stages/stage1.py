@@ -8,6 +8,11 @@ rsl-rl 5.5.1 notes. PPO's "adaptive" schedule changes the lr from the measured K
 The actor's tanh output comes from ``chip.models.actor_critic.TanhMLPModel``; observations are normalised by
 rsl-rl's ``EmpiricalNormalization`` (its statistics live in the actor/critic state dicts, so checkpoints and
 ``resume`` carry them).
+
+Multi-process (``torchrun --nproc_per_node=N scripts/train.py stage=1 ...``, docs/multigpu.md): ``num_envs``
+envs per rank on ``cuda:LOCAL_RANK`` (gloo on CPU), seeds ``seed + rank``, mini-batches sized for all N·num_envs
+envs; rsl-rl's mechanism syncs weights, gradients, normalisers and lr (``ChipRunner._configure_multi_gpu``
+only swaps its NCCL-only init for ``chip.utils.distributed``); rank 0 alone writes the run dir.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import TanhMLPModel
 from chip.motion.clip import MotionFormatError
 from chip.motion.library import CorpusError
+from chip.utils import distributed
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
@@ -52,7 +58,7 @@ POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later 
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               NotImplementedError)  # fmt: skip
+               NotImplementedError, distributed.DistributedError)  # fmt: skip
 
 
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
@@ -128,6 +134,27 @@ class ChipRunner(OnPolicyRunner):
         else:
             self.logger.git_status_repos.clear()  # rsl-rl lists its own package (inside this repo's .venv) too
 
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU setup (same attributes and ``cfg["multi_gpu"]``), minus its NCCL-only assumption.
+
+        rsl-rl 5.5.1 requires ``device == cuda:LOCAL_RANK`` and always calls ``init_process_group("nccl")``;
+        this override validates the device with ``chip.utils.distributed`` (cpu is allowed) and joins the group
+        with nccl on cuda / gloo on cpu, reusing a group that already exists (``train`` creates it).
+        """
+        info = distributed.dist_info()
+        self.gpu_world_size, self.gpu_global_rank, self.gpu_local_rank = info.world_size, info.rank, info.local_rank
+        self.is_distributed = info.is_distributed
+        if not info.is_distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank,
+                                 "world_size": info.world_size}  # fmt: skip
+        expected = distributed.device_for_rank(str(self.device), info)
+        if str(self.device) != expected:
+            raise distributed.DistributedError(f"runner device {self.device!r} on LOCAL_RANK={info.local_rank}: "
+                                               f"expected {expected!r}")  # fmt: skip
+        distributed.init_process_group(expected, info)
+
     def save(self, path: str, infos: dict | None = None) -> None:
         state = self.alg.save()
         state["infos"] = infos
@@ -135,6 +162,7 @@ class ChipRunner(OnPolicyRunner):
         state["obs_dims"] = {g: v["size"] for g, v in state["obs_schema"].items()}  # legacy readers
         state["learning_rate"] = self.alg.learning_rate
         state["elapsed_steps"] = int(self.logger.tot_timesteps)
+        state["world_size"] = int(self.gpu_world_size)  # informational: resume works with any number of ranks
         it = self.current_learning_iteration
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
         policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "obs_dims", "elapsed_steps")}
@@ -154,13 +182,13 @@ class ChipRunner(OnPolicyRunner):
 
 
 # ------------------------------------------------------------------------------------------- shared setup
-def resolve_device(device: str) -> str:
-    """'auto' → 'cuda' if available else 'cpu'; other values are validated by the sim layer."""
+def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str:
+    """'auto' → 'cuda:LOCAL_RANK' if available else 'cpu', 'cuda' → 'cuda:LOCAL_RANK' (LOCAL_RANK: 0 outside
+    torchrun); other values are validated by the sim layer."""
     from chip.sim import resolve_device as sim_resolve
 
-    if device == "auto":
-        return "cuda:0" if torch.cuda.is_available() else "cpu"
-    return sim_resolve(device)
+    device = distributed.device_for_rank(device, info)
+    return device if device.startswith("cuda:") else sim_resolve(device)
 
 
 def load_library(corpus: str, expert: str, device: str):
@@ -276,11 +304,13 @@ def train(cfg: DictConfig) -> Path:
 
     The run dir is ``run_dir=`` if given, else the resumed checkpoint's directory, else a new timestamped one;
     it is locked for the run (``RunDirLock``). SIGINT and SIGTERM save a checkpoint, then raise
-    ``TrainingInterrupted`` (the CLI exits 130 / 143).
+    ``TrainingInterrupted`` (the CLI exits 130 / 143). Under torchrun every rank trains (one env each) in one
+    process group; only rank 0 locks and writes the run dir, the other ranks return None.
     """
     validate_train_config(cfg)
     expert_categories(cfg.expert)  # fail fast on a typo
-    device = resolve_device(cfg.device)
+    info = distributed.dist_info()
+    device = resolve_device(cfg.device, info)
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
@@ -292,39 +322,66 @@ def train(cfg: DictConfig) -> Path:
     else:
         stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
         run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
-    with interrupt_handler() as prev_sigterm, RunDirLock(run_dir):  # an interrupt before the runner: nothing saved
-        clean_stale_tmp(run_dir)
-        return _train_locked(cfg, device, ckpt, run_dir, prev_sigterm)
+    lock = RunDirLock(run_dir) if info.is_main else contextlib.nullcontext()
+    # an interrupt before the runner: nothing saved
+    with distributed.process_group(device, info), interrupt_handler() as prev_sigterm, lock:
+        if info.is_main:
+            clean_stale_tmp(run_dir)
+        return _train_locked(cfg, device, ckpt, run_dir if info.is_main else None, prev_sigterm, info)
 
 
-def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path, prev_sigterm) -> Path:
-    torch.manual_seed(cfg.seed)
+def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path | None,
+                info: distributed.DistInfo | None = None) -> ChipRunner:  # fmt: skip
+    """This rank's env (``cfg.num_envs`` worlds, seed ``cfg.seed + rank``) and runner, restored from ``ckpt``.
+
+    The mini-batch count is computed for all ranks' envs together, so N ranks take the same gradient steps on
+    the same global batch as one process with N·``num_envs`` envs. ``log_dir=None``: no files (ranks > 0).
+    """
+    info = distributed.dist_info() if info is None else info
+    seed = distributed.seed_for_rank(cfg.seed, info)
+    torch.manual_seed(seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
     lib = load_library(cfg.corpus, cfg.expert, device)
-    env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
+    env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=seed)
     if ckpt is not None:
         check_compatible(ckpt, run_config, env.obs_schema, cfg.resume)
-    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs, cfg.save_interval)
-    runner = ChipRunner(env, train_cfg, str(run_dir), device, run_config, cfg.keep_checkpoints, cfg.log_git_diff)
+    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
+    runner = ChipRunner(env, train_cfg, None if log_dir is None else str(log_dir), device, run_config,
+                        cfg.keep_checkpoints, cfg.log_git_diff)  # fmt: skip
     if ckpt is not None:
-        runner.load_checkpoint(ckpt)
-        print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
-    record_config(run_dir, run_config, runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None)
-    print(f"[stage1] expert={cfg.expert} clips={lib.num_clips} envs={cfg.num_envs} device={device} "
-          f"obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
+        runner.load_checkpoint(ckpt)  # every rank loads the same file; learn() broadcasts rank 0's weights anyway
+    return runner
+
+
+def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path | None, prev_sigterm,
+                  info: distributed.DistInfo) -> Path | None:  # fmt: skip
+    runner = make_runner(cfg, device, ckpt, run_dir, info)
+    env = runner.env.unwrapped
+    if info.is_main:
+        run_config = runner.run_config
+        if ckpt is not None:
+            print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
+        record_config(run_dir, run_config, runner.current_learning_iteration,
+                      str(cfg.resume) if cfg.resume else None)  # fmt: skip
+        ranks = f" x {info.world_size} ranks" if info.is_distributed else ""
+        print(f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
+              f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM (preemption): keep what was learned so far
         if prev_sigterm is not None:
             signal.signal(signal.SIGTERM, prev_sigterm)  # a second SIGTERM kills; the write is atomic
+        if not info.is_main:  # rank 0 saves (all ranks hold the same weights)
+            raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
         path = run_dir / f"model_{runner.current_learning_iteration}.pt"
         runner.save(str(path))
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
         print(f"[stage1] interrupted after iteration {runner.current_learning_iteration}; saved {path}")
         raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
-    print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
+    if info.is_main:
+        print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
     return runner.last_checkpoint
 
 
