@@ -2,6 +2,7 @@
 #   resume=PATH corpus=PATH]; every field of chip.utils.config.TrainConfig can be overridden (env.*, ppo.*).
 defaults:
   - train_schema
+  - expert: trashcan  # configs/expert/<name>.yaml: `expert=NAME` selects one (Hydra lists the choices)
   - _self_
   - override hydra/job_logging: stdout
 

@@ -75,17 +75,42 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
     assert int(resumed["actor_state_dict"][norm]) > int(ckpt["actor_state_dict"][norm])
 
 
-@pytest.mark.parametrize("stage", [3])  # stage 2: tests/test_stage2_cli.py
-def test_later_stages_dispatch_with_clear_error(stage):
-    with pytest.raises(NotImplementedError, match=f"stage={stage} is not implemented yet in this release"):
-        run(config("train", f"stage={stage}"), "train")
+@pytest.mark.parametrize("stage", [1, 2, 3])
+def test_each_stage_dispatches_to_its_module(stage, monkeypatch):
+    import importlib
+    from types import SimpleNamespace
+
+    module = importlib.import_module(f"chip.stages.stage{stage}")
+    monkeypatch.setattr(module, "train", lambda cfg: ("train", cfg.stage))
+    monkeypatch.setattr(module, "evaluate", lambda cfg: ("eval", cfg.stage))
+    cfg = SimpleNamespace(stage=stage)
+    assert run(cfg, "train") == ("train", stage) and run(cfg, "eval") == ("eval", stage)
+    with pytest.raises(ValueError, match="expected 'train' or 'eval'"):
+        run(cfg, "export")
 
 
 def test_unknown_stage_and_expert_list_choices(corpus):
     with pytest.raises(ValueError, match=r"valid stages: \[1, 2, 3\]"):
         run(config("train", "stage=7"), "train")
+    from hydra.errors import MissingConfigException
+
+    with pytest.raises(MissingConfigException, match=r"(?s)expert/dustbin.*Available options.*locomotion.*trashcan"):
+        config("train", "stage=1", "expert=dustbin", f"corpus={corpus}", "device=cpu")  # the config group
+    bad = config("train", "stage=1", f"corpus={corpus}", "device=cpu")
+    bad.expert = "dustbin"  # past Hydra (a programmatic config): the stage still names the valid experts
     with pytest.raises(KeyError, match="available experts: .*'locomotion'.*'trashcan'"):
-        run(config("train", "stage=1", "expert=dustbin", f"corpus={corpus}", "device=cpu"), "train")
+        run(bad, "train")
+
+
+def test_expert_config_group_has_one_file_per_expert():
+    from chip import CONFIGS_DIR
+    from chip.motion.categories import EXPERTS
+
+    assert sorted(p.stem for p in (CONFIGS_DIR / "expert").glob("*.yaml")) == sorted(EXPERTS)
+    for name in EXPERTS:
+        assert config("train", "stage=1", f"expert={name}").expert == name
+        assert config("eval", "stage=1", f"expert={name}").expert == name
+    assert config("train", "stage=1").expert == "trashcan"  # the group's default = the schema's
 
 
 def test_missing_corpus_is_a_clear_error(tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-IMPLEMENTED_STAGES = (1, 2, 3)
 ALL_STAGES = (1, 2, 3)
 
 
@@ -11,10 +10,6 @@ def run(cfg, mode: str):
     stage = cfg.stage
     if stage not in ALL_STAGES:
         raise ValueError(f"unknown stage={stage!r}; valid stages: {list(ALL_STAGES)}")
-    if stage not in IMPLEMENTED_STAGES:
-        raise NotImplementedError(
-            f"stage={stage} is not implemented yet in this release (implemented: {list(IMPLEMENTED_STAGES)})"
-        )
     if stage == 3:
         from chip.stages import stage3 as module
     elif stage == 2:
