@@ -3,11 +3,14 @@
 
     python scripts/bench_train.py --device cuda --num-envs 4096 --iterations 20 [--expert trashcan]
         [--corpus data/corpus] [--output docs/benchmarks/stage1_train.json]
+    python scripts/bench_train.py --device cpu --num-envs 64 --output docs/benchmarks/cpu_backend_train.json
 
-Without ``--corpus`` a synthetic corpus (standing/walking clips of the expert's categories) is used, so it
-runs on a bare GPU host. Warm-up iterations (kernel compilation, CUDA-graph capture) are excluded. Correctness
-of the env's CUDA graphs is checked by ``scripts/gpu/check_cuda.py`` (graph vs eager on the same state), not
-here: two rollouts diverge chaotically through resets, so their difference cannot tell a bug from float noise.
+``--backends`` (default: mujoco and warp on the CPU, warp on CUDA) runs each sim backend in turn
+(``env.sim_backend``) and reports them side by side with the CPU model. Without ``--corpus`` a synthetic corpus
+(standing/walking clips of the expert's categories) is used, so it runs on a bare host. Warm-up iterations
+(kernel compilation, CUDA-graph capture) are excluded. Correctness of the env's CUDA graphs is checked by
+``scripts/gpu/check_cuda.py`` (graph vs eager on the same state), not here: two rollouts diverge chaotically
+through resets, so their difference cannot tell a bug from float noise.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
@@ -26,17 +31,8 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cuda")
-    p.add_argument("--num-envs", type=int, default=4096)
-    p.add_argument("--iterations", type=int, default=20)
-    p.add_argument("--warmup", type=int, default=3)
-    p.add_argument("--expert", default="trashcan")
-    p.add_argument("--corpus", default=None)
-    p.add_argument("--output", default=None, help="JSON file (default: print only)")
-    args = p.parse_args()
-
+def bench(backend: str, args) -> dict:
+    """Throughput of one sim backend: PPO end to end, collection only, raw ``sim.step``."""
     from omegaconf import OmegaConf
 
     from chip.envs.tracking.config import TrackingEnvConfig
@@ -48,12 +44,15 @@ def main() -> None:
     from chip.utils.synthetic_corpus import synthetic_clips
 
     device = resolve_device(args.device)
+    torch.set_num_threads(args.torch_threads)  # the mujoco backend lowers it to 1 when it is built
     if args.corpus:
         lib = load_library(args.corpus, args.expert, device)
     else:
         lib = MotionLibrary(synthetic_clips(expert_categories(args.expert), per_category=8, duration_s=10.0),
                             device, progress=False)  # fmt: skip
-    env = TrackingEnv(TrackingEnvConfig(), lib, num_envs=args.num_envs, device=device)
+    cfg = TrackingEnvConfig()
+    cfg.sim_backend = backend
+    env = TrackingEnv(cfg, lib, num_envs=args.num_envs, device=device)
     ppo = OmegaConf.structured(PPOConfig)
     train_cfg = rsl_rl_config(ppo, args.num_envs, save_interval=10**9)
     runner = ChipRunner(env, train_cfg, log_dir=None, device=device, run_config={})
@@ -91,22 +90,55 @@ def main() -> None:
         sim.step()
     _sync(device)
     physics_sps = steps * args.num_envs / (time.perf_counter() - t0)
-
-    name = torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu"
-    result = {
-        "device": name,
-        "date": datetime.date.today().isoformat(),
-        "expert": args.expert,
-        "corpus": args.corpus or "synthetic",
-        "num_envs": args.num_envs,
-        "iterations": args.iterations,
+    return {
+        "backend": backend,
+        "simulator": type(sim).__name__,
         "horizon": horizon,
+        "torch_threads": torch.get_num_threads(),
         "train_env_steps_per_s": round(train_sps),
         "collect_env_steps_per_s": round(collect_sps),
         "raw_physics_control_steps_per_s": round(physics_sps),
         "train_vs_raw_physics": round(train_sps / physics_sps, 3),
         "failure_counts": sim.failure_counts,
     }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--warmup", type=int, default=3)
+    p.add_argument("--expert", default="trashcan")
+    p.add_argument("--corpus", default=None)
+    p.add_argument("--backends", nargs="+", default=None, help="sim backends (default: mujoco warp on cpu, warp on cuda)")
+    p.add_argument("--torch-threads", type=int, default=torch.get_num_threads(), help="before each backend is built")
+    p.add_argument("--output", default=None, help="JSON file (default: print only)")
+    args = p.parse_args()
+    cpu = args.device == "cpu"
+    backends = args.backends or (["mujoco", "warp"] if cpu else ["warp"])
+
+    import subprocess
+
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    model = next((line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?")
+    name = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else "cpu"
+    result = {
+        "device": name,
+        "cpu": f"{model}, {os.cpu_count()} CPUs",
+        "date": datetime.date.today().isoformat(),
+        "command": "python scripts/bench_train.py " + " ".join(sys.argv[1:]),
+        "expert": args.expert,
+        "corpus": args.corpus or "synthetic",
+        "num_envs": args.num_envs,
+        "iterations": args.iterations,
+        "load_average_at_start": os.getloadavg(),
+        "results": [],
+    }
+    for backend in backends:
+        result["results"].append(bench(backend, args))
+        print(json.dumps(result["results"][-1]), flush=True)
+    result["load_average_at_end"] = os.getloadavg()
     text = json.dumps(result, indent=2)
     print(text)
     if args.output:

@@ -30,17 +30,21 @@ import os
 import mujoco
 import numpy as np
 import torch
-import warp as wp
 from mujoco.batch import Batch, SimulationError
 
 from chip.robot import g1
-from chip.sim import kernels
 from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE, CAT_SELF, GROUP_FLOOR, GROUP_OBJECT, GROUP_SCENE, World
 from chip.sim.simulator import _VIEW_NAMES, Simulator
 
 _W = mujoco.mjtWarning
 _NONFINITE_WARNINGS = [int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)]
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
+
+
+def _yaw(q: torch.Tensor) -> torch.Tensor:
+    """Heading (rotation about z) of wxyz quaternions (..., 4) -> (...)."""
+    w, x, y, z = q.unbind(-1)
+    return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def available_cpus() -> int:
@@ -204,16 +208,8 @@ class MujocoSimulator(Simulator):
         groups[GROUP_OBJECT] = int(hm_objects)
         self._ray_groups = groups
         self._heightmap_boxes = not hm_objects and w.num_scene_boxes > 0
-        if w.num_scene_boxes:
-            wp.init()  # no-op once warp is up
-            self._wp_boxes = [
-                wp.from_torch(self.qpos), wp.array(self.heightmap_grid.astype(np.float32), dtype=wp.vec2, device="cpu"),
-                wp.from_torch(self.mocap_pos, dtype=wp.vec3), wp.from_torch(self.mocap_quat, dtype=wp.quat),
-                wp.from_torch(self._geom_size, dtype=wp.vec3),
-                wp.array(np.asarray(w.scene_mocap_ids, np.int32), dtype=int, device="cpu"),
-                wp.array(np.asarray(w.scene_geom_ids, np.int32), dtype=int, device="cpu"),
-                wp.from_torch(self.heights.view(n, -1)),
-            ]  # fmt: skip
+        self._box_mocap = torch.as_tensor(w.scene_mocap_ids)  # (K,)
+        self._box_geom = torch.as_tensor(w.scene_geom_ids)  # (K,)
 
     def __setattr__(self, name: str, value) -> None:
         if name in _VIEW_NAMES and getattr(self, "_ready", False):
@@ -328,19 +324,31 @@ class MujocoSimulator(Simulator):
         cf[sel] = np.maximum(cf[sel], norm)
 
     # ------------------------------------------------------------------ heightmap
+    def _grid_xy(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World x, y (N, R) of the heightmap cells: the grid in each robot's heading frame."""
+        q = self.qpos
+        yaw = _yaw(q[:, 3:7])[:, None]  # (N, 1)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        g = torch.as_tensor(self.heightmap_grid, dtype=torch.float32)  # (R, 2)
+        return q[:, :1] + c * g[:, 0] - s * g[:, 1], q[:, 1:2] + s * g[:, 0] + c * g[:, 1]
+
     def _heightmap_from_boxes(self) -> None:
-        n, r = self.num_worlds, self.heightmap_size**2
-        wp.launch(kernels.heightmap_from_boxes, dim=(n, r), inputs=self._wp_boxes, device="cpu")
+        """Floor (z = 0) and yawed furniture boxes in closed form: what downward rays would see (no casting)."""
+        px, py = self._grid_xy()  # (N, R)
+        centre = self.mocap_pos[:, self._box_mocap]  # (N, K, 3)
+        byaw = _yaw(self.mocap_quat[:, self._box_mocap])[:, None]  # (N, 1, K)
+        half = self._geom_size[:, self._box_geom][:, None]  # (N, 1, K, 3)
+        dx, dy = px[..., None] - centre[:, None, :, 0], py[..., None] - centre[:, None, :, 1]  # (N, R, K)
+        c, s = torch.cos(byaw), torch.sin(byaw)
+        inside = ((c * dx + s * dy).abs() <= half[..., 0]) & ((c * dy - s * dx).abs() <= half[..., 1])
+        top = torch.where(inside, (centre[..., 2] + half[..., 2].squeeze(1))[:, None], 0.0).amax(-1).clamp_min(0.0)
+        self.heights.view(self.num_worlds, -1).copy_(top - self.qpos[:, 2:3])
 
     def _heightmap_from_rays(self) -> None:
         self._push()  # rays see the batch's state: include the caller's writes
-        q = self.qpos.double()
-        yaw = torch.atan2(2 * (q[:, 3] * q[:, 6] + q[:, 4] * q[:, 5]), 1 - 2 * (q[:, 5] ** 2 + q[:, 6] ** 2))
-        c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]  # (N, 1)
-        g = torch.as_tensor(self.heightmap_grid)  # (R, 2)
-        pnt = torch.stack([q[:, :1] + c * g[:, 0] - s * g[:, 1], q[:, 1:2] + s * g[:, 0] + c * g[:, 1],
-                           torch.full_like(c * g[:, 0], self._z_top)], -1)  # fmt: skip  # (N, R, 3)
-        dist, _ = self.batch.ray(pnt.numpy(), np.array([0.0, 0.0, -1.0]), geomgroup=self._ray_groups, flg_static=True)
+        px, py = self._grid_xy()
+        pnt = torch.stack([px, py, torch.full_like(px, self._z_top)], -1).double().numpy()  # (N, R, 3)
+        dist, _ = self.batch.ray(pnt, np.array([0.0, 0.0, -1.0]), geomgroup=self._ray_groups, flg_static=True)
         hit_z = np.where(dist >= 0, self._z_top - dist, 0.0)  # no hit: the floor plane
         self._np["heights"].reshape(self.num_worlds, -1)[:] = hit_z - self._np["qpos"][:, 2:3]
 
