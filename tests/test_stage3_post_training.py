@@ -63,8 +63,8 @@ def test_cfg_reference_matches_a_hand_computation_and_the_unconditional_ablation
 
 
 def test_categorical_kl_exact_and_zero_at_equality():
-    p, q = torch.tensor([[0.5, 0.25, 0.25]]), torch.tensor([[0.25, 0.5, 0.25]])
-    hand = 0.5 * torch.log(torch.tensor(2.0)) + 0.25 * torch.log(torch.tensor(0.5))
+    p, q = torch.tensor([[0.7, 0.2, 0.1]]), torch.tensor([[0.2, 0.5, 0.3]])
+    hand = sum(a * torch.log(torch.tensor(a / b)) for a, b in zip((0.7, 0.2, 0.1), (0.2, 0.5, 0.3)))  # KL(p ‖ q)
     assert torch.allclose(categorical_kl(p.log(), q.log()), hand[None])
     prior, (hist, ctx, avail) = tiny_prior(), inputs()
     ref = reference_log_probs(prior, hist, ctx, avail, 1.5, True)
@@ -155,3 +155,14 @@ def test_returns_bootstrap_time_outs_and_stop_at_dones():
     alg.critic.head[-1].bias.data.zero_()
     alg.compute_returns(critic_zero)
     assert torch.allclose(st.returns[1], torch.ones(B)) and torch.allclose(st.returns[0], torch.full((B,), 1.5))
+
+
+def test_time_outs_are_bootstrapped_with_the_value():
+    alg = make_alg()
+    hist, ctx, avail = inputs()
+    cobs = {"privileged": torch.randn(B, 5), "goal": torch.randn(B, 10)}
+    alg.act(hist, ctx, avail, cobs)
+    time_out = torch.tensor([True, False] * (B // 2))
+    alg.process_env_step(torch.ones(B), time_out, time_out)
+    st = alg.storage
+    assert torch.allclose(st.rewards[0], 1.0 + alg.cfg.gamma * st.values[0] * time_out.float())

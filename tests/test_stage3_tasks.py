@@ -96,6 +96,13 @@ def test_navigation_improvement_uses_last_steps_distance():
     env.sim.root_pos[:, :2] += step
     cmd.compute_metrics(cmd.next_target())
     assert torch.allclose(cmd.metrics["d_nav_prev"] - cmd.metrics["d_nav"], torch.full((3,), 0.05), atol=1e-5)
+    env.sim.root_pos[0, :2] = cmd.target[0, :2] + 0.1  # 0.14 m < 0.15 m: success, paid once
+    hits = []
+    for _ in range(3):
+        cmd.compute_metrics(cmd.next_target())
+        hits.append(cmd.metrics["nav_success"].tolist())
+    assert hits == [[True, False, False], [False, False, False], [False, False, False]]
+    assert cmd.phase.tolist() == [NAV] * 3  # navigation never switches
 
 
 @pytest.mark.parametrize("task", ["navigation", "relocation", "compositional"])
