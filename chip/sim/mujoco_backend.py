@@ -11,20 +11,22 @@ handling. What differs is underneath:
   copied back. ``ctrl`` and ``mocap_*`` are inputs and are written every step.
 * Substeps run on ``nthread`` threads (default: the CPUs this process may use), one batch call each; the last
   one also computes kinematics at the new state (``mjSTAGE_VEL``), as the warp path does.
-* Contact forces by category come from MuJoCo contact sensors added to a copy of the model (one net-force
-  sensor per robot body and contact partner: the world body, each furniture slot, each object, the robot's
-  own subtree with self-collision); ``sensordata`` shows only the world's own sensors.
+* Contact forces by category come from MuJoCo contact sensors added to a copy of the model (net force per
+  colliding robot body and partner: the world body, each object, the robot's own subtree with self-collision,
+  and all contacts, whose remainder is the furniture's; ``contact_sensor_model``); ``sensordata`` shows only
+  the world's own sensors.
 * Per-world furniture sizes: ``geom_size``/``geom_rbound``/``geom_aabb`` expanded per world in the batch.
 * Parked objects: held by an anti-gravity ``xfrc_applied`` during the substeps and pinned to their hover
   pose after every substep, so they never move, as with the warp path's per-substep pin.
-* Failures are what C MuJoCo reports (its bad-qpos/qvel/qacc/ctrl warnings and resets, full arena) plus the
-  same non-finite/runaway checks; there are no fixed per-world contact/constraint buffers, so ``nconmax``
+* Failures are what C MuJoCo reports (its bad-qpos/qvel/qacc/ctrl warnings and resets, full arena; the
+  warning texts go to this module's logger at DEBUG, not to stdout) plus the same non-finite/runaway checks; there are no fixed per-world contact/constraint buffers, so ``nconmax``
   and ``njmax`` are accepted and ignored. Solver limits: only ``solver_iterations`` is observable
   (``solver_niter``); ``linesearch_iterations`` stays 0.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 
 import mujoco
@@ -41,6 +43,17 @@ _NONFINITE_WARNINGS = [int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 
 
+_log = logging.getLogger(__name__)
+
+
+def _route_warnings() -> None:
+    """MuJoCo's warnings (a failing world: bad qpos/qvel/qacc, full arena) go to this module's logger at DEBUG
+    instead of stdout and ./MUJOCO_LOG.TXT; they are counted in ``failure_counts``. Keeps a handler set by
+    the user."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda msg: _log.debug("MuJoCo warning: %s", msg))
+
+
 def _yaw(q: torch.Tensor) -> torch.Tensor:
     """Heading (rotation about z) of wxyz quaternions (..., 4) -> (...)."""
     w, x, y, z = q.unbind(-1)
@@ -55,13 +68,18 @@ def available_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray, int]:
-    """``world.model`` plus one net-contact-force sensor per (colliding robot body, partner).
+def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray, bool, int]:
+    """``world.model`` plus net-contact-force sensors on every colliding robot body.
+
+    Per sensed body, one sensor per partner: the world body (floor), each object, the robot's own subtree
+    (with self-collision), and, with furniture slots, one matching *all* the body's contacts, from which the
+    furniture's share is the difference (one sensor instead of one per slot: each sensor costs time in every
+    substep, ~30 % of a step with 30 bodies x 9 partners). Each sensor reads [found, fx, fy, fz]: the number
+    of matched contacts and their world-frame net force (on the partner's side).
 
     Returns the model, the sensed robot bodies ``(B,)`` (indices into ``g1.BODY_NAMES``: those with a
-    colliding geom; the others never touch anything), the partners' categories ``(P,)`` (sorted: floor,
-    scene, object, self) and the sensordata address of the block ``(B, P, 3)``: world-frame net force on
-    the partner's side. Each sensor costs time in every substep (all 30 bodies: ~30 % of a step).
+    colliding geom), the categories of the partners before the all-contacts one ``(P,)`` (sorted), whether
+    the all-contacts sensor is last, and the sensordata address of the block ``(B, P [+1], 4)``.
     """
     m = world.model
     colliding = (m.geom_contype | m.geom_conaffinity) > 0
@@ -69,21 +87,23 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
     name = lambda b: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(b))  # noqa: E731
     body, subtree = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_XBODY
     partners = [(CAT_FLOOR, body, name(0))]  # the world body holds the floor (and only static geoms)
-    partners += [(CAT_SCENE, body, name(m.geom_bodyid[g])) for g in world.scene_geom_ids]
     partners += [(CAT_OBJECT, subtree, name(b)) for b in world.object_body_ids]
     if world.config.self_collision:
         partners.append((CAT_SELF, subtree, name(world.robot_body_ids[0])))
+    total = world.num_scene_boxes > 0
     spec = world.spec.copy()
+    data = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE))
     for b in world.robot_body_ids[sensed]:
-        for _, reftype, refname in partners:
-            s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b),
-                                reftype=reftype, refname=refname)  # fmt: skip
-            s.intprm = [1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE), 3, 1]  # force, reduce=netforce, num=1
+        for _, reftype, refname in partners + ([(None, mujoco.mjtObj.mjOBJ_UNKNOWN, None)] if total else []):
+            s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b))
+            if refname is not None:
+                s.reftype, s.refname = reftype, refname
+            s.intprm = [data, 3, 1]  # reduce = netforce, num = 1
     model = spec.compile()
     for field in ("nq", "nv", "nu", "nbody", "ngeom", "nmocap"):
         if getattr(model, field) != getattr(m, field):
             raise RuntimeError(f"adding contact sensors changed the model's {field}: {getattr(m, field)} -> {getattr(model, field)}")
-    return model, sensed, np.array([c for c, _, _ in partners]), int(model.sensor_adr[m.nsensor])
+    return model, sensed, np.array([c for c, _, _ in partners]), total, int(model.sensor_adr[m.nsensor])
 
 
 class MujocoSimulator(Simulator):
@@ -126,6 +146,7 @@ class MujocoSimulator(Simulator):
             raise ValueError(f"nthread must be >= 1, got {nthread}")
         if torch_threads is not None:
             torch.set_num_threads(torch_threads)
+        _route_warnings()
         self._ready = False
         self.world, self.num_worlds, self.device, self.decimation = world, num_worlds, "cpu", decimation
         self.dt = decimation * world.model.opt.timestep
@@ -133,9 +154,9 @@ class MujocoSimulator(Simulator):
         self.nconmax, self.njmax = nconmax, njmax
         self._home_qpos_np = self._home_qpos(world.model)
         if track_contacts:
-            self.model, self._sensed, self._partner_cat, self._sensor_adr = contact_sensor_model(world)
+            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(world)
         else:
-            self.model, self._sensed, self._partner_cat, self._sensor_adr = world.model, np.zeros(0, int), np.zeros(0, int), 0
+            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = world.model, np.zeros(0, int), np.zeros(0, int), False, 0
         self._cats = np.unique(self._partner_cat, return_index=True)  # partners are sorted by category
         self.batch = Batch(self.model, num_worlds, nthread=nthread)
         self._init_batch()
@@ -151,7 +172,8 @@ class MujocoSimulator(Simulator):
         self._out = {k: b.bind(k) for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")}
         self._xfrc = b.bind("xfrc_applied") if w.num_objects else None
         self._state["ctrl"][:] = g1.DEFAULT_JOINT_POS
-        mocap_body = np.nonzero(self.model.body_mocapid >= 0)[0][np.argsort(self.model.body_mocapid[self.model.body_mocapid >= 0])]
+        bodies = np.nonzero(self.model.body_mocapid >= 0)[0]
+        mocap_body = bodies[np.argsort(self.model.body_mocapid[bodies])]  # (nmocap,) body of each mocap id
         self._state["mocap_pos"][:] = self.model.body_pos[mocap_body]
         self._state["mocap_quat"][:] = self.model.body_quat[mocap_body]
         self._geom = {}
@@ -197,7 +219,7 @@ class MujocoSimulator(Simulator):
         self._failure_counts = torch.zeros(4, dtype=torch.long)
         self._limit_counts = torch.zeros(2, dtype=torch.long)
         self._limit_hit = np.zeros(n, bool)
-        # heightmap: the warp path's grid, origins and closed-form kernel (run on warp's CPU device)
+        # heightmap: the warp path's grid and ray groups; closed form in torch, rays through the batch
         self.heightmap_size, self.heightmap_extent = hm_size, hm_extent
         c = (np.arange(hm_size) + 0.5) / hm_size * hm_extent - hm_extent / 2
         gx, gy = np.meshgrid(c, c, indexing="ij")
@@ -315,13 +337,18 @@ class MujocoSimulator(Simulator):
 
     def _accumulate_contacts(self, cf: np.ndarray) -> None:
         """Running max over substeps of the net contact-force norm per robot body and category (N, 30, 4)."""
-        n, p, nb = self.num_worlds, len(self._partner_cat), len(self._sensed)
-        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 3].reshape(n, nb, p, 3)
+        n, nb, p = self.num_worlds, len(self._sensed), len(self._partner_cat) + self._total
+        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 4].reshape(n, nb, p, 4)
+        found, force = block[..., 0], block[..., 1:]  # (N, B, P) contacts, (N, B, P, 3) net force
         cats, starts = self._cats
-        f = np.add.reduceat(block, starts, axis=2)  # (N, B, C, 3) net force per category present
-        norm = np.sqrt((f * f).sum(-1))
-        sel = np.ix_(np.arange(n), self._sensed, cats)
-        cf[sel] = np.maximum(cf[sel], norm)
+        f = np.zeros((n, nb, 4, 3))
+        f[:, :, cats] = np.add.reduceat(force[:, :, : len(self._partner_cat)], starts, axis=2)
+        if self._total:  # furniture = all contacts - the others; zero (not round-off) where none touch furniture
+            scene = force[:, :, -1] - force[:, :, :-1].sum(2)
+            scene_found = found[:, :, -1] - found[:, :, :-1].sum(2)  # exact: contact counts
+            f[:, :, CAT_SCENE] = np.where(scene_found[..., None] > 0, scene, 0.0)
+        sel = np.ix_(np.arange(n), self._sensed)
+        cf[sel] = np.maximum(cf[sel], np.sqrt((f * f).sum(-1)))
 
     # ------------------------------------------------------------------ heightmap
     def _grid_xy(self) -> tuple[torch.Tensor, torch.Tensor]:
