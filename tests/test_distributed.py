@@ -79,7 +79,7 @@ def test_dist_info_and_device_errors_name_the_variable():
 
 
 # ------------------------------------------------------------------------------------------- utils for stages
-def _utils_rank(rank: int, out: Path) -> None:
+def _utils_rank(rank: int) -> dict:
     torch.manual_seed(rank)  # different weights and data per rank
     net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.BatchNorm1d(4), torch.nn.Linear(4, 1))
     net[1].running_mean += rank  # a buffer differs too
@@ -91,13 +91,28 @@ def _utils_rank(rank: int, out: Path) -> None:
     distributed.all_reduce_gradients(net.parameters())
     mean, std = distributed.global_mean_std(x)
     loss = distributed.all_reduce_mean({"a": float(rank), "b": 2.0 * rank})
-    torch.save({"state": state, "local": local, "grad": [p.grad for p in net.parameters()], "x": x,
-                "mean": mean, "std": std, "loss": loss, "main": distributed.is_main_process()}, out / f"{rank}.pt")  # fmt: skip
+    return {"state": state, "local": local, "grad": [p.grad for p in net.parameters()], "x": x, "mean": mean,
+            "std": std, "loss": loss, "main": distributed.is_main_process()}  # fmt: skip
 
 
-def test_utils_broadcast_average_gradients_and_statistics(tmp_path):
-    spawn(_utils_rank, tmp_path)
-    r = [torch.load(tmp_path / f"{i}.pt") for i in range(WORLD)]
+def _light_rank(rank: int, ppo_cfg: dict, out: Path) -> None:
+    """The two model-free checks in one spawn (saves a process start): the utils, then PPO on fixed data."""
+    multi_gpu = {"global_rank": rank, "local_rank": rank, "world_size": WORLD}
+    ppo = _ppo_on_fixed_data(ppo_cfg, slice(rank * ENVS, (rank + 1) * ENVS), multi_gpu)
+    torch.save({"utils": _utils_rank(rank), "ppo": ppo}, out / f"{rank}.pt")
+
+
+@pytest.fixture(scope="module")
+def light_ranks(tmp_path_factory) -> tuple[list[dict], dict]:
+    """What each of 2 gloo ranks returned, and the PPO config they used."""
+    out = tmp_path_factory.mktemp("light")
+    cfg = _ppo_config()
+    spawn(_light_rank, cfg, out)
+    return [torch.load(out / f"{i}.pt") for i in range(WORLD)], cfg
+
+
+def test_utils_broadcast_average_gradients_and_statistics(light_ranks):
+    r = [rank["utils"] for rank in light_ranks[0]]
     assert all(torch.equal(r[0]["state"][k], r[1]["state"][k]) for k in r[0]["state"])  # incl. BatchNorm buffers
     for g0, g1, l0, l1 in zip(r[0]["grad"], r[1]["grad"], r[0]["local"], r[1]["local"], strict=True):
         assert not torch.equal(l0, l1)  # the ranks had different gradients ...
@@ -116,7 +131,8 @@ def _runner_rank(rank: int, cfg, out: Path) -> None:
     runner.learn(num_learning_iterations=2)
     obs = runner.env.get_observations()["proprio"].clone()
     torch.save({"actor": _state(runner.alg.actor), "critic": _state(runner.alg.critic), "obs": obs,
-                "lr": runner.alg.learning_rate, "multi_gpu": runner.cfg["multi_gpu"]}, out / f"{rank}.pt")  # fmt: skip
+                "lr": runner.alg.learning_rate, "multi_gpu": runner.cfg["multi_gpu"],
+                "mini_batches": runner.alg.num_mini_batches}, out / f"{rank}.pt")  # fmt: skip
 
 
 def test_after_updates_weights_normalisers_and_lr_are_bit_identical_across_ranks(corpus, tmp_path):
@@ -126,10 +142,12 @@ def test_after_updates_weights_normalisers_and_lr_are_bit_identical_across_ranks
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003"])
+        cfg = compose(config_name="train", overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003",
+                                                        "ppo.minibatch_size=4"])  # fmt: skip
     spawn(_runner_rank, cfg, tmp_path)
     r = [torch.load(tmp_path / f"{i}.pt") for i in range(WORLD)]
     assert r[0]["multi_gpu"] == {"global_rank": 0, "local_rank": 0, "world_size": 2}
+    assert r[0]["mini_batches"] == WORLD * 2 * 4 // 4  # sized for all ranks' envs: 2 ranks x 2 envs x 4 steps
     assert not torch.equal(r[0]["obs"], r[1]["obs"])  # seeds offset by rank: own actions and episodes
     for part in ("actor", "critic"):
         for k, v in r[0][part].items():
@@ -158,18 +176,23 @@ def _rollouts(iterations: int = 2) -> list[dict]:
     return out
 
 
-def _ppo_on_fixed_data(envs: slice, multi_gpu: dict | None) -> dict:
-    """``ChipPPO`` built as the Stage-I runner builds it, updated on ``envs`` of ``_rollouts()``."""
+def _ppo_config() -> dict:
+    """The Stage-I rsl-rl config (built here: the ranks need not import the sim), for the global env count."""
     from omegaconf import OmegaConf
 
-    from chip.algorithms.ppo import ChipPPO
     from chip.stages.stage1 import rsl_rl_config
     from chip.utils.config import PPOConfig
 
     ppo = OmegaConf.structured(PPOConfig(hidden_dims=[16], num_steps_per_env=STEPS, num_learning_epochs=3,
                                          learning_rate=0.01))  # fmt: skip
-    cfg = rsl_rl_config(ppo, 2 * ENVS, 1)  # the global env count (make_runner: num_envs · world size)
-    cfg["multi_gpu"] = multi_gpu
+    return rsl_rl_config(ppo, 2 * ENVS, 1)  # 2·ENVS: all ranks' envs (make_runner: num_envs · world size)
+
+
+def _ppo_on_fixed_data(cfg: dict, envs: slice, multi_gpu: dict | None) -> dict:
+    """``ChipPPO`` built as the Stage-I runner builds it (``cfg``), updated on ``envs`` of ``_rollouts()``."""
+    from chip.algorithms.ppo import ChipPPO
+
+    cfg = {**cfg, "multi_gpu": multi_gpu}
     data = _rollouts()
     n = envs.stop - envs.start
     torch.manual_seed(0)  # same initial weights everywhere (the runner also broadcasts them)
@@ -190,16 +213,9 @@ def _ppo_on_fixed_data(envs: slice, multi_gpu: dict | None) -> dict:
     return {"losses": losses, "actor": _state(alg.actor), "critic": _state(alg.critic), "lr": alg.learning_rate}
 
 
-def _fixed_data_rank(rank: int, out: Path) -> None:
-    multi_gpu = {"global_rank": rank, "local_rank": rank, "world_size": WORLD}
-    torch.save(_ppo_on_fixed_data(slice(rank * ENVS, (rank + 1) * ENVS), multi_gpu), out / f"{rank}.pt")
-
-
-def test_two_ranks_match_one_process_with_twice_the_envs(tmp_path):
-    torch.set_num_threads(1)
-    spawn(_fixed_data_rank, tmp_path)
-    r = [torch.load(tmp_path / f"{i}.pt") for i in range(WORLD)]
-    one = _ppo_on_fixed_data(slice(0, 2 * ENVS), None)
+def test_two_ranks_match_one_process_with_twice_the_envs(light_ranks):
+    r = [rank["ppo"] for rank in light_ranks[0]]
+    one = _ppo_on_fixed_data(light_ranks[1], slice(0, 2 * ENVS), None)
     assert r[0]["losses"] == r[1]["losses"]  # the logged loss is the mean over the ranks
     for it, (l2, l1) in enumerate(zip(r[0]["losses"], one["losses"], strict=True)):
         for k in l1:
@@ -217,9 +233,16 @@ def test_torchrun_resume_on_two_ranks_writes_from_rank_zero_only(corpus, tmp_pat
 
     run_dir = tmp_path / "run"
     args = [*TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=1", "log_git_diff=false"]
+    from hydra import compose, initialize_config_dir
+
+    from chip.stages import run
+    from chip.utils.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        run(compose(config_name="train", overrides=args), "train")  # one process, in this one
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     train = str(REPO_ROOT / "scripts" / "train.py")
-    subprocess.run([sys.executable, train, *args], check=True, env=env, capture_output=True)
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={WORLD}"]
     p = subprocess.run([*torchrun, train, *args, f"resume={run_dir / 'model_0.pt'}"], env=env, capture_output=True,
                        text=True, timeout=300)  # fmt: skip
