@@ -95,24 +95,33 @@ def _utils_rank(rank: int) -> dict:
             "std": std, "loss": loss, "main": distributed.is_main_process()}  # fmt: skip
 
 
-def _light_rank(rank: int, ppo_cfg: dict, out: Path) -> None:
-    """The two model-free checks in one spawn (saves a process start): the utils, then PPO on fixed data."""
+def _rank(rank: int, ppo_cfg: dict, runner_cfg, out: Path) -> None:
+    """Every multi-process check in one spawn (a process start costs seconds): the utils, PPO on fixed data,
+    then the Stage-I runner through the sim."""
     multi_gpu = {"global_rank": rank, "local_rank": rank, "world_size": WORLD}
     ppo = _ppo_on_fixed_data(ppo_cfg, slice(rank * ENVS, (rank + 1) * ENVS), multi_gpu)
-    torch.save({"utils": _utils_rank(rank), "ppo": ppo}, out / f"{rank}.pt")
+    torch.save({"utils": _utils_rank(rank), "ppo": ppo, "runner": _runner_rank(runner_cfg)}, out / f"{rank}.pt")
 
 
 @pytest.fixture(scope="module")
-def light_ranks(tmp_path_factory) -> tuple[list[dict], dict]:
-    """What each of 2 gloo ranks returned, and the PPO config they used."""
-    out = tmp_path_factory.mktemp("light")
-    cfg = _ppo_config()
-    spawn(_light_rank, cfg, out)
-    return [torch.load(out / f"{i}.pt") for i in range(WORLD)], cfg
+def ranks(corpus, tmp_path_factory) -> tuple[list[dict], dict, object]:
+    """What each of 2 gloo ranks returned, the PPO config and the Stage-I config they used."""
+    from hydra import compose, initialize_config_dir
+
+    from chip.utils.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        runner_cfg = compose(config_name="train", overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003",
+                                                               "ppo.minibatch_size=4"])  # fmt: skip
+    out = tmp_path_factory.mktemp("ranks")
+    ppo_cfg = _ppo_config()
+    spawn(_rank, ppo_cfg, runner_cfg, out)
+    return [torch.load(out / f"{i}.pt") for i in range(WORLD)], ppo_cfg, runner_cfg
 
 
-def test_utils_broadcast_average_gradients_and_statistics(light_ranks):
-    r = [rank["utils"] for rank in light_ranks[0]]
+def test_utils_broadcast_average_gradients_and_statistics(ranks):
+    r = [rank["utils"] for rank in ranks[0]]
     assert all(torch.equal(r[0]["state"][k], r[1]["state"][k]) for k in r[0]["state"])  # incl. BatchNorm buffers
     for g0, g1, l0, l1 in zip(r[0]["grad"], r[1]["grad"], r[0]["local"], r[1]["local"], strict=True):
         assert not torch.equal(l0, l1)  # the ranks had different gradients ...
@@ -124,28 +133,18 @@ def test_utils_broadcast_average_gradients_and_statistics(light_ranks):
 
 
 # ------------------------------------------------------------------------------------------- (a) through the sim
-def _runner_rank(rank: int, cfg, out: Path) -> None:
+def _runner_rank(cfg) -> dict:
     from chip.stages.stage1 import make_runner
 
     runner = make_runner(cfg, "cpu", None, None)
     runner.learn(num_learning_iterations=2)
-    obs = runner.env.get_observations()["proprio"].clone()
-    torch.save({"actor": _state(runner.alg.actor), "critic": _state(runner.alg.critic), "obs": obs,
-                "lr": runner.alg.learning_rate, "multi_gpu": runner.cfg["multi_gpu"],
-                "mini_batches": runner.alg.num_mini_batches}, out / f"{rank}.pt")  # fmt: skip
+    return {"actor": _state(runner.alg.actor), "critic": _state(runner.alg.critic), "lr": runner.alg.learning_rate,
+            "obs": runner.env.get_observations()["proprio"].clone(), "multi_gpu": runner.cfg["multi_gpu"],
+            "mini_batches": runner.alg.num_mini_batches}  # fmt: skip
 
 
-def test_after_updates_weights_normalisers_and_lr_are_bit_identical_across_ranks(corpus, tmp_path):
-    from hydra import compose, initialize_config_dir
-
-    from chip.utils.config import register_configs
-
-    register_configs()
-    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003",
-                                                        "ppo.minibatch_size=4"])  # fmt: skip
-    spawn(_runner_rank, cfg, tmp_path)
-    r = [torch.load(tmp_path / f"{i}.pt") for i in range(WORLD)]
+def test_after_updates_weights_normalisers_and_lr_are_bit_identical_across_ranks(ranks):
+    r, cfg = [rank["runner"] for rank in ranks[0]], ranks[2]
     assert r[0]["multi_gpu"] == {"global_rank": 0, "local_rank": 0, "world_size": 2}
     assert r[0]["mini_batches"] == WORLD * 2 * 4 // 4  # sized for all ranks' envs: 2 ranks x 2 envs x 4 steps
     assert not torch.equal(r[0]["obs"], r[1]["obs"])  # seeds offset by rank: own actions and episodes
@@ -213,9 +212,9 @@ def _ppo_on_fixed_data(cfg: dict, envs: slice, multi_gpu: dict | None) -> dict:
     return {"losses": losses, "actor": _state(alg.actor), "critic": _state(alg.critic), "lr": alg.learning_rate}
 
 
-def test_two_ranks_match_one_process_with_twice_the_envs(light_ranks):
-    r = [rank["ppo"] for rank in light_ranks[0]]
-    one = _ppo_on_fixed_data(light_ranks[1], slice(0, 2 * ENVS), None)
+def test_two_ranks_match_one_process_with_twice_the_envs(ranks):
+    r = [rank["ppo"] for rank in ranks[0]]
+    one = _ppo_on_fixed_data(ranks[1], slice(0, 2 * ENVS), None)
     assert r[0]["losses"] == r[1]["losses"]  # the logged loss is the mean over the ranks
     for it, (l2, l1) in enumerate(zip(r[0]["losses"], one["losses"], strict=True)):
         for k in l1:
