@@ -140,3 +140,17 @@ def test_object_sunk_into_floor_fails(clips):
     m = check_clip_quality(clip.replace(object_pos=pos))
     assert "object_penetration_max" in m["failures"]
     assert m["object_penetration_max"] == pytest.approx(0.05, abs=1e-3)
+
+
+def test_legs_inside_the_object_fail(clips):
+    """The box moved 0.15 m towards the robot at the grasp puts knees/thighs inside it; the hands alone may press."""
+    clip = clips["box_transport"]
+    m = check_clip_quality(clip)
+    assert m["body_object_penetration_max"] <= LIMITS["body_object_penetration_max"]
+    assert m["robot_object_penetration_max"] > 0.01  # the palms do press into the box
+    back = clip.root_pos[:, :2] - clip.object_pos[0, :, :2]
+    back = 0.15 * back / np.linalg.norm(back, axis=-1, keepdims=True)
+    pushed = clip.object_pos.copy()
+    pushed[0, :, :2] += back
+    bad = check_clip_quality(clip.replace(object_pos=pushed))
+    assert "body_object_penetration_max" in bad["failures"], bad

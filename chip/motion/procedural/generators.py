@@ -131,9 +131,12 @@ class Interaction:
 
 
 INTERACTIONS = {
-    "box": Interaction("box", ((0.0, 0.228, 0.12), (0.0, -0.228, 0.12)), 0.46, 0.5, 0.6, True, (0.36, 0.86)),
+    # lifted objects: palms on the side faces near the rear edge and the pelvis far enough back that only the
+    # wrists/hands enter the object (scripts/diagnose_grasp.py; the quality check enforces it). The earlier
+    # grasp (palms at the side centres, standoff 0.46 / 0.56) put knees, hips and forearms 1-3 cm inside.
+    "box": Interaction("box", ((-0.12, 0.225, 0.15), (-0.12, -0.225, 0.15)), 0.52, 0.5, 0.6, True, (0.36, 0.86)),
     "plasticbox": Interaction(
-        "plasticbox", ((-0.1, 0.228, 0.1), (-0.1, -0.228, 0.1)), 0.56, 0.45, 0.7, True, (0.42, 0.86)
+        "plasticbox", ((-0.2, 0.215, 0.12), (-0.2, -0.215, 0.12)), 0.62, 0.45, 0.7, True, (0.42, 0.86)
     ),
     "trashcan": Interaction("trashcan", ((-0.19, 0.1, 0.2), (-0.19, -0.1, 0.2)), 0.52, 0.68, 0.5, False),
     "largetable": Interaction(

@@ -1,7 +1,8 @@
 """Per-clip quality checks, computed with C MuJoCo on CHIP's G1 (+ floor, scene boxes, objects).
 
 Checks (thresholds in ``LIMITS``): stance-foot slip, robot/object penetration into floor and scene,
-joint limits, balance (COM over the support polygon when both feet are planted and the robot is still),
+robot bodies other than the grasping wrists/hands inside an object (legs or forearms through a box cannot be
+followed by a physical robot), joint limits, balance (COM over the support polygon when both feet are planted and the robot is still),
 and hands on the object whenever it moves (both hands while it is lifted off the floor).
 """
 
@@ -27,7 +28,9 @@ LIMITS = {
     "joint_limit_violation_max": 1e-3,  # rad
     "balance_static_min_frac": 0.95,  # fraction of still double-support frames with the COM over the feet
     "hand_object_dist_max": 0.07,  # m, palm site to the object surface while the object moves
+    "body_object_penetration_max": 0.005,  # m, any robot body but the wrists/hands (they grasp) into an object
 }
+GRASP_BODIES = ("left_wrist_pitch_link", "left_wrist_yaw_link", "right_wrist_pitch_link", "right_wrist_yaw_link")
 CONTACT_HEIGHT = 0.01  # foot site above its stance height below which the foot counts as on the floor
 BALANCE_MARGIN = 0.02  # m the COM may lie outside the support polygon
 SOLE = np.array([[x, y, -0.035] for x in (-0.06, 0.135) for y in (-0.032, 0.032)])  # ankle_roll frame corners
@@ -99,6 +102,8 @@ def check_clip_quality(
     foot_ids = [model.site(s).id for s in ("left_foot", "right_foot")]
     ankle_ids = [model.body(b).id for b in g1.FOOT_BODIES]
     hand_ids = [model.site(s).id for s in g1.HAND_SITES]
+    grasp_geom = np.isin(model.geom_bodyid, [model.body(b).id for b in GRASP_BODIES])  # (ngeom,)
+    body_obj_pen = 0.0
     for t in range(t_len):
         set_frame(model, data, qpos[t], clip.object_pos[:, t], clip.object_quat[:, t])
         mujoco.mj_kinematics(model, data)
@@ -114,6 +119,8 @@ def check_clip_quality(
             key = (a, b) if (a, b) in pen else (b, a)
             if key in pen and c.dist < 0:
                 pen[key] = max(pen[key], float(-c.dist))
+                if key == (0, 3) and not (grasp_geom[c.geom1] or grasp_geom[c.geom2]):
+                    body_obj_pen = max(body_obj_pen, float(-c.dist))
     m = {}
     slips, contacts = zip(*(foot_slip(feet[:, k]) for k in range(2)))
     m["foot_slip_max"] = max(slips)
@@ -121,6 +128,7 @@ def check_clip_quality(
     m["scene_penetration_max"] = pen[(0, 2)]
     m["object_penetration_max"] = max(pen[(3, 1)], pen[(3, 2)])
     m["robot_object_penetration_max"] = pen[(0, 3)]  # reported only: grasps press into the object
+    m["body_object_penetration_max"] = body_obj_pen
     q = clip.joint_pos
     q_n = q.shape[1]
     lo, hi = model.jnt_range[1 : 1 + q_n, 0], model.jnt_range[1 : 1 + q_n, 1]  # robot hinges only
