@@ -78,6 +78,18 @@ def test_dist_info_and_device_errors_name_the_variable():
     assert not distributed.init_process_group("cpu", distributed.DistInfo())  # one process: no group
 
 
+def test_minibatch_smaller_than_world_size_is_a_config_error():
+    from omegaconf import OmegaConf
+
+    from chip.stages.stage1 import make_runner
+    from chip.utils.config import ConfigError, TrainConfig
+
+    cfg = OmegaConf.structured(TrainConfig(num_envs=2))
+    cfg.ppo.num_steps_per_env, cfg.ppo.minibatch_size = 4, 1  # 2 ranks x 8 samples: 16 mini-batches of 1
+    with pytest.raises(ConfigError, match="WORLD_SIZE=2 ranks.*use ppo.minibatch_size >= 2"):
+        make_runner(cfg, "cpu", None, None, distributed.DistInfo(0, 0, 2))  # raises before any env or collective
+
+
 # ------------------------------------------------------------------------------------------- utils for stages
 def _utils_rank(rank: int) -> dict:
     torch.manual_seed(rank)  # different weights and data per rank

@@ -338,6 +338,14 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     the same global batch as one process with N·``num_envs`` envs. ``log_dir=None``: no files (ranks > 0).
     """
     info = distributed.dist_info() if info is None else info
+    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
+    per_rank = cfg.num_envs * cfg.ppo.num_steps_per_env
+    if train_cfg["algorithm"]["num_mini_batches"] > per_rank:
+        raise ConfigError(
+            f"ppo.minibatch_size={cfg.ppo.minibatch_size} is split over WORLD_SIZE={info.world_size} ranks: each "
+            f"rank's {per_rank} samples would make {train_cfg['algorithm']['num_mini_batches']} empty mini-batches; "
+            f"use ppo.minibatch_size >= {info.world_size}"
+        )
     seed = distributed.seed_for_rank(cfg.seed, info)
     torch.manual_seed(seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
@@ -345,7 +353,6 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=seed)
     if ckpt is not None:
         check_compatible(ckpt, run_config, env.obs_schema, cfg.resume)
-    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
     runner = ChipRunner(env, train_cfg, None if log_dir is None else str(log_dir), device, run_config,
                         cfg.keep_checkpoints, cfg.log_git_diff)  # fmt: skip
     if ckpt is not None:
