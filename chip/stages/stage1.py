@@ -187,8 +187,9 @@ def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str
     torchrun); other values are validated by the sim layer."""
     from chip.sim import resolve_device as sim_resolve
 
-    device = distributed.device_for_rank(device, info)
-    return device if device.startswith("cuda:") else sim_resolve(device)
+    if device != "auto":
+        sim_resolve(device)  # its errors (unknown string, no CUDA) name the value as passed
+    return sim_resolve(distributed.device_for_rank(device, info))
 
 
 def load_library(corpus: str, expert: str, device: str):
