@@ -170,3 +170,24 @@ def test_context_masks_object_modalities_until_the_switch():
     assert torch.allclose(ctx["text"][1], prompts[cmd.prompt[1]]) and ctx["goal"][1, 9] == 1.0
     rel = ctx["goal"][1, :3]  # heading frame = world frame here (identity root): target − root, unclipped
     assert torch.allclose(rel, cmd.target[1] - env.sim.root_pos[1], atol=1e-5)
+
+
+def test_video_markers_are_added_to_the_rendered_scene():
+    import mujoco
+
+    from chip.stages.stage3_video import NAV_RGBA, TARGET_RGBA, GoalVideo, MarkerRenderer
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom type='plane' size='1 1 .1'/></worldbody></mujoco>")
+    stub = SimpleNamespace(scene=mujoco.MjvScene(model, maxgeom=10), update_scene=lambda *a, **k: None)
+    stub.scene.ngeom = 1
+    r = MarkerRenderer(stub)
+    r.markers = [(np.array([1.0, 2.0, 0.05]), 0.08, NAV_RGBA)]
+    r.update_scene()
+    assert stub.scene.ngeom == 2 and np.allclose(stub.scene.geoms[1].pos, [1.0, 2.0, 0.05])
+    assert stub.scene.geoms[1].type == mujoco.mjtGeom.mjGEOM_SPHERE and r.scene is stub.scene  # rest: the renderer's
+    cmd, env = command("compositional")
+    env.command = cmd
+    marks = GoalVideo.markers(SimpleNamespace(env=env, env_id=0))
+    assert [m[2] for m in marks] == [NAV_RGBA, TARGET_RGBA]  # phase 0: the object to walk to + its target
+    cmd.phase[0] = RELOC
+    assert [m[2] for m in GoalVideo.markers(SimpleNamespace(env=env, env_id=0))] == [TARGET_RGBA]

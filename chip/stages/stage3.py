@@ -174,8 +174,10 @@ def episode_outcome(task: str, reached: torch.Tensor, d_nav: torch.Tensor, d_obj
 
 
 @torch.inference_mode()
-def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, temperature: float, seed: int) -> list:
-    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode."""
+def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, temperature: float, seed: int,
+             video=None) -> list:  # fmt: skip
+    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode.
+    ``video`` (a ``GoalVideo`` of world 0) records the first wave's world 0 until its episode ends."""
     n, dev, rows = env.num_envs, env.device, []
     gen = torch.Generator(device=dev).manual_seed(seed)
     radius = env.cfg.success_radius
@@ -190,6 +192,8 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
         frames, coll, d_nav, d_obj = z(), z(), z(), z()
         fell, reached, bad = z(torch.bool), z(torch.bool), z(torch.bool)
         for _ in range(env.max_episode_length + 1):
+            if video is not None and bool(alive[0]) and len(rows) == 0:
+                video.capture_task()
             ctx, avail = context()
             logits = policy(hist, ctx, avail, drop=False)
             tokens = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
@@ -266,7 +270,13 @@ def evaluate(cfg: DictConfig) -> dict:
     env = build_env(cfg.task, env_cfg, policy, min(cfg.num_envs, num), device, cfg.seed)
     context = TaskContext(env, schema, bps, prompts)
     scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
-    rows = rollouts(env, policy, student, context, cfg.task, scenes, cfg.temperature, cfg.seed)
+    out = Path(cfg.output) if cfg.output else out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json"
+    video = None
+    if cfg.video:
+        from chip.stages.stage3_video import GoalVideo
+
+        video = GoalVideo(env, 0, cfg.video_width, cfg.video_height)
+    rows = rollouts(env, policy, student, context, cfg.task, scenes, cfg.temperature, cfg.seed, video)
     per_scene = {}
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)
@@ -275,7 +285,9 @@ def evaluate(cfg: DictConfig) -> dict:
               "device": device, "temperature": cfg.temperature, "episode_length_s": env_cfg.episode_length_s,
               "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
               "episodes": rows}  # fmt: skip
-    out = Path(cfg.output) if cfg.output else out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json"
+    if video is not None:
+        saved = video.save(Path(cfg.video_path) if cfg.video_path else out.with_suffix(".mp4"), fps=1.0 / env.dt)
+        report["video"] = str(saved) if saved else None
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
     out.with_suffix(".md").write_text(f"{cfg.task}, split={cfg.split}, {summary['episodes']} episodes, "

@@ -62,6 +62,10 @@ class Stage3EvalConfig:
     temperature: float = 0.05  # token sampling temperature (paper: 0.05)
     text: bool | None = None  # relocation-phase text prompts; null = as trained
     output: str | None = None  # JSON; default <checkpoint dir>/eval_stage3_<task>_<split>.json (+ .md table)
+    video: bool = False  # render the first rollout (world 0) with its goal markers (MUJOCO_GL=egl headless)
+    video_path: str | None = None  # default: the JSON path with .mp4 (a GIF without ffmpeg)
+    video_width: int = 640
+    video_height: int = 480
 
 
 STAGE3_TRAIN_RULES = {
