@@ -112,7 +112,8 @@ def train(cfg: DictConfig) -> Path:
         writer = SummaryWriter(str(run_dir))
         path = None
         for it in tqdm(range(cfg.max_iterations), desc=f"stage3 {cfg.task}", unit="it"):
-            start, finished, logs = time.time(), [], {}
+            start, logs = time.time(), {}
+            done_sum, done_count = torch.zeros((), device=device), torch.zeros((), device=device)
             for _ in range(horizon):
                 ctx, avail = context()
                 tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
@@ -122,17 +123,18 @@ def train(cfg: DictConfig) -> Path:
                 alg.process_env_step(reward, dones, extras["time_outs"])
                 hist = push_history(hist, obs["proprio"], dones)
                 ep_return += reward
-                finished.append(ep_return[dones])
+                done_sum += (ep_return * dones).sum()
+                done_count += dones.sum()
                 ep_return = torch.where(dones, 0.0, ep_return)
-                for k, v in extras["log"].items():
-                    logs[k] = logs.get(k, 0.0) + float(v) / horizon
+                for k, v in extras["log"].items():  # summed on the device: one host read per iteration
+                    logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / horizon
             collect = time.time() - start
             alg.compute_returns(critic_inputs(obs))
             stats = alg.update()
-            done_returns = torch.cat(finished)
             stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
-            if done_returns.numel():
-                stats["episode_return"] = float(done_returns.mean())
+            if int(done_count):
+                stats["episode_return"] = float(done_sum / done_count)
+            logs = {k: float(v) for k, v in logs.items()}
             for k, v in {**{f"Stage3/{k}": v for k, v in stats.items()}, **logs}.items():
                 writer.add_scalar(k, v, it)
             if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:

@@ -23,7 +23,6 @@ import torch
 from chip.context.goal import human_goal, object_goal
 from chip.envs.tasks.config import TaskEnvConfig, check_task
 from chip.envs.tasks.goals import ScenePools, sample_point, split_scenes
-from chip.envs.tasks.rewards import points_in_boxes
 from chip.robot import g1
 from chip.utils.rotations import quat_from_yaw
 
@@ -195,12 +194,11 @@ class TaskCommand:
         in_reloc = (phase == RELOC) & (d_obj < c.success_radius)
         hold = torch.where(in_reloc, self.hold + 1, 0)
         scene_force = sim.contact_forces[..., 1]  # (N, L) against furniture
-        intersect = points_in_boxes(sim.body_pos_w, self.box_pos, self.box_half, self.box_yaw, self.box_valid)
         self.metrics = {
             "phase": phase, "d_nav": d_nav, "d_nav_prev": self.nav_prev.clone(), "in_nav": in_nav,
             "d_obj": d_obj, "d_obj_prev": self.obj_prev.clone(), "d_obj_xy": d_obj_xy,
             "nav_success": nav_success, "reloc_success": (phase == RELOC) & (hold >= self.hold_steps),
-            "fallen": base[:, 2] < c.fall_height, "scene_force": scene_force, "intersect": intersect,
+            "fallen": base[:, 2] < c.fall_height, "scene_force": scene_force,
             "collision_frame": ((scene_force > 1.0) & ~self.foot).any(-1),  # the paper's Coll. frame
         }  # fmt: skip
         # state for the next step (in place: persistent buffers)

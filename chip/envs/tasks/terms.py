@@ -42,8 +42,7 @@ def nav_still(env, sigma_v: float, sigma_q: float) -> torch.Tensor:
 @reward_term("nav_collision")
 def nav_collision(env, threshold: float = 1.0, margin: float = 0.02) -> torch.Tensor:
     c = env.command
-    intersect = c.metrics["intersect"] if margin == 0 else R.points_in_boxes(
-        env.sim.body_pos_w, c.box_pos, c.box_half, c.box_yaw, c.box_valid, margin)  # fmt: skip
+    intersect = R.points_in_boxes(env.sim.body_pos_w, c.box_pos, c.box_half, c.box_yaw, c.box_valid, margin)
     return _gate(env, NAV) * R.scene_collision(c.metrics["scene_force"], env.undesired_contact_bodies, intersect,
                                                threshold)  # fmt: skip
 
