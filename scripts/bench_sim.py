@@ -20,6 +20,7 @@ import argparse
 import copy
 import datetime
 import json
+import os
 import subprocess
 import time
 from pathlib import Path
@@ -167,12 +168,13 @@ def main() -> None:
     out = {"device": device, "cpu": cpu_model(), "threads": available_cpus(), "date": datetime.date.today().isoformat(),
            "command": "python scripts/bench_sim.py " + " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
                                                                 for k, v in vars(args).items() if v is not None),
-           "results": [], "furniture_mechanism": []}  # fmt: skip
+           "load_average_at_start": os.getloadavg(), "results": [], "furniture_mechanism": []}  # fmt: skip
     out_path.parent.mkdir(parents=True, exist_ok=True)
 
     def record(row: dict) -> None:
         print(json.dumps(row), flush=True)
         out["results"].append(row)
+        out["load_average_now"] = os.getloadavg()  # other processes on the cores skew every figure
         out_path.write_text(json.dumps(out, indent=2) + "\n")  # after every row: a cut-short run keeps its rows
 
     for n in worlds:
