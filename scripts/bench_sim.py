@@ -39,7 +39,11 @@ CONFIGS = (("none", False), ("none", True), ("rays", True), ("closed_form", True
 def cpu_model() -> str:
     """lscpu's model name and core count, e.g. 'Intel(R) Xeon(R) Processor, 2 CPUs'."""
     try:
-        info = dict(line.split(":", 1) for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines() if ":" in line)
+        info = dict(
+            line.split(":", 1)
+            for line in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+            if ":" in line
+        )
         return f"{info.get('Model name', '?').strip()}, {info.get('CPU(s)', '?').strip()} CPUs"
     except OSError:
         return "unknown"
@@ -146,7 +150,13 @@ def bench_furniture_mechanism(world, n: int, steps: int, nthread: int) -> list[d
         t0 = time.perf_counter()
         for _ in range(steps):
             b.step(nstep=4)
-        rows.append({"mechanism": mechanism, "num_worlds": n, "physics_steps_per_s": 4 * steps * n / (time.perf_counter() - t0)})
+        rows.append(
+            {
+                "mechanism": mechanism,
+                "num_worlds": n,
+                "physics_steps_per_s": 4 * steps * n / (time.perf_counter() - t0),
+            }
+        )
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -154,16 +164,24 @@ def bench_furniture_mechanism(world, n: int, steps: int, nthread: int) -> list[d
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda")
-    ap.add_argument("--worlds", type=int, nargs="+", default=None, help="default 1024 4096 8192 (cuda), 64 256 (cpu)")
+    ap.add_argument(
+        "--worlds", type=int, nargs="+", default=None, help="default 1024 4096 8192 (cuda), 64 256 (cpu)"
+    )
     ap.add_argument("--steps", type=int, default=200, help="control steps timed per measurement")
-    ap.add_argument("--warp-steps", type=int, default=40, help="control steps per warp measurement on the CPU (slow)")
+    ap.add_argument(
+        "--warp-steps", type=int, default=40, help="control steps per warp measurement on the CPU (slow)"
+    )
     ap.add_argument("--backends", nargs="+", default=["mujoco", "warp"], help="on the CPU")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     cpu = args.device == "cpu"
     worlds = args.worlds or ([64, 256] if cpu else [1024, 4096, 8192])
-    out_path = Path(args.out or ("docs/benchmarks/cpu_backend_sim.json" if cpu else "docs/benchmarks/sim.json"))
-    world = build_world(WorldConfig(scene_boxes=8))  # furniture slots, so both heightmap paths have boxes to see
+    out_path = Path(
+        args.out or ("docs/benchmarks/cpu_backend_sim.json" if cpu else "docs/benchmarks/sim.json")
+    )
+    world = build_world(
+        WorldConfig(scene_boxes=8)
+    )  # furniture slots, so both heightmap paths have boxes to see
     device = "cpu" if cpu else torch.cuda.get_device_name()
     out = {"device": device, "cpu": cpu_model(), "threads": available_cpus(), "date": datetime.date.today().isoformat(),
            "command": "python scripts/bench_sim.py " + " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
@@ -175,7 +193,9 @@ def main() -> None:
         print(json.dumps(row), flush=True)
         out["results"].append(row)
         out["load_average_now"] = os.getloadavg()  # other processes on the cores skew every figure
-        out_path.write_text(json.dumps(out, indent=2) + "\n")  # after every row: a cut-short run keeps its rows
+        out_path.write_text(
+            json.dumps(out, indent=2) + "\n"
+        )  # after every row: a cut-short run keeps its rows
 
     for n in worlds:
         ceiling = None

@@ -111,8 +111,12 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--expert", default="trashcan")
     p.add_argument("--corpus", default=None)
-    p.add_argument("--backends", nargs="+", default=None, help="sim backends (default: mujoco warp on cpu, warp on cuda)")
-    p.add_argument("--torch-threads", type=int, default=torch.get_num_threads(), help="before each backend is built")
+    p.add_argument(
+        "--backends", nargs="+", default=None, help="sim backends (default: mujoco warp on cpu, warp on cuda)"
+    )
+    p.add_argument(
+        "--torch-threads", type=int, default=torch.get_num_threads(), help="before each backend is built"
+    )
     p.add_argument("--output", default=None, help="JSON file (default: print only)")
     args = p.parse_args()
     cpu = args.device == "cpu"
@@ -121,7 +125,9 @@ def main() -> None:
     import subprocess
 
     lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = next((line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?")
+    model = next(
+        (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?"
+    )
     name = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else "cpu"
     result = {
         "device": name,

@@ -29,8 +29,17 @@ def _three_worlds(sim, targets: torch.Tensor) -> None:
     n = sim.num_worlds
     sim.set_active_objects(None, torch.tensor([[False], [True], [False]]))
     sim.set_scene(None, torch.zeros(n, 0, 3), torch.zeros(n, 0, 3), torch.zeros(n, 0))
-    sim.set_scene(torch.tensor([0]), torch.tensor([[[0.0, 0.0, 0.15]]]), torch.tensor([[[0.4, 0.4, 0.15]]]), torch.zeros(1, 1))
-    sim.reset(None, root_pos=torch.tensor([[0.0, 0.0, 1.057], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]]), joint_pos=STAND.repeat(n, 1))
+    sim.set_scene(
+        torch.tensor([0]),
+        torch.tensor([[[0.0, 0.0, 0.15]]]),
+        torch.tensor([[[0.4, 0.4, 0.15]]]),
+        torch.zeros(1, 1),
+    )
+    sim.reset(
+        None,
+        root_pos=torch.tensor([[0.0, 0.0, 1.057], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]]),
+        joint_pos=STAND.repeat(n, 1),
+    )
     sim.reset(torch.tensor([1]), joint_pos=STAND[None], object_pos=torch.tensor([[[0.26, 0.0, 0.2]]]),
               object_quat=torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]))  # fmt: skip
     sim.ctrl[:] = targets
@@ -52,7 +61,7 @@ def test_same_state_same_controls_match_warp(sim3, mj3):
         torch.testing.assert_close(mj3.body_quat_w, sim3.body_quat_w, atol=1e-4, rtol=0)
         torch.testing.assert_close(mj3.body_lin_vel_w, sim3.body_lin_vel_w, atol=1e-3, rtol=0)
         torch.testing.assert_close(mj3.contact_forces.sum(1), sim3.contact_forces.sum(1), atol=1.0, rtol=1e-3)
-        saw |= (sim3.contact_forces.sum((0, 1)) > 1.0)
+        saw |= sim3.contact_forces.sum((0, 1)) > 1.0
     assert saw[[0, CAT_SCENE, CAT_OBJECT]].all()  # floor, platform and box contacts were all compared
 
 
@@ -111,7 +120,9 @@ def test_solver_iteration_limit_is_counted(test_world):
     spec.option.iterations = 1
     world = dataclasses.replace(test_world, spec=spec, model=spec.compile())
     sim = MujocoSimulator(world, num_worlds=3, torch_threads=None)
-    root = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]])  # world 0 in the air: no contacts
+    root = torch.tensor(
+        [[0.0, 0.0, 2.0], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]]
+    )  # world 0 in the air: no contacts
     sim.reset(None, root_pos=root, joint_pos=STAND.repeat(3, 1))
     for _ in range(2):
         sim.step()
@@ -123,7 +134,9 @@ def test_full_contact_arena_is_a_failure_of_that_world_only(mj3):
     mj3.reset(None)
     mj3.step()
     before = mj3.failure_counts
-    mj3.batch.warning[1, int(mujoco.mjtWarning.mjWARN_CONTACTFULL), 1] += 1  # what MuJoCo records when it drops contacts
+    mj3.batch.warning[1, int(mujoco.mjtWarning.mjWARN_CONTACTFULL), 1] += (
+        1  # what MuJoCo records when it drops contacts
+    )
     mj3._handle_failures()
     assert mj3.bad_worlds.tolist() == [False, True, False]
     assert mj3.failure_counts["contact_overflow"] == before["contact_overflow"] + 1

@@ -8,8 +8,8 @@ import os as _os
 
 import warp as _wp
 
-from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
 from chip.sim.backends import BACKENDS, make_simulator, resolve_backend
+from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
 from chip.sim.mujoco_backend import MujocoSimulator
 from chip.sim.simulator import Simulator, resolve_device
 

@@ -35,11 +35,22 @@ import torch
 from mujoco.batch import Batch, SimulationError
 
 from chip.robot import g1
-from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE, CAT_SELF, GROUP_FLOOR, GROUP_OBJECT, GROUP_SCENE, World
+from chip.sim.builder import (
+    CAT_FLOOR,
+    CAT_OBJECT,
+    CAT_SCENE,
+    CAT_SELF,
+    GROUP_FLOOR,
+    GROUP_OBJECT,
+    GROUP_SCENE,
+    World,
+)
 from chip.sim.simulator import _VIEW_NAMES, Simulator
 
 _W = mujoco.mjtWarning
-_NONFINITE_WARNINGS = [int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)]
+_NONFINITE_WARNINGS = [
+    int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)
+]
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 
 
@@ -92,7 +103,9 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
         partners.append((CAT_SELF, subtree, name(world.robot_body_ids[0])))
     total = world.num_scene_boxes > 0
     spec = world.spec.copy()
-    data = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE))
+    data = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
+        1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
+    )
     for b in world.robot_body_ids[sensed]:
         for _, reftype, refname in partners + ([(None, mujoco.mjtObj.mjOBJ_UNKNOWN, None)] if total else []):
             s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b))
@@ -102,7 +115,9 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
     model = spec.compile()
     for field in ("nq", "nv", "nu", "nbody", "ngeom", "nmocap"):
         if getattr(model, field) != getattr(m, field):
-            raise RuntimeError(f"adding contact sensors changed the model's {field}: {getattr(m, field)} -> {getattr(model, field)}")
+            raise RuntimeError(
+                f"adding contact sensors changed the model's {field}: {getattr(m, field)} -> {getattr(model, field)}"
+            )
     return model, sensed, np.array([c for c, _, _ in partners]), total, int(model.sensor_adr[m.nsensor])
 
 
@@ -136,7 +151,9 @@ class MujocoSimulator(Simulator):
         torch_threads: int | None = 1,
     ) -> None:
         if device != "cpu":
-            raise ValueError(f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)")
+            raise ValueError(
+                f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)"
+            )
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
         if decimation < 1:
@@ -154,9 +171,17 @@ class MujocoSimulator(Simulator):
         self.nconmax, self.njmax = nconmax, njmax
         self._home_qpos_np = self._home_qpos(world.model)
         if track_contacts:
-            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(world)
+            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(
+                world
+            )
         else:
-            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = world.model, np.zeros(0, int), np.zeros(0, int), False, 0
+            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = (
+                world.model,
+                np.zeros(0, int),
+                np.zeros(0, int),
+                False,
+                0,
+            )
         self._cats = np.unique(self._partner_cat, return_index=True)  # partners are sorted by category
         self.batch = Batch(self.model, num_worlds, nthread=nthread)
         self._init_batch()
@@ -168,8 +193,13 @@ class MujocoSimulator(Simulator):
     def _init_batch(self) -> None:
         b, w = self.batch, self.world
         # state rows (float64, writable views) and outputs (copied out after every call)
-        self._state = {k: b.bind(k) for k in ("qpos", "qvel", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat")}
-        self._out = {k: b.bind(k) for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")}
+        self._state = {
+            k: b.bind(k) for k in ("qpos", "qvel", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat")
+        }
+        self._out = {
+            k: b.bind(k)
+            for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")
+        }
         self._xfrc = b.bind("xfrc_applied") if w.num_objects else None
         self._state["ctrl"][:] = g1.DEFAULT_JOINT_POS
         bodies = np.nonzero(self.model.body_mocapid >= 0)[0]
@@ -207,7 +237,9 @@ class MujocoSimulator(Simulator):
         if w.num_scene_boxes:
             self._geom_size = torch.from_numpy(self._geom_np["geom_size"])  # (N, ngeom, 3)
             self._geom_rbound = torch.from_numpy(self._geom_np["geom_rbound"])  # (N, ngeom)
-            self._geom_aabb = torch.from_numpy(self._geom_np["geom_aabb"]).view(n, -1, 2, 3)  # (N, ngeom, 2, 3)
+            self._geom_aabb = torch.from_numpy(self._geom_np["geom_aabb"]).view(
+                n, -1, 2, 3
+            )  # (N, ngeom, 2, 3)
         m = max(w.num_objects, 1)
         self._parked_t = torch.ones(n, m, dtype=torch.int32)
         self.home_qpos = torch.tensor(self._home_qpos_np, dtype=torch.float32)
@@ -338,12 +370,16 @@ class MujocoSimulator(Simulator):
     def _accumulate_contacts(self, cf: np.ndarray) -> None:
         """Running max over substeps of the net contact-force norm per robot body and category (N, 30, 4)."""
         n, nb, p = self.num_worlds, len(self._sensed), len(self._partner_cat) + self._total
-        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 4].reshape(n, nb, p, 4)
+        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 4].reshape(
+            n, nb, p, 4
+        )
         found, force = block[..., 0], block[..., 1:]  # (N, B, P) contacts, (N, B, P, 3) net force
         cats, starts = self._cats
         f = np.zeros((n, nb, 4, 3))
         f[:, :, cats] = np.add.reduceat(force[:, :, : len(self._partner_cat)], starts, axis=2)
-        if self._total:  # furniture = all contacts - the others; zero (not round-off) where none touch furniture
+        if (
+            self._total
+        ):  # furniture = all contacts - the others; zero (not round-off) where none touch furniture
             scene = force[:, :, -1] - force[:, :, :-1].sum(2)
             scene_found = found[:, :, -1] - found[:, :, :-1].sum(2)  # exact: contact counts
             f[:, :, CAT_SCENE] = np.where(scene_found[..., None] > 0, scene, 0.0)
@@ -368,7 +404,11 @@ class MujocoSimulator(Simulator):
         dx, dy = px[..., None] - centre[:, None, :, 0], py[..., None] - centre[:, None, :, 1]  # (N, R, K)
         c, s = torch.cos(byaw), torch.sin(byaw)
         inside = ((c * dx + s * dy).abs() <= half[..., 0]) & ((c * dy - s * dx).abs() <= half[..., 1])
-        top = torch.where(inside, (centre[..., 2] + half[..., 2].squeeze(1))[:, None], 0.0).amax(-1).clamp_min(0.0)
+        top = (
+            torch.where(inside, (centre[..., 2] + half[..., 2].squeeze(1))[:, None], 0.0)
+            .amax(-1)
+            .clamp_min(0.0)
+        )
         self.heights.view(self.num_worlds, -1).copy_(top - self.qpos[:, 2:3])
 
     def _heightmap_from_rays(self) -> None:
