@@ -15,12 +15,15 @@ handling. What differs is underneath:
   colliding robot body and partner: the world body, each object, the robot's own subtree with self-collision,
   and all contacts, whose remainder is the furniture's; ``contact_sensor_model``); ``sensordata`` shows only
   the world's own sensors.
-* Per-world furniture sizes: ``geom_size``/``geom_rbound``/``geom_aabb`` expanded per world in the batch.
+* Per-world furniture sizes: ``geom_size``/``geom_rbound``/``geom_aabb`` and the slot bodies' ``bvh_aabb``
+  expanded per world in the batch.
+* Threads: torch's intra-op threads compete with the batch's for the cores; the backend sets torch to 1.
 * Parked objects: held by an anti-gravity ``xfrc_applied`` during the substeps and pinned to their hover
   pose after every substep, so they never move, as with the warp path's per-substep pin.
 * Failures are what C MuJoCo reports (its bad-qpos/qvel/qacc/ctrl warnings and resets, full arena; the
-  warning texts go to this module's logger at DEBUG, not to stdout) plus the same non-finite/runaway checks; there are no fixed per-world contact/constraint buffers, so ``nconmax``
-  and ``njmax`` are accepted and ignored. Solver limits: only ``solver_iterations`` is observable
+  warning texts go to this module's logger at DEBUG, not to stdout) plus the same non-finite/runaway checks;
+  there are no fixed per-world contact/constraint buffers, so ``nconmax`` and ``njmax`` are accepted and
+  ignored; after a failure the reset worlds' kinematics are recomputed (the warp path leaves them stale). Solver limits: only ``solver_iterations`` is observable
   (``solver_niter``); ``linesearch_iterations`` stays 0.
 """
 
@@ -52,8 +55,6 @@ _NONFINITE_WARNINGS = [
     int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)
 ]
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
-
-
 _log = logging.getLogger(__name__)
 
 
