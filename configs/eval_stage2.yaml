@@ -1,4 +1,4 @@
-# python scripts/eval.py stage=2 ...; every field of chip.utils.config.Stage2EvalConfig can be overridden
+# python scripts/eval.py stage=2 ...; every field of chip.stages.config.Stage2EvalConfig can be overridden
 defaults:
   - eval_stage2_schema
   - _self_

@@ -1,5 +1,5 @@
 # python scripts/train.py stage=1 expert=trashcan [num_envs=4096 max_iterations=... device=cuda seed=0
-#   resume=PATH corpus=PATH]; every field of chip.utils.config.TrainConfig can be overridden (env.*, ppo.*).
+#   resume=PATH corpus=PATH]; every field of chip.stages.config.TrainConfig can be overridden (env.*, ppo.*).
 defaults:
   - train_schema
   - expert: trashcan  # configs/expert/<name>.yaml: `expert=NAME` selects one (Hydra lists the choices)

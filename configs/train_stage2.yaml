@@ -1,4 +1,4 @@
-# python scripts/train.py stage=2 ...; every field of chip.utils.config.Stage2Config can be overridden
+# python scripts/train.py stage=2 ...; every field of chip.stages.config.Stage2Config can be overridden
 defaults:
   - train_stage2_schema
   - _self_

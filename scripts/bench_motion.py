@@ -22,7 +22,7 @@ import torch
 
 from chip import REPO_ROOT
 from chip.motion.library import MotionLibrary
-from chip.motion.synthetic import synthetic_clips
+from chip.motion.synthetic import random_clips
 
 OUT = REPO_ROOT / "docs" / "benchmarks" / "motion.json"
 
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, default=OUT)
     a = p.parse_args(argv)
     device = torch.device(a.device)
-    corpus = a.corpus or synthetic_clips(a.clips, a.seconds)
+    corpus = a.corpus or random_clips(a.clips, a.seconds)
     start = time.perf_counter()
     lib = MotionLibrary(corpus, device)
     _sync(device)

@@ -42,14 +42,14 @@ def main() -> None:
 
     from omegaconf import OmegaConf
 
+    from chip.algorithms.ppo import PPOConfig
     from chip.envs.tracking.config import TrackingEnvConfig
     from chip.envs.tracking.env import TrackingEnv
     from chip.envs.tracking.experts import expert_categories
     from chip.motion.library import MotionLibrary
+    from chip.motion.synthetic import synthetic_clips
     from chip.stages.stage1 import ChipRunner, load_library, resolve_device, rsl_rl_config
     from chip.utils import distributed
-    from chip.utils.config import PPOConfig
-    from chip.utils.synthetic_corpus import synthetic_clips
 
     info = distributed.dist_info()
     device = resolve_device(args.device, info)

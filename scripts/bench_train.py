@@ -35,13 +35,13 @@ def bench(backend: str, args) -> dict:
     """Throughput of one sim backend: PPO end to end, collection only, raw ``sim.step``."""
     from omegaconf import OmegaConf
 
+    from chip.algorithms.ppo import PPOConfig
     from chip.envs.tracking.config import TrackingEnvConfig
     from chip.envs.tracking.env import TrackingEnv
     from chip.envs.tracking.experts import expert_categories
     from chip.motion.library import MotionLibrary
+    from chip.motion.synthetic import synthetic_clips
     from chip.stages.stage1 import ChipRunner, load_library, resolve_device, rsl_rl_config
-    from chip.utils.config import PPOConfig
-    from chip.utils.synthetic_corpus import synthetic_clips
 
     device = resolve_device(args.device)
     torch.set_num_threads(args.torch_threads)  # the mujoco backend lowers it to 1 when it is built

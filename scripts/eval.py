@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Evaluate a CHIP checkpoint: ``python scripts/eval.py stage=1 expert=NAME checkpoint=PATH [num_episodes=…
-video=true device=…]`` (schema: ``chip.utils.config.EvalConfig``); writes a JSON report.
+video=true device=…]`` (schema: ``chip.stages.config.EvalConfig``); writes a JSON report.
 Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
 (``HYDRA_FULL_ERROR=1`` shows the traceback).
 """
@@ -11,12 +11,12 @@ import hydra
 from omegaconf import DictConfig
 
 from chip import CONFIGS_DIR
+from chip.stages.config import register_configs
 from chip.stages.stage3_config import register_stage3_configs
-from chip.utils.config import register_configs
 
 register_configs()
 register_stage3_configs()
-# ``stage=2`` / ``stage=3`` have their own schemas (chip.utils.config.Stage2EvalConfig, chip.stages.stage3_config);
+# ``stage=2`` / ``stage=3`` have their own schemas (chip.stages.config.Stage2EvalConfig, chip.stages.stage3_config);
 # every other stage uses configs/eval.yaml
 STAGE_CONFIGS = {"stage=2": "eval_stage2", "stage=3": "eval_stage3"}
 CONFIG_NAME = next((STAGE_CONFIGS[a] for a in sys.argv[1:] if a in STAGE_CONFIGS), "eval")

@@ -9,7 +9,7 @@ from chip.envs.tracking.experts import EXPERTS, expert_categories
 from chip.motion import categories as cat
 from chip.motion.procedural.corpus import WEIGHTS
 from chip.motion.procedural.generators import GENERATORS
-from chip.utils.synthetic_corpus import synthetic_clip
+from chip.motion.synthetic import synthetic_clip
 
 
 def test_derived_views_follow_the_table():

@@ -27,7 +27,7 @@ WORLD = 2
 
 @pytest.fixture(scope="module")
 def corpus(tmp_path_factory) -> Path:
-    from chip.utils.synthetic_corpus import write_synthetic_corpus
+    from chip.motion.synthetic import write_synthetic_corpus
 
     return write_synthetic_corpus(tmp_path_factory.mktemp("corpus"), ("trashcan",), 1, 1.0)
 
@@ -81,8 +81,9 @@ def test_dist_info_and_device_errors_name_the_variable():
 def test_minibatch_smaller_than_world_size_is_a_config_error():
     from omegaconf import OmegaConf
 
+    from chip.stages.config import TrainConfig
     from chip.stages.stage1 import make_runner
-    from chip.utils.config import ConfigError, TrainConfig
+    from chip.utils.config import ConfigError
 
     cfg = OmegaConf.structured(TrainConfig(num_envs=2))
     cfg.ppo.num_steps_per_env, cfg.ppo.minibatch_size = 4, 1  # 2 ranks x 8 samples: 16 mini-batches of 1
@@ -120,7 +121,7 @@ def ranks(corpus, tmp_path_factory) -> tuple[list[dict], dict, object]:
     """What each of 2 gloo ranks returned, the PPO config and the Stage-I config they used."""
     from hydra import compose, initialize_config_dir
 
-    from chip.utils.config import register_configs
+    from chip.stages.config import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
@@ -191,8 +192,8 @@ def _ppo_config() -> dict:
     """The Stage-I rsl-rl config (built here: the ranks need not import the sim), for the global env count."""
     from omegaconf import OmegaConf
 
+    from chip.algorithms.ppo import PPOConfig
     from chip.stages.stage1 import rsl_rl_config
-    from chip.utils.config import PPOConfig
 
     ppo = OmegaConf.structured(PPOConfig(hidden_dims=[16], num_steps_per_env=STEPS, num_learning_epochs=3,
                                          learning_rate=0.01))  # fmt: skip
@@ -247,7 +248,7 @@ def test_torchrun_resume_on_two_ranks_writes_from_rank_zero_only(corpus, tmp_pat
     from hydra import compose, initialize_config_dir
 
     from chip.stages import run
-    from chip.utils.config import register_configs
+    from chip.stages.config import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):

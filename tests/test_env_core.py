@@ -14,8 +14,8 @@ from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
+from chip.motion.synthetic import synthetic_clip
 from chip.robot import g1
-from chip.utils.synthetic_corpus import synthetic_clip
 
 OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox": "plasticbox",
                      "largetable": "largetable", "woodchair": "woodchair"}  # fmt: skip
@@ -155,4 +155,4 @@ def test_chip_ppo_lives_in_algorithms_and_old_paths_resolve():
 
     assert resolve_callable("chip.algorithms.ppo:ChipPPO") is ChipPPO is stage1.ChipPPO
     assert stage1.rsl_rl_config(stage1.PPOConfig() if hasattr(stage1, "PPOConfig") else __import__(
-        "chip.utils.config", fromlist=["PPOConfig"]).PPOConfig(), 4, 1)["algorithm"]["class_name"] is ChipPPO
+        "chip.algorithms.ppo", fromlist=["PPOConfig"]).PPOConfig(), 4, 1)["algorithm"]["class_name"] is ChipPPO

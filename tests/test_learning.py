@@ -10,13 +10,13 @@ from __future__ import annotations
 import torch
 from omegaconf import OmegaConf
 
+from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.eval.tracking import evaluate_tracking
 from chip.motion.library import MotionLibrary
+from chip.motion.synthetic import synthetic_clip
 from chip.stages.stage1 import ChipRunner, rsl_rl_config
-from chip.utils.config import PPOConfig
-from chip.utils.synthetic_corpus import synthetic_clip
 
 NUM_ENVS, ITERATIONS = 64, 40
 

@@ -6,11 +6,11 @@ import importlib.util
 import json
 
 from chip import REPO_ROOT
-from chip.motion.synthetic import synthetic_clips
+from chip.motion.synthetic import random_clips
 
 
 def test_synthetic_clips_are_valid_and_varied():
-    clips = synthetic_clips(4, seconds=1.0)
+    clips = random_clips(4, seconds=1.0)
     assert [c.num_frames for c in clips] == [51] * 4
     assert [c.num_objects for c in clips] == [0, 1, 0, 1]
     assert clips[0].scene_id == "room_000" and clips[1].category == "box_transport"

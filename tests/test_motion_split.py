@@ -6,7 +6,7 @@ import pytest
 
 from chip.motion.library import EmptyCorpusError, MotionLibrary
 from chip.motion.split import heldout_score, is_heldout, split_filter
-from chip.utils.synthetic_corpus import write_synthetic_corpus
+from chip.motion.synthetic import write_synthetic_corpus
 
 
 def test_split_is_a_fixed_fraction_and_monotone():

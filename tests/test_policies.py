@@ -14,12 +14,12 @@ from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.models.actor_critic import TanhMLPModel
 from chip.motion.categories import category_index
+from chip.motion.synthetic import write_synthetic_corpus
 from chip.policies import ExpertMixture, Policy
 from chip.stages import run
+from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND, load_library, load_policy
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from chip.utils.config import register_configs
-from chip.utils.synthetic_corpus import write_synthetic_corpus
 
 register_configs()
 

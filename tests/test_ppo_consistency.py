@@ -10,13 +10,13 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
+from chip.motion.synthetic import synthetic_clip
 from chip.stages.stage1 import ChipRunner, rsl_rl_config
-from chip.utils.config import PPOConfig
 from chip.utils.cuda_graph import GraphedFn
-from chip.utils.synthetic_corpus import synthetic_clip
 
 CLIPS = [
     synthetic_clip("locomotion", 2.0, speed=0.3, yaw=0.5, name="walk"),

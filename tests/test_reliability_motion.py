@@ -20,8 +20,8 @@ from chip import REPO_ROOT
 from chip.motion.clip import MotionClip, MotionFormatError
 from chip.motion.importers import ClipMeta, import_file, import_path
 from chip.motion.library import CorpusError, MotionLibrary, read_corpus_yaml
+from chip.motion.synthetic import synthetic_clip
 from chip.robot import g1
-from chip.utils.synthetic_corpus import synthetic_clip
 
 
 def _script(name: str):

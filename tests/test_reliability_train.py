@@ -16,7 +16,9 @@ import yaml
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
+from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
+from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND
 from chip.utils.checkpoint import (
     CheckpointError,
@@ -27,8 +29,7 @@ from chip.utils.checkpoint import (
     prune_checkpoints,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError, register_configs
-from chip.utils.synthetic_corpus import write_synthetic_corpus
+from chip.utils.config import ConfigError
 
 register_configs()
 TINY = ["stage=1", "expert=trashcan", "num_envs=2", "device=cpu", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[16]"]

@@ -10,7 +10,7 @@ from chip.envs.tracking.env import TrackingEnv
 from chip.eval.sanity import PDPlayback, kinematic_playback
 from chip.eval.tracking import evaluate_tracking
 from chip.motion.library import MotionLibrary
-from chip.utils.synthetic_corpus import synthetic_clip
+from chip.motion.synthetic import synthetic_clip
 
 CLIPS = [
     synthetic_clip("locomotion", 2.0, speed=0.3, yaw=0.5, name="walk"),

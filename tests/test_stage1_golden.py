@@ -14,7 +14,7 @@ import torch
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
-from chip.utils.synthetic_corpus import synthetic_clip
+from chip.motion.synthetic import synthetic_clip
 
 GOLDEN = Path(__file__).parent / "data" / "stage1_golden.pt"
 CLIPS = [

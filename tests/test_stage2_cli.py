@@ -13,17 +13,18 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
+from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
 from chip.motion.split import is_heldout
+from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
+from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
 from chip.stages.stage1 import build_actor
 from chip.stages.stage2 import CHECKPOINT_KIND, push_history
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
-from chip.utils.config import PPOConfig, register_configs
-from chip.utils.synthetic_corpus import write_synthetic_corpus
 
 register_configs()
 EXPERTS = ("locomotion", "trashcan")

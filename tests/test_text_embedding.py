@@ -7,7 +7,7 @@ import pytest
 
 from chip.motion.clip import TEXT_DIM, MotionClip, MotionFormatError
 from chip.motion.library import MotionLibrary
-from chip.utils.synthetic_corpus import synthetic_clip
+from chip.motion.synthetic import synthetic_clip
 
 
 def unit(seed: int) -> np.ndarray:

@@ -9,7 +9,7 @@ import torch
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import OBS_GROUPS, TrackingEnv, object_slot_table
 from chip.motion.library import MotionLibrary
-from chip.utils.synthetic_corpus import synthetic_clip
+from chip.motion.synthetic import synthetic_clip
 
 # clip 0 locomotion (no object), 1 box transport (box), 2 scene (room_000), 3 box transport walking
 CLIPS = [

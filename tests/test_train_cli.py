@@ -13,11 +13,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
+from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
+from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND, check_compatible
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from chip.utils.config import register_configs
-from chip.utils.synthetic_corpus import write_synthetic_corpus
 
 register_configs()
 

@@ -14,9 +14,39 @@ with the mean/std over all ranks (rsl-rl normalises per rank), and the returned 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 from rsl_rl.algorithms import PPO
 
 from chip.utils import distributed
+
+
+@dataclass
+class PPOConfig:
+    """Stage-I PPO settings (paper supplement table "Key hyperparameters for Stage I")."""
+
+    hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])
+    activation: str = "elu"
+    # not in the paper: 0.25 at env.action_scale 1 is BeyondMimic's joint-space exploration noise (chip.envs.actions)
+    init_noise_std: float = 0.25
+    obs_normalization: bool = True  # rsl-rl empirical normalisation of actor and critic inputs
+    learning_rate: float = 1.0e-3
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+    weight_decay: float = 1.0e-6  # AdamW
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip_param: float = 0.2
+    entropy_coef: float = 0.005
+    value_loss_coef: float = 1.0
+    num_steps_per_env: int = 24  # rollout horizon
+    minibatch_size: int = 24576  # => num_mini_batches = max(1, num_envs * horizon // minibatch_size)
+    num_learning_epochs: int = 5
+    max_grad_norm: float = 1.0
+    use_clipped_value_loss: bool = True
+    check_for_nan: bool = False  # rsl-rl's per-step NaN check syncs the device; the sim handles bad worlds
+
+
 
 
 class ChipPPO(PPO):

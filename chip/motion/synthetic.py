@@ -1,14 +1,24 @@
-"""Random-but-valid synthetic clips (smooth, walking-like) for benchmarks and tests; not training data."""
+"""Synthetic clips for tests and benchmarks, not training data.
+
+``random_clips``: random-but-valid smooth walking-like clips (motion-library benchmarks). ``synthetic_clip(s)`` /
+``write_synthetic_corpus``: tiny corpora (standing / slow walking G1, static objects) that exercise the whole
+pipeline without the procedural corpus — kinematically simple (default joint pose, a sliding root), not
+physically plausible gaits.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+from chip.motion.categories import CATEGORY_OBJECT
 from chip.motion.clip import MotionClip
+from chip.robot import g1
 from chip.robot.g1 import DEFAULT_JOINT_POS, NUM_JOINTS, STAND_ROOT_POS
 
 
-def synthetic_clips(num_clips: int, seconds: float, fps: float = 50.0, seed: int = 0) -> list[MotionClip]:
+def random_clips(num_clips: int, seconds: float, fps: float = 50.0, seed: int = 0) -> list[MotionClip]:
     """Random smooth walking-like clips (root drifting and turning, joints oscillating); every 2nd has a box."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(seconds * fps) + 1) / fps  # (T,)
@@ -30,3 +40,52 @@ def synthetic_clips(num_clips: int, seconds: float, fps: float = 50.0, seed: int
                                 scene_id=f"room_{i % 10:03d}" if i % 3 == 0 else "", source="synthetic",
                                 **objects))  # fmt: skip
     return clips
+
+
+def synthetic_clip(category: str, duration_s: float = 2.0, speed: float = 0.0, yaw: float = 0.0,
+                   fps: float = 50.0, name: str = "", scene_id: str = "") -> MotionClip:  # fmt: skip
+    """A clip of the G1 in its default pose, root moving at ``speed`` m/s along heading ``yaw``.
+
+    Object categories get one object resting 0.6 m in front of the start pose, active in the second half.
+    """
+    t = int(round(duration_s * fps)) + 1
+    s = np.arange(t) / fps
+    heading = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    root_pos = g1.STAND_ROOT_POS[None] + speed * s[:, None] * heading[None]
+    root_quat = np.tile([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)], (t, 1))
+    joint_pos = np.tile(g1.DEFAULT_JOINT_POS, (t, 1))
+    kw = {}
+    asset = CATEGORY_OBJECT.get(category)
+    if asset is not None:
+        from chip.assets.objects import get_object
+
+        pos = np.array([0.6 * heading[0], 0.6 * heading[1], get_object(asset).rest_height])
+        kw = dict(
+            object_names=(asset,),
+            object_assets=(asset,),
+            object_pos=np.tile(pos, (1, t, 1)),
+            object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (1, t, 1)),
+            object_active=(s >= duration_s / 2)[None],
+        )
+    return MotionClip(fps=fps, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos, category=category,
+                      name=name or f"synthetic_{category}", scene_id=scene_id, source="synthetic",
+                      license="CC0-1.0", **kw)  # fmt: skip
+
+
+def synthetic_clips(categories: tuple[str, ...], per_category: int = 2, duration_s: float = 2.0) -> list[MotionClip]:
+    """``per_category`` clips per category: alternately standing and walking at 0.3 m/s, varied headings."""
+    clips = []
+    for cat in categories:
+        for i in range(per_category):
+            clips.append(synthetic_clip(cat, duration_s, speed=0.3 * (i % 2), yaw=0.4 * i,
+                                        name=f"{cat}_{i:02d}", scene_id="room_000" if cat == "scene" else ""))  # fmt: skip
+    return clips
+
+
+def write_synthetic_corpus(root: str | Path, categories: tuple[str, ...], per_category: int = 2,
+                           duration_s: float = 2.0) -> Path:  # fmt: skip
+    """Write ``synthetic_clips`` as ``root/<category>/<name>.npz``; returns ``root``."""
+    root = Path(root)
+    for clip in synthetic_clips(categories, per_category, duration_s):
+        clip.save(root / clip.category / f"{clip.name}.npz")
+    return root

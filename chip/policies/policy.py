@@ -44,8 +44,8 @@ class Policy:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", name: str = "") -> Policy:
         """The Stage-I actor (with its observation normaliser) of checkpoint ``path`` (``policy.pt`` or ``model_N.pt``)."""
+        from chip.algorithms.ppo import PPOConfig
         from chip.models.actor_critic import TanhMLPModel
-        from chip.utils.config import PPOConfig
 
         ckpt = load_checkpoint(path, STAGE1_KIND, map_location=device)
         if "actor_state_dict" not in ckpt:

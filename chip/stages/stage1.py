@@ -39,6 +39,7 @@ from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import TanhMLPModel
 from chip.motion.clip import MotionFormatError
 from chip.motion.library import CorpusError
+from chip.stages.config import validate_eval_config, validate_train_config
 from chip.utils import distributed
 from chip.utils.checkpoint import (
     CheckpointError,
@@ -50,7 +51,7 @@ from chip.utils.checkpoint import (
     prune_checkpoints,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError, validate_eval_config, validate_train_config
+from chip.utils.config import ConfigError
 
 CHECKPOINT_KIND = "chip.stage1"
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
@@ -404,7 +405,7 @@ def build_actor(obs, ppo, num_actions: int, device: str):
 def load_policy(ckpt: dict, env: TrackingEnv, device: str):
     """The deterministic actor of a Stage-I checkpoint built against a live env, in eval mode (an independent
     reference for ``chip.policies.Policy.from_checkpoint`` in tests/test_policies.py; eval uses ``Policy``)."""
-    from chip.utils.config import PPOConfig
+    from chip.algorithms.ppo import PPOConfig
 
     ppo = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PPOConfig), ckpt["config"].get("ppo", {})))
     actor = build_actor(env.get_observations(), ppo, env.num_actions, device)

@@ -36,6 +36,7 @@ from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
 from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
+from chip.stages.config import validate_stage2_config, validate_stage2_eval_config
 from chip.stages.stage1 import TrainingInterrupted, interrupt_handler, resolve_device
 from chip.utils.checkpoint import (
     CheckpointError,
@@ -44,7 +45,7 @@ from chip.utils.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError, validate_stage2_config, validate_stage2_eval_config
+from chip.utils.config import ConfigError
 
 CHECKPOINT_KIND = "chip.stage2"
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/

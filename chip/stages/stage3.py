@@ -28,7 +28,13 @@ from chip.stages.stage1 import resolve_device
 from chip.stages.stage2 import CHECKPOINT_KIND as STAGE2_KIND
 from chip.stages.stage2 import load_models, push_history
 from chip.stages.stage3_config import validate_stage3_config, validate_stage3_eval_config
-from chip.utils.checkpoint import CheckpointError, RunDirLock, clean_stale_tmp, load_checkpoint, save_checkpoint
+from chip.utils.checkpoint import (
+    CheckpointError,
+    RunDirLock,
+    clean_stale_tmp,
+    load_checkpoint,
+    save_checkpoint,
+)
 from chip.utils.config import ConfigError
 
 CHECKPOINT_KIND = "chip.stage3"

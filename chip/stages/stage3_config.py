@@ -12,7 +12,7 @@ from hydra.core.config_store import ConfigStore
 
 from chip.algorithms.post_training import PostTrainingConfig
 from chip.envs.tasks.config import TaskEnvConfig
-from chip.utils.config import ConfigError, _check
+from chip.utils.config import ConfigError, check_fields
 
 
 @dataclass
@@ -78,13 +78,13 @@ STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
 
 
 def validate_stage3_config(cfg) -> None:
-    _check(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
+    check_fields(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
     if not cfg.prior:
         raise ConfigError("train.py stage=3 needs prior=PATH (a Stage-II model_*.pt written by train.py stage=2)")
 
 
 def validate_stage3_eval_config(cfg) -> None:
-    _check(cfg, "stage-3 eval config", STAGE3_EVAL_RULES)
+    check_fields(cfg, "stage-3 eval config", STAGE3_EVAL_RULES)
     if not cfg.checkpoint and not cfg.prior:
         raise ConfigError("eval.py stage=3 needs checkpoint=PATH (train.py stage=3) or prior=PATH (Stage II, "
                           "the pretrained-prior-only baseline)")  # fmt: skip

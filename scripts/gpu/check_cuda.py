@@ -73,13 +73,13 @@ def _max_diff(a, b) -> float:
 def check_env(dev: str, num_envs: int = 256, steps: int = 30) -> list[str]:
     from omegaconf import OmegaConf
 
+    from chip.algorithms.ppo import PPOConfig
     from chip.envs.tracking.config import TrackingEnvConfig
     from chip.envs.tracking.env import TrackingEnv
     from chip.motion.library import MotionLibrary
+    from chip.motion.synthetic import synthetic_clips
     from chip.stages.stage1 import ChipRunner, rsl_rl_config
-    from chip.utils.config import PPOConfig
     from chip.utils.cuda_graph import _clone_tree
-    from chip.utils.synthetic_corpus import synthetic_clips
 
     lib = MotionLibrary(synthetic_clips(("locomotion", "box_transport"), per_category=4, duration_s=4.0), dev,
                         progress=False)  # fmt: skip

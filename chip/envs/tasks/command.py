@@ -182,7 +182,7 @@ class TaskCommand:
 
     def compute_metrics(self, target) -> None:
         """This step's distances, events and the state machine (module docstring); ``self.metrics``."""
-        env, sim, c = self.env, self.env.sim, self.cfg
+        sim, c = self.env.sim, self.cfg
         base = sim.root_pos  # (N, 3) pelvis
         obj_pos, _ = self.object_pose()
         phase = self.phase.clone()  # the phase this step started in (gates the rewards)

@@ -40,7 +40,7 @@ class TaskContext:
         self.prompts = None if prompts is None else prompts.to(env.device)
 
     def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        env, cmd, sim = self.env, self.env.command, self.env.sim
+        cmd, sim = self.env.command, self.env.sim
         reloc = cmd.phase == RELOC  # (N,)
         body_pos = sim.body_pos_w
         obj_pos, obj_quat = cmd.object_pose()

@@ -15,7 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from chip.assets.scenes import SCENE_IDS_HELDOUT, SCENE_IDS_TRAIN, MAX_SCENE_BOXES, cell_to_xy, get_scene, to_arrays
+from chip.assets.scenes import (
+    MAX_SCENE_BOXES,
+    SCENE_IDS_HELDOUT,
+    SCENE_IDS_TRAIN,
+    cell_to_xy,
+    get_scene,
+    to_arrays,
+)
 
 SPLITS = {"train": SCENE_IDS_TRAIN, "heldout": SCENE_IDS_HELDOUT}
 

@@ -1,0 +1,181 @@
+"""Hydra structured configs of the CLIs (``scripts/train.py``, ``scripts/eval.py``) for Stages I and II,
+registered in a ConfigStore (Stage III: ``chip.stages.stage3_config``).
+
+``stage`` is a plain int field (Hydra cannot use an int as a config-group choice), so ``stage=1`` works as
+typed and ``chip.stages.run`` dispatches on it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+from chip.algorithms.distillation import DistillationConfig
+from chip.algorithms.ppo import PPOConfig
+from chip.envs.tracking.config import TrackingEnvConfig
+from chip.utils.config import check_fields
+
+
+@dataclass
+class TrainConfig:
+    """``python scripts/train.py stage=1 expert=NAME [num_envs=… max_iterations=… device=… seed=… resume=PATH
+    corpus=PATH]``. ``max_iterations`` counts the iterations of this invocation (also after ``resume``)."""
+
+    stage: int = 1
+    expert: str = "trashcan"
+    corpus: str = "data/corpus"
+    num_envs: int = 4096
+    max_iterations: int = 2000
+    device: str = "auto"  # auto = cuda if available, else cpu
+    seed: int = 0
+    resume: str | None = None  # checkpoint path; continues its run (iteration, optimizer, normaliser)
+    run_dir: str | None = None  # default runs/stage1/<expert>/<timestamp>
+    save_interval: int = 50
+    keep_checkpoints: int = 3  # newest model_*.pt written by this invocation kept (0 = all); others never deleted
+    log_git_diff: bool = True  # rsl-rl writes <run_dir>/git/*.diff: commit, status and uncommitted diff of the repo
+    env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+
+@dataclass
+class EvalConfig:
+    """``python scripts/eval.py stage=1 expert=NAME checkpoint=PATH [num_episodes=… video=true]``."""
+
+    stage: int = 1
+    expert: str = "trashcan"
+    checkpoint: str | None = None
+    corpus: str | None = None  # default: the corpus the checkpoint was trained on
+    device: str = "auto"
+    seed: int = 0
+    num_envs: int = 256  # parallel evaluation worlds
+    num_episodes: int = 0  # 0 = one episode per clip of the expert
+    horizon_s: float = 20.0  # each episode runs from the clip start for min(clip length, horizon_s)
+    output: str | None = None  # JSON path; default <checkpoint dir>/eval_<expert>.json
+    video: bool = False  # render env 0 to MP4
+    video_path: str | None = None  # default <checkpoint dir>/eval_<expert>.mp4
+    video_width: int = 640
+    video_height: int = 480
+
+
+TRAIN_RULES = {
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "keep_checkpoints": (int, ">=", 0), "ppo.num_steps_per_env": (int, ">=", 1),
+    "ppo.minibatch_size": (int, ">=", 1), "ppo.num_learning_epochs": (int, ">=", 1),
+    "ppo.learning_rate": (float, ">", 0), "env.episode_length_s": (float, ">", 0),
+}  # fmt: skip
+EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0)}
+
+
+def validate_train_config(cfg) -> None:
+    """Check a ``TrainConfig``-shaped config before any work (``ConfigError`` naming the field)."""
+    check_fields(cfg, "train config", TRAIN_RULES)
+
+
+def validate_eval_config(cfg) -> None:
+    """Check an ``EvalConfig``-shaped config before any work (``ConfigError`` naming the field)."""
+    check_fields(cfg, "eval config", EVAL_RULES)
+
+
+# ------------------------------------------------------------------------------------------- Stage II
+@dataclass
+class StudentNetConfig:
+    """Sizes of the VQ-VAE student (``chip.models.student.StudentConfig`` without the data-given dims)."""
+
+    encoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
+    decoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
+    n_codes: int = 1024
+    code_dim: int = 64
+    decay: float = 0.99
+    beta: float = 0.25
+    dead_threshold: float = 1.0
+
+
+@dataclass
+class PriorNetConfig:
+    """Sizes of the interaction prior (``chip.models.prior.PriorConfig`` without ``prop_dim`` / ``n_codes``)."""
+
+    history: int = 5
+    d_model: int = 512
+    n_layers: int = 4
+    n_heads: int = 8
+    d_ff: int = 1536
+    p_mask: float = 0.3
+    tokenizer_hidden: int = 512
+
+
+@dataclass
+class Stage2Config:
+    """``python scripts/train.py stage=2 experts=DIR [teachers=[locomotion,trashcan] num_envs=… max_iterations=…]``.
+
+    ``experts``: a directory with ``<expert>/policy.pt`` (Stage I's layout, e.g. ``checkpoints``). ``teachers``:
+    the experts to distil; null = every expert with a ``policy.pt`` in ``experts`` (at least one); a listed
+    expert without its checkpoint is an error naming the file."""
+
+    stage: int = 2
+    experts: str = "checkpoints"
+    teachers: list[str] | None = None
+    corpus: str = "data/corpus"
+    num_envs: int = 4096
+    max_iterations: int = 500
+    device: str = "auto"
+    seed: int = 0
+    run_dir: str | None = None  # default runs/stage2/<timestamp>; with resume: the checkpoint's directory
+    resume: str | None = None  # a stage-2 model_*.pt: continues its run (models, optimizer, iteration, β schedule)
+    save_interval: int = 50
+    env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
+    student: StudentNetConfig = field(default_factory=StudentNetConfig)
+    prior: PriorNetConfig = field(default_factory=PriorNetConfig)
+    distill: DistillationConfig = field(default_factory=DistillationConfig)
+    human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
+    tf32: bool = True  # TF32 matmuls on CUDA (the prior's transformer dominates the update); no effect on CPU
+    heldout_fraction: float = 0.1  # clips held out of distillation by name hash (chip.motion.split); eval scores
+    # the prior's code accuracy on them
+
+
+@dataclass
+class Stage2EvalConfig:
+    """``python scripts/eval.py stage=2 checkpoint=PATH [experts=DIR corpus=PATH num_episodes=… horizon_s=…]``."""
+
+    stage: int = 2
+    checkpoint: str | None = None
+    experts: str | None = None  # default: the directory the checkpoint was distilled from
+    corpus: str | None = None  # default: the checkpoint's corpus
+    device: str = "auto"
+    seed: int = 0
+    num_envs: int = 256
+    num_episodes: int = 0  # 0 = one episode per clip
+    horizon_s: float = 20.0  # tracking episodes (student and teachers)
+    accuracy_steps: int = 100  # student-driven steps whose states score the prior's top-k
+    prior_horizon_s: float = 20.0  # the prior acting alone
+    prior_temperature: float = 0.05
+    fall_height_m: float = 0.4  # prior alone: fell = pelvis below this height
+    output: str | None = None  # default <checkpoint dir>/eval_stage2.json
+
+
+STAGE2_TRAIN_RULES = {
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "distill.num_steps_per_env": (int, ">=", 1), "distill.minibatch_size": (int, ">=", 1),
+    "distill.num_learning_epochs": (int, ">=", 1), "distill.learning_rate": (float, ">", 0),
+    "student.n_codes": (int, ">=", 1), "prior.history": (int, ">=", 1), "human_goal_horizon_s": (float, ">=", 0),
+}  # fmt: skip
+STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
+                     "accuracy_steps": (int, ">=", 1), "prior_horizon_s": (float, ">", 0),
+                     "prior_temperature": (float, ">", 0)}  # fmt: skip
+
+
+def validate_stage2_config(cfg) -> None:
+    check_fields(cfg, "stage-2 train config", STAGE2_TRAIN_RULES)
+
+
+def validate_stage2_eval_config(cfg) -> None:
+    check_fields(cfg, "stage-2 eval config", STAGE2_EVAL_RULES)
+
+
+def register_configs() -> None:
+    """Register the schemas under the names used by ``configs/train.yaml`` and ``configs/eval.yaml``."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="eval_schema", node=EvalConfig)
+    cs.store(name="train_stage2_schema", node=Stage2Config)
+    cs.store(name="eval_stage2_schema", node=Stage2EvalConfig)

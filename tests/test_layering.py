@@ -1,0 +1,53 @@
+"""The package layering of docs/architecture.md, checked on the source (every import, also inside functions):
+
+utils import nothing of chip; robot/assets/sim/motion/context/models never import envs, policies, algorithms,
+stages or eval; models never import sim or envs; policies and algorithms never import stages.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+CHIP = Path(__file__).parents[1] / "chip"
+HIGH = {"envs", "policies", "algorithms", "stages", "eval"}
+FORBIDDEN = {
+    "utils": {"*"},
+    "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
+    "models": HIGH | {"sim"},
+    "policies": {"stages", "eval"}, "algorithms": {"stages", "eval", "envs"},
+}  # fmt: skip
+
+
+def chip_imports(path: Path) -> set[str]:
+    """First sub-package of every ``chip.X`` module the file imports."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+            [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []  # fmt: skip
+        for name in names:
+            parts = name.split(".")
+            if parts[0] == "chip" and len(parts) > 1:
+                found.add(parts[1])
+            elif parts[0] == "chip":
+                found.add("<chip>")
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_lower_layers_never_import_higher_ones(package):
+    bad = {}
+    for path in sorted((CHIP / package).rglob("*.py")):
+        imported = chip_imports(path) - {package}
+        hits = imported if "*" in FORBIDDEN[package] else imported & FORBIDDEN[package]
+        if hits:
+            bad[str(path.relative_to(CHIP.parent))] = sorted(hits)
+    assert not bad, f"chip/{package} imports higher layers: {bad}"
+
+
+def test_the_checker_sees_imports_inside_functions(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("def f():\n    from chip.stages.stage1 import train\n    import chip.envs.core\n")
+    assert chip_imports(f) == {"stages", "envs"}
