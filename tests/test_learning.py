@@ -30,7 +30,9 @@ def survival(env, runner) -> int:
 def test_ppo_keeps_a_standing_clip_up_longer(tmp_path):
     torch.manual_seed(0)
     lib = MotionLibrary([synthetic_clip("locomotion", 10.0, name="stand")], "cpu", progress=False)
-    env = TrackingEnv(TrackingEnvConfig(episode_length_s=11.0), lib, num_envs=NUM_ENVS, device="cpu", seed=0)
+    # measured on MuJoCo-Warp (64 -> 86); on the C MuJoCo backend the same 40 iterations gave 64 -> 73
+    cfg = TrackingEnvConfig(episode_length_s=11.0, sim_backend="warp")
+    env = TrackingEnv(cfg, lib, num_envs=NUM_ENVS, device="cpu", seed=0)
     ppo = OmegaConf.structured(PPOConfig())
     runner = ChipRunner(env, rsl_rl_config(ppo, NUM_ENVS, 10**9), log_dir=None, device="cpu", run_config={})
     before = survival(env, runner)

@@ -28,7 +28,9 @@ STEPS = 40
 
 def rollout() -> dict[str, torch.Tensor]:
     lib = MotionLibrary(CLIPS, "cpu", progress=False)
-    env = TrackingEnv(TrackingEnvConfig(), lib, num_envs=4, device="cpu", seed=3)
+    # recorded on MuJoCo-Warp (the GPU path and the reference); the C MuJoCo backend is compared to it in
+    # tests/test_sim_backends.py with its own tolerances
+    env = TrackingEnv(TrackingEnvConfig(sim_backend="warp"), lib, num_envs=4, device="cpu", seed=3)
     env.reset_to(torch.arange(4), torch.tensor([0, 1, 2, 3]), torch.tensor([0.1, 0.3, 0.2, 0.8]))
     gen = torch.Generator().manual_seed(7)
     out: dict[str, list[torch.Tensor]] = {}
