@@ -156,3 +156,17 @@ def test_killed_write_leaves_last_good_checkpoint(tmp_path, monkeypatch):
     # the writer's partial file is hidden (.model_1.pt.<pid>.tmp, never a model_*.pt) and removed on the kill
     assert partial == [(tmp_path / f".model_1.pt.{os.getpid()}.tmp", True)]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["model_1.pt"]
+
+
+def test_setup_line_names_device_backend_and_auto_scale(capsys):
+    from chip.stages.stage1 import CPU_NUM_ENVS, announce_setup
+
+    cfg = config("train", "stage=1", "device=cpu")
+    assert cfg.num_envs == 0  # the default means auto
+    line = announce_setup(cfg, "cpu")
+    assert cfg.num_envs == CPU_NUM_ENVS == 64
+    assert "device=cpu (requested)" in line and "sim backend=mujoco (auto: C MuJoCo" in line
+    assert "num_envs=64 (auto for the CPU; num_envs=N overrides)" in line and line in capsys.readouterr().out
+    cfg = config("train", "stage=1", "device=cpu", "num_envs=8", "env.sim_backend=warp")
+    line = announce_setup(cfg, "cpu")
+    assert cfg.num_envs == 8 and "num_envs=8 (requested)" in line and "sim backend=warp (requested)" in line

@@ -25,7 +25,7 @@ class TrainConfig:
     stage: int = 1
     expert: str = "trashcan"
     corpus: str = "data/corpus"
-    num_envs: int = 4096
+    num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (per rank under torchrun); num_envs=N always wins
     max_iterations: int = 2000
     device: str = "auto"  # auto = cuda if available, else cpu
     seed: int = 0
@@ -59,7 +59,7 @@ class EvalConfig:
 
 
 TRAIN_RULES = {
-    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
+    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 0), "save_interval": (int, ">=", 1),
     "keep_checkpoints": (int, ">=", 0), "ppo.num_steps_per_env": (int, ">=", 1),
     "ppo.minibatch_size": (int, ">=", 1), "ppo.num_learning_epochs": (int, ">=", 1),
     "ppo.learning_rate": (float, ">", 0), "env.episode_length_s": (float, ">", 0),

@@ -301,6 +301,29 @@ def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed
     atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
 
 
+CPU_NUM_ENVS, CUDA_NUM_ENVS = 64, 4096  # num_envs=0 (auto)
+
+
+def announce_setup(cfg: DictConfig, device: str, info: distributed.DistInfo | None = None) -> str:
+    """Resolve ``num_envs=0`` (auto) for ``device`` in ``cfg`` and print (rank 0) one line saying which device,
+    sim backend and scale were chosen and why; returns that line."""
+    from chip.sim.backends import resolve_backend
+
+    why_device = "requested" if cfg.device not in ("auto", None) else \
+        ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
+    backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
+    if cfg.num_envs == 0:
+        cfg.num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
+        why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
+    else:
+        why_envs = "requested"
+    line = (f"[stage1] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
+            f"num_envs={cfg.num_envs} ({why_envs})")  # fmt: skip
+    if info is None or info.is_main:
+        print(line, flush=True)
+    return line
+
+
 def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
@@ -313,6 +336,7 @@ def train(cfg: DictConfig) -> Path:
     expert_categories(cfg.expert)  # fail fast on a typo
     info = distributed.dist_info()
     device = resolve_device(cfg.device, info)
+    announce_setup(cfg, device, info)
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
@@ -340,6 +364,9 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     the same global batch as one process with N·``num_envs`` envs. ``log_dir=None``: no files (ranks > 0).
     """
     info = distributed.dist_info() if info is None else info
+    if cfg.num_envs < 1:
+        raise ConfigError(f"num_envs={cfg.num_envs}: 0 (auto) is resolved by train() (announce_setup); "
+                          "make_runner needs num_envs >= 1")  # fmt: skip
     train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
     per_rank = cfg.num_envs * cfg.ppo.num_steps_per_env
     if train_cfg["algorithm"]["num_mini_batches"] > per_rank:
@@ -375,6 +402,9 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
         ranks = f" x {info.world_size} ranks" if info.is_distributed else ""
         print(f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
               f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
+    if info.is_main:
+        print("[stage1] collecting the first rollout (a fresh GPU host compiles its kernels first, ~1-2 min); "
+              "then one report per iteration with its ETA", flush=True)  # fmt: skip
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
