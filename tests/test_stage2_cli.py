@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli import run_script as cli
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
@@ -32,14 +33,6 @@ TINY = ["num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1", "dist
         "distill.minibatch_size=16", "distill.num_learning_epochs=1", "distill.teacher_forcing_iterations=2",
         "student.encoder_hidden=[32]", "student.decoder_hidden=[32]", "student.n_codes=8", "student.code_dim=8",
         "prior.d_model=32", "prior.n_layers=1", "prior.n_heads=2", "prior.d_ff=64", "prior.tokenizer_hidden=32"]  # fmt: skip
-
-
-def cli(script: str, *overrides: str, full_error: bool = True) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    if full_error:
-        env["HYDRA_FULL_ERROR"] = "1"
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
 
 
 @pytest.fixture(scope="module")

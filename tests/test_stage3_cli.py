@@ -5,15 +5,12 @@ JSON + markdown; the pretrained-prior-only evaluation; clear errors. One warp mo
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from cli import run_script as cli
 
-from chip import REPO_ROOT
 from chip.context import BPS, ContextSchema
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
@@ -26,14 +23,6 @@ ROOMS = "env.scenes=[room_000,room_001]"
 TINY = ["num_envs=4", "max_iterations=2", "device=cpu", ROOMS, "env.pool_points=256", "env.text=false",
         "ppo.num_steps_per_env=4", "ppo.minibatch_size=8", "critic.d_model=16", "critic.n_heads=2", "critic.d_ff=32",
         "critic.head=[16]"]  # fmt: skip
-
-
-def cli(script: str, *overrides: str, full_error: bool = True) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
-    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    if full_error:
-        env["HYDRA_FULL_ERROR"] = "1"
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
 
 
 @pytest.fixture(scope="module")

@@ -5,14 +5,14 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from cli import run_script
 from hydra import compose, initialize_config_dir
 
-from chip import CONFIGS_DIR, REPO_ROOT
+from chip import CONFIGS_DIR
 from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
 from chip.stages.config import register_configs
@@ -23,9 +23,7 @@ register_configs()
 
 
 def cli(script: str, *overrides: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / script), *overrides]
-    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)
+    out = run_script(script, *overrides)
     assert out.returncode == 0, f"{script} failed:\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}"
     return out
 

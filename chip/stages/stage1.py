@@ -59,7 +59,7 @@ POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later 
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               NotImplementedError, distributed.DistributedError)  # fmt: skip
+               distributed.DistributedError)  # fmt: skip
 
 
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
