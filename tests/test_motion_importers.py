@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import importlib.util
 import pickle
+import subprocess
+import sys
 
 import mujoco
 import numpy as np
@@ -162,6 +164,66 @@ def test_gmr_refuses_code_in_pickle(tmp_path):
         pickle.dump({"fps": 30, "hook": print}, f)  # a callable: a real payload would run on plain pickle.load
     with pytest.raises(MotionFormatError, match="refusing"):
         import_file(path, "gmr")
+
+
+class _Call:
+    """Pickles as ``fn(*args)`` then ``__setstate__(state)``: lets a test write any pickle a file could hold."""
+
+    def __init__(self, fn, args, state=None):
+        self.fn, self.args, self.state = fn, args, state
+
+    def __reduce__(self):
+        return (self.fn, self.args) if self.state is None else (self.fn, self.args, self.state)
+
+
+def _crafted_object_array_pickle(path):
+    """A GMR-shaped pickle whose ``root_pos`` is a structured array with an object field over the bytes 'AAAA...'.
+
+    The dtype's state declares flags 0, so numpy's ``ndarray.__setstate__`` takes raw bytes for it and any read
+    of the field dereferences 0x4141414141414141: plain ``pickle.load`` (or an allow-list that lets
+    ``numpy.dtype`` run) crashes the process with a segfault.
+    """
+    from numpy._core.multiarray import _reconstruct
+
+    obj = _Call(np.dtype, ("O8", False, True), (3, "|", None, None, None, -1, -1, 63))
+    void = _Call(np.dtype, ("V8", False, True), (3, "|", None, ("a",), {"a": (obj, 0)}, 8, 1, 0))
+    arr = _Call(_reconstruct, (np.ndarray, (0,), b"b"), (1, (1,), void, False, b"\x41" * 8))
+    path.write_bytes(pickle.dumps({"fps": 30.0, "root_pos": arr, "root_rot": arr, "dof_pos": arr}, protocol=2))
+    return path
+
+
+def test_gmr_refuses_crafted_object_dtype_without_crashing(tmp_path):
+    evil = _crafted_object_array_pickle(tmp_path / "evil.pkl")
+    # in a child process: the unsafe behaviour is a segfault, which must fail this test, not kill pytest
+    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "import_motion.py"), "--format", "gmr",
+                           str(evil), str(tmp_path / "out.npz")], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {evil}: field '<file>'"), proc.stderr
+    assert "refusing dtype 'V8'" in lines[0] and not (tmp_path / "out.npz").exists()
+    # the bare object dtype and a protocol-5 buffer of it are refused the same way (no numpy callable runs)
+    with pytest.raises(MotionFormatError, match="refusing dtype 'O8'"):
+        _crafted = tmp_path / "obj.pkl"
+        _crafted.write_bytes(pickle.dumps({"x": np.array([1.0, None], dtype=object)}))
+        import_file(_crafted, "gmr")
+    with pytest.raises(MotionFormatError, match="does not match shape"):  # bytes shorter than the shape says
+        short = _Call(np.dtype, ("f8", False, True), (3, "<", None, None, None, -1, -1, 0))
+        from numpy._core.multiarray import _reconstruct
+
+        bad = _Call(_reconstruct, (np.ndarray, (0,), b"b"), (1, (1000,), short, False, b"\x00" * 8))
+        (tmp_path / "short.pkl").write_bytes(pickle.dumps({"fps": 30.0, "root_pos": bad}))
+        import_file(tmp_path / "short.pkl", "gmr")
+
+
+@pytest.mark.parametrize("protocol", range(6))
+def test_gmr_reads_numeric_arrays_of_every_pickle_protocol(tmp_path, protocol):
+    pos, quat, joints = _truth(30.0, 31)
+    data = {"fps": np.float64(30.0), "root_pos": pos.astype(">f8"), "root_rot": _xyzw(quat).astype(np.float32),
+            "dof_pos": np.asfortranarray(joints), "link_body_list": ["pelvis"], "local_body_pos": np.zeros((0, 3))}  # fmt: skip
+    path = tmp_path / "m.pkl"
+    path.write_bytes(pickle.dumps(data, protocol=protocol))
+    clip = import_file(path, "gmr")
+    _assert_matches(clip, pos[::3], quat[::3], joints[::3], every=5, atol=1e-6)  # float32 quaternions
 
 
 # ---------------------------------------------------------------------------------------------- unitree csv

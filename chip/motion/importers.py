@@ -10,7 +10,8 @@ Formats (``FORMATS``):
 - ``omniretarget``: ``.npz`` with ``qpos`` (T, 36 + 7 O): root xyz, root wxyz, 29 joints, then per object
   xyz + wxyz; ``fps`` from the file or the ``fps`` argument.
 - ``gmr``: GMR pickle dict: ``fps``, ``root_pos`` (T, 3), ``root_rot`` (T, 4) **xyzw**, ``dof_pos`` (T, 29).
-  Read with a restricted unpickler (numpy arrays and builtins only).
+  Read with a restricted unpickler: numeric numpy arrays (``SAFE_DTYPES``) and plain values only; no
+  numpy callable is handed to the pickle (a crafted dtype state would let it build object arrays over raw bytes).
 - ``unitree_csv``: LAFAN1-style csv without header, 36 columns per row: root xyz, quaternion **xyzw**,
   29 joint angles; 30 fps unless ``fps`` is given.
 
@@ -244,29 +245,126 @@ def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
     )
 
 
-class _ArrayUnpickler(pickle.Unpickler):
-    """Unpickles dicts of numpy arrays and plain Python values only (no arbitrary code)."""
+# GMR pickles hold dicts of plain numeric arrays. The unpickler below hands the pickle none of numpy's own
+# callables: ``numpy.dtype`` with a crafted state can declare object fields over raw bytes and
+# ``ndarray.__setstate__`` then reads attacker bytes as object pointers (a segfault, or worse). Each numpy
+# global resolves to a small builder that accepts only a plain numeric dtype (``SAFE_DTYPES``) and builds the
+# array itself with ``np.frombuffer`` from bytes of exactly the declared size.
+SAFE_DTYPES = frozenset(f"{k}{n}" for k, sizes in (("b", (1,)), ("i", (1, 2, 4, 8)), ("u", (1, 2, 4, 8)),
+                                                   ("f", (2, 4, 8))) for n in sizes)  # fmt: skip
+MAX_PICKLE_DEPTH = 32  # nesting of dicts/lists in a GMR pickle
 
-    ALLOWED = {
-        ("numpy", "ndarray"), ("numpy", "dtype"),
-        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-        ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
-        ("builtins", "list"), ("builtins", "dict"), ("builtins", "tuple"), ("builtins", "float"),
-        ("collections", "OrderedDict"), ("_codecs", "encode"),
+
+class _DTypeSpec:
+    """What the pickle's ``numpy.dtype(name, align, copy)`` builds: a checked numeric dtype."""
+
+    def __init__(self, name="", align=False, copy=True, *rest):
+        if not isinstance(name, str) or name not in SAFE_DTYPES or rest:
+            raise pickle.UnpicklingError(f"refusing dtype {name!r} (only numeric dtypes {sorted(SAFE_DTYPES)})")
+        self.dtype = np.dtype(name)
+
+    def __setstate__(self, state):
+        """Accepts only a plain dtype's state: (version, byte order, no sub-array/names/fields, sizes -1, flags 0)."""
+        ok = isinstance(state, tuple) and len(state) in (8, 9) and state[0] in (3, 4) and state[1] in ("<", ">", "|", "=")
+        if not ok or state[2:5] != (None, None, None) or state[5:8] != (-1, -1, 0):
+            raise pickle.UnpicklingError(f"refusing dtype state {state!r} (structured, object or sub-array dtype)")
+        if state[1] in "<>":
+            self.dtype = self.dtype.newbyteorder(state[1])
+
+
+def _checked_array(buf, spec, shape, fortran=False) -> np.ndarray:
+    if not isinstance(spec, _DTypeSpec):
+        raise pickle.UnpicklingError(f"refusing array dtype {type(spec).__name__} (only numeric dtypes)")
+    if not isinstance(shape, tuple) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+        raise pickle.UnpicklingError(f"refusing array shape {shape!r}")
+    if not isinstance(buf, (bytes, bytearray)) or len(buf) != int(np.prod(shape, dtype=np.int64)) * spec.dtype.itemsize:
+        raise pickle.UnpicklingError(f"refusing array data ({type(buf).__name__}) that does not match "
+                                     f"shape {shape} of {spec.dtype}")  # fmt: skip
+    return np.frombuffer(bytes(buf), dtype=spec.dtype).reshape(shape, order="F" if fortran else "C").copy()
+
+
+class _ArraySpec:
+    """What ``numpy...._reconstruct(ndarray, (0,), b'b')`` builds; BUILD then passes the array's state."""
+
+    def __init__(self, cls=None, shape=(0,), typecode=b"b"):
+        if cls is not _NDARRAY or shape != (0,) or typecode not in (b"b", "b"):
+            raise pickle.UnpicklingError("refusing a non-ndarray _reconstruct")
+        self.array = None
+
+    def __setstate__(self, state):
+        if not isinstance(state, tuple) or len(state) != 5 or state[0] != 1 or not isinstance(state[3], bool):
+            raise pickle.UnpicklingError("refusing an ndarray state that is not (1, shape, dtype, fortran, bytes)")
+        _, shape, spec, fortran, raw = state
+        self.array = _checked_array(raw, spec, shape, fortran)
+
+
+def _scalar(spec, raw):
+    """``numpy...multiarray.scalar(dtype, bytes)``: one numeric value."""
+    return _checked_array(raw, spec, ())[()]
+
+
+def _frombuffer(buf, spec, shape, order="C"):
+    """``numpy...numeric._frombuffer``: an array pickled with protocol 5 (buffer in-band)."""
+    return _checked_array(buf, spec, shape, order == "F")
+
+
+def _latin1(text="", encoding="latin1"):
+    """``_codecs.encode`` / ``bytes`` as protocol 0-2 pickles use them for bytes: str -> latin-1 bytes only."""
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1"):
+        raise pickle.UnpicklingError(f"refusing _codecs.encode({type(text).__name__}, {encoding!r})")
+    return text.encode("latin1")
+
+
+_NDARRAY = object()  # stands for numpy.ndarray; not callable, only accepted as _reconstruct's first argument
+
+
+def _finish(value, depth: int = 0):
+    """Replace array builders by their arrays (dicts, lists and tuples walked; nothing else is left)."""
+    if depth > MAX_PICKLE_DEPTH:
+        raise pickle.UnpicklingError(f"refusing a pickle nested deeper than {MAX_PICKLE_DEPTH}")
+    if isinstance(value, _ArraySpec):
+        if value.array is None:
+            raise pickle.UnpicklingError("refusing an ndarray without its data")
+        return value.array
+    if isinstance(value, _DTypeSpec):
+        return value.dtype
+    if value is _NDARRAY:
+        raise pickle.UnpicklingError("refusing a bare numpy.ndarray reference")
+    if isinstance(value, dict):
+        return {_finish(k, depth + 1): _finish(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_finish(v, depth + 1) for v in value)
+    return value
+
+
+class _ArrayUnpickler(pickle.Unpickler):
+    """Unpickles dicts/lists of numeric numpy arrays and plain Python values only (no code, no object dtypes)."""
+
+    ALLOWED: dict[tuple[str, str], object] = {
+        ("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): _DTypeSpec,
+        **{(m, "_reconstruct"): _ArraySpec for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+        **{(m, "scalar"): _scalar for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
+        **{(m, "_frombuffer"): _frombuffer for m in ("numpy.core.numeric", "numpy._core.numeric")},
+        ("_codecs", "encode"): _latin1, ("builtins", "bytes"): _latin1, ("__builtin__", "bytes"): _latin1,
+        ("collections", "OrderedDict"): dict,
     }  # fmt: skip
 
     def find_class(self, module: str, name: str):
         if (module, name) not in self.ALLOWED:
-            raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name} (only numpy arrays allowed)")
-        return super().find_class(module, name)
+            raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name} (only numeric numpy arrays allowed)")
+        return self.ALLOWED[(module, name)]
+
+
+def load_gmr_pickle(f) -> object:
+    """The object in a GMR pickle stream, numeric arrays and plain values only (``pickle.UnpicklingError``)."""
+    return _finish(_ArrayUnpickler(f).load())
 
 
 def read_gmr(path: Path, meta: ClipMeta) -> RawMotion:
     """GMR pickle: ``fps``, ``root_pos`` (T, 3), ``root_rot`` (T, 4) xyzw, ``dof_pos`` (T, 29)."""
     try:
         with open(path, "rb") as f:
-            data = _ArrayUnpickler(f).load()
+            data = load_gmr_pickle(f)
     except Exception as e:  # noqa: BLE001 - refused globals, truncation, UnicodeDecodeError, ...
         raise MotionFormatError(path, "<file>", f"expected a GMR pickle of numpy arrays ({_reason(e)})") from e
     if not isinstance(data, dict):
