@@ -14,7 +14,14 @@ import pytest
 
 from chip import REPO_ROOT
 from chip.motion.clip import MotionClip, MotionFormatError
-from chip.motion.importers import ISAACLAB_JOINT_ORDER, ClipMeta, import_file, import_path
+from chip.motion.importers import (
+    ISAACLAB_BODY_ORDER,
+    ISAACLAB_JOINT_ORDER,
+    JOINT_BODY,
+    ClipMeta,
+    import_file,
+    import_path,
+)
 from chip.motion.kinematics import clip_kinematics
 from chip.robot import g1
 
@@ -100,13 +107,56 @@ def test_beyondmimic_isaaclab_joint_order_detected_by_fk(tmp_path):
     _assert_matches(clip, pos, quat, joints, atol=1e-9)
 
 
+def test_beyondmimic_body_order_reordered_by_name_established_or_refused(tmp_path):
+    model = g1.load_model()
+    for j in g1.JOINT_NAMES:  # each joint moves the body JOINT_BODY names (read off the MuJoCo model)
+        assert model.body(model.jnt_bodyid[model.joint(j).id]).name == JOINT_BODY[j]
+    # PhysX / IsaacLab breadth-first body order of the G1 (as IsaacLab's articulation lists it)
+    assert ISAACLAB_BODY_ORDER[:7] == ("pelvis", "left_hip_pitch_link", "right_hip_pitch_link", "waist_yaw_link",
+                                       "left_hip_roll_link", "right_hip_roll_link", "waist_roll_link")  # fmt: skip
+    assert ISAACLAB_BODY_ORDER[-2:] == ("left_wrist_yaw_link", "right_wrist_yaw_link")
+    assert sorted(ISAACLAB_BODY_ORDER) == sorted(g1.BODY_NAMES)
+    pos, quat, joints = _truth(50.0, 30)
+    body_pos, body_quat = _mj_bodies(pos, quat, joints)
+    isaac_b = [g1.BODY_NAMES.index(n) for n in ISAACLAB_BODY_ORDER]
+    isaac_j = [g1.JOINT_NAMES.index(n) for n in ISAACLAB_JOINT_ORDER]
+
+    def save(name, bodies, jcols=None, **extra):
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, fps=50.0, joint_pos=joints[:, jcols if jcols is not None else slice(None)],
+                 body_pos_w=body_pos[:, bodies], body_quat_w=body_quat[:, bodies], **extra)  # fmt: skip
+        return path
+
+    # named: PhysX body order and PhysX joint order, reordered by the names
+    named = save("named", isaac_b, isaac_j, body_names=np.array(ISAACLAB_BODY_ORDER),
+                 joint_names=np.array(ISAACLAB_JOINT_ORDER))  # fmt: skip
+    _assert_matches(import_file(named, "beyondmimic"), pos, quat, joints, atol=1e-9)
+    # unnamed: PhysX body order established by FK (Unitree joint order), and both PhysX orders
+    _assert_matches(import_file(save("physx_bodies", isaac_b), "beyondmimic"), pos, quat, joints, atol=1e-9)
+    both = save("physx_both", isaac_b, isaac_j)
+    with pytest.raises(MotionFormatError, match="no known body order.*it fits with --joint-order isaaclab") as e:
+        import_file(both, "beyondmimic")
+    assert e.value.field == "body_names"
+    _assert_matches(import_file(both, "beyondmimic", ClipMeta(joint_order="isaaclab")), pos, quat, joints, atol=1e-9)
+    # unnamed and in no known order (pelvis still first, the rest shuffled): refused, nothing imported
+    shuffled = [0, *(1 + RNG.permutation(29))]
+    with pytest.raises(MotionFormatError, match="cannot establish the body order") as e:
+        import_file(save("shuffled", shuffled), "beyondmimic")
+    assert e.value.field == "body_names" and "mujoco" in str(e.value) and "isaaclab" in str(e.value)
+    extra_body = np.concatenate([body_pos, body_pos[:, :1]], axis=1)  # 31 columns: no known order has 31
+    path = tmp_path / "b31.npz"
+    np.savez(path, fps=50.0, joint_pos=joints, body_pos_w=extra_body, body_quat_w=np.concatenate([body_quat, body_quat[:, :1]], 1))
+    with pytest.raises(MotionFormatError, match="has 31 bodies, not the G1's 30: cannot establish"):
+        import_file(path, "beyondmimic")
+
+
 def test_beyondmimic_full_qpos_with_object_resampled(tmp_path):
     pos, quat, joints = _truth(30.0, 31)
     obj_pos = pos + [0.5, 0.0, -0.3]
     path = tmp_path / "bm36.npz"
+    body_pos, body_quat = _mj_bodies(pos, quat, joints)  # unnamed bodies in MuJoCo order: FK-checked
     np.savez(path, fps=30.0, joint_pos=np.concatenate([pos, quat, joints], axis=1),
-             body_pos_w=np.zeros((31, 30, 3)), body_quat_w=np.zeros((31, 30, 4)),  # ignored with 36-D qpos
-             object_pos_w=obj_pos, object_quat_w=quat)  # fmt: skip
+             body_pos_w=body_pos, body_quat_w=body_quat, object_pos_w=obj_pos, object_quat_w=quat)  # fmt: skip
     clip = import_file(path, "beyondmimic", ClipMeta(category="box_transport", object_assets=("box",)))
     assert clip.fps == 50.0 and clip.num_frames == 51
     _assert_matches(clip, pos[::3], quat[::3], joints[::3], every=5, atol=1e-9)  # shared instants 0.1 s apart

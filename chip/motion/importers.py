@@ -6,7 +6,10 @@ Formats (``FORMATS``):
   or the full qpos (T, 36) = root xyz, root wxyz, 29 joints; ``body_pos_w`` (T, B, 3), ``body_quat_w``
   (T, B, 4) wxyz; optional ``joint_names``, ``body_names``, ``object_pos_w`` (T, 3) or (T, O, 3),
   ``object_quat_w`` (T, 4) or (T, O, 4) wxyz. With 29-D ``joint_pos`` the root is the body named ``pelvis``
-  (or the first body when there are no ``body_names``). Body poses are otherwise ignored (recomputed by FK).
+  (or the first body when there are no ``body_names``). ``body_pos_w`` is checked against FK of the joints:
+  by name when ``body_names`` are given; without them its columns must match one known body order
+  (``BODY_ORDERS``: MuJoCo tree order or PhysX/IsaacLab breadth-first order, mjlab #777), else the file is
+  refused. Body poses are otherwise ignored (recomputed by FK).
 - ``omniretarget``: ``.npz`` with ``qpos`` (T, 36 + 7 O): root xyz, root wxyz, 29 joints, then per object
   xyz + wxyz; ``fps`` from the file or the ``fps`` argument.
 - ``gmr``: GMR pickle dict: ``fps``, ``root_pos`` (T, 3), ``root_rot`` (T, 4) **xyzw**, ``dof_pos`` (T, 29).
@@ -16,8 +19,8 @@ Formats (``FORMATS``):
   29 joint angles; 30 fps unless ``fps`` is given.
 
 Joints are assumed in Unitree order (``JOINT_NAMES``) unless the file names them or ``ClipMeta.joint_order``
-says ``isaaclab``; a beyondmimic file with ``body_names`` is also checked by FK against its ``body_pos_w``
-(a wrong joint order raises). Quaternions must be unit
+says ``isaaclab``; a beyondmimic file's ``body_pos_w`` is also checked by FK (a wrong joint or body
+order raises). Quaternions must be unit
 within ``IMPORT_QUAT_TOL`` (then renormalised). Every problem raises ``MotionFormatError`` naming the file, the
 field and what was expected; any other decode error of a file is converted to one at this boundary.
 
@@ -74,6 +77,11 @@ ISAACLAB_JOINT_ORDER: tuple[str, ...] = tuple(
     for side, j in group
 )
 JOINT_ORDERS = {"unitree": JOINT_NAMES, "isaaclab": ISAACLAB_JOINT_ORDER}
+# Each G1 joint moves the body after it in MuJoCo tree order (JOINT_NAMES[i] -> BODY_NAMES[i + 1]), so the
+# PhysX/IsaacLab body order is the pelvis then the bodies of ISAACLAB_JOINT_ORDER (breadth-first).
+JOINT_BODY: dict[str, str] = dict(zip(JOINT_NAMES, BODY_NAMES[1:]))
+ISAACLAB_BODY_ORDER: tuple[str, ...] = (BODY_NAMES[0], *(JOINT_BODY[j] for j in ISAACLAB_JOINT_ORDER))
+BODY_ORDERS = {"mujoco": BODY_NAMES, "isaaclab": ISAACLAB_BODY_ORDER}  # orders of unnamed body_pos_w columns
 UNITREE_CSV_FPS = 30.0
 SOURCE_FPS_RANGE = (TARGET_FPS / 20.0, TARGET_FPS * 20.0)  # 2.5 .. 1000 Hz: resample factor within 20x
 QPOS_DIM = 7 + NUM_JOINTS  # 36
@@ -217,10 +225,11 @@ def read_beyondmimic(path: Path, meta: ClipMeta) -> RawMotion:
         obj_quat = _quats(path, "object_quat_w", _numeric(path, "object_quat_w", obj_quat, 3, 4)).transpose(1, 0, 2)
         _same_length(path, joint_pos=jp, object_pos_w=obj_pos[0], object_quat_w=obj_quat[0])
     body_pos = None
-    if bodies is not None and "body_pos_w" in data:
+    if "body_pos_w" in data:  # checked against FK of the joints in to_clip (order by name, or established)
         body_pos = _numeric(path, "body_pos_w", data["body_pos_w"], 3, 3)
-        if body_pos.shape[:2] != (len(jp), len(bodies)):
-            raise MotionFormatError(path, "body_pos_w", f"expected shape ({len(jp)}, {len(bodies)}, 3), got {body_pos.shape}")
+        want = (len(jp), len(bodies) if bodies is not None else body_pos.shape[1])
+        if body_pos.shape[:2] != want:
+            raise MotionFormatError(path, "body_pos_w", f"expected shape ({want[0]}, {want[1]}, 3), got {body_pos.shape}")
     return RawMotion(fps, root_pos, root_quat, jp, names, obj_pos, obj_quat, bodies, body_pos)
 
 
@@ -422,7 +431,10 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
         raise MotionFormatError(path, "joint_pos", f"expected {NUM_JOINTS} joint columns, got {raw.joint_pos.shape[1]}")
     if raw.body_pos is not None:
         what = "joint_names" if raw.joint_names is not None else f"{meta.joint_order} joint order"
-        check_against_bodies(path, raw.root_pos, raw.root_quat, raw.joint_pos[:, perm], raw.body_names, raw.body_pos, what)
+        bodies = raw.body_names
+        if bodies is None:
+            bodies = establish_body_order(path, raw, perm, what, meta.joint_order)
+        check_against_bodies(path, raw.root_pos, raw.root_quat, raw.joint_pos[:, perm], bodies, raw.body_pos, what)
     num_obj = 0 if raw.object_pos is None else raw.object_pos.shape[0]
     assets = tuple(meta.object_assets) or ("object",) * num_obj
     if len(assets) != num_obj:
@@ -451,6 +463,22 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
     return out
 
 
+def body_fk_error(root_pos, root_quat, joint_pos, body_names, body_pos) -> float:
+    """Median distance (m) between FK of the joints (JOINT_NAMES order) and the file's ``body_pos (T, B, 3)``.
+
+    Bodies are matched by name (``body_names`` per column); the ones CHIP's G1 lacks are skipped; NaN when none
+    is shared. ``BODY_CHECK_FRAMES`` evenly spaced frames are compared.
+    """
+    shared = [b for b in body_names if b in BODY_NAMES]
+    if not shared:
+        return float("nan")
+    frames = np.unique(np.linspace(0, len(root_pos) - 1, min(BODY_CHECK_FRAMES, len(root_pos))).astype(int))
+    fk_pos, _ = fk_batched(np.concatenate([root_pos, root_quat, joint_pos], axis=1)[frames])  # (F, 30, 3)
+    ours = fk_pos[:, [BODY_NAMES.index(b) for b in shared]]
+    theirs = body_pos[frames][:, [list(body_names).index(b) for b in shared]]
+    return float(np.median(np.linalg.norm(ours - theirs, axis=-1)))
+
+
 def check_against_bodies(
     path: Path, root_pos, root_quat, joint_pos, body_names, body_pos, what: str = "joint order"
 ) -> float:
@@ -458,20 +486,52 @@ def check_against_bodies(
 
     Catches a wrong joint order (e.g. IsaacLab order read as Unitree order); bodies are matched by name.
     """
-    shared = [b for b in body_names if b in BODY_NAMES]
-    if not shared:
+    err = body_fk_error(root_pos, root_quat, joint_pos, body_names, body_pos)
+    if np.isnan(err):
         return 0.0
-    frames = np.unique(np.linspace(0, len(root_pos) - 1, min(BODY_CHECK_FRAMES, len(root_pos))).astype(int))
-    fk_pos, _ = fk_batched(np.concatenate([root_pos, root_quat, joint_pos], axis=1)[frames])  # (F, 30, 3)
-    ours = fk_pos[:, [BODY_NAMES.index(b) for b in shared]]
-    theirs = body_pos[frames][:, [body_names.index(b) for b in shared]]
-    err = float(np.median(np.linalg.norm(ours - theirs, axis=-1)))
     if err > BODY_CHECK_TOL:
         raise MotionFormatError(
             path, "joint_pos", f"joints read with the {what} do not reproduce body_pos_w (median FK error {err:.3f} m "
             f"> {BODY_CHECK_TOL} m); pass the right joint order (--joint-order {'/'.join(JOINT_ORDERS)})",
         )  # fmt: skip
     return err
+
+
+def establish_body_order(path: Path, raw: RawMotion, perm: np.ndarray, what: str, joint_order: str) -> tuple[str, ...]:
+    """Names of the columns of an unnamed ``body_pos_w``: the one order of ``BODY_ORDERS`` FK reproduces.
+
+    A BeyondMimic file saved in PhysX/IsaacLab body order but read as MuJoCo order trains a policy on the wrong
+    bodies (mjlab #777). Raises ``MotionFormatError`` (field ``body_names``) when no known order fits, when both
+    do, or when the file does not hold the G1's 30 bodies; names a joint order under which one would fit.
+    """
+    num = raw.body_pos.shape[1]
+    if num != len(BODY_NAMES):
+        raise MotionFormatError(path, "body_names", f"missing, and body_pos_w has {num} bodies, not the G1's "
+                                f"{len(BODY_NAMES)}: cannot establish the body order; save body_names with the file")  # fmt: skip
+
+    def errors(p: np.ndarray) -> dict[str, float]:
+        joints = raw.joint_pos[:, p]
+        return {k: body_fk_error(raw.root_pos, raw.root_quat, joints, names, raw.body_pos) for k, names in BODY_ORDERS.items()}
+
+    errs = errors(perm)
+    fits = [k for k, e in errs.items() if e <= BODY_CHECK_TOL]
+    if len(fits) == 1:
+        return BODY_ORDERS[fits[0]]
+    shown = ", ".join(f"{k} {e:.3f} m" for k, e in errs.items())
+    if len(fits) > 1:
+        raise MotionFormatError(path, "body_names", f"missing, and body_pos_w fits several body orders ({shown}): "
+                                "cannot establish the body order; save body_names with the file")  # fmt: skip
+    hint = ""
+    if raw.joint_names is None:
+        for order, names in JOINT_ORDERS.items():
+            other = errors(joint_permutation(str(path), names)) if order != joint_order else errs
+            if order != joint_order and min(other.values()) <= BODY_CHECK_TOL:
+                hint = f"; it fits with --joint-order {order}"
+    raise MotionFormatError(
+        path, "body_names", f"missing, and FK of the joints ({what}) reproduces body_pos_w in no known body order "
+        f"(median error {shown}; limit {BODY_CHECK_TOL} m): cannot establish the body order; save body_names and "
+        f"joint_names with the file{hint}",
+    )  # fmt: skip
 
 
 def import_file(path: str | Path, fmt: str, meta: ClipMeta | None = None) -> MotionClip:
