@@ -19,9 +19,10 @@ from chip import CONFIGS_DIR, REPO_ROOT
 from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
 from chip.stages.config import register_configs
-from chip.stages.stage1 import CHECKPOINT_KIND
+from chip.stages.stage1 import CHECKPOINT_KIND, TrainingInterrupted
 from chip.utils.checkpoint import (
     CheckpointError,
+    IterationSnapshot,
     RunDirLock,
     RunDirLocked,
     clean_stale_tmp,
@@ -182,3 +183,83 @@ def test_signal_saves_a_checkpoint_and_exits_nonzero(tmp_path, corpus, sig, code
     assert m, rest[-3000:]
     assert load_checkpoint(m.group(2), CHECKPOINT_KIND)["iteration"] == int(m.group(1))
     assert not (run_dir / ".lock").exists()
+
+
+# ------------------------------------------------------------------------------------------- interrupts (issue 22)
+def _interrupt_after_step(monkeypatch, n: int, on_interrupt=lambda: None) -> None:
+    """Raise KeyboardInterrupt right after the ``n``-th AdamW step (1-based): weights and Adam state half updated."""
+    real, count = torch.optim.AdamW.step, [0]
+
+    def step(self, *args, **kwargs):
+        out = real(self, *args, **kwargs)
+        count[0] += 1
+        if count[0] == n:
+            on_interrupt()
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", step)
+
+
+STEPS_PER_UPDATE = 5  # TINY: 2 envs x 4 steps = 1 mini-batch, ppo.num_learning_epochs = 5
+
+
+def _states_equal(a: dict, b: dict) -> bool:
+    keys = ("actor_state_dict", "critic_state_dict")
+    same = all(torch.equal(a[k][n], b[k][n]) for k in keys for n in a[k]) and a[keys[0]].keys() == b[keys[0]].keys()
+    adam = lambda c: [t for s in c["optimizer_state_dict"]["state"].values() for t in s.values()]  # noqa: E731
+    return same and all(torch.equal(x, y) for x, y in zip(adam(a), adam(b))) and a["learning_rate"] == b["learning_rate"]
+
+
+def test_interrupt_mid_update_saves_the_last_finished_iteration(tmp_path, corpus, monkeypatch, capsys):
+    base = [*TINY, f"corpus={corpus}", "log_git_diff=false"]
+    ref_dir, run_dir = tmp_path / "ref", tmp_path / "run"
+    run(config("train", *base, f"run_dir={ref_dir}", "max_iterations=2"), "train")  # clean iterations 0, 1
+    reference = load_checkpoint(ref_dir / "model_1.pt", CHECKPOINT_KIND)
+    _interrupt_after_step(monkeypatch, 2 * STEPS_PER_UPDATE + 3)  # inside iteration 2's update
+    with pytest.raises(TrainingInterrupted) as e:
+        run(config("train", *base, f"run_dir={run_dir}", "max_iterations=10", "save_interval=100"), "train")
+    assert e.value.checkpoint == run_dir / "model_1.pt"
+    assert sorted(p.name for p in run_dir.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]  # 0: rsl-rl's it%N==0
+    saved = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)
+    assert saved["iteration"] == 1 and _states_equal(saved, reference)  # the state after iteration 1, not 2's half
+    assert saved["elapsed_steps"] == reference["elapsed_steps"] == 2 * 2 * 4
+    assert "interrupted after iteration 1; saved" in capsys.readouterr().out
+
+
+def test_interrupt_never_replaces_a_clean_checkpoint(tmp_path, corpus, monkeypatch, capsys):
+    run_dir, clean = tmp_path / "run", {}
+    _interrupt_after_step(monkeypatch, 2 * STEPS_PER_UPDATE + 3,
+                          lambda: clean.update(bytes=(run_dir / "model_1.pt").read_bytes()))  # fmt: skip
+    with pytest.raises(TrainingInterrupted) as e:
+        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=10", "save_interval=1",
+                   "keep_checkpoints=0", "log_git_diff=false"), "train")  # fmt: skip
+    assert e.value.checkpoint == run_dir / "model_1.pt"
+    assert (run_dir / "model_1.pt").read_bytes() == clean["bytes"]  # untouched
+    assert sorted(p.name for p in run_dir.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    assert "already on disk; nothing new written" in capsys.readouterr().out
+
+
+def test_interrupt_before_the_first_iteration_finished_saves_nothing(tmp_path, corpus, monkeypatch, capsys):
+    run_dir = tmp_path / "run"
+    _interrupt_after_step(monkeypatch, 2)  # inside iteration 0's update
+    with pytest.raises(TrainingInterrupted, match="no checkpoint written") as e:
+        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=10",
+                   "log_git_diff=false"), "train")  # fmt: skip
+    assert e.value.checkpoint is None and e.value.exit_code == 130
+    assert not list(run_dir.glob("*.pt"))  # no model_0.pt "after iteration 0", no policy.pt
+    assert "interrupted before iteration 0 finished; nothing saved" in capsys.readouterr().out
+
+
+def test_iteration_snapshot_is_a_copy_and_tracks_what_is_on_disk():
+    w = torch.zeros(3)
+    snap = IterationSnapshot()
+    assert snap.iteration is None and snap.unsaved() is None
+    snap.record(4, {"net": {"w": w}, "lr": 1e-3, "groups": [{"m": w}]})
+    w += 1.0  # the live tensor moves on (the next update)
+    it, state = snap.unsaved()
+    assert it == 4 and torch.equal(state["net"]["w"], torch.zeros(3)) and torch.equal(state["groups"][0]["m"], torch.zeros(3))
+    snap.mark_saved(4, "model_4.pt")
+    assert snap.unsaved() is None and snap.saved_path == Path("model_4.pt")
+    snap.record(5, {"net": {"w": w}})
+    assert snap.unsaved()[0] == 5

@@ -43,6 +43,7 @@ from chip.stages.config import validate_eval_config, validate_train_config
 from chip.utils import distributed
 from chip.utils.checkpoint import (
     CheckpointError,
+    IterationSnapshot,
     RunDirLock,
     RunDirLocked,
     atomic_write_text,
@@ -118,7 +119,9 @@ def schema_mismatch(saved: dict | None, schema: dict) -> str | None:
 class ChipRunner(OnPolicyRunner):
     """``OnPolicyRunner`` writing CHIP checkpoints (atomic, schema-versioned, with the resolved config).
 
-    Pruning keeps the ``keep_checkpoints`` newest ``model_*.pt`` that this runner wrote (``self.written``);
+    Pruning keeps the ``keep_checkpoints`` newest ``model_*.pt`` that this runner wrote (``self.written``).
+    After each PPO update the finished iteration's state is cloned into ``self.snapshot``
+    (``chip.utils.checkpoint.IterationSnapshot``): an interrupt saves that, never the live state.
     ``log_git_diff=False`` stops rsl-rl writing ``<log_dir>/git/*.diff`` (commit, status, uncommitted diff).
     """
 
@@ -130,6 +133,11 @@ class ChipRunner(OnPolicyRunner):
         self.keep_checkpoints = keep_checkpoints
         self.last_checkpoint: Path | None = None
         self.written: list[Path] = []  # model_*.pt written by this runner, oldest first
+        self.writes_checkpoints = log_dir is not None
+        self.snapshot = IterationSnapshot()  # the last finished iteration: what an interrupt saves
+        self._next_iteration = self.current_learning_iteration
+        self._ppo_update = self.alg.update
+        self.alg.update = self._update_and_snapshot  # rsl-rl's learn() calls alg.update() once per iteration
         if log_git_diff:
             self.add_git_repo_to_log(str(REPO_ROOT / "chip"))
         else:
@@ -156,22 +164,50 @@ class ChipRunner(OnPolicyRunner):
                                                f"expected {expected!r}")  # fmt: skip
         distributed.init_process_group(expected, info)
 
-    def save(self, path: str, infos: dict | None = None) -> None:
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        self._next_iteration = self.current_learning_iteration  # the iteration the next update finishes
+        super().learn(num_learning_iterations, init_at_random_ep_len)
+
+    def _update_and_snapshot(self) -> dict:
+        """PPO's update, then (run-dir writer only) a snapshot of the now finished iteration (``self.snapshot``).
+
+        rsl-rl sets ``current_learning_iteration`` only after the update, so until then an interrupt would see
+        the previous iteration's number with half-updated weights; the snapshot is what an interrupt saves.
+        """
+        losses = self._ppo_update()
+        if self.writes_checkpoints:
+            steps = self.cfg["num_steps_per_env"] * self.env.num_envs * self.gpu_world_size  # logged after this
+            self.snapshot.record(self._next_iteration, self.checkpoint_state(int(self.logger.tot_timesteps) + steps))
+        self._next_iteration += 1
+        return losses
+
+    def checkpoint_state(self, elapsed_steps: int | None = None, infos: dict | None = None) -> dict:
+        """The live training state as saved in ``model_*.pt`` (references the live tensors: clone to keep)."""
         state = self.alg.save()
         state["infos"] = infos
         state["obs_schema"] = self.env.unwrapped.obs_schema
         state["obs_dims"] = {g: v["size"] for g, v in state["obs_schema"].items()}  # legacy readers
         state["learning_rate"] = self.alg.learning_rate
-        state["elapsed_steps"] = int(self.logger.tot_timesteps)
+        state["elapsed_steps"] = int(self.logger.tot_timesteps if elapsed_steps is None else elapsed_steps)
         state["world_size"] = int(self.gpu_world_size)  # informational: resume works with any number of ranks
+        return state
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's periodic / final save: the live state, which at those points is a finished iteration."""
         it = self.current_learning_iteration
-        self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, it)
+        self.write_checkpoint(path, it, self.checkpoint_state(infos=infos))
+
+    def write_checkpoint(self, path: str | Path, iteration: int, state: dict) -> Path:
+        """Write ``model_<it>.pt`` and ``policy.pt`` of ``state`` (after ``iteration``), prune, mark it saved."""
+        self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, iteration)
         policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "obs_dims", "elapsed_steps")}
         policy["actor_state_dict"] = {k: v.cpu() for k, v in policy["actor_state_dict"].items()}  # loads anywhere
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
-                        CHECKPOINT_KIND, it)  # fmt: skip
+                        CHECKPOINT_KIND, iteration)  # fmt: skip
         self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
         self.written = prune_checkpoints(self.written, self.keep_checkpoints)
+        self.snapshot.mark_saved(iteration, self.last_checkpoint)
+        return self.last_checkpoint
 
     def load_checkpoint(self, ckpt: dict) -> None:
         """Restore actor, critic (incl. normalisers), optimizer and lr; continue after its iteration."""
@@ -245,11 +281,13 @@ def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> N
 
 # ------------------------------------------------------------------------------------------- train
 class TrainingInterrupted(Exception):
-    """Training stopped by SIGINT/SIGTERM after saving ``checkpoint``; ``exit_code`` is 128 + signal (130/143)."""
+    """Training stopped by SIGINT/SIGTERM; ``checkpoint``: the last finished iteration's (None if none finished
+    and nothing was resumed); ``exit_code`` is 128 + signal (130/143)."""
 
     def __init__(self, signum: int, checkpoint: Path | None) -> None:
         self.signum, self.checkpoint, self.exit_code = signum, checkpoint, 128 + signum
-        super().__init__(f"training interrupted by {signal.Signals(signum).name}; checkpoint {checkpoint}")
+        saved = f"checkpoint {checkpoint}" if checkpoint else "no checkpoint written"
+        super().__init__(f"training interrupted by {signal.Signals(signum).name}; {saved}")
 
 
 class _Terminated(KeyboardInterrupt):
@@ -328,8 +366,8 @@ def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
     The run dir is ``run_dir=`` if given, else the resumed checkpoint's directory, else a new timestamped one;
-    it is locked for the run (``RunDirLock``). SIGINT and SIGTERM save a checkpoint, then raise
-    ``TrainingInterrupted`` (the CLI exits 130 / 143). Under torchrun every rank trains (one env each) in one
+    it is locked for the run (``RunDirLock``). SIGINT and SIGTERM save the last finished iteration (if not
+    already on disk; ``save_on_interrupt``), then raise ``TrainingInterrupted`` (the CLI exits 130 / 143). Under torchrun every rank trains (one env each) in one
     process group; only rank 0 locks and writes the run dir, the other ranks return None.
     """
     validate_train_config(cfg)
@@ -413,15 +451,35 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
             signal.signal(signal.SIGTERM, prev_sigterm)  # a second SIGTERM kills; the write is atomic
         if not info.is_main:  # rank 0 saves (all ranks hold the same weights)
             raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
-        path = run_dir / f"model_{runner.current_learning_iteration}.pt"
-        runner.save(str(path))
+        path = save_on_interrupt(runner, run_dir, cfg.resume)
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
-        print(f"[stage1] interrupted after iteration {runner.current_learning_iteration}; saved {path}")
         raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
     if info.is_main:
         print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
     return runner.last_checkpoint
+
+
+def save_on_interrupt(runner: ChipRunner, run_dir: Path, resumed_from: str | None) -> Path | None:
+    """Save the last *finished* iteration (``runner.snapshot``) after an interrupt; returns its checkpoint.
+
+    Never the live state (mid-rollout normalisers, mid-update weights), never a clean checkpoint replaced:
+    if that iteration is already on disk nothing is written, and before the first iteration finished nothing is.
+    """
+    snap = runner.snapshot
+    pending = snap.unsaved()
+    if pending is not None:
+        it, state = pending
+        path = runner.write_checkpoint(run_dir / f"model_{it}.pt", it, state)
+        print(f"[stage1] interrupted after iteration {it}; saved {path}")
+        return path
+    if snap.iteration is None:
+        kept = f"; the run's last checkpoint is still {resumed_from}" if resumed_from else ""
+        print(f"[stage1] interrupted before iteration {runner._next_iteration} finished; nothing saved{kept}")
+        return Path(resumed_from) if resumed_from else None
+    print(f"[stage1] interrupted after iteration {snap.iteration}; saved {snap.saved_path} (already on disk; "
+          "nothing new written)")  # fmt: skip
+    return snap.saved_path
 
 
 # ------------------------------------------------------------------------------------------- evaluate

@@ -6,16 +6,31 @@ A checkpoint is one ``torch.save`` dict::
      "config_yaml": <same, as yaml text>, "iteration": int, ...state dicts...}
 
 A run killed mid-write leaves only a hidden ``.<name>.<pid>.tmp`` file behind (removed by ``clean_stale_tmp``
-at the next start); the previous checkpoint stays intact. Checkpoints are loaded with
+at the next start); the previous checkpoint stays intact. A write that fails for want of space or permission
+raises ``WriteFailed`` (one line naming the file; the previous file intact). Checkpoints are loaded with
 ``torch.load(weights_only=True)``: only tensors, dicts, lists, strings and numbers, never pickled code.
+
+Never losing or mixing runs (for every stage's training loop and CLI):
+
+- ``IterationSnapshot``: the state of the last *finished* iteration, cloned on its device at the end of each
+  iteration; an interrupt saves that (``unsaved()``), never the live, half-updated state, and saves nothing when
+  that iteration is already on disk or none has finished.
+- ``refuse_existing_run(run_dir)``: a fresh run (no resume) into a directory that already holds a run stops.
+- ``refuse_to_replace(path, expected_kind)``: an output path may replace only a file of its own kind (the
+  ``kind`` field of a CHIP JSON/YAML/checkpoint, or a video for ``VIDEO_KIND``), never e.g. a checkpoint.
+- ``check_writable_dir(dir)``: create and probe an output directory up front (file in the way, read-only).
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import io
+import json
 import os
 import re
 import socket
+import tempfile
 from pathlib import Path
 
 import torch
@@ -28,19 +43,47 @@ class CheckpointError(ValueError):
     """A checkpoint is unreadable, of another schema or kind, or does not fit the current config."""
 
 
+class WriteFailed(OSError):
+    """A write failed for a reason the user can fix (disk full, quota, read-only, permission, a file in the way);
+    the message is one line naming the path, and the previous file is intact."""
+
+
+class OutputExists(ValueError):
+    """An output path holds something this command did not create (another run, a file of another kind)."""
+
+
+# errno -> what to tell the user (the write failures that are not bugs)
+_WRITE_ERRNO = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
+                errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
+                errno.EPERM: "operation not permitted", errno.ENOTDIR: "a parent is a file, not a directory",
+                errno.EEXIST: "a file is in the way of a directory", errno.EISDIR: "it is a directory"}  # fmt: skip
+
+
+def _write_failed(path: Path, e: OSError, what: str = "writing") -> WriteFailed:
+    reason = _WRITE_ERRNO.get(e.errno, e.strerror or type(e).__name__)
+    return WriteFailed(e.errno, f"{path}: {reason} while {what} it; any previous file there is unchanged")
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically: a same-directory temp file, fsync, then ``os.replace``."""
+    """Write ``data`` to ``path`` atomically: a same-directory temp file, fsync, then ``os.replace``.
+
+    A full disk, a quota, a read-only or forbidden directory, or a file in the way raise ``WriteFailed`` (one
+    line); the previous ``path`` is untouched and the temp file removed.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:  # an exception or a signal mid-write: the old file stays, the partial one goes
-        tmp.unlink(missing_ok=True)
+    except BaseException as e:  # an exception or a signal mid-write: the old file stays, the partial one goes
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(e, OSError) and not isinstance(e, WriteFailed) and e.errno in _WRITE_ERRNO:
+            raise _write_failed(path, e) from e
         raise
     try:  # persist the rename itself
         fd = os.open(path.parent, os.O_RDONLY)
@@ -190,3 +233,160 @@ def prune_checkpoints(written: list[Path], keep: int) -> list[Path]:
     for p in written[:-keep]:
         Path(p).unlink(missing_ok=True)
     return written[-keep:]
+
+
+# ------------------------------------------------------------------------------------------- interrupts
+def clone_state(obj):
+    """A deep copy of nested dicts / lists / tuples in which every tensor is a detached clone (same device)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().clone()
+    if isinstance(obj, dict):
+        return {k: clone_state(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(clone_state(v) for v in obj)
+    return obj  # numbers, strings, None: immutable
+
+
+class IterationSnapshot:
+    """The checkpoint state of the last *finished* training iteration, for the save on an interrupt.
+
+    An interrupt can land mid-rollout (normalisers already moved) or mid-update (weights and optimizer half
+    stepped); saving the live state then would write a state no iteration ever had under that iteration's
+    name. A training loop instead calls ``record(it, state)`` right after iteration ``it`` finished (the tensors
+    are cloned on their device: for Stage I's networks a few MB and well under a millisecond on a GPU), and
+    ``mark_saved(it, path)`` after each regular checkpoint. On an interrupt, ``unsaved()`` is what to write:
+    ``(iteration, state)`` of the last finished iteration, or None when that one is already on disk or no
+    iteration has finished (then nothing new is written). Usage::
+
+        snap = IterationSnapshot()
+        for it in range(start, end):
+            rollout(); update()
+            snap.record(it, checkpoint_state())
+            if it % save_interval == 0:
+                snap.mark_saved(it, save(f"model_{it}.pt", it, checkpoint_state()))
+        ...
+        except KeyboardInterrupt:
+            if (pending := snap.unsaved()) is not None:
+                save(f"model_{pending[0]}.pt", *pending)
+
+    ``record`` swaps in the new snapshot only once its copy is complete, so an interrupt inside ``record`` leaves
+    the previous finished iteration's snapshot.
+    """
+
+    def __init__(self) -> None:
+        self._latest: tuple[int, dict] | None = None
+        self.saved_iteration: int | None = None  # newest iteration known to be on disk
+        self.saved_path: Path | None = None
+
+    def record(self, iteration: int, state: dict) -> None:
+        """Keep a clone of ``state`` as the state after iteration ``iteration`` finished."""
+        snapshot = (int(iteration), clone_state(state))
+        self._latest = snapshot  # one assignment: never a half-copied snapshot
+
+    def mark_saved(self, iteration: int, path: str | Path | None = None) -> None:
+        """A checkpoint of the finished iteration ``iteration`` is on disk (at ``path``)."""
+        self.saved_iteration, self.saved_path = int(iteration), None if path is None else Path(path)
+
+    @property
+    def iteration(self) -> int | None:
+        """The last finished iteration (None before the first one finished)."""
+        return None if self._latest is None else self._latest[0]
+
+    def unsaved(self) -> tuple[int, dict] | None:
+        """``(iteration, state)`` of the last finished iteration if it is not on disk yet, else None."""
+        if self._latest is None or self._latest[0] == self.saved_iteration:
+            return None
+        return self._latest
+
+
+# ------------------------------------------------------------------------------------------- output paths
+RUN_MARKERS = ("config.yaml", "config_history.yaml", "policy.pt", "model_*.pt", "events.out.tfevents*")
+
+
+def existing_run_files(run_dir: str | Path, markers: tuple[str, ...] = RUN_MARKERS) -> list[str]:
+    """Names of the files in ``run_dir`` that show it holds a run (sorted; empty if none or no directory)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    return sorted({p.name for m in markers for p in run_dir.glob(m)})
+
+
+def refuse_existing_run(run_dir: str | Path, markers: tuple[str, ...] = RUN_MARKERS) -> None:
+    """Raise ``OutputExists`` if ``run_dir`` already holds a run (a fresh run would mix its files with it)."""
+    found = existing_run_files(run_dir, markers)
+    if found:
+        shown = ", ".join(found[:4]) + (f", ... ({len(found)} files)" if len(found) > 4 else "")
+        raise OutputExists(
+            f"run_dir {run_dir} already holds a run ({shown}); pass resume=<one of its model_*.pt> to continue "
+            "it, or another run_dir= for a new run"
+        )
+
+
+VIDEO_KIND = "video"  # MP4 / GIF files, recognised by their magic bytes
+
+
+def written_kind(path: str | Path) -> str | None:
+    """What CHIP wrote at ``path``: the ``kind`` field of a JSON object, YAML mapping or checkpoint,
+    ``VIDEO_KIND`` for an MP4/GIF, else None (not a CHIP file, or unreadable). Reads only what it needs."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError:
+        return None
+    if head[4:8] == b"ftyp" or head[:4] == b"GIF8":
+        return VIDEO_KIND
+    if head[:2] == b"PK":  # a torch zip checkpoint
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        except Exception:  # noqa: BLE001 - not a readable checkpoint: not ours to replace
+            return None
+        return ckpt.get("kind") if isinstance(ckpt, dict) else None
+    if path.stat().st_size > 64 * 2**20:
+        return None
+    text = path.read_text(errors="replace")
+    for parse in (json.loads, yaml.safe_load):
+        try:
+            doc = parse(text)
+        except Exception:  # noqa: BLE001 - try the next format
+            continue
+        if isinstance(doc, dict) and isinstance(doc.get("kind"), str):
+            return doc["kind"]
+    return None
+
+
+def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output") -> Path:
+    """Raise ``OutputExists`` unless ``path`` is absent or a file of ``expected_kind`` (``written_kind``).
+
+    Call it before the work that produces the output (e.g. an eval's rollout), so a wrong ``output=`` (a
+    checkpoint, a corpus file, a directory) is refused at once and never replaced.
+    """
+    path = Path(path)
+    if not path.exists() and not path.is_symlink():
+        return path
+    if path.is_dir():
+        raise OutputExists(f"{what} {path} is a directory; pass a file path")
+    found = written_kind(path) if path.is_file() else None
+    if found != expected_kind:
+        looks = f"a CHIP '{found}' file" if found else "not a file this command wrote"
+        raise OutputExists(
+            f"{what} {path} exists and is {looks} (expected '{expected_kind}'); refusing to replace it: pass "
+            "another path or delete it first"
+        )
+    return path
+
+
+def check_writable_dir(directory: str | Path, what: str = "output directory") -> Path:
+    """Create ``directory`` (and parents) and prove a file can be written in it; ``WriteFailed`` (one line)
+    if a file is in the way, it is read-only, or the disk refuses. Call it before long work."""
+    directory = Path(directory)
+    if directory.exists() and not directory.is_dir():
+        raise WriteFailed(errno.ENOTDIR, f"{what} {directory} is a file, not a directory; pass a directory path")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".write_probe.", suffix=f".{os.getpid()}.tmp"):
+            pass
+    except OSError as e:
+        raise WriteFailed(e.errno, f"{what} {directory} is not writable ({_WRITE_ERRNO.get(e.errno, e.strerror)})"
+                          ) from e  # fmt: skip
+    return directory
