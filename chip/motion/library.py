@@ -5,8 +5,19 @@ Corpus layout. ``corpus`` is one of
 - a directory: every ``*.npz`` clip below it (recursively). If ``corpus.yaml`` sits at its root it lists the
   sources (as below); otherwise the whole directory is one source of weight 1.
 - a yaml file ``sources: [{name: locomotion, path: locomotion/, weight: 0.05}, ...]``; each ``path`` (a
-  directory searched recursively, or one ``.npz``) is relative to the yaml file.
+  directory searched recursively, or one ``.npz``) is relative to the yaml file and must resolve inside the
+  yaml's directory (the corpus); an optional ``heldout: [clip names]`` reserves more clips of that source for
+  evaluation (see below).
 - a list of ``MotionClip`` objects (one source of weight 1), handy for tests and benchmarks.
+
+Inside a corpus, hidden entries (``.name``) are skipped; a symlink (to a sub-directory or a clip) is followed
+when it resolves inside the corpus directory and refused (``CorpusError``) otherwise; a ``*.npz`` that is not a
+regular file (FIFO, device, broken link) is refused without being opened.
+
+Split. ``split="train"`` (the default, so every training stage) leaves out the reserved held-out clips
+(``chip.motion.split.HELDOUT_CLIPS`` and the sources' ``heldout`` lists, matched by clip name or provenance),
+whatever the corpus or filters say; ``split="real_heldout"`` keeps exactly them (evaluation on real motion no
+training stage saw). ``excluded_heldout`` lists the names a library left out.
 
 Loading reads each file's ``category`` field first and fully loads only the clips the ``categories`` filter
 keeps, so a corrupt clip of another category does not stop training; a bad file that is needed raises
@@ -45,6 +56,7 @@ from tqdm import tqdm
 from chip.motion.categories import CATEGORIES, category_index
 from chip.motion.clip import MotionClip, peek_category
 from chip.motion.kinematics import angular_velocity, fk_torch, linear_velocity, neighbour_frames
+from chip.motion.split import check_library_split, is_reserved_heldout
 from chip.robot.g1 import NUM_JOINTS, TRACKING_BODIES, body_indices
 from chip.utils.rotations_np import quat_continuous
 
@@ -89,15 +101,42 @@ class Source:
     name: str
     weight: float
     files: list[Path]
+    heldout: frozenset[str] = frozenset()  # clip names of this source reserved for evaluation
 
 
 # ------------------------------------------------------------------------------------------- corpus discovery
-def _clip_files(path: Path) -> list[Path]:
+def _clip_files(path: Path, root: Path) -> list[Path]:
+    """Every ``*.npz`` at or below ``path`` (sorted), following symlinks that resolve inside ``root`` (resolved).
+
+    Hidden entries are skipped; a symlink leaving ``root`` or a ``*.npz`` that is not a regular file raises
+    ``CorpusError``; a directory reached twice (two links, or a link back to an ancestor) is walked once.
+    """
     if path.is_file():
         return [path]
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: corpus source path does not exist")
-    return sorted(p for p in path.rglob("*.npz") if not any(part.startswith(".") for part in p.parts[-2:]))
+    found: list[Path] = []
+    walked: set[Path] = set()
+    pending = [path]
+    while pending:
+        directory = pending.pop()
+        real = directory.resolve()
+        if real in walked:
+            continue
+        walked.add(real)
+        for entry in directory.iterdir():
+            if entry.name.startswith("."):
+                continue
+            if entry.is_symlink() and not (target := entry.resolve()).is_relative_to(root):
+                raise CorpusError(f"{entry}: symlink resolves to {target}, outside the corpus directory {root}; "
+                                  "move or copy the data into the corpus")  # fmt: skip
+            if entry.is_dir():
+                pending.append(entry)
+            elif entry.suffix == ".npz":
+                if not entry.is_file():
+                    raise CorpusError(f"{entry}: not a regular file (a FIFO, device or broken symlink); remove it")
+                found.append(entry)
+    return sorted(found)
 
 
 def _yaml_error(e: yaml.YAMLError) -> str:
@@ -109,7 +148,9 @@ def _yaml_error(e: yaml.YAMLError) -> str:
 
 
 def read_corpus_yaml(path: Path) -> list[Source]:
-    """Sources listed in a corpus yaml (paths relative to the yaml file); ``CorpusError`` on a bad file."""
+    """Sources listed in a corpus yaml (paths relative to the yaml file, inside its directory); ``CorpusError``
+    on a bad file."""
+    root = path.parent.resolve()
     try:
         spec = yaml.safe_load(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError:
@@ -129,11 +170,17 @@ def read_corpus_yaml(path: Path) -> list[Source]:
         if not np.isfinite(weight) or weight < 0:
             raise CorpusError(f"{path}: field 'sources[{i}].weight': expected a finite number >= 0, got {raw!r}")
         src_path = (path.parent / str(entry["path"])).resolve()
+        if not src_path.is_relative_to(root):
+            raise CorpusError(f"{path}: field 'sources[{i}].path': {entry['path']!r} resolves to {src_path}, outside "
+                              f"the corpus directory {root}")  # fmt: skip
+        held = entry.get("heldout", [])
+        if not isinstance(held, list) or not all(isinstance(n, str) for n in held):
+            raise CorpusError(f"{path}: field 'sources[{i}].heldout': expected a list of clip names, got {held!r}")
         try:
-            files = _clip_files(src_path)
+            files = _clip_files(src_path, root)
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: field 'sources[{i}].path': {src_path} does not exist") from None
-        sources.append(Source(str(entry.get("name", entry["path"])), weight, files))
+        sources.append(Source(str(entry.get("name", entry["path"])), weight, files, frozenset(held)))
     return sources
 
 
@@ -145,7 +192,7 @@ def discover_sources(corpus: str | Path) -> list[Source]:
     if corpus.is_dir() and (corpus / CORPUS_YAML).is_file():
         return read_corpus_yaml(corpus / CORPUS_YAML)
     if corpus.is_dir():
-        return [Source(corpus.name or "corpus", 1.0, _clip_files(corpus))]
+        return [Source(corpus.resolve().name or "corpus", 1.0, _clip_files(corpus, corpus.resolve()))]
     raise FileNotFoundError(f"{corpus}: expected a corpus directory or a .yaml source list")
 
 
@@ -218,7 +265,8 @@ class MotionLibrary:
     ``clip_num_frames (C,)``, ``clip_category (C,) long``, ``clip_source (C,) long``, ``source_names``,
     ``source_weights``, ``clip_weights (C,)`` (sampling probabilities), ``clip_scene_ids``, ``scene_ids``,
     ``clip_scene_index (C,)``, ``clip_object_assets``, ``clip_texts``, ``clip_text_embedding (C, 384)`` (zero rows
-    where a clip has none), ``max_objects``, ``tracking_body_names``.
+    where a clip has none), ``max_objects``, ``tracking_body_names``, ``split``, ``excluded_heldout`` (names of
+    reserved held-out clips this library left out).
     """
 
     tracking_body_names: tuple[str, ...] = TRACKING_BODIES
@@ -230,17 +278,20 @@ class MotionLibrary:
         categories: Sequence[str] | None = None,
         progress: bool = True,
         clip_filter: Callable[[str], bool] | None = None,
+        split: str = "train",
     ):
-        """``clip_filter(name)`` keeps only the clips it accepts (e.g. a train / held-out split)."""
+        """``clip_filter(name)`` keeps only the clips it accepts (e.g. the distillation hash split); ``split``
+        'train' leaves out the reserved held-out clips, 'real_heldout' keeps only them (module docstring)."""
         self.device = torch.device(device)
+        self.split = check_library_split(split)
+        self.excluded_heldout: list[str] = []
         clips, clip_source, names, weights = self._load(corpus, categories, progress, clip_filter)
         self.source_names, self.source_weights = names, weights
         self._index_clips(clips, clip_source)
         self._pack(clips, progress)
 
     # ---------------------------------------------------------------------------------------- loading
-    @staticmethod
-    def _load(corpus, categories, progress, clip_filter=None) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
+    def _load(self, corpus, categories, progress, clip_filter=None) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
         if categories is not None:
             for c in categories:
                 category_index(c)  # raises on an unknown name
@@ -256,13 +307,18 @@ class MotionLibrary:
                     if categories is None or cat is None or cat in categories:  # unreadable: load names the error
                         loaded.append(MotionClip.load(f))
                     bar.update()
-                per_source.append((s.name, s.weight, loaded))
+                per_source.append((s.name, s.weight, loaded, s.heldout))
             bar.close()
         else:
-            per_source = [("clips", 1.0, list(corpus))]
+            per_source = [("clips", 1.0, list(corpus), frozenset())]
         clips, clip_source, names, weights = [], [], [], []
-        for name, weight, loaded in per_source:
-            kept = [c for c in loaded if (categories is None or c.category in categories)
+        want_reserved = self.split == "real_heldout"
+        for name, weight, loaded, held in per_source:
+            loaded = [c for c in loaded if categories is None or c.category in categories]
+            reserved = [is_reserved_heldout(c.name, c.source, held) for c in loaded]
+            if not want_reserved:
+                self.excluded_heldout += [c.name for c, r in zip(loaded, reserved) if r]
+            kept = [c for c, r in zip(loaded, reserved) if r == want_reserved
                     and (clip_filter is None or clip_filter(c.name))]  # fmt: skip
             if not kept:
                 continue
@@ -272,8 +328,8 @@ class MotionLibrary:
             weights.append(weight)
         where = corpus if isinstance(corpus, (str, Path)) else "<clips>"
         if not clips:
-            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories}"
-                                   f"{', with a clip filter' if clip_filter else ''})")  # fmt: skip
+            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories}, split "
+                                   f"{self.split}{', with a clip filter' if clip_filter else ''})")  # fmt: skip
         if sum(weights) <= 0:
             raise CorpusError(f"motion corpus {where}: field 'weight': every source with clips of categories "
                               f"{categories} has weight 0 ({names}); give at least one a weight > 0")
