@@ -42,25 +42,33 @@ from chip.motion.library import CorpusError
 from chip.stages.config import validate_eval_config, validate_train_config
 from chip.utils import distributed
 from chip.utils.checkpoint import (
+    VIDEO_KIND,
     CheckpointError,
     IterationSnapshot,
+    OutputExists,
     RunDirLock,
     RunDirLocked,
+    WriteFailed,
     atomic_write_text,
+    check_writable_dir,
     clean_stale_tmp,
     load_checkpoint,
     prune_checkpoints,
+    refuse_existing_run,
+    refuse_to_replace,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
 
 CHECKPOINT_KIND = "chip.stage1"
+EVAL_KIND = "chip.eval.stage1"  # the ``kind`` field of eval reports (an output= may replace only one of these)
+LEGACY_EVAL_KEYS = ("expert", "success_rate", "episodes")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
 # config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               distributed.DistributedError)  # fmt: skip
+               distributed.DistributedError, OutputExists, WriteFailed)  # fmt: skip
 
 
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
@@ -366,7 +374,8 @@ def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
     The run dir is ``run_dir=`` if given, else the resumed checkpoint's directory, else a new timestamped one;
-    it is locked for the run (``RunDirLock``). SIGINT and SIGTERM save the last finished iteration (if not
+    it is locked for the run (``RunDirLock``); a fresh run (no ``resume=``) refuses one that already holds a run
+    (``refuse_existing_run``). SIGINT and SIGTERM save the last finished iteration (if not
     already on disk; ``save_on_interrupt``), then raise ``TrainingInterrupted`` (the CLI exits 130 / 143). Under torchrun every rank trains (one env each) in one
     process group; only rank 0 locks and writes the run dir, the other ranks return None.
     """
@@ -386,6 +395,10 @@ def train(cfg: DictConfig) -> Path:
     else:
         stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
         run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
+    if info.is_main:
+        check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
+        if ckpt is None:
+            refuse_existing_run(run_dir)  # a fresh run never mixes its files with another run's
     lock = RunDirLock(run_dir) if info.is_main else contextlib.nullcontext()
     # an interrupt before the runner: nothing saved
     with distributed.process_group(device, info), interrupt_handler() as prev_sigterm, lock:
@@ -502,6 +515,16 @@ def load_policy(ckpt: dict, env: TrackingEnv, device: str):
     return actor
 
 
+def check_eval_outputs(out: Path, video: Path | None) -> None:
+    """Refuse (one line) an eval output that would replace a file of another kind or cannot be written."""
+    refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
+    check_writable_dir(out.parent, "eval output directory")
+    if video is not None:
+        for path in (video, video.with_suffix(".gif")):  # MP4, or the GIF fallback next to it (chip.eval.video)
+            refuse_to_replace(path, VIDEO_KIND, "video_path")
+        check_writable_dir(video.parent, "video directory")
+
+
 def evaluate(cfg: DictConfig) -> dict:
     """Roll out the checkpoint's policy over the expert's clips; writes and returns the metrics JSON."""
     from chip.eval.tracking import evaluate_tracking, write_report
@@ -510,6 +533,10 @@ def evaluate(cfg: DictConfig) -> dict:
         raise ValueError("eval needs checkpoint=PATH (a model_*.pt written by scripts/train.py)")
     validate_eval_config(cfg)
     expert_categories(cfg.expert)
+    ckpt_dir = Path(cfg.checkpoint).resolve().parent
+    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}.json"
+    video = (Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4") if cfg.video else None
+    check_eval_outputs(out, video)  # before the rollout: a wrong output= is refused at once, never replaced
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
@@ -531,15 +558,10 @@ def evaluate(cfg: DictConfig) -> dict:
     from chip.policies import Policy
 
     policy = Policy.from_checkpoint(cfg.checkpoint, device)
-    ckpt_dir = Path(cfg.checkpoint).resolve().parent
-    video = None
-    if cfg.video:
-        video = Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4"
     report = evaluate_tracking(env, policy, num_episodes, cfg.horizon_s, video_path=video,
                                video_size=(cfg.video_width, cfg.video_height))  # fmt: skip
-    report.update({"expert": cfg.expert, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
-                   "corpus": str(corpus), "device": device})  # fmt: skip
-    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}.json"
+    report = {"kind": EVAL_KIND, **report, "expert": cfg.expert, "checkpoint": str(cfg.checkpoint),
+              "iteration": ckpt["iteration"], "corpus": str(corpus), "device": device}  # fmt: skip
     write_report(out, report)
     print(f"[stage1] eval written to {out}")
     return report

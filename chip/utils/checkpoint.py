@@ -47,6 +47,9 @@ class WriteFailed(OSError):
     """A write failed for a reason the user can fix (disk full, quota, read-only, permission, a file in the way);
     the message is one line naming the path, and the previous file is intact."""
 
+    def __str__(self) -> str:  # the message only, no "[Errno N]"
+        return str(self.strerror)
+
 
 class OutputExists(ValueError):
     """An output path holds something this command did not create (another run, a file of another kind)."""
@@ -355,11 +358,13 @@ def written_kind(path: str | Path) -> str | None:
     return None
 
 
-def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output") -> Path:
+def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output",
+                      legacy_keys: tuple[str, ...] = ()) -> Path:  # fmt: skip
     """Raise ``OutputExists`` unless ``path`` is absent or a file of ``expected_kind`` (``written_kind``).
 
-    Call it before the work that produces the output (e.g. an eval's rollout), so a wrong ``output=`` (a
-    checkpoint, a corpus file, a directory) is refused at once and never replaced.
+    ``legacy_keys``: a JSON object without a ``kind`` field but with all these keys also counts (files written
+    before the field existed). Call it before the work that produces the output (e.g. an eval's rollout), so a
+    wrong ``output=`` (a checkpoint, a corpus file, a directory) is refused at once and never replaced.
     """
     path = Path(path)
     if not path.exists() and not path.is_symlink():
@@ -367,6 +372,8 @@ def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output"
     if path.is_dir():
         raise OutputExists(f"{what} {path} is a directory; pass a file path")
     found = written_kind(path) if path.is_file() else None
+    if found is None and legacy_keys and _json_has_keys(path, legacy_keys):
+        found = expected_kind
     if found != expected_kind:
         looks = f"a CHIP '{found}' file" if found else "not a file this command wrote"
         raise OutputExists(
@@ -374,6 +381,14 @@ def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output"
             "another path or delete it first"
         )
     return path
+
+
+def _json_has_keys(path: Path, keys: tuple[str, ...]) -> bool:
+    try:
+        doc = json.loads(path.read_text())
+    except Exception:  # noqa: BLE001 - not JSON
+        return False
+    return isinstance(doc, dict) and "kind" not in doc and all(k in doc for k in keys)
 
 
 def check_writable_dir(directory: str | Path, what: str = "output directory") -> Path:
