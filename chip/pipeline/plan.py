@@ -1,0 +1,97 @@
+"""Which step the pipeline runs next, from the manifest alone (pure: no files, no GPU).
+
+Order (issue 23): Stage-I experts below goal in data-weight order (``hsi`` carries 0.45 of the data weight,
+then the four object experts, then ``locomotion``), then Stage II from all six, then the Stage-III tasks
+``navigation``, ``relocation``, ``compositional``. An expert that has had ``max_expert_gpu_s`` GPU-seconds
+without reaching its goal is *capped*: the pipeline moves on and says so (its policy still feeds Stage II).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from chip.motion.categories import EXPERTS, SOURCE_WEIGHTS
+from chip.pipeline.manifest import Manifest
+
+STAGE1_GOAL = {"success_rate": 0.90, "mpjpe_m": 0.08}  # per expert, on its own clips (issue 23 §3)
+STAGE3_TASKS = ("navigation", "relocation", "compositional")
+STAGE3_GOAL_SUCCESS = {"navigation": 0.901, "relocation": 0.882, "compositional": 0.714}  # paper, Table 1 CHIP
+STAGE2_GOAL = {"success_ratio": 0.90, "mpjpe_ratio": 1.2}  # student vs each teacher (issue 23 §3)
+
+
+@dataclass(frozen=True)
+class Step:
+    stage: int
+    name: str  # expert, "stage2" or a task
+    why: str  # one line: why this step is next
+
+    @property
+    def key(self) -> str:
+        return Manifest.key(self.stage, self.name)
+
+
+def expert_order() -> list[str]:
+    """Experts by their categories' summed source weight, heaviest first (ties: category-table order)."""
+    weight = {e: sum(SOURCE_WEIGHTS[c] for c in cats) for e, cats in EXPERTS.items()}
+    return sorted(EXPERTS, key=lambda e: -round(weight[e], 9))  # sorted is stable: table order breaks ties
+
+
+def stage1_at_goal(ev: dict | None) -> bool:
+    return bool(ev) and ev.get("success_rate", 0.0) >= STAGE1_GOAL["success_rate"] \
+        and ev.get("mpjpe_m", float("inf")) <= STAGE1_GOAL["mpjpe_m"]  # fmt: skip
+
+
+def stage3_at_goal(task: str, ev: dict | None) -> bool:
+    return bool(ev) and ev.get("success_rate", 0.0) >= STAGE3_GOAL_SUCCESS[task]
+
+
+def _describe(ev: dict | None) -> str:
+    if not ev:
+        return "no evaluation yet"
+    return f"success {ev.get('success_rate', 0.0):.1%}, MPJPE {ev.get('mpjpe_m', float('nan')):.3f} m"
+
+
+def plan(manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, ...] = (),
+         skip: tuple[str, ...] = ()) -> tuple[list[Step], list[str]]:  # fmt: skip
+    """(steps in the order they should run, notes on what is done, capped or blocked).
+
+    ``only`` / ``skip``: step keys (``stage1/hsi``) or stages (``stage1``) to restrict the plan to / leave out.
+    """
+
+    def wanted(key: str) -> bool:
+        stage = key.split("/")[0]
+        return (not only or key in only or stage in only) and key not in skip and stage not in skip
+
+    steps, notes = [], []
+    experts_ready = True
+    for e in expert_order():
+        rec = manifest.get(1, e) or {}
+        ev, spent = rec.get("eval"), float(rec.get("gpu_seconds", 0.0))
+        if stage1_at_goal(ev):
+            notes.append(f"stage1/{e}: at goal ({_describe(ev)})")
+        elif spent >= max_expert_gpu_s:
+            notes.append(f"stage1/{e}: capped after {spent:.0f} GPU-s below goal ({_describe(ev)})")
+        else:
+            experts_ready = False
+            if wanted(f"stage1/{e}"):
+                why = "untrained" if not rec.get("files", {}).get("policy") else f"below goal: {_describe(ev)}"
+                steps.append(Step(1, e, f"{why}; {spent:.0f} GPU-s so far"))
+    s2 = manifest.get(2, "stage2") or {}
+    s2_done = bool(s2.get("at_goal"))
+    if not experts_ready:
+        notes.append("stage2/stage2: blocked until every expert is at goal or capped")
+    elif s2_done:
+        notes.append("stage2/stage2: at goal")
+    elif wanted("stage2/stage2"):
+        steps.append(Step(2, "stage2", "all six experts at goal or capped; " + (
+            "continuing" if s2.get("files", {}).get("state") else "not trained")))  # fmt: skip
+    for task in STAGE3_TASKS:
+        rec = manifest.get(3, task) or {}
+        if not s2.get("files", {}).get("policy"):
+            notes.append(f"stage3/{task}: blocked until Stage II is trained")
+        elif stage3_at_goal(task, rec.get("eval")):
+            notes.append(f"stage3/{task}: at goal ({_describe(rec.get('eval'))})")
+        elif wanted(f"stage3/{task}"):
+            steps.append(Step(3, task, f"below the paper's {STAGE3_GOAL_SUCCESS[task]:.1%}: "
+                                       f"{_describe(rec.get('eval'))}"))  # fmt: skip
+    return steps, notes
