@@ -5,16 +5,19 @@
 
 Writes ``<out>/<category>/*.npz``, ``corpus.yaml``, ``stats.md`` / ``stats.json`` (data-statistics table)
 and ``quality.json`` (per-clip quality metrics; clips failing them are regenerated or dropped, and counted).
-Every file is written atomically; ``.*.tmp`` leftovers of a killed earlier run are removed at the start.
+The corpus is built in a hidden sibling directory and swapped in whole at the end: killed midway, ``--out``
+keeps the previous corpus intact. An ``--out`` holding files a build did not write, or one that cannot be
+written, is refused with one line. ``.*.tmp`` and build leftovers of a killed earlier run are removed at the start.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from chip.motion.procedural.corpus import build_corpus, stats_markdown
-from chip.utils.checkpoint import clean_stale_tmp
+from chip.utils.checkpoint import OutputExists, WriteFailed, clean_stale_tmp
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -27,10 +30,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.scale <= 0:
         ap.error(f"--scale must be > 0, got {args.scale}")
     t0 = time.time()
-    removed = clean_stale_tmp(args.out, recursive=True)
-    if removed:
-        print(f"removed {len(removed)} partial file(s) of a killed earlier run")
-    stats = build_corpus(args.out, scale=args.scale, seed=args.seed, workers=args.workers)
+    try:
+        removed = clean_stale_tmp(args.out, recursive=True)
+        if removed:
+            print(f"removed {len(removed)} partial file(s) of a killed earlier run")
+        stats = build_corpus(args.out, scale=args.scale, seed=args.seed, workers=args.workers)
+    except (OutputExists, WriteFailed) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(1)
     print(stats_markdown(stats))
     print(f"wrote {args.out}/ in {time.time() - t0:.0f} s")
 

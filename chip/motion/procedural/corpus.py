@@ -3,12 +3,20 @@
 Layout written under ``out``: ``<category>/<category>_<index>.npz``, ``corpus.yaml`` (sources with weights
 and paths, read by ``chip.motion.library``), ``stats.md`` / ``stats.json`` (the paper's data-statistics
 table) and ``quality.json`` (per-clip metrics, regenerations and drops).
+
+The corpus is built whole in a hidden sibling ``.<out>.build.<pid>`` and swapped in at the end
+(``swap_in``): killed midway, ``out`` still holds the previous corpus, complete, and the leftover build is
+removed at the next start (``clean_stale_builds``). A build replaces ``out`` whole, so it refuses an ``out``
+that holds anything a build did not write (``foreign_entries``).
 """
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
+import re
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +26,7 @@ import yaml
 from tqdm import tqdm
 
 from chip.motion.categories import CATEGORIES, HAS_OBJECT, HAS_SCENE, SOURCE_WEIGHTS, category_index
+from chip.utils.checkpoint import OutputExists, WriteFailed, check_writable_dir, pid_alive
 
 # Clips per category at --scale 1; source weights, object and scene flags come from the category table.
 DEFAULT_COUNTS = {
@@ -75,27 +84,100 @@ def make_jobs(out: Path, scale: float, seed: int, counts: dict[str, int] | None 
     return sorted(jobs, key=lambda j: -int(j.category == "scene"))  # long scene clips first
 
 
+OUTPUT_FILES = ("corpus.yaml", "stats.md", "stats.json", "quality.json")
+_HIDDEN_TMP = re.compile(r"^\..+\.\d+\.tmp$")  # temp files of killed atomic writes (removed by make_data)
+
+
+def foreign_entries(out: Path) -> list[str]:
+    """Entries of an existing corpus directory that no build writes (a build replaces ``out`` whole)."""
+    foreign = []
+    for p in sorted(out.iterdir()):
+        if _HIDDEN_TMP.match(p.name) or (p.name in OUTPUT_FILES and p.is_file() and not p.is_symlink()):
+            continue
+        if p.name in CATEGORIES and p.is_dir() and not p.is_symlink():
+            clip = re.compile(rf"^{p.name}_\d+\.npz$")
+            foreign += [f"{p.name}/{q.name}" for q in sorted(p.iterdir())
+                        if not (_HIDDEN_TMP.match(q.name) or (clip.match(q.name) and q.is_file()))]  # fmt: skip
+            continue
+        foreign.append(p.name)
+    return foreign
+
+
+def _sibling(out: Path, what: str, pid: int | None = None) -> Path:
+    return out.parent / f".{out.name}.{what}.{os.getpid() if pid is None else pid}"
+
+
+def clean_stale_builds(out: Path) -> list[str]:
+    """Remove builds of killed runs next to ``out``; restore a corpus a killed swap had moved aside."""
+    done = []
+    for p in sorted(out.parent.glob(f".{out.name}.*.*")):
+        m = re.fullmatch(rf"\.{re.escape(out.name)}\.(build|old)\.(\d+)", p.name)
+        if not m or not p.is_dir() or pid_alive(int(m.group(2))):
+            continue
+        if m.group(1) == "old" and not out.exists():  # killed between the two renames of swap_in
+            os.rename(p, out)
+            done.append(f"restored the previous corpus {out} from {p.name}")
+        else:
+            shutil.rmtree(p, ignore_errors=True)
+            done.append(f"removed {p.name} left by a killed build")
+    return done
+
+
+def swap_in(build: Path, out: Path) -> None:
+    """Replace ``out`` by the finished ``build`` (two renames on one file system, then delete the old one)."""
+    old = _sibling(out, "old")
+    if out.exists():
+        os.rename(out, old)
+    os.rename(build, out)  # killed between the renames: clean_stale_builds puts the old corpus back
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def check_out(out: Path) -> None:
+    """Refuse (one line) an ``--out`` that is a file, holds foreign files, or whose parent is not writable."""
+    if out.exists() and not out.is_dir():
+        raise OutputExists(f"--out {out} is a file; pass a directory for the corpus")
+    if out.is_dir() and (foreign := foreign_entries(out)):
+        shown = ", ".join(foreign[:5]) + (f", ... ({len(foreign)} entries)" if len(foreign) > 5 else "")
+        raise OutputExists(f"--out {out} holds files a corpus build did not write ({shown}); a build replaces "
+                           "the directory whole: pass another --out or move them")  # fmt: skip
+    check_writable_dir(out.parent, "--out's parent directory")  # the build and the swap happen there
+    if out.is_dir() and not os.access(out, os.W_OK):
+        raise WriteFailed(13, f"--out {out} is not writable")
+
+
 def build_corpus(
     out: str | Path, scale: float = 1.0, seed: int = 0, workers: int = 2, counts: dict[str, int] | None = None
 ) -> dict:
-    """Generate the corpus into ``out``; returns the statistics dict (also written as stats.json/.md)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = make_jobs(out, scale, seed, counts)
-    for cat in {j.category for j in jobs}:  # stale clips of an earlier run would join the sources
-        for old in (out / cat).glob(f"{cat}_*.npz"):
-            old.unlink()
-    records = []
-    if workers > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for rec in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc="corpus"):
-                records.append(rec)
-    else:
-        for job in tqdm(jobs, desc="corpus"):
-            records.append(_run_job(job))
-    records.sort(key=lambda r: (category_index(r["category"]), r["index"]))
-    stats = corpus_stats(records)
-    write_outputs(out, records, stats)
+    """Generate the corpus into ``out`` (built aside, swapped in whole at the end); returns the statistics
+    dict (also written as stats.json/.md)."""
+    shown = Path(out)  # paths in quality.json as the caller named them
+    out = Path(os.path.abspath(out))
+    for line in clean_stale_builds(out):
+        print(f"[corpus] {line}")
+    check_out(out)
+    build = _sibling(out, "build")
+    shutil.rmtree(build, ignore_errors=True)
+    build.mkdir()
+    try:
+        jobs = make_jobs(build, scale, seed, counts)
+        records = []
+        if workers > 1:
+            with mp.get_context("spawn").Pool(workers) as pool:
+                for rec in tqdm(pool.imap_unordered(_run_job, jobs), total=len(jobs), desc="corpus"):
+                    records.append(rec)
+        else:
+            for job in tqdm(jobs, desc="corpus"):
+                records.append(_run_job(job))
+        for rec in records:
+            if "path" in rec:
+                rec["path"] = str(shown / Path(rec["path"]).relative_to(build))
+        records.sort(key=lambda r: (category_index(r["category"]), r["index"]))
+        stats = corpus_stats(records)
+        write_outputs(build, records, stats)
+        swap_in(build, out)
+    except BaseException:  # an error or Ctrl-C: the previous corpus stays, the partial build goes
+        shutil.rmtree(build, ignore_errors=True)
+        raise
     return stats
 
 
