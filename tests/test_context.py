@@ -16,7 +16,6 @@ from chip.context import (
     object_goal,
     proximity,
 )
-from chip.context.goal import KIND_INDEX
 from chip.context.shapes import SPHERE
 from chip.utils.rotations import quat_from_yaw, quat_mul, quat_to_matrix
 
@@ -121,7 +120,7 @@ def test_goal_tensor_layout():
     torch.testing.assert_close(h, torch.tensor([[4.0, 0, 0, 0, 0, 0, 0, 0, 0, 0]]), atol=1e-5, rtol=0)
     o = object_goal(root_pos, root_quat, torch.tensor([[2.0, 1.0, 0.3]]))  # 1 m to the right, 0.5 m lower
     torch.testing.assert_close(o[0, :3], torch.tensor([0.0, -1.0, -0.5]), atol=1e-6, rtol=0)
-    assert o[0, KIND_INDEX] == 1 and h[0, KIND_INDEX] == 0 and not o[0, 3:KIND_INDEX].any()
+    assert not o[0, 3:].any() and not h[0, 1:].any()  # the paper's padding: zeros, no kind flag
 
 
 def test_tokens_of_absent_modalities_are_flagged_and_finite():
@@ -133,7 +132,7 @@ def test_tokens_of_absent_modalities_are_flagged_and_finite():
     avail[0, schema.index("bps")] = False
     ctx["bps"][0] = torch.nan  # an absent modality's placeholder may be anything
     tokens, present = tok(ctx, avail)
-    assert tokens.shape == (b, 5, 16) and torch.isfinite(tokens).all()
+    assert tokens.shape == (b, len(schema.names), 16) and torch.isfinite(tokens).all()
     want = avail.clone()
     want[:, schema.index("text")] = False
     assert torch.equal(present, want)
@@ -153,7 +152,7 @@ def test_schema_travels_in_state_dict():
     state = tok.state_dict()
     ContextTokenizer(ContextSchema(), d_model=8, hidden=8).load_state_dict(state)
     reordered = ContextSchema(
-        names=("bps", "height", "prox", "goal", "text")
+        names=("bps", "height", "prox", "human_goal", "object_goal", "text")
     )  # same parameters, other δ order
     other = ContextTokenizer(reordered, d_model=8, hidden=8)
     with pytest.raises(ValueError, match="schema mismatch"):

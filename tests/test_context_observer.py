@@ -45,8 +45,8 @@ def test_availability_and_values_per_env():
     names = list(schema.names)
     assert avail.tolist() == [
         [name in ("height", "bps", "prox") for name in names],
-        [name == "goal" for name in names],
-        [name in ("height", "goal", "text") for name in names],
+        [name == "human_goal" for name in names],
+        [name in ("height", "object_goal", "text") for name in names],
     ]
     # unavailable inputs are zero
     assert ctx["height"][1].abs().max() == 0 and ctx["bps"][1:].abs().max() == 0 and ctx["text"][0].abs().max() == 0
@@ -59,7 +59,8 @@ def test_availability_and_values_per_env():
                                  torch.tensor([[1.0, 0, 0, 0]]))  # fmt: skip
     torch.testing.assert_close(ctx["bps"][0], d_root[0])
     # human goal of env 1 (at x = 1, yaw 90°): target +3 m in y = straight ahead, +1 m in x = 1 m to its right
-    torch.testing.assert_close(ctx["goal"][1, :3], torch.tensor([3.0, -1.0, 0.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(ctx["human_goal"][1, :3], torch.tensor([3.0, -1.0, 0.0]), atol=1e-5, rtol=0)
     # object goal of env 2: 3-D displacement and the kind flag
-    torch.testing.assert_close(ctx["goal"][2, :3], torch.tensor([1.0, 0.0, 0.2]), atol=1e-5, rtol=0)
-    assert ctx["goal"][2, 9] == 1.0 and ctx["goal"][1, 9] == 0.0
+    torch.testing.assert_close(ctx["object_goal"][2, :3], torch.tensor([1.0, 0.0, 0.2]), atol=1e-5, rtol=0)
+    assert not ctx["object_goal"][2, 3:].any() and not ctx["human_goal"][1, 2:].any()
+    assert not ctx["human_goal"][2].any() and not ctx["object_goal"][1].any()  # the other goal is absent: zero

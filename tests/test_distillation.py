@@ -15,7 +15,7 @@ from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 
-SCHEMA = ContextSchema(names=("goal",))
+SCHEMA = ContextSchema(names=("human_goal",))
 OBS, PROP, HIST, ACT, N, T = 12, 6, 5, 29, 16, 8
 
 
@@ -29,14 +29,14 @@ def tiny(cfg: DistillationConfig) -> Distillation:
 
 def filled_buffer(gen: torch.Generator) -> DistillationBuffer:
     """Four skills: o^E near one of 4 centres, the teacher's action and the goal (one-hot) follow the skill."""
-    buf = DistillationBuffer(T, N, OBS, HIST, PROP, {"goal": (10,)}, 1, ACT, "cpu")
+    buf = DistillationBuffer(T, N, OBS, HIST, PROP, {"human_goal": (10,)}, 1, ACT, "cpu")
     centres, actions = 2.0 * torch.randn(4, OBS, generator=gen), torch.rand(4, ACT, generator=gen) * 2 - 1
     for _ in range(T):
         skill = torch.randint(0, 4, (N,), generator=gen)
         obs = centres[skill] + 0.05 * torch.randn(N, OBS, generator=gen)
         prop = torch.randn(N, HIST, PROP, generator=gen)
         goal = torch.nn.functional.one_hot(skill, 10).float()
-        buf.add(obs, prop, {"goal": goal}, torch.ones(N, 1, dtype=torch.bool), actions[skill])
+        buf.add(obs, prop, {"human_goal": goal}, torch.ones(N, 1, dtype=torch.bool), actions[skill])
     return buf
 
 

@@ -8,7 +8,7 @@ from chip.context.schema import ContextSchema
 from chip.eval.prior import code_accuracy
 from chip.models.prior import InteractionPrior, PriorConfig
 
-SCHEMA = ContextSchema(names=("goal", "text"))
+SCHEMA = ContextSchema(names=("human_goal", "text"))
 
 
 def test_accuracy_per_subset_follows_the_informative_modality():
@@ -17,7 +17,7 @@ def test_accuracy_per_subset_follows_the_informative_modality():
                                          tokenizer_hidden=32, p_mask=0.0), SCHEMA)  # fmt: skip
     n = 512
     codes = torch.randint(0, 8, (n,))
-    ctx = {"goal": torch.nn.functional.one_hot(codes, 10).float(), "text": torch.randn(n, 384)}  # goal decides
+    ctx = {"human_goal": torch.nn.functional.one_hot(codes, 10).float(), "text": torch.randn(n, 384)}  # goal decides
     prop, avail = torch.randn(n, 5, 4), torch.ones(n, 2, dtype=torch.bool)
     opt = torch.optim.Adam(prior.parameters(), 3e-3)
     for _ in range(150):
@@ -26,6 +26,6 @@ def test_accuracy_per_subset_follows_the_informative_modality():
         loss.backward()
         opt.step()
     acc = code_accuracy(prior, prop, ctx, avail, codes, ks=(1, 5))
-    assert acc["all/top1"] > 0.95 and acc["only_goal/top1"] > 0.95
+    assert acc["all/top1"] > 0.95 and acc["only_human_goal/top1"] > 0.95
     assert acc["none/top1"] < 0.4 and acc["only_text/top1"] < 0.4  # chance 1/8 (text is noise)
     assert acc["none/top5"] >= acc["none/top1"] and prior.training  # mode restored

@@ -66,7 +66,9 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
     assert f"clips={4 - len(held)} " in out.stdout  # distillation saw only the training clips
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
     assert ckpt["teachers"] == list(EXPERTS) and ckpt["iteration"] == 1
-    assert ckpt["context_schema"]["names"] == ["height", "bps", "prox", "goal", "text"]
+    # the synthetic corpus holds no text embeddings: no text modality (docs/stage2.md, "context semantics")
+    assert ckpt["context_schema"]["names"] == ["height", "bps", "prox", "human_goal", "object_goal"]
+    assert ckpt["text_trained"] is False
     assert ckpt["bps_state_dict"]["points"].shape == (512, 3)
     assert int(ckpt["student_state_dict"]["quantizer.initialized"]) == 1  # the student was trained
     assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
@@ -87,8 +89,9 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
     assert report["prior_accuracy_clips"]["split"] == "heldout"
     assert sorted(report["prior_accuracy_clips"]["clips"]) == held
     acc = report["prior_accuracy"]
-    for key in ("all/top1", "all/top5", "none/top1", "only_height/top1", "only_goal/top5", "only_bps/top1"):
+    for key in ("all/top1", "all/top5", "none/top1", "only_object_goal/top5", "only_bps/top1"):
         assert 0.0 <= acc[key] <= 1.0, key
+    assert "only_height/top1" not in acc  # locomotion and trashcan clips have no scene: height is never available
     assert acc["all/top5"] >= acc["all/top1"]
     alone = report["prior_alone"]
     assert 0.0 <= alone["fall_rate"] <= 1.0 and alone["mean_steps"] > 0

@@ -162,10 +162,10 @@ def test_cfg_combines_unconditional_and_single_modality_logits():
     prior = tiny_prior().eval()
     b = 3
     prop, ctx = torch.randn(b, 5, 12, generator=g), random_context(b, g)
-    avail = torch.tensor([[1, 1, 0, 1, 0], [0, 0, 0, 0, 0], [1, 0, 1, 1, 1]], dtype=torch.bool)
+    avail = torch.tensor([[1, 1, 0, 1, 0, 0], [0, 0, 0, 0, 0, 0], [1, 0, 1, 0, 1, 1]], dtype=torch.bool)
     none = torch.zeros_like(avail)
     uncond = prior(prop, ctx, none)
-    w = {"height": 1.5, "goal": 0.5, "prox": 2.0}
+    w = {"height": 1.5, "human_goal": 0.5, "object_goal": 1.0, "prox": 2.0}
     want = uncond.clone()
     for name, wm in w.items():
         only = none.clone()
@@ -182,8 +182,8 @@ def test_prior_learns_codes_from_context():
     g = torch.Generator().manual_seed(0)
     b = 32
     prop, ctx = torch.randn(b, 5, 12, generator=g), random_context(b, g)
-    codes = (ctx["goal"][:, 0] > 0).long() + 2 * (ctx["height"][:, 0, 0] > 0).long()  # a function of context
-    avail = torch.ones(b, 5, dtype=torch.bool)
+    codes = (ctx["human_goal"][:, 0] > 0).long() + 2 * (ctx["height"][:, 0, 0] > 0).long()  # a function of context
+    avail = torch.ones(b, len(SCHEMA.names), dtype=torch.bool)
     opt = torch.optim.AdamW(prior.parameters(), lr=3e-3)
     for _ in range(40):
         loss = prior.loss(prop, ctx, avail, codes)

@@ -43,7 +43,7 @@ def only(avail: torch.Tensor, name: str) -> torch.Tensor:
 
 def test_cfg_with_one_active_modality_and_unit_weight_is_the_conditional_prior():
     prior, (hist, ctx, _) = tiny_prior(), inputs()
-    avail = only(torch.zeros(B, 5, dtype=torch.bool), "goal")
+    avail = only(torch.zeros(B, len(SCHEMA.names), dtype=torch.bool), "human_goal")
     ref = reference_log_probs(prior, hist, ctx, avail, cfg_weight=1.0, use_context=True)
     assert torch.allclose(ref, F.log_softmax(prior(hist, ctx, avail, drop=False), -1), atol=1e-5)
 
@@ -98,7 +98,8 @@ def test_policy_starts_as_the_prior_and_frozen_parts_get_no_gradient():
     student = VQStudent(StudentConfig(obs_dim=4, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,),
                                       vq=VQConfig(n_codes=K, dim=4))).requires_grad_(False)  # fmt: skip
     hist, ctx, avail = inputs()
-    assert torch.allclose(alg.policy(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False))
+    # equal weights; the frozen prior may take torch's no-grad transformer fast path, hence float-level tolerance
+    assert torch.allclose(alg.policy(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False), atol=1e-5)
     prior_before = tensors(alg.prior)
     student_before = tensors(student)
     policy_before = tensors(alg.policy)

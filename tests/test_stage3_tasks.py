@@ -159,16 +159,17 @@ def test_context_masks_object_modalities_until_the_switch():
     context = TaskContext(env, schema, BPS(), prompts)
     col = {n: schema.index(n) for n in schema.names}
     ctx, avail = context()
-    assert avail[:, col["height"]].all() and avail[:, col["goal"]].all()
+    assert avail[:, col["height"]].all() and avail[:, col["human_goal"]].all() and not avail[:, col["object_goal"]].any()
     for m in ("bps", "prox", "text"):  # navigation phase: object features and text absent
         assert not avail[:, col[m]].any(), m
-    assert (ctx["goal"][:, 9] == 0).all() and ctx["goal"][:, :2].norm(dim=-1).max() <= 4.0 + 1e-5
+    assert not ctx["human_goal"][:, 2:].any() and ctx["human_goal"][:, :2].norm(dim=-1).max() <= 4.0 + 1e-5
     cmd.phase[1] = RELOC
     ctx, avail = context()
-    for m in ("bps", "prox", "text"):
+    for m in ("bps", "prox", "text", "object_goal"):
         assert avail[:, col[m]].tolist() == [False, True, False], m
-    assert torch.allclose(ctx["text"][1], prompts[cmd.prompt[1]]) and ctx["goal"][1, 9] == 1.0
-    rel = ctx["goal"][1, :3]  # heading frame = world frame here (identity root): target − root, unclipped
+    assert avail[:, col["human_goal"]].tolist() == [True, False, True]  # one goal token per env
+    assert torch.allclose(ctx["text"][1], prompts[cmd.prompt[1]]) and not ctx["object_goal"][1, 3:].any()
+    rel = ctx["object_goal"][1, :3]  # heading frame = world frame here (identity root): target − root, unclipped
     assert torch.allclose(rel, cmd.target[1] - env.sim.root_pos[1], atol=1e-5)
 
 

@@ -1,9 +1,10 @@
 """The padded 10-D goal tensor (paper supp.: "shared padded 10-D target tensor"), in the heading frame (root yaw).
 
-Layout: [0:3] displacement root → target, [9] goal kind (0 human, 1 object), everything else 0.
+Layout: [0:3] displacement root → target, everything else 0 (the paper's layout).
     human  = planar target displacement (x, y, 0), clipped to ``max_dist`` (paper: 4 m, compositional task)
     object = 3-D object-target position relative to the root (not clipped)
-The kind flag sits in the padding so that a human goal (x, y, 0) and an object goal at root height differ.
+The two goals are separate modalities (``human_goal``, ``object_goal``: own token, own CFG term), so no kind
+flag is needed; schemas before the split merged them and set index ``KIND_INDEX`` = 1 for object goals.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import torch
 
 from chip.utils.rotations import quat_apply_inv, yaw_quat
 
-GOAL_DIM, KIND_INDEX = 10, 9
+GOAL_DIM, KIND_INDEX = 10, 9  # KIND_INDEX: the legacy merged goal's kind flag (see upgrade_prior_state)
 
 
 def _in_heading(root_pos: torch.Tensor, root_quat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -33,5 +34,4 @@ def object_goal(root_pos: torch.Tensor, root_quat: torch.Tensor, target: torch.T
     """Goal tensor (B, 10) for a 3-D object target (B, 3) world."""
     out = root_pos.new_zeros(root_pos.shape[0], GOAL_DIM)
     out[:, :3] = _in_heading(root_pos, root_quat, target)
-    out[:, KIND_INDEX] = 1.0
     return out

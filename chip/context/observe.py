@@ -1,7 +1,8 @@
 """One call from an env's state to the prior's context inputs and the availability mask δ (pure torch).
 
 Availability (δ_m = 1) per env: ``height`` where a heightmap is given for that env, ``bps``/``prox`` where the
-env has an active object, ``goal`` where a goal kind is set, ``text`` where the clip has an embedding (norm > 0).
+env has an active object, ``human_goal`` / ``object_goal`` where the env's goal is of that kind (at most one per
+env), ``text`` where the clip has an embedding (norm > 0).
 An unavailable modality's input is zero; the prior never attends to it (``chip.context.tokens``).
 """
 
@@ -10,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from chip.context.bps import BPS
-from chip.context.goal import GOAL_DIM, human_goal, object_goal
+from chip.context.goal import human_goal, object_goal
 from chip.context.proximity import proximity
 from chip.context.schema import ContextSchema
 from chip.context.shapes import ObjectShapes
@@ -56,11 +57,13 @@ class ContextObserver:
                 samples = self.shapes.world_samples(object_index.clamp(min=0), object_pos, object_quat)
                 ctx["prox"] = proximity(body_pos, root_quat, samples) * has[:, None, None]
                 avail["prox"] = has
-        if goal_kind is not None and "goal" in ctx:
-            human, obj = human_goal(root_pos, root_quat, goal_target), object_goal(root_pos, root_quat, goal_target)
-            kind = goal_kind[:, None].expand(-1, GOAL_DIM)
-            ctx["goal"] = torch.where(kind == GOAL_OBJECT, obj, torch.where(kind == GOAL_HUMAN, human, 0.0))
-            avail["goal"] = goal_kind >= 0
+        if goal_kind is not None:
+            if "human_goal" in ctx:
+                ctx["human_goal"] = human_goal(root_pos, root_quat, goal_target)
+                avail["human_goal"] = goal_kind == GOAL_HUMAN
+            if "object_goal" in ctx:
+                ctx["object_goal"] = object_goal(root_pos, root_quat, goal_target)
+                avail["object_goal"] = goal_kind == GOAL_OBJECT
         if text is not None and "text" in ctx:
             ctx["text"] = text
             avail["text"] = text.norm(dim=-1) > 0

@@ -2,6 +2,11 @@
 
 A model stores its schema (``ContextSchema.to_dict``) so a checkpoint can refuse context laid out differently.
 Order matters: the availability mask δ (B, M) and the prior's type embeddings follow ``names``.
+
+The paper's modalities: context M_C = {height, bps, prox}, goals M_G = {human goal, object goal} (one token and
+one CFG term each), and optional text. Schemas written before the goal split hold one ``goal`` modality (the two
+goals merged, a kind flag at index 9); ``upgrade_schema_dict`` maps them to the split layout
+(``chip.models.prior.upgrade_prior_state`` maps the weights).
 """
 
 from __future__ import annotations
@@ -9,7 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-MODALITIES: tuple[str, ...] = ("height", "bps", "prox", "goal", "text")
+MODALITIES: tuple[str, ...] = ("height", "bps", "prox", "human_goal", "object_goal", "text")
+LEGACY_GOAL = "goal"  # the merged goal modality of schemas written before the split
 
 
 @dataclass(frozen=True)
@@ -19,7 +25,8 @@ class ContextSchema:
     height: tuple[int, ...] = (16, 16)  # egocentric 1.6 m heightmap, heading frame, minus base height
     bps: tuple[int, ...] = (512,)  # distances of the basis points to the active object's surface, capped
     prox: tuple[int, ...] = (30, 3)  # per G1 body (chip.robot.g1.BODY_NAMES): unit vector · exp(-5‖d‖)
-    goal: tuple[int, ...] = (10,)  # padded goal tensor, layout in chip.context.goal
+    human_goal: tuple[int, ...] = (10,)  # padded goal tensor: planar target (chip.context.goal.human_goal)
+    object_goal: tuple[int, ...] = (10,)  # padded goal tensor: 3-D object target (chip.context.goal.object_goal)
     text: tuple[int, ...] = (384,)  # L2-normalised all-MiniLM-L6-v2 sentence embedding
     names: tuple[str, ...] = MODALITIES
 
@@ -44,4 +51,25 @@ class ContextSchema:
 
     @classmethod
     def from_dict(cls, d: dict) -> ContextSchema:
-        return cls(**{k: tuple(v) for k, v in d.items()})
+        return cls(**{k: tuple(v) for k, v in upgrade_schema_dict(d).items()})
+
+    def without(self, name: str) -> ContextSchema:
+        """This schema with modality ``name`` left out (a modality no training data holds)."""
+        return ContextSchema(**{**asdict(self), "names": tuple(n for n in self.names if n != name)})
+
+
+def is_legacy_schema(d: dict) -> bool:
+    """Whether a stored schema dict has the merged ``goal`` modality (written before the goal split)."""
+    return LEGACY_GOAL in d.get("names", ())
+
+
+def upgrade_schema_dict(d: dict) -> dict:
+    """A stored schema dict in the current layout: ``goal`` → ``human_goal``, ``object_goal`` at its place."""
+    if not is_legacy_schema(d):
+        return dict(d)
+    d = dict(d)
+    shape = d.pop(LEGACY_GOAL, (10,))
+    names = []
+    for n in d["names"]:
+        names += ["human_goal", "object_goal"] if n == LEGACY_GOAL else [n]
+    return {**d, "human_goal": list(shape), "object_goal": list(shape), "names": names}

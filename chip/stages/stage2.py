@@ -122,10 +122,11 @@ class ClipContext:
     """The prior's context for each env from its clip and the sim (``ContextObserver`` does the features).
 
     height: ``sim.heightmap()`` (floor + furniture, in closed form: ``EnvConfig.heightmap_objects`` is False, the
-    objects reach the prior through bps/prox); bps/prox: the clip's own object (observation slot 0) where the
-    clip has one; goal: object clips → that object's position at the clip's last frame (object goal), other
-    clips → the clip's root position ``horizon_s`` ahead, clamped to the clip's end (human goal); text: the
-    clip's stored embedding.
+    objects reach the prior through bps/prox), available only for clips of a scene category
+    (``Category.scene``: the paper's availability mask; locomotion, box transport and the object clips have no
+    scene); bps/prox: the clip's own object (observation slot 0) where the clip has one; object clips → the
+    object goal (that object's position at the clip's last frame), other clips → the human goal (the clip's root
+    position ``horizon_s`` ahead, clamped to the clip's end); text: the clip's stored embedding.
     """
 
     def __init__(self, env: TrackingEnv, schema: ContextSchema, bps: BPS, horizon_s: float) -> None:
@@ -135,29 +136,49 @@ class ClipContext:
             if env.num_objects else None  # fmt: skip
         self.env, self.horizon_s = env, horizon_s
         self.observer = ContextObserver(schema, bps, shapes)
+        self.scene_category = torch.tensor([c.scene for c in CATEGORY_TABLE], device=env.device)  # (categories,)
+
+    def goal(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Each env's goal kind (N,) long and world target (N, 3) (see the class docstring)."""
+        env, cmd, lib = self.env, self.env.command, self.env.lib
+        clips, n = env.clip_ids, env.num_envs
+        ahead = lib.query(clips, torch.minimum(env.times + self.horizon_s, lib.clip_length_s[clips]))
+        target, kind = ahead.root_pos, torch.full((n,), GOAL_HUMAN, dtype=torch.long, device=env.device)
+        if env.num_objects:
+            has = cmd.obs_present()[:, 0]  # (N,) the clip has an object in observation slot 0
+            end_pos = cmd.objects_in_slots(lib.query(clips, lib.clip_length_s[clips]), clips)[0]  # (N, M, 3)
+            target = torch.where(has[:, None], cmd.to_obs_slots(end_pos)[:, 0], target)
+            kind = torch.where(has, GOAL_OBJECT, kind)
+        return kind, target
 
     def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         env, cmd, sim, lib = self.env, self.env.command, self.env.sim, self.env.lib
         clips, n = env.clip_ids, env.num_envs
         body_pos = sim.body_pos_w  # (N, 30, 3)
         root_pos, root_quat = body_pos[:, 0], sim.body_quat_w[:, 0]
-        ahead = lib.query(clips, torch.minimum(env.times + self.horizon_s, lib.clip_length_s[clips]))
-        target, kind = ahead.root_pos, torch.full((n,), GOAL_HUMAN, dtype=torch.long, device=env.device)
+        kind, target = self.goal()
         obj = dict(object_index=None)
         if env.num_objects:
-            has = cmd.obs_present()[:, 0]  # (N,) the clip has an object in observation slot 0
+            has = cmd.obs_present()[:, 0]
             slots = torch.arange(env.num_objects, device=env.device).expand(n, -1)
             index = torch.where(has, cmd.to_obs_slots(slots)[:, 0], -1)
             obj = dict(object_index=index, object_pos=cmd.to_obs_slots(sim.object_pos_w)[:, 0],
                        object_quat=cmd.to_obs_slots(sim.object_quat_w)[:, 0])  # fmt: skip
-            end_pos = cmd.objects_in_slots(lib.query(clips, lib.clip_length_s[clips]), clips)[0]  # (N, M, 3)
-            target = torch.where(has[:, None], cmd.to_obs_slots(end_pos)[:, 0], target)
-            kind = torch.where(has, GOAL_OBJECT, kind)
-        if "goal" not in self.observer.schema.names:
-            kind = torch.full_like(kind, GOAL_NONE)
+        names = self.observer.schema.names
+        kind = torch.where(((kind == GOAL_HUMAN) & ("human_goal" in names)) |
+                           ((kind == GOAL_OBJECT) & ("object_goal" in names)), kind, GOAL_NONE)  # fmt: skip
         self.goal_kind, self.goal_target = kind, target  # (N,), (N, 3) world frame: read by the prior-alone eval
-        return self.observer(root_pos, root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
+        return self.observer(root_pos, root_quat, body_pos, heightmap=sim.heightmap(),
+                             height_valid=self.scene_category[lib.clip_category[clips]], goal_kind=kind,
                              goal_target=target, text=lib.clip_text_embedding[clips], **obj)  # fmt: skip
+
+
+def context_schema(lib) -> ContextSchema:
+    """The paper's modalities; text only when the distilled clips hold text embeddings (else no text token
+    exists, so none can enter a Stage-III policy or CFG term untrained)."""
+    schema = ContextSchema()
+    has_text = bool((lib.clip_text_embedding.norm(dim=-1) > 0).any())
+    return schema if has_text else schema.without("text")
 
 
 def teacher_index(mixture: ExpertMixture, env: TrackingEnv) -> torch.Tensor:
@@ -184,7 +205,8 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
     state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
              "bps_state_dict": bps.state_dict(), "context_schema": schema.to_dict(),
              "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict(),
-             "obs_schema": obs_schema, "teachers": list(teachers)}  # fmt: skip
+             "obs_schema": obs_schema, "teachers": list(teachers),
+             "text_trained": "text" in schema.names}  # fmt: skip
     if optimizer is not None:
         state["optimizer_state_dict"] = optimizer.state_dict()
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
@@ -229,7 +251,7 @@ def train(cfg: DictConfig) -> Path:
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
     check_teacher_layout(mixture, env)
-    schema, bps = ContextSchema(), BPS(seed=cfg.seed).to(device)
+    schema, bps = context_schema(lib), BPS(seed=cfg.seed).to(device)
     context = ClipContext(env, schema, bps, cfg.human_goal_horizon_s)
 
     obs = env.get_observations()

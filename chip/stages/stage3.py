@@ -23,7 +23,7 @@ from chip.algorithms.post_training import PostTraining, PostTrainingConfig, Task
 from chip.envs.tasks.config import TaskEnvConfig, check_task
 from chip.envs.tasks.context import TaskContext, prompt_embeddings
 from chip.envs.tasks.env import make_task_env
-from chip.models.prior import InteractionPrior, PriorConfig
+from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
 from chip.stages.stage1 import resolve_device
 from chip.stages.stage2 import CHECKPOINT_KIND as STAGE2_KIND
 from chip.stages.stage2 import load_models, push_history
@@ -68,8 +68,23 @@ def build_env(task: str, env_cfg: TaskEnvConfig, prior: InteractionPrior, num_en
     return env
 
 
+def text_enabled(task: str, requested: bool | None, schema, text_trained: bool) -> bool:
+    """Whether the relocation phase carries text: never in navigation (no relocation phase); ``env.text=null``
+    (auto) = the prior has a text modality *and* Stage II trained it (its corpus held embeddings); ``true`` on a
+    prior without a trained text modality is an error (an untrained token would enter π and the CFG reference)."""
+    usable = "text" in schema.names and text_trained
+    if task == "navigation":
+        return False
+    if requested is None:
+        return usable
+    if requested and not usable:
+        why = "has no text modality" if "text" not in schema.names else "never saw text (its corpus held no embeddings)"
+        raise ConfigError(f"env.text=true but the Stage-II prior {why}; leave env.text unset (auto) or false")
+    return bool(requested)
+
+
 def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
-    """(4, D) prompt embeddings when the relocation phase uses text (``env.text`` and a text modality)."""
+    """(4, D) prompt embeddings when the relocation phase uses text (``env.text`` resolved by ``text_enabled``)."""
     if not env_cfg.text or "text" not in schema.names:
         return None
     try:
@@ -98,6 +113,8 @@ def train(cfg: DictConfig) -> Path:
 
     ckpt2, student, prior, bps, schema = load_stage2(cfg.prior, device)
     env_cfg = env_config(cfg.env)
+    env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, bool(ckpt2.get("text_trained", False)))
+    run_config["env"]["text"] = env_cfg.text
     env = build_env(cfg.task, env_cfg, prior, cfg.num_envs, device, cfg.seed)
     prompts = task_prompts(env_cfg, schema)
     context = TaskContext(env, schema, bps, prompts)
@@ -153,8 +170,11 @@ def train(cfg: DictConfig) -> Path:
 def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
          iteration: int) -> Path:  # fmt: skip
     """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts."""
-    state = {**alg.state_dict(), **{k: ckpt2[k] for k in STAGE2_KEYS}, "obs_schema": obs_schema, "task": task,
-             "prompts": prompts, "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
+    stage2 = {k: ckpt2[k] for k in STAGE2_KEYS}  # the frozen parts, in the current schema layout (the prior's)
+    stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
+    state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
+             "text_trained": bool(ckpt2.get("text_trained", False)),
+             "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -162,8 +182,9 @@ def load_policy(ckpt: dict, device: str) -> InteractionPrior:
     """π_φ of a Stage-III checkpoint (the prior's architecture with the post-trained weights)."""
     from chip.context import ContextSchema
 
-    policy = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(ckpt["context_schema"]))
-    policy.load_state_dict(ckpt["policy_state_dict"])
+    schema, state = upgrade_prior_state(ckpt["context_schema"], ckpt["policy_state_dict"])
+    policy = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(schema))
+    policy.load_state_dict(state)
     return policy.to(device).eval()
 
 
@@ -267,8 +288,11 @@ def evaluate(cfg: DictConfig) -> dict:
         out_dir = Path(cfg.prior).resolve().parent
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
-    if cfg.text is not None:
-        env_cfg.text = bool(cfg.text)
+    trained_text = bool(ckpt.get("text_trained", False)) or prompts is not None
+    if cfg.checkpoint and cfg.text is None:  # as trained: the checkpoint's prompts, if any
+        env_cfg.text = prompts is not None and cfg.task != "navigation"
+    else:
+        env_cfg.text = text_enabled(cfg.task, cfg.text, schema, trained_text)
     if env_cfg.text and prompts is None:
         prompts = task_prompts(env_cfg, schema)
     if not env_cfg.text:

@@ -89,7 +89,8 @@ class TaskEnvConfig(EnvConfig):
     robot_clearance: float = 0.45  # pool points: free floor at least this far from furniture (choice)
     object_clearance_margin: float = 0.05  # object start/target: clearance ≥ its xy radius + this
     pool_points: int = 1024  # free-floor points per room
-    text: bool = True  # relocation phase: δ_text = 1 with one of the four prompts (else text absent)
+    text: bool | None = None  # relocation phase: δ_text = 1 with one of the four prompts; null = auto: on when the
+    # Stage-II prior trained a text modality (its corpus held embeddings), never in navigation (chip.stages.stage3)
     rewards: dict[str, TermConfig] = field(default_factory=dict)
     terminations: dict[str, TermConfig] = field(default_factory=dict)
     observations: dict[str, dict[str, TermConfig]] = field(default_factory=task_observations)
