@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import mujoco
 import numpy as np
 import pytest
@@ -190,3 +192,50 @@ def test_bad_yaml_is_reported(tmp_path):
     bad.write_text("sources: 3")
     with pytest.raises(ValueError, match="'sources'"):
         MotionLibrary(bad, "cpu", progress=False)
+
+
+def test_symlinked_subdirectory_followed_inside_the_corpus_refused_outside(tmp_path):
+    from chip.motion.library import CorpusError
+
+    corpus = tmp_path / "corpus"
+    _write_corpus(corpus, {"store/a": [(11, "locomotion"), (21, "locomotion")], "b": [(31, "locomotion")]})
+    (corpus / "linked").symlink_to(corpus / "store" / "a", target_is_directory=True)  # inside: followed
+    (corpus / "store" / "a" / "loop").symlink_to(corpus / "store", target_is_directory=True)  # cycle: walked once
+    (corpus / ".hidden").mkdir()
+    _clip(5, 1).save(corpus / ".hidden" / "skip.npz")
+    (corpus / "corpus.yaml").write_text(yaml.safe_dump({"sources": [{"name": "l", "path": "linked"},
+                                                                     {"name": "b", "path": "b"}]}))  # fmt: skip
+    (corpus / "b" / "more").symlink_to(corpus / "store" / "a", target_is_directory=True)  # nested link: followed
+    lib = MotionLibrary(corpus, "cpu", progress=False)
+    assert lib.clip_num_frames.tolist() == [11, 21, 31, 11, 21] and lib.source_names == ["l", "b"]
+    plain = MotionLibrary(corpus / "store", "cpu", progress=False)  # a directory corpus without yaml
+    assert plain.clip_num_frames.tolist() == [11, 21]
+    outside = tmp_path / "elsewhere"
+    _write_corpus(outside, {"x": [(41, "locomotion")]})
+    (corpus / "b" / "ext").symlink_to(outside / "x", target_is_directory=True)
+    with pytest.raises(CorpusError, match=r"b/ext: symlink resolves to .*elsewhere/x, outside the corpus directory"):
+        MotionLibrary(corpus, "cpu", progress=False)
+    (corpus / "b" / "ext").unlink()
+    (corpus / "b" / "one.npz").symlink_to(outside / "x" / "clip_0.npz")  # a linked clip file: same rule
+    with pytest.raises(CorpusError, match="one.npz: symlink resolves to .*outside the corpus"):
+        MotionLibrary(corpus, "cpu", progress=False)
+    (corpus / "b" / "one.npz").unlink()
+    os.mkfifo(corpus / "b" / "pipe.npz")  # refused without opening (which would block)
+    with pytest.raises(CorpusError, match="pipe.npz: not a regular file"):
+        MotionLibrary(corpus, "cpu", progress=False)
+
+
+@pytest.mark.parametrize("escape", ["../elsewhere/x", "ABS", "out_link"])
+def test_corpus_yaml_paths_may_not_leave_the_corpus(tmp_path, escape):
+    from chip.motion.library import CorpusError
+
+    corpus, outside = tmp_path / "corpus", tmp_path / "elsewhere"
+    _write_corpus(corpus, {"a": [(11, "locomotion")]})
+    _write_corpus(outside, {"x": [(21, "locomotion")]})
+    (corpus / "out_link").symlink_to(outside / "x", target_is_directory=True)
+    path = str(outside / "x") if escape == "ABS" else escape
+    (corpus / "corpus.yaml").write_text(yaml.safe_dump({"sources": [{"name": "a", "path": "a"},
+                                                                     {"name": "e", "path": path}]}))  # fmt: skip
+    with pytest.raises(CorpusError, match=r"corpus.yaml: field 'sources\[1\].path': .* outside the corpus directory") as e:
+        MotionLibrary(corpus, "cpu", progress=False)
+    assert "\n" not in str(e.value)
