@@ -8,7 +8,10 @@ INPUT converts every file of that format below it into the OUTPUT directory (sam
 each bad file; the exit status is 1 when any file failed, 0 otherwise. The output may not be (or overwrite)
 the input; a file INPUT needs an output file path, not an existing directory. Source frame rates must lie in
 [2.5, 1000] Hz and the 50 Hz clip must have at least 2 frames; ``--object-asset`` / ``--scene-id`` are checked
-against the registered assets and rooms.
+against the registered assets and rooms. A beyondmimic file's ``body_pos_w`` is checked against FK of its
+joints: by ``body_names`` when the file has them, else its columns must match the MuJoCo or the PhysX/IsaacLab
+body order (a file in neither is refused: save ``body_names``). GMR pickles may hold only numeric arrays and
+plain values. ``--source`` / ``--license`` are stored in each clip (its provenance).
 """
 
 from __future__ import annotations
