@@ -186,6 +186,18 @@ def teacher_index(mixture: ExpertMixture, env: TrackingEnv) -> torch.Tensor:
     return mixture.expert_index(env.lib.clip_category[env.clip_ids])
 
 
+def collect_step(env, mixture: ExpertMixture, alg: Distillation, context, buffer: DistillationBuffer, obs, hist,
+                 iteration: int):  # fmt: skip
+    """One DAgger step: store (o^E, s^prop history, context, δ, the *teacher's* action) for the state the env is
+    in, execute the β-mixed action (``Distillation.act``), advance the history; returns (obs, hist)."""
+    o_e = student_input(obs)
+    ctx, avail = context()
+    teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
+    buffer.add(o_e, hist, ctx, avail, teacher_action)  # the label is the teacher's, whoever acts
+    obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, iteration))
+    return obs, push_history(hist, obs["proprio"], dones)
+
+
 # ------------------------------------------------------------------------------------------- models
 def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tuple[VQStudent, InteractionPrior]:
     s, p = cfg.student, cfg.prior
@@ -286,12 +298,7 @@ def train(cfg: DictConfig) -> Path:
         """Collect ``horizon`` steps (teacher labels, β-mixed actions), update, log; the checkpoint if saved."""
         start, obs, hist = time.time(), rollout["obs"], rollout["hist"]
         for _ in range(horizon):
-            o_e = student_input(obs)
-            ctx, avail = context()
-            teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
-            buffer.add(o_e, hist, ctx, avail, teacher_action)
-            obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, it))
-            hist = push_history(hist, obs["proprio"], dones)
+            obs, hist = collect_step(env, mixture, alg, context, buffer, obs, hist, it)
         rollout["obs"], rollout["hist"] = obs, hist
         collect = time.time() - start
         stats = alg.update(buffer)

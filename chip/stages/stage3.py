@@ -93,6 +93,13 @@ def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
         raise ConfigError(f"env.text=true needs the text encoder ({e}); or run with env.text=false") from e
 
 
+def decode_tokens(student, hist: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+    """Actions (N, A) = D_ψ(s^prop_t, e_q) of tokens (N,); s^prop_t = the *current* frame, the newest (last) of the
+    history (N, H, P) that π_φ read (``push_history`` keeps it equal to this step's observation)."""
+    with torch.no_grad():
+        return student.decode(hist[:, -1], tokens)
+
+
 def critic_inputs(obs) -> dict[str, torch.Tensor]:
     return {g: obs[g] for g in CRITIC_GROUPS}
 
@@ -140,9 +147,7 @@ def train(cfg: DictConfig) -> Path:
             for _ in range(horizon):
                 ctx, avail = context()
                 tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
-                with torch.no_grad():
-                    action = student.decode(obs["proprio"], tokens)
-                obs, reward, dones, extras = env.step(action)
+                obs, reward, dones, extras = env.step(decode_tokens(student, hist, tokens))
                 alg.process_env_step(reward, dones, extras["time_outs"])
                 hist = push_history(hist, obs["proprio"], dones)
                 ep_return += reward
@@ -226,7 +231,7 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
             ctx, avail = context()
             logits = policy(hist, ctx, avail, drop=False)
             tokens = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
-            obs, _, dones, _ = env.step(student.decode(obs["proprio"], tokens))
+            obs, _, dones, _ = env.step(decode_tokens(student, hist, tokens))
             m = env.command.metrics  # this step's values, before any reset
             frames += alive.float()
             coll += (alive & m["collision_frame"]).float()
