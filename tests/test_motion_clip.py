@@ -17,13 +17,13 @@ def _arrays(**over) -> dict:
     a = {
         "format_version": np.array(FORMAT_VERSION),
         "fps": np.array(50.0),
-        "root_pos": rng.normal(size=(T, 3)),
+        "root_pos": rng.normal(size=(T, 3)) * 0.1 + [0.0, 0.0, 0.75],  # a plausible pelvis
         "root_quat": np.tile([1.0, 0.0, 0.0, 0.0], (T, 1)),
         "joint_pos": DEFAULT_JOINT_POS + rng.normal(size=(T, 29)) * 0.1,
         "joint_names": np.array(JOINT_NAMES),
         "object_names": np.array(["box_0"]),
         "object_assets": np.array(["box"]),
-        "object_pos": rng.normal(size=(1, T, 3)),
+        "object_pos": rng.normal(size=(1, T, 3)) * 0.1 + [0.5, 0.0, 0.4],
         "object_quat": np.tile([0.0, 0.0, 0.0, 1.0], (1, T, 1)),
         "object_active": np.array([[False, True, True, True, True, False]]),
         "scene_id": np.array("room_007"),
@@ -68,7 +68,7 @@ def test_save_load_round_trip(tmp_path):
 
 def test_no_objects_defaults(tmp_path):
     path = _write(tmp_path, object_names=None, object_assets=None, object_pos=None, object_quat=None,
-                  object_active=None, scene_id=None, text=None)  # fmt: skip
+                  object_active=None, scene_id=None, text=None, category=np.array("locomotion"))  # fmt: skip
     clip = MotionClip.load(path)
     assert clip.object_pos.shape == (0, T, 3) and clip.object_quat.shape == (0, T, 4)
     assert clip.object_active.shape == (0, T) and clip.scene_id == ""
@@ -78,7 +78,7 @@ def test_no_objects_defaults(tmp_path):
 
 def test_permuted_joint_names_are_reordered(tmp_path):
     perm = np.random.default_rng(1).permutation(29)
-    values = np.tile(np.arange(29.0), (T, 1))  # value j in column of JOINT_NAMES[j]
+    values = np.tile(np.arange(29.0) * 0.01, (T, 1))  # value j/100 in column of JOINT_NAMES[j] (within limits)
     path = _write(tmp_path, joint_names=np.array(JOINT_NAMES)[perm], joint_pos=values[:, perm])
     clip = MotionClip.load(path)
     assert clip.joint_names == JOINT_NAMES
@@ -93,8 +93,26 @@ def test_quaternions_renormalised_within_tolerance(tmp_path):
 BAD = {
     "non-unit root quat": (dict(root_quat=np.tile([0.9, 0.1, 0, 0], (T, 1))), "root_quat", "unit"),
     "non-unit object quat": (dict(object_quat=np.zeros((1, T, 4))), "object_quat", "unit"),
-    "fps zero": (dict(fps=np.array(0.0)), "fps", "> 0"),
-    "fps negative": (dict(fps=np.array(-30.0)), "fps", "> 0"),
+    "fps zero": (dict(fps=np.array(0.0)), "fps", "within [2.5, 1000] Hz, got 0.0"),
+    "fps negative": (dict(fps=np.array(-30.0)), "fps", "within [2.5, 1000] Hz"),
+    "fps absurd": (dict(fps=np.array(1e6)), "fps", "within [2.5, 1000] Hz, got 1000000.0"),
+    "fps nan": (dict(fps=np.array(np.nan)), "fps", "within [2.5, 1000] Hz"),
+    # 6 frames at 500 Hz = 0.01 s < one 0.02 s control step; 3e5 frames at 2.5 Hz would be 33 h (not built here)
+    "shorter than a control step": (dict(fps=np.array(500.0)), "fps", "6 frames at 500 Hz last 0.01 s"),
+    "joint in degrees": (dict(joint_pos=np.rad2deg(DEFAULT_JOINT_POS) + np.zeros((T, 29))), "joint_pos",
+                         "left_knee_joint = 38.331 rad at frame 0 is outside the G1's range [-0.087, 2.880]"),
+    "root far away": (dict(root_pos=np.tile([2e3, 0.0, 0.75], (T, 1))), "root_pos", "|x|, |y| <= 1000 m"),
+    "root under the floor": (dict(root_pos=np.tile([0.0, 0.0, -3.0], (T, 1))), "root_pos", "z in [-1, 5] m"),
+    "root in the sky": (dict(root_pos=np.tile([0.0, 0.0, 50.0], (T, 1))), "root_pos", "[0.0, 0.0, 50.0] at index [0]"),
+    "object far away": (dict(object_pos=np.full((1, T, 3), 1e4)), "object_pos", "not a plausible position"),
+    "unknown object asset": (dict(object_assets=np.array(["dustbin"])), "object_assets",
+                             "unknown object asset(s) ['dustbin']; registered ids: ['box', 'largetable'"),
+    "object category without object": (dict(category=np.array("trashcan"), object_names=np.array([], dtype=str),
+                                            object_assets=np.array([], dtype=str), object_pos=np.zeros((0, T, 3)),
+                                            object_quat=np.zeros((0, T, 4)), object_active=np.zeros((0, T), bool)),
+                                       "object_assets", "a 'trashcan' clip must carry its object 'trashcan'; got []"),
+    "another category's object": (dict(category=np.array("trashcan")), "object_assets",
+                                  "a 'trashcan' clip carries ['box'], the object of another category"),
     "nan joint": (dict(joint_pos=np.full((T, 29), np.nan)), "joint_pos", "finite"),
     "inf root": (dict(root_pos=np.full((T, 3), np.inf)), "root_pos", "finite"),
     "wrong joint count": (dict(joint_pos=np.zeros((T, 23))), "joint_pos", "shape"),
@@ -129,6 +147,37 @@ def test_not_an_npz(tmp_path):
     path.write_text("not a zip")
     with pytest.raises(MotionFormatError, match="junk.npz"):
         MotionClip.load(path)
+
+
+def test_limits_follow_the_mjcf_and_admit_the_tolerance(tmp_path):
+    import mujoco
+
+    from chip.motion.clip import JOINT_LIMIT_TOL, joint_limits
+    from chip.robot.g1 import G1_XML
+
+    model = mujoco.MjModel.from_xml_path(str(G1_XML))  # independent read of the ranges
+    knee = model.jnt_range[model.joint("left_knee_joint").id]
+    lo, hi = joint_limits()
+    j = JOINT_NAMES.index("left_knee_joint")
+    assert (lo[j], hi[j]) == pytest.approx((knee[0], knee[1])) and knee[1] == pytest.approx(2.8798)
+    q = np.tile(DEFAULT_JOINT_POS, (T, 1))
+    q[2, j] = knee[1] + JOINT_LIMIT_TOL - 0.01  # within the tolerance: accepted
+    assert MotionClip.load(_write(tmp_path, joint_pos=q)).joint_pos[2, j] == pytest.approx(q[2, j], abs=1e-6)
+    q[2, j] = knee[1] + JOINT_LIMIT_TOL + 0.01
+    with pytest.raises(MotionFormatError, match="left_knee_joint = 3.190 rad at frame 2"):
+        MotionClip.load(_write(tmp_path, joint_pos=q))
+    # exactly one control step (2 frames at 50 Hz) is the shortest clip
+    two = {k: v[..., :2, :] if k in ("object_pos", "object_quat") else v[:2] for k, v in _arrays().items()
+           if k in ("root_pos", "root_quat", "joint_pos", "object_pos", "object_quat")}  # fmt: skip
+    two["object_active"] = np.ones((1, 2), bool)
+    assert MotionClip.load(_write(tmp_path, **two)).duration == pytest.approx(0.02)
+    # the longest: 1 h (9001 frames at 2.5 Hz); one frame more is refused (a wrong frame rate)
+    n = 9001
+    ok = dict(root_pos=np.tile([0.0, 0.0, 0.75], (n, 1)), root_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
+              joint_pos=np.tile(DEFAULT_JOINT_POS, (n, 1)), category="locomotion")  # fmt: skip
+    assert MotionClip(fps=2.5, **ok).duration == pytest.approx(3600.0)
+    with pytest.raises(MotionFormatError, match="9002 frames at 2.5 Hz last 3600 s; expected between 0.02 s"):
+        MotionClip(fps=2.5, **{k: np.concatenate([v, v[-1:]]) if k != "category" else v for k, v in ok.items()})
 
 
 def test_construction_validates_too():

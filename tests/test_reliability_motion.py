@@ -193,7 +193,7 @@ def test_import_fps_is_bounded(tmp_path, fps):
 
 
 def test_import_output_has_at_least_two_frames(tmp_path):
-    with pytest.raises(MotionFormatError, match="expected at least 2 frames"):
+    with pytest.raises(MotionFormatError, match="expected at least 2 frames|last 0.001 s; expected between 0.02 s"):
         import_file(_bm_file(tmp_path / "m.npz", frames=2, fps=1000.0), "beyondmimic")  # 1 ms of motion
     with pytest.raises(MotionFormatError, match="m1.npz"):
         import_file(_bm_file(tmp_path / "m1.npz", frames=1), "beyondmimic")

@@ -30,7 +30,22 @@ Body poses and velocities are never stored: they are recomputed by forward kinem
 reordered by name on load/construction). Arrays are stored as float32 and held as float64.
 
 A clip file (``load``) and an imported clip have at least ``MIN_FRAMES`` (2) frames (in memory, one frame
-is allowed for tests of edge cases). ``MotionClip.load`` turns every decode problem of a file
+is allowed for tests of edge cases).
+
+Plausibility limits, checked on construction and so on every load and import (``MotionFormatError`` naming the
+file and field); each catches a clip that is silently wrong rather than merely unusual:
+
+- ``fps`` within ``FPS_RANGE`` (2.5 .. 1000 Hz, the importers' source range), and a clip of two or more frames
+  lasts between ``MIN_DURATION_S`` (one 50 Hz control step, 0.02 s: shorter, every episode times out at once)
+  and ``MAX_DURATION_S`` (1 h: longer means a wrong frame rate, e.g. frames per minute).
+- ``joint_pos`` within the G1's joint ranges (``joint_limits()``, from the MJCF) widened by ``JOINT_LIMIT_TOL``
+  (0.3 rad): retargeting overshoots a little (the synthetic test clips by up to 0.04 rad, the procedural corpus
+  not at all); degrees for radians or a wrong joint order overshoot by far more.
+- ``root_pos`` and ``object_pos``: |x|, |y| ≤ ``MAX_ABS_XY_M`` (1 km) and z within ``Z_RANGE_M`` (-1 .. 5 m;
+  the corpus' pelvis stays within 0.47 .. 0.85 m).
+- ``object_assets`` registered in ``chip.assets.objects``; a clip of an object category
+  (``chip.motion.categories.CATEGORY_OBJECT``) carries its category's object and no other object category's
+  object (a trashcan clip with a box would train the trashcan expert on a box). ``MotionClip.load`` turns every decode problem of a file
 (truncated or corrupt zip/zlib data, missing or mistyped fields) into one ``MotionFormatError`` naming the
 file; ``save`` writes atomically (a hidden temp file, then a rename).
 """
@@ -38,19 +53,27 @@ file; ``save`` writes atomically (a hidden temp file, then a rename).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from chip.motion.categories import CATEGORIES
+from chip.motion.categories import CATEGORIES, CATEGORY_OBJECT
 from chip.robot.g1 import JOINT_NAMES, NUM_JOINTS
 
 FORMAT_VERSION = 1
 MIN_FRAMES = 2  # clip files and imports: a 1-frame clip has zero duration, every episode on it would time out
 TEXT_DIM = 384  # all-MiniLM-L6-v2 (the paper's CLIP weights cannot be had here)
 QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| allowed before a quaternion counts as not unit; accepted ones are renormalised
+
+FPS_RANGE = (2.5, 1000.0)  # Hz
+CONTROL_DT = 0.02  # s, the envs' control step (4 x 0.005 s physics)
+MIN_DURATION_S, MAX_DURATION_S = CONTROL_DT, 3600.0
+JOINT_LIMIT_TOL = 0.3  # rad beyond the MJCF joint range still accepted
+MAX_ABS_XY_M = 1000.0
+Z_RANGE_M = (-1.0, 5.0)
 
 REQUIRED_FIELDS = ("format_version", "fps", "root_pos", "root_quat", "joint_pos", "joint_names", "category")
 STRING_FIELDS = ("scene_id", "text", "category", "source", "license", "name")
@@ -77,6 +100,42 @@ def _float_array(where: str, name: str, value, shape: tuple[int | None, ...]) ->
         bad = np.argwhere(~np.isfinite(arr))[0].tolist()
         raise MotionFormatError(where, name, f"expected finite values, found NaN/Inf at index {bad}")
     return arr
+
+
+@functools.lru_cache(maxsize=1)
+def joint_limits() -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` (29,) rad: the G1 joint ranges of the MJCF, in ``JOINT_NAMES`` order."""
+    from chip.robot.g1 import load_model
+
+    model = load_model()
+    rng = np.array([model.jnt_range[model.joint(n).id] for n in JOINT_NAMES])  # (29, 2)
+    return rng[:, 0], rng[:, 1]
+
+
+def check_joint_range(where: str, joint_pos: np.ndarray, tol: float = JOINT_LIMIT_TOL) -> None:
+    """Raise unless ``joint_pos (T, 29)`` (``JOINT_NAMES`` order) lies within the G1 ranges widened by ``tol``."""
+    lo, hi = joint_limits()
+    excess = np.maximum(joint_pos - hi, lo - joint_pos)  # (T, 29), > 0 outside the range
+    if excess.size and excess.max() > tol:
+        t, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        raise MotionFormatError(
+            where, "joint_pos", f"{JOINT_NAMES[j]} = {joint_pos[t, j]:.3f} rad at frame {t} is outside the G1's "
+            f"range [{lo[j]:.3f}, {hi[j]:.3f}] by more than {tol} rad (degrees instead of radians? wrong joint order?)"
+        )  # fmt: skip
+
+
+def check_positions(where: str, name: str, pos: np.ndarray) -> None:
+    """Raise unless every position ``(..., 3)`` has |x|, |y| <= ``MAX_ABS_XY_M`` and z within ``Z_RANGE_M``."""
+    if pos.size == 0:
+        return
+    z_lo, z_hi = Z_RANGE_M
+    bad = (np.abs(pos[..., :2]).max(-1) > MAX_ABS_XY_M) | (pos[..., 2] < z_lo) | (pos[..., 2] > z_hi)
+    if np.any(bad):
+        idx = np.argwhere(bad)[0].tolist()
+        raise MotionFormatError(
+            where, name, f"{np.round(pos[tuple(idx)], 3).tolist()} at index {idx} is not a plausible position "
+            f"(expected |x|, |y| <= {MAX_ABS_XY_M:g} m and z in [{z_lo:g}, {z_hi:g}] m)"
+        )  # fmt: skip
 
 
 def check_unit_quats(where: str, name: str, quat: np.ndarray, tol: float = QUAT_NORM_TOL) -> np.ndarray:
@@ -149,17 +208,25 @@ class MotionClip:
             self.fps = float(self.fps)
         except (TypeError, ValueError) as e:
             raise MotionFormatError(w, "fps", f"expected a number, got {self.fps!r}") from e
-        if not np.isfinite(self.fps) or self.fps <= 0:
-            raise MotionFormatError(w, "fps", f"expected a finite frame rate > 0, got {self.fps}")
+        lo, hi = FPS_RANGE
+        if not np.isfinite(self.fps) or not lo <= self.fps <= hi:
+            raise MotionFormatError(w, "fps", f"expected a frame rate within [{lo:g}, {hi:g}] Hz, got {self.fps}")
         self.root_pos = _float_array(w, "root_pos", self.root_pos, (None, 3))
         t = self.root_pos.shape[0]
         if t < 1:
             raise MotionFormatError(w, "root_pos", "expected at least one frame, got 0")
+        if t >= 2 and not MIN_DURATION_S <= (t - 1) / self.fps <= MAX_DURATION_S:
+            raise MotionFormatError(
+                w, "fps", f"{t} frames at {self.fps:g} Hz last {(t - 1) / self.fps:.4g} s; expected between "
+                f"{MIN_DURATION_S:g} s (one control step) and {MAX_DURATION_S:g} s (a wrong frame rate?)"
+            )  # fmt: skip
+        check_positions(w, "root_pos", self.root_pos)
         self.root_quat = check_unit_quats(w, "root_quat", _float_array(w, "root_quat", self.root_quat, (t, 4)))
         self.joint_names = _string_tuple(w, "joint_names", self.joint_names)
         perm = joint_permutation(w, self.joint_names)
         self.joint_pos = _float_array(w, "joint_pos", self.joint_pos, (t, NUM_JOINTS))[:, perm]
         self.joint_names = JOINT_NAMES
+        check_joint_range(w, self.joint_pos)
         self._check_objects(t)
         self._check_text_embedding()
         for name in STRING_FIELDS:
@@ -171,6 +238,7 @@ class MotionClip:
             setattr(self, name, value)
         if self.category not in CATEGORIES:
             raise MotionFormatError(w, "category", f"expected one of {list(CATEGORIES)}, got {self.category!r}")
+        self._check_category_objects()
 
     def _check_objects(self, t: int) -> None:
         w = self.origin
@@ -183,7 +251,14 @@ class MotionClip:
             self.object_pos, self.object_quat = np.zeros((0, t, 3)), np.zeros((0, t, 4))
         if self.object_pos is None or self.object_quat is None:
             raise MotionFormatError(w, "object_pos", f"expected object_pos and object_quat for {o} objects")
+        from chip.assets.objects import OBJECT_ASSETS
+
+        unknown = [a for a in self.object_assets if a not in OBJECT_ASSETS]
+        if unknown:
+            raise MotionFormatError(w, "object_assets", f"unknown object asset(s) {unknown}; registered ids: "
+                                    f"{sorted(OBJECT_ASSETS)} (chip.assets.objects)")  # fmt: skip
         self.object_pos = _float_array(w, "object_pos", self.object_pos, (o, t, 3))
+        check_positions(w, "object_pos", self.object_pos)
         quat = _float_array(w, "object_quat", self.object_quat, (o, t, 4))
         self.object_quat = check_unit_quats(w, "object_quat", quat)
         if self.object_active is None:
@@ -192,6 +267,20 @@ class MotionClip:
         if active.shape != (o, t) or active.dtype.kind not in "bui":
             raise MotionFormatError(w, "object_active", f"expected a bool array ({o}, {t}), got {active.dtype} {active.shape}")
         self.object_active = active.astype(bool)
+
+    def _check_category_objects(self) -> None:
+        """An object category's clip carries its object and no other object category's object (a locomotion or
+        scene clip may carry any registered object)."""
+        own = CATEGORY_OBJECT.get(self.category)
+        if own is None:
+            return
+        foreign = sorted({a for a in self.object_assets if a in CATEGORY_OBJECT.values() and a != own})
+        if foreign:
+            raise MotionFormatError(self.origin, "object_assets", f"a {self.category!r} clip carries {foreign}, the "
+                                    f"object of another category; expected {[own]}")  # fmt: skip
+        if own not in self.object_assets:
+            raise MotionFormatError(self.origin, "object_assets", f"a {self.category!r} clip must carry its object "
+                                    f"{own!r}; got {list(self.object_assets)}")  # fmt: skip
 
     def _check_text_embedding(self) -> None:
         e = np.zeros(0) if self.text_embedding is None else np.asarray(self.text_embedding, dtype=np.float64)
