@@ -126,7 +126,7 @@ def test_bad_train_config_is_refused_before_any_work(tmp_path, override, field):
 
 
 def test_bad_eval_horizon_is_refused(tmp_path):
-    with pytest.raises(ConfigError, match="field 'horizon_s': expected a finite number > 0"):
+    with pytest.raises(ConfigError, match="field 'horizon_s': expected a finite number >= 1.0, got 0"):
         run(config("eval", "stage=1", "expert=trashcan", f"checkpoint={tmp_path / 'm.pt'}", "horizon_s=0"), "eval")
 
 
@@ -263,3 +263,79 @@ def test_iteration_snapshot_is_a_copy_and_tracks_what_is_on_disk():
     assert snap.unsaved() is None and snap.saved_path == Path("model_4.pt")
     snap.record(5, {"net": {"w": w}})
     assert snap.unsaved()[0] == 5
+
+
+# ------------------------------------------------------------------------------------------- config (issue 22)
+@pytest.mark.parametrize("override,message", [
+    ("env.sim_backend=physx", "field 'env.sim_backend': expected one of ['auto', 'warp', 'mujoco'], got 'physx'"),
+    ("ppo.activation=relu6", "field 'ppo.activation': expected one of ['elu', 'selu'"),
+    ("env.episode_length_s=-10", "field 'env.episode_length_s': expected a finite number > 0, got -10"),
+    ("num_envs=-1", "field 'num_envs': expected an integer >= 0"),
+])  # fmt: skip
+def test_meaningless_train_values_are_one_line(tmp_path, override, message):
+    with pytest.raises(ConfigError) as e:
+        run(config("train", *TINY, f"corpus={tmp_path}", f"run_dir={tmp_path / 'run'}", override), "train")
+    assert message in str(e.value) and "\n" not in str(e.value) and not (tmp_path / "run").exists()
+
+
+def test_eval_horizon_below_a_second_is_refused(tmp_path):
+    # a do-nothing policy survives the first 0.78 s of the synthetic walking clips (docs/reliability.md)
+    with pytest.raises(ConfigError, match=r"field 'horizon_s': expected a finite number >= 1.0, got 0.5"):
+        run(config("eval", "stage=1", "expert=trashcan", f"checkpoint={tmp_path / 'm.pt'}", "horizon_s=0.5"), "eval")
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_device_cuda_without_cuda_is_one_line(tmp_path):
+    with pytest.raises(ConfigError, match="field 'device': device 'cuda' requested but torch sees no CUDA device"):
+        run(config("train", *TINY[:-1], "device=cuda", f"corpus={tmp_path}", f"run_dir={tmp_path / 'r'}"), "train")
+
+
+def test_num_envs_beyond_memory_is_refused_up_front(tmp_path):
+    from chip.stages.stage1 import MIB_PER_ENV, check_memory
+
+    gib = 2**30
+    check_memory(1000, 24, "cpu", available=gib)  # 1000 x 0.8 MiB = 0.78 GiB fits in 1 GiB
+    with pytest.raises(ConfigError, match=r"field 'num_envs': 2000 envs need about 1.6 GiB on cpu .* 1.0 GiB are "
+                                          r"free; use num_envs <= 1280"):  # 1 GiB / 0.8 MiB = 1280
+        check_memory(2000, 24, "cpu", available=gib)
+    with pytest.raises(ConfigError, match="use num_envs <= 640"):  # twice the rollout: twice the memory
+        check_memory(1000, 48, "cpu", available=gib)
+    assert MIB_PER_ENV == 0.8
+    with pytest.raises(ConfigError, match="field 'num_envs': 100000000 envs need about 78125.0 GiB"):
+        run(config("train", *TINY, "num_envs=100000000", f"corpus={tmp_path}", f"run_dir={tmp_path / 'r'}"), "train")
+    assert not (tmp_path / "r").exists()
+
+
+def _stage2(*overrides: str):
+    from omegaconf import OmegaConf
+
+    from chip.stages.config import Stage2Config
+
+    return OmegaConf.merge(OmegaConf.structured(Stage2Config), OmegaConf.from_dotlist(list(overrides)))
+
+
+@pytest.mark.parametrize("override,message", [
+    ("student.code_dim=0", "field 'student.code_dim': expected an integer >= 1, got 0"),
+    ("prior.n_heads=3", "field 'prior.n_heads': 3 attention heads do not divide prior.d_model=512"),
+    ("heldout_fraction=0", "field 'heldout_fraction': expected a finite number in (0, 1), got 0"),
+    ("heldout_fraction=1.5", "field 'heldout_fraction': expected a finite number in (0, 1), got 1.5"),
+    ("env.episode_length_s=-1", "field 'env.episode_length_s': expected a finite number > 0"),
+    ("env.sim_backend=bullet", "field 'env.sim_backend': expected one of"),
+])  # fmt: skip
+def test_meaningless_stage2_values_are_one_line(override, message):
+    from chip.stages.config import validate_stage2_config
+
+    validate_stage2_config(_stage2())  # the defaults pass
+    with pytest.raises(ConfigError) as e:
+        validate_stage2_config(_stage2(override))
+    assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_bare_argument_says_to_quote_a_path_with_spaces():
+    from chip.utils.config import bare_argument_error
+
+    assert bare_argument_error(["stage=1", "corpus=/data/my", "clips"]) == (
+        "argument 'clips' is not key=value; if it belongs to 'corpus=/data/my' (a path with spaces), quote it: "
+        "corpus='/data/my clips'")  # fmt: skip
+    assert bare_argument_error(["stage=1", "--cfg", "job", "-m", "seed=1,2"]) is None
+    assert "is not key=value" in bare_argument_error(["trashcan"])

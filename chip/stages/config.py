@@ -14,7 +14,14 @@ from hydra.core.config_store import ConfigStore
 from chip.algorithms.distillation import DistillationConfig
 from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
-from chip.utils.config import check_fields
+from chip.sim.backends import BACKENDS
+from chip.utils.config import ConfigError, check_choice, check_fields
+
+# below this an eval can report 100 % success for a policy that does nothing: on the synthetic walking clips the
+# zero-action policy is first terminated after 0.78 s, a random one after 0.22-0.42 s (measured, docs/reliability.md)
+MIN_EVAL_HORIZON_S = 1.0
+ACTIVATIONS = ("elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish", "mish",
+               "identity")  # rsl-rl's resolve_nn_activation (lower-case)  # fmt: skip
 
 
 @dataclass
@@ -64,12 +71,17 @@ TRAIN_RULES = {
     "ppo.minibatch_size": (int, ">=", 1), "ppo.num_learning_epochs": (int, ">=", 1),
     "ppo.learning_rate": (float, ">", 0), "env.episode_length_s": (float, ">", 0),
 }  # fmt: skip
-EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0)}
+EVAL_RULES = {"horizon_s": (float, ">=", MIN_EVAL_HORIZON_S), "num_envs": (int, ">=", 1),
+              "num_episodes": (int, ">=", 0)}  # fmt: skip
 
 
 def validate_train_config(cfg) -> None:
     """Check a ``TrainConfig``-shaped config before any work (``ConfigError`` naming the field)."""
     check_fields(cfg, "train config", TRAIN_RULES)
+    check_choice(cfg, "train config", "env.sim_backend", BACKENDS)
+    if str(cfg.ppo.activation).lower() not in ACTIVATIONS:
+        raise ConfigError(f"train config: field 'ppo.activation': expected one of {list(ACTIVATIONS)}, "
+                          f"got {cfg.ppo.activation!r}")  # fmt: skip
 
 
 def validate_eval_config(cfg) -> None:
@@ -158,7 +170,11 @@ STAGE2_TRAIN_RULES = {
     "distill.num_steps_per_env": (int, ">=", 1), "distill.minibatch_size": (int, ">=", 1),
     "distill.num_learning_epochs": (int, ">=", 1), "distill.learning_rate": (float, ">", 0),
     "student.n_codes": (int, ">=", 1), "prior.history": (int, ">=", 1), "human_goal_horizon_s": (float, ">=", 0),
+    "env.episode_length_s": (float, ">", 0), "student.code_dim": (int, ">=", 1), "prior.d_model": (int, ">=", 1),
+    "prior.n_layers": (int, ">=", 1), "prior.n_heads": (int, ">=", 1), "prior.d_ff": (int, ">=", 1),
+    "prior.tokenizer_hidden": (int, ">=", 1), "heldout_fraction": (float, "in", (0, 1)),
 }  # fmt: skip
+# Stage II keeps horizons > 0 (its CLI test runs 0.3 s); its owner decides about MIN_EVAL_HORIZON_S
 STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
                      "accuracy_steps": (int, ">=", 1), "prior_horizon_s": (float, ">", 0),
                      "prior_temperature": (float, ">", 0)}  # fmt: skip
@@ -166,6 +182,11 @@ STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "
 
 def validate_stage2_config(cfg) -> None:
     check_fields(cfg, "stage-2 train config", STAGE2_TRAIN_RULES)
+    check_choice(cfg, "stage-2 train config", "env.sim_backend", BACKENDS)
+    d, h = cfg.prior.d_model, cfg.prior.n_heads
+    if d % h:
+        raise ConfigError(f"stage-2 train config: field 'prior.n_heads': {h} attention heads do not divide "
+                          f"prior.d_model={d}; expected a divisor of {d}")  # fmt: skip
 
 
 def validate_stage2_eval_config(cfg) -> None:

@@ -18,11 +18,45 @@ def _get(cfg, dotted: str):
     return cfg
 
 
+def _holds(v, op: str, bound) -> bool:
+    if op == "in":  # open interval (lo, hi)
+        return bound[0] < v < bound[1]
+    return v >= bound if op == ">=" else v > bound
+
+
 def check_fields(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> None:
-    """Raise ``ConfigError`` for the first field not of ``type`` or not ``op`` (">=" or ">") its bound."""
+    """Raise ``ConfigError`` for the first field not of ``type`` or not ``op`` its bound: ">=", ">" a number, or
+    "in" an open interval ``(lo, hi)``."""
     for name, (kind, op, bound) in rules.items():
         v = _get(cfg, name)
         typed = (isinstance(v, int) if kind is int else isinstance(v, (int, float)) and math.isfinite(v))
-        if isinstance(v, bool) or not typed or not (v >= bound if op == ">=" else v > bound):
+        if isinstance(v, bool) or not typed or not _holds(v, op, bound):
             num = "an integer" if kind is int else "a finite number"
-            raise ConfigError(f"{what}: field '{name}': expected {num} {op} {bound}, got {v!r}")
+            want = f"in ({bound[0]}, {bound[1]})" if op == "in" else f"{op} {bound}"
+            raise ConfigError(f"{what}: field '{name}': expected {num} {want}, got {v!r}")
+
+
+def check_choice(cfg, what: str, name: str, choices) -> None:
+    """Raise ``ConfigError`` unless field ``name`` is one of ``choices``."""
+    v = _get(cfg, name)
+    if v not in choices:
+        raise ConfigError(f"{what}: field '{name}': expected one of {list(choices)}, got {v!r}")
+
+
+def bare_argument_error(argv: list[str]) -> str | None:
+    """For a Hydra CLI's ``argv`` (without the program): the one-line error for an argument that is not
+    ``key=value`` (typically the tail of an unquoted path with spaces), or None if every argument is fine.
+
+    ``corpus=/data/my clips`` reaches the program as ``corpus=/data/my`` and ``clips``; Hydra's own message
+    ("missing EQUAL at '<EOF>'") does not say to quote the path.
+    """
+    for i, arg in enumerate(argv):
+        if arg.startswith("-") or "=" in arg or (i > 0 and argv[i - 1].startswith("-") and "=" not in argv[i - 1]):
+            continue  # an override, a flag, or a flag's value (--cfg job, -cn NAME)
+        prev = argv[i - 1] if i > 0 and "=" in argv[i - 1] else None
+        if prev is not None:
+            key, value = prev.split("=", 1)
+            return (f"argument {arg!r} is not key=value; if it belongs to {prev!r} (a path with spaces), quote "
+                    f"it: {key}='{value} {arg}'")
+        return f"argument {arg!r} is not key=value (Hydra overrides look like expert=trashcan)"
+    return None
