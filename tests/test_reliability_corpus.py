@@ -4,7 +4,6 @@ intact when killed midway, never a stale corpus.yaml over a partial set of clips
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
