@@ -1,7 +1,8 @@
 """The package layering of docs/architecture.md, checked on the source (every import, also inside functions):
 
 utils import nothing of chip; robot/assets/sim/motion/context/models never import envs, policies, algorithms,
-stages or eval; models never import sim or envs; policies and algorithms never import stages.
+stages, eval or pipeline; models never import sim or envs; policies and algorithms never import stages; the
+pipeline runner imports none of the layers it launches as subprocesses.
 """
 
 from __future__ import annotations
@@ -12,12 +13,15 @@ from pathlib import Path
 import pytest
 
 CHIP = Path(__file__).parents[1] / "chip"
-HIGH = {"envs", "policies", "algorithms", "stages", "eval"}
+HIGH = {"envs", "policies", "algorithms", "stages", "eval", "pipeline"}
 FORBIDDEN = {
     "utils": {"*"},
     "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
     "models": HIGH | {"sim"},
-    "policies": {"stages", "eval"}, "algorithms": {"stages", "eval", "envs"},
+    "policies": {"stages", "eval", "pipeline"}, "algorithms": {"stages", "eval", "envs", "pipeline"},
+    "envs": {"policies", "algorithms", "stages", "eval", "pipeline"}, "stages": {"pipeline"},
+    # the runner launches the stages as subprocesses: it imports none of the layers that run them
+    "pipeline": {"sim", "envs", "models", "policies", "algorithms", "stages", "eval"},
 }  # fmt: skip
 
 
