@@ -1,6 +1,7 @@
 #!/usr/bin/env python
 """Evaluate a CHIP checkpoint: ``python scripts/eval.py stage=1 expert=NAME checkpoint=PATH [num_episodes=…
-video=true device=…]`` (schema: ``chip.stages.config.EvalConfig``); writes a JSON report.
+video=true device=…]`` (schema: ``chip.stages.config.EvalConfig``); writes a JSON report. ``task=…`` without
+``stage=`` means Stage III (``python scripts/eval.py task=compositional``).
 Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
 (``HYDRA_FULL_ERROR=1`` shows the traceback).
 """
@@ -20,6 +21,9 @@ register_stage3_configs()
 # every other stage uses configs/eval.yaml
 STAGE_CONFIGS = {"stage=2": "eval_stage2", "stage=3": "eval_stage3"}
 CONFIG_NAME = next((STAGE_CONFIGS[a] for a in sys.argv[1:] if a in STAGE_CONFIGS), "eval")
+if CONFIG_NAME == "eval" and not any(a.startswith("stage=") for a in sys.argv[1:]) and \
+        any(a.startswith("task=") for a in sys.argv[1:]):  # fmt: skip
+    CONFIG_NAME = "eval_stage3"  # ``task=`` is a Stage-III field: ``eval.py task=compositional`` means stage=3
 
 
 @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)

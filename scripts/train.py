@@ -12,9 +12,11 @@ from omegaconf import DictConfig
 
 from chip import CONFIGS_DIR
 from chip.stages.config import register_configs
+from chip.stages.stage2_config import register_stage2_configs
 from chip.stages.stage3_config import register_stage3_configs
 
 register_configs()
+register_stage2_configs()
 register_stage3_configs()
 # ``stage=2`` / ``stage=3`` have their own schemas (chip.stages.config.Stage2Config, chip.stages.stage3_config);
 # every other stage uses configs/train.yaml

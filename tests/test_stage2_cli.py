@@ -25,9 +25,11 @@ from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
 from chip.stages.stage1 import build_actor
 from chip.stages.stage2 import CHECKPOINT_KIND, push_history
+from chip.stages.stage2_config import register_stage2_configs
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
 
 register_configs()
+register_stage2_configs()
 EXPERTS = ("locomotion", "trashcan")
 TINY = ["num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1", "distill.num_steps_per_env=4",
         "distill.minibatch_size=16", "distill.num_learning_epochs=1", "distill.teacher_forcing_iterations=2",
@@ -166,17 +168,21 @@ def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
     buf = ""
-    while not re.search(r"stage2:\s+0%.*\| [1-9]\d*/", buf):  # tqdm shows a finished iteration
+    while not re.search(r"\[stage2\] it [1-9]\d*/", buf):  # the report line of a finished iteration
         ch = proc.stdout.read(1)
         assert ch, buf[-3000:]
         buf += ch
     proc.send_signal(signal.SIGTERM)
-    rest, _ = proc.communicate(timeout=600)
+    rest = proc.stdout.read()  # (communicate() would skip what the text wrapper already buffered)
+    proc.wait(timeout=600)
     assert proc.returncode == 143, (buf + rest)[-3000:]
     m = re.search(r"saved (\S+model_(\d+)\.pt)", rest)
     assert m, (buf + rest)[-3000:]
     assert load_checkpoint(m.group(1), CHECKPOINT_KIND)["iteration"] == int(m.group(2))
+    finished = [int(i) for i in re.findall(r"\[stage2\] it \d+/\d+ \(iteration (\d+)\)", buf + rest)]
+    assert int(m.group(2)) == max(finished)  # the last finished iteration, not the one before it
     assert not (run_dir / ".lock").exists()
+    assert (run_dir / "config.yaml").is_file() and (run_dir / "config_history.yaml").is_file()
 
 
 def check_policies_load(path: Path, corpus: Path) -> None:

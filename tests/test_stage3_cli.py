@@ -87,3 +87,72 @@ def test_pretrained_prior_only_and_clear_errors(stage2_checkpoint, tmp_path):
             run(compose(config_name="train_stage3", overrides=["stage=3"]), "train")
         with pytest.raises(ValueError, match="task='swim'"):
             run(compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior=x.pt"]), "train")
+
+
+def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_checkpoint, tmp_path):
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    import yaml
+
+    from chip import REPO_ROOT
+
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=3", "task=navigation",
+           f"prior={stage2_checkpoint}", f"run_dir={run_dir}", *TINY, "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
+    buf = ""
+    while not re.search(r"\[stage3\] it [1-9]\d*/", buf):  # the report line of a finished iteration
+        ch = proc.stdout.read(1)
+        assert ch, buf[-3000:]
+        buf += ch
+    assert "[stage3] device=cpu (requested) · sim backend=" in buf and "num_envs=4 (requested)" in buf
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.stdout.read()  # (communicate() would skip what the text wrapper already buffered)
+    proc.wait(timeout=600)
+    assert re.search(r"\[stage3\] it 1/100000 \(iteration 0\) · [\d.]+ s/it · ETA \d+:\d\d:\d\d · ", buf + rest)
+    assert proc.returncode == 143, (buf + rest)[-3000:]
+    m = re.search(r"saved (\S+model_(\d+)\.pt)", rest)
+    assert m, (buf + rest)[-3000:]
+    it = int(m.group(2))
+    finished = [int(i) for i in re.findall(r"\[stage3\] it \d+/\d+ \(iteration (\d+)\)", buf + rest)]
+    assert it == max(finished) and load_checkpoint(m.group(1), CHECKPOINT_KIND)["iteration"] == it
+    assert (run_dir / "config.yaml").is_file() and not (run_dir / ".lock").exists()
+
+    out = cli("train.py", "stage=3", "task=navigation", f"resume={m.group(1)}", *TINY, "max_iterations=1")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"resumed {m.group(1)} at iteration {it + 1}" in out.stdout
+    resumed = load_checkpoint(run_dir / f"model_{it + 1}.pt", CHECKPOINT_KIND)
+    first = load_checkpoint(m.group(1), CHECKPOINT_KIND)
+    steps = lambda c: max(int(s["step"]) for s in c["optimizer_state_dict"]["state"].values())  # noqa: E731
+    assert resumed["iteration"] == it + 1 and steps(resumed) > steps(first)  # AdamW continued
+    history = yaml.safe_load((run_dir / "config_history.yaml").read_text())
+    assert [h["start_iteration"] for h in history] == [0, it + 1] and history[1]["resumed_from"] == m.group(1)
+
+
+def test_content_hash_refuses_a_modified_checkpoint(stage2_checkpoint, tmp_path):
+    from chip.policies.policy import load_checked
+    from chip.utils.checkpoint import CheckpointError
+
+    ckpt = load_checked(stage2_checkpoint, "chip.stage2")  # written with a hash: verified
+    assert len(ckpt["content_sha256"]) == 64
+    key = next(k for k, v in ckpt["prior_state_dict"].items() if torch.is_tensor(v) and v.is_floating_point())
+    ckpt["prior_state_dict"][key].view(-1)[0] += 1e-3  # one value changed after writing
+    bad = tmp_path / "model_0.pt"
+    torch.save(ckpt, bad)
+    with pytest.raises(CheckpointError, match=r"model_0\.pt: content does not match its sha256"):
+        load_checked(bad, "chip.stage2")
+    out = cli("eval.py", "stage=3", "task=navigation", f"prior={bad}", "device=cpu", full_error=False)
+    assert out.returncode == 1 and "content does not match" in out.stderr.splitlines()[-1]
+
+
+def test_literal_eval_task_means_stage3_and_names_what_to_pass():
+    out = cli("eval.py", "task=compositional", "device=cpu", full_error=False)
+    assert out.returncode == 1, out.stderr[-2000:]
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: eval.py stage=3 task=compositional needs checkpoint=PATH"), last
+    assert "checkpoints/stage3/compositional/policy.pt" in last

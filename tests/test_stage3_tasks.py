@@ -68,7 +68,11 @@ def test_compositional_switches_once_when_the_base_reaches_the_object():
         assert cmd.metrics["nav_success"].tolist() == [False, False, False]  # paid once
     assert cmd.phase.tolist() == [RELOC, NAV, NAV]
     goal = cmd.goal_tensor()
-    assert goal[0, 9] == 1.0 and goal[1, 9] == 0.0 and goal[1, 2] == 0.0  # object goal vs planar human goal
+    from chip.context.goal import human_goal, object_goal
+
+    root, quat = env.sim.root_pos, env.sim.root_quat
+    assert torch.allclose(goal[0], object_goal(root, quat, cmd.target)[0])  # phase 1: the 3-D object goal
+    assert torch.allclose(goal[1], human_goal(root, quat, cmd.nav_goal_xy())[1]) and goal[1, 2] == 0.0  # planar
 
 
 def test_relocation_success_needs_the_hold_and_a_fall_is_reported():

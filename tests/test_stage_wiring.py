@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import torch
 import torch.nn.functional as F
-from test_stage3_post_training import B, SCHEMA, inputs, make_alg
+from test_stage3_post_training import B, inputs, make_alg
 
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig

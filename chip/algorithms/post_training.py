@@ -152,6 +152,11 @@ class PostTraining:
         self.storage: Rollout | None = None
         self._step: dict = {}
 
+    def storage_reset(self) -> None:
+        """Start a new rollout (drops the steps of one that was cut off)."""
+        if self.storage is not None:
+            self.storage.step = 0
+
     @property
     def with_kl(self) -> bool:
         return self.cfg.kl_coef > 0

@@ -13,6 +13,16 @@ from chip.policies.policy import Policy
 from chip.utils.checkpoint import CheckpointError
 
 
+def check_finite_weights(module, path, name: str) -> None:
+    """Raise ``CheckpointError`` naming the file and the tensors when a teacher holds NaN/inf weights or
+    normaliser statistics (a teacher that would label every state with garbage)."""
+    bad = [k for k, v in module.state_dict().items() if torch.is_tensor(v) and v.is_floating_point()
+           and not bool(torch.isfinite(v).all())]  # fmt: skip
+    if bad:
+        raise CheckpointError(f"checkpoint {path} of expert '{name}': non-finite values in {bad[:5]}"
+                              f"{' …' if len(bad) > 5 else ''}; retrain or restore that expert")  # fmt: skip
+
+
 class ExpertMixture:
     """Per-env routing to experts: one batched ``Policy.act`` per expert over the envs assigned to it."""
 
@@ -34,6 +44,7 @@ class ExpertMixture:
                 raise FileNotFoundError(f"checkpoint of expert '{name}' not found: {path} (train it with "
                                         f"`python scripts/train.py stage=1 expert={name}`)")  # fmt: skip
             policy = Policy.from_checkpoint(path, device)
+            check_finite_weights(policy.actor, path, name)
             if policy.name and policy.name != name:
                 raise CheckpointError(f"checkpoint {path} is the Stage-I '{policy.name}' expert, given as '{name}'")
             experts[name] = policy

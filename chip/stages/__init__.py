@@ -26,11 +26,12 @@ def run(cfg, mode: str):
 
 def run_cli(cfg, mode: str) -> None:
     """``run`` for ``scripts/train.py`` / ``scripts/eval.py``: an expected error (bad config, corpus, clip,
-    checkpoint) prints one line ``error: ...`` and exits 1 (``HYDRA_FULL_ERROR=1`` re-raises it); an interrupted
+    checkpoint; a non-finite training loss) prints one line ``error: ...`` and exits 1 (``HYDRA_FULL_ERROR=1`` re-raises it); an interrupted
     training exits 130 (SIGINT) / 143 (SIGTERM) after its checkpoint is saved."""
     import os
     import sys
 
+    from chip.stages.run_control import NonFiniteLoss
     from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
 
     try:
@@ -38,7 +39,7 @@ def run_cli(cfg, mode: str) -> None:
     except TrainingInterrupted as e:
         print(f"[train] {e}", file=sys.stderr)
         sys.exit(e.exit_code)
-    except USER_ERRORS as e:
+    except (*USER_ERRORS, NonFiniteLoss) as e:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         print(f"error: {e}", file=sys.stderr)

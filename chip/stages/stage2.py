@@ -12,7 +12,6 @@ the state; the env executes ``Distillation.act`` (the teacher's action with prob
 from __future__ import annotations
 
 import datetime
-import signal
 import time
 from pathlib import Path
 
@@ -35,17 +34,25 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
+from chip.policies.policy import load_checked
 from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
 from chip.stages.config import validate_stage2_config, validate_stage2_eval_config
-from chip.stages.stage1 import TrainingInterrupted, interrupt_handler, resolve_device
+from chip.stages.run_control import (
+    GracefulInterrupt,
+    IterationReport,
+    announce_setup,
+    check_finite,
+    signal_number,
+)
+from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
     clean_stale_tmp,
-    load_checkpoint,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
+from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage2"
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
@@ -71,6 +78,37 @@ def find_teachers(experts_dir: str, teachers) -> tuple[str, ...]:
         raise FileNotFoundError(f"no expert checkpoints in {root}: expected {root}/<expert>/{POLICY_FILE} for some "
                                 f"of {list(EXPERTS)}")  # fmt: skip
     return found
+
+
+def corpus_categories(corpus: str) -> set[str]:
+    """The motion categories present in ``corpus`` (read from each clip file's ``category`` field only)."""
+    from chip.motion.clip import peek_category
+    from chip.motion.library import discover_sources
+
+    path = Path(corpus)
+    if not path.is_absolute() and not path.exists():
+        path = REPO_ROOT / corpus
+    if not path.exists():
+        raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
+    return {c for s in discover_sources(path) for f in s.files if (c := peek_category(f))}
+
+
+def check_expert_coverage(corpus: str, experts_dir: str, teachers: tuple[str, ...], listed: bool,
+                          allow_missing: bool) -> None:  # fmt: skip
+    """Refuse (``ConfigError``) when the corpus holds categories whose expert is not distilled, naming them,
+    unless ``allow_missing`` or the teachers were listed explicitly (``teachers=``: a deliberate subset); the
+    categories left out are printed either way."""
+    from chip.motion.categories import get_category
+
+    left = sorted(c for c in corpus_categories(corpus) if get_category(c).expert not in teachers)
+    if not left:
+        return
+    need = sorted({get_category(c).expert for c in left})
+    if not (allow_missing or listed):
+        raise ConfigError(f"the corpus holds categories {left} whose experts {need} have no "
+                          f"{experts_root(experts_dir)}/<expert>/{POLICY_FILE}; add them, list the experts to "
+                          "distil with teachers=[...], or pass allow_missing_experts=true")  # fmt: skip
+    print(f"[stage2] not distilled (no teacher): categories {left} (experts {need})")
 
 
 def experts_root(experts_dir: str) -> Path:
@@ -223,6 +261,7 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
         state["optimizer_state_dict"] = optimizer.state_dict()
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
     state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
+    state = with_content_hash(state, CHECKPOINT_KIND, iteration, run_config)
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -237,15 +276,18 @@ def env_config(node) -> TrackingEnvConfig:
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
     from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
 
-    validate_stage2_config(cfg)
     device = resolve_device(cfg.device)
-    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    announce_setup("stage2", cfg, device)  # resolves num_envs=0 (auto) before the checks
+    validate_stage2_config(cfg)
+    ckpt = load_checked(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
     if ckpt is not None and "optimizer_state_dict" not in ckpt:
         raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
                               "start a new run, or pass it to eval instead")  # fmt: skip
     teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
+    if ckpt is None:
+        check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers),
+                              bool(cfg.get("allow_missing_experts", False)))  # fmt: skip
     if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
     torch.manual_seed(cfg.seed)
@@ -294,45 +336,55 @@ def train(cfg: DictConfig) -> Path:
 
     rollout = {"obs": obs, "hist": hist}
 
-    def _iteration(it: int) -> Path | None:
-        """Collect ``horizon`` steps (teacher labels, β-mixed actions), update, log; the checkpoint if saved."""
+    def collect(it: int) -> float:
+        """Collect ``horizon`` steps (teacher labels, β-mixed actions); returns the seconds it took."""
         start, obs, hist = time.time(), rollout["obs"], rollout["hist"]
         for _ in range(horizon):
             obs, hist = collect_step(env, mixture, alg, context, buffer, obs, hist, it)
         rollout["obs"], rollout["hist"] = obs, hist
-        collect = time.time() - start
-        stats = alg.update(buffer)
-        stats["collect_s"], stats["update_s"] = collect, time.time() - start - collect
+        return time.time() - start
+
+    def log(it: int, stats: dict, collect_s: float, update_s: float) -> None:
+        stats["collect_s"], stats["update_s"] = collect_s, update_s
         stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
         stats["active_codes"] = float(student.quantizer.active_codes())
-        stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
+        stats["env_steps_per_s"] = horizon * env.num_envs / max(collect_s, 1e-9)
         for k, v in stats.items():
             writer.add_scalar(f"Stage2/{k}", v, it)
-        bar.set_postfix(bc=f"{stats['bc']:.3f}", top1=f"{stats['prior_top1']:.2f}", ppl=f"{stats['perplexity']:.1f}")
-        last = it + 1 == start_it + cfg.max_iterations
-        return checkpoint(it) if (it + 1) % cfg.save_interval == 0 or last else None
+        report.print(it, stats, ("bc", "loss_prior", "prior_top1", "perplexity", "teacher_forcing_beta",
+                                 "env_steps_per_s"))  # fmt: skip
 
     def checkpoint(it: int) -> Path:
         return save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers, run_config,
                     it, alg.optimizer)  # fmt: skip
 
-    with RunDirLock(run_dir), interrupt_handler() as prev_sigterm:
+    with RunDirLock(run_dir), GracefulInterrupt() as stop:
         clean_stale_tmp(run_dir)
+        record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
         writer = SummaryWriter(str(run_dir))
-        path, it = None, start_it - 1
-        bar = tqdm(range(start_it, start_it + cfg.max_iterations), desc="stage2", unit="it")
+        report = IterationReport("stage2", start_it, cfg.max_iterations)
+        path, done, saved = None, start_it - 1, None  # done: the last iteration whose update completed
+        print("[stage2] collecting the first rollout; then one line per iteration with its ETA", flush=True)
         try:
-            for it in bar:
-                path = _iteration(it) or path
-        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep what was learned (the last finished iteration)
-            if prev_sigterm is not None:
-                signal.signal(signal.SIGTERM, prev_sigterm)
-            path = checkpoint(it - 1) if it - 1 >= start_it else path
+            for it in range(start_it, start_it + cfg.max_iterations):
+                collect_s = collect(it)  # an interrupt here drops this partial rollout
+                with stop.critical():  # the update and the counter advance together
+                    t = time.time()
+                    stats = alg.update(buffer)
+                    check_finite(stats, it, "stage2", path)
+                    done = it
+                log(it, stats, collect_s, time.time() - t)
+                if (it + 1) % cfg.save_interval == 0 or it + 1 == start_it + cfg.max_iterations:
+                    with stop.critical():
+                        path, saved = checkpoint(it), it
+        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
+            stop.restore()  # a second signal during the save takes the previous behaviour; the write is atomic
+            if done >= start_it and saved != done:
+                path = checkpoint(done)
             writer.flush()
-            print(f"[stage2] interrupted in iteration {it}; saved {path}")
-            raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
+            print(f"[stage2] interrupted after iteration {done}; saved {path}")
+            raise TrainingInterrupted(signal_number(e), path) from None
         finally:
-            bar.close()
             writer.close()
     print(f"[stage2] done; checkpoint {path}")
     return path
@@ -449,7 +501,7 @@ def evaluate(cfg: DictConfig) -> dict:
         raise ConfigError("eval stage=2 needs checkpoint=PATH (a model_*.pt written by train.py stage=2)")
     validate_stage2_eval_config(cfg)
     device = resolve_device(cfg.device)
-    ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
+    ckpt = load_checked(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     student, prior, bps, schema = load_models(ckpt, device)
     teachers = tuple(ckpt["teachers"])

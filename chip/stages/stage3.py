@@ -24,7 +24,16 @@ from chip.envs.tasks.config import TaskEnvConfig, check_task
 from chip.envs.tasks.context import TaskContext, prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
-from chip.stages.stage1 import resolve_device
+from chip.policies.policy import load_checked
+from chip.stages.run_control import (
+    GracefulInterrupt,
+    IterationReport,
+    announce_setup,
+    check_finite,
+    format_duration,
+    signal_number,
+)
+from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
 from chip.stages.stage2 import CHECKPOINT_KIND as STAGE2_KIND
 from chip.stages.stage2 import load_models, push_history
 from chip.stages.stage3_config import validate_stage3_config, validate_stage3_eval_config
@@ -32,10 +41,10 @@ from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
     clean_stale_tmp,
-    load_checkpoint,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
+from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage3"
 CRITIC_GROUPS = ("privileged", "goal", "height")
@@ -51,7 +60,7 @@ def _path(p: str) -> Path:
 
 def load_stage2(path: str, device: str):
     """(ckpt, student, prior, bps, schema) of a Stage-II checkpoint; the student (decoder + codebook) frozen."""
-    ckpt = load_checkpoint(_path(path), STAGE2_KIND, map_location=device)
+    ckpt = load_checked(_path(path), STAGE2_KIND, map_location=device)
     student, prior, bps, schema = load_models(ckpt, device)
     return ckpt, student.requires_grad_(False), prior, bps, schema
 
@@ -106,68 +115,117 @@ def critic_inputs(obs) -> dict[str, torch.Tensor]:
 
 # ------------------------------------------------------------------------------------------- train
 def train(cfg: DictConfig) -> Path:
-    """Post-train the prior of ``cfg.prior`` on ``cfg.task``; returns the last checkpoint path."""
+    """Post-train the prior of ``cfg.prior`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
+    checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
 
-    validate_stage3_config(cfg)
     check_task(cfg.task)
     device = resolve_device(cfg.device)
+    announce_setup("stage3", cfg, device)  # resolves num_envs=0 (auto) before the checks
+    validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
-        REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")  # fmt: skip
+    ckpt = load_checked(_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    if ckpt is not None and ckpt["task"] != cfg.task:
+        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
+    if cfg.run_dir:
+        run_dir = Path(cfg.run_dir)
+    elif ckpt is not None:
+        run_dir = _path(cfg.resume).resolve().parent
+    else:
+        run_dir = REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
 
-    ckpt2, student, prior, bps, schema = load_stage2(cfg.prior, device)
+    if ckpt is None:
+        ckpt2, student, prior, bps, schema = load_stage2(cfg.prior, device)
+        policy = None
+    else:  # the Stage-III checkpoint carries the frozen Stage-II parts
+        ckpt2 = ckpt
+        student, prior, bps, schema = load_models(ckpt, device)
+        student.requires_grad_(False)
+        policy = load_policy(ckpt, device)
     env_cfg = env_config(cfg.env)
     env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, bool(ckpt2.get("text_trained", False)))
     run_config["env"]["text"] = env_cfg.text
     env = build_env(cfg.task, env_cfg, prior, cfg.num_envs, device, cfg.seed)
-    prompts = task_prompts(env_cfg, schema)
+    prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, schema)
     context = TaskContext(env, schema, bps, prompts)
     obs = env.get_observations()
     c = cfg.critic
     critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, c.d_model, c.n_layers, c.n_heads,
                         c.d_ff, tuple(c.head)).to(device)  # fmt: skip
-    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)))
-    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
+    start_it = 0
+    if ckpt is not None:
+        alg.load_state_dict(ckpt)
+        start_it = int(ckpt["iteration"]) + 1
+        print(f"[stage3] resumed {cfg.resume} at iteration {start_it}")
+    gen = torch.Generator(device=device).manual_seed(cfg.seed + start_it)
     hist_len, horizon = prior.cfg.history, cfg.ppo.num_steps_per_env
-    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)  # (N, H, P)
-    ep_return = torch.zeros(env.num_envs, device=device)
-    print(f"[stage3] task={cfg.task} envs={env.num_envs} device={device} rooms={env.command.pools.num_scenes} "
-          f"({env_cfg.split}) kl_coef={cfg.ppo.kl_coef} prior_context={cfg.ppo.prior_context} run_dir={run_dir}")  # fmt: skip
+    state = {"obs": obs, "hist": obs["proprio"][:, None].repeat(1, hist_len, 1),  # (N, H, P)
+             "ep_return": torch.zeros(env.num_envs, device=device)}  # fmt: skip
+    print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
+          f"context={list(schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
+          f"prior_context={cfg.ppo.prior_context} run_dir={run_dir}")  # fmt: skip
 
-    with RunDirLock(run_dir):
+    def collect() -> tuple[dict, float]:
+        """One rollout of ``horizon`` steps into ``alg.storage``; (per-term log means, seconds)."""
+        start, logs = time.time(), {}
+        obs, hist, ep_return = state["obs"], state["hist"], state["ep_return"]
+        done_sum, done_count = torch.zeros((), device=device), torch.zeros((), device=device)
+        for _ in range(horizon):
+            ctx, avail = context()
+            tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
+            obs, reward, dones, extras = env.step(decode_tokens(student, hist, tokens))
+            alg.process_env_step(reward, dones, extras["time_outs"])
+            hist = push_history(hist, obs["proprio"], dones)
+            ep_return += reward
+            done_sum += (ep_return * dones).sum()
+            done_count += dones.sum()
+            ep_return = torch.where(dones, 0.0, ep_return)
+            for k, v in extras["log"].items():  # summed on the device: one host read per iteration
+                logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / horizon
+        state.update(obs=obs, hist=hist, ep_return=ep_return)
+        logs = {k: float(v) for k, v in logs.items()}
+        if int(done_count):
+            logs["episode_return"] = float(done_sum / done_count)
+        return logs, time.time() - start
+
+    def checkpoint(it: int) -> Path:
+        return save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it)
+
+    with RunDirLock(run_dir), GracefulInterrupt() as stop:
         clean_stale_tmp(run_dir)
+        record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
         writer = SummaryWriter(str(run_dir))
-        path = None
-        for it in tqdm(range(cfg.max_iterations), desc=f"stage3 {cfg.task}", unit="it"):
-            start, logs = time.time(), {}
-            done_sum, done_count = torch.zeros((), device=device), torch.zeros((), device=device)
-            for _ in range(horizon):
-                ctx, avail = context()
-                tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
-                obs, reward, dones, extras = env.step(decode_tokens(student, hist, tokens))
-                alg.process_env_step(reward, dones, extras["time_outs"])
-                hist = push_history(hist, obs["proprio"], dones)
-                ep_return += reward
-                done_sum += (ep_return * dones).sum()
-                done_count += dones.sum()
-                ep_return = torch.where(dones, 0.0, ep_return)
-                for k, v in extras["log"].items():  # summed on the device: one host read per iteration
-                    logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / horizon
-            collect = time.time() - start
-            alg.compute_returns(critic_inputs(obs))
-            stats = alg.update()
-            stats["env_steps_per_s"] = horizon * env.num_envs / max(collect, 1e-9)
-            if int(done_count):
-                stats["episode_return"] = float(done_sum / done_count)
-            logs = {k: float(v) for k, v in logs.items()}
-            for k, v in {**{f"Stage3/{k}": v for k, v in stats.items()}, **logs}.items():
-                writer.add_scalar(k, v, it)
-            if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:
-                path = save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it)
-        writer.close()
+        report = IterationReport("stage3", start_it, cfg.max_iterations)
+        path, done, saved = None, start_it - 1, None  # done: the last iteration whose update completed
+        print("[stage3] collecting the first rollout; then one line per iteration with its ETA", flush=True)
+        try:
+            for it in range(start_it, start_it + cfg.max_iterations):
+                alg.storage_reset()  # an interrupted rollout leaves a partial storage behind
+                logs, collect_s = collect()
+                with stop.critical():  # the update and the counter advance together
+                    alg.compute_returns(critic_inputs(state["obs"]))
+                    stats = alg.update()
+                    check_finite(stats, it, "stage3", path)
+                    done = it
+                stats["env_steps_per_s"] = horizon * env.num_envs / max(collect_s, 1e-9)
+                for k, v in {**{f"Stage3/{k}": v for k, v in stats.items()}, **logs}.items():
+                    writer.add_scalar(k, v, it)
+                report.print(it, {**stats, **logs}, ("episode_return", "surrogate", "value", "kl_prior", "entropy",
+                                                     "env_steps_per_s"))  # fmt: skip
+                if (it + 1) % cfg.save_interval == 0 or it + 1 == start_it + cfg.max_iterations:
+                    with stop.critical():
+                        path, saved = checkpoint(it), it
+        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
+            stop.restore()
+            if done >= start_it and saved != done:
+                path = checkpoint(done)
+            writer.flush()
+            print(f"[stage3] interrupted after iteration {done}; saved {path}")
+            raise TrainingInterrupted(signal_number(e), path) from None
+        finally:
+            writer.close()
     print(f"[stage3] done; checkpoint {path}")
     return path
 
@@ -180,6 +238,7 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "text_trained": bool(ckpt2.get("text_trained", False)),
              "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
+    state = with_content_hash(state, CHECKPOINT_KIND, iteration, run_config)
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -215,7 +274,8 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
     n, dev, rows = env.num_envs, env.device, []
     gen = torch.Generator(device=dev).manual_seed(seed)
     radius = env.cfg.success_radius
-    for wave in scenes.split(n):
+    waves, t0 = scenes.split(n), time.time()
+    for w, wave in enumerate(waves):
         e = wave.numel()
         ids = torch.arange(e, device=dev)
         obs = env.reset_and_observe(ids, scene_ids=wave.to(dev))
@@ -250,7 +310,20 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
                          "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
                          "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
                          "nav_reached": bool(reached[i])})  # fmt: skip
+        per_wave = (time.time() - t0) / (w + 1)
+        print(f"[stage3] eval wave {w + 1}/{len(waves)}: {len(rows)}/{scenes.numel()} episodes · "
+              f"{per_wave:.1f} s/wave · ETA {format_duration(per_wave * (len(waves) - w - 1))}", flush=True)
     return rows
+
+
+def eval_protocol(num_episodes: int, rooms: int, device: str, full: bool) -> tuple[int, str]:
+    """(episodes, description): ``num_episodes`` if set; else the paper's 100 per room on CUDA or with ``full``,
+    1 per room on the CPU (a run of minutes)."""
+    if num_episodes:
+        return num_episodes, f"{num_episodes} episodes (num_episodes=)"
+    if full or device != "cpu":
+        return 100 * rooms, "full: 100 episodes per room (the paper's protocol)"
+    return rooms, "quick: 1 episode per room (the CPU default; full_protocol=true for the paper's 100 per room)"
 
 
 def summarize(rows: list[dict]) -> dict:
@@ -280,7 +353,7 @@ def evaluate(cfg: DictConfig) -> dict:
     check_task(cfg.task)
     device = resolve_device(cfg.device)
     if cfg.checkpoint:
-        ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
+        ckpt = load_checked(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
         student, _, bps, schema = load_models(ckpt, device)
         policy, label = load_policy(ckpt, device), f"CHIP (post-trained on {ckpt['task']})"
         env_node = dict(ckpt["config"].get("env", {}))
@@ -302,8 +375,9 @@ def evaluate(cfg: DictConfig) -> dict:
         prompts = task_prompts(env_cfg, schema)
     if not env_cfg.text:
         prompts = None
-    scenes_n = len(env_cfg.scenes) if env_cfg.scenes else None
-    num = cfg.num_episodes or 100 * (scenes_n or (40 if cfg.split == "train" else 10))
+    rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
+    num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
+    print(f"[stage3] eval {cfg.task} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
     env = build_env(cfg.task, env_cfg, policy, min(cfg.num_envs, num), device, cfg.seed)
     context = TaskContext(env, schema, bps, prompts)
     scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
@@ -318,7 +392,7 @@ def evaluate(cfg: DictConfig) -> dict:
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)
     summary = summarize(rows)
-    report = {"task": cfg.task, "split": cfg.split, "label": label, "checkpoint": cfg.checkpoint, "prior": cfg.prior,
+    report = {"task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label, "checkpoint": cfg.checkpoint, "prior": cfg.prior,
               "device": device, "temperature": cfg.temperature, "episode_length_s": env_cfg.episode_length_s,
               "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
               "episodes": rows}  # fmt: skip
@@ -327,7 +401,7 @@ def evaluate(cfg: DictConfig) -> dict:
         report["video"] = str(saved) if saved else None
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1))
-    out.with_suffix(".md").write_text(f"{cfg.task}, split={cfg.split}, {summary['episodes']} episodes, "
+    out.with_suffix(".md").write_text(f"{cfg.task}, split={cfg.split}, {summary['episodes']} episodes ({protocol}), "
                                       f"device={device}\n\n" + markdown_table(cfg.task, summary, label))  # fmt: skip
     print(f"[stage3] {cfg.task} ({cfg.split}): Succ {summary['succ_pct']:.1f}% Dist {summary['dist_m']:.2f} m "
           f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {out}")  # fmt: skip

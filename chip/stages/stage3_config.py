@@ -33,11 +33,12 @@ class Stage3Config:
     stage: int = 3
     task: str = "navigation"
     prior: str | None = None  # the Stage-II checkpoint (model_*.pt of train.py stage=2): prior, decoder, codebook
-    num_envs: int = 4096
-    max_iterations: int = 1000
+    num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (as Stages I and II); num_envs=N always wins
+    max_iterations: int = 1000  # iterations of this invocation (also after resume)
     device: str = "auto"
     seed: int = 0
-    run_dir: str | None = None  # default runs/stage3/<task>/<timestamp>
+    run_dir: str | None = None  # default runs/stage3/<task>/<timestamp>; with resume: the checkpoint's directory
+    resume: str | None = None  # a stage-3 model_*.pt: continues its run (π_φ, critic, optimizer, iteration)
     save_interval: int = 50
     env: TaskEnvConfig = field(default_factory=TaskEnvConfig)
     ppo: PostTrainingConfig = field(default_factory=PostTrainingConfig)
@@ -58,7 +59,9 @@ class Stage3EvalConfig:
     device: str = "auto"
     seed: int = 0
     num_envs: int = 256
-    num_episodes: int = 0  # 0 = 100 per room of the split (the paper's held-out protocol); else spread over rooms
+    num_episodes: int = 0  # 0 = the protocol below; else this many, spread over the rooms
+    full_protocol: bool = False  # num_episodes=0: 100 per room (the paper's) on CUDA always, on the CPU only with
+    # this flag (the CPU default is 1 per room, minutes instead of hours); the report's "protocol" says which
     temperature: float = 0.05  # token sampling temperature (paper: 0.05)
     text: bool | None = None  # relocation-phase text prompts; null = as trained
     output: str | None = None  # JSON; default <checkpoint dir>/eval_stage3_<task>_<split>.json (+ .md table)
@@ -79,15 +82,28 @@ STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
 
 def validate_stage3_config(cfg) -> None:
     check_fields(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
-    if not cfg.prior:
+    if not cfg.prior and not cfg.get("resume"):
         raise ConfigError("train.py stage=3 needs prior=PATH (a Stage-II model_*.pt written by train.py stage=2)")
 
 
-def validate_stage3_eval_config(cfg) -> None:
+COMMITTED_STAGE3 = "checkpoints/stage3/{task}/policy.pt"  # the committed Stage-III checkpoint of a task, if any
+
+
+def validate_stage3_eval_config(cfg, repo_root=None) -> None:
+    """Check the fields; without ``checkpoint=`` and ``prior=`` use the committed Stage-III checkpoint of the
+    task (``COMMITTED_STAGE3``) when there is one, else one ``ConfigError`` line saying what to pass."""
+    from pathlib import Path
+
     check_fields(cfg, "stage-3 eval config", STAGE3_EVAL_RULES)
     if not cfg.checkpoint and not cfg.prior:
-        raise ConfigError("eval.py stage=3 needs checkpoint=PATH (train.py stage=3) or prior=PATH (Stage II, "
-                          "the pretrained-prior-only baseline)")  # fmt: skip
+        committed = Path(repo_root or Path(__file__).resolve().parents[2]) / COMMITTED_STAGE3.format(task=cfg.task)
+        if committed.is_file():
+            cfg.checkpoint = str(committed)
+            print(f"[stage3] no checkpoint= given: evaluating the committed {committed}")
+            return
+        raise ConfigError(f"eval.py stage=3 task={cfg.task} needs checkpoint=PATH (a model_*.pt of train.py "
+                          f"stage=3; none is committed at {COMMITTED_STAGE3.format(task=cfg.task)}) or prior=PATH "
+                          "(a Stage-II model_*.pt: the pretrained-prior-only baseline)")  # fmt: skip
 
 
 def register_stage3_configs() -> None:

@@ -1,0 +1,128 @@
+"""What Stage II and III training loops share: the setup line, per-iteration reports with an ETA, interrupts that
+never lose (or mislabel) a finished iteration, and the stop on non-finite losses.
+
+Interrupts: inside ``GracefulInterrupt`` SIGINT and SIGTERM raise ``KeyboardInterrupt`` (with ``signum``) at
+once (a rollout in progress is dropped), except inside ``critical()`` — the model update plus the advance of the
+"last finished iteration" counter, and checkpoint writes — where the signal is held and raised when the block
+ends. So the counter always names the last iteration whose update completed, and the weights saved under it
+are exactly that iteration's (the race between an iteration's end and the counter's advance cannot happen).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+import time
+
+
+class NonFiniteLoss(RuntimeError):
+    """A training loss or statistic became NaN/inf; training stopped without saving it."""
+
+
+class _Interrupted(KeyboardInterrupt):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class GracefulInterrupt:
+    """Context manager: SIGINT/SIGTERM → ``KeyboardInterrupt`` with ``signum``; held inside ``critical()``.
+
+    Handlers are installed only on the main thread and restored on exit (and by ``restore()``, so that a second
+    signal during the final save takes the previous behaviour)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self._prev: dict[int, object] = {}
+        self._depth, self._pending = 0, None
+
+    def _handler(self, signum, frame) -> None:
+        if self._depth > 0:
+            self._pending = signum
+            return
+        raise _Interrupted(signum)
+
+    def __enter__(self) -> GracefulInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            self._prev = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
+        return self
+
+    def restore(self) -> None:
+        for s, h in self._prev.items():
+            signal.signal(s, h)
+        self._prev = {}
+
+    def __exit__(self, *exc) -> None:
+        self.restore()
+
+    @contextlib.contextmanager
+    def critical(self):
+        """A block a signal must not cut: the signal is raised when the (outermost) block ends."""
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if self._depth == 0 and self._pending is not None:
+            signum, self._pending = self._pending, None
+            raise _Interrupted(signum)
+
+
+def signal_number(e: BaseException) -> int:
+    return getattr(e, "signum", signal.SIGINT)
+
+
+CPU_NUM_ENVS, CUDA_NUM_ENVS = 64, 4096  # num_envs=0 (auto); the values of chip.stages.stage1
+
+
+def announce_setup(prefix: str, cfg, device: str) -> str:
+    """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU) in ``cfg`` and print one line naming the
+    device, the sim backend and ``num_envs`` with the reason for each, as Stage I does; returns the line."""
+    from chip.sim.backends import resolve_backend
+
+    why_device = "requested" if cfg.device not in ("auto", None) else \
+        ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
+    backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
+    if cfg.num_envs == 0:
+        cfg.num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
+        why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
+    else:
+        why_envs = "requested"
+    line = (f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
+            f"num_envs={cfg.num_envs} ({why_envs})")  # fmt: skip
+    print(line, flush=True)
+    return line
+
+
+def format_duration(seconds: float) -> str:
+    s = int(round(max(seconds, 0.0)))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class IterationReport:
+    """One line per finished iteration: ``[prefix] it k/n · x s/it · ETA h:mm:ss · key=value ...``."""
+
+    def __init__(self, prefix: str, start: int, count: int) -> None:
+        self.prefix, self.start, self.count = prefix, start, count
+        self.t0 = time.time()
+
+    def line(self, it: int, stats: dict[str, float], keys: tuple[str, ...]) -> str:
+        done = it - self.start + 1
+        per_it = (time.time() - self.t0) / max(done, 1)
+        vals = " ".join(f"{k}={stats[k]:.4g}" for k in keys if k in stats)
+        return (f"[{self.prefix}] it {done}/{self.count} (iteration {it}) · {per_it:.2f} s/it · "
+                f"ETA {format_duration(per_it * (self.count - done))} · {vals}")  # fmt: skip
+
+    def print(self, it: int, stats: dict[str, float], keys: tuple[str, ...]) -> None:
+        print(self.line(it, stats, keys), flush=True)
+
+
+def check_finite(stats: dict[str, float], iteration: int, stage: str, last_checkpoint) -> None:
+    """Raise ``NonFiniteLoss`` naming the iteration and the bad entries when any value is NaN/inf."""
+    bad = {k: v for k, v in stats.items() if not math.isfinite(v)}
+    if bad:
+        raise NonFiniteLoss(f"{stage}: non-finite training values in iteration {iteration}: {bad}; stopped without "
+                            f"saving it (last checkpoint: {last_checkpoint})")  # fmt: skip
