@@ -10,7 +10,7 @@ import pytest
 import torch
 import yaml
 
-from chip.motion.categories import CATEGORIES
+from chip.motion.categories import CATEGORIES, CATEGORY_OBJECT
 from chip.motion.clip import MotionClip
 from chip.motion.library import MotionLibrary
 from chip.robot import g1
@@ -28,7 +28,7 @@ def _clip(frames: int, seed: int, category="locomotion", objects=0, scene="", fp
     root_quat = quat_mul(quat_from_axis_angle(w / np.linalg.norm(w), 0.9 * t), np.array([1.0, 0, 0, 0]))
     obj = {}
     if objects:
-        obj = dict(object_names=tuple(f"o{i}" for i in range(objects)), object_assets=("box",) * objects,
+        obj = dict(object_names=tuple(f"o{i}" for i in range(objects)), object_assets=(CATEGORY_OBJECT.get(category, "box"),) * objects,
                    object_pos=rng.normal(size=(objects, 1, 3)) + 0.3 * t[None, :, None],
                    object_quat=np.stack([quat_from_axis_angle(np.array([0, 0, 1.0]), 0.5 * t + i) for i in range(objects)]),
                    object_active=np.stack([np.arange(frames) % 4 < 2] * objects))  # fmt: skip
@@ -73,7 +73,7 @@ def test_metadata(lib, clips):
     assert lib.clip_names == ["c0", "c1", "c2", "c3"]
     assert lib.scene_ids == ["room_001", "room_003"]
     assert lib.clip_scene_ids == ["", "room_003", "room_001", ""]
-    assert lib.clip_object_assets == [[], ["box"], [], ["box", "box"]]
+    assert lib.clip_object_assets == [[], ["trashcan"], [], ["woodchair", "woodchair"]]
     assert lib.clip_category.tolist() == [CATEGORIES.index(c.category) for c in clips]
     np.testing.assert_allclose(lib.clip_length_s.numpy(), [29 / 50, 44 / 50, 0.0, 19 / 30], rtol=1e-6)
     assert lib.tracking_body_names == g1.TRACKING_BODIES
@@ -170,7 +170,7 @@ def test_sampling_matches_source_weights_and_durations(tmp_path):
 
 
 def test_directory_without_yaml_is_one_source(tmp_path):
-    _write_corpus(tmp_path, {"x": [(11, "locomotion")], "y": [(31, "plasticbox")]})
+    _write_corpus(tmp_path, {"x": [(11, "locomotion")], "y": [(31, "scene")]})
     lib = MotionLibrary(tmp_path, "cpu", progress=False)
     assert lib.num_clips == 2 and len(lib.source_names) == 1
     np.testing.assert_allclose(lib.clip_weights.numpy(), [0.2 / 0.8, 0.6 / 0.8], rtol=1e-6)  # by duration
