@@ -127,7 +127,7 @@ def test_absent_tokens_are_masked_in_attention():
         for layer in prior.transformer.layers
     ]
     g = torch.Generator().manual_seed(0)
-    avail = torch.tensor([[1, 0, 1, 0, 1], [0, 0, 0, 0, 0]], dtype=torch.bool)
+    avail = torch.tensor([[1, 0, 1, 0, 1, 1], [0, 0, 0, 0, 0, 0]], dtype=torch.bool)
     prior(torch.randn(2, 5, 12, generator=g), random_context(2, g), avail)
     for h in handles:
         h.remove()
@@ -148,7 +148,7 @@ def test_modality_dropout_rate_and_support():
     assert abs(float(rate) - 0.3) < 0.02
     prior = tiny_prior().train()
     prop, ctx = torch.randn(6, 5, 12, generator=g), random_context(6, g)
-    full = torch.ones(6, 5, dtype=torch.bool)
+    full = torch.ones(6, len(SCHEMA.names), dtype=torch.bool)
     torch.manual_seed(1)
     a = prior(prop, ctx, full)
     torch.manual_seed(2)
