@@ -23,7 +23,9 @@ import torch
 from tqdm import tqdm
 
 from chip.robot import g1
-from chip.utils.rotations_np import quat_conj, quat_mul, quat_to_rotvec
+from chip.utils.rotations import quat_mul
+from chip.utils.rotations_np import quat_conj, quat_to_rotvec
+from chip.utils.rotations_np import quat_mul as quat_mul_np
 
 FK_CHUNK = 65536  # frames per vectorised FK chunk (~60 MB of float64 temporaries)
 
@@ -55,15 +57,11 @@ def fk_mujoco(qpos: np.ndarray, model: mujoco.MjModel | None = None) -> tuple[np
 
 
 def _qmul(a: tuple, b: tuple) -> tuple:
-    """Hamilton product of quaternions given as (w, x, y, z) component arrays (fast contiguous numpy)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+    """``a ⊗ b`` (``chip.utils.rotations.quat_mul``) of quaternions given as (w, x, y, z) components; ``b`` may
+    hold scalars (a fixed body or joint rotation), broadcast against ``a``'s (n,) tensors."""
+    ref = a[0]
+    qb = torch.stack(torch.broadcast_tensors(*(torch.as_tensor(c, dtype=ref.dtype, device=ref.device) for c in b)), -1)
+    return quat_mul(torch.stack(a, -1), qb).unbind(-1)
 
 
 def _qrot(q: tuple, v: tuple) -> tuple:
@@ -161,7 +159,7 @@ def linear_velocity(x: np.ndarray, prev: np.ndarray, nxt: np.ndarray, dt: np.nda
 def angular_velocity(q: np.ndarray, prev: np.ndarray, nxt: np.ndarray, dt: np.ndarray | float) -> np.ndarray:
     """World-frame angular velocity (F, ..., 3) of orientations ``q (F, ..., 4)`` wxyz by finite differences."""
     el = _elapsed(prev, nxt, dt).reshape((-1,) + (1,) * (q.ndim - 1))
-    return quat_to_rotvec(quat_mul(q[nxt], quat_conj(q[prev]))) / el
+    return quat_to_rotvec(quat_mul_np(q[nxt], quat_conj(q[prev]))) / el
 
 
 @dataclass
