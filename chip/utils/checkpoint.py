@@ -3,7 +3,10 @@
 A checkpoint is one ``torch.save`` dict::
 
     {"schema_version": SCHEMA_VERSION, "kind": "chip.stage1", "config": <resolved config as plain dict>,
-     "config_yaml": <same, as yaml text>, "iteration": int, ...state dicts...}
+     "config_yaml": <same, as yaml text>, "iteration": int, ...state dicts..., "content_sha256": <hex>}
+
+``content_sha256`` (``chip.utils.content_hash``) covers everything but the yaml rendering and the schema
+version; ``load_checkpoint`` refuses a file whose content no longer matches it (every kind).
 
 A run killed mid-write leaves only a hidden ``.<name>.<pid>.tmp`` file behind (removed by ``clean_stale_tmp``
 at the next start); the previous checkpoint stays intact. A write that fails for want of space or permission
@@ -35,6 +38,8 @@ from pathlib import Path
 
 import torch
 import yaml
+
+from chip.utils.content_hash import CONTENT_HASH_KEY, ContentHashError, content_hash, verify_content_hash
 
 SCHEMA_VERSION = 1
 
@@ -185,7 +190,8 @@ class RunDirLock:
 
 
 def save_checkpoint(path: str | Path, state: dict, config: dict, kind: str, iteration: int) -> Path:
-    """Atomically save ``state`` with the schema version, ``kind``, ``iteration`` and the resolved ``config``."""
+    """Atomically save ``state`` with the schema version, ``kind``, ``iteration``, the resolved ``config`` and
+    the content hash of all of it (``chip.utils.content_hash``; ``load_checkpoint`` verifies it)."""
     payload = {
         "schema_version": SCHEMA_VERSION,
         "kind": kind,
@@ -194,13 +200,18 @@ def save_checkpoint(path: str | Path, state: dict, config: dict, kind: str, iter
         "config_yaml": yaml.safe_dump(config, sort_keys=False),
         **state,
     }
+    payload[CONTENT_HASH_KEY] = content_hash(payload)  # over what is stored (a hash already in state: same)
     buf = io.BytesIO()
     torch.save(payload, buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> dict:
-    """Load and validate a checkpoint of ``kind``; raises ``CheckpointError`` with the reason."""
+    """Load and validate a checkpoint of ``kind``; raises ``CheckpointError`` with the reason.
+
+    A checkpoint carrying a content hash must match it (bytes changed after writing: refused, naming the
+    file); one without a hash (written before hashes existed, e.g. the committed ``checkpoints/*/policy.pt``)
+    loads unverified."""
     path = Path(path)
     if not path.is_file():
         near = sorted(p.name for p in path.parent.glob("*.pt")) if path.parent.is_dir() else []
@@ -221,6 +232,10 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
         )
     if ckpt.get("kind") != kind:
         raise CheckpointError(f"checkpoint {path}: field 'kind' is {ckpt.get('kind')!r}, expected {kind!r}")
+    try:
+        verify_content_hash(ckpt, path)
+    except ContentHashError as e:
+        raise CheckpointError(str(e)) from None
     return ckpt
 
 
