@@ -3,17 +3,24 @@
 video=true device=…]`` (schema: ``chip.stages.config.EvalConfig``); writes a JSON report. ``task=…`` without
 ``stage=`` means Stage III (``python scripts/eval.py task=compositional``).
 Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
-(``HYDRA_FULL_ERROR=1`` shows the traceback).
+(``HYDRA_FULL_ERROR=1`` shows the traceback); an argument that is not ``key=value`` (an unquoted path with
+spaces) is one such line.
 """
 
 import sys
 
-import hydra
-from omegaconf import DictConfig
+from chip.utils.config import bare_argument_error
 
-from chip import CONFIGS_DIR
-from chip.stages.config import register_configs
-from chip.stages.stage3_config import register_stage3_configs
+if __name__ == "__main__" and (problem := bare_argument_error(sys.argv[1:])) is not None:
+    print(f"error: {problem}", file=sys.stderr)  # before Hydra (its "missing EQUAL" says nothing of quoting)
+    sys.exit(1)
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from chip import CONFIGS_DIR  # noqa: E402
+from chip.stages.config import register_configs  # noqa: E402
+from chip.stages.stage3_config import register_stage3_configs  # noqa: E402
 
 register_configs()
 register_stage3_configs()

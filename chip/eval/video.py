@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -55,7 +56,11 @@ class VideoRecorder:
         self.frames.append(self.renderer.render().copy())
 
     def save(self, path: str | Path, fps: float) -> Path | None:
-        """Write the frames; MP4 via ffmpeg when on PATH, else a GIF next to ``path``. Returns the file."""
+        """Write the frames; MP4 via ffmpeg when on PATH, else a GIF next to ``path``. Returns the file.
+
+        Atomic: written to a hidden ``.<name>.<pid>.tmp`` beside the target (the pattern ``clean_stale_tmp``
+        removes after a kill), then renamed over it; an error or a signal midway leaves any previous video
+        intact and removes the temp file."""
         if not self.ok or not self.frames:
             print(f"[video] skipped: {self.reason or 'no frames'}")
             return None
@@ -65,13 +70,27 @@ class VideoRecorder:
         ffmpeg = shutil.which("ffmpeg")
         if ffmpeg:
             cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
-                   "-r", f"{fps:g}", "-i", "-", "-pix_fmt", "yuv420p", "-vcodec", "libx264", str(path)]  # fmt: skip
-            subprocess.run(cmd, input=np.stack(self.frames).tobytes(), check=True)
-            return path
+                   "-r", f"{fps:g}", "-i", "-", "-pix_fmt", "yuv420p", "-vcodec", "libx264", "-f", "mp4"]  # fmt: skip
+            frames = np.stack(self.frames).tobytes()
+            return _write_atomic(path, lambda tmp: subprocess.run([*cmd, str(tmp)], input=frames, check=True))
         from PIL import Image
 
         gif = path.with_suffix(".gif")
         images = [Image.fromarray(f) for f in self.frames]
-        images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+        _write_atomic(gif, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                                                      duration=int(1000 / fps), loop=0))  # fmt: skip
         print(f"[video] ffmpeg not found on PATH; wrote an animated GIF instead: {gif}")
         return gif
+
+
+def _write_atomic(path: Path, write) -> Path:
+    """``write(tmp)`` to ``.<name>.<pid>.tmp`` beside ``path``, then rename it over ``path``; the temp file is
+    removed if ``write`` fails or is interrupted."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
