@@ -6,8 +6,9 @@
 Writes ``<out>/<category>/*.npz``, ``corpus.yaml``, ``stats.md`` / ``stats.json`` (data-statistics table)
 and ``quality.json`` (per-clip quality metrics; clips failing them are regenerated or dropped, and counted).
 The corpus is built in a hidden sibling directory and swapped in whole at the end: killed midway, ``--out``
-keeps the previous corpus intact. An ``--out`` holding files a build did not write, or one that cannot be
-written, is refused with one line. ``.*.tmp`` and build leftovers of a killed earlier run are removed at the start.
+keeps the previous corpus intact. Non-procedural sources of the existing ``corpus.yaml`` (e.g.
+``real_locomotion`` from ``scripts/fetch_real_motions.py``) are kept, with their clip folders and yaml entries.
+An ``--out`` holding other files a build did not write, or one that cannot be written, is refused with one line. ``.*.tmp`` and build leftovers of a killed earlier run are removed at the start.
 """
 
 from __future__ import annotations

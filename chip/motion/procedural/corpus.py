@@ -7,7 +7,10 @@ table) and ``quality.json`` (per-clip metrics, regenerations and drops).
 The corpus is built whole in a hidden sibling ``.<out>.build.<pid>`` and swapped in at the end
 (``swap_in``): killed midway, ``out`` still holds the previous corpus, complete, and the leftover build is
 removed at the next start (``clean_stale_builds``). A build replaces ``out`` whole, so it refuses an ``out``
-that holds anything a build did not write (``foreign_entries``).
+that holds anything a build did not write (``foreign_entries``), except the non-procedural sources its
+``corpus.yaml`` lists (``kept_sources``, e.g. ``real_locomotion`` of ``scripts/fetch_real_motions.py``): their
+folders are copied into the new build and their entries (weight, ``heldout`` list, provenance) kept, after the
+procedural ones, in the new ``corpus.yaml``.
 """
 
 from __future__ import annotations
@@ -88,11 +91,40 @@ OUTPUT_FILES = ("corpus.yaml", "stats.md", "stats.json", "quality.json")
 _HIDDEN_TMP = re.compile(r"^\..+\.\d+\.tmp$")  # temp files of killed atomic writes (removed by make_data)
 
 
-def foreign_entries(out: Path) -> list[str]:
-    """Entries of an existing corpus directory that no build writes (a build replaces ``out`` whole)."""
+def kept_sources(out: Path) -> list[dict]:
+    """The non-procedural sources of ``out/corpus.yaml`` (name not a category, or a path a build does not
+    write), each a folder ``<name>/`` directly under ``out``, as their yaml entries; [] without a readable yaml.
+
+    A listed source whose path is not a plain sub-folder of ``out`` (a single file, a nested or outside path,
+    one inside a category folder) raises ``OutputExists``: a rebuild could not keep it whole."""
+    path = out / "corpus.yaml"
+    try:
+        spec = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return []  # unreadable: nothing is kept, and foreign_entries names the folders
+    entries = spec.get("sources") if isinstance(spec, dict) else None
+    kept = []
+    for i, e in enumerate(entries if isinstance(entries, list) else []):
+        if not isinstance(e, dict) or (e.get("name") in CATEGORIES and e.get("path") == f"{e.get('name')}/"):
+            continue  # a procedural source: rebuilt
+        folder = str(e.get("path", "")).rstrip("/")
+        if not folder or "/" in folder or folder in (".", "..") or folder in CATEGORIES or folder in OUTPUT_FILES \
+                or folder.startswith(".") or not (out / folder).is_dir() or (out / folder).is_symlink():  # fmt: skip
+            raise OutputExists(f"{path}: field 'sources[{i}].path': {e.get('path')!r} is not a plain folder of "
+                               f"{out} a rebuild can keep (expected '<name>/' beside the category folders); move "
+                               "it or pass another --out")  # fmt: skip
+        kept.append(e)
+    return kept
+
+
+def foreign_entries(out: Path, keep: tuple[str, ...] = ()) -> list[str]:
+    """Entries of an existing corpus directory that no build writes (a build replaces ``out`` whole); the
+    folders in ``keep`` (``kept_sources``) are carried over, so they are not foreign."""
     foreign = []
     for p in sorted(out.iterdir()):
         if _HIDDEN_TMP.match(p.name) or (p.name in OUTPUT_FILES and p.is_file() and not p.is_symlink()):
+            continue
+        if p.name in keep:
             continue
         if p.name in CATEGORIES and p.is_dir() and not p.is_symlink():
             clip = re.compile(rf"^{p.name}_\d+\.npz$")
@@ -132,11 +164,12 @@ def swap_in(build: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def check_out(out: Path) -> None:
-    """Refuse (one line) an ``--out`` that is a file, holds foreign files, or whose parent is not writable."""
+def check_out(out: Path, keep: tuple[str, ...] = ()) -> None:
+    """Refuse (one line) an ``--out`` that is a file, holds foreign files (besides the kept source folders
+    ``keep``), or whose parent is not writable."""
     if out.exists() and not out.is_dir():
         raise OutputExists(f"--out {out} is a file; pass a directory for the corpus")
-    if out.is_dir() and (foreign := foreign_entries(out)):
+    if out.is_dir() and (foreign := foreign_entries(out, keep)):
         shown = ", ".join(foreign[:5]) + (f", ... ({len(foreign)} entries)" if len(foreign) > 5 else "")
         raise OutputExists(f"--out {out} holds files a corpus build did not write ({shown}); a build replaces "
                            "the directory whole: pass another --out or move them")  # fmt: skip
@@ -154,11 +187,16 @@ def build_corpus(
     out = Path(os.path.abspath(out))
     for line in clean_stale_builds(out):
         print(f"[corpus] {line}")
-    check_out(out)
+    kept = kept_sources(out) if out.is_dir() else []
+    keep = tuple(str(e["path"]).rstrip("/") for e in kept)
+    check_out(out, keep)
     build = _sibling(out, "build")
     shutil.rmtree(build, ignore_errors=True)
     build.mkdir()
     try:
+        for folder in keep:  # copied, not moved: killed midway, the old corpus still holds them
+            shutil.copytree(out / folder, build / folder, symlinks=True)
+            print(f"[corpus] kept the non-procedural source folder {folder}/ of the previous corpus.yaml")
         jobs = make_jobs(build, scale, seed, counts)
         records = []
         if workers > 1:
@@ -173,7 +211,7 @@ def build_corpus(
                 rec["path"] = str(shown / Path(rec["path"]).relative_to(build))
         records.sort(key=lambda r: (category_index(r["category"]), r["index"]))
         stats = corpus_stats(records)
-        write_outputs(build, records, stats)
+        write_outputs(build, records, stats, kept)
         swap_in(build, out)
     except BaseException:  # an error or Ctrl-C: the previous corpus stays, the partial build goes
         shutil.rmtree(build, ignore_errors=True)
@@ -230,13 +268,14 @@ def stats_markdown(stats: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_outputs(out: Path, records: list[dict], stats: dict) -> None:
-    """corpus.yaml, stats.md, stats.json, quality.json (each written atomically)."""
+def write_outputs(out: Path, records: list[dict], stats: dict, kept: list[dict] = ()) -> None:
+    """corpus.yaml (procedural sources, then the ``kept`` entries unchanged), stats.md, stats.json,
+    quality.json (each written atomically)."""
     sources = [
         {"name": cat, "path": f"{cat}/", "weight": r["weight"], "files": r["files"]}
         for cat, r in stats["sources"].items()
         if r["files"] > 0
-    ]
+    ] + [dict(e) for e in kept]
     from chip.utils.checkpoint import atomic_write_text
 
     atomic_write_text(out / "corpus.yaml", yaml.safe_dump({"sources": sources}, sort_keys=False))
