@@ -1,0 +1,203 @@
+"""ONNX export of a Stage-I expert: one graph from its observation groups to its deterministic action.
+
+Graph   inputs ``proprio`` (B, 96), ``reference`` (B, 239), ``object`` (B, 22) (names and widths from the
+        checkpoint's ``obs_schema``, in the actor's order) → concatenate → observation normaliser
+        (x − μ) / (σ + ε) → MLP ending in tanh → ``actions`` (B, 29), the Gaussian mean; B is dynamic.
+Targets the deployment side computes: q_target = default_joint_pos + action_scale ⊙ actions (rad, joint order
+        ``joint_names``), tracked by a PD loop with gains ``kp`` / ``kd`` at ``control_rate_hz``.
+Metadata ``metadata_props`` (each value a JSON string): ``kind``, ``schema_version``, ``obs_schema``,
+        ``inputs``, ``joint_names``, ``action_scale``, ``default_joint_pos``, ``control_rate_hz``,
+        ``physics_dt_s``, ``decimation``, ``kp``, ``kd``, ``effort_limit``, ``expert``, ``iteration``,
+        ``checkpoint_sha256``, ``commit``.
+The Stage-III stack (context encoders, token head, decoder) waits for the Stage-III restructure (issue 20).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import hashlib
+import io
+import json
+import logging
+import subprocess
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from chip.policies.policy import STAGE1_KIND, Policy, load_checked
+from chip.robot import g1
+from chip.utils.checkpoint import OutputExists, atomic_write_bytes, refuse_to_replace
+
+ONNX_KIND = "chip.onnx.stage1"  # metadata 'kind' of the graphs written here
+ONNX_SCHEMA_VERSION = 1
+OPSET = 18
+OUTPUT_NAME = "actions"
+
+
+class ActorGraph(torch.nn.Module):
+    """The deterministic Stage-I actor as a function of its observation groups (one tensor each, in order)."""
+
+    def __init__(self, policy: Policy) -> None:
+        super().__init__()
+        actor = policy.actor
+        self.normalizer = copy.deepcopy(actor.obs_normalizer).cpu().eval()  # Identity without normalisation
+        self.mlp = copy.deepcopy(actor.mlp).cpu().eval()
+        dist = actor.distribution
+        self.mean = dist.as_deterministic_output_module() if dist is not None else torch.nn.Identity()
+
+    def forward(self, *groups: torch.Tensor) -> torch.Tensor:  # each (B, size_g) -> (B, 29)
+        return self.mean(self.mlp(self.normalizer(torch.cat(groups, dim=-1))))
+
+
+def pd_gains() -> tuple[np.ndarray, np.ndarray]:
+    """(kp, kd), each (29,) in ``g1.JOINT_NAMES`` order, read from the G1 MJCF's position actuators."""
+    import mujoco
+
+    model = g1.load_model()
+    joint_of = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, int(j)) for j in model.actuator_trnid[:, 0]]
+    order = [joint_of.index(n) for n in g1.JOINT_NAMES]
+    kp = model.actuator_gainprm[order, 0]
+    kd = -model.actuator_biasprm[order, 2]  # position actuator: bias = −kp·q − kv·q̇
+    return np.asarray(kp, dtype=float), np.asarray(kd, dtype=float)
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """``git rev-parse HEAD`` of the CHIP checkout (suffix ``-dirty`` with local changes), or 'unknown'."""
+    repo = repo or Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: str) -> dict[str, object]:
+    """Everything a deployment needs beside the weights (see the module docstring)."""
+    env = ckpt.get("config", {}).get("env", {})
+    decimation = int(env.get("decimation", 4))
+    physics_dt = float(g1.load_model().opt.timestep)
+    kp, kd = pd_gains()
+    schema = ckpt.get("obs_schema") or {g: {"terms": [g], "size": s} for g, s in policy.obs_sizes.items()}
+    return {
+        "kind": ONNX_KIND,
+        "schema_version": ONNX_SCHEMA_VERSION,
+        "obs_schema": {g: schema[g] for g in policy.obs_groups},
+        "inputs": [{"name": g, "size": policy.obs_sizes[g]} for g in policy.obs_groups],
+        "output": {"name": OUTPUT_NAME, "size": g1.NUM_JOINTS,
+                   "meaning": "q_target = default_joint_pos + action_scale * actions"},  # fmt: skip
+        "joint_names": list(g1.JOINT_NAMES),
+        "action_scale": (float(env.get("action_scale", 1.0)) * g1.EFFORT_RANGE).tolist(),
+        "default_joint_pos": np.asarray(g1.DEFAULT_JOINT_POS, dtype=float).tolist(),
+        "control_rate_hz": 1.0 / (physics_dt * decimation),
+        "physics_dt_s": physics_dt,
+        "decimation": decimation,
+        "kp": kp.tolist(),
+        "kd": kd.tolist(),
+        "effort_limit": np.asarray(g1.EFFORT_LIMIT, dtype=float).tolist(),
+        "expert": policy.name,
+        "iteration": int(ckpt.get("iteration", -1)),
+        "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(),
+        "commit": commit,
+    }
+
+
+def onnx_kind(path: str | Path) -> str | None:
+    """The ``kind`` metadata of an ONNX file, or None (absent, unreadable, not ONNX, no ``kind``)."""
+    import onnx
+
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception:  # noqa: BLE001 - not an ONNX file
+        return None
+    kinds = [json.loads(p.value) for p in model.metadata_props if p.key == "kind"]
+    return kinds[0] if kinds and isinstance(kinds[0], str) else None
+
+
+def refuse_foreign_output(path: str | Path) -> Path:
+    """``OutputExists`` unless ``path`` is absent or an ONNX graph this module wrote (``ONNX_KIND``)."""
+    path = Path(path)
+    if path.suffix != ".onnx":
+        raise OutputExists(f"output {path}: expected a file name ending in .onnx")
+    if path.is_file() and not path.is_symlink() and onnx_kind(path) == ONNX_KIND:
+        return path
+    return refuse_to_replace(path, ONNX_KIND, "output")
+
+
+def read_metadata(path: str | Path) -> dict[str, object]:
+    """The decoded ``metadata_props`` of an ONNX file."""
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    return {p.key: json.loads(p.value) for p in model.metadata_props}
+
+
+@contextlib.contextmanager
+def quiet_exporter():
+    """Hide torch.onnx's progress lines, optional-op notes and deprecation warnings; shown again on failure."""
+    log = logging.getLogger("torch.onnx")
+    level, buf = log.level, io.StringIO()
+    log.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(buf):
+            warnings.simplefilter("ignore")
+            yield
+    except Exception:
+        print(buf.getvalue(), end="")
+        raise
+    finally:
+        log.setLevel(level)
+
+
+def export_stage1(checkpoint: str | Path, output: str | Path, commit: str | None = None) -> Path:
+    """Write the ONNX graph (with metadata) of Stage-I checkpoint ``checkpoint`` to ``output`` (atomically).
+
+    Refuses (``OutputExists``) an ``output`` that exists and is not a graph this function wrote.
+    """
+    import onnx
+
+    checkpoint, output = Path(checkpoint), Path(output)
+    refuse_foreign_output(output)
+    ckpt = load_checked(checkpoint, STAGE1_KIND, note_unhashed=False)
+    policy = Policy.from_checkpoint(checkpoint, "cpu")
+    graph = ActorGraph(policy).eval()
+    dummy = tuple(torch.zeros(2, policy.obs_sizes[g]) for g in policy.obs_groups)
+    batch = torch.export.Dim("batch")
+    with quiet_exporter():
+        program = torch.onnx.export(graph, dummy, dynamo=True, opset_version=OPSET, verbose=False,
+                                    input_names=list(policy.obs_groups), output_names=[OUTPUT_NAME],
+                                    dynamic_shapes=(tuple({0: batch} for _ in dummy),))  # fmt: skip
+    model = program.model_proto
+    meta = export_metadata(ckpt, policy, checkpoint, git_commit() if commit is None else commit)
+    del model.metadata_props[:]
+    for key, value in meta.items():
+        prop = model.metadata_props.add()
+        prop.key, prop.value = key, json.dumps(value)
+    model.doc_string = f"CHIP Stage-I expert '{policy.name}' (iteration {meta['iteration']}): " \
+        "observation groups -> deterministic action; see metadata_props"  # fmt: skip
+    onnx.checker.check_model(model)
+    return atomic_write_bytes(output, model.SerializeToString())
+
+
+def random_observations(policy: Policy, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Observation groups (B, size_g) float32, standard normal, reproducible from ``seed``."""
+    rng = np.random.default_rng(seed)
+    return {g: rng.standard_normal((batch, policy.obs_sizes[g])).astype(np.float32) for g in policy.obs_groups}
+
+
+def max_abs_difference(path: str | Path, policy: Policy, obs: dict[str, np.ndarray]) -> float:
+    """max |onnxruntime(path)(obs) − policy.act(obs)| over the batch and the 29 actions, on the CPU."""
+    import onnxruntime as ort
+    from tensordict import TensorDict
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (onnx_actions,) = session.run([OUTPUT_NAME], obs)  # (B, 29)
+    batch = next(iter(obs.values())).shape[0]
+    td = TensorDict({g: torch.from_numpy(v) for g, v in obs.items()}, batch_size=[batch])
+    torch_actions = policy.act(td.to(next(policy.actor.parameters()).device)).cpu().numpy()  # (B, 29)
+    return float(np.abs(onnx_actions - torch_actions).max())
