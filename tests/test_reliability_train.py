@@ -311,7 +311,8 @@ def _stage2(*overrides: str):
 
     from chip.stages.config import Stage2Config
 
-    return OmegaConf.merge(OmegaConf.structured(Stage2Config), OmegaConf.from_dotlist(list(overrides)))
+    # num_envs=0 (the default, auto) is resolved by announce_setup before validation
+    return OmegaConf.merge(OmegaConf.structured(Stage2Config), OmegaConf.from_dotlist(["num_envs=64", *overrides]))
 
 
 @pytest.mark.parametrize("override,message", [

@@ -25,11 +25,9 @@ from chip.stages.config import register_configs
 from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
 from chip.stages.stage1 import build_actor
 from chip.stages.stage2 import CHECKPOINT_KIND, push_history
-from chip.stages.stage2_config import register_stage2_configs
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
 
 register_configs()
-register_stage2_configs()
 EXPERTS = ("locomotion", "trashcan")
 TINY = ["num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1", "distill.num_steps_per_env=4",
         "distill.minibatch_size=16", "distill.num_learning_epochs=1", "distill.teacher_forcing_iterations=2",
@@ -81,6 +79,7 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
               "horizon_s=0.3", "accuracy_steps=3", "prior_horizon_s=0.3", f"output={report_path}")  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(report_path.read_text())
+    assert report["kind"] == "chip.eval.stage2"  # what lets a later eval replace this report (and nothing else)
     cats = {"locomotion", "trashcan"}  # the synthetic corpus's categories of the two experts
     assert set(report["tracking"]["student_vs_teacher"]) == set(report["tracking"]["teacher"])
     for who in ("student", "teacher"):

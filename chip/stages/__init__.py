@@ -31,7 +31,6 @@ def run_cli(cfg, mode: str) -> None:
     import os
     import sys
 
-    from chip.stages.run_control import NonFiniteLoss
     from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
 
     try:
@@ -39,7 +38,7 @@ def run_cli(cfg, mode: str) -> None:
     except TrainingInterrupted as e:
         print(f"[train] {e}", file=sys.stderr)
         sys.exit(e.exit_code)
-    except (*USER_ERRORS, NonFiniteLoss) as e:
+    except USER_ERRORS as e:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         print(f"error: {e}", file=sys.stderr)

@@ -14,6 +14,7 @@ from hydra.core.config_store import ConfigStore
 from chip.algorithms.distillation import DistillationConfig
 from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
+from chip.motion.split import LIBRARY_SPLITS
 from chip.sim.backends import BACKENDS
 from chip.utils.config import ConfigError, check_choice, check_fields
 
@@ -41,6 +42,7 @@ class TrainConfig:
     save_interval: int = 50
     keep_checkpoints: int = 3  # newest model_*.pt written by this invocation kept (0 = all); others never deleted
     log_git_diff: bool = True  # rsl-rl writes <run_dir>/git/*.diff: commit, status and uncommitted diff of the repo
+    split: str = "train"  # the only value training accepts: the reserved held-out real clips are for eval only
     env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
@@ -53,12 +55,13 @@ class EvalConfig:
     expert: str = "trashcan"
     checkpoint: str | None = None
     corpus: str | None = None  # default: the corpus the checkpoint was trained on
+    split: str = "train"  # train: the expert's training clips; real_heldout: only the reserved held-out real clips
     device: str = "auto"
     seed: int = 0
     num_envs: int = 256  # parallel evaluation worlds
     num_episodes: int = 0  # 0 = one episode per clip of the expert
     horizon_s: float = 20.0  # each episode runs from the clip start for min(clip length, horizon_s)
-    output: str | None = None  # JSON path; default <checkpoint dir>/eval_<expert>.json
+    output: str | None = None  # JSON path; default <checkpoint dir>/eval_<expert>.json (_real_heldout.json)
     video: bool = False  # render env 0 to MP4
     video_path: str | None = None  # default <checkpoint dir>/eval_<expert>.mp4
     video_width: int = 640
@@ -75,9 +78,17 @@ EVAL_RULES = {"horizon_s": (float, ">=", MIN_EVAL_HORIZON_S), "num_envs": (int, 
               "num_episodes": (int, ">=", 0)}  # fmt: skip
 
 
+def check_train_split(cfg, what: str) -> None:
+    """Training sees only the 'train' side of the library: ``split=real_heldout`` is refused (one line)."""
+    if cfg.get("split", "train") != "train":
+        raise ConfigError(f"{what}: field 'split': training uses only split=train, got {cfg.split!r}; the "
+                          "reserved held-out real clips are for eval only (scripts/eval.py split=real_heldout)")
+
+
 def validate_train_config(cfg) -> None:
     """Check a ``TrainConfig``-shaped config before any work (``ConfigError`` naming the field)."""
     check_fields(cfg, "train config", TRAIN_RULES)
+    check_train_split(cfg, "train config")
     check_choice(cfg, "train config", "env.sim_backend", BACKENDS)
     if str(cfg.ppo.activation).lower() not in ACTIVATIONS:
         raise ConfigError(f"train config: field 'ppo.activation': expected one of {list(ACTIVATIONS)}, "
@@ -87,6 +98,7 @@ def validate_train_config(cfg) -> None:
 def validate_eval_config(cfg) -> None:
     """Check an ``EvalConfig``-shaped config before any work (``ConfigError`` naming the field)."""
     check_fields(cfg, "eval config", EVAL_RULES)
+    check_choice(cfg, "eval config", "split", LIBRARY_SPLITS)
 
 
 # ------------------------------------------------------------------------------------------- Stage II
@@ -122,13 +134,16 @@ class Stage2Config:
 
     ``experts``: a directory with ``<expert>/policy.pt`` (Stage I's layout, e.g. ``checkpoints``). ``teachers``:
     the experts to distil; null = every expert with a ``policy.pt`` in ``experts`` (at least one); a listed
-    expert without its checkpoint is an error naming the file."""
+    expert without its checkpoint is an error naming the file. ``allow_missing_experts``: distil even when the
+    corpus holds categories whose expert is not in ``experts`` (default: refuse, naming them)."""
 
     stage: int = 2
     experts: str = "checkpoints"
     teachers: list[str] | None = None
+    allow_missing_experts: bool = False
     corpus: str = "data/corpus"
-    num_envs: int = 4096
+    split: str = "train"  # the only value training accepts (the reserved held-out real clips are for eval only)
+    num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (resolved before validation); num_envs=N wins
     max_iterations: int = 500
     device: str = "auto"
     seed: int = 0
@@ -181,7 +196,9 @@ STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "
 
 
 def validate_stage2_config(cfg) -> None:
+    """Check a resolved ``Stage2Config`` (``num_envs=0`` already replaced by ``announce_setup``)."""
     check_fields(cfg, "stage-2 train config", STAGE2_TRAIN_RULES)
+    check_train_split(cfg, "stage-2 train config")
     check_choice(cfg, "stage-2 train config", "env.sim_backend", BACKENDS)
     d, h = cfg.prior.d_model, cfg.prior.n_heads
     if d % h:

@@ -16,6 +16,10 @@ import signal
 import threading
 import time
 
+import torch
+
+from chip.utils.config import ConfigError
+
 
 class NonFiniteLoss(RuntimeError):
     """A training loss or statistic became NaN/inf; training stopped without saving it."""
@@ -75,25 +79,64 @@ def signal_number(e: BaseException) -> int:
     return getattr(e, "signum", signal.SIGINT)
 
 
-CPU_NUM_ENVS, CUDA_NUM_ENVS = 64, 4096  # num_envs=0 (auto); the values of chip.stages.stage1
+CPU_NUM_ENVS, CUDA_NUM_ENVS = 64, 4096  # num_envs=0 (auto)
+# memory per env of a Stage-I run (sim + env buffers + rollout storage at ppo.num_steps_per_env=24), measured on
+# the CPU (C MuJoCo, trashcan): peak RSS 674 MiB at 64 envs, 1448 MiB at 1024 -> 0.8 MiB per env. A lower bound
+# on CUDA (MuJoCo-Warp keeps contact/constraint buffers per world too) and for Stage II (teachers, student and
+# prior come on top); used only to refuse num_envs far beyond what fits.
+MIB_PER_ENV = 0.8
 
 
-def announce_setup(prefix: str, cfg, device: str) -> str:
-    """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU) in ``cfg`` and print one line naming the
-    device, the sim backend and ``num_envs`` with the reason for each, as Stage I does; returns the line."""
+def available_memory_bytes(device: str) -> int | None:
+    """Free memory of ``device`` (CUDA: ``mem_get_info``; CPU: MemAvailable of /proc/meminfo); None if unknown."""
+    try:
+        if device.startswith("cuda"):
+            return int(torch.cuda.mem_get_info(torch.device(device))[0])
+        with open("/proc/meminfo") as f:
+            info = dict(line.split(":", 1) for line in f)
+        return int(info["MemAvailable"].split()[0]) * 1024
+    except Exception:  # noqa: BLE001 - no estimate is no refusal
+        return None
+
+
+def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: int | None = None) -> None:
+    """``ConfigError`` up front when ``num_envs`` needs more memory than ``device`` has free (``MIB_PER_ENV``)."""
+    available = available_memory_bytes(device) if available is None else available
+    if available is None:
+        return
+    per_env = MIB_PER_ENV * 2**20 * max(1.0, num_steps_per_env / 24)
+    need = num_envs * per_env
+    if need > available:
+        raise ConfigError(
+            f"field 'num_envs': {num_envs} envs need about {need / 2**30:.1f} GiB on {device} "
+            f"(~{per_env / 2**20:.1f} MiB per env, measured) but {available / 2**30:.1f} GiB are free; "
+            f"use num_envs <= {int(available / per_env + 1e-6)}"
+        )
+
+
+def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: int | None = None) -> str:
+    """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU) in ``cfg``, refuse a ``num_envs`` far beyond
+    the free memory (``check_memory``, when ``num_steps_per_env`` is given) and print (``info`` None or rank 0)
+    one line ``[prefix] device=… · sim backend=… · num_envs=…`` with the reason for each; returns the line."""
     from chip.sim.backends import resolve_backend
 
     why_device = "requested" if cfg.device not in ("auto", None) else \
         ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
-    backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
+    try:
+        backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
+    except ValueError as e:  # e.g. sim_backend=mujoco on CUDA
+        raise ConfigError(f"field 'env.sim_backend': {e}") from None
     if cfg.num_envs == 0:
         cfg.num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
         why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
     else:
         why_envs = "requested"
+    if num_steps_per_env is not None:
+        check_memory(cfg.num_envs, num_steps_per_env, device)
     line = (f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
             f"num_envs={cfg.num_envs} ({why_envs})")  # fmt: skip
-    print(line, flush=True)
+    if info is None or info.is_main:
+        print(line, flush=True)
     return line
 
 

@@ -40,6 +40,14 @@ from chip.models.actor_critic import TanhMLPModel
 from chip.motion.clip import MotionFormatError
 from chip.motion.library import CorpusError
 from chip.stages.config import validate_eval_config, validate_train_config
+from chip.stages.run_control import (  # noqa: F401 - CPU_NUM_ENVS, MIB_PER_ENV, check_memory: Stage I's API too
+    CPU_NUM_ENVS,
+    CUDA_NUM_ENVS,
+    MIB_PER_ENV,
+    NonFiniteLoss,
+    announce_setup,
+    check_memory,
+)
 from chip.utils import distributed
 from chip.utils.checkpoint import (
     VIDEO_KIND,
@@ -68,7 +76,7 @@ POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later 
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               distributed.DistributedError, OutputExists, WriteFailed)  # fmt: skip
+               distributed.DistributedError, OutputExists, WriteFailed, NonFiniteLoss)  # fmt: skip
 
 
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
@@ -240,8 +248,9 @@ def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str
         raise ConfigError(f"field 'device': {e}") from None
 
 
-def load_library(corpus: str, expert: str, device: str):
-    """The motion library of ``expert``'s categories from ``corpus``, with clear errors."""
+def load_library(corpus: str, expert: str, device: str, split: str = "train"):
+    """The motion library of ``expert``'s categories from ``corpus``, with clear errors. ``split``: 'train'
+    (training; leaves out the reserved held-out real clips) or 'real_heldout' (exactly those, for eval)."""
     from chip.motion.clip import peek_category
     from chip.motion.library import EmptyCorpusError, MotionLibrary, discover_sources
 
@@ -255,8 +264,12 @@ def load_library(corpus: str, expert: str, device: str):
             "`python scripts/make_data.py` or pass corpus=PATH (a clip directory or a corpus .yaml)"
         )
     try:
-        return MotionLibrary(path, device, categories=list(categories))
+        return MotionLibrary(path, device, categories=list(categories), split=split)
     except EmptyCorpusError as e:
+        if split != "train":
+            raise EmptyCorpusError(f"corpus {path} has no {split} clips for expert {expert!r} (categories "
+                                   f"{list(categories)}); see chip.motion.split.HELDOUT_CLIPS and the "
+                                   "corpus.yaml heldout lists") from e  # fmt: skip
         found = sorted({c for s in discover_sources(path) for f in s.files[:200] if (c := peek_category(f))})
         raise EmptyCorpusError(
             f"corpus {path} has no clips for expert {expert!r} (categories {list(categories)}); "
@@ -350,64 +363,6 @@ def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed
     atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
 
 
-CPU_NUM_ENVS, CUDA_NUM_ENVS = 64, 4096  # num_envs=0 (auto)
-# memory per env of a Stage-I run (sim + env buffers + rollout storage at ppo.num_steps_per_env=24), measured on
-# the CPU (C MuJoCo, trashcan): peak RSS 674 MiB at 64 envs, 1448 MiB at 1024 -> 0.8 MiB per env. A lower bound
-# on CUDA (MuJoCo-Warp keeps contact/constraint buffers per world too); used only to refuse num_envs far beyond.
-MIB_PER_ENV = 0.8
-
-
-def available_memory_bytes(device: str) -> int | None:
-    """Free memory of ``device`` (CUDA: ``mem_get_info``; CPU: MemAvailable of /proc/meminfo); None if unknown."""
-    try:
-        if device.startswith("cuda"):
-            return int(torch.cuda.mem_get_info(torch.device(device))[0])
-        with open("/proc/meminfo") as f:
-            info = dict(line.split(":", 1) for line in f)
-        return int(info["MemAvailable"].split()[0]) * 1024
-    except Exception:  # noqa: BLE001 - no estimate is no refusal
-        return None
-
-
-def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: int | None = None) -> None:
-    """``ConfigError`` up front when ``num_envs`` needs more memory than ``device`` has free (``MIB_PER_ENV``)."""
-    available = available_memory_bytes(device) if available is None else available
-    if available is None:
-        return
-    per_env = MIB_PER_ENV * 2**20 * max(1.0, num_steps_per_env / 24)
-    need = num_envs * per_env
-    if need > available:
-        raise ConfigError(
-            f"field 'num_envs': {num_envs} envs need about {need / 2**30:.1f} GiB on {device} "
-            f"(~{per_env / 2**20:.1f} MiB per env, measured) but {available / 2**30:.1f} GiB are free; "
-            f"use num_envs <= {int(available / per_env + 1e-6)}"
-        )
-
-
-def announce_setup(cfg: DictConfig, device: str, info: distributed.DistInfo | None = None) -> str:
-    """Resolve ``num_envs=0`` (auto) for ``device`` in ``cfg`` and print (rank 0) one line saying which device,
-    sim backend and scale were chosen and why; returns that line."""
-    from chip.sim.backends import resolve_backend
-
-    why_device = "requested" if cfg.device not in ("auto", None) else \
-        ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
-    try:
-        backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
-    except ValueError as e:  # e.g. sim_backend=mujoco on CUDA
-        raise ConfigError(f"field 'env.sim_backend': {e}") from None
-    if cfg.num_envs == 0:
-        cfg.num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
-        why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
-    else:
-        why_envs = "requested"
-    check_memory(cfg.num_envs, cfg.ppo.num_steps_per_env, device)
-    line = (f"[stage1] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
-            f"num_envs={cfg.num_envs} ({why_envs})")  # fmt: skip
-    if info is None or info.is_main:
-        print(line, flush=True)
-    return line
-
-
 def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
@@ -421,7 +376,7 @@ def train(cfg: DictConfig) -> Path:
     expert_categories(cfg.expert)  # fail fast on a typo
     info = distributed.dist_info()
     device = resolve_device(cfg.device, info)
-    announce_setup(cfg, device, info)
+    announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)  # resolves num_envs=0 (auto)
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
@@ -467,7 +422,7 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     seed = distributed.seed_for_rank(cfg.seed, info)
     torch.manual_seed(seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    lib = load_library(cfg.corpus, cfg.expert, device)
+    lib = load_library(cfg.corpus, cfg.expert, device, split=cfg.split)  # validated: always "train"
     env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=seed)
     if ckpt is not None:
         check_compatible(ckpt, run_config, env.obs_schema, cfg.resume)
@@ -492,8 +447,9 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
         print(f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
               f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
     if info.is_main:
-        print("[stage1] collecting the first rollout (a fresh GPU host compiles its kernels first, ~1-2 min); "
-              "then one report per iteration with its ETA", flush=True)  # fmt: skip
+        compiles = " (a fresh GPU host compiles its kernels first, ~1-2 min)" if device.startswith("cuda") else ""
+        print(f"[stage1] collecting the first rollout{compiles}; then one report per iteration with its ETA",
+              flush=True)  # fmt: skip
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
@@ -572,7 +528,8 @@ def evaluate(cfg: DictConfig) -> dict:
     validate_eval_config(cfg)
     expert_categories(cfg.expert)
     ckpt_dir = Path(cfg.checkpoint).resolve().parent
-    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}.json"
+    tag = "" if cfg.split == "train" else f"_{cfg.split}"  # a held-out eval never replaces the train-clip report
+    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}{tag}.json"
     video = (Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4") if cfg.video else None
     check_eval_outputs(out, video)  # before the rollout: a wrong output= is refused at once, never replaced
     device = resolve_device(cfg.device)
@@ -584,7 +541,7 @@ def evaluate(cfg: DictConfig) -> dict:
             f"pass expert={saved.get('expert')}"
         )
     corpus = cfg.corpus or saved.get("corpus")
-    lib = load_library(corpus, cfg.expert, device)
+    lib = load_library(corpus, cfg.expert, device, cfg.split)
     env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig),
                                                   upgrade_env_config(saved.get("env", {}))))
     env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
@@ -599,7 +556,8 @@ def evaluate(cfg: DictConfig) -> dict:
     report = evaluate_tracking(env, policy, num_episodes, cfg.horizon_s, video_path=video,
                                video_size=(cfg.video_width, cfg.video_height))  # fmt: skip
     report = {"kind": EVAL_KIND, **report, "expert": cfg.expert, "checkpoint": str(cfg.checkpoint),
-              "iteration": ckpt["iteration"], "corpus": str(corpus), "device": device}  # fmt: skip
+              "iteration": ckpt["iteration"], "corpus": str(corpus), "split": cfg.split,
+              "clips": list(lib.clip_names), "device": device}  # fmt: skip
     write_report(out, report)
     print(f"[stage1] eval written to {out}")
     return report

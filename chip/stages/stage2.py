@@ -48,13 +48,18 @@ from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_devic
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
+    check_writable_dir,
     clean_stale_tmp,
+    refuse_existing_run,
+    refuse_to_replace,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
 from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage2"
+EVAL_KIND = "chip.eval.stage2"  # the ``kind`` field of eval reports (an output= may replace only one of these)
+LEGACY_EVAL_KEYS = ("checkpoint", "teachers", "tracking", "prior_accuracy")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
 
 
@@ -119,7 +124,9 @@ def experts_root(experts_dir: str) -> Path:
 def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, split: str = "all",
                        heldout_fraction: float = 0.0):  # fmt: skip
     """One motion library over every category of ``teachers`` (the corpus's source weights, as in Stage I);
-    ``split`` 'train' / 'heldout' keeps the clips of that side of ``chip.motion.split`` at ``heldout_fraction``."""
+    ``split`` 'train' / 'heldout' keeps the clips of that side of ``chip.motion.split`` at ``heldout_fraction``.
+    The library is always the ``MotionLibrary(split="train")`` side: the reserved held-out real clips never
+    reach distillation or its eval."""
     from chip.motion.library import EmptyCorpusError, MotionLibrary
     from chip.motion.split import split_filter
 
@@ -130,7 +137,8 @@ def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, spli
         raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
     categories = [c for t in teachers for c in expert_categories(t)]
     try:
-        return MotionLibrary(path, device, categories=categories, clip_filter=split_filter(split, heldout_fraction))
+        return MotionLibrary(path, device, categories=categories, clip_filter=split_filter(split, heldout_fraction),
+                             split="train")  # fmt: skip
     except EmptyCorpusError as e:
         raise EmptyCorpusError(f"corpus {path} has no {'' if split == 'all' else split + ' '}clips for experts "
                                f"{list(teachers)} ({categories}; held-out fraction {heldout_fraction})") from e
@@ -278,7 +286,7 @@ def train(cfg: DictConfig) -> Path:
     from torch.utils.tensorboard import SummaryWriter
 
     device = resolve_device(cfg.device)
-    announce_setup("stage2", cfg, device)  # resolves num_envs=0 (auto) before the checks
+    announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage2_config(cfg)
     ckpt = load_checked(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
     if ckpt is not None and "optimizer_state_dict" not in ckpt:
@@ -287,7 +295,7 @@ def train(cfg: DictConfig) -> Path:
     teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
     if ckpt is None:
         check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers),
-                              bool(cfg.get("allow_missing_experts", False)))  # fmt: skip
+                              bool(cfg.allow_missing_experts))  # fmt: skip
     if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
     torch.manual_seed(cfg.seed)
@@ -300,6 +308,9 @@ def train(cfg: DictConfig) -> Path:
         run_dir = Path(cfg.resume).resolve().parent
     else:
         run_dir = REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+    check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
+    if ckpt is None:
+        refuse_existing_run(run_dir)  # a fresh run never mixes its files with another run's
 
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
@@ -500,6 +511,10 @@ def evaluate(cfg: DictConfig) -> dict:
     if not cfg.checkpoint:
         raise ConfigError("eval stage=2 needs checkpoint=PATH (a model_*.pt written by train.py stage=2)")
     validate_stage2_eval_config(cfg)
+    out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
+    # before the checkpoint loads and the rollout: a wrong output= is refused at once, never replaced
+    refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
+    check_writable_dir(out.parent, "eval output directory")
     device = resolve_device(cfg.device)
     ckpt = load_checked(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
@@ -547,11 +562,10 @@ def evaluate(cfg: DictConfig) -> dict:
                        ClipContext(free_env, schema, bps, context.horizon_s), cfg.prior_horizon_s,
                        cfg.prior_temperature, cfg.fall_height_m, cfg.seed)  # fmt: skip
 
-    report = {"checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"], "teachers": list(teachers),
-              "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
+    report = {"kind": EVAL_KIND, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
+              "teachers": list(teachers), "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
               "prior_accuracy_clips": accuracy_clips,
               "prior_alone": free, "student_episodes": rep_s["episodes"], "teacher_episodes": rep_t["episodes"]}  # fmt: skip
-    out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
     write_report(out, report)
     print(f"[stage2] student success {tracking['student']['all']['success_rate']:.2f} vs teacher "
           f"{tracking['teacher']['all']['success_rate']:.2f}; prior top1 {accuracy.get('all/top1', float('nan')):.2f};"
