@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import pytest
 import torch
+from sanity_playback import PDPlayback, kinematic_playback
 
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
-from chip.eval.sanity import PDPlayback, kinematic_playback
 from chip.eval.tracking import evaluate_tracking
 from chip.motion.library import MotionLibrary
-from chip.motion.synthetic import synthetic_clip
+from chip.motion.synthetic import random_clips, synthetic_clip
 
 CLIPS = [
     synthetic_clip("locomotion", 2.0, speed=0.3, yaw=0.5, name="walk"),
@@ -44,10 +44,12 @@ def test_pd_playback_of_a_standing_clip_is_not_terminated_at_once(env):
     assert 50 <= stand["steps"] < 149 and stand["termination"] == "body_position"
 
 
-def test_pd_playback_targets_the_next_reference_frame(env):
-    ids = torch.arange(4)
-    env.reset_to(ids, torch.tensor([0, 1, 2, 3]), torch.full((4,), 0.5))
-    u = PDPlayback(env)(env.get_observations())
-    target = env.targets_from_actions(u)
-    want = env.lib.query(ids, torch.full((4,), 0.5 + env.dt)).joint_pos
-    torch.testing.assert_close(target, want, atol=1e-5, rtol=0)
+def test_pd_playback_targets_the_next_reference_frame():
+    """Oscillating joints (``random_clips``): the frame at t and the one at t + Δt differ by ~1e-2 rad."""
+    lib = MotionLibrary(random_clips(2, 2.0, seed=3), "cpu", progress=False)
+    env = TrackingEnv(TrackingEnvConfig(episode_length_s=10.0), lib, num_envs=2, device="cpu", seed=0)
+    ids, t = torch.arange(2), torch.full((2,), 0.5)
+    env.reset_to(ids, ids, t)
+    target = env.targets_from_actions(PDPlayback(env)(env.get_observations()))
+    assert (lib.query(ids, t + env.dt).joint_pos - lib.query(ids, t).joint_pos).abs().max() > 1e-3
+    torch.testing.assert_close(target, lib.query(ids, t + env.dt).joint_pos, atol=1e-5, rtol=0)

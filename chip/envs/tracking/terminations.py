@@ -10,7 +10,7 @@ Thresholds (defaults in ``TerminationConfig``, documented in docs/results/stage1
                      only where m_o = 1 the robot drifted 0.2-0.7 m from the box during the approach and 34 of
                      40 box clips ended at the moment of the pick-up; "active" is that older behaviour.
     bad world        the simulator flagged the world (NaN / overflow) in the last step
-Time-outs (bootstrapped, rsl-rl ``time_outs``): the clip reached its end, or the episode reached its cap.
+Time-outs (bootstrapped, rsl-rl ``time_outs``) are the env core's (``chip.envs.core.time_outs``).
 """
 
 from __future__ import annotations
@@ -43,31 +43,3 @@ def body_position_exceeded(body_pos_err: torch.Tensor, threshold: float) -> torc
 def object_position_exceeded(obj_pos_err: torch.Tensor, obj_mask: torch.Tensor, threshold: float) -> torch.Tensor:
     """Any active object (mask (N, M)) with relative position error (N, M) > threshold → (N,) bool."""
     return ((obj_pos_err > threshold) & obj_mask).any(dim=-1)
-
-
-def early_terminations(
-    cfg: TerminationConfig,
-    ref_anchor_z: torch.Tensor,  # (N,)
-    anchor_z: torch.Tensor,  # (N,)
-    body_pos_err: torch.Tensor,  # (N, B)
-    obj_pos_err: torch.Tensor,  # (N, M)
-    obj_mask: torch.Tensor,  # (N, M) bool
-    bad_world: torch.Tensor,  # (N,) bool
-) -> dict[str, torch.Tensor]:
-    """Each termination reason (N,) bool, keyed by name; disabled checks are all-False."""
-    none = torch.zeros_like(bad_world, dtype=torch.bool)
-    return {
-        "anchor_height": anchor_height_exceeded(ref_anchor_z, anchor_z, cfg.anchor_height)
-        if cfg.anchor_height > 0
-        else none,
-        "body_position": body_position_exceeded(body_pos_err, cfg.body_position) if cfg.body_position > 0 else none,
-        "object_position": object_position_exceeded(obj_pos_err, obj_mask, cfg.object_position)
-        if cfg.object_position > 0 and obj_pos_err.shape[-1] > 0
-        else none,
-        "bad_world": bad_world.bool(),
-    }
-
-
-def time_outs(clip_finished: torch.Tensor, episode_length: torch.Tensor, max_episode_length: int) -> torch.Tensor:
-    """Clip ended or the episode reached its step cap (N,) bool (bootstrapped, not a failure)."""
-    return clip_finished | (episode_length >= max_episode_length)

@@ -1,4 +1,4 @@
-"""Stage-I sanity baselines that need no trained policy (issue: "does the set-up allow tracking at all?").
+"""Stage-I sanity baselines that need no trained policy, a test helper (figures in docs/results/stage1.md).
 
 kinematic playback   the sim state is set to the reference at every frame: the env's tracking errors against
                      that same frame must be ~0 (FK and sim kinematics agree; frames and units right).
