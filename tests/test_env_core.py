@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from chip.envs.core import Env, EnvConfig
-from chip.envs.terms import TermConfig, reward_term
+from chip.envs.terms import TermConfig, register_terms
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
@@ -22,9 +22,11 @@ OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox
 
 
 # ------------------------------------------------------------------ a toy task: stand at a base height
-@reward_term("base_height")
 def base_height(env, sigma: float) -> torch.Tensor:  # (N,)
-    return torch.exp(-torch.square(env.command.metrics["height_error"] / sigma))
+    return torch.exp(-torch.square(env.command.height_error / sigma))  # a typed property of the command
+
+
+register_terms(rewards={"base_height": base_height})
 
 
 class StandCommand:
@@ -55,10 +57,11 @@ class StandCommand:
         return self.goal
 
     def compute_metrics(self, goal) -> None:
-        self.metrics = {"height_error": torch.nan_to_num(self.env.sim.root_pos[:, 2] - goal)}
+        self.height_error = torch.nan_to_num(self.env.sim.root_pos[:, 2] - goal)  # (N,)
+        self.metrics = {"height_error": self.height_error}
 
     def metrics_log(self):
-        return {"Error/height": self.metrics["height_error"].abs().mean()}
+        return {"Error/height": self.height_error.abs().mean()}
 
     def finished(self):
         return torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.env.device)

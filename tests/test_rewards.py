@@ -1,21 +1,30 @@
-"""Stage-I reward, observation and termination terms against hand computations."""
+"""Stage-I reward, observation and termination terms against hand computations.
+
+The reward and termination terms are the registered ones, bound from the env config's default entries
+(``TrackingEnvConfig().rewards`` / ``.terminations``) exactly as ``chip.envs.core.Env`` binds them, and evaluated
+on a stub env holding explicit tensors (the ``TrackingCommand`` properties, the core's action buffers, the
+simulator's joint positions and contact forces).
+"""
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
+from chip.envs import terms as registry
 from chip.envs.tracking import observations as obs
 from chip.envs.tracking import rewards as R
-from chip.envs.tracking.terminations import TerminationConfig, early_terminations, time_outs
+from chip.envs.tracking.config import TrackingEnvConfig
 from chip.utils.rotations import quat_angle, quat_apply, quat_from_yaw, quat_mul
 
-CFG = R.RewardConfig()
 DT = 0.02
-B, M, J, L = 14, 2, 29, 30
+B, M, J, L, C = 14, 2, 29, 30, 2  # C contact categories of sim.contact_forces (N, L, C)
+REWARD_TERMS = registry.bind_rewards(TrackingEnvConfig().rewards)
+TERMINATION_TERMS = registry.bind_terminations(TrackingEnvConfig().terminations)
 
 
 def axis_angle_quat(axis, angle: float) -> torch.Tensor:
@@ -42,26 +51,35 @@ def random_state(n: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
     }
 
 
-def terms_for(robot: dict, ref: dict, *, mask=None, action=None, last_action=None, joint_pos=None,
-              force=None, undesired=None) -> tuple[dict, dict]:
+def stub_env(robot: dict, ref: dict, *, mask=None, present=None, action=None, last_action=None, joint_pos=None,
+             force=None, undesired=None, failed=None) -> SimpleNamespace:
+    """What the registered terms read: ``env.command`` (``TrackingCommand``), the core's buffers, ``env.sim``."""
     n = robot["body_pos"].shape[0]
     zeros_j = torch.zeros(n, J, dtype=torch.float64)
-    return R.tracking_terms(
-        cfg=CFG,
-        body_pos=robot["body_pos"], body_quat=robot["body_quat"],
-        body_lin_vel=robot["body_lin_vel"], body_ang_vel=robot["body_ang_vel"],
-        ref_body_pos=ref["body_pos"], ref_body_quat=ref["body_quat"],
-        ref_body_lin_vel=ref["body_lin_vel"], ref_body_ang_vel=ref["body_ang_vel"],
-        obj_pos=robot["obj_pos"], obj_quat=robot["obj_quat"],
-        ref_obj_pos=ref["obj_pos"], ref_obj_quat=ref["obj_quat"],
-        obj_mask=torch.ones(n, M, dtype=torch.bool) if mask is None else mask,
-        action=zeros_j if action is None else action,
-        last_action=zeros_j if last_action is None else last_action,
-        joint_pos=zeros_j if joint_pos is None else joint_pos,
+    raw = R.tracking_errors(robot["body_pos"], robot["body_quat"], robot["body_lin_vel"], robot["body_ang_vel"],
+                            ref["body_pos"], ref["body_quat"], ref["body_lin_vel"], ref["body_ang_vel"],
+                            robot["obj_pos"], robot["obj_quat"], ref["obj_pos"], ref["obj_quat"])  # fmt: skip
+    mask = torch.ones(n, M, dtype=torch.bool) if mask is None else mask
+    command = SimpleNamespace(raw_errors=raw, errors=raw.nan_to_num(), object_active=mask,
+                              object_present=mask if present is None else present,
+                              anchor_z=robot["body_pos"][:, 0, 2], ref_anchor_z=ref["body_pos"][:, 0, 2])  # fmt: skip
+    sim = SimpleNamespace(joint_pos=zeros_j if joint_pos is None else joint_pos,
+                          contact_forces=torch.zeros(n, L, C, dtype=torch.float64) if force is None else force)  # fmt: skip
+    return SimpleNamespace(
+        command=command, sim=sim,
+        actions=zeros_j if action is None else action, last_actions=zeros_j if last_action is None else last_action,
         joint_low=-torch.ones(J, dtype=torch.float64), joint_high=torch.ones(J, dtype=torch.float64),
-        contact_force=torch.zeros(n, L, dtype=torch.float64) if force is None else force,
-        undesired=torch.ones(L, dtype=torch.bool) if undesired is None else undesired,
+        undesired_contact_bodies=torch.ones(L, dtype=torch.bool) if undesired is None else undesired,
+        failed=torch.zeros(n, dtype=torch.bool) if failed is None else failed,
     )  # fmt: skip
+
+
+def terms_for(robot: dict, ref: dict, **kw) -> tuple[dict, torch.Tensor, object]:
+    """The registered reward terms {name: (N,)}, r^E = Σ Δt w term (N,) and the raw errors."""
+    env = stub_env(robot, ref, **kw)
+    values = [t(env) for t in REWARD_TERMS]
+    total, _ = registry.weighted_sum(REWARD_TERMS, values, DT)
+    return {t.name: v for t, v in zip(REWARD_TERMS, values)}, total, env.command.raw_errors
 
 
 def clone(state: dict) -> dict:
@@ -73,19 +91,37 @@ def test_rbf_known_values():
     np.testing.assert_allclose(R.rbf(e, 0.3).numpy(), [1.0, math.exp(-1.0), math.exp(-4.0)], rtol=1e-6)
 
 
+def test_env_config_binds_the_paper_table_in_order():
+    assert [t.name for t in REWARD_TERMS] == list(R.TERM_NAMES)
+    assert {t.name: t.weight for t in REWARD_TERMS} == {
+        "anchor_pos": 0.5, "anchor_rot": 0.5, "body_pos": 1.0, "body_rot": 1.0, "body_lin_vel": 1.0,
+        "body_ang_vel": 1.0, "object_pos": 0.5, "object_rot": 0.5, "action_rate": -0.1, "joint_limit": -10.0,
+        "undesired_contacts": -0.1}  # fmt: skip
+    assert [t.name for t in TERMINATION_TERMS] == ["anchor_height", "body_position", "object_position", "bad_world"]
+
+
+def test_binding_registers_the_builtin_terms_itself(monkeypatch):
+    """An empty registry (nothing imported for its side effects) still binds the Stage-I config."""
+    for table in ("REWARD_TERMS", "TERMINATION_TERMS", "OBSERVATION_TERMS"):
+        monkeypatch.setattr(registry, table, {})
+    bound = registry.bind_rewards(TrackingEnvConfig().rewards)
+    assert [t.name for t in bound] == list(R.TERM_NAMES)
+    assert {"proprio", "reference", "object", "privileged"} <= set(registry.OBSERVATION_TERMS)
+    with pytest.raises(KeyError, match="unknown reward term 'nope'"):
+        registry.bind_rewards({"nope": registry.TermConfig()})
+
+
 def test_perfect_tracking_gives_unit_kernels_and_full_reward():
     ref = random_state()
-    terms, err = terms_for(clone(ref), ref)
+    terms, total, _ = terms_for(clone(ref), ref)
     for k in ("anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel"):
         np.testing.assert_allclose(terms[k].numpy(), 1.0, atol=1e-9, err_msg=k)
     for k in ("object_pos", "object_rot"):  # masked mean Σ m K / (Σ m + 1e-6) with both slots active
         np.testing.assert_allclose(terms[k].numpy(), M / (M + 1e-6), atol=1e-12, err_msg=k)
     for k in ("action_rate", "joint_limit", "undesired_contacts"):
         np.testing.assert_allclose(terms[k].numpy(), 0.0, atol=1e-12, err_msg=k)
-    total, contrib = R.weighted_reward(terms, CFG.weights(), DT)
     # Δt (0.5 + 0.5 + 1 + 1 + 1 + 1 + 0.5 + 0.5) = 0.02 · 6
     np.testing.assert_allclose(total.numpy(), 0.12, atol=1e-7)
-    assert set(contrib) == set(R.TERM_NAMES)
 
 
 def test_vertical_offset_of_whole_body_hits_anchor_and_every_body():
@@ -93,7 +129,7 @@ def test_vertical_offset_of_whole_body_hits_anchor_and_every_body():
     robot = clone(ref)
     robot["body_pos"][..., 2] += e
     robot["obj_pos"][..., 2] += e  # object moves with the body: relative error 0
-    terms, _ = terms_for(robot, ref)
+    terms, _, _ = terms_for(robot, ref)
     k = math.exp(-((e / 0.3) ** 2))
     np.testing.assert_allclose(terms["anchor_pos"].numpy(), k, rtol=1e-9)
     # the alignment keeps the reference pelvis height, so every body is off by e
@@ -110,8 +146,8 @@ def test_planar_shift_and_yaw_of_whole_body_only_hit_anchor_terms():
     robot["body_pos"] = pivot + quat_apply(qz, ref["body_pos"] - pivot) + shift
     robot["body_quat"] = quat_mul(qz, ref["body_quat"])
     robot["body_lin_vel"] = ref["body_lin_vel"]  # velocities are global and not aligned: keep them equal
-    terms, err = terms_for(robot, ref)
-    np.testing.assert_allclose(err["anchor_pos"].numpy(), 0.4472135955, rtol=1e-9)  # |(0.4, -0.2)|
+    terms, _, err = terms_for(robot, ref)
+    np.testing.assert_allclose(err.anchor_pos.numpy(), 0.4472135955, rtol=1e-9)  # |(0.4, -0.2)|
     np.testing.assert_allclose(terms["anchor_pos"].numpy(), math.exp(-(0.2 / 0.09)), rtol=1e-9)
     np.testing.assert_allclose(terms["anchor_rot"].numpy(), math.exp(-((yaw / 0.4) ** 2)), rtol=1e-9)
     np.testing.assert_allclose(terms["body_pos"].numpy(), 1.0, atol=1e-9)
@@ -126,8 +162,8 @@ def test_single_body_offsets_give_known_mean_kernels():
     robot["body_quat"][:, 7] = quat_mul(ref["body_quat"][:, 7], axis_angle_quat([1, 2, 3], theta).expand(3, 4))
     robot["body_lin_vel"][:, 3] += torch.tensor([e_v, 0.0, 0.0], dtype=torch.float64)
     robot["body_ang_vel"][:, 9] += torch.tensor([0.0, 0.0, -e_w], dtype=torch.float64)
-    terms, err = terms_for(robot, ref)
-    np.testing.assert_allclose(err["body_rot"][:, 7].numpy(), theta, rtol=1e-9)
+    terms, _, err = terms_for(robot, ref)
+    np.testing.assert_allclose(err.body_rot[:, 7].numpy(), theta, rtol=1e-9)
     for name, e, s in (("body_pos", e_p, 0.3), ("body_rot", theta, 0.4), ("body_lin_vel", e_v, 1.0),
                        ("body_ang_vel", e_w, 3.14)):  # fmt: skip
         np.testing.assert_allclose(terms[name].numpy(), (13 + math.exp(-((e / s) ** 2))) / 14, rtol=1e-9)
@@ -142,7 +178,7 @@ def test_object_terms_masked_by_activity():
     robot["obj_quat"][:, 0] = quat_mul(axis_angle_quat([0, 0, 1], theta).expand(3, 4), ref["obj_quat"][:, 0])
     robot["obj_pos"][:, 1, 1] += 10.0  # slot 1 is inactive in env 0 and 1
     mask = torch.tensor([[True, False], [False, False], [True, True]])
-    terms, _ = terms_for(robot, ref, mask=mask)
+    terms, _, _ = terms_for(robot, ref, mask=mask)
     kp, kr = math.exp(-((e / 0.3) ** 2)), math.exp(-((theta / 0.4) ** 2))
     far = math.exp(-((10.0 / 0.3) ** 2))
     np.testing.assert_allclose(terms["object_pos"].numpy(), [kp / (1 + 1e-6), 0.0, (kp + far) / (2 + 1e-6)],
@@ -159,22 +195,26 @@ def test_penalties_hand_computed():
     last[0, 2] = 1.0
     q = torch.zeros(1, J, dtype=torch.float64)
     q[0, 0], q[0, 1], q[0, 2] = 1.3, -1.2, 5.0  # limits ±1 → violations 0.3, 0.2, min(4, 1)
-    force = torch.zeros(1, 2, L, dtype=torch.float64)  # history of 2 substeps
+    force = torch.zeros(1, L, C, dtype=torch.float64)  # per body and contact category [N]
     undesired = torch.ones(L, dtype=torch.bool)
     undesired[[6, 12]] = False  # e.g. ankles allowed
-    force[0, 0, 3] = 5.0  # undesired, counted
-    force[0, 1, 4] = 0.9  # below threshold
-    force[0, 1, 6] = 50.0  # allowed body
-    force[0, 0, 8] = 1.5
-    force[0, 1, 8] = 2.0  # same body twice counts once
-    terms, _ = terms_for(clone(ref), ref, action=action, last_action=last, joint_pos=q, force=force,
-                         undesired=undesired)  # fmt: skip
+    force[0, 3, 0] = 5.0  # undesired, counted
+    force[0, 4, 1] = 0.9  # below threshold
+    force[0, 6, 0] = 50.0  # allowed body
+    force[0, 8, 0], force[0, 8, 1] = 0.6, 0.6  # categories add up: 1.2 N > 1 N, counted once
+    terms, total, _ = terms_for(clone(ref), ref, action=action, last_action=last, joint_pos=q, force=force,
+                                undesired=undesired)  # fmt: skip
     np.testing.assert_allclose(terms["action_rate"].numpy(), [0.25 + 1.0 + 1.0])
     np.testing.assert_allclose(terms["joint_limit"].numpy(), [0.3 + 0.2 + 1.0], rtol=1e-9)
     np.testing.assert_allclose(terms["undesired_contacts"].numpy(), [2.0])
-    total, _ = R.weighted_reward(terms, CFG.weights(), DT)
     expected = DT * (6.0 - 0.1 * 2.25 - 10.0 * 1.5 - 0.1 * 2.0)
     np.testing.assert_allclose(total.numpy(), [expected], rtol=1e-6)  # 1e-6: the masked-mean epsilon
+
+
+def test_undesired_contact_penalty_takes_the_max_over_a_force_history():
+    force = torch.zeros(1, 2, L)  # (N, H, L) force norms over H = 2 substeps
+    force[0, 0, 3], force[0, 1, 4], force[0, 0, 8], force[0, 1, 8] = 5.0, 0.9, 1.5, 2.0
+    assert R.undesired_contact_penalty(force, torch.ones(L, dtype=torch.bool)).tolist() == [2.0]
 
 
 def test_alignment_keeps_reference_height_and_matches_yaw():
@@ -261,26 +301,54 @@ def test_object_obs_zero_when_absent():
     assert torch.all(f[1] == 0) and f[0, -1] == 1.0 and torch.allclose(f[0, :3], torch.ones(3))
 
 
+def termination_env(n: int, *, anchor_dz=None, body_err=None, obj_err=None, active=None, present=None,
+                    failed=None) -> SimpleNamespace:
+    """A stub env whose command carries the given errors (every other error 0)."""
+    z = lambda *s: torch.zeros(n, *s)  # noqa: E731
+    err = R.TrackingErrors(anchor_pos=z(), anchor_rot=z(), body_pos=z(B) if body_err is None else body_err,
+                           body_rot=z(B), body_lin_vel=z(B), body_ang_vel=z(B),
+                           object_pos=z(1) if obj_err is None else obj_err, object_rot=z(1), aligned_ref_pos=z(B, 3))  # fmt: skip
+    ones = torch.ones(n, err.object_pos.shape[-1], dtype=torch.bool)
+    command = SimpleNamespace(errors=err, raw_errors=err, anchor_z=0.75 - (z() if anchor_dz is None else anchor_dz),
+                              ref_anchor_z=torch.full((n,), 0.75), object_active=ones if active is None else active,
+                              object_present=ones if present is None else present)  # fmt: skip
+    return SimpleNamespace(command=command, failed=torch.zeros(n, dtype=torch.bool) if failed is None else failed)
+
+
+def reasons_of(env, cfg=None) -> dict[str, list[bool]]:
+    bound = TERMINATION_TERMS if cfg is None else registry.bind_terminations(cfg)
+    return {t.name: t(env).bool().tolist() for t in bound}
+
+
 def test_early_termination_fires_on_failure_only():
-    cfg = TerminationConfig()
-    ref_z = torch.tensor([0.75, 0.75, 0.75, 0.75, 0.75])
-    z = torch.tensor([0.74, 0.40, 0.75, 0.75, 0.75])  # env 1 fell
     body_err = torch.full((5, B), 0.05)
     body_err[2, 10] = 0.6  # env 2: a hand far off its reference
-    obj_err = torch.tensor([[0.1], [0.1], [0.1], [0.9], [0.9]])
-    obj_mask = torch.tensor([[True], [True], [True], [True], [False]])  # env 3 lost an active object
-    bad = torch.tensor([False, False, False, False, True])
-    reasons = early_terminations(cfg, ref_z, z, body_err, obj_err, obj_mask, bad)
-    assert reasons["anchor_height"].tolist() == [False, True, False, False, False]
-    assert reasons["body_position"].tolist() == [False, False, True, False, False]
-    assert reasons["object_position"].tolist() == [False, False, False, True, False]
-    assert reasons["bad_world"].tolist() == [False, False, False, False, True]
-    good = torch.stack(list(reasons.values())).any(0)
-    assert not good[0]
+    obj_err = torch.tensor([[0.1], [0.1], [0.1], [0.9], [0.1]])  # env 3 lost its object
+    env = termination_env(5, anchor_dz=torch.tensor([0.01, 0.35, 0.0, 0.0, 0.0]), body_err=body_err,
+                          obj_err=obj_err, failed=torch.tensor([False, False, False, False, True]))  # fmt: skip
+    reasons = reasons_of(env)
+    assert reasons == {"anchor_height": [False, True, False, False, False],  # env 1 fell 0.35 m > 0.25 m
+                       "body_position": [False, False, True, False, False],  # 0.6 m > 0.5 m
+                       "object_position": [False, False, False, True, False],  # 0.9 m > 0.5 m
+                       "bad_world": [False, False, False, False, True]}  # fmt: skip
 
 
-@pytest.mark.parametrize("cap", [3, 10])
-def test_time_outs(cap):
-    fin = torch.tensor([False, True, False])
-    steps = torch.tensor([3, 1, 9])
-    assert time_outs(fin, steps, cap).tolist() == [cap == 3, True, cap <= 9]
+def test_object_termination_checks_present_objects_by_default_and_active_ones_on_request():
+    """Before the pick-up (m_o = 0) an object the clip has still ends the episode when 0.9 m off (the default)."""
+    obj_err = torch.tensor([[0.9], [0.9], [0.9]])
+    env = termination_env(3, obj_err=obj_err, active=torch.tensor([[True], [False], [False]]),
+                          present=torch.tensor([[True], [True], [False]]))  # fmt: skip
+    assert reasons_of(env)["object_position"] == [True, True, False]
+    cfg = TrackingEnvConfig().terminations
+    cfg["object_position"] = registry.TermConfig(params={"threshold": 0.5, "when": "active"})
+    assert reasons_of(env, cfg)["object_position"] == [True, False, False]
+
+
+def test_threshold_zero_disables_a_termination():
+    env = termination_env(2, anchor_dz=torch.tensor([1.0, 0.0]), body_err=torch.full((2, B), 2.0))
+    cfg = TrackingEnvConfig().terminations
+    assert reasons_of(env, cfg)["anchor_height"] == [True, False]
+    for name in ("anchor_height", "body_position"):
+        cfg[name] = registry.TermConfig(params={"threshold": 0.0})
+    r = reasons_of(env, cfg)
+    assert r["anchor_height"] == [False, False] and r["body_position"] == [False, False]

@@ -174,3 +174,18 @@ def test_drift_from_an_inactive_object_terminates_when_present(when, expected):
     assert not err["object_mask"].any()  # the reference object is not active yet
     assert reasons["object_position"].tolist() == [False, expected]
     assert not reasons["body_position"].any()  # the aligned pose is perfect: only the object check can fire
+
+
+def test_motion_command_provides_the_typed_term_inputs(env):
+    """``MotionCommand`` satisfies the ``TrackingCommand`` protocol the terms read, and ``metrics`` (logs,
+    evaluation) is the NaN-free view of the same errors."""
+    from chip.envs.commands import Command, TrackingCommand, TrackingErrors
+
+    start(env, [0, 1, 2, 3], [0.5, 0.2, 1.0, 1.5])
+    env.step(torch.zeros(env.num_envs, env.num_actions))
+    c = env.command
+    assert isinstance(c, Command) and isinstance(c, TrackingCommand)
+    assert isinstance(c.raw_errors, TrackingErrors) and isinstance(c.errors, TrackingErrors)
+    assert c.errors.body_pos.shape == (4, 14) and c.object_active.shape == c.object_present.shape == (4, 1)
+    for name, value in c.errors.as_dict().items():
+        assert c.metrics[name] is value, name

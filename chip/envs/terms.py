@@ -2,17 +2,22 @@
 
 A term is one function ``func(env, **params)`` registered under a name, plus one config entry naming it:
 
-    @reward_term("stand_height")
     def stand_height(env, sigma: float) -> torch.Tensor:  # (N,)
         return rbf(env.sim.root_pos[:, 2] - env.command.height, sigma)
 
+    register_terms(rewards={"stand_height": stand_height})
     rewards = {"stand_height": TermConfig(weight=1.0, params={"sigma": 0.1})}
+
+Registration is explicit: ``register_terms`` (or the ``reward_term`` / ``termination_term`` /
+``observation_term`` decorators, kept for the task modules). The built-in terms, the shared ones of
+``chip.envs.common_terms`` and the Stage-I ones of ``chip.envs.tracking.terms``, are registered by
+``register_builtin_terms``, which every ``bind_*`` calls first: no env depends on which modules were imported.
 
 The env core evaluates the configured terms in config order and logs each one (``Reward/<name>``,
 ``Termination/<name>``) without further wiring. Observation terms also register their width
 (``size(env, **params) -> int``), so observation groups know their sizes without stepping the env.
-The functions registered here are thin adapters: they read the env and call the pure tensor functions
-(e.g. ``chip.envs.tracking.rewards``), which stay testable without an env.
+Terms are thin adapters: they read the env and the command's typed properties (``chip.envs.commands.base``)
+and call pure tensor functions (e.g. ``chip.envs.tracking.rewards``), which stay testable without an env.
 """
 
 from __future__ import annotations
@@ -80,6 +85,31 @@ def observation_term(name: str, size: Callable[..., int]):
     return deco
 
 
+def register_terms(
+    rewards: dict[str, Callable] | None = None,
+    terminations: dict[str, Callable] | None = None,
+    observations: dict[str, tuple[Callable, Callable]] | None = None,
+) -> None:
+    """Register ``{name: func}`` rewards / terminations and ``{name: (func, size)}`` observations."""
+    for name, func in (rewards or {}).items():
+        _register(REWARD_TERMS, name, func)
+    for name, func in (terminations or {}).items():
+        _register(TERMINATION_TERMS, name, func)
+    for name, (func, size) in (observations or {}).items():
+        spec = OBSERVATION_TERMS.get(name)
+        if spec is None or spec.func is not func:  # the same function registered again is a no-op
+            _register(OBSERVATION_TERMS, name, ObservationTermSpec(func, size))
+
+
+def register_builtin_terms() -> None:
+    """Register the shared terms (``chip.envs.common_terms``) and the Stage-I terms; idempotent."""
+    from chip.envs import common_terms
+    from chip.envs.tracking import terms as tracking
+
+    for module in (common_terms, tracking):
+        register_terms(module.REWARDS, module.TERMINATIONS, module.OBSERVATIONS)
+
+
 def _lookup(table: dict, kind: str, key: str, cfg: TermConfig):
     name = cfg.func or key
     if name not in table:
@@ -101,10 +131,12 @@ class BoundTerm:
 
 
 def bind_rewards(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
+    register_builtin_terms()
     return [BoundTerm(k, _lookup(REWARD_TERMS, "reward", k, c), float(c.weight), dict(c.params)) for k, c in cfg.items()]
 
 
 def bind_terminations(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
+    register_builtin_terms()
     return [BoundTerm(k, _lookup(TERMINATION_TERMS, "termination", k, c), 1.0, dict(c.params)) for k, c in cfg.items()]
 
 
@@ -127,6 +159,7 @@ class ObservationGroup:
 
 def bind_observations(cfg: dict[str, dict[str, TermConfig]], env) -> dict[str, ObservationGroup]:
     """Observation groups ``{group: {term: TermConfig}}`` bound to ``env`` (sizes evaluated now)."""
+    register_builtin_terms()
     groups = {}
     for group, terms in cfg.items():
         bound, sizes = [], []

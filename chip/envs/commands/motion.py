@@ -49,7 +49,9 @@ def obs_slot_table(src: np.ndarray, num_obs_slots: int) -> np.ndarray:
 
 
 class MotionCommand:
-    """Track the clips of ``library``; ``obs_objects`` object slots K in the observation."""
+    """Track the clips of ``library``; ``obs_objects`` object slots K in the observation.
+
+    Implements ``chip.envs.commands.base.TrackingCommand`` (the typed inputs of the Stage-I terms)."""
 
     def __init__(self, library, obs_objects: int = 1, scene_boxes: int = 0) -> None:
         self.lib = library
@@ -184,19 +186,21 @@ class MotionCommand:
         return self.target_next
 
     def compute_metrics(self, ref) -> None:
-        """Tracking errors of the current state vs reference frame ``ref``.
+        """Tracking errors of the current state vs reference frame ``ref`` (the ``TrackingCommand`` properties).
 
-        ``self.raw_errors``: as ``tracking_errors`` (rewards); ``self.metrics``: NaN-free errors plus
-        ``object_mask`` (N, M) and ``body_pos_global`` (N, B) (terminations, logs, evaluation).
+        ``raw_errors`` (rewards), ``errors`` (NaN-free: terminations), ``object_active`` / ``object_present``
+        (N, M), ``anchor_z`` / ``ref_anchor_z`` (N,); ``metrics``: the NaN-free errors as a dict plus
+        ``object_mask`` (N, M) and ``body_pos_global`` (N, B), for logs and evaluation.
         """
         body_pos, body_quat, body_lin, body_ang = self.tracked_state()
         obj_pos, obj_quat, _, _ = self.object_state()
         r_pos, r_quat, _, _, r_active, r_present = self.objects_in_slots(ref, self.clip_ids)
         self.raw_errors = tracking_errors(body_pos, body_quat, body_lin, body_ang, ref.body_pos, ref.body_quat,
                                           ref.body_lin_vel, ref.body_ang_vel, obj_pos, obj_quat, r_pos, r_quat)  # fmt: skip
+        self.errors = self.raw_errors.nan_to_num()
         self.object_active, self.object_present = r_active, r_present  # (N, M)
         self.anchor_z, self.ref_anchor_z = body_pos[:, 0, 2], ref.body_pos[:, 0, 2]  # (N,)
-        err = {k: torch.nan_to_num(v) for k, v in self.raw_errors.items()}
+        err = self.errors.as_dict()
         err["object_mask"] = r_active
         err["body_pos_global"] = torch.nan_to_num(torch.linalg.vector_norm(ref.body_pos - body_pos, dim=-1))
         self.metrics = err

@@ -12,7 +12,6 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-import chip.envs.tracking.terms  # noqa: F401  (registers the Stage-I terms)
 from chip.envs.commands.motion import MotionCommand, object_slot_table
 from chip.envs.core import ACTION_CLIP, OBS_CLIP, Env
 from chip.envs.tracking.config import TrackingEnvConfig

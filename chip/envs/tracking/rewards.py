@@ -10,7 +10,7 @@ L = 30 robot bodies.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 
@@ -48,9 +48,27 @@ class RewardConfig:
     sigma_object_rot: float = 0.40  # rad
     contact_threshold: float = 1.0  # N
 
-    def weights(self) -> dict[str, float]:
-        """Weight per term name (``TERM_NAMES``)."""
-        return {name: getattr(self, f"w_{name}") for name in TERM_NAMES}
+
+@dataclass
+class TrackingErrors:
+    """Raw tracking errors of the tracked bodies (B, pelvis anchor first) and world object slots (M)."""
+
+    anchor_pos: torch.Tensor  # (N,) ||p_a* - p_a||
+    anchor_rot: torch.Tensor  # (N,) d_R(q_a*, q_a)
+    body_pos: torch.Tensor  # (N, B) after the reference alignment
+    body_rot: torch.Tensor  # (N, B) after the reference alignment
+    body_lin_vel: torch.Tensor  # (N, B) global
+    body_ang_vel: torch.Tensor  # (N, B) global
+    object_pos: torch.Tensor  # (N, M) relative to the anchor
+    object_rot: torch.Tensor  # (N, M)
+    aligned_ref_pos: torch.Tensor  # (N, B, 3)
+
+    def as_dict(self) -> dict[str, torch.Tensor]:
+        """``{field: tensor}`` (the same tensors, not copies)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def nan_to_num(self) -> TrackingErrors:
+        return TrackingErrors(**{k: torch.nan_to_num(v) for k, v in self.as_dict().items()})
 
 
 def rbf(err: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -138,82 +156,22 @@ def tracking_errors(
     obj_quat: torch.Tensor,  # (N, M, 4)
     ref_obj_pos: torch.Tensor,  # (N, M, 3)
     ref_obj_quat: torch.Tensor,  # (N, M, 4)
-) -> dict[str, torch.Tensor]:
-    """The raw tracking errors: ``anchor_pos``, ``anchor_rot`` (N,), ``body_pos``, ``body_rot``,
-    ``body_lin_vel``, ``body_ang_vel`` (N, B) with p, R after ``align_reference`` and v, ω global,
-    ``object_pos``, ``object_rot`` (N, M), ``aligned_ref_pos`` (N, B, 3)."""
+) -> TrackingErrors:
+    """The raw tracking errors (``TrackingErrors``): p, R after ``align_reference``, v, ω global, objects
+    relative to the anchor."""
     anchor_pos, anchor_quat = body_pos[:, 0], body_quat[:, 0]
     ref_anchor_pos, ref_anchor_quat = ref_body_pos[:, 0], ref_body_quat[:, 0]
     aligned_pos, aligned_quat = align_reference(
         anchor_pos, anchor_quat, ref_anchor_pos, ref_anchor_quat, ref_body_pos, ref_body_quat
     )
-    err = {
-        "anchor_pos": torch.linalg.vector_norm(ref_anchor_pos - anchor_pos, dim=-1),
-        "anchor_rot": quat_angle(ref_anchor_quat, anchor_quat),
-        "body_pos": body_position_errors(aligned_pos, body_pos),
-        "body_rot": quat_angle(aligned_quat, body_quat),
-        "body_lin_vel": torch.linalg.vector_norm(ref_body_lin_vel - body_lin_vel, dim=-1),
-        "body_ang_vel": torch.linalg.vector_norm(ref_body_ang_vel - body_ang_vel, dim=-1),
-        "object_pos": object_relative_position_errors(anchor_pos, ref_anchor_pos, obj_pos, ref_obj_pos),
-        "object_rot": quat_angle(ref_obj_quat, obj_quat),
-        "aligned_ref_pos": aligned_pos,
-    }
-    return err
-
-
-def tracking_terms(
-    *,
-    cfg: RewardConfig,
-    body_pos: torch.Tensor,  # (N, B, 3) tracked bodies, world; body 0 = pelvis anchor
-    body_quat: torch.Tensor,  # (N, B, 4)
-    body_lin_vel: torch.Tensor,  # (N, B, 3)
-    body_ang_vel: torch.Tensor,  # (N, B, 3)
-    ref_body_pos: torch.Tensor,  # (N, B, 3)
-    ref_body_quat: torch.Tensor,  # (N, B, 4)
-    ref_body_lin_vel: torch.Tensor,  # (N, B, 3)
-    ref_body_ang_vel: torch.Tensor,  # (N, B, 3)
-    obj_pos: torch.Tensor,  # (N, M, 3)
-    obj_quat: torch.Tensor,  # (N, M, 4)
-    ref_obj_pos: torch.Tensor,  # (N, M, 3)
-    ref_obj_quat: torch.Tensor,  # (N, M, 4)
-    obj_mask: torch.Tensor,  # (N, M) bool: m_{o,t}
-    action: torch.Tensor,  # (N, J)
-    last_action: torch.Tensor,  # (N, J)
-    joint_pos: torch.Tensor,  # (N, J)
-    joint_low: torch.Tensor,  # (J,)
-    joint_high: torch.Tensor,  # (J,)
-    contact_force: torch.Tensor,  # (N, L) or (N, H, L)
-    undesired: torch.Tensor,  # (L,) bool
-) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
-    """Unweighted reward terms (each (N,)) and the raw errors behind them (for logging and termination).
-
-    Kernels: r_a^p = K(||p_a* - p_a||), r_a^R = K(d_R(q_a*, q_a)), r_B^x = mean_b K(e_b^x) for x ∈ {p, R, v, ω}
-    with p, R after ``align_reference`` and v, ω global; r_O^x = masked mean of K(e_o^x).
-    Errors: ``anchor_pos``, ``anchor_rot`` (N,), ``body_pos``, ``body_rot``, ``body_lin_vel``,
-    ``body_ang_vel`` (N, B), ``object_pos``, ``object_rot`` (N, M), ``aligned_ref_pos`` (N, B, 3).
-    """
-    err = tracking_errors(body_pos, body_quat, body_lin_vel, body_ang_vel, ref_body_pos, ref_body_quat,
-                          ref_body_lin_vel, ref_body_ang_vel, obj_pos, obj_quat, ref_obj_pos, ref_obj_quat)
-    terms = {
-        "anchor_pos": rbf(err["anchor_pos"], cfg.sigma_anchor_pos),
-        "anchor_rot": rbf(err["anchor_rot"], cfg.sigma_anchor_rot),
-        "body_pos": rbf(err["body_pos"], cfg.sigma_body_pos).mean(-1),
-        "body_rot": rbf(err["body_rot"], cfg.sigma_body_rot).mean(-1),
-        "body_lin_vel": rbf(err["body_lin_vel"], cfg.sigma_body_lin_vel).mean(-1),
-        "body_ang_vel": rbf(err["body_ang_vel"], cfg.sigma_body_ang_vel).mean(-1),
-        "object_pos": masked_mean(rbf(err["object_pos"], cfg.sigma_object_pos), obj_mask),
-        "object_rot": masked_mean(rbf(err["object_rot"], cfg.sigma_object_rot), obj_mask),
-        "action_rate": action_rate_penalty(action, last_action),
-        "joint_limit": joint_limit_penalty(joint_pos, joint_low, joint_high),
-        "undesired_contacts": undesired_contact_penalty(contact_force, undesired, cfg.contact_threshold),
-    }
-    return terms, err
-
-
-def weighted_reward(
-    terms: dict[str, torch.Tensor], weights: dict[str, float], dt: float
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """r^E = Δt Σ_k w_k term_k (N,), and each weighted contribution Δt w_k term_k (N,) for logging."""
-    contrib = {k: (dt * weights[k]) * terms[k] for k in TERM_NAMES}
-    total = torch.stack(list(contrib.values()), dim=0).sum(0)
-    return total, contrib
+    return TrackingErrors(
+        anchor_pos=torch.linalg.vector_norm(ref_anchor_pos - anchor_pos, dim=-1),
+        anchor_rot=quat_angle(ref_anchor_quat, anchor_quat),
+        body_pos=body_position_errors(aligned_pos, body_pos),
+        body_rot=quat_angle(aligned_quat, body_quat),
+        body_lin_vel=torch.linalg.vector_norm(ref_body_lin_vel - body_lin_vel, dim=-1),
+        body_ang_vel=torch.linalg.vector_norm(ref_body_ang_vel - body_ang_vel, dim=-1),
+        object_pos=object_relative_position_errors(anchor_pos, ref_anchor_pos, obj_pos, ref_obj_pos),
+        object_rot=quat_angle(ref_obj_quat, obj_quat),
+        aligned_ref_pos=aligned_pos,
+    )
