@@ -25,18 +25,22 @@ TINY = ["num_envs=4", "max_iterations=2", "device=cpu", ROOMS, "env.pool_points=
         "critic.head=[16]"]  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def stage2_checkpoint(tmp_path_factory) -> Path:
-    """A Stage-II checkpoint of a random tiny student (K = 8) and prior (s^prop = 96, H = 2)."""
+def tiny_stage2_checkpoint(directory: Path) -> Path:
+    """A Stage-II checkpoint of a random tiny student (K = 8) and prior (s^prop = 96, H = 2) in ``directory``."""
     torch.manual_seed(0)
     schema = ContextSchema()
     student = VQStudent(StudentConfig(obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,),
                                       vq=VQConfig(n_codes=8, dim=4)))  # fmt: skip
     prior = InteractionPrior(PriorConfig(prop_dim=96, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2,
                                          d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
-    path = tmp_path_factory.mktemp("stage2") / "model_0.pt"
-    return save_stage2(path, student, prior, BPS(), schema, {"proprio": {"terms": ["proprio"], "size": 96}},
-                       ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+    directory.mkdir(parents=True, exist_ok=True)
+    return save_stage2(directory / "model_0.pt", student, prior, BPS(), schema,
+                       {"proprio": {"terms": ["proprio"], "size": 96}}, ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def stage2_checkpoint(tmp_path_factory) -> Path:
+    return tiny_stage2_checkpoint(tmp_path_factory.mktemp("stage2"))
 
 
 def test_train_navigation_then_eval_compositional(stage2_checkpoint, tmp_path):
@@ -85,8 +89,8 @@ def test_pretrained_prior_only_and_clear_errors(stage2_checkpoint, tmp_path):
         assert report["episode_length_s"] == 15.0
         with pytest.raises(ConfigError, match="needs prior=PATH"):
             run(compose(config_name="train_stage3", overrides=["stage=3"]), "train")
-        with pytest.raises(ValueError, match="task='swim'"):
-            run(compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior=x.pt"]), "train")
+        with pytest.raises(Exception, match="Could not find 'task/swim'"):  # the Hydra group lists the tasks
+            compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior=x.pt"])
 
 
 def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_checkpoint, tmp_path):
@@ -156,3 +160,47 @@ def test_literal_eval_task_means_stage3_and_names_what_to_pass():
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith("error: eval.py stage=3 task=compositional needs checkpoint=PATH"), last
     assert "checkpoints/stage3/compositional/policy.pt" in last
+
+
+def test_runs_and_reports_never_replace_what_they_did_not_write(stage2_checkpoint, tmp_path):
+    """Issue 22: a fresh run into a run_dir holding a run is refused; an eval ``output=`` at a file this command did
+    not write (a checkpoint) is refused before the rollout and left intact; ``output=x.md`` writes the table to
+    x.md and the JSON (with its ``kind``) to x.json, and a rerun replaces its own files."""
+    import shutil
+
+    from hydra import compose, initialize_config_dir
+
+    from chip import CONFIGS_DIR
+    from chip.stages import run
+    from chip.stages.stage3 import MD_MARKER, REPORT_KIND
+    from chip.stages.stage3_config import register_stage3_configs
+    from chip.utils.checkpoint import OutputExists
+
+    register_stage3_configs()
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.yaml").write_text("stage: 3\n")
+    base = ["stage=3", "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false"]
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        with pytest.raises(OutputExists, match="already holds a run"):
+            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior={stage2_checkpoint}",
+                                                                f"run_dir={run_dir}", "device=cpu"]), "train")  # fmt: skip
+        assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written into it
+        victim = shutil.copy(stage2_checkpoint, tmp_path / "victim.pt")
+        before = Path(victim).read_bytes()
+        with pytest.raises(OutputExists, match="refusing to replace it"):
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}",
+                                                               f"output={victim}"]), "eval")  # fmt: skip
+        assert Path(victim).read_bytes() == before
+        md = tmp_path / "table.md"
+        for _ in range(2):  # the second run replaces the files the first one wrote
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}", f"output={md}"]),
+                "eval")  # fmt: skip
+            assert json.loads(md.with_suffix(".json").read_text())["kind"] == REPORT_KIND
+            assert md.read_text().startswith(MD_MARKER) and "| Method | Compositional:" in md.read_text()
+        notes = tmp_path / "notes.md"
+        notes.write_text("# my notes\n")
+        with pytest.raises(OutputExists, match="not a table this command wrote"):
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}",
+                                                               f"output={notes.with_suffix('.json')}"]), "eval")  # fmt: skip
+        assert notes.read_text() == "# my notes\n"

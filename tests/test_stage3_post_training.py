@@ -88,7 +88,7 @@ def fill_rollout(alg, seed: int = 0):
     for t in range(alg.cfg.num_steps_per_env):
         hist, ctx, avail = inputs(seed + t)
         cobs = {"privileged": torch.randn(B, 5, generator=g), "goal": torch.randn(B, 10, generator=g)}
-        alg.act(hist, ctx, avail, cobs, g)
+        alg.act_tokens(hist, ctx, avail, cobs, g)
         alg.process_env_step(torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.2, torch.zeros(B, dtype=torch.bool))
     alg.compute_returns(cobs)
 
@@ -162,7 +162,7 @@ def test_time_outs_are_bootstrapped_with_the_value():
     alg = make_alg()
     hist, ctx, avail = inputs()
     cobs = {"privileged": torch.randn(B, 5), "goal": torch.randn(B, 10)}
-    alg.act(hist, ctx, avail, cobs)
+    alg.act_tokens(hist, ctx, avail, cobs)
     time_out = torch.tensor([True, False] * (B // 2))
     alg.process_env_step(torch.ones(B), time_out, time_out)
     st = alg.storage

@@ -7,8 +7,23 @@ import math
 import torch
 
 from chip.envs.tasks import rewards as R
-from chip.envs.tasks.config import task_rewards, task_terminations
-from chip.stages.stage3 import episode_outcome, summarize
+from chip.envs.tasks.command import EpisodeEnd
+from chip.envs.tasks.registry import task_class, task_config
+from chip.stages.stage3 import markdown_table, summarize
+
+
+def task_rewards(task: str) -> dict:
+    return task_config(task).rewards
+
+
+def task_terminations(task: str) -> dict:
+    return task_config(task).terminations
+
+
+def episode_outcome(task: str, reached, d_nav, d_obj_xy, fell, radius):
+    """The registered task's own success metric (``TaskCommand.outcome`` needs no env)."""
+    cmd = task_class(task).__new__(task_class(task))
+    return cmd.outcome(EpisodeEnd(reached, d_nav, d_obj_xy, fell, radius))
 
 
 def test_navigation_position_improvement_and_stillness():
@@ -74,3 +89,13 @@ def test_episode_outcome_bookkeeping():
             {"success": False, "dist_m": 0.3, "coll": 0.5, "fell": True, "bad_world": False}]  # fmt: skip
     out = summarize(rows)
     assert out["succ_pct"] == 50.0 and abs(out["dist_m"] - 0.2) < 1e-9 and out["coll"] == 0.25 and out["fail_pct"] == 50.0
+
+
+def test_table_columns_come_from_the_task_config():
+    summary = {"succ_pct": 50.0, "dist_m": 0.25, "coll": 0.125, "fail_pct": 10.0}
+    nav = markdown_table(task_config("navigation"), summary, "X")
+    assert nav.splitlines()[0] == "| Method | Scene Nav.: Succ. ↑ | Dist. ↓ | Coll. ↓ | Fail. ↓ |"
+    assert nav.splitlines()[2] == "| X | 50.0 | 0.25 | 0.12 | 10.0 |"
+    rel = markdown_table(task_config("relocation"), summary, "X")  # the paper's relocation column has no Coll.
+    assert rel.splitlines()[0] == "| Method | Object Reloc.: Succ. ↑ | Dist. ↓ | Fail. ↓ |"
+    assert rel.splitlines()[2] == "| X | 50.0 | 0.25 | 10.0 |"

@@ -13,6 +13,7 @@ from chip.assets.scenes import SCENE_IDS_HELDOUT, SCENE_IDS_TRAIN, boxes_contain
 from chip.envs.tasks.command import NAV, RELOC, TaskCommand
 from chip.envs.tasks.config import TaskEnvConfig, resolve
 from chip.envs.tasks.goals import ScenePools, sample_point, split_scenes
+from chip.envs.tasks.registry import task_class, task_config
 from chip.robot import g1
 
 ROOMS = ["room_000", "room_001"]
@@ -37,8 +38,9 @@ class StandInSim:
 
 
 def command(task: str, n: int = 3) -> tuple[TaskCommand, SimpleNamespace]:
-    cfg = resolve(TaskEnvConfig(scenes=ROOMS, pool_points=256), task)
-    cmd = TaskCommand(task, cfg)
+    task_cfg = task_config(task)
+    cfg = resolve(TaskEnvConfig(scenes=ROOMS, pool_points=256), task_cfg)
+    cmd = task_class(task)(cfg, task_cfg)
     cmd.world_config(cfg, "cpu")
     env = SimpleNamespace(device="cpu", num_envs=n, generator=torch.Generator().manual_seed(0), dt=0.02,
                           sim=StandInSim(n, len(cfg.objects)))  # fmt: skip
@@ -54,7 +56,7 @@ def test_compositional_switches_once_when_the_base_reaches_the_object():
     cmd, env = command("compositional")
     obj = env.sim.object_pos_w[torch.arange(3), cmd.object_index]  # (3, 3)
     reach = cmd.nav_radius.clone()
-    assert torch.allclose(reach, cmd.obj_radius[cmd.object_index] + cmd.cfg.reach_margin)
+    assert torch.allclose(reach, cmd.obj_radius[cmd.object_index] + cmd.task_cfg.reach_margin)
     # env 0 just inside its reach radius, env 1 just outside, env 2 where it started
     env.sim.root_pos[0, :2] = obj[0, :2] + torch.tensor([reach[0] - 0.01, 0.0])
     env.sim.root_pos[1, :2] = obj[1, :2] + torch.tensor([0.0, reach[1] + 0.01])
@@ -81,7 +83,7 @@ def test_relocation_success_needs_the_hold_and_a_fall_is_reported():
     i = torch.arange(3)
     env.sim.object_pos_w[i, cmd.object_index] = cmd.target + torch.tensor([0.1, 0.0, 0.0])  # 0.1 m < 0.15 m
     env.sim.root_pos[:, 2] = torch.tensor([0.7, 0.7, 0.1])
-    steps = int(round(cmd.cfg.hold_s / env.dt))  # 125
+    steps = int(round(cmd.task_cfg.hold_s / env.dt))  # 125
     assert cmd.hold_steps == steps == 125
     for k in range(steps):
         cmd.compute_metrics(cmd.next_target())
@@ -112,7 +114,7 @@ def test_navigation_improvement_uses_last_steps_distance():
 @pytest.mark.parametrize("task", ["navigation", "relocation", "compositional"])
 def test_starts_objects_and_targets_lie_on_free_floor_in_range(task):
     cmd, env = command(task, n=64)
-    c, rooms = cmd.cfg, [get_scene(s) for s in ROOMS]
+    c, rooms = cmd.task_cfg, [get_scene(s) for s in ROOMS]
     start = env.sim.root_pos[:, :2]
     for e in range(64):
         lay = rooms[int(cmd.scene[e])]

@@ -33,15 +33,25 @@ def test_stage3_loss_uses_kl_policy_to_reference():
 
 
 def test_stage3_decodes_from_the_current_frame():
-    from chip.stages.stage3 import decode_tokens
+    """``SkillTokenPolicy.act`` (what Stage III trains through and eval runs) decodes with the newest frame of the
+    ``proprio_history`` group: D_ψ(s^prop_t, e_q) by hand, with the token the head's argmax picks."""
+    from chip.context import ContextSchema
+    from chip.models.prior import InteractionPrior, PriorConfig
+    from chip.policies.skill_token import SkillTokenPolicy, context_width
 
     torch.manual_seed(0)
     student = VQStudent(StudentConfig(obs_dim=4, prop_dim=3, encoder_hidden=(8,), decoder_hidden=(8,),
                                       vq=VQConfig(n_codes=4, dim=2), obs_normalization=False))  # fmt: skip
+    schema = ContextSchema()
+    head = InteractionPrior(PriorConfig(prop_dim=3, history=3, n_codes=4, d_model=8, n_layers=1, n_heads=2, d_ff=16,
+                                        tokenizer_hidden=8, obs_normalization=False), schema)  # fmt: skip
+    policy = SkillTokenPolicy(head, student, schema, temperature=0.0)  # argmax: a known token
     hist = torch.stack([torch.full((2, 3), float(i)) for i in range(3)], 1)  # (N=2, H=3, P=3): frame i = i
-    tokens = torch.tensor([1, 3])
+    obs = {"proprio_history": hist.flatten(1), "context": torch.zeros(2, context_width(schema))}
+    ctx, avail = {n: torch.zeros(2, *schema.shape(n)) for n in schema.names}, torch.zeros(2, len(schema.names), dtype=torch.bool)
+    tokens = head(hist, ctx, avail, drop=False).argmax(-1)
     want = student.decoder(torch.cat((torch.full((2, 3), 2.0), student.quantizer.codebook[tokens]), -1))
-    torch.testing.assert_close(decode_tokens(student, hist, tokens), want)  # the newest frame (value 2)
+    torch.testing.assert_close(policy.act(obs), want)  # the newest frame (value 2)
 
 
 class _Recorder:

@@ -4,8 +4,9 @@
     L_post = L_PPO + λ_KL · E_t[ KL(π_φ(·|s, U) ‖ p_cfg(·|s, U)) ],   p_cfg = softmax(ℓ_cfg)
     ℓ_cfg  = ℓ_uncond + Σ_{m ∈ A(U)} w_m (ℓ_m − ℓ_uncond)              (``chip.models.prior.cfg_logits``)
 
-The task policy π_φ is a copy of the prior p_θ (same transformer, 1024-way categorical), trained; the prior, the
-VQ decoder D_ψ and the codebook are frozen (the caller decodes the sampled token). The critic reads the
+The task policy π_φ is a copy of the prior p_θ (same transformer, 1024-way categorical), trained: the token head
+of a ``chip.policies.skill_token.SkillTokenPolicy``, whose frozen VQ decoder D_ψ and codebook turn the sampled
+token into the action (``act(obs)`` returns it); the prior is the frozen reference. The critic reads the
 privileged state, the goal and the heightmap. The KL is exact (a sum over the K tokens) against the reference
 log-probabilities stored at rollout time (the frozen prior does not change during an update).
 
@@ -24,6 +25,8 @@ from rsl_rl.modules import EmpiricalNormalization
 from torch import nn
 
 from chip.models.prior import InteractionPrior, cfg_logits
+from chip.policies.skill import sample_tokens
+from chip.policies.skill_token import SkillTokenPolicy
 
 
 @dataclass
@@ -138,14 +141,19 @@ class Rollout:
 
 # ------------------------------------------------------------------------------------------- algorithm
 class PostTraining:
-    """PPO for π_φ (initialised from ``prior``) with the KL to the frozen CFG prior; ``critic`` a ``TaskCritic``."""
+    """PPO for π_φ with the KL to the frozen CFG prior; ``critic`` a ``TaskCritic``.
+
+    ``policy``: the ``SkillTokenPolicy`` whose token head is π_φ (``act(obs)`` then returns actions), or π_φ
+    alone (an ``InteractionPrior``; ``act_tokens`` only), or None: π_φ = a copy of ``prior``."""
 
     def __init__(self, prior: InteractionPrior, critic: TaskCritic, cfg: PostTrainingConfig,
-                 policy: InteractionPrior | None = None) -> None:  # fmt: skip
+                 policy: SkillTokenPolicy | InteractionPrior | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.prior = prior.eval().requires_grad_(False)  # frozen reference p_θ
+        self.skill = policy if isinstance(policy, SkillTokenPolicy) else None
+        head = policy.head if self.skill is not None else policy
         # π_φ = a copy of p_θ; eval mode keeps its s^prop normaliser frozen and its modality dropout off
-        self.policy = (copy.deepcopy(prior) if policy is None else policy).eval().requires_grad_(True)
+        self.policy = (copy.deepcopy(prior) if head is None else head).eval().requires_grad_(True)
         self.critic = critic
         params = list(self.policy.parameters()) + list(self.critic.parameters())
         self.optimizer = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
@@ -163,11 +171,19 @@ class PostTraining:
 
     # ---------------------------------------------------------------- rollout
     @torch.no_grad()
-    def act(self, hist: torch.Tensor, ctx: dict, avail: torch.Tensor, critic_obs: dict,
-            generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
-        """Sample tokens (N,) from π_φ and keep the step's inputs, log-prob, value and reference for storage."""
+    def act(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions (N, 29) of the env's observation groups ``obs``: the skill-token policy's inputs → a token
+        sampled from π_φ (stored with its log-prob, value, reference) → the frozen decoder."""
+        hist, ctx, avail = self.skill.inputs(obs)
+        tokens = self.act_tokens(hist, ctx, avail, {g: obs[g] for g in self.critic.groups}, generator)
+        return self.skill.decode(hist, tokens)
+
+    @torch.no_grad()
+    def act_tokens(self, hist: torch.Tensor, ctx: dict, avail: torch.Tensor, critic_obs: dict,
+                   generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+        """Sample tokens (N,) from π_φ (temperature 1) and keep the step's inputs, log-prob, value and reference."""
         logits = self.policy(hist, ctx, avail, drop=False)  # (N, K)
-        tokens = torch.multinomial(F.softmax(logits, -1), 1, generator=generator)[:, 0]
+        tokens = sample_tokens(logits, 1.0, generator)
         ref = reference_log_probs(self.prior, hist, ctx, avail, self.cfg.cfg_weight, self.cfg.prior_context) \
             if self.with_kl else None  # fmt: skip
         if self.storage is None:
@@ -197,10 +213,11 @@ class PostTraining:
         st.step = t + 1
 
     @torch.no_grad()
-    def compute_returns(self, last_critic_obs: dict) -> None:
-        """GAE(γ, λ) returns and advantages; advantages normalised over the rollout."""
+    def compute_returns(self, last_obs) -> None:
+        """GAE(γ, λ) returns and advantages (``last_obs``: the observation after the rollout's last step, the
+        critic reads its groups); advantages normalised over the rollout."""
         st, c = self.storage, self.cfg
-        next_value = self.critic(last_critic_obs)[:, 0]
+        next_value = self.critic({g: last_obs[g] for g in self.critic.groups})[:, 0]
         adv = torch.zeros_like(next_value)
         st.returns = torch.zeros_like(st.values)
         for t in reversed(range(st.step)):

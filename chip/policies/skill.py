@@ -43,6 +43,20 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
     return student.eval(), prior.eval(), bps, schema
 
 
+def sample_tokens(logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Tokens (N,) of code logits (N, K): a sample of softmax(logits / temperature); ``temperature`` <= 0 = argmax."""
+    if temperature <= 0:
+        return logits.argmax(-1)
+    return torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=generator)[:, 0]
+
+
+def decode_current(student: VQStudent, prop_hist: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+    """Actions (N, A) = D_ψ(s^prop_t, e_q) of tokens (N,); s^prop_t = the *current* frame, the newest (last) of the
+    history (N, H, P) the token head read. The decoder is frozen: no gradient."""
+    with torch.no_grad():
+        return student.decode(prop_hist[:, -1], tokens)
+
+
 def student_input(obs: TensorDict) -> torch.Tensor:
     """o^E (N, O): the Stage-I actor input, proprio ‖ reference ‖ object."""
     return torch.cat([obs[g] for g in ACTOR_GROUPS], -1)
@@ -94,9 +108,5 @@ class PriorPolicy:
     @torch.inference_mode()
     def act(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor,
             temperature: float = 0.05, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-        logits = self.logits(prop_hist, context, avail)
-        if temperature <= 0:
-            codes = logits.argmax(-1)
-        else:
-            codes = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=generator)[:, 0]
-        return codes, self.student.decode(prop_hist[:, -1], codes)
+        codes = sample_tokens(self.logits(prop_hist, context, avail), temperature, generator)
+        return codes, decode_current(self.student, prop_hist, codes)

@@ -1,15 +1,19 @@
 """Stage III: post-train the Stage-II prior on a task with prior-regularised PPO (paper Sec. 3.5), and evaluate.
 
-Top to bottom: loading Stage II (prior p_θ, decoder D_ψ, codebook, BPS, schema), the task env and the policy
-context, ``train`` (the rollout/update loop of ``chip.algorithms.post_training``), the checkpoint, then
+Wiring only: the Stage-II parts (``chip.policies.skill``), the registered task's env (``chip.envs.tasks``), one
+``SkillTokenPolicy`` (token head π_φ + frozen decoder), ``chip.algorithms.post_training``, the checkpoint, then
 ``evaluate`` (the paper's Succ / Dist / Coll / Fail). Choices are listed in docs/stage3.md.
 
-Per control step: the context (``TaskContext``) and the s^prop history → π_φ samples a token → D_ψ(s^prop, e_q)
-gives the Stage-I action u → ``env.step(u)`` (the env maps u to PD targets).
+One control step, training and evaluation alike (the env provides the context tokens and the s^prop history as
+its observation groups ``context`` and ``proprio_history``):
+
+    actions = alg.act(obs)            # eval: policy.act(obs)
+    obs, reward, dones, extras = env.step(actions)
 """
 
 from __future__ import annotations
 
+import copy
 import datetime
 import json
 import time
@@ -20,11 +24,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from chip import REPO_ROOT
 from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
-from chip.envs.tasks.config import TaskEnvConfig, check_task
-from chip.envs.tasks.context import TaskContext, prompt_embeddings
+from chip.envs.tasks.command import EpisodeEnd
+from chip.envs.tasks.config import TaskEnvConfig
+from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
-from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
+from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.policies.policy import load_checked
+from chip.policies.skill import STAGE2_KIND, load_stage2_models
+from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import (
     GracefulInterrupt,
     IterationReport,
@@ -34,20 +41,24 @@ from chip.stages.run_control import (
     signal_number,
 )
 from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
-from chip.stages.stage2 import CHECKPOINT_KIND as STAGE2_KIND
-from chip.stages.stage2 import load_models, push_history
 from chip.stages.stage3_config import validate_stage3_config, validate_stage3_eval_config
 from chip.utils.checkpoint import (
     CheckpointError,
+    OutputExists,
     RunDirLock,
+    atomic_write_text,
+    check_writable_dir,
     clean_stale_tmp,
+    refuse_existing_run,
+    refuse_to_replace,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
 from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage3"
-CRITIC_GROUPS = ("privileged", "goal", "height")
+REPORT_KIND = "chip.eval.stage3"  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
+MD_MARKER = f"<!-- {REPORT_KIND} -->"  # first line of the eval's markdown table (its own file, never the JSON)
 STAGE2_KEYS = ("student_state_dict", "student_config", "prior_state_dict", "prior_config", "bps_state_dict",
                "context_schema")  # fmt: skip
 
@@ -58,31 +69,28 @@ def _path(p: str) -> Path:
     return path if path.is_absolute() or path.exists() else REPO_ROOT / p
 
 
-def load_stage2(path: str, device: str):
-    """(ckpt, student, prior, bps, schema) of a Stage-II checkpoint; the student (decoder + codebook) frozen."""
-    ckpt = load_checked(_path(path), STAGE2_KIND, map_location=device)
-    student, prior, bps, schema = load_models(ckpt, device)
-    return ckpt, student.requires_grad_(False), prior, bps, schema
-
-
 def env_config(node) -> TaskEnvConfig:
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TaskEnvConfig), node))
 
 
-def build_env(task: str, env_cfg: TaskEnvConfig, prior: InteractionPrior, num_envs: int, device: str, seed: int):
-    env = make_task_env(task, env_cfg, num_envs, device, seed)
+def build_env(task: str, task_cfg: TaskConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy, prompts,
+              num_envs: int, device: str, seed: int):  # fmt: skip
+    """The task env with the observation groups ``policy`` reads (its context schema, BPS and history length)."""
+    env = make_task_env(task, env_cfg, num_envs, device, seed, task_cfg, (policy.schema, policy.bps, prompts),
+                        policy.history)  # fmt: skip
     size = env.obs_schema["proprio"]["size"]
-    if size != prior.cfg.prop_dim:
-        raise CheckpointError(f"the prior reads s^prop of size {prior.cfg.prop_dim}, the task env gives {size}")
+    if size != policy.prop_dim:
+        raise CheckpointError(f"the prior reads s^prop of size {policy.prop_dim}, the task env gives {size}")
     return env
 
 
 def text_enabled(task: str, requested: bool | None, schema, text_trained: bool) -> bool:
-    """Whether the relocation phase carries text: never in navigation (no relocation phase); ``env.text=null``
-    (auto) = the prior has a text modality *and* Stage II trained it (its corpus held embeddings); ``true`` on a
-    prior without a trained text modality is an error (an untrained token would enter π and the CFG reference)."""
+    """Whether the relocation phase carries text: never in a task without objects (no relocation phase);
+    ``env.text=null`` (auto) = the prior has a text modality *and* Stage II trained it (its corpus held
+    embeddings); ``true`` on a prior without a trained text modality is an error (an untrained token would enter
+    π and the CFG reference)."""
     usable = "text" in schema.names and text_trained
-    if task == "navigation":
+    if not task_class(task).uses_objects:
         return False
     if requested is None:
         return usable
@@ -102,15 +110,12 @@ def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
         raise ConfigError(f"env.text=true needs the text encoder ({e}); or run with env.text=false") from e
 
 
-def decode_tokens(student, hist: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-    """Actions (N, A) = D_ψ(s^prop_t, e_q) of tokens (N,); s^prop_t = the *current* frame, the newest (last) of the
-    history (N, H, P) that π_φ read (``push_history`` keeps it equal to this step's observation)."""
-    with torch.no_grad():
-        return student.decode(hist[:, -1], tokens)
-
-
-def critic_inputs(obs) -> dict[str, torch.Tensor]:
-    return {g: obs[g] for g in CRITIC_GROUPS}
+def typed_task_config(task: str, overrides) -> TaskConfig:
+    """The task's typed config with the ``task_cfg`` overrides; a bad field is one ``ConfigError`` line."""
+    try:
+        return task_config(task, OmegaConf.to_container(overrides) if isinstance(overrides, DictConfig) else overrides)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 # ------------------------------------------------------------------------------------------- train
@@ -119,7 +124,7 @@ def train(cfg: DictConfig) -> Path:
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     from torch.utils.tensorboard import SummaryWriter
 
-    check_task(cfg.task)
+    task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
     device = resolve_device(cfg.device)
     announce_setup("stage3", cfg, device)  # resolves num_envs=0 (auto) before the checks
     validate_stage3_config(cfg)
@@ -134,24 +139,24 @@ def train(cfg: DictConfig) -> Path:
         run_dir = _path(cfg.resume).resolve().parent
     else:
         run_dir = REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+    if ckpt is None:  # a fresh run never mixes its files with another run's
+        refuse_existing_run(run_dir)
+    check_writable_dir(run_dir, "run_dir")
 
-    if ckpt is None:
-        ckpt2, student, prior, bps, schema = load_stage2(cfg.prior, device)
-        policy = None
-    else:  # the Stage-III checkpoint carries the frozen Stage-II parts
-        ckpt2 = ckpt
-        student, prior, bps, schema = load_models(ckpt, device)
-        student.requires_grad_(False)
-        policy = load_policy(ckpt, device)
+    # the Stage-II parts (a Stage-III checkpoint carries them too); the token head π_φ: a copy of the prior or
+    # the checkpoint's post-trained weights
+    ckpt2 = ckpt if ckpt is not None else load_checked(_path(cfg.prior), STAGE2_KIND, map_location=device)
+    student, prior, bps, schema = load_stage2_models(ckpt2, device)
+    head = copy.deepcopy(prior) if ckpt is None else load_token_head(ckpt, "policy_state_dict").to(device)
+    policy = SkillTokenPolicy(head, student, schema, bps)
     env_cfg = env_config(cfg.env)
     env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, bool(ckpt2.get("text_trained", False)))
     run_config["env"]["text"] = env_cfg.text
-    env = build_env(cfg.task, env_cfg, prior, cfg.num_envs, device, cfg.seed)
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, schema)
-    context = TaskContext(env, schema, bps, prompts)
-    obs = env.get_observations()
+    env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
     c = cfg.critic
-    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, c.d_model, c.n_layers, c.n_heads,
+    critic_groups = ("privileged", "goal", "height")
+    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in critic_groups}, c.d_model, c.n_layers, c.n_heads,
                         c.d_ff, tuple(c.head)).to(device)  # fmt: skip
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
     start_it = 0
@@ -160,9 +165,8 @@ def train(cfg: DictConfig) -> Path:
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage3] resumed {cfg.resume} at iteration {start_it}")
     gen = torch.Generator(device=device).manual_seed(cfg.seed + start_it)
-    hist_len, horizon = prior.cfg.history, cfg.ppo.num_steps_per_env
-    state = {"obs": obs, "hist": obs["proprio"][:, None].repeat(1, hist_len, 1),  # (N, H, P)
-             "ep_return": torch.zeros(env.num_envs, device=device)}  # fmt: skip
+    horizon = cfg.ppo.num_steps_per_env
+    state = {"obs": env.get_observations(), "ep_return": torch.zeros(env.num_envs, device=device)}
     print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
           f"context={list(schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
           f"prior_context={cfg.ppo.prior_context} run_dir={run_dir}")  # fmt: skip
@@ -170,21 +174,19 @@ def train(cfg: DictConfig) -> Path:
     def collect() -> tuple[dict, float]:
         """One rollout of ``horizon`` steps into ``alg.storage``; (per-term log means, seconds)."""
         start, logs = time.time(), {}
-        obs, hist, ep_return = state["obs"], state["hist"], state["ep_return"]
+        obs, ep_return = state["obs"], state["ep_return"]
         done_sum, done_count = torch.zeros((), device=device), torch.zeros((), device=device)
         for _ in range(horizon):
-            ctx, avail = context()
-            tokens = alg.act(hist, ctx, avail, critic_inputs(obs), gen)
-            obs, reward, dones, extras = env.step(decode_tokens(student, hist, tokens))
+            actions = alg.act(obs, gen)
+            obs, reward, dones, extras = env.step(actions)
             alg.process_env_step(reward, dones, extras["time_outs"])
-            hist = push_history(hist, obs["proprio"], dones)
             ep_return += reward
             done_sum += (ep_return * dones).sum()
             done_count += dones.sum()
             ep_return = torch.where(dones, 0.0, ep_return)
             for k, v in extras["log"].items():  # summed on the device: one host read per iteration
                 logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / horizon
-        state.update(obs=obs, hist=hist, ep_return=ep_return)
+        state.update(obs=obs, ep_return=ep_return)
         logs = {k: float(v) for k, v in logs.items()}
         if int(done_count):
             logs["episode_return"] = float(done_sum / done_count)
@@ -205,7 +207,7 @@ def train(cfg: DictConfig) -> Path:
                 alg.storage_reset()  # an interrupted rollout leaves a partial storage behind
                 logs, collect_s = collect()
                 with stop.critical():  # the update and the counter advance together
-                    alg.compute_returns(critic_inputs(state["obs"]))
+                    alg.compute_returns(state["obs"])
                     stats = alg.update()
                     check_finite(stats, it, "stage3", path)
                     done = it
@@ -232,7 +234,8 @@ def train(cfg: DictConfig) -> Path:
 
 def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
          iteration: int) -> Path:  # fmt: skip
-    """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts."""
+    """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts;
+    ``SkillTokenPolicy.from_checkpoint`` rebuilds the policy from it alone."""
     stage2 = {k: ckpt2[k] for k in STAGE2_KEYS}  # the frozen parts, in the current schema layout (the prior's)
     stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
@@ -242,44 +245,18 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
-def load_policy(ckpt: dict, device: str) -> InteractionPrior:
-    """π_φ of a Stage-III checkpoint (the prior's architecture with the post-trained weights)."""
-    from chip.context import ContextSchema
-
-    schema, state = upgrade_prior_state(ckpt["context_schema"], ckpt["policy_state_dict"])
-    policy = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(schema))
-    policy.load_state_dict(state)
-    return policy.to(device).eval()
-
-
 # ------------------------------------------------------------------------------------------- evaluate
-def episode_outcome(task: str, reached: torch.Tensor, d_nav: torch.Tensor, d_obj_xy: torch.Tensor,
-                    fell: torch.Tensor, radius: float) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-    """Success (E,) bool and Dist (E,) [m] of finished rollouts (docs/stage3.md, "metrics").
-
-    navigation: reached the 0.15 m region (xy) and did not fall; Dist = final base→target xy distance.
-    relocation: final object→target xy distance < 0.15 m, no fall; compositional: the navigation phase
-    completed *and* the relocation criterion; Dist = final object→target xy distance."""
-    if task == "navigation":
-        return reached & ~fell, d_nav
-    ok = (d_obj_xy < radius) & ~fell
-    return (ok & reached if task == "compositional" else ok), d_obj_xy
-
-
 @torch.inference_mode()
-def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, temperature: float, seed: int,
-             video=None) -> list:  # fmt: skip
-    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode.
-    ``video`` (a ``GoalVideo`` of world 0) records the first wave's world 0 until its episode ends."""
-    n, dev, rows = env.num_envs, env.device, []
+def rollouts(env, policy: SkillTokenPolicy, scenes: torch.Tensor, seed: int, video=None) -> list:
+    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode, its
+    success and Dist by the task's own metric (``env.command.outcome``). ``video`` (a ``GoalVideo`` of world 0)
+    records the first wave's world 0 until its episode ends."""
+    n, dev, rows, cmd = env.num_envs, env.device, [], env.command
     gen = torch.Generator(device=dev).manual_seed(seed)
-    radius = env.cfg.success_radius
     waves, t0 = scenes.split(n), time.time()
     for w, wave in enumerate(waves):
         e = wave.numel()
-        ids = torch.arange(e, device=dev)
-        obs = env.reset_and_observe(ids, scene_ids=wave.to(dev))
-        hist = obs["proprio"][:, None].repeat(1, policy.cfg.history, 1)
+        obs = env.reset_and_observe(torch.arange(e, device=dev), scene_ids=wave.to(dev))
         alive = torch.zeros(n, dtype=torch.bool, device=dev)
         alive[:e] = True
         z = lambda dt=torch.float32: torch.zeros(n, dtype=dt, device=dev)  # noqa: E731
@@ -288,11 +265,8 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
         for _ in range(env.max_episode_length + 1):
             if video is not None and bool(alive[0]) and len(rows) == 0:
                 video.capture_task()
-            ctx, avail = context()
-            logits = policy(hist, ctx, avail, drop=False)
-            tokens = torch.multinomial(torch.softmax(logits / temperature, -1), 1, generator=gen)[:, 0]
-            obs, _, dones, _ = env.step(decode_tokens(student, hist, tokens))
-            m = env.command.metrics  # this step's values, before any reset
+            obs, _, dones, _ = env.step(policy.act(obs, gen))
+            m = cmd.metrics  # this step's values, before any reset
             frames += alive.float()
             coll += (alive & m["collision_frame"]).float()
             fell |= alive & m["fallen"]
@@ -301,12 +275,11 @@ def rollouts(env, policy, student, context, task: str, scenes: torch.Tensor, tem
             d_nav = torch.where(alive, m["d_nav"], d_nav)
             d_obj = torch.where(alive, m["d_obj_xy"], d_obj)
             alive &= ~dones
-            hist = push_history(hist, obs["proprio"], dones)
             if not bool(alive.any()):
                 break
-        success, dist = episode_outcome(task, reached, d_nav, d_obj, fell, radius)
+        success, dist = cmd.outcome(EpisodeEnd(reached, d_nav, d_obj, fell, env.cfg.success_radius))
         for i in range(e):
-            rows.append({"scene": env.command.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
+            rows.append({"scene": cmd.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
                          "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
                          "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
                          "nav_reached": bool(reached[i])})  # fmt: skip
@@ -335,77 +308,104 @@ def summarize(rows: list[dict]) -> dict:
             "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k}  # fmt: skip
 
 
-def markdown_table(task: str, summary: dict, label: str) -> str:
-    """One row in the paper's Table-1 layout (columns of ``task`` only)."""
-    cols = {"navigation": ("Scene Nav.", True), "relocation": ("Object Reloc.", False),
-            "compositional": ("Compositional", True)}  # fmt: skip
-    name, coll = cols[task]
+def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
+    """One row in the paper's Table-1 layout: the task's column group (``table_column``; Coll. where
+    ``report_collisions``)."""
+    coll = task_cfg.report_collisions
     head = ["Succ. ↑", "Dist. ↓"] + (["Coll. ↓"] if coll else []) + ["Fail. ↓"]
     vals = [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"] + \
         ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
-    return (f"| Method | {name}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
+    return (f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
             f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
+
+
+def report_paths(output: str | None, default: Path) -> tuple[Path, Path]:
+    """(JSON, markdown) paths of the eval report: ``output=x.md`` names the table (the JSON goes to x.json),
+    any other ``output=`` the JSON (the table goes beside it with .md); never one file for both."""
+    out = Path(output) if output else default
+    return (out.with_suffix(".json"), out) if out.suffix == ".md" else (out, out.with_suffix(".md"))
+
+
+def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | None) -> None:
+    """Before the rollout: ``OutputExists`` if a report path holds a file this command did not write (a
+    checkpoint, a corpus file, someone's notes); ``WriteFailed`` if its directory cannot take files."""
+    from chip.utils.checkpoint import VIDEO_KIND
+
+    refuse_to_replace(json_path, REPORT_KIND, "output", legacy_keys=("task", "split", "summary", "episodes"))
+    if md_path.exists() and not (md_path.is_file() and md_path.read_text(errors="replace").startswith(MD_MARKER)):
+        raise OutputExists(f"output {md_path} exists and is not a table this command wrote (its first line is not "
+                           f"{MD_MARKER}); refusing to replace it: pass another output= or delete it first")  # fmt: skip
+    if video_path is not None:
+        refuse_to_replace(video_path, VIDEO_KIND, "video_path")
+    for d in {json_path.parent, md_path.parent}:
+        check_writable_dir(d, "eval output directory")
 
 
 def evaluate(cfg: DictConfig) -> dict:
     """Roll out π_φ (or, with ``prior=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
     validate_stage3_eval_config(cfg)
-    check_task(cfg.task)
+    task_class(cfg.task)  # an unknown task: one line naming the registered ones
     device = resolve_device(cfg.device)
+    knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
     if cfg.checkpoint:
         ckpt = load_checked(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
-        student, _, bps, schema = load_models(ckpt, device)
-        policy, label = load_policy(ckpt, device), f"CHIP (post-trained on {ckpt['task']})"
+        policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), f"CHIP (post-trained on {ckpt['task']})"
         env_node = dict(ckpt["config"].get("env", {}))
+        task_node = dict(ckpt["config"].get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
         if ckpt["task"] != cfg.task:  # another task's defaults (episode length, rewards, terminations)
             env_node.update(episode_length_s=0.0, rewards={}, terminations={})
         prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
     else:
-        ckpt, student, policy, bps, schema = load_stage2(cfg.prior, device)
-        env_node, prompts, label = {}, None, "Pretrained prior only"
+        ckpt = load_checked(_path(cfg.prior), STAGE2_KIND, map_location=device)
+        policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), "Pretrained prior only"
+        env_node, task_node, prompts = {}, {}, None
         out_dir = Path(cfg.prior).resolve().parent
+    task_node.update(OmegaConf.to_container(cfg.task_cfg) if cfg.get("task_cfg") else {})
+    task_cfg = typed_task_config(cfg.task, task_node)
+    schema = policy.schema
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
     trained_text = bool(ckpt.get("text_trained", False)) or prompts is not None
     if cfg.checkpoint and cfg.text is None:  # as trained: the checkpoint's prompts, if any
-        env_cfg.text = prompts is not None and cfg.task != "navigation"
+        env_cfg.text = prompts is not None and task_class(cfg.task).uses_objects
     else:
         env_cfg.text = text_enabled(cfg.task, cfg.text, schema, trained_text)
     if env_cfg.text and prompts is None:
         prompts = task_prompts(env_cfg, schema)
     if not env_cfg.text:
         prompts = None
+    json_path, md_path = report_paths(cfg.output, out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json")
+    video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
+    refuse_foreign_outputs(json_path, md_path, video_path)  # before minutes of rollout, never after
     rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
     num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
     print(f"[stage3] eval {cfg.task} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
-    env = build_env(cfg.task, env_cfg, policy, min(cfg.num_envs, num), device, cfg.seed)
-    context = TaskContext(env, schema, bps, prompts)
+    env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, min(cfg.num_envs, num), device, cfg.seed)
     scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
-    out = Path(cfg.output) if cfg.output else out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json"
     video = None
     if cfg.video:
         from chip.stages.stage3_video import GoalVideo
 
         video = GoalVideo(env, 0, cfg.video_width, cfg.video_height)
-    rows = rollouts(env, policy, student, context, cfg.task, scenes, cfg.temperature, cfg.seed, video)
+    rows = rollouts(env, policy, scenes, cfg.seed, video)
     per_scene = {}
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)
     summary = summarize(rows)
-    report = {"task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label, "checkpoint": cfg.checkpoint, "prior": cfg.prior,
-              "device": device, "temperature": cfg.temperature, "episode_length_s": env_cfg.episode_length_s,
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label,
+              "checkpoint": cfg.checkpoint, "prior": cfg.prior, "device": device, "temperature": cfg.temperature,
+              "guidance_weight": knobs["guidance_weight"], "episode_length_s": env.cfg.episode_length_s,
               "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
               "episodes": rows}  # fmt: skip
     if video is not None:
-        saved = video.save(Path(cfg.video_path) if cfg.video_path else out.with_suffix(".mp4"), fps=1.0 / env.dt)
+        saved = video.save(video_path, fps=1.0 / env.dt)
         report["video"] = str(saved) if saved else None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
-    out.with_suffix(".md").write_text(f"{cfg.task}, split={cfg.split}, {summary['episodes']} episodes ({protocol}), "
-                                      f"device={device}\n\n" + markdown_table(cfg.task, summary, label))  # fmt: skip
+    atomic_write_text(json_path, json.dumps(report, indent=1))
+    atomic_write_text(md_path, f"{MD_MARKER}\n{cfg.task}, split={cfg.split}, {summary['episodes']} episodes "
+                      f"({protocol}), device={device}\n\n" + markdown_table(task_cfg, summary, label))  # fmt: skip
     print(f"[stage3] {cfg.task} ({cfg.split}): Succ {summary['succ_pct']:.1f}% Dist {summary['dist_m']:.2f} m "
-          f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {out}")  # fmt: skip
+          f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {json_path} and {md_path}")  # fmt: skip
     return report
 
 
-__all__ = ["CHECKPOINT_KIND", "evaluate", "train"]
+__all__ = ["CHECKPOINT_KIND", "REPORT_KIND", "evaluate", "train"]

@@ -31,7 +31,8 @@ class Stage3Config:
     """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior=STAGE2.pt [num_envs=…]``."""
 
     stage: int = 3
-    task: str = "navigation"
+    task: str = "navigation"  # a registered task (chip.envs.tasks.registry), chosen by the Hydra group configs/task/
+    task_cfg: dict = field(default_factory=dict)  # overrides of that task's typed config (e.g. task_cfg.hold_s=2.0)
     prior: str | None = None  # the Stage-II checkpoint (model_*.pt of train.py stage=2): prior, decoder, codebook
     num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (as Stages I and II); num_envs=N always wins
     max_iterations: int = 1000  # iterations of this invocation (also after resume)
@@ -51,7 +52,8 @@ class Stage3EvalConfig:
     ``prior=STAGE2.pt`` and no checkpoint: the Stage-II prior acting without RL ("pretrained prior only")."""
 
     stage: int = 3
-    task: str = "compositional"
+    task: str = "compositional"  # a registered task, chosen by the Hydra group configs/task/
+    task_cfg: dict = field(default_factory=dict)  # overrides of the task's typed config (else: the checkpoint's)
     checkpoint: str | None = None
     prior: str | None = None
     split: str = "train"  # train = in-distribution rooms, heldout = the 10 held-out rooms
@@ -62,9 +64,11 @@ class Stage3EvalConfig:
     num_episodes: int = 0  # 0 = the protocol below; else this many, spread over the rooms
     full_protocol: bool = False  # num_episodes=0: 100 per room (the paper's) on CUDA always, on the CPU only with
     # this flag (the CPU default is 1 per room, minutes instead of hours); the report's "protocol" says which
-    temperature: float = 0.05  # token sampling temperature (paper: 0.05)
+    temperature: float = 0.05  # token sampling temperature (paper: 0.05); 0 = argmax
+    guidance_weight: float = 0.0  # > 0: classifier-free guided token logits (w_m, every active modality)
     text: bool | None = None  # relocation-phase text prompts; null = as trained
-    output: str | None = None  # JSON; default <checkpoint dir>/eval_stage3_<task>_<split>.json (+ .md table)
+    output: str | None = None  # JSON (x.md: the table, the JSON to x.json); default <checkpoint dir>/
+    # eval_stage3_<task>_<split>.json (+ .md table); a file this command did not write is never replaced
     video: bool = False  # render the first rollout (world 0) with its goal markers (MUJOCO_GL=egl headless)
     video_path: str | None = None  # default: the JSON path with .mp4 (a GIF without ffmpeg)
     video_width: int = 640
@@ -75,9 +79,10 @@ STAGE3_TRAIN_RULES = {
     "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
     "ppo.num_steps_per_env": (int, ">=", 1), "ppo.minibatch_size": (int, ">=", 1),
     "ppo.num_learning_epochs": (int, ">=", 1), "ppo.learning_rate": (float, ">", 0), "ppo.kl_coef": (float, ">=", 0),
-    "ppo.cfg_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0), "env.hold_s": (float, ">=", 0),
+    "ppo.cfg_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0),
 }  # fmt: skip
-STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">", 0)}
+STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">=", 0),
+                     "guidance_weight": (float, ">=", 0)}  # fmt: skip
 
 
 def validate_stage3_config(cfg) -> None:

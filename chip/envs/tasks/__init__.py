@@ -1,7 +1,9 @@
-"""Stage-III task envs: ``TaskCommand`` (navigation, relocation, compositional) on the env core, their terms
-(``rewards``: pure functions; ``terms``: registered adapters), free-floor goal sampling, the policy context."""
+"""Stage-III task envs: tasks registered by name (``registry``; navigation, relocation, compositional), each a
+``TaskCommand`` subclass with its typed config on the env core; their terms (``rewards``: pure functions;
+``terms``: registered adapters), free-floor goal sampling, the policy's context and s^prop history groups."""
 
-from chip.envs.tasks.config import TASKS, TaskEnvConfig
+from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.env import make_task_env
+from chip.envs.tasks.registry import TaskConfig, register_task, task_class, task_config, task_names
 
-__all__ = ["TASKS", "TaskEnvConfig", "make_task_env"]
+__all__ = ["TaskConfig", "TaskEnvConfig", "make_task_env", "register_task", "task_class", "task_config", "task_names"]

@@ -1,28 +1,33 @@
-"""``TaskCommand``: the goal of a Stage-III task (navigation, relocation, compositional) in a furnished room.
+"""``TaskCommand``: the base of every Stage-III task (a furnished room, a goal, phases); tasks are subclasses.
 
-Per env: a room of the split (``ScenePools``), a start on free floor, a random heading, for relocation and the
-compositional task one of the five objects (uniform per env) resting on free floor, and a target on free
-floor (``goals.sample_point``). The robot starts in the "stand" keyframe at rest.
+Per env: a room of the split (``ScenePools``), a random heading, and what the task's ``place`` puts on the free
+floor (``goals.sample_point``): a start, a target, for object tasks one of the five objects (uniform per env).
+The robot starts in the "stand" keyframe at rest.
 
-Phases: 0 = navigation (goal = planar target; compositional: the object's current position), 1 = relocation
-(goal = the object's 3-D target). Navigation starts and stays in 0, relocation in 1; the compositional task
-starts in 0 and switches once, in the step where the base first comes within the object's reach radius
-(object xy radius + ``reach_margin``): the scripted state machine. Rewards of a phase are gated by the phase
-the step *started* in, so the navigation success bonus is paid in the switching step.
+Phases: 0 = navigation (goal = planar target), 1 = relocation (goal = the object's 3-D target). A task starts
+in ``start_phase`` and may switch in ``next_phase`` (the compositional task, once). Rewards of a phase are gated
+by the phase the step *started* in, so the navigation success bonus is paid in the switching step.
 
-``compute_metrics`` (after each sim step) measures the distances, advances the state machine and the
-relocation hold timer, and keeps last step's distances for the improvement rewards; ``self.metrics`` holds
-this step's values (rewards, terminations, evaluation).
+``compute_metrics`` (after each sim step) measures the distances, advances the phase and the relocation hold
+timer, and keeps last step's distances for the improvement rewards; ``self.metrics`` holds this step's values
+(rewards, terminations, evaluation). ``outcome`` is the task's success metric over finished episodes.
+
+A subclass sets ``uses_objects`` / ``start_phase`` and implements ``place``, and may override ``nav_goal_xy``,
+``next_phase`` and ``outcome``; it registers with ``chip.envs.tasks.registry.register_task`` (docs/stage3.md).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import torch
 
 from chip.context.goal import human_goal, object_goal
-from chip.envs.tasks.config import TaskEnvConfig, check_task
+from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.goals import ScenePools, sample_point, split_scenes
+from chip.envs.tasks.registry import TaskConfig
 from chip.robot import g1
 from chip.utils.rotations import quat_from_yaw
 
@@ -36,16 +41,49 @@ def object_radius_xy(asset) -> float:
     return float(np.linalg.norm(np.abs(b[:, :2]).max(0)))
 
 
-class TaskCommand:
-    """The command interface of ``chip.envs.commands`` for ``task`` with settings ``cfg``."""
+@dataclass
+class EpisodeEnd:
+    """What the eval keeps of each finished episode (E,) for a task's ``outcome``."""
 
-    def __init__(self, task: str, cfg: TaskEnvConfig, seed: int = 0) -> None:
-        check_task(task)
-        self.task, self.cfg, self.seed = task, cfg, seed
+    reached: torch.Tensor  # bool: the navigation phase's region was reached at some step
+    d_nav: torch.Tensor  # final base → navigation goal xy distance [m]
+    d_obj_xy: torch.Tensor  # final object → target xy distance [m]
+    fell: torch.Tensor  # bool: the base fell at some step
+    radius: float  # env.success_radius [m]
+
+
+@dataclass
+class Placement:
+    """What ``place`` decides for E new episodes (the base class does the rest of the reset)."""
+
+    start: torch.Tensor  # (E, 2) robot start xy
+    target: torch.Tensor  # (E, 3) navigation target (z = 0) or the object's target (z = its rest height)
+    nav_radius: torch.Tensor  # (E,) navigation success radius
+    object_index: torch.Tensor | None = None  # (E,) long, objects tasks only
+    object_pos: torch.Tensor | None = None  # (E, 3) the object's start
+
+
+class TaskCommand:
+    """The command interface of ``chip.envs.commands`` for one registered task (``name``, ``config_cls``)."""
+
+    name: ClassVar[str] = ""
+    config_cls: ClassVar[type[TaskConfig]] = TaskConfig
+    uses_objects: ClassVar[bool] = False  # one of env.objects per env (its relocation phase carries text)
+    start_phase: ClassVar[int] = NAV
+
+    def __init__(self, cfg: TaskEnvConfig, task_cfg: TaskConfig | None = None, seed: int = 0, context=None,
+                 ) -> None:  # fmt: skip
+        self.cfg, self.seed = cfg, seed
+        self.task_cfg = task_cfg if task_cfg is not None else self.config_cls()
+        self.context_spec = context  # (schema, bps, prompts) of the policy's ``context`` group, or None
+        self.histories: dict = {}  # length → FrameHistory of the ``proprio_history`` group
         self.objects = tuple(cfg.objects)
-        self.uses_objects = task != "navigation"
         if self.uses_objects and not self.objects:
-            raise ValueError(f"task={task!r} needs env.objects (got an empty list)")
+            raise ValueError(f"task={self.name!r} needs env.objects (got an empty list)")
+
+    @property
+    def task(self) -> str:
+        return self.name
 
     # ------------------------------------------------------------------ setup
     def world_config(self, cfg, device: str):
@@ -80,7 +118,7 @@ class TaskCommand:
         self.nav_radius = z()  # (N,) navigation success radius (compositional: the object's reach radius)
         self.nav_prev, self.obj_prev = z(), z()
         self.hold = z(**long)  # control steps the object has stayed within the success radius
-        self.hold_steps = int(round(c.hold_s / env.dt))
+        self.hold_steps = int(round(self.task_cfg.hold_s / env.dt))
         self.nav_done = z(dtype=torch.bool, device=dev)
         k = self.pools.box_pos.shape[1]
         self.box_pos, self.box_half, self.box_yaw = z(k, 3), z(k, 3), z(k)
@@ -88,6 +126,17 @@ class TaskCommand:
         if not self.uses_objects and self.objects:  # navigation: every object parked, once
             env.sim.set_active_objects(torch.arange(n, device=dev),
                                        torch.zeros(n, len(self.objects), dtype=torch.bool, device=dev))  # fmt: skip
+        self.context = None
+        if self.context_spec is not None:
+            from chip.envs.tasks.context import TaskContext
+
+            self.context = TaskContext(env, *self.context_spec)
+
+    def frame_history(self, length: int):
+        """The ``FrameHistory`` of ``length`` frames behind the ``proprio_history`` observation term."""
+        from chip.envs.tasks.history import FrameHistory
+
+        return self.histories.setdefault(length, FrameHistory(length))
 
     # ------------------------------------------------------------------ state
     def object_pose(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,10 +151,8 @@ class TaskCommand:
         return sim.object_pos_w[ar, i], sim.object_quat_w[ar, i]
 
     def nav_goal_xy(self, obj_pos: torch.Tensor | None = None) -> torch.Tensor:
-        """Planar navigation goal (N, 2): the target, or the object's position in the compositional task."""
-        if self.task == "compositional":
-            return (self.object_pose()[0] if obj_pos is None else obj_pos)[:, :2]
-        return self.target[:, :2]
+        """Planar navigation goal (N, 2) of every env (``navigation_goal``)."""
+        return self.navigation_goal(self.target[:, :2], self.object_pose()[0] if obj_pos is None else obj_pos)
 
     def goal_tensor(self) -> torch.Tensor:
         """The padded 10-D goal (N, 10) of each env's phase (``chip.context.goal``)."""
@@ -118,7 +165,7 @@ class TaskCommand:
     # ------------------------------------------------------------------ command interface
     def resample(self, env_ids: torch.Tensor, scene_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """New episodes in ``env_ids`` (rooms ``scene_ids`` (E,) indices into the pools, default uniform)."""
-        env, c, p, dev = self.env, self.cfg, self.pools, self.device
+        env, p, dev = self.env, self.pools, self.device
         e, gen = env_ids.numel(), env.generator
         scene = torch.randint(p.num_scenes, (e,), device=dev, generator=gen) if scene_ids is None else \
             scene_ids.to(dev).long()  # fmt: skip
@@ -128,39 +175,26 @@ class TaskCommand:
             buf[env_ids] = src[scene]
         env.sim.set_scene(env_ids, p.box_pos[scene], p.box_half[scene], p.box_yaw[scene], p.box_valid[scene])
         pts, clear, ok = p.points[scene], p.clearance[scene], p.point_valid[scene]  # (E, P, 2), (E, P), (E, P)
-        anywhere = dict(d_min=0.0, d_max=float("inf"), generator=gen)
-        zero2 = torch.zeros(e, 2, device=dev)
         yaw = (torch.rand(e, device=dev, generator=gen) * 2 - 1) * torch.pi
-        state = {}
+        plan = self.place(env_ids, pts, ok, clear, gen)
+        start, state = plan.start, {}
+        self.target[env_ids] = plan.target
+        self.nav_radius[env_ids] = plan.nav_radius
         if self.uses_objects:
-            obj = torch.randint(len(self.objects), (e,), device=dev, generator=gen)
-            r = self.obj_radius[obj]
-            fits = ok & (clear >= (r + c.object_clearance_margin)[:, None])
-            obj_xy = sample_point(pts, fits, zero2, **anywhere)
-            tgt_xy = sample_point(pts, fits, obj_xy, c.reloc_distance[0], c.reloc_distance[1], gen)
-            lo, hi = (c.comp_distance if self.task == "compositional" else
-                      (r + c.reloc_start_gap[0], r + c.reloc_start_gap[1]))  # fmt: skip
-            start = sample_point(pts, ok, obj_xy, lo, hi, gen)
-            rest = self.obj_rest[obj]
+            obj = plan.object_index
             self.object_index[env_ids] = obj
-            self.target[env_ids] = torch.cat((tgt_xy, rest[:, None]), -1)
-            self.nav_radius[env_ids] = r + c.reach_margin
             active = torch.nn.functional.one_hot(obj, len(self.objects)).bool()  # (E, O)
             env.sim.set_active_objects(env_ids, active)
-            obj_pos = torch.cat((obj_xy, rest[:, None]), -1)
+            obj_pos = plan.object_pos
             obj_yaw = (torch.rand(e, device=dev, generator=gen) * 2 - 1) * torch.pi
             m = active[..., None]
             state["object_pos"] = torch.where(m, obj_pos[:, None], self._park[:, :3])
             state["object_quat"] = torch.where(m, quat_from_yaw(obj_yaw)[:, None], self._park[:, 3:])
             state["object_lin_vel"] = state["object_ang_vel"] = torch.zeros(e, len(self.objects), 3, device=dev)
-            nav_goal = obj_xy
         else:
-            start = sample_point(pts, ok, zero2, **anywhere)
-            tgt_xy = sample_point(pts, ok, start, c.nav_distance[0], c.nav_distance[1], gen)
-            self.target[env_ids] = torch.cat((tgt_xy, torch.zeros(e, 1, device=dev)), -1)
-            self.nav_radius[env_ids] = c.success_radius
-            obj_pos, nav_goal = torch.zeros(e, 3, device=dev), tgt_xy
-        self.phase[env_ids] = RELOC if self.task == "relocation" else NAV
+            obj_pos = torch.zeros(e, 3, device=dev)
+        nav_goal = self.navigation_goal(plan.target[:, :2], obj_pos)
+        self.phase[env_ids] = self.start_phase
         self.nav_done[env_ids] = False
         self.hold[env_ids] = 0
         self.prompt[env_ids] = torch.randint(NUM_PROMPTS, (e,), device=dev, generator=gen)
@@ -170,6 +204,54 @@ class TaskCommand:
         state.update(root_pos=root, root_quat=quat_from_yaw(yaw),
                      joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1))
         return state
+
+    # ------------------------------------------------------------------ the task's part
+    def navigation_goal(self, target_xy: torch.Tensor, obj_pos: torch.Tensor) -> torch.Tensor:
+        """Planar navigation goal (B, 2) of targets (B, 2) and object positions (B, 3); default: the target."""
+        return target_xy
+
+    def place(self, env_ids: torch.Tensor, points: torch.Tensor, admissible: torch.Tensor, clearance: torch.Tensor,
+              generator: torch.Generator) -> Placement:  # fmt: skip
+        """Start, target (and object) of new episodes in ``env_ids`` (E,), on the free-floor pool points (E, P, 2)
+        of their rooms (``admissible`` (E, P) bool, ``clearance`` (E, P) [m])."""
+        raise NotImplementedError(f"task {self.name!r}: TaskCommand subclasses implement place()")
+
+    def next_phase(self, phase: torch.Tensor, nav_success: torch.Tensor) -> torch.Tensor:
+        """The phase (N,) long of the next step; default: no switch."""
+        return phase
+
+    def outcome(self, ep: EpisodeEnd) -> tuple[torch.Tensor, torch.Tensor]:
+        """(success (E,) bool, Dist (E,) [m]) of finished episodes: the task's success metric."""
+        raise NotImplementedError(f"task {self.name!r}: TaskCommand subclasses implement outcome()")
+
+    # helpers the tasks compose
+    def place_object(self, points, admissible, clearance, generator, target_distance, start_range,
+                     reach_margin: float) -> Placement:  # fmt: skip
+        """One of ``env.objects`` per episode on floor where it fits, its target ``target_distance`` (lo, hi) [m]
+        away, the start at ``start_range(object radius) -> (lo, hi)`` [m] from the object; the navigation radius
+        around it: its xy radius + ``reach_margin``."""
+        c, e = self.cfg, points.shape[0]
+        anywhere = dict(d_min=0.0, d_max=float("inf"), generator=generator)
+        obj = torch.randint(len(self.objects), (e,), device=self.device, generator=generator)
+        r = self.obj_radius[obj]
+        fits = admissible & (clearance >= (r + c.object_clearance_margin)[:, None])
+        obj_xy = sample_point(points, fits, torch.zeros(e, 2, device=self.device), **anywhere)
+        lo_t, hi_t = target_distance
+        tgt_xy = sample_point(points, fits, obj_xy, lo_t, hi_t, generator)
+        lo, hi = start_range(r)
+        start = sample_point(points, admissible, obj_xy, lo, hi, generator)
+        rest = self.obj_rest[obj]
+        return Placement(start, torch.cat((tgt_xy, rest[:, None]), -1), r + reach_margin, obj,
+                         torch.cat((obj_xy, rest[:, None]), -1))  # fmt: skip
+
+    def place_navigation(self, points, admissible, generator, distance=(0.0, float("inf"))) -> Placement:
+        """A start anywhere on the free floor, the target ``distance`` (lo, hi) [m] away (z = 0)."""
+        e = points.shape[0]
+        start = sample_point(points, admissible, torch.zeros(e, 2, device=self.device), 0.0, float("inf"), generator)
+        lo, hi = distance
+        tgt_xy = sample_point(points, admissible, start, lo, hi, generator)
+        return Placement(start, torch.cat((tgt_xy, torch.zeros(e, 1, device=self.device)), -1),
+                         torch.full((e,), self.cfg.success_radius, device=self.device))  # fmt: skip
 
     def advance(self, dt: float) -> None:
         pass
@@ -203,8 +285,7 @@ class TaskCommand:
         }  # fmt: skip
         # state for the next step (in place: persistent buffers)
         self.nav_done |= in_nav & (phase == NAV)
-        if self.task == "compositional":
-            self.phase.copy_(torch.where(nav_success, RELOC, self.phase))
+        self.phase.copy_(self.next_phase(self.phase, nav_success))
         self.hold.copy_(hold)
         self.nav_prev.copy_(d_nav)
         self.obj_prev.copy_(d_obj)

@@ -1,4 +1,5 @@
-"""Typed settings of the Stage-III task envs (``env.*`` of ``configs/train_stage3.yaml``) and each task's terms.
+"""Typed settings shared by the Stage-III task envs (``env.*`` of ``configs/train_stage3.yaml``) and the reward
+groups the tasks compose (a task's own settings: its ``TaskConfig``, ``chip.envs.tasks.registry``).
 
 Reward weights are the paper's (supp. table "Observation components and reward weights"); every raw term is
 multiplied by its weight and Δt by the env core. Values the paper leaves open are marked *choice* and listed
@@ -12,9 +13,7 @@ from dataclasses import dataclass, field
 from chip.envs.core import EnvConfig
 from chip.envs.terms import TermConfig
 
-TASKS = ("navigation", "relocation", "compositional")
 RELOCATION_OBJECTS: tuple[str, ...] = ("box", "largetable", "plasticbox", "trashcan", "woodchair")
-EPISODE_LENGTH_S = {"navigation": 10.0, "relocation": 15.0, "compositional": 25.0}  # choice
 
 
 def shared_penalties() -> dict[str, TermConfig]:
@@ -37,25 +36,9 @@ def relocation_rewards() -> dict[str, TermConfig]:
             "reloc_success": TermConfig(weight=20.0), "reloc_failure": TermConfig(weight=-10.0)}  # fmt: skip
 
 
-def task_rewards(task: str) -> dict[str, TermConfig]:
-    """The reward entries of ``task`` (compositional: both tasks' terms, each gated by its phase)."""
-    check_task(task)
-    r = {}
-    if task in ("navigation", "compositional"):
-        r.update(navigation_rewards())
-    if task in ("relocation", "compositional"):
-        r.update(relocation_rewards())
-    r.update(shared_penalties())
-    return r
-
-
-def task_terminations(task: str) -> dict[str, TermConfig]:
-    """Fall (base below ``fall_height``), relocation success (held ``hold_s``), failed worlds."""
-    check_task(task)
-    t = {"fall": TermConfig(), "bad_world": TermConfig()}
-    if task != "navigation":
-        t["reloc_done"] = TermConfig()
-    return t
+def base_terminations() -> dict[str, TermConfig]:
+    """Fall (base below ``fall_height``) and failed worlds: every task's; a relocation phase adds ``reloc_done``."""
+    return {"fall": TermConfig(), "bad_world": TermConfig()}
 
 
 def task_observations() -> dict[str, dict[str, TermConfig]]:
@@ -64,27 +47,16 @@ def task_observations() -> dict[str, dict[str, TermConfig]]:
             "goal": {"task_goal": TermConfig()}, "height": {"task_height": TermConfig()}}  # fmt: skip
 
 
-def check_task(task: str) -> None:
-    if task not in TASKS:
-        raise ValueError(f"task={task!r}; expected one of {list(TASKS)}")
-
-
 @dataclass
 class TaskEnvConfig(EnvConfig):
     """The core's settings plus the task command's; empty ``rewards``/``terminations`` = the task's defaults."""
 
-    episode_length_s: float = 0.0  # 0 = the task's default (EPISODE_LENGTH_S)
+    episode_length_s: float = 0.0  # 0 = the task's (its TaskConfig.episode_length_s)
     cuda_graph: bool = False  # choice: the task command's buffers were never captured on a GPU here
     split: str = "train"  # train: room_000..039, heldout: room_040..049 (disjoint)
     scenes: list[str] | None = None  # a subset of the split (tests); null = all rooms of the split
     objects: list[str] = field(default_factory=lambda: list(RELOCATION_OBJECTS))
-    nav_distance: list[float] = field(default_factory=lambda: [1.5, 3.0])  # navigation target from the start
-    reloc_distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # object target from its start
-    comp_distance: list[float] = field(default_factory=lambda: [1.5, 3.0])  # compositional: start → object (choice)
-    reloc_start_gap: list[float] = field(default_factory=lambda: [0.3, 0.8])  # relocation: start beyond reach (choice)
     success_radius: float = 0.15  # navigation success / target region d_th, relocation success [m]
-    reach_margin: float = 0.45  # compositional switch: base within object xy radius + this [m] (choice)
-    hold_s: float = 2.5  # relocation success: d_3D < success_radius for this long
     fall_height: float = 0.2  # base below this = failure (terminates)
     robot_clearance: float = 0.45  # pool points: free floor at least this far from furniture (choice)
     object_clearance_margin: float = 0.05  # object start/target: clearance ≥ its xy radius + this
@@ -96,13 +68,13 @@ class TaskEnvConfig(EnvConfig):
     observations: dict[str, dict[str, TermConfig]] = field(default_factory=task_observations)
 
 
-def resolve(cfg: TaskEnvConfig, task: str) -> TaskEnvConfig:
-    """``cfg`` with the task's defaults filled in (episode length, rewards, terminations)."""
-    check_task(task)
+def resolve(cfg: TaskEnvConfig, task_cfg) -> TaskEnvConfig:
+    """``cfg`` with the task's (``task_cfg``, a ``TaskConfig``) episode length, rewards and terminations where
+    ``cfg`` leaves them open."""
     if not cfg.episode_length_s:
-        cfg.episode_length_s = EPISODE_LENGTH_S[task]
+        cfg.episode_length_s = task_cfg.episode_length_s
     if not cfg.rewards:
-        cfg.rewards = task_rewards(task)
+        cfg.rewards = dict(task_cfg.rewards)
     if not cfg.terminations:
-        cfg.terminations = task_terminations(task)
+        cfg.terminations = dict(task_cfg.terminations)
     return cfg

@@ -27,6 +27,13 @@ def prompt_embeddings(dim: int = 384) -> torch.Tensor:
     return emb
 
 
+def pack_context(ctx: dict[str, torch.Tensor], avail: torch.Tensor, schema: ContextSchema) -> torch.Tensor:
+    """(N, C + M): every modality of ``ctx`` flattened in schema order, then δ ``avail`` (N, M) as 0/1 (the
+    ``context`` observation group; ``chip.policies.skill_token.unpack_context`` reads it back)."""
+    n = avail.shape[0]
+    return torch.cat([ctx[name].reshape(n, -1) for name in schema.names] + [avail.float()], -1)
+
+
 class TaskContext:
     """``__call__() -> (ctx {modality: (N, ...)}, δ (N, M) bool)`` of ``env`` (a task env) in schema order."""
 
@@ -36,7 +43,7 @@ class TaskContext:
         cmd = env.command
         shapes = ObjectShapes.from_assets([get_object(o) for o in cmd.objects]).to(env.device) \
             if cmd.uses_objects else None  # fmt: skip
-        self.env, self.observer = env, ContextObserver(schema, bps, shapes)
+        self.env, self.schema, self.observer = env, schema, ContextObserver(schema, bps, shapes)
         self.prompts = None if prompts is None else prompts.to(env.device)
 
     def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -55,3 +62,11 @@ class TaskContext:
             text = self.prompts[cmd.prompt] * reloc[:, None]
         return self.observer(sim.root_pos, sim.root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
                              goal_target=goal_target, text=text, **obj)  # fmt: skip
+
+    @property
+    def width(self) -> int:
+        return sum(self.schema.dim(n) for n in self.schema.names) + len(self.schema.names)
+
+    def packed(self) -> torch.Tensor:
+        """The context of every env as one (N, C + M) tensor (``pack_context``)."""
+        return pack_context(*self(), self.schema)

@@ -1,16 +1,40 @@
-"""A Stage-III task env: ``Env(resolve(cfg, task), TaskCommand(task, cfg))`` with the task terms registered."""
+"""A Stage-III task env: the env core with a registered task's command, its terms and, for a skill-token policy,
+the ``proprio_history`` and ``context`` observation groups."""
 
 from __future__ import annotations
 
-import chip.envs.tasks.terms  # noqa: F401  (registers the task terms)
+import copy
+
+from chip.envs import terms as env_terms
 from chip.envs.core import Env
-from chip.envs.tasks.command import TaskCommand
+from chip.envs.tasks import terms as _terms  # noqa: F401  (the task terms this env's config names)
 from chip.envs.tasks.config import TaskEnvConfig, resolve
+from chip.envs.tasks.registry import TaskConfig, task_class, task_config
+from chip.envs.terms import TermConfig
 
 
-def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "cpu", seed: int = 0) -> Env:
-    """The env core with the ``task`` command; ``cfg`` gets the task's defaults where it leaves them open."""
-    cfg = resolve(cfg, task)
-    if len(cfg.nav_distance) != 2 or len(cfg.reloc_distance) != 2 or len(cfg.comp_distance) != 2:
-        raise ValueError("env.nav_distance / reloc_distance / comp_distance: expected [min, max] in metres")
-    return Env(cfg, TaskCommand(task, cfg, seed), num_envs, device, seed)
+def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
+    """The groups a ``SkillTokenPolicy`` reads: ``history`` s^prop frames and the packed prior context."""
+    return {"proprio_history": {"proprio_history": TermConfig(params={"length": int(history)})},
+            "context": {"skill_context": TermConfig()}}  # fmt: skip
+
+
+def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "cpu", seed: int = 0,
+                  task_cfg: TaskConfig | dict | None = None, context=None, history: int = 0) -> Env:  # fmt: skip
+    """The env core with task ``task``'s command; ``cfg`` gets the task's defaults where it leaves them open.
+
+    ``task_cfg``: the task's typed config (or overrides of its defaults); ``context`` = (schema, bps, prompts)
+    and ``history`` > 0 add the skill-token policy's observation groups (``skill_observations``)."""
+    cls = task_class(task)
+    if not isinstance(task_cfg, TaskConfig):
+        task_cfg = task_config(task, task_cfg)
+    cfg = resolve(copy.deepcopy(cfg), task_cfg)
+    for name in ("nav_distance", "reloc_distance", "comp_distance", "reloc_start_gap"):
+        value = getattr(task_cfg, name, None)
+        if value is not None and len(value) != 2:
+            raise ValueError(f"task_cfg.{name}={list(value)}: expected [min, max] in metres")
+    if hasattr(env_terms, "register_builtin_terms"):  # the shared terms (explicit registration, issue 20)
+        env_terms.register_builtin_terms()
+    if context is not None:
+        cfg.observations = {**cfg.observations, **skill_observations(history)}
+    return Env(cfg, cls(cfg, task_cfg, seed, context), num_envs, device, seed)

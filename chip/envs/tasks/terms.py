@@ -11,7 +11,7 @@ import chip.envs.tracking.terms  # noqa: F401  (registers proprio, action_rate, 
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import NAV, RELOC
 from chip.envs.tasks.observations import PRIVILEGED_DIM, privileged_obs
-from chip.envs.terms import observation_term, reward_term, termination_term
+from chip.envs.terms import OBSERVATION_TERMS, observation_term, reward_term, termination_term
 
 
 def _gate(env, phase: int) -> torch.Tensor:
@@ -127,3 +127,17 @@ def task_goal(env) -> torch.Tensor:
 @observation_term("task_height", size=lambda env: env.sim.heights[0].numel())
 def task_height(env) -> torch.Tensor:
     return env.sim.heightmap().reshape(env.num_envs, -1)
+
+
+# ------------------------------------------------------------------ the skill-token policy's groups
+@observation_term("proprio_history", size=lambda env, length: length * OBSERVATION_TERMS["proprio"].size(env))
+def proprio_history(env, length: int) -> torch.Tensor:
+    """(N, length · P): the last ``length`` s^prop frames, oldest first, the current one last (``FrameHistory``)."""
+    frame = OBSERVATION_TERMS["proprio"].func(env)
+    return env.command.frame_history(length)(frame, env.episode_length_buf)
+
+
+@observation_term("skill_context", size=lambda env: env.command.context.width)
+def skill_context(env) -> torch.Tensor:
+    """(N, C + M): the prior's context tokens of each env's phase and δ (``TaskContext.packed``)."""
+    return env.command.context.packed()

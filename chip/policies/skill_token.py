@@ -1,0 +1,133 @@
+"""``SkillTokenPolicy``: a token head composed with the frozen VQ decoder D_ψ, observations in, actions out.
+
+The token head is the Stage-II prior p_θ ("pretrained prior only") or π_φ, the copy of it that Stage III
+post-trains. One call of ``act(obs)``:
+
+    s^prop history (N, H, P) ← obs["proprio_history"] (N, H·P), oldest frame first
+    context {modality: (N, ...)}, δ (N, M) ← obs["context"] (N, C + M)   (``unpack_context``)
+    logits (N, K) = head(history, context, δ)        (CFG logits of the head when ``guidance_weight`` > 0)
+    token (N,) ~ softmax(logits / temperature)         (argmax when ``temperature`` <= 0)
+    action u (N, 29) = D_ψ(s^prop_t, e_token)          (the current frame; the env maps u to PD targets)
+
+Both observation groups are provided by the Stage-III task env (``chip.envs.tasks``). This one object is what
+Stage III trains (``head``), what its eval loads (``from_checkpoint``) and what an exporter exports.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from chip.context import BPS, ContextSchema
+from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
+from chip.models.student import VQStudent
+from chip.policies.policy import load_checked
+from chip.policies.skill import STAGE2_KIND, decode_current, load_stage2_models, sample_tokens
+from chip.utils.checkpoint import CheckpointError, written_kind
+
+STAGE3_KIND = "chip.stage3"  # = chip.stages.stage3.CHECKPOINT_KIND (stages sit above policies)
+HISTORY_GROUP, CONTEXT_GROUP = "proprio_history", "context"  # the observation groups the policy reads
+
+
+def context_width(schema: ContextSchema) -> int:
+    """Width C + M of the packed context: every modality flattened in schema order, then δ as 0/1."""
+    return sum(schema.dim(n) for n in schema.names) + len(schema.names)
+
+
+def unpack_context(packed: torch.Tensor, schema: ContextSchema) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """({modality: (N, *shape)}, δ (N, M) bool) of a packed context (N, C + M) (``chip.envs.tasks.context.pack_context``
+    writes it)."""
+    if packed.shape[-1] != context_width(schema):
+        raise ValueError(f"packed context has width {packed.shape[-1]}; schema {list(schema.names)} packs to "
+                         f"{context_width(schema)}")  # fmt: skip
+    n, ctx, i = packed.shape[0], {}, 0
+    for name in schema.names:
+        d = schema.dim(name)
+        ctx[name] = packed[:, i : i + d].reshape(n, *schema.shape(name))
+        i += d
+    return ctx, packed[:, i:] > 0.5
+
+
+class SkillTokenPolicy(nn.Module):
+    """``act(obs) -> actions (N, 29)`` through ``head`` (trainable) and the frozen ``student`` decoder + codebook."""
+
+    obs_groups = (HISTORY_GROUP, CONTEXT_GROUP)
+
+    def __init__(self, head: InteractionPrior, student: VQStudent, schema: ContextSchema, bps: BPS | None = None,
+                 temperature: float = 0.05, guidance_weight: float = 0.0) -> None:  # fmt: skip
+        super().__init__()
+        self.head = head.eval()  # eval: its s^prop normaliser frozen, modality dropout off (also while training)
+        self.student = student.eval().requires_grad_(False)
+        self.schema, self.bps = schema, bps
+        self.temperature, self.guidance_weight = float(temperature), float(guidance_weight)
+
+    @property
+    def history(self) -> int:
+        return self.head.cfg.history
+
+    @property
+    def prop_dim(self) -> int:
+        return self.head.cfg.prop_dim
+
+    # ---------------------------------------------------------------- building blocks
+    def inputs(self, obs) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+        """(history (N, H, P), context {modality: (N, ...)}, δ (N, M) bool) of the observation groups."""
+        flat = obs[HISTORY_GROUP]  # (N, H·P)
+        if flat.shape[-1] != self.history * self.prop_dim:
+            raise ValueError(f"obs[{HISTORY_GROUP!r}] has width {flat.shape[-1]}; the token head reads "
+                             f"{self.history} frames of {self.prop_dim}")  # fmt: skip
+        ctx, avail = unpack_context(obs[CONTEXT_GROUP], self.schema)
+        return flat.reshape(flat.shape[0], self.history, self.prop_dim), ctx, avail
+
+    def logits(self, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
+        """(N, K) token logits; classifier-free guided (``cfg_logits``) when ``guidance_weight`` > 0."""
+        if self.guidance_weight > 0:
+            return cfg_logits(self.head, hist, ctx, avail, self.guidance_weight)
+        return self.head(hist, ctx, avail, drop=False)
+
+    def decode(self, hist: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        """Actions (N, 29) of tokens (N,): D_ψ of the current (newest) frame of ``hist`` (N, H, P)."""
+        return decode_current(self.student, hist, tokens)
+
+    # ---------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions (N, 29) of the observation groups ``obs`` (a ``TensorDict`` or a dict of tensors)."""
+        hist, ctx, avail = self.inputs(obs)
+        return self.decode(hist, sample_tokens(self.logits(hist, ctx, avail), self.temperature, generator))
+
+    def reset(self, dones: torch.Tensor | None = None) -> None:
+        """No recurrent state: the history is an observation group of the env."""
+
+    # ---------------------------------------------------------------- loading
+    @classmethod
+    def from_state(cls, ckpt: dict, device: str = "cpu", **kwargs) -> SkillTokenPolicy:
+        """The policy of a loaded checkpoint dict: a Stage-III one (head = π_φ) or a Stage-II one (head = p_θ)."""
+        student, prior, bps, schema = load_stage2_models(ckpt, device)
+        head = prior
+        if ckpt.get("kind") == STAGE3_KIND:
+            head = load_token_head(ckpt, "policy_state_dict").to(device).eval()
+        return cls(head, student, schema, bps, **kwargs)
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str = "cpu", **kwargs) -> SkillTokenPolicy:
+        """Load a ``chip.stage3`` (post-trained π_φ) or ``chip.stage2`` (the prior) checkpoint; ``kwargs``:
+        ``temperature``, ``guidance_weight``."""
+        kind = written_kind(path) if Path(path).is_file() else STAGE3_KIND  # a missing file: load_checked says so
+        if kind not in (STAGE2_KIND, STAGE3_KIND):
+            raise CheckpointError(f"checkpoint {path} is of kind {kind!r}; a skill-token policy loads "
+                                  f"{STAGE3_KIND!r} or {STAGE2_KIND!r}")  # fmt: skip
+        return cls.from_state(load_checked(path, kind, map_location=device), device, **kwargs)
+
+
+def load_token_head(ckpt: dict, key: str) -> InteractionPrior:
+    """The prior architecture of ``ckpt`` (``prior_config``, ``context_schema``) with the weights ``ckpt[key]``."""
+    schema, state = upgrade_prior_state(ckpt["context_schema"], ckpt[key])
+    head = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(schema))
+    try:
+        head.load_state_dict(state)
+    except RuntimeError as e:
+        raise CheckpointError(f"'{key}' does not fit the prior its config describes ({str(e).splitlines()[0]})") from e
+    return head

@@ -1,0 +1,134 @@
+"""``SkillTokenPolicy`` and the two observation groups it reads: the s^prop history group against Stage II's
+``push_history`` (the reference the Stage-III loop used before), the packed context round trip, sampling,
+guidance, and loading from Stage-II / Stage-III checkpoints."""
+
+from __future__ import annotations
+
+
+import pytest
+import torch
+
+from chip.context import BPS, ContextSchema
+from chip.envs.tasks.context import pack_context
+from chip.envs.tasks.history import FrameHistory
+from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
+from chip.models.student import StudentConfig, VQStudent
+from chip.models.vq import VQConfig
+from chip.policies.skill_token import SkillTokenPolicy, context_width, unpack_context
+
+SCHEMA = ContextSchema()
+N, H, P, K = 4, 3, 5, 6
+
+
+def tiny(seed: int = 0) -> SkillTokenPolicy:
+    torch.manual_seed(seed)
+    student = VQStudent(StudentConfig(obs_dim=7, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,),
+                                      vq=VQConfig(n_codes=K, dim=3)))  # fmt: skip
+    head = InteractionPrior(PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32,
+                                        tokenizer_hidden=16, obs_normalization=False), SCHEMA)  # fmt: skip
+    return SkillTokenPolicy(head, student, SCHEMA, BPS())
+
+
+def random_context(seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    ctx = {n: torch.randn(N, *SCHEMA.shape(n), generator=g) for n in SCHEMA.names}
+    return ctx, torch.rand(N, len(SCHEMA.names), generator=g) > 0.4
+
+
+def test_history_group_equals_stage2_push_history_with_resets():
+    """Frames pushed once per step, a new episode (episode length 0) restarts with its frame H times, a second
+    refresh without a step (``reset_and_observe``) pushes nothing: the reference is ``push_history``."""
+    from chip.stages.stage2 import push_history
+
+    g = torch.Generator().manual_seed(0)
+    hist = FrameHistory(H)
+    length = torch.zeros(N, dtype=torch.long)
+    frame = torch.randn(N, P, generator=g)
+    ref = frame[:, None].repeat(1, H, 1)
+    torch.testing.assert_close(hist(frame, length).reshape(N, H, P), ref)
+    for t in range(7):
+        frame = torch.randn(N, P, generator=g)
+        done = torch.tensor([t == 2, False, t in (3, 4), t == 6])
+        length = torch.where(done, 0, length + 1)  # the env core: +1 per step, 0 after a reset
+        ref = push_history(ref, frame, done)
+        torch.testing.assert_close(hist(frame, length).reshape(N, H, P), ref)
+    again = hist(frame, length)  # refreshed again without a step: unchanged
+    torch.testing.assert_close(again.reshape(N, H, P), ref)
+
+
+def test_context_group_round_trip_and_width():
+    ctx, avail = random_context()
+    packed = pack_context(ctx, avail, SCHEMA)
+    assert packed.shape == (N, context_width(SCHEMA))
+    back, back_avail = unpack_context(packed, SCHEMA)
+    assert torch.equal(back_avail, avail) and list(back) == list(SCHEMA.names)
+    for n in SCHEMA.names:
+        assert torch.equal(back[n], ctx[n]), n
+    with pytest.raises(ValueError, match="packs to"):
+        unpack_context(packed[:, 1:], SCHEMA)
+
+
+def test_act_samples_the_heads_tokens_and_guidance_uses_cfg_logits():
+    policy = tiny()
+    ctx, avail = random_context()
+    hist = torch.randn(N, H, P)
+    obs = {"proprio_history": hist.flatten(1), "context": pack_context(ctx, avail, SCHEMA)}
+    policy.temperature = 0.0
+    want = policy.student.decode(hist[:, -1], policy.head(hist, ctx, avail, drop=False).argmax(-1))
+    torch.testing.assert_close(policy.act(obs), want)
+    policy.guidance_weight = 2.5
+    guided = cfg_logits(policy.head, hist, ctx, avail, 2.5).argmax(-1)
+    torch.testing.assert_close(policy.act(obs), policy.student.decode(hist[:, -1], guided))
+    policy.guidance_weight, policy.temperature = 0.0, 1.0  # a sample: reproducible with the generator
+    a = policy.act(obs, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(a, policy.act(obs, torch.Generator().manual_seed(3)))
+    with pytest.raises(ValueError, match="proprio_history"):
+        policy.act({**obs, "proprio_history": obs["proprio_history"][:, 1:]})
+
+
+def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path):
+    """A Stage-II checkpoint gives head = p_θ; a Stage-III one (written by ``stage3.save``) head = π_φ, with the
+    same frozen decoder; another kind is one ``CheckpointError`` line."""
+    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+    from chip.stages.stage2 import save as save_stage2
+    from chip.stages.stage3 import save as save_stage3
+    from chip.utils.checkpoint import CheckpointError, load_checkpoint
+
+    policy = tiny()
+    p2 = save_stage2(tmp_path / "s2.pt", policy.student, policy.head, BPS(), SCHEMA,
+                     {"proprio": {"terms": ["proprio"], "size": P}}, ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+    from_s2 = SkillTokenPolicy.from_checkpoint(p2)
+    ctx, avail = random_context()
+    hist = torch.randn(N, H, P)
+    torch.testing.assert_close(from_s2.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
+    critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
+    alg = PostTraining(policy.head, critic, PostTrainingConfig(), SkillTokenPolicy(tiny(seed=9).head, policy.student,
+                                                                                   SCHEMA))  # fmt: skip
+    p3 = save_stage3(tmp_path / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), {}, "navigation", None,
+                     {"prior": str(p2)}, 0)  # fmt: skip
+    from_s3 = SkillTokenPolicy.from_checkpoint(p3)
+    torch.testing.assert_close(from_s3.head(hist, ctx, avail, drop=False), alg.policy(hist, ctx, avail, drop=False))
+    assert not torch.allclose(from_s3.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
+    torch.testing.assert_close(from_s3.decode(hist, torch.arange(N)), policy.decode(hist, torch.arange(N)))
+    torch.save({"kind": "chip.stage1", "schema_version": 1}, tmp_path / "s1.pt")
+    with pytest.raises(CheckpointError, match="a skill-token policy loads"):
+        SkillTokenPolicy.from_checkpoint(tmp_path / "s1.pt")
+
+
+def test_post_training_act_stores_the_token_it_decodes():
+    """``PostTraining.act(obs)``: the action is D_ψ of the stored token, at the newest history frame."""
+    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+
+    policy = tiny()
+    critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
+    alg = PostTraining(policy.head, critic, PostTrainingConfig(num_steps_per_env=1), SkillTokenPolicy(
+        InteractionPrior(policy.head.cfg, SCHEMA).eval(), policy.student, SCHEMA))  # fmt: skip
+    ctx, avail = random_context()
+    hist = torch.randn(N, H, P)
+    obs = {"proprio_history": hist.flatten(1), "context": pack_context(ctx, avail, SCHEMA),
+           "privileged": torch.zeros(N, 2)}  # fmt: skip
+    actions = alg.act(obs, torch.Generator().manual_seed(0))
+    alg.process_env_step(torch.zeros(N), torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool))
+    tokens = alg.storage.tokens[0]
+    torch.testing.assert_close(actions, policy.student.decode(hist[:, -1], tokens))
+    torch.testing.assert_close(alg.storage.hist[0], hist)
