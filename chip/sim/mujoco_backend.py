@@ -1,8 +1,8 @@
 """Batched G1 simulation on C MuJoCo (``mujoco.batch.Batch``): the ``Simulator`` contract for CPU training.
 
-Same contract as ``chip.sim.simulator`` (read its step contract): the same float32 torch buffers under the
-same names and shapes, the same ``reset``/``set_active_objects``/``set_scene`` (inherited: they only write
-those buffers), per-world furniture and objects, per-category contact forces, the heightmap and failure
+A sibling of the MuJoCo-Warp ``chip.sim.simulator.Simulator`` over ``chip.sim.base.SimulatorBase`` (read its
+step contract): the same float32 torch buffers under the same names and shapes, the same
+``reset``/``set_active_objects``/``set_scene`` (the base's: they only write those buffers), per-world furniture and objects, per-category contact forces, the heightmap and failure
 handling. What differs is underneath:
 
 * State lives in the batch's float64 rows (``mjSTATE_INTEGRATION``). The public float32 buffers are mirrors:
@@ -38,17 +38,14 @@ import torch
 from mujoco.batch import Batch, SimulationError
 
 from chip.robot import g1
+from chip.sim.base import VIEW_NAMES, SimulatorBase
 from chip.sim.builder import (
     CAT_FLOOR,
     CAT_OBJECT,
     CAT_SCENE,
     CAT_SELF,
-    GROUP_FLOOR,
-    GROUP_OBJECT,
-    GROUP_SCENE,
     World,
 )
-from chip.sim.simulator import _VIEW_NAMES, Simulator
 
 _W = mujoco.mjtWarning
 _NONFINITE_WARNINGS = [
@@ -122,7 +119,7 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
     return model, sensed, np.array([c for c, _, _ in partners]), total, int(model.sensor_adr[m.nsensor])
 
 
-class MujocoSimulator(Simulator):
+class MujocoSimulator(SimulatorBase):
     """``num_worlds`` copies of a ``World`` on C MuJoCo, stepped on ``nthread`` threads (CPU only).
 
     Arguments as ``Simulator`` (``nconmax``, ``njmax`` and ``use_cuda_graph`` are accepted and unused), plus
@@ -133,6 +130,7 @@ class MujocoSimulator(Simulator):
     """
 
     backend = "mujoco"
+    _VIEW_NOTE = "a fixed buffer mirrored into the MuJoCo batch"
 
     def __init__(
         self,
@@ -155,22 +153,15 @@ class MujocoSimulator(Simulator):
             raise ValueError(
                 f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)"
             )
-        if num_worlds < 1:
-            raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
-        if decimation < 1:
-            raise ValueError(f"decimation must be >= 1, got {decimation}")
         nthread = available_cpus() if nthread is None else nthread
         if nthread < 1:
             raise ValueError(f"nthread must be >= 1, got {nthread}")
+        super().__init__(world, num_worlds, device, decimation, heightmap_in_step, heightmap_size, heightmap_extent,
+                         heightmap_objects, track_contacts)  # fmt: skip
         if torch_threads is not None:
             torch.set_num_threads(torch_threads)
         _route_warnings()
-        self._ready = False
-        self.world, self.num_worlds, self.device, self.decimation = world, num_worlds, "cpu", decimation
-        self.dt = decimation * world.model.opt.timestep
-        self.heightmap_in_step, self.track_contacts, self.nthread = heightmap_in_step, track_contacts, nthread
-        self.nconmax, self.njmax = nconmax, njmax
-        self._home_qpos_np = self._home_qpos(world.model)
+        self.nthread, self.nconmax, self.njmax = nthread, nconmax, njmax
         if track_contacts:
             self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(
                 world
@@ -186,7 +177,8 @@ class MujocoSimulator(Simulator):
         self._cats = np.unique(self._partner_cat, return_index=True)  # partners are sorted by category
         self.batch = Batch(self.model, num_worlds, nthread=nthread)
         self._init_batch()
-        self._init_buffers(heightmap_size, heightmap_extent, heightmap_objects)
+        self._init_buffers()
+        self._init_state_tensors()
         self._ready = True
         self.reset(None)
 
@@ -218,7 +210,7 @@ class MujocoSimulator(Simulator):
         self._park = w.object_park_pose()  # (M, 7)
         self._obj_weight = -self.model.opt.gravity[2] * self.model.body_subtreemass[w.object_body_ids]  # (M,)
 
-    def _init_buffers(self, hm_size: int, hm_extent: float, hm_objects: bool) -> None:
+    def _init_buffers(self) -> None:
         n, w, s = self.num_worlds, self.world, self._state
         f32 = lambda a: np.zeros(a.shape, np.float32)  # noqa: E731  (outputs: written by the first pull)
         nsd = w.model.nsensordata
@@ -226,9 +218,9 @@ class MujocoSimulator(Simulator):
         mirrors.update({k: f32(self._out[k]) for k in ("xpos", "xquat", "cvel", "subtree_com", "qacc")})
         mirrors["sensordata"] = np.zeros((n, nsd), np.float32)
         mirrors["contact_forces"] = np.zeros((n, len(g1.BODY_NAMES), 4), np.float32)
-        mirrors["heights"] = np.zeros((n, hm_size, hm_size), np.float32)
+        mirrors["heights"] = np.zeros((n, self.heightmap_size, self.heightmap_size), np.float32)
         self._np = mirrors
-        for name in _VIEW_NAMES:
+        for name in VIEW_NAMES:
             object.__setattr__(self, name, torch.from_numpy(mirrors[name]))
         # what the batch rows held when last copied to the mirrors: a mirror element that differs was written
         self._published = {k: mirrors[k].copy() for k in ("qpos", "qvel", "qacc_warmstart")}
@@ -243,36 +235,9 @@ class MujocoSimulator(Simulator):
             )  # (N, ngeom, 2, 3)
         m = max(w.num_objects, 1)
         self._parked_t = torch.ones(n, m, dtype=torch.int32)
-        self.home_qpos = torch.tensor(self._home_qpos_np, dtype=torch.float32)
-        self._robot_bodies = torch.as_tensor(w.robot_body_ids)
-        self._object_bodies = torch.as_tensor(w.object_body_ids)
-        self._joint_qadr = torch.as_tensor(w.robot_joint_qpos_adr)
-        self._joint_dadr = torch.as_tensor(w.robot_joint_dof_adr)
-        self.bad_worlds = torch.zeros(n, dtype=torch.bool)
-        self._failure_counts = torch.zeros(4, dtype=torch.long)
-        self._limit_counts = torch.zeros(2, dtype=torch.long)
         self._limit_hit = np.zeros(n, bool)
-        # heightmap: the warp path's grid and ray groups; closed form in torch, rays through the batch
-        self.heightmap_size, self.heightmap_extent = hm_size, hm_extent
-        c = (np.arange(hm_size) + 0.5) / hm_size * hm_extent - hm_extent / 2
-        gx, gy = np.meshgrid(c, c, indexing="ij")
-        self.heightmap_grid = np.stack([gx.ravel(), gy.ravel()], -1)  # (R, 2)
-        self._z_top = 3.0
-        groups = np.zeros(mujoco.mjNGROUP, np.uint8)
-        groups[GROUP_FLOOR] = groups[GROUP_SCENE] = 1
-        groups[GROUP_OBJECT] = int(hm_objects)
-        self._ray_groups = groups
-        self._heightmap_boxes = not hm_objects and w.num_scene_boxes > 0
         self._box_mocap = torch.as_tensor(w.scene_mocap_ids)  # (K,)
         self._box_geom = torch.as_tensor(w.scene_geom_ids)  # (K,)
-
-    def __setattr__(self, name: str, value) -> None:
-        if name in _VIEW_NAMES and getattr(self, "_ready", False):
-            raise AttributeError(
-                f"Simulator.{name} is a fixed buffer mirrored into the MuJoCo batch; write in place instead, "
-                f"e.g. sim.{name}[:] = value or sim.{name}.copy_(value)"
-            )
-        object.__setattr__(self, name, value)
 
     # ------------------------------------------------------------------ mirrors <-> batch rows
     def _push(self) -> np.ndarray:
@@ -416,7 +381,7 @@ class MujocoSimulator(Simulator):
         self._push()  # rays see the batch's state: include the caller's writes
         px, py = self._grid_xy()
         pnt = torch.stack([px, py, torch.full_like(px, self._z_top)], -1).double().numpy()  # (N, R, 3)
-        dist, _ = self.batch.ray(pnt, np.array([0.0, 0.0, -1.0]), geomgroup=self._ray_groups, flg_static=True)
+        dist, _ = self.batch.ray(pnt, np.array([0.0, 0.0, -1.0]), geomgroup=self._ray_groups_np, flg_static=True)
         hit_z = np.where(dist >= 0, self._z_top - dist, 0.0)  # no hit: the floor plane
         self._np["heights"].reshape(self.num_worlds, -1)[:] = hit_z - self._np["qpos"][:, 2:3]
 
@@ -427,10 +392,9 @@ class MujocoSimulator(Simulator):
         warn = self.batch.warning[:, :, 1]
         new = warn - self._warn_seen  # (N, mjNWARNING) warnings raised during this step
         self._warn_seen[:] = warn
-        qpos, qvel = self.qpos, self.qvel
-        finite = torch.isfinite(qpos).all(1) & torch.isfinite(qvel).all(1) & torch.isfinite(self.qacc).all(1)
-        nonfinite = ~finite | torch.from_numpy(new[:, _NONFINITE_WARNINGS].any(1))
-        runaway = ((qvel.abs() > 1e3).any(1) | (qpos[:, :3].abs() > 1e4).any(1)) & ~nonfinite
+        nonfinite, runaway = self._state_failures()
+        mj_nonfinite = torch.from_numpy(new[:, _NONFINITE_WARNINGS].any(1))
+        nonfinite, runaway = nonfinite | mj_nonfinite, runaway & ~mj_nonfinite
         cons = torch.from_numpy(errored | (new[:, int(_W.mjWARN_CNSTRFULL)] > 0))
         contact = torch.from_numpy(new[:, int(_W.mjWARN_CONTACTFULL)] > 0)
         kinds = torch.stack([nonfinite, runaway, cons, contact])  # (4, N)
@@ -441,18 +405,13 @@ class MujocoSimulator(Simulator):
         self.bad_worlds.copy_(bad)
         if not bad.any():
             return
-        m = bad[:, None]
-        qpos.copy_(torch.where(m, self.home_qpos, qpos))
-        qvel.masked_fill_(m, 0.0)
-        self.qacc.masked_fill_(m, 0.0)
-        self.qacc_warmstart.masked_fill_(m, 0.0)
-        self.contact_forces.masked_fill_(bad[:, None, None], 0.0)
+        self._send_home(bad)
         self._full_rows |= bad.numpy()
         self._kinematics()  # the home state's kinematics (the warp path leaves the failed substep's)
 
     # ------------------------------------------------------------------ reset
     def reset(self, env_ids, **state) -> None:
-        """As ``Simulator.reset``; the reset worlds' whole float64 state rows are rewritten."""
+        """As ``SimulatorBase.reset``; the reset worlds' whole float64 state rows are rewritten."""
         ids = self._ids(env_ids)
         self._full_rows[ids.numpy()] = True
         super().reset(ids, **state)
