@@ -141,7 +141,7 @@ def test_pack_unpack_round_trip_and_refuses_unsafe_members(tmp_path):
 
 # ----------------------------------------------------------------------------------------------- runner
 FAKE_TRAIN = '''
-import signal, sys, time
+import os, signal, sys, time
 from pathlib import Path
 import torch
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -159,10 +159,11 @@ def save(i):
 def on_int(*_):
     save(max(it - 1, 0)); sys.exit(130)
 signal.signal(signal.SIGINT, on_int)
-born = time.time()
-while time.time() - born < 60:  # a stand-in orphaned by a killed runner ends by itself
+born, last = time.time(), it + int(os.environ.get("FAKE_ITERS", "10"))
+while it < last and time.time() - born < 120:  # ends by itself (also when orphaned by a killed runner)
     time.sleep(0.05); it += 1
     if it % 5 == 4: save(it)
+save(it); sys.exit(0)
 '''
 FAKE_EVAL = '''
 import json, os, sys
@@ -194,12 +195,12 @@ def runner_cfg(repo: Path, tmp: Path, name: str, budget_s: float, **kw) -> Runne
 def test_run_unpack_resume_until_goal(fake_repo, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parents[1]))
     # run 1 (a fresh host): trains from scratch, below goal
-    cfg = runner_cfg(fake_repo, tmp_path, "1", budget_s=35.0 + 15.0)  # 15 s of training (budget - eval - 15)
+    cfg = runner_cfg(fake_repo, tmp_path, "1", budget_s=300.0)  # the stand-in ends after 10 iterations
     run_pipeline(cfg)
     names = sorted(p.name for p in cfg.out.iterdir())
     assert names == ["MANIFEST.json", "pipeline.log", "stage1_hsi.tar.gz"]
     rec = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"]["stage1/hsi"]
-    assert rec["iterations"] >= 4 and rec["runs"][-1]["iterations_from"] == 0 and not rec["runs"][-1]["partial"]
+    assert rec["iterations"] == 10 and rec["runs"][-1]["iterations_from"] == 0 and not rec["runs"][-1]["partial"]
     assert rec["eval"]["success_rate"] == 0.5 and rec["at_goal"] is False
     assert rec["runs"][-1]["commit"] == "abc1234" and rec["runs"][-1]["command"].startswith("python scripts/train.py")
     assert "RESUME none" in (cfg.work / "train_hsi.log").read_text()
@@ -210,7 +211,7 @@ def test_run_unpack_resume_until_goal(fake_repo, tmp_path, monkeypatch):
 
     # run 2 (another fresh host): resumes from the committed compact state and reaches the goal
     monkeypatch.setenv("FAKE_SUCCESS", "0.95")
-    cfg2 = runner_cfg(fake_repo, tmp_path, "2", budget_s=50.0)
+    cfg2 = runner_cfg(fake_repo, tmp_path, "2", budget_s=300.0)
     run_pipeline(cfg2)
     assert f"RESUME {fake_repo / 'checkpoints' / 'hsi' / 'state.pt'}" in (cfg2.work / "train_hsi.log").read_text()
     rec2 = json.loads((cfg2.out / "MANIFEST.json").read_text())["artefacts"]["stage1/hsi"]
@@ -229,17 +230,23 @@ def test_killed_run_keeps_its_last_packed_state(fake_repo, tmp_path, monkeypatch
     import signal
     import subprocess
     import sys
+    import time
 
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parents[1]))
+    monkeypatch.setenv("FAKE_ITERS", "100000")
     cfg = runner_cfg(fake_repo, tmp_path, "k", budget_s=600.0)
     code = (f"from pathlib import Path; from chip.pipeline.runner import RunnerConfig, run_pipeline; "
             f"run_pipeline(RunnerConfig(repo=Path({str(fake_repo)!r}), out=Path({str(cfg.out)!r}), "
             f"work=Path({str(cfg.work)!r}), device='cpu', budget_s=600, save_every_s=0.5, min_step_s=1, "
             f"only=('stage1/hsi',)))")  # fmt: skip
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=fake_repo, start_new_session=True)
-    try:
-        proc.wait(20.0)
-    except subprocess.TimeoutExpired:
+    manifest = cfg.out / "MANIFEST.json"
+    try:  # kill the runner once it has packed a partial state (at most 120 s on a loaded machine)
+        for _ in range(1200):
+            if manifest.is_file() and "stage1/hsi" in manifest.read_text():
+                break
+            time.sleep(0.1)
+        time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     finally:  # the stand-in trainer runs in its own session: end it too
