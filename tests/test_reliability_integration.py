@@ -76,8 +76,8 @@ def test_eval_split_is_validated_and_training_refuses_real_heldout(corpus, tmp_p
         validate_eval_config(config("eval", "split=real"))
     assert "field 'split': expected one of ['train', 'real_heldout'], got 'real'" in str(e.value)
     with pytest.raises(ConfigError) as e:
-        run(config("train", "stage=1", "expert=locomotion", "split=real_heldout", "device=cpu",
-                   f"corpus={corpus}", f"run_dir={tmp_path / 'r'}"), "train")  # fmt: skip
+        run(config("train", "stage=1", "expert=locomotion", "split=real_heldout", "device=cpu", "num_envs=2",
+                   "max_iterations=1", f"corpus={corpus}", f"run_dir={tmp_path / 'r'}"), "train")  # fmt: skip
     assert "field 'split': training uses only split=train" in str(e.value) and "\n" not in str(e.value)
     assert not (tmp_path / "r").exists()  # refused before any work
     s2 = config("train_stage2", "stage=2", "num_envs=4", "split=real_heldout")
@@ -161,8 +161,11 @@ def test_stage2_fresh_run_into_a_run_dir_with_a_run_is_refused(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.yaml").write_text("old: run\n")
+    tiny = ["num_envs=2", "max_iterations=1", "distill.num_steps_per_env=2", "distill.minibatch_size=4",
+            "student.encoder_hidden=[16]", "student.decoder_hidden=[16]", "student.n_codes=8", "prior.d_model=16",
+            "prior.n_heads=2", "prior.d_ff=16", "prior.n_layers=1", "prior.tokenizer_hidden=16"]  # fmt: skip
     cfg = config("train_stage2", "stage=2", "experts=checkpoints", f"corpus={corpus}", f"run_dir={run_dir}",
-                 "device=cpu", "num_envs=2")  # fmt: skip
+                 "device=cpu", *tiny)  # fmt: skip
     with pytest.raises(OutputExists, match="already holds a run"):
         run(cfg, "train")
     assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written, nothing locked
