@@ -9,7 +9,7 @@ import torch
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import EpisodeEnd
 from chip.envs.tasks.registry import task_class, task_config
-from chip.stages.stage3 import markdown_table, summarize
+from chip.eval.tasks import markdown_table, summarize
 
 
 def task_rewards(task: str) -> dict:

@@ -2,7 +2,7 @@
 
 Wiring only: the Stage-II parts (``chip.policies.skill``), the registered task's env (``chip.envs.tasks``), one
 ``SkillTokenPolicy`` (token head π_φ + frozen decoder), ``chip.algorithms.post_training``, the checkpoint, then
-``evaluate`` (the paper's Succ / Dist / Coll / Fail). Choices are listed in docs/stage3.md.
+``evaluate`` (the loop and the paper's Succ / Dist / Coll / Fail: ``chip.eval.tasks``; the report files here). Choices are listed in docs/stage3.md.
 
 One control step, training and evaluation alike (the env provides the context tokens and the s^prop history as
 its observation groups ``context`` and ``proprio_history``):
@@ -24,11 +24,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from chip import REPO_ROOT
 from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
-from chip.envs.tasks.command import EpisodeEnd
 from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
+from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
 from chip.policies.policy import load_checked
 from chip.policies.skill import STAGE2_KIND, load_stage2_models
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
@@ -246,79 +246,6 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
 
 
 # ------------------------------------------------------------------------------------------- evaluate
-@torch.inference_mode()
-def rollouts(env, policy: SkillTokenPolicy, scenes: torch.Tensor, seed: int, video=None) -> list:
-    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode, its
-    success and Dist by the task's own metric (``env.command.outcome``). ``video`` (a ``GoalVideo`` of world 0)
-    records the first wave's world 0 until its episode ends."""
-    n, dev, rows, cmd = env.num_envs, env.device, [], env.command
-    gen = torch.Generator(device=dev).manual_seed(seed)
-    waves, t0 = scenes.split(n), time.time()
-    for w, wave in enumerate(waves):
-        e = wave.numel()
-        obs = env.reset_and_observe(torch.arange(e, device=dev), scene_ids=wave.to(dev))
-        alive = torch.zeros(n, dtype=torch.bool, device=dev)
-        alive[:e] = True
-        z = lambda dt=torch.float32: torch.zeros(n, dtype=dt, device=dev)  # noqa: E731
-        frames, coll, d_nav, d_obj = z(), z(), z(), z()
-        fell, reached, bad = z(torch.bool), z(torch.bool), z(torch.bool)
-        for _ in range(env.max_episode_length + 1):
-            if video is not None and bool(alive[0]) and len(rows) == 0:
-                video.capture_task()
-            obs, _, dones, _ = env.step(policy.act(obs, gen))
-            m = cmd.metrics  # this step's values, before any reset
-            frames += alive.float()
-            coll += (alive & m["collision_frame"]).float()
-            fell |= alive & m["fallen"]
-            bad |= alive & env.failed
-            reached |= alive & m["nav_success"]
-            d_nav = torch.where(alive, m["d_nav"], d_nav)
-            d_obj = torch.where(alive, m["d_obj_xy"], d_obj)
-            alive &= ~dones
-            if not bool(alive.any()):
-                break
-        success, dist = cmd.outcome(EpisodeEnd(reached, d_nav, d_obj, fell, env.cfg.success_radius))
-        for i in range(e):
-            rows.append({"scene": cmd.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
-                         "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
-                         "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
-                         "nav_reached": bool(reached[i])})  # fmt: skip
-        per_wave = (time.time() - t0) / (w + 1)
-        print(f"[stage3] eval wave {w + 1}/{len(waves)}: {len(rows)}/{scenes.numel()} episodes · "
-              f"{per_wave:.1f} s/wave · ETA {format_duration(per_wave * (len(waves) - w - 1))}", flush=True)
-    return rows
-
-
-def eval_protocol(num_episodes: int, rooms: int, device: str, full: bool) -> tuple[int, str]:
-    """(episodes, description): ``num_episodes`` if set; else the paper's 100 per room on CUDA or with ``full``,
-    1 per room on the CPU (a run of minutes)."""
-    if num_episodes:
-        return num_episodes, f"{num_episodes} episodes (num_episodes=)"
-    if full or device != "cpu":
-        return 100 * rooms, "full: 100 episodes per room (the paper's protocol)"
-    return rooms, "quick: 1 episode per room (the CPU default; full_protocol=true for the paper's 100 per room)"
-
-
-def summarize(rows: list[dict]) -> dict:
-    """The paper's metrics over episodes: Succ (%), Dist (m), Coll (fraction of frames), Fail (%)."""
-    k = max(len(rows), 1)
-    return {"episodes": len(rows), "succ_pct": 100.0 * sum(r["success"] for r in rows) / k,
-            "dist_m": sum(r["dist_m"] for r in rows) / k, "coll": sum(r["coll"] for r in rows) / k,
-            "fail_pct": 100.0 * sum(r["fell"] for r in rows) / k,
-            "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k}  # fmt: skip
-
-
-def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
-    """One row in the paper's Table-1 layout: the task's column group (``table_column``; Coll. where
-    ``report_collisions``)."""
-    coll = task_cfg.report_collisions
-    head = ["Succ. ↑", "Dist. ↓"] + (["Coll. ↓"] if coll else []) + ["Fail. ↓"]
-    vals = [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"] + \
-        ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
-    return (f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
-            f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
-
-
 def report_paths(output: str | None, default: Path) -> tuple[Path, Path]:
     """(JSON, markdown) paths of the eval report: ``output=x.md`` names the table (the JSON goes to x.json),
     any other ``output=`` the JSON (the table goes beside it with .md); never one file for both."""
@@ -387,7 +314,14 @@ def evaluate(cfg: DictConfig) -> dict:
         from chip.stages.stage3_video import GoalVideo
 
         video = GoalVideo(env, 0, cfg.video_width, cfg.video_height)
-    rows = rollouts(env, policy, scenes, cfg.seed, video)
+    t0 = time.time()
+
+    def progress(wave: int, waves: int, done: int) -> None:
+        per_wave = (time.time() - t0) / wave
+        print(f"[stage3] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · {per_wave:.1f} s/wave · "
+              f"ETA {format_duration(per_wave * (waves - wave))}", flush=True)
+
+    rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
     per_scene = {}
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)

@@ -1,0 +1,89 @@
+"""Stage-III evaluation: rollouts of a ``SkillTokenPolicy`` in a task env and the paper's metrics (Sec. 4, Table 1).
+
+``rollouts`` runs one episode per requested room, ``env.num_envs`` at a time; success and Dist are the task's own
+(``env.command.outcome``), Coll. the fraction of frames with a non-foot body pushing furniture, Fail. a fall.
+``summarize`` averages them; ``markdown_table`` is one row in the task's Table-1 column group.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from chip.envs.tasks.command import EpisodeEnd
+from chip.envs.tasks.registry import TaskConfig
+
+
+@torch.inference_mode()
+def rollouts(env, policy, scenes: torch.Tensor, seed: int, video=None,
+             progress: Callable[[int, int, int], None] | None = None) -> list:  # fmt: skip
+    """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode, its
+    success and Dist by the task's own metric (``env.command.outcome``). ``policy.act(obs, generator)`` gives the
+    actions (a ``SkillTokenPolicy``); ``video`` (a ``GoalVideo`` of world 0) records the first wave's world 0 until
+    its episode ends; ``progress(wave, waves, episodes done)`` is called after each wave."""
+    n, dev, rows, cmd = env.num_envs, env.device, [], env.command
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    waves = scenes.split(n)
+    for w, wave in enumerate(waves):
+        e = wave.numel()
+        obs = env.reset_and_observe(torch.arange(e, device=dev), scene_ids=wave.to(dev))
+        alive = torch.zeros(n, dtype=torch.bool, device=dev)
+        alive[:e] = True
+        z = lambda dt=torch.float32: torch.zeros(n, dtype=dt, device=dev)  # noqa: E731
+        frames, coll, d_nav, d_obj = z(), z(), z(), z()
+        fell, reached, bad = z(torch.bool), z(torch.bool), z(torch.bool)
+        for _ in range(env.max_episode_length + 1):
+            if video is not None and bool(alive[0]) and len(rows) == 0:
+                video.capture_task()
+            obs, _, dones, _ = env.step(policy.act(obs, gen))
+            m = cmd.metrics  # this step's values, before any reset
+            frames += alive.float()
+            coll += (alive & m["collision_frame"]).float()
+            fell |= alive & m["fallen"]
+            bad |= alive & env.failed
+            reached |= alive & m["nav_success"]
+            d_nav = torch.where(alive, m["d_nav"], d_nav)
+            d_obj = torch.where(alive, m["d_obj_xy"], d_obj)
+            alive &= ~dones
+            if not bool(alive.any()):
+                break
+        success, dist = cmd.outcome(EpisodeEnd(reached, d_nav, d_obj, fell, env.cfg.success_radius))
+        for i in range(e):
+            rows.append({"scene": cmd.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
+                         "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
+                         "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
+                         "nav_reached": bool(reached[i])})  # fmt: skip
+        if progress is not None:
+            progress(w + 1, len(waves), len(rows))
+    return rows
+
+
+def eval_protocol(num_episodes: int, rooms: int, device: str, full: bool) -> tuple[int, str]:
+    """(episodes, description): ``num_episodes`` if set; else the paper's 100 per room on CUDA or with ``full``,
+    1 per room on the CPU (a run of minutes)."""
+    if num_episodes:
+        return num_episodes, f"{num_episodes} episodes (num_episodes=)"
+    if full or device != "cpu":
+        return 100 * rooms, "full: 100 episodes per room (the paper's protocol)"
+    return rooms, "quick: 1 episode per room (the CPU default; full_protocol=true for the paper's 100 per room)"
+
+
+def summarize(rows: list[dict]) -> dict:
+    """The paper's metrics over episodes: Succ (%), Dist (m), Coll (fraction of frames), Fail (%)."""
+    k = max(len(rows), 1)
+    return {"episodes": len(rows), "succ_pct": 100.0 * sum(r["success"] for r in rows) / k,
+            "dist_m": sum(r["dist_m"] for r in rows) / k, "coll": sum(r["coll"] for r in rows) / k,
+            "fail_pct": 100.0 * sum(r["fell"] for r in rows) / k,
+            "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k}  # fmt: skip
+
+
+def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
+    """One row in the paper's Table-1 layout: the task's column group (``table_column``; Coll. where
+    ``report_collisions``)."""
+    coll = task_cfg.report_collisions
+    head = ["Succ. ↑", "Dist. ↓"] + (["Coll. ↓"] if coll else []) + ["Fail. ↓"]
+    vals = [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"] + \
+        ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
+    return (f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
+            f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
