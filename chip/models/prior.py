@@ -9,7 +9,7 @@ queries, i.e. CFG in Stage III).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -23,7 +23,10 @@ from chip.context.tokens import ContextTokenizer
 
 @dataclass
 class PriorConfig:
-    prop_dim: int  # s^prop per frame
+    """Used directly as the run config's ``prior`` entry: the data-given sizes are filled at build time with
+    ``with_dims`` (``prop_dim``, 0 there, from the env; ``n_codes`` from the student's codebook)."""
+
+    prop_dim: int = 0  # s^prop per frame; given by the data
     history: int = 5  # H proprio frames, oldest first, the last one is s_t
     n_codes: int = 1024
     d_model: int = 512
@@ -38,6 +41,10 @@ class PriorConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def with_dims(self, prop_dim: int, n_codes: int | None = None) -> PriorConfig:
+        """This config with the data-given sizes filled in (``n_codes``: the student's codebook size)."""
+        return replace(self, prop_dim=int(prop_dim), n_codes=self.n_codes if n_codes is None else int(n_codes))
+
 
 def modality_dropout(avail: torch.Tensor, p: float, generator: torch.Generator | None = None) -> torch.Tensor:
     """δ (B, M) with each set entry cleared independently with probability p."""
@@ -48,6 +55,8 @@ def modality_dropout(avail: torch.Tensor, p: float, generator: torch.Generator |
 class InteractionPrior(nn.Module):
     def __init__(self, cfg: PriorConfig, schema: ContextSchema | None = None):
         super().__init__()
+        if cfg.prop_dim < 1:
+            raise ValueError(f"PriorConfig.prop_dim: expected >= 1 (given by the data: PriorConfig.with_dims), got {cfg.prop_dim}")
         self.cfg, d = cfg, cfg.d_model
         self.tokenizer = ContextTokenizer(schema, d, cfg.tokenizer_hidden)
         self.prop_norm = EmpiricalNormalization(cfg.prop_dim) if cfg.obs_normalization else nn.Identity()

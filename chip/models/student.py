@@ -8,7 +8,7 @@ decoder is deterministic. L_VQ = L_bc + β · mean ‖z − sg[e_q]‖².
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import torch
 from rsl_rl.modules import EmpiricalNormalization
@@ -27,8 +27,11 @@ def relu_mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequentia
 
 @dataclass
 class StudentConfig:
-    obs_dim: int  # o^E: the Stage-I actor observation (object inputs zero-padded)
-    prop_dim: int  # s^prop
+    """Used directly as the run config's ``student`` entry: the data-given sizes (0 there) are filled at build
+    time with ``with_dims``."""
+
+    obs_dim: int = 0  # o^E: the Stage-I actor observation (object inputs zero-padded); given by the data
+    prop_dim: int = 0  # s^prop; given by the data
     action_dim: int = 29
     encoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
     decoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
@@ -37,6 +40,10 @@ class StudentConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def with_dims(self, obs_dim: int, prop_dim: int) -> StudentConfig:
+        """This config with the data-given sizes filled in."""
+        return replace(self, obs_dim=int(obs_dim), prop_dim=int(prop_dim))
 
     @classmethod
     def from_dict(cls, d: dict) -> StudentConfig:
@@ -48,6 +55,10 @@ class StudentConfig:
 class VQStudent(nn.Module):
     def __init__(self, cfg: StudentConfig):
         super().__init__()
+        for name in ("obs_dim", "prop_dim"):
+            if getattr(cfg, name) < 1:
+                raise ValueError(f"StudentConfig.{name}: expected >= 1 (given by the data: StudentConfig.with_dims), "
+                                 f"got {getattr(cfg, name)}")  # fmt: skip
         self.cfg = cfg
         norm = EmpiricalNormalization if cfg.obs_normalization else (lambda _: nn.Identity())
         self.obs_norm, self.prop_norm = norm(cfg.obs_dim), norm(cfg.prop_dim)
