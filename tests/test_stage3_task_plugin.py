@@ -1,5 +1,5 @@
 """A fourth Stage-III task added in the tests alone: its command + typed config here, its yaml in
-``tests/fixtures/task_plugin/task/``; ``eval.py stage=3 task=hold_position`` then runs end to end with no edit
+``tests/fixtures/task_plugin/task/``; ``eval.py stage=3 task=keep_away`` then runs end to end with no edit
 elsewhere (no branching on task names in the env, the eval's outcome or its table)."""
 
 from __future__ import annotations
@@ -19,43 +19,44 @@ FIXTURES = Path(__file__).parent / "fixtures" / "task_plugin"
 
 
 @dataclass
-class HoldPositionConfig(TaskConfig):
+class KeepAwayConfig(TaskConfig):
     episode_length_s: float = 2.0
-    rewards: dict = field(default_factory=lambda: {"nav_pos": TermConfig(weight=1.0), **shared_penalties()})
+    distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # the region to avoid, from the start [m]
+    rewards: dict = field(default_factory=lambda: {"nav_improve": TermConfig(weight=-1.0), **shared_penalties()})
     terminations: dict = field(default_factory=base_terminations)
-    table_column: str = "Hold pos."
+    table_column: str = "Keep away"
     report_collisions: bool = False
 
 
-@register_task("hold_position", HoldPositionConfig)
-class HoldPositionCommand(TaskCommand):
-    """Stay where the episode started: the target is the start; success = still within the radius, no fall."""
+@register_task("keep_away", KeepAwayConfig)
+class KeepAwayCommand(TaskCommand):
+    """Stay out of a target region 1-2 m away: success = never entered it and no fall (the opposite of
+    navigation's, so an eval that used navigation's metric instead of the task's would be seen)."""
 
     uses_objects = False
     start_phase = NAV
 
     def place(self, env_ids, points, admissible, clearance, generator) -> Placement:
-        plan = self.place_navigation(points, admissible, generator)
-        plan.target = torch.cat((plan.start, torch.zeros_like(plan.start[:, :1])), -1)
-        return plan
+        return self.place_navigation(points, admissible, generator, self.task_cfg.distance)
 
     def outcome(self, ep: EpisodeEnd) -> tuple[torch.Tensor, torch.Tensor]:
-        return (ep.d_nav < ep.radius) & ~ep.fell, ep.d_nav
+        return ~ep.reached & ~ep.fell, ep.d_nav
 
 
 def test_the_fourth_task_is_registered_with_its_typed_config():
-    assert task_class("hold_position") is HoldPositionCommand
-    cfg = task_config("hold_position", {"episode_length_s": 0.5})
-    assert isinstance(cfg, HoldPositionConfig) and cfg.episode_length_s == 0.5 and "nav_pos" in cfg.rewards
-    with pytest.raises(ValueError, match="task_cfg of task='hold_position'"):
-        task_config("hold_position", {"nav_distance": [1.0, 2.0]})  # not a field of its config
-    ep = EpisodeEnd(torch.tensor([False, False]), torch.tensor([0.1, 0.3]), torch.zeros(2), torch.tensor([False, False]), 0.15)
-    assert HoldPositionCommand.outcome(None, ep)[0].tolist() == [True, False]
+    assert task_class("keep_away") is KeepAwayCommand
+    cfg = task_config("keep_away", {"episode_length_s": 0.5})
+    assert isinstance(cfg, KeepAwayConfig) and cfg.episode_length_s == 0.5 and "nav_improve" in cfg.rewards
+    with pytest.raises(ValueError, match="task_cfg of task='keep_away'"):
+        task_config("keep_away", {"nav_distance": [1.0, 2.0]})  # not a field of its config
+    ep = EpisodeEnd(torch.tensor([True, False, False]), torch.tensor([0.1, 0.3, 2.0]), torch.zeros(3),
+                    torch.tensor([False, False, True]), 0.15)  # fmt: skip
+    assert KeepAwayCommand.outcome(None, ep)[0].tolist() == [False, True, False]
 
 
 def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
-    """``task=hold_position`` through the Hydra group (the fixture dir on the search path) → a full Stage-III
-    evaluation of the pretrained prior: its episode length, its success metric, its table column."""
+    """``task=keep_away`` through the Hydra group (the fixture dir on the search path) → a full Stage-III
+    evaluation of the pretrained prior: its episode length, its placement, its success metric, its table column."""
     from hydra import compose, initialize_config_dir
     from test_stage3_cli import tiny_stage2_checkpoint
 
@@ -65,18 +66,20 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
 
     prior = tiny_stage2_checkpoint(tmp_path / "stage2")
     register_stage3_configs()
-    out = tmp_path / "hold.json"
+    out = tmp_path / "keep_away.json"
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         cfg = compose(config_name="eval_stage3", overrides=[f"hydra.searchpath=[file://{FIXTURES}]", "stage=3",
-                      "task=hold_position", f"prior={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
+                      "task=keep_away", f"prior={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
                       "scenes=[room_000]", f"output={out}"])  # fmt: skip
-    assert cfg.task == "hold_position" and cfg.task_cfg.episode_length_s == 0.1  # from its yaml
+    assert cfg.task == "keep_away" and cfg.task_cfg.episode_length_s == 0.1  # from its yaml
     report = run(cfg, "eval")
-    assert report["task"] == "hold_position" and report["episode_length_s"] == 0.1
+    assert report["task"] == "keep_away" and report["episode_length_s"] == 0.1
     assert report["summary"]["episodes"] == 2 and all(e["steps"] == 5 for e in report["episodes"])  # 0.1 s / 0.02 s
-    for e in report["episodes"]:  # the task's own metric: Dist = the final base → start distance
-        assert e["success"] == (e["dist_m"] < 0.15 and not e["fell"])
-    assert "| Method | Hold pos.: Succ. ↑ | Dist. ↓ | Fail. ↓ |" in out.with_suffix(".md").read_text()
+    for e in report["episodes"]:  # its placement (target ≥ 1 m away, not reachable in 0.1 s) and its own metric
+        assert 0.9 < e["dist_m"] < 2.1 and not e["nav_reached"]
+        assert e["success"] == (not e["fell"])
+    assert report["summary"]["succ_pct"] == 100.0 - report["summary"]["fail_pct"]
+    assert "| Method | Keep away: Succ. ↑ | Dist. ↓ | Fail. ↓ |" in out.with_suffix(".md").read_text()
 
 
 @pytest.mark.parametrize("task", ["navigation", "relocation", "compositional"])
