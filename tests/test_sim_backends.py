@@ -179,3 +179,16 @@ def test_backends_are_siblings_over_one_base(test_world):
             cls(test_world, 0, device="cpu")
         with pytest.raises(ValueError, match="decimation must be >= 1"):
             cls(test_world, 1, device="cpu", decimation=0)
+
+
+@pytest.mark.parametrize("backend", ["warp", "mujoco"])
+def test_finite_runaway_world_is_a_runaway_failure_of_that_world_only(test_world, backend):
+    """The base's state check: |qvel| > 1e3 with a finite state is a runaway (not non-finite) failure."""
+    sim = make_simulator(test_world, 2, device="cpu", backend=backend)
+    sim.ctrl[:] = STAND
+    sim.qvel[0, 0] = 5e3  # m/s along x: finite, far beyond any motion
+    sim.step()
+    assert sim.bad_worlds.tolist() == [True, False]
+    counts = sim.failure_counts
+    assert counts["runaway"] == 1 and counts["nonfinite"] == 0
+    assert float(sim.qvel[0].abs().max()) == 0.0  # sent home
