@@ -31,7 +31,9 @@ def main() -> None:
         steps = [e["steps"] for e in eps]
         ax.bar(range(len(eps)), steps, color=[COLORS.get(e["termination"], "gray") for e in eps])
         ax.set_title(f"{r.get('expert', path.stem)}: success {100 * r['success_rate']:.0f} %, "
-                     f"MPJPE {r['mean_body_pos_error_m']:.3f} m (iteration {r.get('iteration')})", fontsize=10)  # fmt: skip
+                     f"MPJPE {r['mean_body_pos_error_m']:.3f} m (iteration {r.get('iteration')}; "
+                     f"{len(eps)} of {r.get('num_clips', len(eps))} clips, {r.get('horizon_s', '?')} s, "
+                     f"{r.get('device', '?')})", fontsize=10)  # fmt: skip
         ax.set_ylabel("steps tracked")
         ax.set_xticks(range(len(eps)), [e["clip"].replace("_00", " ") for e in eps], rotation=90, fontsize=6)
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in COLORS.values()]

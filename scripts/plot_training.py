@@ -58,7 +58,8 @@ def grouped_tags(tags: set[str] | list[str], keep: list[str] | None = None) -> l
 
 
 def plot_runs(runs: list[Scalars], labels: list[str], groups: list[tuple[str, list[str]]], out: Path) -> dict:
-    """Draw the panels; returns {"panels": [tag, ...] in drawing order, "rows": int}."""
+    """Draw the panels; returns {"panels": [tag, ...] in drawing order, "positions": {tag: (row, column)},
+    "rows": int}."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,11 +67,12 @@ def plot_runs(runs: list[Scalars], labels: list[str], groups: list[tuple[str, li
 
     rows = sum(math.ceil(len(tags) / COLUMNS) for _, tags in groups)
     fig, axes = plt.subplots(rows, COLUMNS, figsize=(3.3 * COLUMNS, 2.4 * rows), squeeze=False)
-    panels, row = [], 0
+    panels, positions, row = [], {}, 0
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for group, tags in groups:
         for i, tag in enumerate(tags):
-            ax = axes[row + i // COLUMNS, i % COLUMNS]
+            positions[tag] = (row + i // COLUMNS, i % COLUMNS)
+            ax = axes[positions[tag]]
             for k, (scalars, label) in enumerate(zip(runs, labels)):
                 if tag in scalars:
                     steps, values = scalars[tag]
@@ -93,7 +95,7 @@ def plot_runs(runs: list[Scalars], labels: list[str], groups: list[tuple[str, li
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)
     plt.close(fig)
-    return {"panels": panels, "rows": rows}
+    return {"panels": panels, "positions": positions, "rows": rows}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,6 +60,10 @@ def test_draws_one_panel_per_tag_in_group_rows(tmp_path):
     drawn = plot_training.plot_runs(runs, ["a", "b"], groups, out)
     assert drawn["panels"] == [t for _, tags in groups for t in tags] and len(drawn["panels"]) == len(STAGE_TAGS)
     assert drawn["rows"] == 11  # Reward has 6 tags: 2 rows of 5; the 9 other groups one row each
+    pos = drawn["positions"]
+    assert len(set(pos.values())) == len(STAGE_TAGS)  # no two curves share a panel
+    assert pos["Train/mean_reward"] == (0, 1) and pos["Task/success"] == (1, 0)
+    assert pos["Reward/term4"] == (2, 4) and pos["Reward/term5"] == (3, 0) and pos["Error/body_pos"] == (4, 0)
     width, height = Image.open(out).size
     assert (width, height) == (round(3.3 * 5 * 90), round(2.4 * 11 * 90))
 
