@@ -184,7 +184,7 @@ def test_runs_and_reports_never_replace_what_they_did_not_write(stage2_checkpoin
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         with pytest.raises(OutputExists, match="already holds a run"):
             run(compose(config_name="train_stage3", overrides=["stage=3", f"prior={stage2_checkpoint}",
-                                                                f"run_dir={run_dir}", "device=cpu"]), "train")  # fmt: skip
+                                                                f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
         assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written into it
         victim = shutil.copy(stage2_checkpoint, tmp_path / "victim.pt")
         before = Path(victim).read_bytes()
