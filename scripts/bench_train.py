@@ -38,7 +38,7 @@ def bench(backend: str, args) -> dict:
     from chip.algorithms.ppo import PPOConfig
     from chip.envs.tracking.config import TrackingEnvConfig
     from chip.envs.tracking.env import TrackingEnv
-    from chip.envs.tracking.experts import expert_categories
+    from chip.motion.categories import expert_categories
     from chip.motion.library import MotionLibrary
     from chip.motion.synthetic import synthetic_clips
     from chip.stages.stage1 import ChipRunner, load_library, resolve_device, rsl_rl_config

@@ -34,7 +34,7 @@ from chip import REPO_ROOT
 from chip.algorithms.ppo import ChipPPO
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
 from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
-from chip.envs.tracking.experts import expert_categories
+from chip.motion.categories import expert_categories
 from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import TanhMLPModel
 from chip.motion.clip import MotionFormatError
