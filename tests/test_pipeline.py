@@ -273,3 +273,16 @@ def test_compact_state_resumes_real_stage1(tmp_path):
     assert 2 * step(resumed) == step(full)  # fresh moments: one iteration's updates after two iterations' worth
     norm = "obs_normalizer.count"  # the observation normaliser carried over (not restarted)
     assert int(resumed["actor_state_dict"][norm]) > int(full["actor_state_dict"][norm])
+
+
+def test_a_committed_policy_without_state_is_not_replaced_by_a_fresh_run(fake_repo, tmp_path, monkeypatch):
+    """trashcan's committed policy (87 %) has no resumable state: a run from scratch would overwrite it."""
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parents[1]))
+    manifest_with(hsi=BELOW).save(fake_repo / "checkpoints" / "MANIFEST.json")
+    cfg = runner_cfg(fake_repo, tmp_path, "r", budget_s=300.0)
+    run_pipeline(cfg)
+    assert not (cfg.out / "stage1_hsi.tar.gz").exists() and not (cfg.work / "train_hsi.log").exists()
+    assert "no resumable state" in (cfg.out / "pipeline.log").read_text()
+    cfg = runner_cfg(fake_repo, tmp_path, "r2", budget_s=300.0, restart=("stage1/hsi",))
+    run_pipeline(cfg)
+    assert (cfg.out / "stage1_hsi.tar.gz").is_file()  # allowed explicitly: starts over

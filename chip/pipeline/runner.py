@@ -49,6 +49,7 @@ class RunnerConfig:
     max_expert_gpu_s: float = 3600.0
     only: tuple[str, ...] = ()
     skip: tuple[str, ...] = ()
+    restart: tuple[str, ...] = ()  # step keys allowed to start over although a policy without a state is committed
     train_args: tuple[str, ...] = ()  # extra train.py overrides
     commit: str = ""
     device_name: str = ""
@@ -252,7 +253,14 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
                      "(scripts/train.py stage=2/3 by hand; docs/pipeline.md)")  # fmt: skip
             done.add(step.key)
             continue
-        Stage1Step(cfg, step, manifest).run(min(left, cfg.max_step_s) if cfg.max_step_s > 0 else left)
+        runner = Stage1Step(cfg, step, manifest)
+        committed = (manifest.get(1, step.name) or {}).get("files", {}).get("policy")
+        if committed and resume_source(cfg, step, runner.run_dir) is None and step.key not in cfg.restart:
+            say(cfg, f"{step.key}: the committed policy has no resumable state, and a fresh run would replace it "
+                     f"with a policy trained from scratch; skipped (RESTART={step.key} starts over)")  # fmt: skip
+            done.add(step.key)
+            continue
+        runner.run(min(left, cfg.max_step_s) if cfg.max_step_s > 0 else left)
         done.add(step.key)
     (cfg.out / "pipeline.log").write_text("\n".join(cfg.log) + "\n")
     for p in cfg.out.iterdir():
