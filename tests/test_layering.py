@@ -13,15 +13,18 @@ from pathlib import Path
 import pytest
 
 CHIP = Path(__file__).parents[1] / "chip"
-HIGH = {"envs", "policies", "algorithms", "stages", "eval", "pipeline"}
+HIGH = {"envs", "policies", "algorithms", "stages", "eval", "pipeline", "export"}
 FORBIDDEN = {
     "utils": {"*"},
     "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
     "models": HIGH | {"sim"},
-    "policies": {"stages", "eval", "pipeline"}, "algorithms": {"stages", "eval", "envs", "pipeline"},
-    "envs": {"policies", "algorithms", "stages", "eval", "pipeline"}, "stages": {"pipeline"},
+    "policies": {"stages", "eval", "pipeline", "export"}, "algorithms": {"stages", "eval", "envs", "pipeline", "export"},
+    "envs": {"policies", "algorithms", "stages", "eval", "pipeline", "export"}, "stages": {"pipeline", "export"},
+    "eval": {"stages", "pipeline", "export"},
+    # deployment exports sit above the policies and are imported by nothing of chip
+    "export": {"sim", "envs", "algorithms", "stages", "eval", "pipeline"},
     # the runner launches the stages as subprocesses: it imports none of the layers that run them
-    "pipeline": {"sim", "envs", "models", "policies", "algorithms", "stages", "eval"},
+    "pipeline": {"sim", "envs", "models", "policies", "algorithms", "stages", "eval", "export"},
 }  # fmt: skip
 
 
