@@ -82,10 +82,10 @@ def test_floor_penetration_fails(clips):
 def test_joint_limit_violation_fails(clips):
     clip = clips["locomotion"]
     q = clip.joint_pos.copy()
-    q[10:20, 3] = -0.4  # left knee hyper-extended (limit -0.087)
+    q[10:20, 3] = -0.3  # left knee hyper-extended (limit -0.087); a clip refuses > 0.3 rad beyond, quality > 1e-3
     m = check_clip_quality(clip.replace(joint_pos=q))
     assert "joint_limit_violation_max" in m["failures"]
-    assert m["joint_limit_violation_max"] == pytest.approx(0.4 - 0.087, abs=0.01)
+    assert m["joint_limit_violation_max"] == pytest.approx(0.3 - 0.087, abs=0.01)
 
 
 def test_scene_penetration_fails(clips):
