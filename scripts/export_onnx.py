@@ -18,12 +18,9 @@ FIELDS = {"checkpoint": None, "output": None, "verify": "true", "tolerance": "1e
 
 def parse_args(argv: list[str]) -> dict[str, str]:
     """``key=value`` arguments over ``FIELDS``; ValueError (one line) on anything else."""
-    args = dict(FIELDS)
-    for a in argv:
-        key, sep, value = a.partition("=")
-        if not sep or key not in FIELDS:
-            raise ValueError(f"argument {a!r}: expected one of {[f + '=...' for f in FIELDS]}")
-        args[key] = value
+    from chip.utils.config import key_value_args
+
+    args = key_value_args(argv, FIELDS)
     for key in ("checkpoint", "output"):
         if not args[key]:
             raise ValueError(f"field '{key}' is required: python scripts/export_onnx.py checkpoint=PATH output=FILE.onnx")

@@ -170,12 +170,9 @@ def format_table(results: dict[str, dict], tol: Tolerances = TOLERANCES) -> str:
 
 def parse_args(argv: list[str]) -> dict[str, str]:
     """``key=value`` arguments over ``FIELDS``; ValueError (one line) on anything else."""
-    args = dict(FIELDS)
-    for a in argv:
-        key, sep, value = a.partition("=")
-        if not sep or key not in FIELDS:
-            raise ValueError(f"argument {a!r}: expected one of {[f + '=...' for f in FIELDS]}")
-        args[key] = value
+    from chip.utils.config import key_value_args
+
+    args = key_value_args(argv, FIELDS)
     for key in ("clips", "num_envs"):
         if not args[key].isdigit() or (key == "num_envs" and int(args[key]) < 1):
             raise ValueError(f"field '{key}': expected an integer >= {0 if key == 'clips' else 1}, got {args[key]!r}")

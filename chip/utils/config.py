@@ -60,3 +60,16 @@ def bare_argument_error(argv: list[str]) -> str | None:
                     f"it: {key}='{value} {arg}'")
         return f"argument {arg!r} is not key=value (Hydra overrides look like expert=trashcan)"
     return None
+
+
+def key_value_args(argv: list[str], defaults: dict[str, str | None]) -> dict[str, str | None]:
+    """``defaults`` updated with the ``key=value`` arguments ``argv`` of a plain script (no Hydra); a ``ConfigError``
+    (one line) for an argument without ``=`` or with a key not in ``defaults``. The value is everything after the
+    first ``=``; a repeated key keeps its last value."""
+    args = dict(defaults)
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep or key not in defaults:
+            raise ConfigError(f"argument {arg!r}: expected one of {[f + '=...' for f in defaults]}")
+        args[key] = value
+    return args
