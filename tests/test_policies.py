@@ -18,10 +18,15 @@ from chip.motion.synthetic import write_synthetic_corpus
 from chip.policies import ExpertMixture, Policy
 from chip.stages import run
 from chip.stages.config import register_configs
-from chip.stages.stage1 import CHECKPOINT_KIND, load_library, load_policy
+from chip.stages.stage1 import CHECKPOINT_KIND, load_library, make_runner
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 register_configs()
+
+
+def train_overrides(root: Path, corpus: Path) -> list[str]:
+    return ["stage=1", "expert=trashcan", "num_envs=4", "max_iterations=2", "device=cpu", f"corpus={corpus}",
+            f"run_dir={root / 'run'}", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[32,16]"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -29,11 +34,18 @@ def trained(tmp_path_factory) -> tuple[Path, Path]:
     """(run dir, corpus) of a 2-iteration CPU training of the trashcan expert."""
     root = tmp_path_factory.mktemp("policies")
     corpus = write_synthetic_corpus(root / "corpus", ("trashcan",), 2, 1.0)
-    overrides = ["stage=1", "expert=trashcan", "num_envs=4", "max_iterations=2", "device=cpu", f"corpus={corpus}",
-                 f"run_dir={root / 'run'}", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[32,16]"]  # fmt: skip
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        run(compose(config_name="train", overrides=overrides), "train")
+        run(compose(config_name="train", overrides=train_overrides(root, corpus)), "train")
     return root / "run", corpus
+
+
+def training_actor(run_dir: Path, corpus: Path):
+    """The actor as Stage-I training holds it: the rsl-rl runner of ``make_runner`` restored from ``model_1.pt``
+    (what ``resume=`` does), in inference mode; an independent reference for ``Policy.from_checkpoint``."""
+    model = run_dir / "model_1.pt"
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=[*train_overrides(run_dir.parent, corpus), f"resume={model}"])
+    return make_runner(cfg, "cpu", load_checkpoint(model, CHECKPOINT_KIND), None).get_inference_policy()
 
 
 def _env_obs(corpus: Path) -> tuple[TensorDict, TrackingEnv]:
@@ -47,7 +59,7 @@ def test_from_checkpoint_acts_as_the_trained_actor(trained):
     noisy = obs.clone()
     for g in noisy.keys():
         noisy[g] = noisy[g] + torch.randn_like(noisy[g])  # off-reference states too
-    reference = load_policy(load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND), env, "cpu")
+    reference = training_actor(run_dir, corpus)
     assert int(reference.obs_normalizer.count) > 0  # trained normaliser statistics are part of the check
     for file in ("policy.pt", "model_1.pt"):
         policy = Policy.from_checkpoint(run_dir / file, "cpu")

@@ -14,7 +14,6 @@ from cli import run_script as cli
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
-from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.motion.library import MotionLibrary
@@ -22,10 +21,9 @@ from chip.motion.split import is_heldout
 from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
 from chip.stages.config import register_configs
-from chip.stages.stage1 import CHECKPOINT_KIND as STAGE1_KIND
-from chip.stages.stage1 import build_actor
+from chip.stages.stage1 import make_runner
 from chip.stages.stage2 import CHECKPOINT_KIND, push_history
-from chip.utils.checkpoint import load_checkpoint, save_checkpoint
+from chip.utils.checkpoint import load_checkpoint
 
 register_configs()
 EXPERTS = ("locomotion", "trashcan")
@@ -42,17 +40,17 @@ def corpus(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def experts(corpus, tmp_path_factory) -> Path:
-    """``DIR/<expert>/policy.pt`` of two freshly built (random) tiny Stage-I actors, as Stage I writes them."""
+    """``DIR/<expert>/policy.pt`` of two freshly built (random, untrained) tiny Stage-I actors, written by Stage I's
+    own runner (``make_runner`` + ``ChipRunner.write_checkpoint``, as a training run writes them)."""
     root = tmp_path_factory.mktemp("experts")
-    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, "cpu", progress=False), num_envs=2)
-    ppo = PPOConfig(hidden_dims=[16])
     for i, name in enumerate(EXPERTS):
-        torch.manual_seed(i)
-        actor = build_actor(env.get_observations(), ppo, env.num_actions, "cpu")
-        state = {"actor_state_dict": actor.state_dict(), "obs_schema": env.obs_schema, "policy_only": True,
-                 "obs_dims": {g: s["size"] for g, s in env.obs_schema.items()}}  # fmt: skip
-        save_checkpoint(root / name / "policy.pt", state, {"expert": name, "ppo": {"hidden_dims": [16]}},
-                        STAGE1_KIND, 0)  # fmt: skip
+        overrides = ["stage=1", f"expert={name}", f"corpus={corpus}", "num_envs=2", "device=cpu", f"seed={i}",
+                     "ppo.hidden_dims=[16]", "ppo.minibatch_size=2"]  # fmt: skip
+        with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+            cfg = compose(config_name="train", overrides=overrides)
+        runner = make_runner(cfg, "cpu", None, None)
+        runner.write_checkpoint(root / name / "model_0.pt", 0, runner.checkpoint_state())
+        (root / name / "model_0.pt").unlink()  # the teachers' directory holds policy.pt only (Stage II reads it)
     return root
 
 

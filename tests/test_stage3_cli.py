@@ -139,17 +139,16 @@ def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_c
 
 
 def test_content_hash_refuses_a_modified_checkpoint(stage2_checkpoint, tmp_path):
-    from chip.policies.policy import load_checked
     from chip.utils.checkpoint import CheckpointError
 
-    ckpt = load_checked(stage2_checkpoint, "chip.stage2")  # written with a hash: verified
+    ckpt = load_checkpoint(stage2_checkpoint, "chip.stage2")  # written with a hash: verified
     assert len(ckpt["content_sha256"]) == 64
     key = next(k for k, v in ckpt["prior_state_dict"].items() if torch.is_tensor(v) and v.is_floating_point())
     ckpt["prior_state_dict"][key].view(-1)[0] += 1e-3  # one value changed after writing
     bad = tmp_path / "model_0.pt"
     torch.save(ckpt, bad)
     with pytest.raises(CheckpointError, match=r"model_0\.pt: content does not match its sha256"):
-        load_checked(bad, "chip.stage2")
+        load_checkpoint(bad, "chip.stage2")
     out = cli("eval.py", "stage=3", "task=navigation", f"prior={bad}", "device=cpu", full_error=False)
     assert out.returncode == 1 and "content does not match" in out.stderr.splitlines()[-1]
 

@@ -59,7 +59,6 @@ def test_collision_velocity_energy_and_relocation_terms():
     tau = R.pd_torque(torch.tensor([[0.2, 1.0]]), torch.zeros(1, 2), torch.tensor([[1.0, 0.0]]), kp, kd, lim)
     assert torch.allclose(tau, torch.tensor([[1.0, 5.0]]))  # 10·0.2 − 1·1; 10·1 clipped to 5
     assert torch.allclose(R.object_target(torch.tensor([0.0, 0.5])), torch.tensor([1.0, math.exp(-1.0)]))
-    assert R.fallen(torch.tensor([0.19, 0.2, 0.7]), 0.2).tolist() == [True, False, False]
 
 
 def test_task_weights_are_the_papers():

@@ -82,7 +82,7 @@ def test_relocation_success_needs_the_hold_and_a_fall_is_reported():
     assert cmd.phase.tolist() == [RELOC] * 3
     i = torch.arange(3)
     env.sim.object_pos_w[i, cmd.object_index] = cmd.target + torch.tensor([0.1, 0.0, 0.0])  # 0.1 m < 0.15 m
-    env.sim.root_pos[:, 2] = torch.tensor([0.7, 0.7, 0.1])
+    env.sim.root_pos[:, 2] = torch.tensor([0.7, 0.2, 0.19])  # fall_height 0.2: at it is not a fall, below is
     steps = int(round(cmd.task_cfg.hold_s / env.dt))  # 125
     assert cmd.hold_steps == steps == 125
     for k in range(steps):

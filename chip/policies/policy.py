@@ -31,20 +31,10 @@ def group_sizes(ckpt: dict, path: str | Path) -> dict[str, int]:
     return {g: int(s) for g, s in dims.items()}
 
 
-def load_checked(path: str | Path, kind: str, map_location: str = "cpu", note_unhashed: bool = True) -> dict:
-    """``load_checkpoint`` plus the content-hash check (``chip.utils.content_hash``): a mismatch is a
-    ``CheckpointError`` naming the file; a checkpoint without a hash (written before hashes, or by Stage I,
-    which does not write one yet) loads, with a one-line note when ``note_unhashed``."""
-    from chip.utils.content_hash import ContentHashError, verify_content_hash
-
-    ckpt = load_checkpoint(path, kind, map_location=map_location)
-    try:
-        hashed = verify_content_hash(ckpt, path)
-    except ContentHashError as e:
-        raise CheckpointError(str(e)) from None
-    if not hashed and note_unhashed:
-        print(f"[checkpoint] {path} carries no content hash (written before hashes); loaded unverified")
-    return ckpt
+def load_checked(path: str | Path, kind: str, map_location: str = "cpu", note_unhashed: bool = False) -> dict:
+    """Deprecated alias of ``chip.utils.checkpoint.load_checkpoint`` (which verifies the content hash itself),
+    kept only until ``chip/export/onnx.py`` imports ``load_checkpoint``; ``note_unhashed`` is ignored."""
+    return load_checkpoint(path, kind, map_location=map_location)
 
 
 class Policy:
@@ -63,7 +53,7 @@ class Policy:
         from chip.algorithms.ppo import PPOConfig
         from chip.models.actor_critic import TanhMLPModel
 
-        ckpt = load_checked(path, STAGE1_KIND, map_location=device, note_unhashed=False)
+        ckpt = load_checkpoint(path, STAGE1_KIND, map_location=device)
         if "actor_state_dict" not in ckpt:
             raise CheckpointError(f"checkpoint {path}: field 'actor_state_dict' missing")
         sizes = group_sizes(ckpt, path)

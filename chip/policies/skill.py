@@ -15,8 +15,8 @@ from tensordict import TensorDict
 from chip.context import BPS, ContextSchema
 from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
 from chip.models.student import StudentConfig, VQStudent
-from chip.policies.policy import ACTOR_GROUPS, load_checked
-from chip.utils.checkpoint import CheckpointError
+from chip.policies.policy import ACTOR_GROUPS
+from chip.utils.checkpoint import CheckpointError, load_checkpoint
 
 STAGE2_KIND = "chip.stage2"  # = chip.stages.stage2.CHECKPOINT_KIND (stages sit above policies)
 MODEL_FIELDS = ("student_state_dict", "prior_state_dict", "bps_state_dict", "context_schema", "student_config",
@@ -72,7 +72,7 @@ class StudentPolicy:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> StudentPolicy:
-        student, _, _, _ = load_stage2_models(load_checked(path, STAGE2_KIND, map_location=device), device)
+        student, _, _, _ = load_stage2_models(load_checkpoint(path, STAGE2_KIND, map_location=device), device)
         return cls(student)
 
     @torch.inference_mode()
@@ -98,7 +98,7 @@ class PriorPolicy:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> PriorPolicy:
-        return cls(*load_stage2_models(load_checked(path, STAGE2_KIND, map_location=device), device))
+        return cls(*load_stage2_models(load_checkpoint(path, STAGE2_KIND, map_location=device), device))
 
     @torch.inference_mode()
     def logits(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:

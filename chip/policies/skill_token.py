@@ -23,9 +23,8 @@ from torch import nn
 from chip.context import BPS, ContextSchema
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
 from chip.models.student import VQStudent
-from chip.policies.policy import load_checked
 from chip.policies.skill import STAGE2_KIND, decode_current, load_stage2_models, sample_tokens
-from chip.utils.checkpoint import CheckpointError, written_kind
+from chip.utils.checkpoint import CheckpointError, load_checkpoint, written_kind
 
 STAGE3_KIND = "chip.stage3"  # = chip.stages.stage3.CHECKPOINT_KIND (stages sit above policies)
 HISTORY_GROUP, CONTEXT_GROUP = "proprio_history", "context"  # the observation groups the policy reads
@@ -115,11 +114,11 @@ class SkillTokenPolicy(nn.Module):
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", **kwargs) -> SkillTokenPolicy:
         """Load a ``chip.stage3`` (post-trained π_φ) or ``chip.stage2`` (the prior) checkpoint; ``kwargs``:
         ``temperature``, ``guidance_weight``."""
-        kind = written_kind(path) if Path(path).is_file() else STAGE3_KIND  # a missing file: load_checked says so
+        kind = written_kind(path) if Path(path).is_file() else STAGE3_KIND  # a missing file: load_checkpoint says so
         if kind not in (STAGE2_KIND, STAGE3_KIND):
             raise CheckpointError(f"checkpoint {path} is of kind {kind!r}; a skill-token policy loads "
                                   f"{STAGE3_KIND!r} or {STAGE2_KIND!r}")  # fmt: skip
-        return cls.from_state(load_checked(path, kind, map_location=device), device, **kwargs)
+        return cls.from_state(load_checkpoint(path, kind, map_location=device), device, **kwargs)
 
 
 def load_token_head(ckpt: dict, key: str) -> InteractionPrior:

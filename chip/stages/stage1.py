@@ -34,9 +34,9 @@ from chip import REPO_ROOT
 from chip.algorithms.ppo import ChipPPO
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
 from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
-from chip.motion.categories import expert_categories
 from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import TanhMLPModel
+from chip.motion.categories import expert_categories
 from chip.motion.clip import MotionFormatError
 from chip.motion.library import CorpusError
 from chip.stages.config import validate_eval_config, validate_train_config
@@ -490,25 +490,6 @@ def save_on_interrupt(runner: ChipRunner, run_dir: Path, resumed_from: str | Non
 
 
 # ------------------------------------------------------------------------------------------- evaluate
-def build_actor(obs, ppo, num_actions: int, device: str):
-    """The Stage-I actor network for observations ``obs`` (a ``PPOConfig``-shaped ``ppo``)."""
-    cfg = rsl_rl_config(ppo, 1, 1)
-    actor_cfg = {k: v for k, v in cfg["actor"].items() if k != "class_name"}
-    return TanhMLPModel(obs, cfg["obs_groups"], "actor", num_actions, **actor_cfg).to(device)
-
-
-def load_policy(ckpt: dict, env: TrackingEnv, device: str):
-    """The deterministic actor of a Stage-I checkpoint built against a live env, in eval mode (an independent
-    reference for ``chip.policies.Policy.from_checkpoint`` in tests/test_policies.py; eval uses ``Policy``)."""
-    from chip.algorithms.ppo import PPOConfig
-
-    ppo = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PPOConfig), ckpt["config"].get("ppo", {})))
-    actor = build_actor(env.get_observations(), ppo, env.num_actions, device)
-    actor.load_state_dict(ckpt["actor_state_dict"], strict=True)
-    actor.eval()
-    return actor
-
-
 def check_eval_outputs(out: Path, video: Path | None) -> None:
     """Refuse (one line) an eval output that would replace a file of another kind or cannot be written."""
     refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)

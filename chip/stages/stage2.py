@@ -34,7 +34,6 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
-from chip.policies.policy import load_checked
 from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
 from chip.stages.config import validate_stage2_config, validate_stage2_eval_config
 from chip.stages.run_control import (
@@ -50,12 +49,12 @@ from chip.utils.checkpoint import (
     RunDirLock,
     check_writable_dir,
     clean_stale_tmp,
+    load_checkpoint,
     refuse_existing_run,
     refuse_to_replace,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
-from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage2"
 EVAL_KIND = "chip.eval.stage2"  # the ``kind`` field of eval reports (an output= may replace only one of these)
@@ -269,7 +268,6 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
         state["optimizer_state_dict"] = optimizer.state_dict()
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
     state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
-    state = with_content_hash(state, CHECKPOINT_KIND, iteration, run_config)
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -288,7 +286,7 @@ def train(cfg: DictConfig) -> Path:
     device = resolve_device(cfg.device)
     announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage2_config(cfg)
-    ckpt = load_checked(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
     if ckpt is not None and "optimizer_state_dict" not in ckpt:
         raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
                               "start a new run, or pass it to eval instead")  # fmt: skip
@@ -516,7 +514,7 @@ def evaluate(cfg: DictConfig) -> dict:
     refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
     check_writable_dir(out.parent, "eval output directory")
     device = resolve_device(cfg.device)
-    ckpt = load_checked(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
+    ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     student, prior, bps, schema = load_models(ckpt, device)
     teachers = tuple(ckpt["teachers"])

@@ -29,7 +29,6 @@ from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
-from chip.policies.policy import load_checked
 from chip.policies.skill import STAGE2_KIND, load_stage2_models
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import (
@@ -49,12 +48,12 @@ from chip.utils.checkpoint import (
     atomic_write_text,
     check_writable_dir,
     clean_stale_tmp,
+    load_checkpoint,
     refuse_existing_run,
     refuse_to_replace,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
-from chip.utils.content_hash import with_content_hash
 
 CHECKPOINT_KIND = "chip.stage3"
 REPORT_KIND = "chip.eval.stage3"  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
@@ -130,7 +129,7 @@ def train(cfg: DictConfig) -> Path:
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    ckpt = load_checked(_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    ckpt = load_checkpoint(_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
     if ckpt is not None and ckpt["task"] != cfg.task:
         raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
     if cfg.run_dir:
@@ -145,7 +144,7 @@ def train(cfg: DictConfig) -> Path:
 
     # the Stage-II parts (a Stage-III checkpoint carries them too); the token head π_φ: a copy of the prior or
     # the checkpoint's post-trained weights
-    ckpt2 = ckpt if ckpt is not None else load_checked(_path(cfg.prior), STAGE2_KIND, map_location=device)
+    ckpt2 = ckpt if ckpt is not None else load_checkpoint(_path(cfg.prior), STAGE2_KIND, map_location=device)
     student, prior, bps, schema = load_stage2_models(ckpt2, device)
     head = copy.deepcopy(prior) if ckpt is None else load_token_head(ckpt, "policy_state_dict").to(device)
     policy = SkillTokenPolicy(head, student, schema, bps)
@@ -241,7 +240,6 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "text_trained": bool(ckpt2.get("text_trained", False)),
              "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
-    state = with_content_hash(state, CHECKPOINT_KIND, iteration, run_config)
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -275,7 +273,7 @@ def evaluate(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
     if cfg.checkpoint:
-        ckpt = load_checked(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
+        ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
         policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), f"CHIP (post-trained on {ckpt['task']})"
         env_node = dict(ckpt["config"].get("env", {}))
         task_node = dict(ckpt["config"].get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
@@ -283,7 +281,7 @@ def evaluate(cfg: DictConfig) -> dict:
             env_node.update(episode_length_s=0.0, rewards={}, terminations={})
         prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
     else:
-        ckpt = load_checked(_path(cfg.prior), STAGE2_KIND, map_location=device)
+        ckpt = load_checkpoint(_path(cfg.prior), STAGE2_KIND, map_location=device)
         policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), "Pretrained prior only"
         env_node, task_node, prompts = {}, {}, None
         out_dir = Path(cfg.prior).resolve().parent

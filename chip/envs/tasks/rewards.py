@@ -66,7 +66,3 @@ def object_target(d3: torch.Tensor, scale: float = 0.5) -> torch.Tensor:
     """r_target = exp(−d_3D / 0.5) (N,) of the 3-D object–target distance (N,)."""
     return torch.exp(-d3 / scale)
 
-
-def fallen(base_height: torch.Tensor, threshold: float) -> torch.Tensor:
-    """(N,) bool: the base (pelvis) is below ``threshold`` m."""
-    return base_height < threshold
