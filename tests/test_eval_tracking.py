@@ -62,3 +62,33 @@ def test_success_fall_and_errors_match_a_hand_count():
     assert report["mean_body_pos_error_global_m"] == pytest.approx(2 * frame_mean, rel=1e-5)
     assert report["mean_anchor_error_m"] == pytest.approx(0.5 * frame_mean, rel=1e-5)
     assert len(env.actions) == 4 + 1  # batch 1 (clips 0, 1) runs 4 steps; batch 2 (clip 2, padded) stops after 1
+
+
+class CountingRecorder:
+    """Stands in for chip.eval.video.VideoRecorder: counts frames, records the fps it is saved at."""
+
+    def __init__(self, sim, env_id, width, height):
+        self.ok, self.frames, self.fps = True, 0, None
+
+    def capture(self):
+        self.frames += 1
+
+    def save(self, path, fps):
+        self.fps, CountingRecorder.last = fps, self
+        return path
+
+
+def test_video_renders_at_most_25_fps_of_simulated_time(monkeypatch, tmp_path):
+    from chip.eval import tracking, video
+
+    from chip.eval.tracking import video_frame_stride
+
+    assert [video_frame_stride(dt) for dt in (0.02, 0.04, 0.005, 0.03, 0.25)] == [2, 1, 8, 2, 1]  # ceil(1/(25 dt))
+    monkeypatch.setattr(video, "VideoRecorder", CountingRecorder)
+    env = ScriptedEnv()
+    env.dt, env.sim = 0.02, None  # 50 Hz control: every 2nd step rendered; clip 0 ends at the 1 s horizon = 50 steps
+    env.lib.clip_length_s = torch.tensor([4.0, 4.0, 4.0])
+    tracking.evaluate_tracking(env, lambda obs: torch.zeros(obs.shape[0], 29), 1, horizon_s=1.0,
+                               video_path=tmp_path / "v.mp4")  # fmt: skip
+    rec = CountingRecorder.last
+    assert rec.frames == 25 and rec.fps == pytest.approx(25.0)  # the video still plays in real time

@@ -18,6 +18,13 @@ import torch
 
 from chip.utils.checkpoint import atomic_write_text, clean_stale_tmp
 
+VIDEO_MAX_FPS = 25.0  # software GL renders a frame in 0.3-0.6 s on 2 cores: a 50 Hz control rate is rendered at 25 fps
+
+
+def video_frame_stride(control_dt: float, max_fps: float = VIDEO_MAX_FPS) -> int:
+    """Render every k-th control step so the video has at most ``max_fps`` frames per second of simulated time."""
+    return max(1, math.ceil(1.0 / (control_dt * max_fps) - 1e-9))
+
 
 @torch.inference_mode()
 def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_path: Path | None = None,
@@ -38,6 +45,7 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
         from chip.eval.video import VideoRecorder
 
         recorder = VideoRecorder(env.sim, 0, *video_size)
+        stride = video_frame_stride(env.dt)
         if not recorder.ok:
             print(f"[video] skipped: {recorder.reason}")
     bar = tqdm(total=num_episodes, desc="evaluating", unit="episode")
@@ -65,7 +73,7 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
             fell |= term & env.last_reasons["anchor_height"]
             for i, r in enumerate(env.last_reasons.values()):
                 reason_ids = torch.where(term & r & (reason_ids < 0), i, reason_ids)
-            if recorder is not None and bool(alive[0]) and start == 0:
+            if recorder is not None and bool(alive[0]) and start == 0 and step % stride == 0:
                 recorder.capture()
             alive &= ~(dones | (step + 1 >= steps_needed))
             if not bool(alive.any()):
@@ -101,7 +109,7 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
         "episodes": per_episode,
     }
     if recorder is not None and recorder.ok:
-        saved = recorder.save(video_path, fps=1.0 / env.dt)
+        saved = recorder.save(video_path, fps=1.0 / (env.dt * stride))
         report["video"] = str(saved) if saved else None
     return report
 
