@@ -1,14 +1,19 @@
-"""Stage-III reward terms against hand computations; Succ/Dist bookkeeping of finished rollouts (pure torch)."""
+"""Stage-III reward terms against hand computations (the pure functions, and the registered terms on a stand-in
+command that has only the typed ``GoalCommand`` properties); Succ/Dist bookkeeping of finished rollouts."""
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import torch
 
 from chip.envs.tasks import rewards as R
-from chip.envs.tasks.command import EpisodeEnd
+from chip.envs.tasks.command import NAV, RELOC, EpisodeEnd
+from chip.envs.tasks.config import navigation_rewards, relocation_rewards
 from chip.envs.tasks.registry import task_class, task_config
+from chip.envs.tasks.terms import register_task_terms
+from chip.envs.terms import TermConfig, bind_rewards, bind_terminations
 from chip.eval.tasks import markdown_table, summarize
 
 
@@ -98,3 +103,55 @@ def test_table_columns_come_from_the_task_config():
     rel = markdown_table(task_config("relocation"), summary, "X")  # the paper's relocation column has no Coll.
     assert rel.splitlines()[0] == "| Method | Object Reloc.: Succ. ↑ | Dist. ↓ | Fail. ↓ |"
     assert rel.splitlines()[2] == "| X | 50.0 | 0.25 | 10.0 |"
+
+
+def goal_env() -> SimpleNamespace:
+    """3 envs: a stand-in command with the ``GoalCommand`` properties only (no ``metrics``: a term reading the
+    dict fails) and a stand-in sim. Env 0 navigates inside its region (and switches to phase 1 this step), env 1 relocates and fell, env 2 navigates
+    outside its region, fell, moves fast and pushes furniture."""
+    n, j, lb = 3, 29, 30
+    cmd = SimpleNamespace(
+        uses_objects=True, step_phase=torch.tensor([NAV, RELOC, NAV]), phase=torch.tensor([RELOC, RELOC, NAV]),
+        nav_distance=torch.tensor([0.1, 1.0, 1.15]), nav_distance_prev=torch.tensor([0.3, 1.0, 1.0]),
+        in_nav_region=torch.tensor([True, False, False]), nav_radius=torch.full((n,), 0.15),
+        object_distance=torch.tensor([0.5, 0.2, 0.0]), object_distance_prev=torch.tensor([0.5, 0.7, 0.0]),
+        nav_success=torch.tensor([True, False, False]), reloc_success=torch.tensor([False, True, False]),
+        fallen=torch.tensor([False, True, True]), scene_force=torch.zeros(n, lb),
+        box_pos=torch.tensor([[[0.0, 0.0, 0.5]]]).repeat(n, 1, 1), box_half=torch.full((n, 1, 3), 0.5),
+        box_yaw=torch.zeros(n, 1), box_valid=torch.tensor([[True], [False], [False]]),
+        object_index=torch.zeros(n, dtype=torch.long), kp=torch.full((j,), 10.0), kd=torch.ones(j),
+        effort=torch.full((j,), 5.0))  # fmt: skip
+    cmd.scene_force[1:, 3] = 2.0  # body 3 (undesired) pushes furniture in envs 1 and 2
+    sim = SimpleNamespace(root_lin_vel_w=torch.tensor([[0.3, 0.4, 0.0], [3.0, 0.0, 0.0], [3.0, 0.0, 0.0]]),
+                          joint_pos=torch.zeros(n, j), joint_vel=torch.zeros(n, j), ctrl=torch.zeros(n, j),
+                          body_pos_w=torch.full((n, lb, 3), 50.0))  # fmt: skip
+    sim.joint_pos[0, 0] = 0.5
+    sim.ctrl[0, 0], sim.joint_vel[0, 0] = 0.2, 0.5
+    sim.body_pos_w[:, 5] = torch.tensor([0.1, 0.1, 0.5])  # inside env 0's box (the only valid one)
+    undesired = torch.zeros(lb, dtype=torch.bool)
+    undesired[3] = True
+    return SimpleNamespace(command=cmd, sim=sim, default_joint_pos=torch.zeros(j), undesired_contact_bodies=undesired)
+
+
+def test_registered_task_terms_read_the_typed_command_properties():
+    register_task_terms()
+    env = goal_env()
+    rewards = bind_rewards({**navigation_rewards(), **relocation_rewards(), "energy": TermConfig()})
+    got = {t.name: t(env) for t in rewards}
+    e = math.exp
+    expected = {
+        "nav_pos": [1.0, 0.0, e(-2.0)],  # gated to phase 0; exp(−max(d − 0.15, 0)/0.5)
+        "nav_improve": [0.0, 0.0, -0.15],  # zero inside the region
+        "nav_still": [e(-0.5 / 0.25) * e(-0.25), 0.0, 0.0],  # only where d < radius: ‖v_xy‖ 0.5, ‖q − q0‖² 0.25
+        "nav_collision": [1.0, 0.0, 1.0],  # env 0 intersects its box, env 2 pushes with an undesired body
+        "nav_root_velocity": [0.0, 0.0, 1.0],  # 3 m/s > 2 m/s in phase 0 only
+        "nav_success": [1.0, 0.0, 0.0], "nav_failure": [0.0, 0.0, 1.0],
+        "reloc_target": [0.0, e(-0.2 / 0.5), 0.0], "reloc_improve": [0.0, 0.5, 0.0],
+        "reloc_success": [0.0, 1.0, 0.0], "reloc_failure": [0.0, 1.0, 0.0],
+        "energy": [abs((10 * (0.2 - 0.5) - 1 * 0.5) * 0.5), 0.0, 0.0],  # |τ q̇|, τ = k_p (q* − q) − k_d q̇
+    }  # fmt: skip
+    assert set(got) == set(expected)
+    for name, want in expected.items():
+        assert torch.allclose(got[name], torch.tensor(want), atol=1e-6), (name, got[name])
+    terms = {t.name: t(env) for t in bind_terminations({"fall": TermConfig(), "reloc_done": TermConfig()})}
+    assert terms["fall"].tolist() == [False, True, True] and terms["reloc_done"].tolist() == [False, True, False]

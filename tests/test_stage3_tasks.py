@@ -61,13 +61,20 @@ def test_compositional_switches_once_when_the_base_reaches_the_object():
     env.sim.root_pos[0, :2] = obj[0, :2] + torch.tensor([reach[0] - 0.01, 0.0])
     env.sim.root_pos[1, :2] = obj[1, :2] + torch.tensor([0.0, reach[1] + 0.01])
     cmd.compute_metrics(cmd.next_target())
-    assert cmd.metrics["nav_success"].tolist() == [True, False, False]
-    assert cmd.metrics["phase"].tolist() == [NAV, NAV, NAV]  # the step's rewards are the navigation phase's
+    from chip.envs.commands import Command, GoalCommand
+
+    assert isinstance(cmd, Command) and isinstance(cmd, GoalCommand)  # the typed properties the terms read
+    for key, name in (("phase", "step_phase"), ("d_nav", "nav_distance"), ("d_nav_prev", "nav_distance_prev"),
+                      ("in_nav", "in_nav_region"), ("d_obj", "object_distance"), ("nav_success", "nav_success"),
+                      ("reloc_success", "reloc_success"), ("fallen", "fallen"), ("scene_force", "scene_force")):
+        assert cmd.metrics[key] is getattr(cmd, name), key  # metrics (logs, eval) is a view of the same tensors
+    assert cmd.nav_success.tolist() == [True, False, False]
+    assert cmd.step_phase.tolist() == [NAV, NAV, NAV]  # the step's rewards are the navigation phase's
     assert cmd.phase.tolist() == [RELOC, NAV, NAV]
     env.sim.root_pos[0, :2] = obj[0, :2] + 3.0  # walking away again does not switch back
     for _ in range(2):
         cmd.compute_metrics(cmd.next_target())
-        assert cmd.metrics["nav_success"].tolist() == [False, False, False]  # paid once
+        assert cmd.nav_success.tolist() == [False, False, False]  # paid once
     assert cmd.phase.tolist() == [RELOC, NAV, NAV]
     goal = cmd.goal_tensor()
     from chip.context.goal import human_goal, object_goal
@@ -87,8 +94,8 @@ def test_relocation_success_needs_the_hold_and_a_fall_is_reported():
     assert cmd.hold_steps == steps == 125
     for k in range(steps):
         cmd.compute_metrics(cmd.next_target())
-        assert cmd.metrics["reloc_success"].any() == (k == steps - 1), k
-    assert cmd.metrics["fallen"].tolist() == [False, False, True]
+        assert cmd.reloc_success.any() == (k == steps - 1), k
+    assert cmd.fallen.tolist() == [False, False, True]
     env.sim.object_pos_w[0, cmd.object_index[0], 0] += 0.2  # leaving the radius restarts the timer
     cmd.compute_metrics(cmd.next_target())
     assert cmd.hold[0] == 0 and cmd.hold[1] == steps + 1
@@ -101,12 +108,12 @@ def test_navigation_improvement_uses_last_steps_distance():
     step = 0.05 * (cmd.target[:, :2] - env.sim.root_pos[:, :2]) / d0[:, None]
     env.sim.root_pos[:, :2] += step
     cmd.compute_metrics(cmd.next_target())
-    assert torch.allclose(cmd.metrics["d_nav_prev"] - cmd.metrics["d_nav"], torch.full((3,), 0.05), atol=1e-5)
+    assert torch.allclose(cmd.nav_distance_prev - cmd.nav_distance, torch.full((3,), 0.05), atol=1e-5)
     env.sim.root_pos[0, :2] = cmd.target[0, :2] + 0.1  # 0.14 m < 0.15 m: success, paid once
     hits = []
     for _ in range(3):
         cmd.compute_metrics(cmd.next_target())
-        hits.append(cmd.metrics["nav_success"].tolist())
+        hits.append(cmd.nav_success.tolist())
     assert hits == [[True, False, False], [False, False, False], [False, False, False]]
     assert cmd.phase.tolist() == [NAV] * 3  # navigation never switches
 

@@ -1,8 +1,9 @@
 """The command interface the env core and the terms use, as typed protocols (no string-keyed inputs).
 
 ``Command``: what the core calls (``chip.envs.core.Env``). ``TrackingCommand``: the typed properties the
-Stage-I terms (``chip.envs.tracking.terms``) read. ``metrics`` stays a flat ``{name: (N, ...)}`` view for logs
-and evaluation loops (``Env.last_errors``), never a term input.
+Stage-I terms (``chip.envs.tracking.terms``) read; ``GoalCommand``: those the Stage-III task terms
+(``chip.envs.tasks.terms``) read. ``metrics`` stays a flat ``{name: (N, ...)}`` view of the same tensors for
+logs and evaluation loops (``Env.last_errors``, ``chip.eval.tasks``), never a term input.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import torch
 
 from chip.envs.tracking.rewards import TrackingErrors
 
-__all__ = ["Command", "TrackingCommand", "TrackingErrors"]
+__all__ = ["Command", "GoalCommand", "TrackingCommand", "TrackingErrors"]
 
 
 @runtime_checkable
@@ -52,3 +53,35 @@ class TrackingCommand(Command, Protocol):
     def ref_anchor_z(self) -> torch.Tensor: ...  # (N,) reference pelvis height
     @property
     def target_next(self): ...  # MotionFrame at t + Δt (observations)
+
+
+@runtime_checkable
+class GoalCommand(Command, Protocol):
+    """The typed inputs of the Stage-III task terms. Per step (set by ``compute_metrics``, for the step just
+    simulated): the distances, events and the phase it started in; per episode (``resample``): the furniture and
+    the object; fixed (``bind``): the PD gains. N envs, L = 30 bodies, K furniture slots, J = 29 joints."""
+
+    uses_objects: bool  # one of env.objects per env (a relocation phase)
+    phase: torch.Tensor  # (N,) long: the phase of the next step (this step's switch applied); observations
+    step_phase: torch.Tensor  # (N,) long: the phase this step started in (gates the phase's rewards)
+    nav_distance: torch.Tensor  # (N,) planar base → navigation goal [m]
+    nav_distance_prev: torch.Tensor  # (N,) the same, one step earlier (the improvement reward)
+    in_nav_region: torch.Tensor  # (N,) bool: nav_distance < nav_radius
+    nav_radius: torch.Tensor  # (N,) navigation success radius [m]
+    object_distance: torch.Tensor  # (N,) 3-D object → its target [m] (0 without an object)
+    object_distance_prev: torch.Tensor  # (N,) the same, one step earlier
+    nav_success: torch.Tensor  # (N,) bool: the navigation region reached for the first time this episode
+    reloc_success: torch.Tensor  # (N,) bool: the object held within the success radius for hold_s
+    fallen: torch.Tensor  # (N,) bool: the base below fall_height
+    scene_force: torch.Tensor  # (N, L) contact force of each body against furniture [N]
+    box_pos: torch.Tensor  # (N, K, 3) furniture boxes of each env's room
+    box_half: torch.Tensor  # (N, K, 3) half sizes
+    box_yaw: torch.Tensor  # (N, K)
+    box_valid: torch.Tensor  # (N, K) bool
+    object_index: torch.Tensor  # (N,) long index into env.objects (-1: none)
+    kp: torch.Tensor  # (J,) PD stiffness
+    kd: torch.Tensor  # (J,) PD damping
+    effort: torch.Tensor  # (J,) torque limits
+
+    def object_pose(self) -> tuple[torch.Tensor, torch.Tensor]: ...  # (N, 3), (N, 4) world; zeros / identity
+    def goal_tensor(self) -> torch.Tensor: ...  # (N, 10) padded goal of each env's phase (chip.context.goal)

@@ -9,8 +9,9 @@ in ``start_phase`` and may switch in ``next_phase`` (the compositional task, onc
 by the phase the step *started* in, so the navigation success bonus is paid in the switching step.
 
 ``compute_metrics`` (after each sim step) measures the distances, advances the phase and the relocation hold
-timer, and keeps last step's distances for the improvement rewards; ``self.metrics`` holds this step's values
-(rewards, terminations, evaluation). ``outcome`` is the task's success metric over finished episodes.
+timer, and keeps last step's distances for the improvement rewards: this step's values are the typed
+``GoalCommand`` properties (``chip.envs.commands.base``) the terms read; ``self.metrics`` is a flat view of the
+same tensors for logs and evaluation. ``outcome`` is the task's success metric over finished episodes.
 
 A subclass sets ``uses_objects`` / ``start_phase`` and implements ``place``, and may override ``nav_goal_xy``,
 ``next_phase`` and ``outcome``; it registers with ``chip.envs.tasks.registry.register_task`` (docs/stage3.md).
@@ -263,25 +264,31 @@ class TaskCommand:
         return self.target
 
     def compute_metrics(self, target) -> None:
-        """This step's distances, events and the state machine (module docstring); ``self.metrics``."""
+        """This step's distances, events and the state machine (module docstring): the ``GoalCommand`` properties
+        the terms read, and ``self.metrics``, a view of the same tensors for logs and evaluation."""
         sim, c = self.env.sim, self.cfg
         base = sim.root_pos  # (N, 3) pelvis
         obj_pos, _ = self.object_pose()
         phase = self.phase.clone()  # the phase this step started in (gates the rewards)
         d_nav = (base[:, :2] - self.nav_goal_xy(obj_pos)).norm(dim=-1)
         d_obj = (obj_pos - self.target).norm(dim=-1)
-        d_obj_xy = (obj_pos[:, :2] - self.target[:, :2]).norm(dim=-1)
         in_nav = d_nav < self.nav_radius
         nav_success = (phase == NAV) & in_nav & ~self.nav_done
-        in_reloc = (phase == RELOC) & (d_obj < c.success_radius)
-        hold = torch.where(in_reloc, self.hold + 1, 0)
-        scene_force = sim.contact_forces[..., 1]  # (N, L) against furniture
+        hold = torch.where((phase == RELOC) & (d_obj < c.success_radius), self.hold + 1, 0)
+        self.step_phase = phase
+        self.nav_distance, self.nav_distance_prev, self.in_nav_region = d_nav, self.nav_prev.clone(), in_nav
+        self.object_distance, self.object_distance_prev = d_obj, self.obj_prev.clone()
+        self.nav_success = nav_success
+        self.reloc_success = (phase == RELOC) & (hold >= self.hold_steps)
+        self.fallen = base[:, 2] < c.fall_height
+        self.scene_force = sim.contact_forces[..., 1]  # (N, L) against furniture
         self.metrics = {
-            "phase": phase, "d_nav": d_nav, "d_nav_prev": self.nav_prev.clone(), "in_nav": in_nav,
-            "d_obj": d_obj, "d_obj_prev": self.obj_prev.clone(), "d_obj_xy": d_obj_xy,
-            "nav_success": nav_success, "reloc_success": (phase == RELOC) & (hold >= self.hold_steps),
-            "fallen": base[:, 2] < c.fall_height, "scene_force": scene_force,
-            "collision_frame": ((scene_force > 1.0) & ~self.foot).any(-1),  # the paper's Coll. frame
+            "phase": phase, "d_nav": d_nav, "d_nav_prev": self.nav_distance_prev, "in_nav": in_nav,
+            "d_obj": d_obj, "d_obj_prev": self.object_distance_prev,
+            "d_obj_xy": (obj_pos[:, :2] - self.target[:, :2]).norm(dim=-1),
+            "nav_success": nav_success, "reloc_success": self.reloc_success, "fallen": self.fallen,
+            "scene_force": self.scene_force,
+            "collision_frame": ((self.scene_force > 1.0) & ~self.foot).any(-1),  # the paper's Coll. frame
         }  # fmt: skip
         # state for the next step (in place: persistent buffers)
         self.nav_done |= in_nav & (phase == NAV)
@@ -292,8 +299,8 @@ class TaskCommand:
 
     def metrics_log(self) -> dict[str, torch.Tensor]:
         m = self.metrics
-        log = {"Task/nav_distance": m["d_nav"].mean(), "Task/collision_frames": m["collision_frame"].float().mean()}
+        log = {"Task/nav_distance": self.nav_distance.mean(), "Task/collision_frames": m["collision_frame"].float().mean()}
         if self.uses_objects:
-            log["Task/object_distance"] = m["d_obj"].mean()
-            log["Task/relocation_phase"] = (m["phase"] == RELOC).float().mean()
+            log["Task/object_distance"] = self.object_distance.mean()
+            log["Task/relocation_phase"] = (self.step_phase == RELOC).float().mean()
         return log

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import copy
 
-from chip.envs import terms as env_terms
 from chip.envs.core import Env
-from chip.envs.tasks import terms as _terms  # noqa: F401  (the task terms this env's config names)
 from chip.envs.tasks.config import TaskEnvConfig, resolve
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
+from chip.envs.tasks.terms import register_task_terms
 from chip.envs.terms import TermConfig
 
 
@@ -33,8 +32,7 @@ def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "c
         value = getattr(task_cfg, name, None)
         if value is not None and len(value) != 2:
             raise ValueError(f"task_cfg.{name}={list(value)}: expected [min, max] in metres")
-    if hasattr(env_terms, "register_builtin_terms"):  # the shared terms (explicit registration, issue 20)
-        env_terms.register_builtin_terms()
+    register_task_terms()  # the shared and Stage-I terms are registered by every bind_* (chip.envs.terms)
     if context is not None:
         cfg.observations = {**cfg.observations, **skill_observations(history)}
     return Env(cfg, cls(cfg, task_cfg, seed, context), num_envs, device, seed)
