@@ -1,44 +1,16 @@
 #!/usr/bin/env python
 """Evaluate a CHIP checkpoint: ``python scripts/eval.py stage=1 expert=NAME checkpoint=PATH [num_episodes=…
-video=true device=…]`` (schema: ``chip.stages.config.EvalConfig``); writes a JSON report. ``task=…`` without
-``stage=`` means Stage III (``python scripts/eval.py task=compositional``).
-Expected errors (bad config, corpus, clip or checkpoint) print one line ``error: ...`` and exit 1
-(``HYDRA_FULL_ERROR=1`` shows the traceback); an argument that is not ``key=value`` (an unquoted path with
-spaces) is one such line.
+video=true device=…]`` (schemas: ``chip.stages.config.EvalConfig``, ``Stage2EvalConfig``,
+``chip.stages.stage3_config.Stage3EvalConfig``); writes a JSON report. ``task=…`` without ``stage=`` means
+Stage III (``python scripts/eval.py task=compositional``).
+Every user error (an unknown stage, expert, task, split, room or field, a bad value, corpus, clip, checkpoint or
+output, an unquoted path with spaces) prints one line ``error: ...`` and exits 1 (``chip.stages.cli``;
+``HYDRA_FULL_ERROR=1`` shows Hydra's report and the traceback).
 """
 
 import sys
 
-from chip.utils.config import bare_argument_error
-
-if __name__ == "__main__" and (problem := bare_argument_error(sys.argv[1:])) is not None:
-    print(f"error: {problem}", file=sys.stderr)  # before Hydra (its "missing EQUAL" says nothing of quoting)
-    sys.exit(1)
-
-import hydra  # noqa: E402
-from omegaconf import DictConfig  # noqa: E402
-
-from chip import CONFIGS_DIR  # noqa: E402
-from chip.stages.config import register_configs  # noqa: E402
-from chip.stages.stage3_config import register_stage3_configs  # noqa: E402
-
-register_configs()
-register_stage3_configs()
-# ``stage=2`` / ``stage=3`` have their own schemas (chip.stages.config.Stage2EvalConfig, chip.stages.stage3_config);
-# every other stage uses configs/eval.yaml
-STAGE_CONFIGS = {"stage=2": "eval_stage2", "stage=3": "eval_stage3"}
-CONFIG_NAME = next((STAGE_CONFIGS[a] for a in sys.argv[1:] if a in STAGE_CONFIGS), "eval")
-if CONFIG_NAME == "eval" and not any(a.startswith("stage=") for a in sys.argv[1:]) and \
-        any(a.startswith("task=") for a in sys.argv[1:]):  # fmt: skip
-    CONFIG_NAME = "eval_stage3"  # ``task=`` is a Stage-III field: ``eval.py task=compositional`` means stage=3
-
-
-@hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=CONFIG_NAME)
-def main(cfg: DictConfig) -> None:
-    from chip.stages import run_cli
-
-    run_cli(cfg, "eval")
-
+from chip.stages.cli import main
 
 if __name__ == "__main__":
-    main()
+    main("eval", sys.argv[1:])

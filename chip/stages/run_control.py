@@ -116,8 +116,9 @@ def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: 
 
 def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: int | None = None) -> str:
     """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU) in ``cfg``, refuse a ``num_envs`` far beyond
-    the free memory (``check_memory``, when ``num_steps_per_env`` is given) and print (``info`` None or rank 0)
-    one line ``[prefix] device=… · sim backend=… · num_envs=…`` with the reason for each; returns the line."""
+    the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s, as
+    in Stage III) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
+    num_envs=…`` with the reason for each; returns the line."""
     from chip.sim.backends import resolve_backend
 
     why_device = "requested" if cfg.device not in ("auto", None) else \
@@ -131,6 +132,8 @@ def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: 
         why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
     else:
         why_envs = "requested"
+    if num_steps_per_env is None and "ppo" in cfg and "num_steps_per_env" in cfg.ppo:
+        num_steps_per_env = cfg.ppo.num_steps_per_env
     if num_steps_per_env is not None:
         check_memory(cfg.num_envs, num_steps_per_env, device)
     line = (f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "

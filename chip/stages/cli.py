@@ -1,0 +1,165 @@
+"""The command line of ``scripts/train.py`` and ``scripts/eval.py``: every user error is one line ``error: …``.
+
+``main(mode, argv)``, in order, each step before anything heavier:
+1. an argument that is not ``key=value`` (the tail of an unquoted path with spaces): say to quote it;
+2. the stage: ``stage=N`` read with Hydra's own override parser (Hydra refuses an int as a config-group
+   choice, so ``stage=2`` cannot be a group; ``STAGE_CONFIGS`` maps it to the stage's primary config); an unknown
+   stage lists the valid ones; ``task=…`` without ``stage=`` means Stage III (``eval.py task=compositional``);
+3. the composition, once, through Hydra's compose API: an unknown ``expert=`` / ``task=`` lists the files of
+   its config group, an unknown field or a value of the wrong type names the field (Hydra's own report spans
+   up to 13 lines);
+4. fields the stages check only after loading checkpoints or building envs (Stage III's room ``split`` and
+   ``scenes``), then ``chip.stages.run_cli`` (its ``USER_ERRORS``: one line, exit 1) under ``hydra.main``.
+``HYDRA_FULL_ERROR=1`` skips steps 3-4's one-liners (Hydra's full report and tracebacks); with Hydra flags
+(``--cfg job``, ``-m``, ``-cn``) step 3 is left to Hydra.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+
+from chip.utils.config import ConfigError, bare_argument_error, check_choice
+
+STAGES = (1, 2, 3)
+STAGE_CONFIGS = {"train": {1: "train", 2: "train_stage2", 3: "train_stage3"},
+                 "eval": {1: "eval", 2: "eval_stage2", 3: "eval_stage3"}}  # fmt: skip
+SCHEMAS = {"train": {1: "TrainConfig", 2: "Stage2Config", 3: "Stage3Config"},
+           "eval": {1: "EvalConfig", 2: "Stage2EvalConfig", 3: "Stage3EvalConfig"}}  # fmt: skip
+
+
+def fail(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(1)
+
+
+def full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR") == "1"
+
+
+def parse_overrides(argv: list[str]) -> list:
+    """The Hydra overrides among ``argv`` (flags and their values left out); ``ConfigError`` if one is malformed."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    plain = [a for a in argv if "=" in a and not a.startswith("-")]  # flag values (--cfg job) have no "="
+    parser = OverridesParser.create()
+    try:
+        return parser.parse_overrides(plain)
+    except OverrideParseException as e:
+        raise ConfigError(f"argument {e.override!r} is not a valid override ({e.message.splitlines()[0]}); quote "
+                          "a value with spaces or brackets, e.g. ppo.hidden_dims='[256,256]'") from None  # fmt: skip
+
+
+def choose_stage(overrides: list) -> int:
+    """``stage=N`` of the overrides (1 without one; 3 when ``task=`` is given without ``stage=``)."""
+    keys = {o.key_or_group: o for o in overrides}
+    if "stage" not in keys:
+        return 3 if "task" in keys else 1
+    value = keys["stage"].value()
+    if isinstance(value, str) and value.isdigit():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value not in STAGES:  # 2.0 == 2: not a stage
+        raise ConfigError(f"field 'stage': expected one of {list(STAGES)}, got {value!r}")
+    return value
+
+
+def describe(mode: str, stage: int) -> str:
+    return f"the stage-{stage} {mode} config ({SCHEMAS[mode][stage]})"
+
+
+def composition_error(e: Exception, mode: str, stage: int) -> str:
+    """One line for an exception of Hydra's ``compose``: the field, the value, what was expected."""
+    from hydra.errors import MissingConfigException
+
+    cause = e.__cause__
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    if isinstance(e, MissingConfigException) and e.options and "/" in (e.missing_cfg_file or ""):
+        group, value = e.missing_cfg_file.rsplit("/", 1)
+        return (f"field '{group}': expected one of {sorted(e.options)} (configs/{group}/*.yaml), "
+                f"got {value!r}")  # fmt: skip
+    override = re.search(r"(?:Could not override|Error merging override) '?([^'\n]+)'?", str(e))
+    arg = override.group(1) if override else None
+    key = getattr(cause, "full_key", None) or (arg.split("=", 1)[0] if arg else None)
+    if cause is None and "No match in the defaults list" in str(e):
+        hint = " (a Stage-III field: pass stage=3)" if key == "task" else ""
+        return f"'{key}' is not a field of {describe(mode, stage)}{hint}"
+    if cause is not None and type(cause).__name__ in ("ConfigAttributeError", "ConfigKeyError"):
+        return (f"'{key}' is not a field of {describe(mode, stage)}; check its spelling (`python scripts/{mode}.py "
+                f"stage={stage} --cfg job` prints every field)")  # fmt: skip
+    if cause is not None and getattr(cause, "msg", None):
+        return f"field '{key}': {cause.msg.strip().splitlines()[0]}"
+    return first
+
+
+def compose(config_name: str, overrides: list[str]):
+    """Compose ``config_name`` with ``overrides`` as ``hydra.main`` will (Hydra's exceptions propagate)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    from chip import CONFIGS_DIR
+
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=overrides)
+
+
+def check_rooms(cfg, mode: str) -> None:
+    """Stage III's room ``split`` / ``scenes`` (``env.`` ones in training): checked by the env only when it is
+    built, after the checkpoint loads; here before anything loads."""
+    from chip.envs.tasks.goals import SPLITS
+
+    prefix, what = ("", "stage-3 eval config") if mode == "eval" else ("env.", "stage-3 train config")
+    node = cfg if mode == "eval" else cfg.env
+    check_choice(cfg, what, f"{prefix}split", sorted(SPLITS))
+    ids = SPLITS[node.split]
+    bad = [s for s in node.scenes or () if s not in ids]
+    if bad:
+        raise ConfigError(f"{what}: field '{prefix}scenes': {bad} are not rooms of split {node.split!r}; expected "
+                          f"ids among {ids[0]}..{ids[-1]}")  # fmt: skip
+
+
+def run_stage(cfg, mode: str) -> None:
+    """The ``hydra.main`` task: the entry checks, then ``chip.stages.run_cli``."""
+    from chip.stages import run_cli
+
+    try:
+        if cfg.stage == 3:
+            check_rooms(cfg, mode)
+    except ConfigError as e:
+        if full_error():
+            raise
+        fail(str(e))
+    run_cli(cfg, mode)
+
+
+def main(mode: str, argv: list[str] | None = None) -> None:
+    """``python scripts/{mode}.py ARGV`` (``mode``: 'train' or 'eval'); ``argv`` defaults to ``sys.argv[1:]``,
+    and ``hydra.main`` reads ``sys.argv`` itself, so the two must agree."""
+    argv = sys.argv[1:] if argv is None else argv
+    if (problem := bare_argument_error(argv)) is not None:
+        fail(problem)  # before Hydra (its "missing EQUAL" says nothing of quoting) and before any heavy import
+    try:
+        stage = choose_stage(parse_overrides(argv))
+    except ConfigError as e:
+        fail(str(e))
+    config_name = STAGE_CONFIGS[mode][stage]
+
+    import hydra
+
+    from chip import CONFIGS_DIR
+    from chip.stages.config import register_configs
+    from chip.stages.stage3_config import register_stage3_configs
+
+    register_configs()
+    register_stage3_configs()
+    if not full_error() and not any(a.startswith("-") for a in argv):
+        try:
+            compose(config_name, argv)
+        except Exception as e:  # noqa: BLE001 - any composition failure is the user's override
+            fail(composition_error(e, mode, stage))
+    @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=config_name)
+    def task(cfg) -> None:
+        run_stage(cfg, mode)
+
+    task()
