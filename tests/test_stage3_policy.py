@@ -4,7 +4,6 @@ guidance, and loading from Stage-II / Stage-III checkpoints."""
 
 from __future__ import annotations
 
-
 import pytest
 import torch
 
@@ -132,3 +131,44 @@ def test_post_training_act_stores_the_token_it_decodes():
     tokens = alg.storage.tokens[0]
     torch.testing.assert_close(actions, policy.student.decode(hist[:, -1], tokens))
     torch.testing.assert_close(alg.storage.hist[0], hist)
+
+
+def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch):
+    """A real task env (C MuJoCo): each observation refresh builds the goal once (``TaskCommand.next_target``), the
+    critic's ``goal`` group and the policy's context goal tokens are that tensor, and it is the goal of the state
+    observed (phase 0: the planar goal of ``nav_goal_xy``, phase 1: the object's 3-D target)."""
+    from chip.context import goal as goal_module
+    from chip.context import observe
+    from chip.envs.tasks import command as task_command
+    from chip.envs.tasks.command import RELOC
+    from chip.envs.tasks.config import TaskEnvConfig
+    from chip.envs.tasks.env import make_task_env
+
+    env = make_task_env("compositional", TaskEnvConfig(scenes=["room_000"], pool_points=256), 2, "cpu", 0,
+                        context=(SCHEMA, BPS(), None), history=2)  # fmt: skip
+    calls = {"command": 0, "observer": 0}
+
+    def counted(key, func):
+        def wrapper(*args, **kwargs):
+            calls[key] += 1
+            return func(*args, **kwargs)
+
+        return wrapper
+
+    monkeypatch.setattr(task_command, "human_goal", counted("command", goal_module.human_goal))
+    monkeypatch.setattr(observe, "human_goal", counted("observer", goal_module.human_goal))
+    monkeypatch.setattr(observe, "object_goal", counted("observer", goal_module.object_goal))
+    obs, *_ = env.step(torch.zeros(2, env.num_actions))
+    assert calls == {"command": 1, "observer": 0}  # one goal build per refresh, none inside the context observer
+    cmd = env.command
+    cmd.phase[1] = RELOC  # env 1 in the relocation phase from now on
+    obs = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh, no reset
+    assert calls == {"command": 2, "observer": 0}
+    sim = env.sim
+    want = torch.stack((goal_module.human_goal(sim.root_pos, sim.root_quat, cmd.nav_goal_xy())[0],
+                        goal_module.object_goal(sim.root_pos, sim.root_quat, cmd.target)[1]))  # fmt: skip
+    torch.testing.assert_close(obs["goal"], want)
+    ctx, avail = unpack_context(obs["context"], SCHEMA)
+    torch.testing.assert_close(ctx["human_goal"] + ctx["object_goal"], obs["goal"])
+    assert avail[:, SCHEMA.index("human_goal")].tolist() == [True, False]
+    assert avail[:, SCHEMA.index("object_goal")].tolist() == [False, True]

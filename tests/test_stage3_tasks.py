@@ -171,12 +171,14 @@ def test_context_masks_object_modalities_until_the_switch():
     prompts = torch.nn.functional.normalize(torch.randn(4, 384), dim=-1)
     context = TaskContext(env, schema, BPS(), prompts)
     col = {n: schema.index(n) for n in schema.names}
+    cmd.next_target()  # the env core refreshes the target (and the goal tensor) before the observations
     ctx, avail = context()
     assert avail[:, col["height"]].all() and avail[:, col["human_goal"]].all() and not avail[:, col["object_goal"]].any()
     for m in ("bps", "prox", "text"):  # navigation phase: object features and text absent
         assert not avail[:, col[m]].any(), m
     assert not ctx["human_goal"][:, 2:].any() and ctx["human_goal"][:, :2].norm(dim=-1).max() <= 4.0 + 1e-5
     cmd.phase[1] = RELOC
+    cmd.next_target()
     ctx, avail = context()
     for m in ("bps", "prox", "text", "object_goal"):
         assert avail[:, col[m]].tolist() == [False, True, False], m

@@ -156,7 +156,8 @@ class TaskCommand:
         return self.navigation_goal(self.target[:, :2], self.object_pose()[0] if obj_pos is None else obj_pos)
 
     def goal_tensor(self) -> torch.Tensor:
-        """The padded 10-D goal (N, 10) of each env's phase (``chip.context.goal``)."""
+        """The padded 10-D goal (N, 10) of each env's phase (``chip.context.goal``), built now; the observation
+        groups read ``self.goal``, built once per refresh by ``next_target``."""
         sim = self.env.sim
         root_pos, root_quat = sim.root_pos, sim.root_quat
         human = human_goal(root_pos, root_quat, self.nav_goal_xy())
@@ -261,6 +262,9 @@ class TaskCommand:
         return torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.device)  # episodes end by the cap
 
     def next_target(self) -> torch.Tensor:
+        """The targets (N, 3); also builds this refresh's goal tensor ``self.goal`` (N, 10) once, which the
+        critic's ``goal`` group and the policy's ``context`` group both read (the core calls this first)."""
+        self.goal = self.goal_tensor()
         return self.target
 
     def compute_metrics(self, target) -> None:

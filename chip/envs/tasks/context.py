@@ -2,7 +2,8 @@
 
 Phase 0 (navigation): height + the planar goal (heading frame, clipped to 4 m); bps, prox and text absent.
 Phase 1 (relocation): height + the 3-D object goal (heading frame, unclipped) + bps + prox of the env's object
-+ text (one of the four prompts per env, when prompt embeddings are given).
++ text (one of the four prompts per env, when prompt embeddings are given). The goal is the command's goal tensor
+of this refresh (``TaskCommand.goal``, built once by ``next_target``; the critic's ``goal`` group is the same).
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from chip.context import BPS, ContextSchema, ObjectShapes
-from chip.context.observe import GOAL_HUMAN, GOAL_OBJECT, ContextObserver
+from chip.context.observe import ContextObserver
 from chip.envs.tasks.command import RELOC
 
 PROMPTS: tuple[str, ...] = ("push the object to the target", "lift and move the object to the target",
@@ -49,19 +50,22 @@ class TaskContext:
     def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         cmd, sim = self.env.command, self.env.sim
         reloc = cmd.phase == RELOC  # (N,)
-        body_pos = sim.body_pos_w
-        obj_pos, obj_quat = cmd.object_pose()
-        nav_target = torch.cat((cmd.nav_goal_xy(obj_pos), torch.zeros_like(obj_pos[:, :1])), -1)
-        goal_target = torch.where(reloc[:, None], cmd.target, nav_target)
-        kind = torch.where(reloc, GOAL_OBJECT, GOAL_HUMAN)
         obj = dict(object_index=None)
         if cmd.uses_objects:
+            obj_pos, obj_quat = cmd.object_pose()
             obj = dict(object_index=torch.where(reloc, cmd.object_index, -1), object_pos=obj_pos, object_quat=obj_quat)
         text = None
         if self.prompts is not None:
             text = self.prompts[cmd.prompt] * reloc[:, None]
-        return self.observer(sim.root_pos, sim.root_quat, body_pos, heightmap=sim.heightmap(), goal_kind=kind,
-                             goal_target=goal_target, text=text, **obj)  # fmt: skip
+        ctx, avail = self.observer(sim.root_pos, sim.root_quat, sim.body_pos_w, heightmap=sim.heightmap(), text=text,
+                                   **obj)  # fmt: skip
+        # the goal modalities: the command's goal tensor of this refresh (built once, the critic reads it too), as
+        # the human goal in phase 0 and the object goal in phase 1
+        for name, on in (("human_goal", ~reloc), ("object_goal", reloc)):
+            if name in self.schema.names:
+                ctx[name] = cmd.goal * on[:, None]
+                avail[:, self.schema.index(name)] = on
+        return ctx, avail
 
     @property
     def width(self) -> int:

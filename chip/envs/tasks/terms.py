@@ -107,7 +107,8 @@ def task_privileged(env) -> torch.Tensor:
 
 
 def task_goal(env) -> torch.Tensor:
-    return env.command.goal_tensor()
+    """The command's goal tensor of this refresh (the same tensor the policy's context reads)."""
+    return env.command.goal
 
 
 def task_height(env) -> torch.Tensor:
