@@ -16,8 +16,8 @@ On the CPU, C MuJoCo backend. Writes to ``out_dir`` (default: ``<checkpoint dir>
   token_contact_sheet.png   the same rendered (offscreen GL: MUJOCO_GL=egl/osmesa; ``render=auto`` skips it
                             with the reason when none opens)
 Samples: the reference-conditioned student tracks ``clips`` clips of the checkpoint's corpus (round robin over the
-categories of its teachers; 0 = all) for ``steps`` control steps each, recording its token each step (and the
-prior's argmax token given the context present). Inspected tokens: ``tokens=``, else the ``num_tokens`` most used.
+categories of its teachers; 0 = all) for ``steps`` control steps each (a clip that ends or fails restarts from its
+start), recording its token each step (and the prior's argmax token given the context present). Inspected tokens: ``tokens=``, else the ``num_tokens`` most used.
 Errors (missing file, wrong checkpoint kind, bad argument, foreign out_dir) print one ``error:`` line, exit 1.
 """
 
@@ -45,12 +45,12 @@ class UsageError(ValueError):
 
 def parse_args(argv: list[str]) -> dict:
     """``key=value`` arguments over ``FIELDS``, typed; ``UsageError`` (one line) on anything else."""
-    raw = dict(FIELDS)
-    for a in argv:
-        key, sep, value = a.partition("=")
-        if not sep or key not in FIELDS:
-            raise UsageError(f"argument {a!r}: expected one of {[f + '=...' for f in FIELDS]}")
-        raw[key] = value
+    from chip.utils.config import ConfigError, key_value_args
+
+    try:
+        raw = key_value_args(argv, FIELDS)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
     if not raw["checkpoint"]:
         raise UsageError("checkpoint=PATH is required (a Stage-II model_*.pt written by train.py stage=2)")
     args: dict = dict(raw)
@@ -176,6 +176,7 @@ def collect(ckpt: dict, models, args: dict) -> tuple[dict, dict]:
             "prior_tokens": "argmax of the prior's logits given every context modality present" if args["prior"] else None,
             "corpus": str(corpus), "teachers": list(teachers), "num_clips": int(clip_ids.numel()),
             "clips": [lib.clip_names[int(i)] for i in clip_ids], "steps_per_clip": args["steps"], "dt_s": env.dt,
+            "samples_per_clip": {lib.clip_names[int(c)]: int((samples["clip"] == c).sum()) for c in clip_ids},
             "num_envs": env.num_envs, "samples": int(samples["codes"].numel()), "sim_backend": type(env.sim).__name__}  # fmt: skip
     return samples, info
 

@@ -131,7 +131,7 @@ def stage2_run(tmp_path_factory):
     from chip.stages import stage2
 
     root = tmp_path_factory.mktemp("skills")
-    corpus = write_synthetic_corpus(root / "corpus", TEACHERS, 2, 1.0)
+    corpus = write_synthetic_corpus(root / "corpus", TEACHERS, 2, 0.4)  # 0.4 s clips: they end within the rollout
     lib = stage2.load_mixed_library(str(corpus), TEACHERS, "cpu")
     env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=4, device="cpu")
     obs = env.get_observations()
@@ -183,7 +183,7 @@ def test_decoding_a_token_starts_from_the_stand_and_holds_that_token(stage2_run)
 
 def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     out_dir = tmp_path / "skills"
-    argv = [f"checkpoint={stage2_run / 'model_1.pt'}", f"out_dir={out_dir}", "clips=0", "steps=6", "num_envs=4",
+    argv = [f"checkpoint={stage2_run / 'model_1.pt'}", f"out_dir={out_dir}", "clips=0", "steps=25", "num_envs=3",
             "num_tokens=3", "decode_s=0.2", "frames=3", "render=false"]  # fmt: skip
     assert inspect_skills.main(argv) == 0
     printed = capsys.readouterr().out
@@ -191,19 +191,21 @@ def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     assert report["kind"] == "chip.eval.skills" and report["iteration"] == 1 and report["codebook"]["n_codes"] == K
     assert f"written to {out_dir}/" in printed and len(printed.splitlines()) <= 20  # one screen
 
-    # samples: 4 clips (all, one wave of 4 envs) x 6 steps
+    # samples: 4 clips (all; 2 waves of 3 envs, the second padded by repeating its one clip) x 25 steps, each clip
+    # restarted from its start when it ends (0.4 s = 20 steps), not at a clip and time the env's reset samples
     ro = report["rollout"]
-    assert (ro["num_clips"], ro["samples"], ro["sim_backend"]) == (4, 24, "MujocoSimulator")
+    assert (ro["num_clips"], ro["samples"], ro["sim_backend"]) == (4, 100, "MujocoSimulator")
+    assert list(ro["samples_per_clip"].values()) == [25] * 4 and ro["clips"] == list(ro["samples_per_clip"])
     student = report["usage"]["student"]
     counts = torch.tensor(student["counts"])
-    assert int(counts.sum()) == 24 and student["num_dead_codes"] == K - int((counts > 0).sum())
+    assert int(counts.sum()) == 100 and student["num_dead_codes"] == K - int((counts > 0).sum())
     assert student["dead_codes"] == (counts == 0).nonzero().flatten().tolist()
     assert student["perplexity"] == pytest.approx(skills.perplexity(counts))
-    assert int(torch.tensor(report["usage"]["prior"]["counts"]).sum()) == 24
+    assert int(torch.tensor(report["usage"]["prior"]["counts"]).sum()) == 100
     # the categories partition the samples; in the synthetic corpus locomotion clips carry the human goal and
     # trashcan clips the object goal (chip.stages.stage2.ClipContext), so those histograms coincide
     cats, mods = report["by_category"], report["by_modality"]
-    assert set(cats) == {"locomotion", "trashcan"}
+    assert set(cats) == {"locomotion", "trashcan"} and cats["locomotion"]["samples"] == 50
     assert (torch.tensor(cats["locomotion"]["counts"]) + torch.tensor(cats["trashcan"]["counts"])).tolist() == counts.tolist()
     assert mods["human_goal"]["counts"] == cats["locomotion"]["counts"]
     assert mods["object_goal"]["counts"] == cats["trashcan"]["counts"] == mods["bps"]["counts"]

@@ -129,16 +129,16 @@ def tensorboard_history(run_dir: str | Path, tags: tuple[str, ...] = HISTORY_TAG
 @torch.inference_mode()
 def collect_codes(env, student, prior, context, input_fn, clip_ids: torch.Tensor, steps: int, progress=None) -> dict:
     """The student's tokens on the states it visits tracking ``clip_ids`` (indices into ``env.lib``) from their
-    starts for ``steps`` control steps, ``env.num_envs`` clips at a time (an env whose episode ends continues
-    where the env's reset puts it; every sample keeps its own clip's category).
+    starts for ``steps`` control steps, ``env.num_envs`` clips at a time; an env whose episode ends (clip end,
+    early termination) restarts its own clip from the start, so every clip gives exactly ``steps`` samples.
 
     ``context()`` → (ctx, δ (N, M)) of the env's current state; ``input_fn(obs)`` → o^E (N, O). ``prior``: also
     its argmax token with every present modality (None: skipped). Returns {"codes", "prior_codes" (or None),
-    "category", "avail"} over the B samples: (B,), (B,), (B,) long, (B, M) bool. ``progress(n)``: n steps done."""
+    "clip", "category", "avail"} over the B samples: (B,) long each, δ (B, M) bool. ``progress(n)``: n steps done."""
     from chip.envs.tasks.history import push_frame
 
     n, dev = env.num_envs, env.device
-    rows: dict[str, list] = {"codes": [], "prior_codes": [], "category": [], "avail": []}
+    rows: dict[str, list] = {"codes": [], "prior_codes": [], "clip": [], "category": [], "avail": []}
     hist_len = prior.cfg.history if prior is not None else 1
     for start in range(0, clip_ids.numel(), n):
         wave = clip_ids[start : start + n].to(dev)
@@ -150,18 +150,20 @@ def collect_codes(env, student, prior, context, input_fn, clip_ids: torch.Tensor
             o_e = input_fn(obs)
             ctx, avail = context()
             rows["codes"].append(student.codes(o_e)[:real])
+            rows["clip"].append(env.clip_ids[:real].clone())
             rows["category"].append(env.lib.clip_category[env.clip_ids][:real])
             rows["avail"].append(avail[:real])
             if prior is not None:
                 rows["prior_codes"].append(prior(hist, ctx, avail, drop=False).argmax(-1)[:real])
             obs, _, dones, _ = env.step(student(o_e, obs["proprio"])[0])
-            stepped = torch.ones_like(dones, dtype=torch.bool)
-            hist = push_frame(hist, obs["proprio"], stepped, dones)
+            ended = dones.nonzero().flatten()
+            if ended.numel():  # the env's reset sampled a clip and time: back to the start of this env's own clip
+                obs = env.reset_to(ended, clips[ended], torch.zeros(ended.numel(), device=dev))
+            hist = push_frame(hist, obs["proprio"], torch.ones_like(dones, dtype=torch.bool), dones)
             if progress is not None:
                 progress(1)
     cat = lambda k: torch.cat(rows[k]).cpu() if rows[k] else None  # noqa: E731
-    return {"codes": cat("codes"), "prior_codes": cat("prior_codes"), "category": cat("category"),
-            "avail": cat("avail")}  # fmt: skip
+    return {k: cat(k) for k in rows}
 
 
 class StandCommand:
