@@ -243,6 +243,7 @@ CASES = [
     ("make_data --out is a file", "make_data.py", ["--out", "{file}"], ["--out {file} is a file"]),
     ("make_data --scale 0", "make_data.py", ["--scale", "0"], ["error: --scale must be a finite number > 0, got 0.0"]),
     ("make_data --scale nan", "make_data.py", ["--scale", "nan"], ["--scale must be a finite number > 0, got nan"]),
+    ("make_data --scale inf", "make_data.py", ["--scale", "inf"], ["--scale must be a finite number > 0, got inf"]),
     ("make_data --scale abc", "make_data.py", ["--scale", "abc"], ["argument --scale: invalid float value: 'abc'"]),
     ("make_data --workers 0", "make_data.py", ["--workers", "0", "--out", "{root}/c0"],
      ["--workers must be >= 1, got 0"]),
