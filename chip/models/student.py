@@ -8,7 +8,7 @@ decoder is deterministic. L_VQ = L_bc + β · mean ‖z − sg[e_q]‖².
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import MISSING, asdict, dataclass, fields, replace
 
 import torch
 from rsl_rl.modules import EmpiricalNormalization
@@ -25,21 +25,56 @@ def relu_mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequentia
     return nn.Sequential(*layers, nn.Linear(d, out_dim))
 
 
-@dataclass
+QUANTIZER_FIELDS = {"n_codes": "n_codes", "code_dim": "dim", "decay": "decay", "beta": "beta",
+                    "dead_threshold": "dead_threshold"}  # StudentConfig field: its VQConfig field
+POSITIONAL = ("obs_dim", "prop_dim", "action_dim", "encoder_hidden", "decoder_hidden", "vq", "obs_normalization")
+
+
+@dataclass(init=False)
 class StudentConfig:
-    """Used directly as the run config's ``student`` entry: the data-given sizes (0 there) are filled at build
-    time with ``with_dims``."""
+    """The student's sizes, used directly as the run config's ``student`` entry (``student.n_codes=…``): the
+    quantiser's settings are flat fields (``vq`` is the ``VQConfig`` they make); the data-given sizes (0 there)
+    are filled at build time with ``with_dims``. ``to_dict`` writes the checkpoint layout (settings nested under
+    ``"vq"``), ``from_dict`` reads it."""
 
     obs_dim: int = 0  # o^E: the Stage-I actor observation (object inputs zero-padded); given by the data
     prop_dim: int = 0  # s^prop; given by the data
     action_dim: int = 29
     encoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
     decoder_hidden: tuple[int, ...] = (1024, 1024, 768, 512)
-    vq: VQConfig = field(default_factory=VQConfig)
+    n_codes: int = 1024  # K codebook entries
+    code_dim: int = 64  # D
+    decay: float = 0.99  # EMA decay of the codebook
+    beta: float = 0.25  # commitment weight
+    dead_threshold: float = 1.0  # EMA assignments per update below which a code is restarted (0: never)
     obs_normalization: bool = True  # running mean/std of o^E and s^prop, updated in training mode
 
+    def __init__(self, *args, **values) -> None:
+        """Fields by name, or the leading ones by position (``POSITIONAL``, the order before the quantiser's settings
+        were flat); ``vq`` (a ``VQConfig``) gives the quantiser's settings instead of their fields."""
+        if len(args) > len(POSITIONAL) or set(values) & set(POSITIONAL[: len(args)]):
+            raise TypeError(f"StudentConfig: at most {len(POSITIONAL)} positional fields {POSITIONAL}, each once")
+        values.update(zip(POSITIONAL, args))
+        vq = values.pop("vq", None)
+        if vq is not None:
+            if vq.eps != VQConfig.eps:
+                raise ValueError(f"StudentConfig: vq.eps={vq.eps}; only the default {VQConfig.eps} is supported")
+            values = {**values, **{k: getattr(vq, v) for k, v in QUANTIZER_FIELDS.items()}}
+        for f in fields(self):
+            default = f.default if f.default is not MISSING else f.default_factory()
+            setattr(self, f.name, values.pop(f.name, default))
+        if values:
+            raise TypeError(f"StudentConfig: unknown fields {sorted(values)}; expected {[f.name for f in fields(self)]}")
+        self.encoder_hidden, self.decoder_hidden = tuple(self.encoder_hidden), tuple(self.decoder_hidden)
+
+    @property
+    def vq(self) -> VQConfig:
+        return VQConfig(**{v: getattr(self, k) for k, v in QUANTIZER_FIELDS.items()})
+
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The checkpoint layout: every field, the quantiser's settings as ``"vq": VQConfig`` fields."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in QUANTIZER_FIELDS}
+        return {**d, "vq": asdict(self.vq)}
 
     def with_dims(self, obs_dim: int, prop_dim: int) -> StudentConfig:
         """This config with the data-given sizes filled in."""
@@ -47,9 +82,10 @@ class StudentConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> StudentConfig:
+        """The config of ``to_dict``'s layout (every checkpoint's ``student_config``) or of flat fields."""
         d = dict(d)
-        return cls(**{**d, "vq": VQConfig(**d["vq"]),
-                      "encoder_hidden": tuple(d["encoder_hidden"]), "decoder_hidden": tuple(d["decoder_hidden"])})  # fmt: skip
+        vq = d.pop("vq", None)
+        return cls(**d, vq=VQConfig(**vq) if vq is not None else None)
 
 
 class VQStudent(nn.Module):

@@ -14,6 +14,8 @@ from hydra.core.config_store import ConfigStore
 from chip.algorithms.distillation import DistillationConfig
 from chip.algorithms.ppo import PPOConfig
 from chip.envs.tracking.config import TrackingEnvConfig
+from chip.models.prior import PriorConfig
+from chip.models.student import StudentConfig
 from chip.motion.split import LIBRARY_SPLITS
 from chip.sim.backends import BACKENDS
 from chip.utils.config import ConfigError, check_choice, check_fields
@@ -103,32 +105,6 @@ def validate_eval_config(cfg) -> None:
 
 # ------------------------------------------------------------------------------------------- Stage II
 @dataclass
-class StudentNetConfig:
-    """Sizes of the VQ-VAE student (``chip.models.student.StudentConfig`` without the data-given dims)."""
-
-    encoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
-    decoder_hidden: list[int] = field(default_factory=lambda: [1024, 1024, 768, 512])
-    n_codes: int = 1024
-    code_dim: int = 64
-    decay: float = 0.99
-    beta: float = 0.25
-    dead_threshold: float = 1.0
-
-
-@dataclass
-class PriorNetConfig:
-    """Sizes of the interaction prior (``chip.models.prior.PriorConfig`` without ``prop_dim`` / ``n_codes``)."""
-
-    history: int = 5
-    d_model: int = 512
-    n_layers: int = 4
-    n_heads: int = 8
-    d_ff: int = 1536
-    p_mask: float = 0.3
-    tokenizer_hidden: int = 512
-
-
-@dataclass
 class Stage2Config:
     """``python scripts/train.py stage=2 experts=DIR [teachers=[locomotion,trashcan] num_envs=… max_iterations=…]``.
 
@@ -151,8 +127,8 @@ class Stage2Config:
     resume: str | None = None  # a stage-2 model_*.pt: continues its run (models, optimizer, iteration, β schedule)
     save_interval: int = 50
     env: TrackingEnvConfig = field(default_factory=TrackingEnvConfig)
-    student: StudentNetConfig = field(default_factory=StudentNetConfig)
-    prior: PriorNetConfig = field(default_factory=PriorNetConfig)
+    student: StudentConfig = field(default_factory=StudentConfig)  # the model's config; obs_dim/prop_dim: the data's
+    prior: PriorConfig = field(default_factory=PriorConfig)  # the model's config; prop_dim, n_codes: the data's
     distill: DistillationConfig = field(default_factory=DistillationConfig)
     human_goal_horizon_s: float = 2.0  # human goal = the clip's root position this far ahead (clamped to its end)
     tf32: bool = True  # TF32 matmuls on CUDA (the prior's transformer dominates the update); no effect on CPU
@@ -195,6 +171,11 @@ STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "
                      "prior_temperature": (float, ">", 0)}  # fmt: skip
 
 
+# the models' sizes that the data gives, filled at build time (``chip.stages.stage2.build_models``)
+DATA_GIVEN = {"student.obs_dim": "the Stage-I actor observation width", "student.prop_dim": "the s^prop width",
+              "prior.prop_dim": "the s^prop width"}  # fmt: skip
+
+
 def validate_stage2_config(cfg) -> None:
     """Check a resolved ``Stage2Config`` (``num_envs=0`` already replaced by ``announce_setup``)."""
     check_fields(cfg, "stage-2 train config", STAGE2_TRAIN_RULES)
@@ -204,6 +185,15 @@ def validate_stage2_config(cfg) -> None:
     if d % h:
         raise ConfigError(f"stage-2 train config: field 'prior.n_heads': {h} attention heads do not divide "
                           f"prior.d_model={d}; expected a divisor of {d}")  # fmt: skip
+    for key, what in DATA_GIVEN.items():
+        node, name = key.split(".")
+        if cfg[node][name]:
+            raise ConfigError(f"stage-2 train config: field '{key}' is given by the data ({what}), got "
+                              f"{cfg[node][name]}; leave it unset")  # fmt: skip
+    k, default = cfg.prior.n_codes, PriorConfig.n_codes
+    if k not in (default, cfg.student.n_codes):
+        raise ConfigError(f"stage-2 train config: field 'prior.n_codes': {k}, but the prior predicts the student's "
+                          f"codes (student.n_codes={cfg.student.n_codes}); set student.n_codes instead")  # fmt: skip
 
 
 def validate_stage2_eval_config(cfg) -> None:

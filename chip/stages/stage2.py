@@ -31,7 +31,6 @@ from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
 from chip.envs.tracking.env import TrackingEnv
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
-from chip.models.vq import VQConfig
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
 from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
@@ -245,13 +244,10 @@ def collect_step(env, mixture: ExpertMixture, alg: Distillation, context, buffer
 
 # ------------------------------------------------------------------------------------------- models
 def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tuple[VQStudent, InteractionPrior]:
-    s, p = cfg.student, cfg.prior
-    vq = VQConfig(n_codes=s.n_codes, dim=s.code_dim, decay=s.decay, beta=s.beta, dead_threshold=s.dead_threshold)
-    student_cfg = StudentConfig(obs_dim=obs_dim, prop_dim=prop_dim, encoder_hidden=tuple(s.encoder_hidden),
-                                decoder_hidden=tuple(s.decoder_hidden), vq=vq)  # fmt: skip
-    prior_cfg = PriorConfig(prop_dim=prop_dim, history=p.history, n_codes=s.n_codes, d_model=p.d_model,
-                            n_layers=p.n_layers, n_heads=p.n_heads, d_ff=p.d_ff, p_mask=p.p_mask,
-                            tokenizer_hidden=p.tokenizer_hidden)  # fmt: skip
+    """Student and prior of the run config's model configs (``cfg.student``, ``cfg.prior``), the data-given sizes
+    filled in: o^E and s^prop widths of the env, the prior's codes = the student's codebook."""
+    student_cfg = StudentConfig.from_dict(OmegaConf.to_container(cfg.student)).with_dims(obs_dim, prop_dim)
+    prior_cfg = PriorConfig(**OmegaConf.to_container(cfg.prior)).with_dims(prop_dim, student_cfg.n_codes)
     return VQStudent(student_cfg), InteractionPrior(prior_cfg, schema)
 
 
@@ -335,7 +331,7 @@ def train(cfg: DictConfig) -> Path:
         alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
-    horizon, hist_len = cfg.distill.num_steps_per_env, cfg.prior.history
+    horizon, hist_len = cfg.distill.num_steps_per_env, prior.cfg.history  # the checkpoint's on resume
     shapes = {m: schema.shape(m) for m in schema.names}
     buffer = DistillationBuffer(horizon, env.num_envs, obs_dim, hist_len, prop_dim, shapes, len(schema.names),
                                 env.num_actions, device)  # fmt: skip
