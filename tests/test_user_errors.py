@@ -264,10 +264,7 @@ def _format(args: list[str], files: dict[str, Path]) -> list[str]:
 
 
 # cases whose fix lies outside the entry points (docs/reliability.md, "Not covered here")
-XFAIL = {
-    "train unknown object asset in a clip": "chip.motion.library leaves its 'loading clips' tqdm bar open when a clip "
-    "is refused, so the error line starts after the bar (fix: `with tqdm(...) as bar:` in MotionLibrary._load)",
-}
+XFAIL: dict[str, str] = {}  # none left (the library's progress bars close on a refusal since the fix in _load)
 
 
 @pytest.fixture(autouse=True)

@@ -298,17 +298,16 @@ class MotionLibrary:
         if isinstance(corpus, (str, Path)):
             sources = discover_sources(corpus)
             total = sum(len(s.files) for s in sources)
-            bar = tqdm(total=total, desc="loading clips", unit="clip", disable=not progress)
             per_source = []
-            for s in sources:
-                loaded = []
-                for f in s.files:
-                    cat = peek_category(f) if categories is not None else None
-                    if categories is None or cat is None or cat in categories:  # unreadable: load names the error
-                        loaded.append(MotionClip.load(f))
-                    bar.update()
-                per_source.append((s.name, s.weight, loaded, s.heldout))
-            bar.close()
+            with tqdm(total=total, desc="loading clips", unit="clip", disable=not progress) as bar:  # closed on a refusal
+                for s in sources:
+                    loaded = []
+                    for f in s.files:
+                        cat = peek_category(f) if categories is not None else None
+                        if categories is None or cat is None or cat in categories:  # unreadable: load names the error
+                            loaded.append(MotionClip.load(f))
+                        bar.update()
+                    per_source.append((s.name, s.weight, loaded, s.heldout))
         else:
             per_source = [("clips", 1.0, list(corpus), frozenset())]
         clips, clip_source, names, weights = [], [], [], []
@@ -378,26 +377,25 @@ class MotionLibrary:
         layout = self._layout = _Layout(self.max_objects)
         track = torch.as_tensor(body_indices(TRACKING_BODIES), device=self.device)
         packed = np.empty((self.num_frames, layout.width), dtype=np.float32)
-        bar = tqdm(total=self.num_frames, desc="forward kinematics", unit="frame", disable=not progress)
-        row, start = 0, 0
-        while start < len(clips):  # chunks of whole clips, ~FK_FRAMES_PER_CHUNK frames each
-            end, frames = start, 0
-            while end < len(clips) and (end == start or frames + clips[end].num_frames <= FK_FRAMES_PER_CHUNK):
-                frames += clips[end].num_frames
-                end += 1
-            qpos = torch.from_numpy(np.concatenate([c.qpos() for c in clips[start:end]]))
-            pos, quat = fk_torch(qpos.to(self.device, torch.float64))
-            pos = pos[:, track].double().cpu().numpy()  # (frames, 14, 3)
-            quat = quat[:, track].double().cpu().numpy()  # (frames, 14, 4)
-            local = 0
-            for clip in clips[start:end]:
-                t = clip.num_frames
-                rows = _clip_rows(clip, pos[local : local + t], quat[local : local + t], layout, self.max_objects)
-                packed[row : row + t] = rows
-                row, local = row + t, local + t
-            bar.update(frames)
-            start = end
-        bar.close()
+        with tqdm(total=self.num_frames, desc="forward kinematics", unit="frame", disable=not progress) as bar:
+            row, start = 0, 0
+            while start < len(clips):  # chunks of whole clips, ~FK_FRAMES_PER_CHUNK frames each
+                end, frames = start, 0
+                while end < len(clips) and (end == start or frames + clips[end].num_frames <= FK_FRAMES_PER_CHUNK):
+                    frames += clips[end].num_frames
+                    end += 1
+                qpos = torch.from_numpy(np.concatenate([c.qpos() for c in clips[start:end]]))
+                pos, quat = fk_torch(qpos.to(self.device, torch.float64))
+                pos = pos[:, track].double().cpu().numpy()  # (frames, 14, 3)
+                quat = quat[:, track].double().cpu().numpy()  # (frames, 14, 4)
+                local = 0
+                for clip in clips[start:end]:
+                    t = clip.num_frames
+                    rows = _clip_rows(clip, pos[local : local + t], quat[local : local + t], layout, self.max_objects)
+                    packed[row : row + t] = rows
+                    row, local = row + t, local + t
+                bar.update(frames)
+                start = end
         self.frames = torch.from_numpy(packed).to(self.device)  # (F, width) float32
 
     # ---------------------------------------------------------------------------------------- batched API
