@@ -120,8 +120,8 @@ def training_history(ckpt_path: Path) -> tuple[dict | None, str, list[dict]]:
     run_dir = ckpt_path.resolve().parent
     history = tensorboard_history(run_dir)
     if history is None:
-        note = (f"no TensorBoard events with {list(HISTORY_TAGS)} in {run_dir}: codebook usage over training is not "
-                "available from logs (only from the checkpoints beside it, if any)")  # fmt: skip
+        note = (f"not available: no TensorBoard events with {list(HISTORY_TAGS)} in {run_dir} (the checkpoints "
+                "beside it, if any, still give the EMA counts of each saved iteration)")  # fmt: skip
     else:
         note = (f"from the TensorBoard events in {run_dir}: per iteration, the mean over its mini-batches of each "
                 "mini-batch's code perplexity and distinct codes (training mode, before the EMA update); "
@@ -311,7 +311,7 @@ def summary(report: dict, out_dir: Path) -> str:
             lines.append(f"  over training (TensorBoard): batch perplexity {p['values'][0]:.1f} at it {p['steps'][0]} "
                          f"→ {p['values'][-1]:.1f} at it {p['steps'][-1]} ({len(p['steps'])} iterations)")  # fmt: skip
     else:
-        lines.append(f"  over training: not available — {hist['note']}")
+        lines.append(f"  over training: {hist['note']}")
     if hist["checkpoints"]:
         lines.append(f"  checkpoints beside it: {len(hist['checkpoints'])} (EMA perplexity per iteration in the report)")
     cats = ", ".join(f"{n} {c['perplexity']:.1f}" for n, c in report["by_category"].items())
