@@ -9,7 +9,8 @@ Metadata ``metadata_props`` (each value a JSON string): ``kind``, ``schema_versi
         ``inputs``, ``joint_names``, ``action_scale``, ``default_joint_pos``, ``control_rate_hz``,
         ``physics_dt_s``, ``decimation``, ``kp``, ``kd``, ``effort_limit``, ``expert``, ``iteration``,
         ``checkpoint_sha256``, ``commit``.
-The Stage-III stack (context encoders, token head, decoder) waits for the Stage-III restructure (issue 20).
+The Stage-II/III skill-token stack is ``chip.export.skill_token`` (kind ``SKILL_TOKEN_ONNX_KIND``); both use the
+deployment metadata (``robot_metadata``) and the writer (``write_graph``) of this module.
 """
 
 from __future__ import annotations
@@ -27,11 +28,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chip.policies.policy import STAGE1_KIND, Policy, load_checked
+from chip.policies.policy import STAGE1_KIND, Policy
 from chip.robot import g1
-from chip.utils.checkpoint import OutputExists, atomic_write_bytes, refuse_to_replace
+from chip.utils.checkpoint import OutputExists, atomic_write_bytes, load_checkpoint, refuse_to_replace
 
-ONNX_KIND = "chip.onnx.stage1"  # metadata 'kind' of the graphs written here
+ONNX_KIND = "chip.onnx.stage1"  # metadata 'kind' of the Stage-I graphs written here
+SKILL_TOKEN_ONNX_KIND = "chip.onnx.skill_token"  # ... and of the skill-token graphs (chip.export.skill_token)
+ONNX_KINDS = (ONNX_KIND, SKILL_TOKEN_ONNX_KIND)  # graphs an export may replace
 ONNX_SCHEMA_VERSION = 1
 OPSET = 18
 OUTPUT_NAME = "actions"
@@ -77,20 +80,17 @@ def git_commit(repo: Path | None = None) -> str:
     return head + ("-dirty" if dirty else "")
 
 
-def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: str) -> dict[str, object]:
-    """Everything a deployment needs beside the weights (see the module docstring)."""
+ACTIONS_MEANING = "q_target = default_joint_pos + action_scale * actions"
+
+
+def robot_metadata(ckpt: dict) -> dict[str, object]:
+    """What turns the graph's actions (29) into joint targets, and at which rate: from the G1 model and the
+    checkpoint's env config (``action_scale``, ``decimation``)."""
     env = ckpt.get("config", {}).get("env", {})
     decimation = int(env.get("decimation", 4))
     physics_dt = float(g1.load_model().opt.timestep)
     kp, kd = pd_gains()
-    schema = ckpt.get("obs_schema") or {g: {"terms": [g], "size": s} for g, s in policy.obs_sizes.items()}
     return {
-        "kind": ONNX_KIND,
-        "schema_version": ONNX_SCHEMA_VERSION,
-        "obs_schema": {g: schema[g] for g in policy.obs_groups},
-        "inputs": [{"name": g, "size": policy.obs_sizes[g]} for g in policy.obs_groups],
-        "output": {"name": OUTPUT_NAME, "size": g1.NUM_JOINTS,
-                   "meaning": "q_target = default_joint_pos + action_scale * actions"},  # fmt: skip
         "joint_names": list(g1.JOINT_NAMES),
         "action_scale": (float(env.get("action_scale", 1.0)) * g1.EFFORT_RANGE).tolist(),
         "default_joint_pos": np.asarray(g1.DEFAULT_JOINT_POS, dtype=float).tolist(),
@@ -100,10 +100,27 @@ def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: s
         "kp": kp.tolist(),
         "kd": kd.tolist(),
         "effort_limit": np.asarray(g1.EFFORT_LIMIT, dtype=float).tolist(),
+    }
+
+
+def provenance(ckpt: dict, checkpoint_path: Path, commit: str) -> dict[str, object]:
+    """``iteration``, ``checkpoint_sha256`` and ``commit`` of an export."""
+    return {"iteration": int(ckpt.get("iteration", -1)),
+            "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(), "commit": commit}  # fmt: skip
+
+
+def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: str) -> dict[str, object]:
+    """Everything a deployment needs beside the weights (see the module docstring)."""
+    schema = ckpt.get("obs_schema") or {g: {"terms": [g], "size": s} for g, s in policy.obs_sizes.items()}
+    return {
+        "kind": ONNX_KIND,
+        "schema_version": ONNX_SCHEMA_VERSION,
+        "obs_schema": {g: schema[g] for g in policy.obs_groups},
+        "inputs": [{"name": g, "size": policy.obs_sizes[g]} for g in policy.obs_groups],
+        "output": {"name": OUTPUT_NAME, "size": g1.NUM_JOINTS, "meaning": ACTIONS_MEANING},
+        **robot_metadata(ckpt),
         "expert": policy.name,
-        "iteration": int(ckpt.get("iteration", -1)),
-        "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(),
-        "commit": commit,
+        **provenance(ckpt, checkpoint_path, commit),
     }
 
 
@@ -119,14 +136,15 @@ def onnx_kind(path: str | Path) -> str | None:
     return kinds[0] if kinds and isinstance(kinds[0], str) else None
 
 
-def refuse_foreign_output(path: str | Path) -> Path:
-    """``OutputExists`` unless ``path`` is absent or an ONNX graph this module wrote (``ONNX_KIND``)."""
+def refuse_foreign_output(path: str | Path, kind: str = ONNX_KIND) -> Path:
+    """``OutputExists`` unless ``path`` is absent or an ONNX graph an export wrote (``ONNX_KINDS``); ``kind``:
+    the graph about to be written (named in the message)."""
     path = Path(path)
     if path.suffix != ".onnx":
         raise OutputExists(f"output {path}: expected a file name ending in .onnx")
-    if path.is_file() and not path.is_symlink() and onnx_kind(path) == ONNX_KIND:
+    if path.is_file() and not path.is_symlink() and onnx_kind(path) in ONNX_KINDS:
         return path
-    return refuse_to_replace(path, ONNX_KIND, "output")
+    return refuse_to_replace(path, kind, "output")
 
 
 def read_metadata(path: str | Path) -> dict[str, object]:
@@ -154,34 +172,43 @@ def quiet_exporter():
         log.setLevel(level)
 
 
-def export_stage1(checkpoint: str | Path, output: str | Path, commit: str | None = None) -> Path:
-    """Write the ONNX graph (with metadata) of Stage-I checkpoint ``checkpoint`` to ``output`` (atomically).
-
-    Refuses (``OutputExists``) an ``output`` that exists and is not a graph this function wrote.
-    """
+def write_graph(module: torch.nn.Module, dummy: tuple[torch.Tensor, ...], input_names: list[str],
+                output_names: list[str], dynamic_shapes: tuple, meta: dict[str, object], doc: str,
+                output: Path) -> Path:  # fmt: skip
+    """Export ``module`` (eval, CPU) with ``torch.onnx.export(dynamo=True)`` at ``OPSET``, replace its metadata by
+    ``meta`` (each value a JSON string), check it and write it to ``output`` atomically."""
     import onnx
 
-    checkpoint, output = Path(checkpoint), Path(output)
-    refuse_foreign_output(output)
-    ckpt = load_checked(checkpoint, STAGE1_KIND, note_unhashed=False)
-    policy = Policy.from_checkpoint(checkpoint, "cpu")
-    graph = ActorGraph(policy).eval()
-    dummy = tuple(torch.zeros(2, policy.obs_sizes[g]) for g in policy.obs_groups)
-    batch = torch.export.Dim("batch")
     with quiet_exporter():
-        program = torch.onnx.export(graph, dummy, dynamo=True, opset_version=OPSET, verbose=False,
-                                    input_names=list(policy.obs_groups), output_names=[OUTPUT_NAME],
-                                    dynamic_shapes=(tuple({0: batch} for _ in dummy),))  # fmt: skip
+        program = torch.onnx.export(module, dummy, dynamo=True, opset_version=OPSET, verbose=False,
+                                    input_names=input_names, output_names=output_names,
+                                    dynamic_shapes=dynamic_shapes)  # fmt: skip
     model = program.model_proto
-    meta = export_metadata(ckpt, policy, checkpoint, git_commit() if commit is None else commit)
     del model.metadata_props[:]
     for key, value in meta.items():
         prop = model.metadata_props.add()
         prop.key, prop.value = key, json.dumps(value)
-    model.doc_string = f"CHIP Stage-I expert '{policy.name}' (iteration {meta['iteration']}): " \
-        "observation groups -> deterministic action; see metadata_props"  # fmt: skip
+    model.doc_string = doc
     onnx.checker.check_model(model)
     return atomic_write_bytes(output, model.SerializeToString())
+
+
+def export_stage1(checkpoint: str | Path, output: str | Path, commit: str | None = None) -> Path:
+    """Write the ONNX graph (with metadata) of Stage-I checkpoint ``checkpoint`` to ``output`` (atomically).
+
+    Refuses (``OutputExists``) an ``output`` that exists and is not a graph an export wrote.
+    """
+    checkpoint, output = Path(checkpoint), Path(output)
+    refuse_foreign_output(output)
+    ckpt = load_checkpoint(checkpoint, STAGE1_KIND)
+    policy = Policy.from_checkpoint(checkpoint, "cpu")
+    dummy = tuple(torch.zeros(2, policy.obs_sizes[g]) for g in policy.obs_groups)
+    batch = torch.export.Dim("batch")
+    meta = export_metadata(ckpt, policy, checkpoint, git_commit() if commit is None else commit)
+    doc = f"CHIP Stage-I expert '{policy.name}' (iteration {meta['iteration']}): observation groups -> " \
+        "deterministic action; see metadata_props"  # fmt: skip
+    return write_graph(ActorGraph(policy).eval(), dummy, list(policy.obs_groups), [OUTPUT_NAME],
+                       (tuple({0: batch} for _ in dummy),), meta, doc, output)  # fmt: skip
 
 
 def random_observations(policy: Policy, batch: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -122,6 +122,21 @@ def upgrade_prior_state(schema: dict, state: dict, prefix: str = "tokenizer.") -
     return new, state
 
 
+def cfg_masks(avail: torch.Tensor) -> torch.Tensor:
+    """δ rows ((1 + M)·B, M) of the CFG passes for δ ``avail`` (B, M): none set (unconditional), then each
+    modality m alone, B rows each."""
+    b, m = avail.shape
+    only = torch.cat((torch.zeros(1, m, dtype=torch.bool), torch.eye(m, dtype=torch.bool))).to(avail.device)
+    return only.unsqueeze(1).expand(-1, b, -1).reshape(-1, m)  # unavailable m: gain 0 in ``cfg_combine``
+
+
+def cfg_combine(logits: torch.Tensor, avail: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """ℓ_cfg (B, K) of the logits (1 + M, B, K) of the ``cfg_masks`` rows, δ ``avail`` (B, M), w (M,)."""
+    uncond = logits[0]
+    gain = (w.unsqueeze(-1) * avail.T.to(logits.dtype)).unsqueeze(-1)  # (M, B, 1)
+    return uncond + (gain * (logits[1:] - uncond)).sum(0)
+
+
 @torch.no_grad()
 def cfg_logits(
     prior: InteractionPrior,
@@ -138,10 +153,6 @@ def cfg_logits(
     b, m = avail.shape
     w = torch.tensor([weights.get(n, 0.0) if isinstance(weights, dict) else weights for n in names],
                      dtype=prop.dtype, device=prop.device)  # (M,)  # fmt: skip
-    only = torch.cat((torch.zeros(1, m, dtype=torch.bool), torch.eye(m, dtype=torch.bool))).to(avail.device)
-    masks = only.unsqueeze(1).expand(-1, b, -1).reshape(-1, m)  # ((1 + M)·B, M); unavailable m: gain 0 below
     rep = lambda t: t.repeat(1 + m, *([1] * (t.dim() - 1)))  # noqa: E731
-    logits = prior(rep(prop), {k: rep(v) for k, v in ctx.items()}, masks, drop=False).view(1 + m, b, -1)
-    uncond = logits[0]
-    gain = (w.unsqueeze(-1) * avail.T.to(prop.dtype)).unsqueeze(-1)  # (M, B, 1)
-    return uncond + (gain * (logits[1:] - uncond)).sum(0)
+    logits = prior(rep(prop), {k: rep(v) for k, v in ctx.items()}, cfg_masks(avail), drop=False).view(1 + m, b, -1)
+    return cfg_combine(logits, avail, w)
