@@ -87,6 +87,32 @@ def test_toy_task_env_is_one_command_and_one_config():
     assert dones.all() and extras["time_outs"].all()  # the episode cap is the core's, not the command's
 
 
+def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after_a_reset():
+    """The core's ``history_length`` (mjlab's): group ``hist`` = the last 3 values of ``proprio``; the reference is
+    the sequence of plain ``proprio`` observations of the same env (a new episode: its first value 3 times)."""
+    h = 3
+    cfg = StandEnvConfig(episode_length_s=0.1, observations={  # 5 control steps per episode
+        "now": {"proprio": TermConfig()}, "hist": {"proprio": TermConfig(history_length=h)}})  # fmt: skip
+    env = Env(cfg, StandCommand(), num_envs=2)
+    assert env.obs_schema["hist"] == {"terms": ["proprio"], "size": h * 96}
+    obs = env.get_observations()
+    frames = [obs["now"]] * h  # a new episode starts with its first frame H times
+    torch.testing.assert_close(obs["hist"], torch.cat(frames[-h:], -1))
+    g = torch.Generator().manual_seed(0)
+    for step in range(7):
+        obs, _, dones, _ = env.step(0.3 * torch.randn(2, env.num_actions, generator=g))
+        if dones.any():  # the cap (5 steps) restarts both envs: their histories refill with the new first frame
+            assert dones.all() and step == 4
+            frames = [obs["now"]] * h
+        else:
+            frames.append(obs["now"])
+        torch.testing.assert_close(obs["hist"], torch.cat(frames[-h:], -1))
+    again = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh without a step: no push
+    torch.testing.assert_close(again["hist"], torch.cat(frames[-h:], -1))
+    with pytest.raises(ValueError, match=r"observations.hist.proprio.history_length: expected an integer >= 0"):
+        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(history_length=-1)}}), StandCommand(), 1)
+
+
 def test_unknown_term_names_the_registered_ones():
     cfg = StandEnvConfig(rewards={"base_hieght": TermConfig()})
     with pytest.raises(KeyError, match="unknown reward term 'base_hieght'.*'base_height'"):

@@ -8,8 +8,8 @@ import pytest
 import torch
 
 from chip.context import BPS, ContextSchema
+from chip.envs.history import FrameHistory
 from chip.envs.tasks.context import pack_context
-from chip.envs.tasks.history import FrameHistory
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
@@ -146,6 +146,10 @@ def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch
 
     env = make_task_env("compositional", TaskEnvConfig(scenes=["room_000"], pool_points=256), 2, "cpu", 0,
                         context=(SCHEMA, BPS(), None), history=2)  # fmt: skip
+    # the s^prop history group: the core's history_length of the common proprio term, the current frame last
+    assert env.obs_schema["proprio_history"] == {"terms": ["proprio"], "size": 2 * env.obs_schema["proprio"]["size"]}
+    first = env.get_observations()
+    torch.testing.assert_close(first["proprio_history"], first["proprio"].repeat(1, 2))  # a new episode: filled
     calls = {"command": 0, "observer": 0}
 
     def counted(key, func):
@@ -160,6 +164,7 @@ def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch
     monkeypatch.setattr(observe, "object_goal", counted("observer", goal_module.object_goal))
     obs, *_ = env.step(torch.zeros(2, env.num_actions))
     assert calls == {"command": 1, "observer": 0}  # one goal build per refresh, none inside the context observer
+    torch.testing.assert_close(obs["proprio_history"], torch.cat((first["proprio"], obs["proprio"]), -1))
     cmd = env.command
     cmd.phase[1] = RELOC  # env 1 in the relocation phase from now on
     obs = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh, no reset

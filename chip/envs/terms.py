@@ -14,7 +14,8 @@ Registration is explicit: ``register_terms`` (or the ``reward_term`` / ``termina
 ``register_builtin_terms``, which every ``bind_*`` calls first: no env depends on which modules were imported.
 
 The env core evaluates the configured terms in config order and logs each one (``Reward/<name>``,
-``Termination/<name>``) without further wiring. Observation terms also register their width
+``Termination/<name>``) without further wiring. An observation term with ``history_length = H`` gives its last
+H values, oldest first, flattened (as mjlab's ``history_length``; the core keeps them, ``chip.envs.history``). Observation terms also register their width
 (``size(env, **params) -> int``), so observation groups know their sizes without stepping the env.
 Terms are thin adapters: they read the env and the command's typed properties (``chip.envs.commands.base``)
 and call pure tensor functions (e.g. ``chip.envs.tracking.rewards``), which stay testable without an env.
@@ -28,6 +29,8 @@ from typing import Any
 
 import torch
 
+from chip.envs.history import FrameHistory
+
 
 @dataclass
 class TermConfig:
@@ -36,6 +39,7 @@ class TermConfig:
     weight: float = 1.0  # rewards only: contribution Δt · weight · term
     params: dict[str, Any] = field(default_factory=dict)
     func: str | None = None
+    history_length: int = 0  # observations only: H > 0 = the last H values, oldest first, flattened (H · size)
 
 
 @dataclass(frozen=True)
@@ -125,9 +129,11 @@ class BoundTerm:
     func: Callable
     weight: float
     params: dict[str, Any]
+    history: FrameHistory | None = None  # observations with a history_length
 
     def __call__(self, env):
-        return self.func(env, **self.params)
+        value = self.func(env, **self.params)
+        return value if self.history is None else self.history(value, env.episode_length_buf)
 
 
 def bind_rewards(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
@@ -158,15 +164,19 @@ class ObservationGroup:
 
 
 def bind_observations(cfg: dict[str, dict[str, TermConfig]], env) -> dict[str, ObservationGroup]:
-    """Observation groups ``{group: {term: TermConfig}}`` bound to ``env`` (sizes evaluated now)."""
+    """Observation groups ``{group: {term: TermConfig}}`` bound to ``env`` (sizes evaluated now); a term with
+    ``history_length`` H > 0 gives its last H values (``chip.envs.history.FrameHistory``), H times its size."""
     register_builtin_terms()
     groups = {}
     for group, terms in cfg.items():
         bound, sizes = [], []
         for k, c in terms.items():
             spec = _lookup(OBSERVATION_TERMS, "observation", k, c)
-            bound.append(BoundTerm(k, spec.func, 1.0, dict(c.params)))
-            sizes.append(int(spec.size(env, **c.params)))
+            h = c.history_length
+            if not isinstance(h, int) or isinstance(h, bool) or h < 0:
+                raise ValueError(f"observations.{group}.{k}.history_length: expected an integer >= 0, got {h!r}")
+            bound.append(BoundTerm(k, spec.func, 1.0, dict(c.params), FrameHistory(h) if h else None))
+            sizes.append(int(spec.size(env, **c.params)) * max(h, 1))
         groups[group] = ObservationGroup(group, bound, sizes)
     return groups
 

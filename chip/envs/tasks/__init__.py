@@ -1,6 +1,7 @@
 """Stage-III task envs: tasks registered by name (``registry``; navigation, relocation, compositional), each a
 ``TaskCommand`` subclass with its typed config on the env core; their terms (``rewards``: pure functions;
-``terms``: registered adapters), free-floor goal sampling, the policy's context and s^prop history groups."""
+``terms``: registered adapters), free-floor goal sampling, the policy's context group (its s^prop history is
+the core's ``history_length``)."""
 
 from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.env import make_task_env

@@ -77,7 +77,6 @@ class TaskCommand:
         self.cfg, self.seed = cfg, seed
         self.task_cfg = task_cfg if task_cfg is not None else self.config_cls()
         self.context_spec = context  # (schema, bps, prompts) of the policy's ``context`` group, or None
-        self.histories: dict = {}  # length → FrameHistory of the ``proprio_history`` group
         self.objects = tuple(cfg.objects)
         if self.uses_objects and not self.objects:
             raise ValueError(f"task={self.name!r} needs env.objects (got an empty list)")
@@ -132,12 +131,6 @@ class TaskCommand:
             from chip.envs.tasks.context import TaskContext
 
             self.context = TaskContext(env, *self.context_spec)
-
-    def frame_history(self, length: int):
-        """The ``FrameHistory`` of ``length`` frames behind the ``proprio_history`` observation term."""
-        from chip.envs.tasks.history import FrameHistory
-
-        return self.histories.setdefault(length, FrameHistory(length))
 
     # ------------------------------------------------------------------ state
     def object_pose(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -13,8 +13,9 @@ from chip.envs.terms import TermConfig
 
 
 def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
-    """The groups a ``SkillTokenPolicy`` reads: ``history`` s^prop frames and the packed prior context."""
-    return {"proprio_history": {"proprio_history": TermConfig(params={"length": int(history)})},
+    """The groups a ``SkillTokenPolicy`` reads: the last ``history`` s^prop frames (the core's
+    ``history_length`` of the ``proprio`` term) and the packed prior context."""
+    return {"proprio_history": {"proprio": TermConfig(history_length=int(history))},
             "context": {"skill_context": TermConfig()}}  # fmt: skip
 
 

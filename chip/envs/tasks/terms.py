@@ -2,7 +2,8 @@
 ``observations``. They read the command's typed ``GoalCommand`` properties (``chip.envs.commands.base``), never
 its ``metrics`` dict. Navigation terms count only in phase 0, relocation terms only in phase 1 (``step_phase``:
 the phase the step started in). Shared penalties are the common terms of the same name (``action_rate``,
-``joint_limit``, ``undesired_contacts``; ``chip.envs.common_terms``). Plain functions and tables, registered by
+``joint_limit``, ``undesired_contacts``; ``chip.envs.common_terms``); the policy's s^prop history is the common
+``proprio`` term with the core's ``history_length``. Plain functions and tables, registered by
 ``register_task_terms`` (``chip.envs.tasks.env.make_task_env`` calls it)."""
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import torch
 
 from chip.context.goal import GOAL_DIM
-from chip.envs import common_terms
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import NAV, RELOC
 from chip.envs.tasks.observations import PRIVILEGED_DIM, privileged_obs
@@ -115,12 +115,7 @@ def task_height(env) -> torch.Tensor:
     return env.sim.heightmap().reshape(env.num_envs, -1)
 
 
-# ------------------------------------------------------------------ the skill-token policy's groups
-def proprio_history(env, length: int) -> torch.Tensor:
-    """(N, length · P): the last ``length`` s^prop frames, oldest first, the current one last (``FrameHistory``)."""
-    return env.command.frame_history(length)(common_terms.proprio(env), env.episode_length_buf)
-
-
+# ------------------------------------------------------------------ the skill-token policy's context group
 def skill_context(env) -> torch.Tensor:
     """(N, C + M): the prior's context tokens of each env's phase and δ (``TaskContext.packed``)."""
     return env.command.context.packed()
@@ -131,12 +126,10 @@ REWARDS = {"nav_pos": nav_pos, "nav_improve": nav_improve, "nav_still": nav_stil
            "reloc_target": reloc_target, "reloc_improve": reloc_improve, "reloc_success": reloc_success,
            "reloc_failure": reloc_failure, "energy": energy}  # fmt: skip
 TERMINATIONS = {"fall": fall, "reloc_done": reloc_done}
-PROPRIO_SIZE = common_terms.OBSERVATIONS["proprio"][1]
 OBSERVATIONS = {  # name: (func, width(env, **params))
     "task_privileged": (task_privileged, lambda env: PRIVILEGED_DIM),
     "task_goal": (task_goal, lambda env: GOAL_DIM),
     "task_height": (task_height, lambda env: env.sim.heights[0].numel()),
-    "proprio_history": (proprio_history, lambda env, length: length * PROPRIO_SIZE(env)),
     "skill_context": (skill_context, lambda env: env.command.context.width),
 }
 
