@@ -31,12 +31,6 @@ def group_sizes(ckpt: dict, path: str | Path) -> dict[str, int]:
     return {g: int(s) for g, s in dims.items()}
 
 
-def load_checked(path: str | Path, kind: str, map_location: str = "cpu", note_unhashed: bool = False) -> dict:
-    """Deprecated alias of ``chip.utils.checkpoint.load_checkpoint`` (which verifies the content hash itself),
-    kept only until ``chip/export/onnx.py`` imports ``load_checkpoint``; ``note_unhashed`` is ignored."""
-    return load_checkpoint(path, kind, map_location=map_location)
-
-
 class Policy:
     """A deterministic-by-default actor: ``act(obs)`` maps an observation ``TensorDict`` to actions (N, 29)."""
 
