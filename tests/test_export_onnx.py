@@ -177,7 +177,7 @@ def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
     pi_phi = tiny_skill_policy(9)
     alg = PostTraining(prior.head, critic, PostTrainingConfig(), type(prior)(pi_phi.head, prior.student, ContextSchema()))
-    obs_schema = {**proprio, "proprio_history": {"terms": ["proprio_history"], "size": H * P},
+    obs_schema = {**proprio, "proprio_history": {"terms": ["stored"], "size": H * P},
                   "context": {"terms": ["skill_context"], "size": 1268}}  # fmt: skip
     p3 = save_stage3(d / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), obs_schema, "navigation", None,
                      {"prior": str(p2), "env": {"action_scale": 0.5, "decimation": 4}}, 11)  # fmt: skip
@@ -281,6 +281,7 @@ def test_skill_token_metadata_describes_the_deployment(skill_checkpoints, skill_
     assert [o["name"] for o in meta["outputs"]] == ["actions", "tokens", "logits"]
     hist, ctx = meta["obs_schema"]["proprio_history"], meta["obs_schema"]["context"]
     assert hist["size"] == 15 and hist["shape"] == [H, P] and hist["frame_terms"] == ["base_ang_vel", "joint_pos"]
+    assert hist["terms"] == ["stored"]  # the checkpoint's obs_schema wins
     assert ctx["terms"] == ["skill_context"] and ctx["size"] == 1268
     # by hand from ContextSchema(): height 16x16, bps 512, prox 30x3, two goals of 10, text 384, then 6 flags
     assert [(m["name"], m["shape"], m["offset"]) for m in ctx["modalities"]] == [
@@ -300,6 +301,7 @@ def test_skill_token_metadata_describes_the_deployment(skill_checkpoints, skill_
     m2 = read_metadata(prior_graph)
     assert m2["token_head"].startswith("prior") and m2["task"] is None and m2["iteration"] == 3
     assert m2["obs_schema"]["context"]["terms"] == ["skill_context"]  # not in a Stage-II obs_schema: derived
+    assert m2["obs_schema"]["proprio_history"]["terms"] == ["proprio"]  # the env's: proprio with history_length
     np.testing.assert_allclose(m2["action_scale"], 0.25 * g1.EFFORT_LIMIT / g1.KP)
 
 

@@ -100,7 +100,7 @@ def observation_schema(ckpt: dict, policy: SkillTokenPolicy) -> dict[str, dict]:
     a Stage-II checkpoint has not), the history's frame layout, the packed context's layout and the BPS points."""
     stored = ckpt.get("obs_schema") or {}
     schema, h, p = policy.schema, policy.history, policy.prop_dim
-    groups = {HISTORY_GROUP: {"terms": [HISTORY_GROUP], "size": h * p},
+    groups = {HISTORY_GROUP: {"terms": ["proprio"], "size": h * p},  # the proprio term, history_length H
               CONTEXT_GROUP: {"terms": ["skill_context"], "size": context_width(schema)}}  # fmt: skip
     for g, entry in groups.items():
         if g in stored:
