@@ -45,7 +45,8 @@ def stage2_checkpoint(tmp_path_factory) -> Path:
 
 def test_train_navigation_then_eval_compositional(stage2_checkpoint, tmp_path):
     run_dir = tmp_path / "run"
-    out = cli("train.py", "stage=3", "task=navigation", f"prior={stage2_checkpoint}", f"run_dir={run_dir}", *TINY)
+    out = cli("train.py", "stage=3", "task=navigation", f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}",
+              *TINY)  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
     s2 = load_checkpoint(stage2_checkpoint, "chip.stage2")
@@ -81,16 +82,17 @@ def test_pretrained_prior_only_and_clear_errors(stage2_checkpoint, tmp_path):
 
     register_stage3_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="eval_stage3", overrides=["stage=3", "task=relocation", f"prior={stage2_checkpoint}",
+        cfg = compose(config_name="eval_stage3", overrides=["stage=3", "task=relocation",
+                      f"prior_checkpoint={stage2_checkpoint}",
                       "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false",
                       f"output={tmp_path / 'prior.json'}"])  # fmt: skip
         report = run(cfg, "eval")
         assert report["label"] == "Pretrained prior only" and report["summary"]["episodes"] == 2
         assert report["episode_length_s"] == 15.0
-        with pytest.raises(ConfigError, match="needs prior=PATH"):
+        with pytest.raises(ConfigError, match="needs prior_checkpoint=PATH"):
             run(compose(config_name="train_stage3", overrides=["stage=3"]), "train")
         with pytest.raises(Exception, match="Could not find 'task/swim'"):  # the Hydra group lists the tasks
-            compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior=x.pt"])
+            compose(config_name="train_stage3", overrides=["stage=3", "task=swim", "prior_checkpoint=x.pt"])
 
 
 def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_checkpoint, tmp_path):
@@ -106,7 +108,8 @@ def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_c
 
     run_dir = tmp_path / "run"
     cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=3", "task=navigation",
-           f"prior={stage2_checkpoint}", f"run_dir={run_dir}", *TINY, "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+           f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}", *TINY, "max_iterations=100000",
+           "save_interval=100000"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
     buf = ""
@@ -149,7 +152,7 @@ def test_content_hash_refuses_a_modified_checkpoint(stage2_checkpoint, tmp_path)
     torch.save(ckpt, bad)
     with pytest.raises(CheckpointError, match=r"model_0\.pt: content does not match its sha256"):
         load_checkpoint(bad, "chip.stage2")
-    out = cli("eval.py", "stage=3", "task=navigation", f"prior={bad}", "device=cpu", full_error=False)
+    out = cli("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={bad}", "device=cpu", full_error=False)
     assert out.returncode == 1 and "content does not match" in out.stderr.splitlines()[-1]
 
 
@@ -182,24 +185,37 @@ def test_runs_and_reports_never_replace_what_they_did_not_write(stage2_checkpoin
     base = ["stage=3", "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false"]
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         with pytest.raises(OutputExists, match="already holds a run"):
-            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior={stage2_checkpoint}",
+            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
                                                                 f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
         assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written into it
         victim = shutil.copy(stage2_checkpoint, tmp_path / "victim.pt")
         before = Path(victim).read_bytes()
         with pytest.raises(OutputExists, match="refusing to replace it"):
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}",
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
                                                                f"output={victim}"]), "eval")  # fmt: skip
         assert Path(victim).read_bytes() == before
         md = tmp_path / "table.md"
         for _ in range(2):  # the second run replaces the files the first one wrote
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}", f"output={md}"]),
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
+                                                               f"output={md}"]),
                 "eval")  # fmt: skip
             assert json.loads(md.with_suffix(".json").read_text())["kind"] == REPORT_KIND
             assert md.read_text().startswith(MD_MARKER) and "| Method | Compositional:" in md.read_text()
         notes = tmp_path / "notes.md"
         notes.write_text("# my notes\n")
         with pytest.raises(OutputExists, match="not a table this command wrote"):
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior={stage2_checkpoint}",
+            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
                                                                f"output={notes.with_suffix('.json')}"]), "eval")  # fmt: skip
         assert notes.read_text() == "# my notes\n"
+
+
+def test_a_saved_config_of_the_old_field_names_is_upgraded():
+    """``prior`` -> ``prior_checkpoint``, ``ppo.cfg_weight`` -> ``ppo.guidance_weight``; the saved dict untouched."""
+    from chip.stages.stage3_config import upgrade_stage3_config
+
+    old = {"prior": "a.pt", "ppo": {"cfg_weight": 2.0, "kl_coef": 0.01}, "env": {"split": "train"}, "seed": 1}
+    new = upgrade_stage3_config(old)
+    assert new == {"prior_checkpoint": "a.pt", "ppo": {"guidance_weight": 2.0, "kl_coef": 0.01},
+                   "env": {"split": "train"}, "seed": 1}  # fmt: skip
+    assert old["prior"] == "a.pt" and old["ppo"]["cfg_weight"] == 2.0
+    assert upgrade_stage3_config(new) == new

@@ -104,7 +104,7 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
     alg = PostTraining(policy.head, critic, PostTrainingConfig(), SkillTokenPolicy(tiny(seed=9).head, policy.student,
                                                                                    SCHEMA))  # fmt: skip
     p3 = save_stage3(tmp_path / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), {}, "navigation", None,
-                     {"prior": str(p2)}, 0)  # fmt: skip
+                     {"prior_checkpoint": str(p2)}, 0)  # fmt: skip
     from_s3 = SkillTokenPolicy.from_checkpoint(p3)
     torch.testing.assert_close(from_s3.head(hist, ctx, avail, drop=False), alg.policy(hist, ctx, avail, drop=False))
     assert not torch.allclose(from_s3.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))

@@ -44,7 +44,7 @@ def only(avail: torch.Tensor, name: str) -> torch.Tensor:
 def test_cfg_with_one_active_modality_and_unit_weight_is_the_conditional_prior():
     prior, (hist, ctx, _) = tiny_prior(), inputs()
     avail = only(torch.zeros(B, len(SCHEMA.names), dtype=torch.bool), "human_goal")
-    ref = reference_log_probs(prior, hist, ctx, avail, cfg_weight=1.0, use_context=True)
+    ref = reference_log_probs(prior, hist, ctx, avail, guidance_weight=1.0, use_context=True)
     assert torch.allclose(ref, F.log_softmax(prior(hist, ctx, avail, drop=False), -1), atol=1e-5)
 
 

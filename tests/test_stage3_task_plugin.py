@@ -69,7 +69,7 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
     out = tmp_path / "keep_away.json"
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         cfg = compose(config_name="eval_stage3", overrides=[f"hydra.searchpath=[file://{FIXTURES}]", "stage=3",
-                      "task=keep_away", f"prior={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
+                      "task=keep_away", f"prior_checkpoint={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
                       "scenes=[room_000]", f"output={out}"])  # fmt: skip
     assert cfg.task == "keep_away" and cfg.task_cfg.episode_length_s == 0.1  # from its yaml
     report = run(cfg, "eval")

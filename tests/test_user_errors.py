@@ -169,6 +169,18 @@ CASES = [
      ["'expert' is not a field of the stage-2 train config (Stage2Config)"]),
     ("train malformed override", "train.py", [*TINY1, "ppo.hidden_dims=[16"],
      ["argument 'ppo.hidden_dims=[16' is not a valid override"]),
+    ("train +key adds an unknown key", "train.py", [*TINY1, "+foo=1", "corpus={corpus}"],
+     ["'+foo=1': '+' adds a new key to the stage-1 train config (TrainConfig), which the stage never reads"]),
+    ("eval stage=3 +key adds an unknown key", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}",
+                                                         "+ppo.kl=0", "device=cpu"], ["'+ppo.kl=0': '+' adds"]),
+    ("train ++key on no field", "train.py", [*TINY1, "++ppo.learning_rat=1e-3", "corpus={corpus}"],
+     ["'ppo.learning_rat' is not a field of the stage-1 train config (TrainConfig) ('++' adds it)"]),
+    ("train stage=3 old prior=", "train.py", [*TINY3, "prior={stage2}"],
+     ["field 'prior' was renamed 'prior_checkpoint': pass prior_checkpoint={stage2}"]),
+    ("eval stage=3 old prior=", "eval.py", ["stage=3", "task=navigation", "prior={stage2}", "device=cpu"],
+     ["field 'prior' was renamed 'prior_checkpoint': pass prior_checkpoint={stage2}"]),
+    ("train stage=3 old ppo.cfg_weight=", "train.py", [*TINY3, "prior_checkpoint={stage2}", "ppo.cfg_weight=2"],
+     ["field 'ppo.cfg_weight' was renamed 'ppo.guidance_weight': pass ppo.guidance_weight=2"]),
     # ---- values that cannot mean anything
     ("train device=cuda without CUDA", "train.py", [*TINY1, "device=cuda", "corpus={corpus}", "run_dir={root}/r1"],
      ["field 'device'", "'cuda'", "no CUDA"]),
@@ -176,7 +188,7 @@ CASES = [
                                                    "output={root}/e1.json", "corpus={corpus}"], ["'cuda'", "no CUDA"]),
     ("train stage=2 device=cuda", "train.py", [*TINY2, "device=cuda", "corpus={corpus2}", "run_dir={root}/r2"],
      ["'cuda'", "no CUDA"]),
-    ("train stage=3 device=cuda", "train.py", [*TINY3, "device=cuda", "prior={stage2}", "run_dir={root}/r3"],
+    ("train stage=3 device=cuda", "train.py", [*TINY3, "device=cuda", "prior_checkpoint={stage2}", "run_dir={root}/r3"],
      ["'cuda'", "no CUDA"]),
     ("train backend unknown", "train.py", [*TINY1, "env.sim_backend=physx", "corpus={corpus}"],
      ["field 'env.sim_backend'", "'physx'", "expected one of"]),
@@ -195,22 +207,22 @@ CASES = [
     ("train split=real_heldout", "train.py", [*TINY1, "split=real_heldout", "corpus={corpus}"], ["field 'split'"]),
     ("eval split unknown", "eval.py", ["stage=1", "checkpoint={policy}", "split=test", "device=cpu"],
      ["field 'split'", "'test'", "real_heldout"]),
-    ("eval stage=3 split unknown", "eval.py", ["stage=3", "task=navigation", "prior={stage2}", "split=test",
+    ("eval stage=3 split unknown", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "split=test",
                                                 "device=cpu", "output={root}/e3.json"],
      ["stage-3 eval config: field 'split': expected one of ['heldout', 'train'], got 'test'"]),
-    ("eval stage=3 room unknown", "eval.py", ["stage=3", "task=navigation", "prior={stage2}", "scenes=[room_999]",
+    ("eval stage=3 room unknown", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "scenes=[room_999]",
                                                "device=cpu", "output={root}/e3.json"],
      ["field 'scenes': ['room_999'] are not rooms of split 'train'; expected ids among room_000..room_039"]),
-    ("train stage=3 room split unknown", "train.py", [*TINY3, "prior={stage2}", "env.split=test"],
+    ("train stage=3 room split unknown", "train.py", [*TINY3, "prior_checkpoint={stage2}", "env.split=test"],
      ["stage-3 train config: field 'env.split'", "got 'test'"]),
-    ("train stage=3 room not in split", "train.py", [*TINY3, "prior={stage2}", "env.split=heldout",
+    ("train stage=3 room not in split", "train.py", [*TINY3, "prior_checkpoint={stage2}", "env.split=heldout",
                                                      "env.scenes=[room_000]"],
      ["field 'env.scenes': ['room_000'] are not rooms of split 'heldout'"]),
     ("train num_envs beyond memory", "train.py", [*TINY1, "num_envs=100000000", "corpus={corpus}"],
      ["field 'num_envs'", "100000000", "GiB", "use num_envs <="]),
     ("train stage=2 num_envs beyond memory", "train.py", [*TINY2, "num_envs=100000000", "corpus={corpus2}"],
      ["field 'num_envs'", "100000000", "use num_envs <="]),
-    ("train stage=3 num_envs beyond memory", "train.py", [*TINY3, "num_envs=100000000", "prior={stage2}"],
+    ("train stage=3 num_envs beyond memory", "train.py", [*TINY3, "num_envs=100000000", "prior_checkpoint={stage2}"],
      ["field 'num_envs'", "100000000", "use num_envs <="]),
     # ---- files and directories
     ("train run_dir is a file", "train.py", [*TINY1, "corpus={corpus}", "run_dir={file}"],
@@ -219,13 +231,13 @@ CASES = [
      ["run_dir", "is not writable"]),
     ("train stage=2 run_dir read-only", "train.py", [*TINY2, "corpus={corpus2}", "run_dir={ro}/run"],
      ["run_dir", "is not writable"]),
-    ("train stage=3 run_dir is a file", "train.py", [*TINY3, "prior={stage2}", "run_dir={file}"],
+    ("train stage=3 run_dir is a file", "train.py", [*TINY3, "prior_checkpoint={stage2}", "run_dir={file}"],
      ["run_dir", "is a file"]),
     ("eval output read-only", "eval.py", ["stage=1", "checkpoint={policy}", "device=cpu", "output={ro}/e.json",
                                           "corpus={root}/no_corpus"], ["eval output directory", "is not writable"]),
     ("eval stage=2 output read-only", "eval.py", ["stage=2", "checkpoint={root}/none.pt", "device=cpu",
                                                   "output={ro}/e.json"], ["is not writable"]),
-    ("eval stage=3 output read-only", "eval.py", ["stage=3", "task=navigation", "prior={stage2}", "device=cpu",
+    ("eval stage=3 output read-only", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "device=cpu",
                                                   "output={ro}/e.json"], ["is not writable"]),
     ("eval checkpoint missing", "eval.py", ["stage=1", "checkpoint={root}/none.pt", "device=cpu"], ["none.pt"]),
     ("train corpus missing", "train.py", [*TINY1, "corpus={root}/no_corpus", "run_dir={root}/r4"], ["no_corpus"]),
@@ -319,8 +331,36 @@ def test_the_stage_is_read_with_hydras_override_parser():
             choose_stage(parse_overrides([bad]))
 
 
+def test_only_keys_outside_the_config_are_refused():
+    """``++`` on an existing field and Hydra's own ``+hydra.*`` pass; the composed config is the reference."""
+    from chip.stages.cli import STAGE_CONFIGS, added_key_error, compose, parse_overrides, unknown_forced_key
+    from chip.stages.config import register_configs
+
+    register_configs()
+    cfg = compose(STAGE_CONFIGS["train"][1], ["stage=1"])
+    assert unknown_forced_key(cfg, parse_overrides(["++seed=2", "++ppo.learning_rate=1e-3", "seed=3"])) is None
+    assert unknown_forced_key(cfg, parse_overrides(["++seed=2", "++ppo.learning_rat=1"])) == "ppo.learning_rat"
+    assert added_key_error(parse_overrides(["seed=2", "++seed=3", "+hydra.job.name=x"]), "train", 1) is None
+    assert "'+seed=2'" in added_key_error(parse_overrides(["seed=1", "+seed=2"]), "train", 1)
+
+
+def test_the_stage_itself_refuses_rooms_outside_the_split():
+    """``validate_stage3_*config`` (what ``stage3.train`` / ``evaluate`` run) check the rooms, not only the CLI."""
+    from chip.stages.cli import compose
+    from chip.stages.stage3_config import register_stage3_configs, validate_stage3_config, validate_stage3_eval_config
+    from chip.utils.config import ConfigError
+
+    register_stage3_configs()
+    cfg = compose("eval_stage3", ["stage=3", "task=navigation", "prior_checkpoint=x.pt", "split=test"])
+    with pytest.raises(ConfigError, match="field 'split': expected one of \\['heldout', 'train'\\], got 'test'"):
+        validate_stage3_eval_config(cfg)
+    cfg = compose("train_stage3", ["stage=3", "num_envs=2", "prior_checkpoint=x.pt", "env.scenes=[room_999]"])
+    with pytest.raises(ConfigError, match="field 'env.scenes': \\['room_999'\\] are not rooms of split 'train'"):
+        validate_stage3_config(cfg)
+
+
 def test_hydra_full_error_shows_the_traceback(files):
-    code, _, stderr = run_here("eval.py", "stage=3", "task=navigation", f"prior={files['stage2']}", "split=test",
+    code, _, stderr = run_here("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={files['stage2']}", "split=test",
                                "device=cpu", full_error=True)  # fmt: skip
     assert code == 1 and "Traceback" in stderr and "ConfigError: stage-3 eval config: field 'split'" in stderr
     code, _, stderr = run_here("train.py", "stage=1", "expert=trashbin", full_error=True)

@@ -41,7 +41,7 @@ class PostTrainingConfig:
     num_learning_epochs: int = 2
     max_grad_norm: float = 1.0
     kl_coef: float = 0.01  # λ_KL; 0 = the "w/o prior regularisation" ablation (no prior passes at all)
-    cfg_weight: float = 1.5  # w_m, every active modality
+    guidance_weight: float = 1.5  # the CFG scale w_m of the KL reference, every active modality (was cfg_weight)
     prior_context: bool = True  # False = the "w/o context prior" ablation: KL to the unconditional prior
     entropy_coef: float = 0.0  # choice: the KL to the prior already keeps π_φ stochastic
     value_loss_coef: float = 1.0  # choice: Stage I's
@@ -50,13 +50,13 @@ class PostTrainingConfig:
 
 # ------------------------------------------------------------------------------------------- reference prior
 def reference_log_probs(prior: InteractionPrior, hist: torch.Tensor, ctx: dict[str, torch.Tensor],
-                        avail: torch.Tensor, cfg_weight: float, use_context: bool) -> torch.Tensor:  # fmt: skip
+                        avail: torch.Tensor, guidance_weight: float, use_context: bool) -> torch.Tensor:  # fmt: skip
     """log p_cfg (B, K) of the frozen prior; ``use_context=False``: log softmax(ℓ_uncond).
 
     All 1 + M prior passes run as one batched call (``cfg_logits``)."""
     with torch.no_grad():
         if use_context:
-            logits = cfg_logits(prior, hist, ctx, avail, cfg_weight)
+            logits = cfg_logits(prior, hist, ctx, avail, guidance_weight)
         else:
             logits = prior(hist, ctx, torch.zeros_like(avail), drop=False)
         return F.log_softmax(logits, -1)
@@ -184,7 +184,7 @@ class PostTraining:
         """Sample tokens (N,) from π_φ (temperature 1) and keep the step's inputs, log-prob, value and reference."""
         logits = self.policy(hist, ctx, avail, drop=False)  # (N, K)
         tokens = sample_tokens(logits, 1.0, generator)
-        ref = reference_log_probs(self.prior, hist, ctx, avail, self.cfg.cfg_weight, self.cfg.prior_context) \
+        ref = reference_log_probs(self.prior, hist, ctx, avail, self.cfg.guidance_weight, self.cfg.prior_context) \
             if self.with_kl else None  # fmt: skip
         if self.storage is None:
             self.storage = Rollout.empty(self.cfg.num_steps_per_env, hist.shape[0], hist, ctx, avail, critic_obs,

@@ -5,11 +5,13 @@
 2. the stage: ``stage=N`` read with Hydra's own override parser (Hydra refuses an int as a config-group
    choice, so ``stage=2`` cannot be a group; ``STAGE_CONFIGS`` maps it to the stage's primary config); an unknown
    stage lists the valid ones; ``task=…`` without ``stage=`` means Stage III (``eval.py task=compositional``);
+   a renamed Stage-III field (``stage3_config.RENAMED_FIELDS``, e.g. ``prior=`` -> ``prior_checkpoint=``) names the
+   new key; a ``+key=value`` (Hydra adds the key silently) is refused, ``++key=value`` where ``key`` is not a field;
 3. the composition, once, through Hydra's compose API: an unknown ``expert=`` / ``task=`` lists the files of
    its config group, an unknown field or a value of the wrong type names the field (Hydra's own report spans
    up to 13 lines);
 4. fields the stages check only after loading checkpoints or building envs (Stage III's room ``split`` and
-   ``scenes``), then ``chip.stages.run_cli`` (its ``USER_ERRORS``: one line, exit 1) under ``hydra.main``.
+   ``scenes``: ``stage3_config.check_rooms``, which ``validate_stage3_*config`` run too), then ``chip.stages.run_cli`` (its ``USER_ERRORS``: one line, exit 1) under ``hydra.main``.
 ``HYDRA_FULL_ERROR=1`` skips steps 3-4's one-liners (Hydra's full report and tracebacks); with Hydra flags
 (``--cfg job``, ``-m``, ``-cn``) step 3 is left to Hydra.
 """
@@ -20,7 +22,7 @@ import os
 import re
 import sys
 
-from chip.utils.config import ConfigError, bare_argument_error, check_choice
+from chip.utils.config import ConfigError, bare_argument_error
 
 STAGES = (1, 2, 3)
 STAGE_CONFIGS = {"train": {1: "train", 2: "train_stage2", 3: "train_stage3"},
@@ -65,6 +67,39 @@ def choose_stage(overrides: list) -> int:
     return value
 
 
+def added_key_error(overrides: list, mode: str, stage: int) -> str | None:
+    """One line for a ``+key=value`` override (Hydra would add ``key`` to the config silently; ``+`` fails on a
+    key that exists, so every accepted one is a key the stage never reads); ``hydra.*`` keys are Hydra's own."""
+    for o in overrides:
+        if o.is_add() and not o.key_or_group.startswith("hydra."):
+            return (f"'{o.input_line}': '+' adds a new key to {describe(mode, stage)}, which the stage never reads; "
+                    f"set a field without '+' (`python scripts/{mode}.py stage={stage} --cfg job` prints every "
+                    "field)")  # fmt: skip
+    return None
+
+
+def renamed_field_error(overrides: list, renamed: dict[str, str]) -> str | None:
+    """One line for an override of a renamed field (``renamed``: old -> new), naming the new key."""
+    for o in overrides:
+        if o.key_or_group in renamed:
+            new = renamed[o.key_or_group]
+            value = o.input_line.split("=", 1)[1] if "=" in o.input_line else "…"
+            return f"field '{o.key_or_group}' was renamed '{new}': pass {new}={value}"
+    return None
+
+
+def unknown_forced_key(cfg, overrides: list) -> str | None:
+    """The first ``++key=value`` key absent from ``cfg`` (the composition without the ``++`` overrides)."""
+    from omegaconf import OmegaConf
+
+    missing = object()
+    for o in overrides:
+        if o.is_force_add() and not o.key_or_group.startswith("hydra."):
+            if OmegaConf.select(cfg, o.key_or_group, default=missing) is missing:
+                return o.key_or_group
+    return None
+
+
 def describe(mode: str, stage: int) -> str:
     return f"the stage-{stage} {mode} config ({SCHEMAS[mode][stage]})"
 
@@ -104,28 +139,17 @@ def compose(config_name: str, overrides: list[str]):
         return hydra_compose(config_name=config_name, overrides=overrides)
 
 
-def check_rooms(cfg, mode: str) -> None:
-    """Stage III's room ``split`` / ``scenes`` (``env.`` ones in training): checked by the env only when it is
-    built, after the checkpoint loads; here before anything loads."""
-    from chip.envs.tasks.goals import SPLITS
-
-    prefix, what = ("", "stage-3 eval config") if mode == "eval" else ("env.", "stage-3 train config")
-    node = cfg if mode == "eval" else cfg.env
-    check_choice(cfg, what, f"{prefix}split", sorted(SPLITS))
-    ids = SPLITS[node.split]
-    bad = [s for s in node.scenes or () if s not in ids]
-    if bad:
-        raise ConfigError(f"{what}: field '{prefix}scenes': {bad} are not rooms of split {node.split!r}; expected "
-                          f"ids among {ids[0]}..{ids[-1]}")  # fmt: skip
-
-
 def run_stage(cfg, mode: str) -> None:
     """The ``hydra.main`` task: the entry checks, then ``chip.stages.run_cli``."""
     from chip.stages import run_cli
 
     try:
         if cfg.stage == 3:
-            check_rooms(cfg, mode)
+            from chip.stages.stage3_config import (
+                check_rooms,  # validate_stage3_*_config's check, before loading
+            )
+
+            check_rooms(cfg, train=mode == "train")
     except ConfigError as e:
         if full_error():
             raise
@@ -140,7 +164,8 @@ def main(mode: str, argv: list[str] | None = None) -> None:
     if (problem := bare_argument_error(argv)) is not None:
         fail(problem)  # before Hydra (its "missing EQUAL" says nothing of quoting) and before any heavy import
     try:
-        stage = choose_stage(parse_overrides(argv))
+        overrides = parse_overrides(argv)
+        stage = choose_stage(overrides)
     except ConfigError as e:
         fail(str(e))
     config_name = STAGE_CONFIGS[mode][stage]
@@ -153,11 +178,22 @@ def main(mode: str, argv: list[str] | None = None) -> None:
 
     register_configs()
     register_stage3_configs()
+    from chip.stages.stage3_config import RENAMED_FIELDS
+
+    if stage == 3 and (problem := renamed_field_error(overrides, RENAMED_FIELDS[mode])) is not None:
+        fail(problem)
+    if (problem := added_key_error(overrides, mode, stage)) is not None:
+        fail(problem)  # also under HYDRA_FULL_ERROR=1 and with Hydra flags: Hydra itself accepts it silently
     if not full_error() and not any(a.startswith("-") for a in argv):
         try:
             compose(config_name, argv)
         except Exception as e:  # noqa: BLE001 - any composition failure is the user's override
             fail(composition_error(e, mode, stage))
+        if any(o.is_force_add() for o in overrides):
+            plain = [a for a in argv if not a.startswith("++")]
+            if (key := unknown_forced_key(compose(config_name, plain), overrides)) is not None:
+                fail(f"'{key}' is not a field of {describe(mode, stage)} ('++' adds it); check its spelling "
+                     f"(`python scripts/{mode}.py stage={stage} --cfg job` prints every field)")  # fmt: skip
     @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=config_name)
     def task(cfg) -> None:
         run_stage(cfg, mode)

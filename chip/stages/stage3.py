@@ -40,7 +40,11 @@ from chip.stages.run_control import (
     signal_number,
 )
 from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
-from chip.stages.stage3_config import validate_stage3_config, validate_stage3_eval_config
+from chip.stages.stage3_config import (
+    upgrade_stage3_config,
+    validate_stage3_config,
+    validate_stage3_eval_config,
+)
 from chip.utils.checkpoint import (
     CheckpointError,
     OutputExists,
@@ -119,13 +123,13 @@ def typed_task_config(task: str, overrides) -> TaskConfig:
 
 # ------------------------------------------------------------------------------------------- train
 def train(cfg: DictConfig) -> Path:
-    """Post-train the prior of ``cfg.prior`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
+    """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     from torch.utils.tensorboard import SummaryWriter
 
     task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
     device = resolve_device(cfg.device)
-    announce_setup("stage3", cfg, device)  # resolves num_envs=0 (auto) before the checks
+    announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
@@ -144,7 +148,8 @@ def train(cfg: DictConfig) -> Path:
 
     # the Stage-II parts (a Stage-III checkpoint carries them too); the token head π_φ: a copy of the prior or
     # the checkpoint's post-trained weights
-    ckpt2 = ckpt if ckpt is not None else load_checkpoint(_path(cfg.prior), STAGE2_KIND, map_location=device)
+    ckpt2 = ckpt if ckpt is not None else load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND,
+                                                             map_location=device)  # fmt: skip
     student, prior, bps, schema = load_stage2_models(ckpt2, device)
     head = copy.deepcopy(prior) if ckpt is None else load_token_head(ckpt, "policy_state_dict").to(device)
     policy = SkillTokenPolicy(head, student, schema, bps)
@@ -239,7 +244,7 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "text_trained": bool(ckpt2.get("text_trained", False)),
-             "stage2_checkpoint": str(run_config.get("prior"))}  # fmt: skip
+             "stage2_checkpoint": str(run_config.get("prior_checkpoint"))}  # fmt: skip
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
@@ -267,7 +272,7 @@ def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | No
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Roll out π_φ (or, with ``prior=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
+    """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
     validate_stage3_eval_config(cfg)
     task_class(cfg.task)  # an unknown task: one line naming the registered ones
     device = resolve_device(cfg.device)
@@ -275,16 +280,17 @@ def evaluate(cfg: DictConfig) -> dict:
     if cfg.checkpoint:
         ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
         policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), f"CHIP (post-trained on {ckpt['task']})"
-        env_node = dict(ckpt["config"].get("env", {}))
-        task_node = dict(ckpt["config"].get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
+        saved = upgrade_stage3_config(ckpt["config"])
+        env_node = dict(saved.get("env", {}))
+        task_node = dict(saved.get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
         if ckpt["task"] != cfg.task:  # another task's defaults (episode length, rewards, terminations)
             env_node.update(episode_length_s=0.0, rewards={}, terminations={})
         prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
     else:
-        ckpt = load_checkpoint(_path(cfg.prior), STAGE2_KIND, map_location=device)
+        ckpt = load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
         policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), "Pretrained prior only"
         env_node, task_node, prompts = {}, {}, None
-        out_dir = Path(cfg.prior).resolve().parent
+        out_dir = Path(cfg.prior_checkpoint).resolve().parent
     task_node.update(OmegaConf.to_container(cfg.task_cfg) if cfg.get("task_cfg") else {})
     task_cfg = typed_task_config(cfg.task, task_node)
     schema = policy.schema
@@ -325,7 +331,7 @@ def evaluate(cfg: DictConfig) -> dict:
         per_scene.setdefault(r["scene"], []).append(r)
     summary = summarize(rows)
     report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label,
-              "checkpoint": cfg.checkpoint, "prior": cfg.prior, "device": device, "temperature": cfg.temperature,
+              "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
               "guidance_weight": knobs["guidance_weight"], "episode_length_s": env.cfg.episode_length_s,
               "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
               "episodes": rows}  # fmt: skip

@@ -1,7 +1,10 @@
 """Typed Hydra configs of Stage III (``python scripts/train.py stage=3 …`` / ``scripts/eval.py stage=3 …``).
 
 Ablations are overrides: ``ppo.kl_coef=0`` (w/o prior regularisation), ``ppo.prior_context=false`` (KL to the
-unconditional prior), ``eval.py stage=3 prior=STAGE2.pt`` without ``checkpoint`` (pretrained prior only).
+unconditional prior), ``eval.py stage=3 prior_checkpoint=STAGE2.pt`` without ``checkpoint`` (pretrained prior only).
+
+Renamed fields (``RENAMED_FIELDS``): the old spelling on the command line is one ``error:`` line naming the new
+key (``chip.stages.cli``); a saved run config of the old spelling loads through ``upgrade_stage3_config``.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from hydra.core.config_store import ConfigStore
 
 from chip.algorithms.post_training import PostTrainingConfig
 from chip.envs.tasks.config import TaskEnvConfig
-from chip.utils.config import ConfigError, check_fields
+from chip.utils.config import ConfigError, check_choice, check_fields
 
 
 @dataclass
@@ -28,12 +31,12 @@ class CriticNetConfig:
 
 @dataclass
 class Stage3Config:
-    """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior=STAGE2.pt [num_envs=…]``."""
+    """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior_checkpoint=STAGE2.pt [num_envs=…]``."""
 
     stage: int = 3
     task: str = "navigation"  # a registered task (chip.envs.tasks.registry), chosen by the Hydra group configs/task/
     task_cfg: dict = field(default_factory=dict)  # overrides of that task's typed config (e.g. task_cfg.hold_s=2.0)
-    prior: str | None = None  # the Stage-II checkpoint (model_*.pt of train.py stage=2): prior, decoder, codebook
+    prior_checkpoint: str | None = None  # the Stage-II model_*.pt (train.py stage=2): prior, decoder, codebook
     num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (as Stages I and II); num_envs=N always wins
     max_iterations: int = 1000  # iterations of this invocation (also after resume)
     device: str = "auto"
@@ -49,13 +52,13 @@ class Stage3Config:
 @dataclass
 class Stage3EvalConfig:
     """``python scripts/eval.py stage=3 task=… checkpoint=STAGE3.pt [split=heldout num_episodes=…]``; with
-    ``prior=STAGE2.pt`` and no checkpoint: the Stage-II prior acting without RL ("pretrained prior only")."""
+    ``prior_checkpoint=STAGE2.pt`` and no checkpoint: the Stage-II prior acting without RL ("pretrained prior only")."""
 
     stage: int = 3
     task: str = "compositional"  # a registered task, chosen by the Hydra group configs/task/
     task_cfg: dict = field(default_factory=dict)  # overrides of the task's typed config (else: the checkpoint's)
     checkpoint: str | None = None
-    prior: str | None = None
+    prior_checkpoint: str | None = None  # a Stage-II model_*.pt (without checkpoint=)
     split: str = "train"  # train = in-distribution rooms, heldout = the 10 held-out rooms
     scenes: list[str] | None = None  # a subset of the split's rooms
     device: str = "auto"
@@ -79,36 +82,71 @@ STAGE3_TRAIN_RULES = {
     "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
     "ppo.num_steps_per_env": (int, ">=", 1), "ppo.minibatch_size": (int, ">=", 1),
     "ppo.num_learning_epochs": (int, ">=", 1), "ppo.learning_rate": (float, ">", 0), "ppo.kl_coef": (float, ">=", 0),
-    "ppo.cfg_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0),
+    "ppo.guidance_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0),
 }  # fmt: skip
 STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">=", 0),
                      "guidance_weight": (float, ">=", 0)}  # fmt: skip
 
 
+# old spelling -> new one, per command (``chip.stages.cli`` refuses the old one; ``upgrade_stage3_config`` migrates)
+RENAMED_FIELDS = {"train": {"prior": "prior_checkpoint", "ppo.cfg_weight": "ppo.guidance_weight"},
+                  "eval": {"prior": "prior_checkpoint"}}  # fmt: skip
+
+
+def upgrade_stage3_config(saved: dict) -> dict:
+    """A copy of a saved Stage-III run config (a checkpoint's ``config``) with the old field names renamed."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
+    for old, new in RENAMED_FIELDS["train"].items():
+        *parents, leaf = old.split(".")
+        node = out
+        for p in parents:
+            node = node.get(p) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node:
+            node.setdefault(new.split(".")[-1], node.pop(leaf))
+    return out
+
+
+def check_rooms(cfg, train: bool) -> None:
+    """Room ``split`` / ``scenes`` (``env.`` ones in training): one ``ConfigError`` line, before anything loads."""
+    from chip.envs.tasks.goals import SPLITS
+
+    prefix, what, node = ("env.", "stage-3 train config", cfg.env) if train else ("", "stage-3 eval config", cfg)
+    check_choice(cfg, what, f"{prefix}split", sorted(SPLITS))
+    ids = SPLITS[node.split]
+    bad = [s for s in node.scenes or () if s not in ids]
+    if bad:
+        raise ConfigError(f"{what}: field '{prefix}scenes': {bad} are not rooms of split {node.split!r}; expected "
+                          f"ids among {ids[0]}..{ids[-1]}")  # fmt: skip
+
+
 def validate_stage3_config(cfg) -> None:
     check_fields(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
-    if not cfg.prior and not cfg.get("resume"):
-        raise ConfigError("train.py stage=3 needs prior=PATH (a Stage-II model_*.pt written by train.py stage=2)")
+    check_rooms(cfg, train=True)
+    if not cfg.prior_checkpoint and not cfg.get("resume"):
+        raise ConfigError("train.py stage=3 needs prior_checkpoint=PATH (a Stage-II model_*.pt written by train.py "
+                          "stage=2)")  # fmt: skip
 
 
 COMMITTED_STAGE3 = "checkpoints/stage3/{task}/policy.pt"  # the committed Stage-III checkpoint of a task, if any
 
 
 def validate_stage3_eval_config(cfg, repo_root=None) -> None:
-    """Check the fields; without ``checkpoint=`` and ``prior=`` use the committed Stage-III checkpoint of the
-    task (``COMMITTED_STAGE3``) when there is one, else one ``ConfigError`` line saying what to pass."""
+    """Check the fields and rooms; without ``checkpoint=`` and ``prior_checkpoint=`` use the committed Stage-III
+    checkpoint of the task (``COMMITTED_STAGE3``) when there is one, else one ``ConfigError`` line saying what to
+    pass."""
     from pathlib import Path
 
     check_fields(cfg, "stage-3 eval config", STAGE3_EVAL_RULES)
-    if not cfg.checkpoint and not cfg.prior:
+    check_rooms(cfg, train=False)
+    if not cfg.checkpoint and not cfg.prior_checkpoint:
         committed = Path(repo_root or Path(__file__).resolve().parents[2]) / COMMITTED_STAGE3.format(task=cfg.task)
         if committed.is_file():
             cfg.checkpoint = str(committed)
             print(f"[stage3] no checkpoint= given: evaluating the committed {committed}")
             return
         raise ConfigError(f"eval.py stage=3 task={cfg.task} needs checkpoint=PATH (a model_*.pt of train.py "
-                          f"stage=3; none is committed at {COMMITTED_STAGE3.format(task=cfg.task)}) or prior=PATH "
-                          "(a Stage-II model_*.pt: the pretrained-prior-only baseline)")  # fmt: skip
+                          f"stage=3; none is committed at {COMMITTED_STAGE3.format(task=cfg.task)}) or "
+                          "prior_checkpoint=PATH (a Stage-II model_*.pt: the pretrained-prior-only baseline)")  # fmt: skip
 
 
 def register_stage3_configs() -> None:
