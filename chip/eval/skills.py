@@ -135,7 +135,7 @@ def collect_codes(env, student, prior, context, input_fn, clip_ids: torch.Tensor
     ``context()`` → (ctx, δ (N, M)) of the env's current state; ``input_fn(obs)`` → o^E (N, O). ``prior``: also
     its argmax token with every present modality (None: skipped). Returns {"codes", "prior_codes" (or None),
     "clip", "category", "avail"} over the B samples: (B,) long each, δ (B, M) bool. ``progress(n)``: n steps done."""
-    from chip.envs.tasks.history import push_frame
+    from chip.envs.history import push_frame
 
     n, dev = env.num_envs, env.device
     rows: dict[str, list] = {"codes": [], "prior_codes": [], "clip": [], "category": [], "avail": []}
