@@ -94,6 +94,23 @@ def test_dead_code_gets_restarted():
     assert int(out.codes_used) == 4 and int(vq.active_codes()) == 4
 
 
+def test_last_restarts_counts_the_codes_restarted_by_the_update():
+    """Codes at x = 0, 10, …, 50 with EMA count 1.5, decay 0.5, threshold 1: a batch at the positions of the last
+    K − k codes leaves the first k with count 0.75 < 1 (restarted), the others with 0.75 + 0.5·n ≥ 1."""
+    for k in (0, 2, 3):
+        vq = EMAQuantizer(VQConfig(n_codes=6, dim=2, decay=0.5, dead_threshold=1.0)).train()
+        with torch.no_grad():
+            vq.codebook.copy_(torch.stack([torch.arange(6.0) * 10, torch.zeros(6)], -1))
+            vq.ema_count.fill_(1.5)
+            vq.ema_sum.copy_(vq.codebook * 1.5)
+            vq.initialized.fill_(True)
+        z = vq.codebook[torch.arange(k, 6).repeat(8)].clone()  # (8·(6 − k), 2): 8 per live code
+        vq(z)
+        assert int(vq.last_restarts) == k, (k, int(vq.last_restarts))
+        assert int(vq.active_codes()) == 6  # why active_codes cannot show restarts
+    assert "last_restarts" not in vq.state_dict()  # a statistic: checkpoints keep their keys
+
+
 def test_masked_modality_leaves_logits_independent_of_its_input():
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)

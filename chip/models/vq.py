@@ -54,6 +54,8 @@ class EMAQuantizer(nn.Module):
         self.register_buffer("ema_count", torch.ones(k))  # (K,)
         self.register_buffer("ema_sum", self.codebook.clone())  # (K, D)
         self.register_buffer("initialized", torch.tensor(False))
+        # () codes restarted by the last update (not saved: a statistic, not state)
+        self.register_buffer("last_restarts", torch.zeros((), dtype=torch.long), persistent=False)
         self._known_initialized = False  # host-side mirror: read the buffer (a device sync) until it is True
 
     def _load_from_state_dict(self, *args, **kwargs):
@@ -106,7 +108,9 @@ class EMAQuantizer(nn.Module):
         self.codebook.copy_(torch.where(dead, fresh, self.codebook))
         self.ema_sum.copy_(torch.where(dead, c.dead_threshold * fresh, self.ema_sum))
         self.ema_count.masked_fill_(dead.squeeze(-1), c.dead_threshold)
+        self.last_restarts.copy_(dead.sum())
 
     def active_codes(self) -> torch.Tensor:
-        """() codes whose EMA count is at or above the dead threshold."""
+        """() codes whose EMA count is at or above the dead threshold. After an update this is always K (a
+        restarted code gets its count set to the threshold): count restarts with ``last_restarts``."""
         return (self.ema_count >= self.cfg.dead_threshold).sum()

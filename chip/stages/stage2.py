@@ -352,7 +352,7 @@ def train(cfg: DictConfig) -> Path:
     def log(it: int, stats: dict, collect_s: float, update_s: float) -> None:
         stats["collect_s"], stats["update_s"] = collect_s, update_s
         stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
-        stats["active_codes"] = float(student.quantizer.active_codes())
+        stats["restarted_codes"] = float(student.quantizer.last_restarts)  # in the iteration's last VQ update
         stats["env_steps_per_s"] = horizon * env.num_envs / max(collect_s, 1e-9)
         for k, v in stats.items():
             writer.add_scalar(f"Stage2/{k}", v, it)
