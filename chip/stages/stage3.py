@@ -244,7 +244,7 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "text_trained": bool(ckpt2.get("text_trained", False)),
-             "stage2_checkpoint": str(run_config.get("prior_checkpoint"))}  # fmt: skip
+             "stage2_checkpoint": str(upgrade_stage3_config(run_config).get("prior_checkpoint"))}  # fmt: skip
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
