@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from cli import run_script as cli
 from hydra import compose, initialize_config_dir
 
@@ -23,6 +24,7 @@ from chip.stages import run
 from chip.stages.config import register_configs
 from chip.stages.stage1 import make_runner
 from chip.stages.stage2 import CHECKPOINT_KIND, push_history
+from chip.utils.config import ConfigError
 from chip.utils.checkpoint import load_checkpoint
 
 register_configs()
@@ -144,7 +146,8 @@ def test_resume_continues_models_optimizer_and_iteration(corpus, experts, tmp_pa
     run(compose_stage2(*base, f"run_dir={r1}"), "train")
     first = load_checkpoint(r1 / "model_1.pt", CHECKPOINT_KIND)
     assert first["optimizer_state_dict"]["state"], "the optimizer state is saved for resume"
-    run(compose_stage2(*base, f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", "max_iterations=1"), "train")
+    no_sizes = [a for a in base if not a.startswith(("student.", "prior."))]  # a resume takes the checkpoint's
+    run(compose_stage2(*no_sizes, f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", "max_iterations=1"), "train")
     second = load_checkpoint(r2 / "model_2.pt", CHECKPOINT_KIND)
     assert second["iteration"] == 2 and not (r2 / "model_0.pt").exists()
     steps = lambda c: max(int(s["step"]) for s in c["optimizer_state_dict"]["state"].values())  # noqa: E731
@@ -153,6 +156,11 @@ def test_resume_continues_models_optimizer_and_iteration(corpus, experts, tmp_pa
     wrong = compose_stage2(*base, f"resume={r1 / 'model_1.pt'}", "teachers=[trashcan]", f"run_dir={tmp_path / 'x'}")
     with pytest.raises(Exception, match="teachers=.*distils"):
         run(wrong, "train")
+    resized = compose_stage2(*base, f"resume={r1 / 'model_1.pt'}", "student.n_codes=16", f"run_dir={tmp_path / 'y'}")
+    with pytest.raises(ConfigError, match=r"student.n_codes=16 but .*model_1.pt was trained with student.n_codes=8"):
+        run(resized, "train")  # the run would keep 8 codes and record 16
+    recorded = yaml.safe_load((r2 / "config.yaml").read_text())
+    assert recorded["student"]["n_codes"] == 8 and recorded["prior"]["d_model"] == 32  # what ran, not the defaults
 
 
 def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):

@@ -34,7 +34,7 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
 from chip.policies import ExpertMixture
 from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
-from chip.stages.config import validate_stage2_config, validate_stage2_eval_config
+from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
 from chip.stages.run_control import (
     GracefulInterrupt,
     IterationReport,
@@ -275,6 +275,21 @@ def env_config(node) -> TrackingEnvConfig:
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), node))
 
 
+MODEL_GROUPS = ("student", "prior")  # config groups whose sizes a resume takes from the checkpoint
+
+
+def check_resumed_model_sizes(cfg: DictConfig, saved: dict, path: str) -> None:
+    """A resume continues the checkpoint's models: a ``student.*`` / ``prior.*`` value that is neither the
+    checkpoint's nor the default (so set on purpose) is refused with one line, never silently ignored."""
+    defaults = OmegaConf.to_container(OmegaConf.structured(Stage2Config))
+    for group in MODEL_GROUPS:
+        was, default = saved.get(group, {}), defaults[group]
+        for key, value in OmegaConf.to_container(cfg[group], resolve=True).items():
+            if key in was and value != was[key] and value != default.get(key):
+                raise ConfigError(f"{group}.{key}={value} but {path} was trained with {group}.{key}={was[key]}: a "
+                                  "resume continues the checkpoint's models; drop the override or start a new run")
+
+
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
     from torch.utils.tensorboard import SummaryWriter
@@ -292,10 +307,15 @@ def train(cfg: DictConfig) -> Path:
                               bool(cfg.allow_missing_experts))  # fmt: skip
     if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
+    if ckpt is not None:
+        check_resumed_model_sizes(cfg, ckpt["config"], cfg.resume)
     torch.manual_seed(cfg.seed)
     torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
     run_config = OmegaConf.to_container(cfg, resolve=True)
     run_config["teachers"] = list(teachers)
+    if ckpt is not None:  # the models that run are the checkpoint's: record their sizes, not the defaults
+        for group in MODEL_GROUPS:
+            run_config[group] = {**run_config[group], **ckpt["config"].get(group, {})}
     if cfg.run_dir:
         run_dir = Path(cfg.run_dir)
     elif ckpt is not None:
