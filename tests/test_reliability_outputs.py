@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from fs_probe import unwritable_dir
 from hydra import compose, initialize_config_dir
 
 from chip import CONFIGS_DIR, REPO_ROOT
@@ -40,17 +41,6 @@ COMMITTED = REPO_ROOT / "checkpoints" / "trashcan" / "policy.pt"
 def config(name: str, *overrides: str):
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         return compose(config_name=name, overrides=list(overrides))
-
-
-def _unwritable_dir() -> Path:
-    """An existing directory no file can be created in, even as root (sysfs); skip where there is none."""
-    d = Path("/sys/kernel")
-    try:
-        (d / "chip_probe").touch()
-    except OSError:
-        return d
-    (d / "chip_probe").unlink()
-    pytest.skip("no unwritable directory on this machine")
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +109,7 @@ def test_unwritable_targets_are_one_line(tmp_path):
         check_writable_dir(tmp_path / "file", "run_dir")
     with pytest.raises(WriteFailed, match="x.json: a file is in the way of a directory while writing it"):
         atomic_write_bytes(tmp_path / "file" / "x.json", b"{}")
-    ro = _unwritable_dir()
+    ro = unwritable_dir()
     with pytest.raises(WriteFailed, match=f"run_dir {ro} is not writable"):
         check_writable_dir(ro, "run_dir")
     with pytest.raises(WriteFailed, match=f"{ro / 'r.json'}: (permission denied|operation not permitted) while"):
@@ -142,7 +132,7 @@ def test_run_dir_that_is_a_file_or_read_only_is_one_line(tmp_path, corpus):
     (tmp_path / "f").write_text("x")
     with pytest.raises(WriteFailed, match="run_dir .*f is a file, not a directory"):
         run(config("train", *TINY, f"corpus={corpus}", f"run_dir={tmp_path / 'f'}", "max_iterations=1"), "train")
-    ro = _unwritable_dir()
+    ro = unwritable_dir()
     with pytest.raises(WriteFailed, match=f"run_dir {ro / 'run'} is not writable"):
         run(config("train", *TINY, f"corpus={corpus}", f"run_dir={ro / 'run'}", "max_iterations=1"), "train")
 
@@ -158,7 +148,7 @@ def test_eval_output_pointing_at_a_checkpoint_is_refused_before_the_rollout(tmp_
         run(config("eval", *base, "video=true", f"video_path={ckpt}"), "eval")
     assert ckpt.read_bytes() == before
     with pytest.raises(WriteFailed, match="eval output directory .* is not writable"):
-        run(config("eval", *base, f"output={_unwritable_dir() / 'r.json'}"), "eval")
+        run(config("eval", *base, f"output={unwritable_dir() / 'r.json'}"), "eval")
     with pytest.raises(FileNotFoundError, match="motion corpus"):  # an own report is fine to replace: on to the corpus
         (tmp_path / "eval.json").write_text(json.dumps({"kind": EVAL_KIND}))
         run(config("eval", *base, f"output={tmp_path / 'eval.json'}"), "eval")

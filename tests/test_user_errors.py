@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from fs_probe import unwritable_dir
 
 from chip import REPO_ROOT
 
@@ -97,17 +98,6 @@ def classify(code: int, stderr: str) -> str:
     return f"multi-line ({len(lines)})"
 
 
-def _unwritable_dir() -> Path:
-    """An existing directory no file can be created in, even as root (sysfs); skip where there is none."""
-    d = Path("/sys/kernel")
-    try:
-        (d / "chip_probe").touch()
-    except OSError:
-        return d
-    (d / "chip_probe").unlink()
-    pytest.skip("no unwritable directory on this machine")
-
-
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> dict[str, Path]:
     return make_files(tmp_path_factory.mktemp("user_errors"))
@@ -130,7 +120,7 @@ def make_files(root: Path) -> dict[str, Path]:
     np.savez_compressed(clip, **arrays)
     f["asset"], f["asset_clip"] = asset, clip
     (root / "file").write_text("not a directory\n")
-    f["file"], f["ro"] = root / "file", _unwritable_dir()
+    f["file"], f["ro"] = root / "file", unwritable_dir()
     f["policy"] = root / "ckpt" / "policy.pt"
     f["policy"].parent.mkdir()
     shutil.copy(COMMITTED, f["policy"])
@@ -347,7 +337,11 @@ def test_only_keys_outside_the_config_are_refused():
 def test_the_stage_itself_refuses_rooms_outside_the_split():
     """``validate_stage3_*config`` (what ``stage3.train`` / ``evaluate`` run) check the rooms, not only the CLI."""
     from chip.stages.cli import compose
-    from chip.stages.stage3_config import register_stage3_configs, validate_stage3_config, validate_stage3_eval_config
+    from chip.stages.stage3_config import (
+        register_stage3_configs,
+        validate_stage3_config,
+        validate_stage3_eval_config,
+    )
     from chip.utils.config import ConfigError
 
     register_stage3_configs()
