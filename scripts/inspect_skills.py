@@ -151,8 +151,7 @@ def collect(ckpt: dict, models, args: dict) -> tuple[dict, dict]:
     from chip.envs.tracking.env import TrackingEnv
     from chip.eval.skills import collect_codes, round_robin
     from chip.policies.skill import student_input
-    from chip.stages.stage2 import ClipContext, env_config, load_mixed_library
-    from chip.utils.checkpoint import CheckpointError
+    from chip.stages.stage2 import check_obs_layout, env_config, load_mixed_library
 
     student, prior, bps, schema = models
     saved, teachers = ckpt["config"], tuple(ckpt["teachers"])
@@ -163,14 +162,13 @@ def collect(ckpt: dict, models, args: dict) -> tuple[dict, dict]:
     env_cfg = env_config(upgrade_env_config(saved.get("env", {})))
     env_cfg.sim_backend, env_cfg.cuda_graph = "mujoco", False
     env_cfg.episode_length_s = float(args["steps"])  # ≥ 1 s per step: never a time-out within the rollout
-    env = TrackingEnv(env_cfg, lib, num_envs=min(args["num_envs"], clip_ids.numel()), device="cpu", seed=args["seed"])
-    if {g: s["size"] for g, s in env.obs_schema.items()} != {g: s["size"] for g, s in ckpt["obs_schema"].items()}:
-        raise CheckpointError(f"checkpoint {args['checkpoint']}: observation schema does not match this env")
-    context = ClipContext(env, schema, bps, saved.get("human_goal_horizon_s", 2.0))
+    env = TrackingEnv(env_cfg, lib, num_envs=min(args["num_envs"], clip_ids.numel()), device="cpu", seed=args["seed"],
+                      context=(schema, bps, saved.get("human_goal_horizon_s", 2.0)), history=prior.cfg.history)  # fmt: skip
+    check_obs_layout(ckpt["obs_schema"], env.obs_schema, args["checkpoint"], "inspect it with its own env settings")
     torch.manual_seed(args["seed"])
     waves = math.ceil(clip_ids.numel() / env.num_envs)
     with tqdm(total=waves * args["steps"], desc=f"student on {clip_ids.numel()} clips", unit="step") as bar:
-        samples = collect_codes(env, student, prior if args["prior"] else None, context, student_input, clip_ids,
+        samples = collect_codes(env, student, prior if args["prior"] else None, student_input, clip_ids,
                                 args["steps"], bar.update)  # fmt: skip
     info = {"policy": "the reference-conditioned student (its tokens q = Q(E(o^E)) on the states it visits)",
             "prior_tokens": "argmax of the prior's logits given every context modality present" if args["prior"] else None,

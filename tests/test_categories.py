@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from chip.assets.objects import get_object
-from chip.motion.categories import EXPERTS, expert_categories
 from chip.motion import categories as cat
+from chip.motion.categories import EXPERTS, expert_categories
 from chip.motion.procedural.corpus import WEIGHTS
 from chip.motion.procedural.generators import GENERATORS
 from chip.motion.synthetic import synthetic_clip

@@ -80,7 +80,6 @@ class CountingRecorder:
 
 def test_video_renders_at_most_25_fps_of_simulated_time(monkeypatch, tmp_path):
     from chip.eval import tracking, video
-
     from chip.eval.tracking import video_frame_stride
 
     assert [video_frame_stride(dt) for dt in (0.02, 0.04, 0.005, 0.03, 0.25)] == [2, 1, 8, 2, 1]  # ceil(1/(25 dt))

@@ -163,7 +163,7 @@ def tiny_skill_policy(seed: int):
 @pytest.fixture(scope="module")
 def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     """{"stage2": the prior, "stage3": π_φ post-trained from it (other weights)}, written by the stages' ``save``."""
-    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic, TaskCriticConfig
     from chip.context import BPS, ContextSchema
     from chip.stages.stage2 import save as save_stage2
     from chip.stages.stage3 import save as save_stage3
@@ -174,7 +174,7 @@ def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     proprio = {"proprio": {"terms": ["base_ang_vel", "joint_pos"], "size": P}}
     p2 = save_stage2(d / "s2.pt", prior.student, prior.head, BPS(), ContextSchema(), proprio, ["locomotion"],
                      {"corpus": "none", "env": {"action_scale": 0.25, "decimation": 4}}, 3)  # fmt: skip
-    critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
+    critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
     pi_phi = tiny_skill_policy(9)
     alg = PostTraining(prior.head, critic, PostTrainingConfig(), type(prior)(pi_phi.head, prior.student, ContextSchema()))
     obs_schema = {**proprio, "proprio_history": {"terms": ["stored"], "size": H * P},

@@ -123,6 +123,7 @@ def stage2_run(tmp_path_factory):
 
     from chip.context import BPS
     from chip.envs.tracking.config import TrackingEnvConfig
+    from chip.envs.tracking.context import context_schema
     from chip.envs.tracking.env import TrackingEnv
     from chip.models.prior import InteractionPrior, PriorConfig
     from chip.models.student import StudentConfig, VQStudent
@@ -137,7 +138,7 @@ def stage2_run(tmp_path_factory):
     obs = env.get_observations()
     o_e, prop = student_input(obs), obs["proprio"]
     torch.manual_seed(0)
-    schema, bps = stage2.context_schema(lib), BPS(seed=0)
+    schema, bps = context_schema(lib), BPS(seed=0)
     student = VQStudent(StudentConfig(obs_dim=o_e.shape[-1], prop_dim=prop.shape[-1], encoder_hidden=(32,),
                                       decoder_hidden=(32,), vq=VQConfig(n_codes=K, dim=8)))  # fmt: skip
     prior = InteractionPrior(PriorConfig(prop_dim=prop.shape[-1], n_codes=K, d_model=32, n_layers=1, n_heads=2,
@@ -203,7 +204,7 @@ def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     assert student["perplexity"] == pytest.approx(skills.perplexity(counts))
     assert int(torch.tensor(report["usage"]["prior"]["counts"]).sum()) == 100
     # the categories partition the samples; in the synthetic corpus locomotion clips carry the human goal and
-    # trashcan clips the object goal (chip.stages.stage2.ClipContext), so those histograms coincide
+    # trashcan clips the object goal (chip.envs.tracking.context.ClipContext), so those histograms coincide
     cats, mods = report["by_category"], report["by_modality"]
     assert set(cats) == {"locomotion", "trashcan"} and cats["locomotion"]["samples"] == 50
     assert (torch.tensor(cats["locomotion"]["counts"]) + torch.tensor(cats["trashcan"]["counts"])).tolist() == counts.tolist()

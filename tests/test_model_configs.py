@@ -94,3 +94,27 @@ def test_stage2_run_config_is_the_model_configs_with_the_users_keys_and_fills_th
     merged = OmegaConf.merge(OmegaConf.structured(Stage2Config), OLD_RUN_MODELS)
     assert OmegaConf.to_object(merged.student) == StudentConfig.from_dict({**OLD_STUDENT_CONFIG, "obs_dim": 0,
                                                                            "prop_dim": 0})  # fmt: skip
+
+
+def test_stage3_critic_sizes_are_the_critics_own_config():
+    """``critic.*`` of a Stage-III run is ``TaskCriticConfig`` itself (no mirror): the Hydra node builds the critic
+    with the user's sizes."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from chip import CONFIGS_DIR
+    from chip.algorithms.post_training import TaskCritic, TaskCriticConfig
+    from chip.stages.stage3_config import register_stage3_configs
+
+    register_stage3_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        cfg = compose(config_name="train_stage3", overrides=["stage=3", "critic.d_model=16", "critic.n_layers=1",
+                                                              "critic.n_heads=2", "critic.d_ff=24", "critic.head=[12]"])  # fmt: skip
+    typed = OmegaConf.to_object(cfg.critic)
+    assert type(typed) is TaskCriticConfig and typed == TaskCriticConfig(16, 1, 2, 24, [12])
+    critic = TaskCritic({"privileged": 5, "goal": 3}, typed)
+    assert len(critic.transformer.layers) == 1 and critic.transformer.layers[0].linear1.out_features == 24
+    assert [m.out_features for m in critic.head if isinstance(m, torch.nn.Linear)] == [12, 1]
+    assert critic(  # the value of a batch of 4
+        {"privileged": torch.randn(4, 5), "goal": torch.randn(4, 3)}).shape == (4, 1)
+    assert TaskCritic({"privileged": 5}).transformer.layers[0].linear1.out_features == 1024  # the paper's default

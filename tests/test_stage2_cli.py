@@ -23,9 +23,9 @@ from chip.motion.synthetic import write_synthetic_corpus
 from chip.stages import run
 from chip.stages.config import register_configs
 from chip.stages.stage1 import make_runner
-from chip.stages.stage2 import CHECKPOINT_KIND, push_history
-from chip.utils.config import ConfigError
+from chip.stages.stage2 import CHECKPOINT_KIND
 from chip.utils.checkpoint import load_checkpoint
+from chip.utils.config import ConfigError
 
 register_configs()
 EXPERTS = ("locomotion", "trashcan")
@@ -106,16 +106,16 @@ def test_goal_distance_by_goal_kind():
     from types import SimpleNamespace
 
     from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT
-    from chip.stages.stage2 import goal_distance
+    from chip.envs.tracking.context import ClipContext
 
     body = torch.zeros(3, 30, 3)
     body[:, 0] = torch.tensor([[1.0, 2.0, 0.8], [0.0, 0.0, 0.8], [5.0, 5.0, 0.8]])
     objects = torch.tensor([[[9.0, 9.0, 9.0]], [[1.0, 0.0, 0.5]], [[0.0, 0.0, 0.0]]])  # (N, M=1, 3)
     env = SimpleNamespace(sim=SimpleNamespace(body_pos_w=body, object_pos_w=objects), num_objects=1,
                           command=SimpleNamespace(to_obs_slots=lambda x: x))  # fmt: skip
-    ctx = SimpleNamespace(goal_kind=torch.tensor([GOAL_HUMAN, GOAL_OBJECT, GOAL_NONE]),
+    ctx = SimpleNamespace(env=env, goal_kind=torch.tensor([GOAL_HUMAN, GOAL_OBJECT, GOAL_NONE]),
                           goal_target=torch.tensor([[4.0, 6.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]]))  # fmt: skip
-    d = goal_distance(env, ctx)
+    d = ClipContext.goal_distance(ctx)
     assert torch.allclose(d[:2], torch.tensor([5.0, 2.5])) and torch.isnan(d[2])  # 3-4-5 planar; |(0,2,1.5)|
 
 
@@ -129,8 +129,10 @@ def test_missing_expert_is_a_clear_error(corpus, experts, tmp_path):
 
 
 def test_history_restarts_on_episode_end():
+    from chip.envs.history import push_frame
+
     hist = torch.arange(6.0).view(2, 3, 1)  # (N=2, H=3, P=1)
-    new = push_history(hist, torch.tensor([[10.0], [20.0]]), torch.tensor([False, True]))
+    new = push_frame(hist, torch.tensor([[10.0], [20.0]]), torch.ones(2, dtype=torch.bool), torch.tensor([False, True]))
     assert new[0, :, 0].tolist() == [1.0, 2.0, 10.0]  # shifted, newest last
     assert new[1, :, 0].tolist() == [20.0, 20.0, 20.0]  # episode start: the first frame repeated
 
@@ -191,29 +193,30 @@ def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):
 
 
 def check_policies_load(path: Path, corpus: Path) -> None:
-    """Policy interfaces of a Stage-II checkpoint, built without an env, act on a live env's observations."""
+    """Policy interfaces of a Stage-II checkpoint, built without an env, act on a live env's observations: the
+    student on the actor groups, the prior (a ``SkillTokenPolicy`` with the prior as head) on the prior's groups."""
     from chip.envs.tracking.env import ACTOR_GROUPS
-    from chip.policies.skill import PriorPolicy, StudentPolicy
+    from chip.policies.skill import StudentPolicy
+    from chip.policies.skill_token import SkillTokenPolicy
 
     student = StudentPolicy.from_checkpoint(path)
-    prior = PriorPolicy.from_checkpoint(path)
+    prior = SkillTokenPolicy.from_checkpoint(path, temperature=0.0)
     assert list(student.obs_groups) == list(ACTOR_GROUPS)  # the env's actor groups, in its order
-    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, progress=False), num_envs=2)
+    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, progress=False), num_envs=2,
+                      context=(prior.schema, prior.bps, 2.0), history=prior.history)  # fmt: skip
     obs = env.get_observations()
     action = student.act(obs)
     assert action.shape == (2, env.num_actions) and torch.isfinite(action).all()
-    hist = obs["proprio"][:, None].repeat(1, prior.history, 1)
-    ctx = {m: torch.zeros(2, *prior.schema.shape(m)) for m in prior.schema.names}
-    avail = torch.zeros(2, len(prior.schema.names), dtype=torch.bool)
-    codes, act = prior.act(hist, ctx, avail, temperature=0.0)
-    assert torch.equal(codes, prior.logits(hist, ctx, avail).argmax(-1))  # temperature 0 = the mode
-    assert torch.allclose(act, prior.student.decode(obs["proprio"], codes))
+    hist, ctx, avail = prior.inputs(obs)
+    torch.testing.assert_close(hist[:, -1], obs["proprio"])  # the history's newest frame is the current s^prop
+    codes = prior.logits(hist, ctx, avail).argmax(-1)  # temperature 0 = the mode
+    torch.testing.assert_close(prior.act(obs), prior.student.decode(obs["proprio"], codes))
     with pytest.raises(Exception, match="chip.stage2"):
         StudentPolicy.from_checkpoint(Path(REPO_ROOT) / "checkpoints" / "trashcan" / "policy.pt")
 
 
 def test_student_vs_teacher_ratios_by_hand():
-    from chip.stages.stage2 import student_vs_teacher
+    from chip.eval.distillation import student_vs_teacher
 
     row = lambda s, m: {"success_rate": s, "mpjpe_m": m}  # noqa: E731
     tracking = {"teacher": {"all": row(0.8, 0.05), "trashcan": row(0.0, 0.04), "box": row(1.0, 0.04)},

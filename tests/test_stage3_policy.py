@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from chip.context import BPS, ContextSchema
+from chip.context.packing import context_width, pack_context, unpack_context
 from chip.envs.history import FrameHistory
-from chip.envs.tasks.context import pack_context
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
-from chip.policies.skill_token import SkillTokenPolicy, context_width, unpack_context
+from chip.policies.skill_token import SkillTokenPolicy
 
 SCHEMA = ContextSchema()
 N, H, P, K = 4, 3, 5, 6
@@ -34,22 +34,33 @@ def random_context(seed: int = 1):
     return ctx, torch.rand(N, len(SCHEMA.names), generator=g) > 0.4
 
 
-def test_history_group_equals_stage2_push_history_with_resets():
-    """Frames pushed once per step, a new episode (episode length 0) restarts with its frame H times, a second
-    refresh without a step (``reset_and_observe``) pushes nothing: the reference is ``push_history``."""
-    from chip.stages.stage2 import push_history
+def reference_history(frames_so_far: list[list[torch.Tensor]], frame: torch.Tensor, done: torch.Tensor) -> torch.Tensor:
+    """Per env a Python list of its frames: a new episode keeps only its first frame, then the last H are the
+    history, padded at the front with the oldest (the episode's first frame). An independent reference."""
+    for i in range(N):
+        frames_so_far[i] = [frame[i]] if bool(done[i]) or not frames_so_far[i] else frames_so_far[i] + [frame[i]]
+    rows = []
+    for frames in frames_so_far:
+        last = frames[-H:]
+        rows.append(torch.stack([last[0]] * (H - len(last)) + last))
+    return torch.stack(rows)  # (N, H, P)
 
+
+def test_history_group_pushes_once_per_step_and_restarts_on_a_new_episode():
+    """Frames pushed once per step, a new episode (episode length 0) restarts with its frame H times, a second
+    refresh without a step (``reset_and_observe``) pushes nothing."""
     g = torch.Generator().manual_seed(0)
     hist = FrameHistory(H)
     length = torch.zeros(N, dtype=torch.long)
     frame = torch.randn(N, P, generator=g)
-    ref = frame[:, None].repeat(1, H, 1)
+    frames: list[list[torch.Tensor]] = [[] for _ in range(N)]
+    ref = reference_history(frames, frame, torch.ones(N, dtype=torch.bool))
     torch.testing.assert_close(hist(frame, length).reshape(N, H, P), ref)
     for t in range(7):
         frame = torch.randn(N, P, generator=g)
         done = torch.tensor([t == 2, False, t in (3, 4), t == 6])
         length = torch.where(done, 0, length + 1)  # the env core: +1 per step, 0 after a reset
-        ref = push_history(ref, frame, done)
+        ref = reference_history(frames, frame, done)
         torch.testing.assert_close(hist(frame, length).reshape(N, H, P), ref)
     again = hist(frame, length)  # refreshed again without a step: unchanged
     torch.testing.assert_close(again.reshape(N, H, P), ref)
@@ -88,7 +99,7 @@ def test_act_samples_the_heads_tokens_and_guidance_uses_cfg_logits():
 def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path):
     """A Stage-II checkpoint gives head = p_θ; a Stage-III one (written by ``stage3.save``) head = π_φ, with the
     same frozen decoder; another kind is one ``CheckpointError`` line."""
-    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic, TaskCriticConfig
     from chip.stages.stage2 import save as save_stage2
     from chip.stages.stage3 import save as save_stage3
     from chip.utils.checkpoint import CheckpointError, load_checkpoint
@@ -100,7 +111,7 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
     ctx, avail = random_context()
     hist = torch.randn(N, H, P)
     torch.testing.assert_close(from_s2.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
-    critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
+    critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
     alg = PostTraining(policy.head, critic, PostTrainingConfig(), SkillTokenPolicy(tiny(seed=9).head, policy.student,
                                                                                    SCHEMA))  # fmt: skip
     p3 = save_stage3(tmp_path / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), {}, "navigation", None,
@@ -116,10 +127,10 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
 
 def test_post_training_act_stores_the_token_it_decodes():
     """``PostTraining.act(obs)``: the action is D_ψ of the stored token, at the newest history frame."""
-    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+    from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic, TaskCriticConfig
 
     policy = tiny()
-    critic = TaskCritic({"privileged": 2}, d_model=8, n_layers=1, n_heads=2, d_ff=16, head=(8,))
+    critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
     alg = PostTraining(policy.head, critic, PostTrainingConfig(num_steps_per_env=1), SkillTokenPolicy(
         InteractionPrior(policy.head.cfg, SCHEMA).eval(), policy.student, SCHEMA))  # fmt: skip
     ctx, avail = random_context()
@@ -162,13 +173,21 @@ def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch
     monkeypatch.setattr(task_command, "human_goal", counted("command", goal_module.human_goal))
     monkeypatch.setattr(observe, "human_goal", counted("observer", goal_module.human_goal))
     monkeypatch.setattr(observe, "object_goal", counted("observer", goal_module.object_goal))
+    calls["heightmap"] = 0
+    sim_class = type(env.sim)
+    monkeypatch.setattr(sim_class, "_cast_heightmap", counted("heightmap", sim_class._cast_heightmap))
     obs, *_ = env.step(torch.zeros(2, env.num_actions))
-    assert calls == {"command": 1, "observer": 0}  # one goal build per refresh, none inside the context observer
+    # one goal build per refresh, none inside the context observer; one heightmap cast for the critic's height
+    # group and the context's height token
+    assert calls == {"command": 1, "observer": 0, "heightmap": 1}
+    torch.testing.assert_close(unpack_context(obs["context"], SCHEMA)[0]["height"].flatten(1), obs["height"])
     torch.testing.assert_close(obs["proprio_history"], torch.cat((first["proprio"], obs["proprio"]), -1))
     cmd = env.command
     cmd.phase[1] = RELOC  # env 1 in the relocation phase from now on
     obs = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh, no reset
-    assert calls == {"command": 2, "observer": 0}
+    assert calls == {"command": 2, "observer": 0, "heightmap": 2}
+    env.heightmap(), env.heightmap()  # outside a refresh: cast afresh on each call
+    assert calls["heightmap"] == 4
     sim = env.sim
     want = torch.stack((goal_module.human_goal(sim.root_pos, sim.root_quat, cmd.nav_goal_xy())[0],
                         goal_module.object_goal(sim.root_pos, sim.root_quat, cmd.target)[1]))  # fmt: skip

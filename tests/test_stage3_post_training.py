@@ -9,6 +9,7 @@ from chip.algorithms.post_training import (
     PostTraining,
     PostTrainingConfig,
     TaskCritic,
+    TaskCriticConfig,
     categorical_kl,
     reference_log_probs,
 )
@@ -77,7 +78,7 @@ def tensors(m) -> dict[str, torch.Tensor]:
 
 def make_alg(kl_coef: float = 0.01):
     prior = tiny_prior()
-    critic = TaskCritic({"privileged": 5, "goal": 10}, d_model=16, n_layers=1, n_heads=2, d_ff=32, head=(16,))
+    critic = TaskCritic({"privileged": 5, "goal": 10}, TaskCriticConfig(d_model=16, n_layers=1, n_heads=2, d_ff=32, head=[16]))
     cfg = PostTrainingConfig(num_steps_per_env=3, minibatch_size=6, num_learning_epochs=2, learning_rate=1e-3,
                              kl_coef=kl_coef)  # fmt: skip
     return PostTraining(prior, critic, cfg)

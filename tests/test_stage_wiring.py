@@ -36,8 +36,9 @@ def test_stage3_decodes_from_the_current_frame():
     """``SkillTokenPolicy.act`` (what Stage III trains through and eval runs) decodes with the newest frame of the
     ``proprio_history`` group: D_ψ(s^prop_t, e_q) by hand, with the token the head's argmax picks."""
     from chip.context import ContextSchema
+    from chip.context.packing import context_width
     from chip.models.prior import InteractionPrior, PriorConfig
-    from chip.policies.skill_token import SkillTokenPolicy, context_width
+    from chip.policies.skill_token import SkillTokenPolicy
 
     torch.manual_seed(0)
     student = VQStudent(StudentConfig(obs_dim=4, prop_dim=3, encoder_hidden=(8,), decoder_hidden=(8,),
@@ -66,7 +67,8 @@ class _Recorder:
         from tensordict import TensorDict
 
         return TensorDict({"proprio": torch.zeros(self.n, 3), "reference": torch.zeros(self.n, 2),
-                           "object": torch.zeros(self.n, 1)}, batch_size=[self.n])  # fmt: skip
+                           "object": torch.zeros(self.n, 1), "proprio_history": torch.zeros(self.n, 2 * 3),
+                           "context": torch.zeros(self.n, 0)}, batch_size=[self.n])  # fmt: skip
 
     def step(self, action):
         self.executed = action
@@ -80,10 +82,12 @@ def test_dagger_label_is_the_teachers_action_not_the_executed_one():
     env = _Recorder()
     mixture = SimpleNamespace(expert_index=lambda cat: torch.zeros_like(cat),
                               act=lambda obs, idx: torch.ones(env.n, env.a))  # fmt: skip
-    alg = SimpleNamespace(act=lambda o_e, prop, teacher, it: -torch.ones_like(teacher))  # β = 0: the student acts
-    context = lambda: ({}, torch.zeros(env.n, 0, dtype=torch.bool))  # noqa: E731
+    from chip.context import ContextSchema
+
+    prior = SimpleNamespace(schema=ContextSchema(names=()), cfg=SimpleNamespace(history=2))  # no context modality
+    alg = SimpleNamespace(act=lambda o_e, prop, teacher, it: -torch.ones_like(teacher),
+                          prior=prior)  # β = 0: the student acts  # fmt: skip
     buffer = DistillationBuffer(1, env.n, 6, 2, 3, {}, 0, env.a, "cpu")
-    obs = env.obs()
-    collect_step(env, mixture, alg, context, buffer, obs, obs["proprio"][:, None].repeat(1, 2, 1), 7)
+    collect_step(env, mixture, alg, buffer, env.obs(), 7)
     assert torch.equal(env.executed, -torch.ones(env.n, env.a))  # the student's action ran
     assert torch.equal(buffer.teacher_action[0], torch.ones(env.n, env.a))  # the teacher's action is the label

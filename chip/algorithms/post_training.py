@@ -68,14 +68,26 @@ def categorical_kl(logp: torch.Tensor, logq: torch.Tensor) -> torch.Tensor:
 
 
 # ------------------------------------------------------------------------------------------- critic
+@dataclass
+class TaskCriticConfig:
+    """The critic's sizes (Stage III's ``critic.*``); defaults = the paper's table."""
+
+    d_model: int = 512
+    n_layers: int = 2
+    n_heads: int = 4
+    d_ff: int = 1024
+    head: list[int] = field(default_factory=lambda: [512, 256])  # hidden widths of the MLP on the readout token
+
+
 class TaskCritic(nn.Module):
     """V(s): one token per input group (privileged state, goal, heightmap) + a readout token → 2-layer pre-LN
     transformer (d 512, 4 heads, FFN 1024, GELU) → MLP [512, 256, 1] on the readout. Inputs are normalised by
-    running statistics (``update_normalization``)."""
+    running statistics (``update_normalization``). ``dims``: {group: width}, given by the env."""
 
-    def __init__(self, dims: dict[str, int], d_model: int = 512, n_layers: int = 2, n_heads: int = 4,
-                 d_ff: int = 1024, head: tuple[int, ...] = (512, 256)) -> None:  # fmt: skip
+    def __init__(self, dims: dict[str, int], cfg: TaskCriticConfig | None = None) -> None:
         super().__init__()
+        cfg = cfg or TaskCriticConfig()
+        d_model, n_layers, n_heads, d_ff, head = cfg.d_model, cfg.n_layers, cfg.n_heads, cfg.d_ff, tuple(cfg.head)
         self.groups = list(dims)
         self.norm = nn.ModuleDict({g: EmpiricalNormalization(n) for g, n in dims.items()})
         self.embed = nn.ModuleDict({g: nn.Linear(n, d_model) for g, n in dims.items()})

@@ -23,6 +23,10 @@ class ContextObserver:
     """Binds the schema, the BPS basis and the object shapes; ``__call__`` maps state tensors to (ctx, δ)."""
 
     def __init__(self, schema: ContextSchema, bps: BPS, shapes: ObjectShapes | None) -> None:
+        n_points = bps.points.shape[0]
+        if "bps" in schema.names and schema.shape("bps") != (n_points,):
+            raise ValueError(f"the context schema's bps token is {schema.shape('bps')} but the BPS basis has "
+                             f"{n_points} points; build both with the same n_points")  # fmt: skip
         self.schema, self.bps, self.shapes = schema, bps, shapes
 
     def __call__(

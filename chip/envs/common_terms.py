@@ -1,5 +1,8 @@
-"""Terms every G1 env shares (Stage I tracking, Stage III tasks): they read the env core and the simulator only,
-never the command. Plain functions and tables; ``chip.envs.terms.register_builtin_terms`` registers them.
+"""Terms every G1 env shares (Stage I tracking, Stage II distillation, Stage III tasks): they read the env core
+and the simulator, never the command's own state; the one exception is ``skill_context``, the prior's context
+that a command offering it holds as ``command.context`` (``chip.envs.tracking.context.ClipContext`` for the
+clips, ``chip.envs.tasks.context.TaskContext`` for a task). Plain functions and tables;
+``chip.envs.terms.register_builtin_terms`` registers them.
 
 Shapes: N envs, J = 29 joints, L = 30 robot bodies, C contact categories.
 """
@@ -8,6 +11,7 @@ from __future__ import annotations
 
 import torch
 
+from chip.envs.terms import TermConfig
 from chip.envs.tracking import observations as O
 from chip.envs.tracking import rewards as R
 from chip.robot import g1
@@ -45,6 +49,20 @@ def proprio(env) -> torch.Tensor:
                          env.default_joint_pos, env.last_actions)  # fmt: skip
 
 
+def skill_context(env) -> torch.Tensor:
+    """(N, C + M): the prior's context tokens and δ of each env (``command.context.packed()``,
+    ``chip.context.packing``)."""
+    return env.command.context.packed()
+
+
+def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
+    """The groups a skill-token policy (and Stage II's prior) reads: ``proprio_history``, the last ``history``
+    s^prop frames (the core's ``history_length`` of the ``proprio`` term), and ``context``, the packed context."""
+    return {"proprio_history": {"proprio": TermConfig(history_length=int(history))},
+            "context": {"skill_context": TermConfig()}}  # fmt: skip
+
+
 REWARDS = {"action_rate": action_rate, "joint_limit": joint_limit, "undesired_contacts": undesired_contacts}
 TERMINATIONS = {"bad_world": bad_world}
-OBSERVATIONS = {"proprio": (proprio, lambda env: 9 + 3 * J)}  # name: (func, width(env))
+OBSERVATIONS = {"proprio": (proprio, lambda env: 9 + 3 * J),  # name: (func, width(env))
+                "skill_context": (skill_context, lambda env: env.command.context.width)}

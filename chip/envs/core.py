@@ -107,6 +107,8 @@ class Env:
         self._failure_log: dict[str, float] = {}
         self.extras: dict = {"log": {}}
         self._log_names: list[str] = []
+        self._heightmap: torch.Tensor | None = None  # sim.heightmap() of the refresh in progress (``heightmap``)
+        self._in_refresh = False
 
         command.bind(self)
         self.reward_terms = bind_rewards(cfg.rewards)
@@ -226,6 +228,20 @@ class Env:
 
     def _next_step(self):
         """Target at t + Δt for every env (what the next action should reach) and the observations."""
-        target = self.command.next_target()
-        groups = {name: g(self) for name, g in self.obs_groups.items()}
+        self._in_refresh = True
+        try:
+            target = self.command.next_target()
+            groups = {name: g(self) for name, g in self.obs_groups.items()}
+        finally:
+            self._in_refresh, self._heightmap = False, None  # a read outside a refresh casts afresh
         return target, {k: torch.nan_to_num(v).clamp(-OBS_CLIP, OBS_CLIP) for k, v in groups.items()}
+
+    def heightmap(self) -> torch.Tensor:
+        """(N, S, S) ``sim.heightmap()``, cast once per observation refresh however many terms read it (the
+        critic's ``task_height`` and the prior's context share one cast); outside a refresh, cast on each call."""
+        if self._heightmap is None:
+            heights = self.sim.heightmap()
+            if self._in_refresh:
+                self._heightmap = heights
+            return heights
+        return self._heightmap

@@ -127,39 +127,39 @@ def tensorboard_history(run_dir: str | Path, tags: tuple[str, ...] = HISTORY_TAG
 
 # ------------------------------------------------------------------------------------------- rollouts
 @torch.inference_mode()
-def collect_codes(env, student, prior, context, input_fn, clip_ids: torch.Tensor, steps: int, progress=None) -> dict:
+def collect_codes(env, student, prior, input_fn, clip_ids: torch.Tensor, steps: int, progress=None) -> dict:
     """The student's tokens on the states it visits tracking ``clip_ids`` (indices into ``env.lib``) from their
     starts for ``steps`` control steps, ``env.num_envs`` clips at a time; an env whose episode ends (clip end,
     early termination) restarts its own clip from the start, so every clip gives exactly ``steps`` samples.
 
-    ``context()`` → (ctx, δ (N, M)) of the env's current state; ``input_fn(obs)`` → o^E (N, O). ``prior``: also
-    its argmax token with every present modality (None: skipped). Returns {"codes", "prior_codes" (or None),
-    "clip", "category", "avail"} over the B samples: (B,) long each, δ (B, M) bool. ``progress(n)``: n steps done."""
-    from chip.envs.history import push_frame
+    ``env``: a tracking env with the prior's observation groups (``TrackingEnv(..., context=, history=)``, the
+    prior's history length); ``input_fn(obs)`` → o^E (N, O). ``prior``: also its argmax token with every present
+    modality (None: skipped). Returns {"codes", "prior_codes" (or None), "clip", "category", "avail"} over the B
+    samples: (B,) long each, δ (B, M) bool. ``progress(n)``: n steps done."""
+    from chip.context.packing import unpack_context
+    from chip.policies.skill_token import CONTEXT_GROUP, token_head_inputs
 
-    n, dev = env.num_envs, env.device
+    n, dev, schema = env.num_envs, env.device, env.command.context.schema
     rows: dict[str, list] = {"codes": [], "prior_codes": [], "clip": [], "category": [], "avail": []}
-    hist_len = prior.cfg.history if prior is not None else 1
     for start in range(0, clip_ids.numel(), n):
         wave = clip_ids[start : start + n].to(dev)
         real = wave.numel()
         clips = wave[torch.arange(n, device=dev) % real]  # the wave padded by repeating its clips
         obs = env.reset_to(torch.arange(n, device=dev), clips, torch.zeros(n, device=dev))
-        hist = obs["proprio"][:, None].repeat(1, hist_len, 1)  # (N, H, P)
         for _ in range(steps):
             o_e = input_fn(obs)
-            ctx, avail = context()
+            avail = unpack_context(obs[CONTEXT_GROUP], schema)[1]
             rows["codes"].append(student.codes(o_e)[:real])
             rows["clip"].append(env.clip_ids[:real].clone())
             rows["category"].append(env.lib.clip_category[env.clip_ids][:real])
             rows["avail"].append(avail[:real])
             if prior is not None:
+                hist, ctx, avail = token_head_inputs(obs, schema, prior.cfg.history)
                 rows["prior_codes"].append(prior(hist, ctx, avail, drop=False).argmax(-1)[:real])
             obs, _, dones, _ = env.step(student(o_e, obs["proprio"])[0])
             ended = dones.nonzero().flatten()
             if ended.numel():  # the env's reset sampled a clip and time: back to the start of this env's own clip
                 obs = env.reset_to(ended, clips[ended], torch.zeros(ended.numel(), device=dev))
-            hist = push_frame(hist, obs["proprio"], torch.ones_like(dones, dtype=torch.bool), dones)
             if progress is not None:
                 progress(1)
     cat = lambda k: torch.cat(rows[k]).cpu() if rows[k] else None  # noqa: E731

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from chip.context.packing import context_width
 from chip.export.onnx import (
     ACTIONS_MEANING,
     ONNX_SCHEMA_VERSION,
@@ -48,7 +49,6 @@ from chip.policies.skill_token import (
     HISTORY_GROUP,
     STAGE3_KIND,
     SkillTokenPolicy,
-    context_width,
 )
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, written_kind
 

@@ -1,8 +1,9 @@
 """The Stage-II policies, rebuilt from a Stage-II checkpoint alone (no env):
 
 ``StudentPolicy``  the reference-conditioned VQ-VAE student: o^E → E_η → nearest code → D_ψ(s^prop, z̃) → PD targets.
-``PriorPolicy``    the context-conditioned prior + decoder, no reference: (5 s^prop frames, context tokens, δ) →
-                   p_θ logits → a sampled code → D_ψ. Stage III starts from it; its decoder and codebook stay frozen.
+The prior acting without a reference (p_θ logits → a sampled code → D_ψ) is ``chip.policies.skill_token.
+SkillTokenPolicy`` with the prior as its head (``SkillTokenPolicy.from_checkpoint`` of a Stage-II checkpoint);
+``sample_tokens`` and ``decode_current`` here are its building blocks.
 """
 
 from __future__ import annotations
@@ -83,30 +84,3 @@ class StudentPolicy:
 
     def reset(self, dones: torch.Tensor | None = None) -> None:
         """No recurrent state."""
-
-
-class PriorPolicy:
-    """The prior acting alone: ``act(prop_hist, context, avail)`` → (codes (N,), actions (N, 29)).
-
-    ``prop_hist`` (N, H, P) oldest first; ``context`` {modality: (N, ...)} as ``chip.context`` builds it with this
-    policy's ``bps`` and ``schema``; ``avail`` (N, M) bool, the modalities present. ``temperature`` 0 = argmax.
-    """
-
-    def __init__(self, student: VQStudent, prior: InteractionPrior, bps: BPS, schema: ContextSchema) -> None:
-        self.student, self.prior, self.bps, self.schema = student.eval(), prior.eval(), bps, schema
-        self.history = prior.cfg.history
-
-    @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> PriorPolicy:
-        return cls(*load_stage2_models(load_checkpoint(path, STAGE2_KIND, map_location=device), device))
-
-    @torch.inference_mode()
-    def logits(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
-        """(N, K) code logits, no modality dropout."""
-        return self.prior(prop_hist, context, avail, drop=False)
-
-    @torch.inference_mode()
-    def act(self, prop_hist: torch.Tensor, context: dict[str, torch.Tensor], avail: torch.Tensor,
-            temperature: float = 0.05, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-        codes = sample_tokens(self.logits(prop_hist, context, avail), temperature, generator)
-        return codes, decode_current(self.student, prop_hist, codes)

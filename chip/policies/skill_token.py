@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from chip.context import BPS, ContextSchema
+from chip.context.packing import unpack_context
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
 from chip.models.student import VQStudent
 from chip.policies.skill import STAGE2_KIND, decode_current, load_stage2_models, sample_tokens
@@ -30,23 +31,12 @@ STAGE3_KIND = "chip.stage3"  # = chip.stages.stage3.CHECKPOINT_KIND (stages sit 
 HISTORY_GROUP, CONTEXT_GROUP = "proprio_history", "context"  # the observation groups the policy reads
 
 
-def context_width(schema: ContextSchema) -> int:
-    """Width C + M of the packed context: every modality flattened in schema order, then δ as 0/1."""
-    return sum(schema.dim(n) for n in schema.names) + len(schema.names)
-
-
-def unpack_context(packed: torch.Tensor, schema: ContextSchema) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-    """({modality: (N, *shape)}, δ (N, M) bool) of a packed context (N, C + M) (``chip.envs.tasks.context.pack_context``
-    writes it)."""
-    if packed.shape[-1] != context_width(schema):
-        raise ValueError(f"packed context has width {packed.shape[-1]}; schema {list(schema.names)} packs to "
-                         f"{context_width(schema)}")  # fmt: skip
-    n, ctx, i = packed.shape[0], {}, 0
-    for name in schema.names:
-        d = schema.dim(name)
-        ctx[name] = packed[:, i : i + d].reshape(n, *schema.shape(name))
-        i += d
-    return ctx, packed[:, i:] > 0.5
+def token_head_inputs(obs, schema: ContextSchema, history: int) -> tuple[torch.Tensor, dict[str, torch.Tensor],
+                                                                       torch.Tensor]:  # fmt: skip
+    """(s^prop history (N, H, P), context {modality: (N, ...)}, δ (N, M) bool) of the observation groups
+    ``proprio_history`` (N, H·P) and ``context`` (N, C + M): what a token head reads (also Stage II's prior)."""
+    flat = obs[HISTORY_GROUP]
+    return (flat.view(flat.shape[0], history, -1), *unpack_context(obs[CONTEXT_GROUP], schema))
 
 
 class SkillTokenPolicy(nn.Module):
@@ -77,8 +67,7 @@ class SkillTokenPolicy(nn.Module):
         if flat.shape[-1] != self.history * self.prop_dim:
             raise ValueError(f"obs[{HISTORY_GROUP!r}] has width {flat.shape[-1]}; the token head reads "
                              f"{self.history} frames of {self.prop_dim}")  # fmt: skip
-        ctx, avail = unpack_context(obs[CONTEXT_GROUP], self.schema)
-        return flat.reshape(flat.shape[0], self.history, self.prop_dim), ctx, avail
+        return token_head_inputs(obs, self.schema, self.history)
 
     def logits(self, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
         """(N, K) token logits; classifier-free guided (``cfg_logits``) when ``guidance_weight`` > 0."""

@@ -31,7 +31,7 @@ def run_cli(cfg, mode: str) -> None:
     import os
     import sys
 
-    from chip.stages.stage1 import USER_ERRORS, TrainingInterrupted
+    from chip.stages.run_control import USER_ERRORS, TrainingInterrupted
 
     try:
         run(cfg, mode)

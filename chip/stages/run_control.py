@@ -1,4 +1,5 @@
-"""What Stage II and III training loops share: the setup line, per-iteration reports with an ETA, interrupts that
+"""What the stages share: device choice, the errors the CLIs print as one line, the run's ``config.yaml`` and its
+history, the interrupted-training exception; for Stage II and III training loops also the setup line, per-iteration reports with an ETA, interrupts that
 never lose (or mislabel) a finished iteration, and the stop on non-finite losses.
 
 Interrupts: inside ``GracefulInterrupt`` SIGINT and SIGTERM raise ``KeyboardInterrupt`` (with ``signum``) at
@@ -11,18 +12,79 @@ are exactly that iteration's (the race between an iteration's end and the counte
 from __future__ import annotations
 
 import contextlib
+import datetime
 import math
 import signal
 import threading
 import time
+from pathlib import Path
 
 import torch
+import yaml
 
+from chip.motion.clip import MotionFormatError
+from chip.motion.library import CorpusError
+from chip.utils import distributed
+from chip.utils.checkpoint import (
+    CheckpointError,
+    OutputExists,
+    RunDirLocked,
+    WriteFailed,
+    atomic_write_text,
+)
 from chip.utils.config import ConfigError
 
 
 class NonFiniteLoss(RuntimeError):
     """A training loss or statistic became NaN/inf; training stopped without saving it."""
+
+
+USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
+               distributed.DistributedError, OutputExists, WriteFailed, NonFiniteLoss)  # fmt: skip
+
+
+def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str:
+    """'auto' → 'cuda:LOCAL_RANK' if available else 'cpu', 'cuda' → 'cuda:LOCAL_RANK' (LOCAL_RANK: 0 outside
+    torchrun); other values are validated by the sim layer."""
+    from chip.sim import resolve_device as sim_resolve
+
+    try:
+        if device != "auto":
+            sim_resolve(device)  # its errors (unknown string, no CUDA) name the value as passed
+        return sim_resolve(distributed.device_for_rank(device, info))
+    except ValueError as e:
+        raise ConfigError(f"field 'device': {e}") from None
+
+
+class TrainingInterrupted(Exception):
+    """Training stopped by SIGINT/SIGTERM; ``checkpoint``: the last finished iteration's (None if none finished
+    and nothing was resumed); ``exit_code`` is 128 + signal (130/143)."""
+
+    def __init__(self, signum: int, checkpoint: Path | None) -> None:
+        self.signum, self.checkpoint, self.exit_code = signum, checkpoint, 128 + signum
+        saved = f"checkpoint {checkpoint}" if checkpoint else "no checkpoint written"
+        super().__init__(f"training interrupted by {signal.Signals(signum).name}; {saved}")
+
+
+def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None) -> None:
+    """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start)."""
+    hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
+    history = []
+    if hist_path.is_file():
+        try:
+            history = yaml.safe_load(hist_path.read_text())
+            assert isinstance(history, list)
+        except Exception:  # noqa: BLE001 - keep the unreadable file aside, start a new history
+            hist_path.replace(hist_path.with_name(hist_path.name + ".unreadable"))
+            print(f"[stage1] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
+            history = []
+    elif cfg_path.is_file():  # a run dir from before the history existed: keep its config as the first entry
+        history = [{"started": None, "start_iteration": None, "resumed_from": None,
+                    "config": yaml.safe_load(cfg_path.read_text())}]  # fmt: skip
+    history.append({"started": datetime.datetime.now().isoformat(timespec="seconds"),
+                    "start_iteration": start_iteration, "resumed_from": resumed_from, "config": run_config})  # fmt: skip
+    atomic_write_text(hist_path, yaml.safe_dump(history, sort_keys=False))
+    atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
 
 
 class _Interrupted(KeyboardInterrupt):

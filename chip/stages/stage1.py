@@ -25,7 +25,6 @@ import time
 from pathlib import Path
 
 import torch
-import yaml
 from omegaconf import DictConfig, OmegaConf
 from rsl_rl.models import MLPModel
 from rsl_rl.runners import OnPolicyRunner
@@ -37,27 +36,25 @@ from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
 from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import TanhMLPModel
 from chip.motion.categories import expert_categories
-from chip.motion.clip import MotionFormatError
-from chip.motion.library import CorpusError
 from chip.stages.config import validate_eval_config, validate_train_config
-from chip.stages.run_control import (  # noqa: F401 - CPU_NUM_ENVS, MIB_PER_ENV, check_memory: Stage I's API too
+from chip.stages.run_control import (  # noqa: F401 - CPU_NUM_ENVS, MIB_PER_ENV, check_memory, USER_ERRORS: Stage I's API too
     CPU_NUM_ENVS,
     CUDA_NUM_ENVS,
     MIB_PER_ENV,
+    USER_ERRORS,
     NonFiniteLoss,
+    TrainingInterrupted,
     announce_setup,
     check_memory,
+    record_config,
+    resolve_device,
 )
 from chip.utils import distributed
 from chip.utils.checkpoint import (
     VIDEO_KIND,
     CheckpointError,
     IterationSnapshot,
-    OutputExists,
     RunDirLock,
-    RunDirLocked,
-    WriteFailed,
-    atomic_write_text,
     check_writable_dir,
     clean_stale_tmp,
     load_checkpoint,
@@ -75,10 +72,6 @@ POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later 
 # config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
-USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               distributed.DistributedError, OutputExists, WriteFailed, NonFiniteLoss)  # fmt: skip
-
-
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
     """The rsl-rl runner dict for ``ppo`` (a ``PPOConfig``); mini-batches = num_envs·horizon / minibatch size."""
     num_mini_batches = max(1, (num_envs * ppo.num_steps_per_env) // ppo.minibatch_size)
@@ -235,19 +228,6 @@ class ChipRunner(OnPolicyRunner):
 
 
 # ------------------------------------------------------------------------------------------- shared setup
-def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str:
-    """'auto' → 'cuda:LOCAL_RANK' if available else 'cpu', 'cuda' → 'cuda:LOCAL_RANK' (LOCAL_RANK: 0 outside
-    torchrun); other values are validated by the sim layer."""
-    from chip.sim import resolve_device as sim_resolve
-
-    try:
-        if device != "auto":
-            sim_resolve(device)  # its errors (unknown string, no CUDA) name the value as passed
-        return sim_resolve(distributed.device_for_rank(device, info))
-    except ValueError as e:
-        raise ConfigError(f"field 'device': {e}") from None
-
-
 def load_library(corpus: str, expert: str, device: str, split: str = "train"):
     """The motion library of ``expert``'s categories from ``corpus``, with clear errors. ``split``: 'train'
     (training; leaves out the reserved held-out real clips) or 'real_heldout' (exactly those, for eval)."""
@@ -304,16 +284,6 @@ def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> N
 
 
 # ------------------------------------------------------------------------------------------- train
-class TrainingInterrupted(Exception):
-    """Training stopped by SIGINT/SIGTERM; ``checkpoint``: the last finished iteration's (None if none finished
-    and nothing was resumed); ``exit_code`` is 128 + signal (130/143)."""
-
-    def __init__(self, signum: int, checkpoint: Path | None) -> None:
-        self.signum, self.checkpoint, self.exit_code = signum, checkpoint, 128 + signum
-        saved = f"checkpoint {checkpoint}" if checkpoint else "no checkpoint written"
-        super().__init__(f"training interrupted by {signal.Signals(signum).name}; {saved}")
-
-
 class _Terminated(KeyboardInterrupt):
     """SIGTERM turned into an exception (handled like Ctrl-C)."""
 
@@ -340,27 +310,6 @@ def interrupt_handler():
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, prev)
-
-
-def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None) -> None:
-    """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start)."""
-    hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
-    history = []
-    if hist_path.is_file():
-        try:
-            history = yaml.safe_load(hist_path.read_text())
-            assert isinstance(history, list)
-        except Exception:  # noqa: BLE001 - keep the unreadable file aside, start a new history
-            hist_path.replace(hist_path.with_name(hist_path.name + ".unreadable"))
-            print(f"[stage1] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
-            history = []
-    elif cfg_path.is_file():  # a run dir from before the history existed: keep its config as the first entry
-        history = [{"started": None, "start_iteration": None, "resumed_from": None,
-                    "config": yaml.safe_load(cfg_path.read_text())}]  # fmt: skip
-    history.append({"started": datetime.datetime.now().isoformat(timespec="seconds"),
-                    "start_iteration": start_iteration, "resumed_from": resumed_from, "config": run_config})  # fmt: skip
-    atomic_write_text(hist_path, yaml.safe_dump(history, sort_keys=False))
-    atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
 
 
 def train(cfg: DictConfig) -> Path:

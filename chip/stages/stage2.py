@@ -25,24 +25,28 @@ from chip.algorithms.distillation import (
     DistillationConfig,
     teacher_forcing_probability,
 )
-from chip.context import BPS, ContextSchema, ObjectShapes
-from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT, ContextObserver
+from chip.context import BPS, ContextSchema
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
+from chip.envs.tracking.context import context_schema
 from chip.envs.tracking.env import TrackingEnv
+from chip.eval.distillation import per_category, prior_accuracy, prior_alone, student_vs_teacher, summarize
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
-from chip.motion.categories import CATEGORY_TABLE, EXPERTS, expert_categories
+from chip.motion.categories import EXPERTS, expert_categories
 from chip.policies import ExpertMixture
-from chip.policies.skill import PriorPolicy, StudentPolicy, load_stage2_models, student_input
+from chip.policies.skill import StudentPolicy, load_stage2_models, student_input
+from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy, token_head_inputs
 from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
 from chip.stages.run_control import (
     GracefulInterrupt,
     IterationReport,
+    TrainingInterrupted,
     announce_setup,
     check_finite,
+    record_config,
+    resolve_device,
     signal_number,
 )
-from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
@@ -59,6 +63,7 @@ CHECKPOINT_KIND = "chip.stage2"
 EVAL_KIND = "chip.eval.stage2"  # the ``kind`` field of eval reports (an output= may replace only one of these)
 LEGACY_EVAL_KEYS = ("checkpoint", "teachers", "tracking", "prior_accuracy")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
+PRIOR_GROUPS = (HISTORY_GROUP, CONTEXT_GROUP)  # the prior's observation groups of the env (not the teachers')
 
 
 # ------------------------------------------------------------------------------------------- teachers + env
@@ -152,94 +157,31 @@ def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
                                   f"(group: (checkpoint, env)) {bad}; use the env settings it was trained with")  # fmt: skip
 
 
+def check_obs_layout(saved: dict, current: dict, path, hint: str) -> None:
+    """A checkpoint's observation groups must have this env's sizes. Checkpoints written before the prior's
+    inputs became observation groups lack ``proprio_history`` and ``context``; those two may be new here."""
+    sizes = lambda schema: {g: v["size"] for g, v in schema.items()}  # noqa: E731
+    was, now = sizes(saved), sizes(current)
+    if not set(PRIOR_GROUPS) & set(was):
+        now = {g: n for g, n in now.items() if g not in PRIOR_GROUPS}
+    if was != now:
+        raise CheckpointError(f"{path}: observation groups {was} do not match this env's {now}; {hint}")
+
+
 # ------------------------------------------------------------------------------------------- per-step inputs
-def push_history(hist: torch.Tensor, prop: torch.Tensor, reset: torch.Tensor | None = None) -> torch.Tensor:
-    """s^prop history (N, H, P), oldest first: drop the oldest, append ``prop``; envs in ``reset`` restart
-    with ``prop`` repeated H times (episode start)."""
-    hist = torch.cat((hist[:, 1:], prop[:, None]), 1)
-    if reset is not None:
-        hist = torch.where(reset[:, None, None], prop[:, None].expand_as(hist), hist)
-    return hist
-
-
-class ClipContext:
-    """The prior's context for each env from its clip and the sim (``ContextObserver`` does the features).
-
-    height: ``sim.heightmap()`` (floor + furniture, in closed form: ``EnvConfig.heightmap_objects`` is False, the
-    objects reach the prior through bps/prox), available only for clips of a scene category
-    (``Category.scene``: the paper's availability mask; locomotion, box transport and the object clips have no
-    scene); bps/prox: the clip's own object (observation slot 0) where the clip has one; object clips → the
-    object goal (that object's position at the clip's last frame), other clips → the human goal (the clip's root
-    position ``horizon_s`` ahead, clamped to the clip's end); text: the clip's stored embedding.
-    """
-
-    def __init__(self, env: TrackingEnv, schema: ContextSchema, bps: BPS, horizon_s: float) -> None:
-        from chip.assets.objects import get_object
-
-        shapes = ObjectShapes.from_assets([get_object(a) for a in env.object_assets]).to(env.device) \
-            if env.num_objects else None  # fmt: skip
-        self.env, self.horizon_s = env, horizon_s
-        self.observer = ContextObserver(schema, bps, shapes)
-        self.scene_category = torch.tensor([c.scene for c in CATEGORY_TABLE], device=env.device)  # (categories,)
-
-    def goal(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Each env's goal kind (N,) long and world target (N, 3) (see the class docstring)."""
-        env, cmd, lib = self.env, self.env.command, self.env.lib
-        clips, n = env.clip_ids, env.num_envs
-        ahead = lib.query(clips, torch.minimum(env.times + self.horizon_s, lib.clip_length_s[clips]))
-        target, kind = ahead.root_pos, torch.full((n,), GOAL_HUMAN, dtype=torch.long, device=env.device)
-        if env.num_objects:
-            has = cmd.obs_present()[:, 0]  # (N,) the clip has an object in observation slot 0
-            end_pos = cmd.objects_in_slots(lib.query(clips, lib.clip_length_s[clips]), clips)[0]  # (N, M, 3)
-            target = torch.where(has[:, None], cmd.to_obs_slots(end_pos)[:, 0], target)
-            kind = torch.where(has, GOAL_OBJECT, kind)
-        return kind, target
-
-    def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        env, cmd, sim, lib = self.env, self.env.command, self.env.sim, self.env.lib
-        clips, n = env.clip_ids, env.num_envs
-        body_pos = sim.body_pos_w  # (N, 30, 3)
-        root_pos, root_quat = body_pos[:, 0], sim.body_quat_w[:, 0]
-        kind, target = self.goal()
-        obj = dict(object_index=None)
-        if env.num_objects:
-            has = cmd.obs_present()[:, 0]
-            slots = torch.arange(env.num_objects, device=env.device).expand(n, -1)
-            index = torch.where(has, cmd.to_obs_slots(slots)[:, 0], -1)
-            obj = dict(object_index=index, object_pos=cmd.to_obs_slots(sim.object_pos_w)[:, 0],
-                       object_quat=cmd.to_obs_slots(sim.object_quat_w)[:, 0])  # fmt: skip
-        names = self.observer.schema.names
-        kind = torch.where(((kind == GOAL_HUMAN) & ("human_goal" in names)) |
-                           ((kind == GOAL_OBJECT) & ("object_goal" in names)), kind, GOAL_NONE)  # fmt: skip
-        self.goal_kind, self.goal_target = kind, target  # (N,), (N, 3) world frame: read by the prior-alone eval
-        return self.observer(root_pos, root_quat, body_pos, heightmap=sim.heightmap(),
-                             height_valid=self.scene_category[lib.clip_category[clips]], goal_kind=kind,
-                             goal_target=target, text=lib.clip_text_embedding[clips], **obj)  # fmt: skip
-
-
-def context_schema(lib) -> ContextSchema:
-    """The paper's modalities; text only when the distilled clips hold text embeddings (else no text token
-    exists, so none can enter a Stage-III policy or CFG term untrained)."""
-    schema = ContextSchema()
-    has_text = bool((lib.clip_text_embedding.norm(dim=-1) > 0).any())
-    return schema if has_text else schema.without("text")
-
-
 def teacher_index(mixture: ExpertMixture, env: TrackingEnv) -> torch.Tensor:
     """(N,) index into ``mixture.names`` of each env's expert (its clip's category)."""
     return mixture.expert_index(env.lib.clip_category[env.clip_ids])
 
 
-def collect_step(env, mixture: ExpertMixture, alg: Distillation, context, buffer: DistillationBuffer, obs, hist,
-                 iteration: int):  # fmt: skip
+def collect_step(env, mixture: ExpertMixture, alg: Distillation, buffer: DistillationBuffer, obs, iteration: int):
     """One DAgger step: store (o^E, s^prop history, context, δ, the *teacher's* action) for the state the env is
-    in, execute the β-mixed action (``Distillation.act``), advance the history; returns (obs, hist)."""
+    in, execute the β-mixed action (``Distillation.act``); returns the next observations."""
     o_e = student_input(obs)
-    ctx, avail = context()
+    hist, ctx, avail = token_head_inputs(obs, alg.prior.schema, alg.prior.cfg.history)
     teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
     buffer.add(o_e, hist, ctx, avail, teacher_action)  # the label is the teacher's, whoever acts
-    obs, _, dones, _ = env.step(alg.act(o_e, obs["proprio"], teacher_action, iteration))
-    return obs, push_history(hist, obs["proprio"], dones)
+    return env.step(alg.act(o_e, obs["proprio"], teacher_action, iteration))[0]
 
 
 # ------------------------------------------------------------------------------------------- models
@@ -328,10 +270,16 @@ def train(cfg: DictConfig) -> Path:
 
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
-    env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed)
+    if ckpt is None:
+        schema, bps, hist_len = context_schema(lib), BPS(seed=cfg.seed).to(device), int(cfg.prior.history)
+    else:  # the checkpoint's models: their context schema, BPS points and history length
+        student, prior, bps, schema = load_models(ckpt, device)
+        student.train(), prior.train()
+        hist_len = prior.cfg.history
+    # the env gives the prior's inputs as observation groups: proprio_history (H s^prop frames) and context
+    env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed,
+                      context=(schema, bps, cfg.human_goal_horizon_s), history=hist_len)  # fmt: skip
     check_teacher_layout(mixture, env)
-    schema, bps = context_schema(lib), BPS(seed=cfg.seed).to(device)
-    context = ClipContext(env, schema, bps, cfg.human_goal_horizon_s)
 
     obs = env.get_observations()
     prop_dim, obs_dim = obs["proprio"].shape[-1], student_input(obs).shape[-1]
@@ -339,34 +287,28 @@ def train(cfg: DictConfig) -> Path:
         student, prior = build_models(cfg, obs_dim, prop_dim, schema)
         student, prior = student.to(device), prior.to(device)
     else:
-        if {g: v["size"] for g, v in ckpt["obs_schema"].items()} != {g: v["size"] for g, v in env.obs_schema.items()}:
-            raise CheckpointError(f"{cfg.resume}: observation schema {ckpt['obs_schema']} does not match this env's "
-                                  f"{env.obs_schema}; resume with the env settings of that run")  # fmt: skip
-        student, prior, bps, schema = load_models(ckpt, device)
-        student.train(), prior.train()
-        context = ClipContext(env, schema, bps, cfg.human_goal_horizon_s)
+        check_obs_layout(ckpt["obs_schema"], env.obs_schema, cfg.resume, "resume with the env settings of that run")
     alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
     start_it = 0
     if ckpt is not None:
         alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
-    horizon, hist_len = cfg.distill.num_steps_per_env, prior.cfg.history  # the checkpoint's on resume
+    horizon = cfg.distill.num_steps_per_env
     shapes = {m: schema.shape(m) for m in schema.names}
     buffer = DistillationBuffer(horizon, env.num_envs, obs_dim, hist_len, prop_dim, shapes, len(schema.names),
                                 env.num_actions, device)  # fmt: skip
-    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)  # (N, H, P)
     print(f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
           f"o^E={obs_dim} s^prop={prop_dim} run_dir={run_dir}")  # fmt: skip
 
-    rollout = {"obs": obs, "hist": hist}
+    rollout = {"obs": obs}
 
     def collect(it: int) -> float:
         """Collect ``horizon`` steps (teacher labels, β-mixed actions); returns the seconds it took."""
-        start, obs, hist = time.time(), rollout["obs"], rollout["hist"]
+        start, obs = time.time(), rollout["obs"]
         for _ in range(horizon):
-            obs, hist = collect_step(env, mixture, alg, context, buffer, obs, hist, it)
-        rollout["obs"], rollout["hist"] = obs, hist
+            obs = collect_step(env, mixture, alg, buffer, obs, it)
+        rollout["obs"] = obs
         return time.time() - start
 
     def log(it: int, stats: dict, collect_s: float, update_s: float) -> None:
@@ -416,108 +358,6 @@ def train(cfg: DictConfig) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- evaluate
-def summarize(episodes: list[dict]) -> dict:
-    """Success, fall rate, frame-weighted MPJPE and anchor error of ``episodes`` (``evaluate_tracking`` rows)."""
-    n, steps = max(len(episodes), 1), max(sum(e["steps"] for e in episodes), 1)
-    fw = lambda k: sum(e[k] * e["steps"] for e in episodes) / steps  # noqa: E731
-    return {"num_episodes": len(episodes), "success_rate": sum(e["success"] for e in episodes) / n,
-            "fall_rate": sum(e["fell"] for e in episodes) / n, "mpjpe_m": fw("mpjpe_m"),
-            "anchor_error_m": fw("anchor_error_m")}  # fmt: skip
-
-
-def student_vs_teacher(tracking: dict, min_success_ratio: float = 0.9, max_mpjpe_ratio: float = 1.2) -> dict:
-    """Per category (and 'all'): the student's success as a fraction of the teacher's and its MPJPE as a multiple
-    of the teacher's, with the issue's goal (≥ 0.9 and ≤ 1.2) checked; a teacher at 0 % success gives ratio None."""
-    out = {}
-    for cat, t in tracking["teacher"].items():
-        s = tracking["student"][cat]
-        success = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None
-        mpjpe = s["mpjpe_m"] / t["mpjpe_m"] if t["mpjpe_m"] > 0 else None
-        out[cat] = {"success_ratio": success, "mpjpe_ratio": mpjpe,
-                    "meets_goal": success is not None and mpjpe is not None
-                    and success >= min_success_ratio - 1e-9 and mpjpe <= max_mpjpe_ratio + 1e-9}  # fmt: skip
-    return out
-
-
-def per_category(report: dict, lib) -> dict[str, dict]:
-    cat_of = {name: CATEGORY_TABLE[int(c)].name for name, c in zip(lib.clip_names, lib.clip_category.tolist())}
-    groups: dict[str, list] = {}
-    for e in report["episodes"]:
-        groups.setdefault(cat_of[e["clip"]], []).append(e)
-    return {c: summarize(eps) for c, eps in sorted(groups.items())}
-
-
-@torch.inference_mode()
-def prior_accuracy(env, student, prior, context, steps: int, hist_len: int,
-                   clip_ids: torch.Tensor | None = None) -> dict[str, float]:  # fmt: skip
-    """Top-1/top-5 of the prior against the student's tokens on states the student visits, from the starts of
-    ``clip_ids`` (indices into ``env.lib``, cycled over the envs; default every clip)."""
-    from chip.eval.prior import code_accuracy
-
-    n, dev = env.num_envs, env.device
-    clip_ids = torch.arange(env.lib.num_clips, device=dev) if clip_ids is None else clip_ids.to(dev)
-    obs = env.reset_to(torch.arange(n, device=dev), clip_ids[torch.arange(n, device=dev) % clip_ids.numel()],
-                       torch.zeros(n, device=dev))  # fmt: skip
-    hist = obs["proprio"][:, None].repeat(1, hist_len, 1)
-    rows = {"hist": [], "avail": [], "codes": [], "ctx": []}
-    for _ in range(steps):
-        o_e = student_input(obs)
-        ctx, avail = context()
-        rows["hist"].append(hist)
-        rows["avail"].append(avail)
-        rows["ctx"].append(ctx)
-        rows["codes"].append(student.codes(o_e))
-        obs, _, dones, _ = env.step(student(o_e, obs["proprio"])[0])
-        hist = push_history(hist, obs["proprio"], dones)
-    ctx = {k: torch.cat([c[k] for c in rows["ctx"]]) for k in rows["ctx"][0]}
-    return code_accuracy(prior, torch.cat(rows["hist"]), ctx, torch.cat(rows["avail"]), torch.cat(rows["codes"]))
-
-
-@torch.inference_mode()
-def prior_alone(env, policy: PriorPolicy, context, horizon_s: float, temperature: float, fall_height: float,
-                seed: int) -> dict:  # fmt: skip
-    """The prior acting without a reference: tokens sampled from softmax(logits / T), decoded by D_ψ. The env
-    keeps only the bad-world termination; an env's rollout ends at its first done (clip end) or the horizon;
-    fell = pelvis below ``fall_height`` (or a failed world)."""
-    n, dev = env.num_envs, env.device
-    gen = torch.Generator(device=dev).manual_seed(seed)
-    obs = env.reset_to(torch.arange(n, device=dev), torch.arange(n, device=dev) % env.lib.num_clips,
-                       torch.zeros(n, device=dev))  # fmt: skip
-    hist = obs["proprio"][:, None].repeat(1, policy.history, 1)
-    alive = torch.ones(n, dtype=torch.bool, device=dev)
-    fell, steps = torch.zeros_like(alive), torch.zeros(n, device=dev)
-    goal_dist = torch.full((n,), float("nan"), device=dev)  # at each env's last alive step
-    for _ in range(max(1, int(horizon_s / env.dt))):
-        ctx, avail = context()
-        goal_dist = torch.where(alive, goal_distance(env, context), goal_dist)
-        _, action = policy.act(hist, ctx, avail, temperature, gen)
-        obs, _, dones, _ = env.step(action)
-        fell |= alive & ((env.sim.body_pos_w[:, 0, 2] < fall_height) | env.last_terminated)
-        steps += alive.float()
-        alive &= ~(dones | fell)
-        hist = push_history(hist, obs["proprio"], dones)
-        if not bool(alive.any()):
-            break
-    kind = context.goal_kind
-    by_kind = {name: goal_dist[(kind == k) & ~fell] for name, k in (("human", GOAL_HUMAN), ("object", GOAL_OBJECT))}
-    return {"num_envs": n, "horizon_s": horizon_s, "temperature": temperature, "fall_height_m": fall_height,
-            "fall_rate": float(fell.float().mean()), "mean_steps": float(steps.mean()),
-            # distance to the goal token's target where the rollout ended, envs that did not fall
-            **{f"goal_distance_{k}_m": float(d.mean()) if d.numel() else None for k, d in by_kind.items()},
-            **{f"goal_envs_{k}": int(d.numel()) for k, d in by_kind.items()}}  # fmt: skip
-
-
-def goal_distance(env, context: ClipContext) -> torch.Tensor:
-    """(N,) distance to the context's goal target: human goal = pelvis to target in the plane; object goal = the
-    clip's object (observation slot 0) to its target in 3-D; NaN without a goal."""
-    root = env.sim.body_pos_w[:, 0]
-    dist = (root[:, :2] - context.goal_target[:, :2]).norm(dim=-1)
-    if env.num_objects:
-        obj = env.command.to_obs_slots(env.sim.object_pos_w)[:, 0]
-        dist = torch.where(context.goal_kind == GOAL_OBJECT, (obj - context.goal_target).norm(dim=-1), dist)
-    return torch.where(context.goal_kind == GOAL_NONE, torch.nan, dist)
-
-
 def evaluate(cfg: DictConfig) -> dict:
     """Student vs teachers (per category, same clips), prior top-k per modality subset, prior acting alone."""
     from chip.eval.tracking import evaluate_tracking, write_report
@@ -541,12 +381,11 @@ def evaluate(cfg: DictConfig) -> dict:
     env_cfg = env_config(upgrade_env_config(saved.get("env", {})))
     env_cfg.episode_length_s = max(cfg.horizon_s, cfg.prior_horizon_s) + 1.0
     num_episodes = cfg.num_episodes or lib.num_clips
-    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
-    if {g: s["size"] for g, s in env.obs_schema.items()} != {g: s["size"] for g, s in ckpt["obs_schema"].items()}:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env")
+    horizon = saved.get("human_goal_horizon_s", 2.0)
+    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed,
+                      context=(schema, bps, horizon), history=prior.cfg.history)  # fmt: skip
+    check_obs_layout(ckpt["obs_schema"], env.obs_schema, cfg.checkpoint, "evaluate it with its own env settings")
     check_teacher_layout(mixture, env)
-    context = ClipContext(env, schema, bps, saved.get("human_goal_horizon_s", 2.0))
-    hist_len = prior.cfg.history
 
     student_fn = StudentPolicy(student)
     teacher_fn = lambda obs: mixture.act(obs, teacher_index(mixture, env))  # noqa: E731
@@ -562,8 +401,8 @@ def evaluate(cfg: DictConfig) -> dict:
 
     fraction = float(saved.get("heldout_fraction", 0.0))
     held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
-    accuracy = prior_accuracy(env, student, prior, context, cfg.accuracy_steps, hist_len,
-                              torch.tensor(held or list(range(lib.num_clips))))  # fmt: skip
+    policy = SkillTokenPolicy(prior, student, schema, bps, temperature=cfg.prior_temperature)
+    accuracy = prior_accuracy(env, policy, cfg.accuracy_steps, torch.tensor(held or list(range(lib.num_clips))))
     accuracy_clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
                       "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
 
@@ -571,10 +410,9 @@ def evaluate(cfg: DictConfig) -> dict:
     # no reference to deviate from: only a failed (bad) world ends an episode; falls are measured below
     free_cfg.terminations = {k: v for k, v in free_cfg.terminations.items() if k == "bad_world"}
     free_cfg.episode_length_s = cfg.prior_horizon_s + 1.0
-    free_env = TrackingEnv(free_cfg, lib, num_envs=env.num_envs, device=device, seed=cfg.seed)
-    free = prior_alone(free_env, PriorPolicy(student, prior, bps, schema),
-                       ClipContext(free_env, schema, bps, context.horizon_s), cfg.prior_horizon_s,
-                       cfg.prior_temperature, cfg.fall_height_m, cfg.seed)  # fmt: skip
+    free_env = TrackingEnv(free_cfg, lib, num_envs=env.num_envs, device=device, seed=cfg.seed,
+                           context=(schema, bps, horizon), history=prior.cfg.history)  # fmt: skip
+    free = prior_alone(free_env, policy, cfg.prior_horizon_s, cfg.fall_height_m, cfg.seed)
 
     report = {"kind": EVAL_KIND, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
               "teachers": list(teachers), "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
@@ -587,4 +425,4 @@ def evaluate(cfg: DictConfig) -> dict:
     return report
 
 
-__all__ = ["CHECKPOINT_KIND", "ClipContext", "find_teachers", "push_history", "student_input", "train", "evaluate"]
+__all__ = ["CHECKPOINT_KIND", "find_teachers", "student_input", "train", "evaluate"]

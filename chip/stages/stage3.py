@@ -23,7 +23,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from chip import REPO_ROOT
-from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic
+from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic, TaskCriticConfig
 from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
@@ -34,12 +34,14 @@ from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import (
     GracefulInterrupt,
     IterationReport,
+    TrainingInterrupted,
     announce_setup,
     check_finite,
     format_duration,
+    record_config,
+    resolve_device,
     signal_number,
 )
-from chip.stages.stage1 import TrainingInterrupted, record_config, resolve_device
 from chip.stages.stage3_config import (
     upgrade_stage3_config,
     validate_stage3_config,
@@ -158,10 +160,9 @@ def train(cfg: DictConfig) -> Path:
     run_config["env"]["text"] = env_cfg.text
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
-    c = cfg.critic
     critic_groups = ("privileged", "goal", "height")
-    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in critic_groups}, c.d_model, c.n_layers, c.n_heads,
-                        c.d_ff, tuple(c.head)).to(device)  # fmt: skip
+    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in critic_groups},
+                        TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
     start_it = 0
     if ckpt is not None:

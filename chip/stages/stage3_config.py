@@ -13,20 +13,9 @@ from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 
-from chip.algorithms.post_training import PostTrainingConfig
+from chip.algorithms.post_training import PostTrainingConfig, TaskCriticConfig
 from chip.envs.tasks.config import TaskEnvConfig
 from chip.utils.config import ConfigError, check_choice, check_fields
-
-
-@dataclass
-class CriticNetConfig:
-    """The Stage-III critic (``chip.algorithms.post_training.TaskCritic``); defaults = the paper's table."""
-
-    d_model: int = 512
-    n_layers: int = 2
-    n_heads: int = 4
-    d_ff: int = 1024
-    head: list[int] = field(default_factory=lambda: [512, 256])
 
 
 @dataclass
@@ -46,7 +35,7 @@ class Stage3Config:
     save_interval: int = 50
     env: TaskEnvConfig = field(default_factory=TaskEnvConfig)
     ppo: PostTrainingConfig = field(default_factory=PostTrainingConfig)
-    critic: CriticNetConfig = field(default_factory=CriticNetConfig)
+    critic: TaskCriticConfig = field(default_factory=TaskCriticConfig)
 
 
 @dataclass

@@ -51,10 +51,13 @@ def obs_slot_table(src: np.ndarray, num_obs_slots: int) -> np.ndarray:
 class MotionCommand:
     """Track the clips of ``library``; ``obs_objects`` object slots K in the observation.
 
-    Implements ``chip.envs.commands.base.TrackingCommand`` (the typed inputs of the Stage-I terms)."""
+    Implements ``chip.envs.commands.base.TrackingCommand`` (the typed inputs of the Stage-I terms). ``context`` =
+    (schema, bps, horizon_s): the prior's context of each env's clip, ``self.context`` (``ClipContext``, for the
+    ``skill_context`` observation term), else None."""
 
-    def __init__(self, library, obs_objects: int = 1, scene_boxes: int = 0) -> None:
+    def __init__(self, library, obs_objects: int = 1, scene_boxes: int = 0, context=None) -> None:
         self.lib = library
+        self.context_spec, self.context = context, None
         self.obs_objects = obs_objects
         self.scene_boxes = scene_boxes
         self.object_assets, self._src_np = object_slot_table(library.clip_object_assets, max(library.max_objects, 0))
@@ -82,6 +85,10 @@ class MotionCommand:
         if self.num_objects and not self._mixed_presence:  # every clip has every object: activate them once
             env.sim.set_active_objects(torch.arange(n, device=dev),
                                        torch.ones(n, self.num_objects, dtype=torch.bool, device=dev))  # fmt: skip
+        if self.context_spec is not None:
+            from chip.envs.tracking.context import ClipContext
+
+            self.context = ClipContext(env, *self.context_spec)
 
     def _load_scenes(self, scene_ids: list[str], scene_boxes: int) -> int:
         """Furniture arrays per library scene (+ one empty row for clips without a scene); returns K slots."""

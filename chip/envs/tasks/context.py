@@ -12,6 +12,7 @@ import torch
 
 from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import ContextObserver
+from chip.context.packing import context_width, pack_context
 from chip.envs.tasks.command import RELOC
 
 PROMPTS: tuple[str, ...] = ("push the object to the target", "lift and move the object to the target",
@@ -26,13 +27,6 @@ def prompt_embeddings(dim: int = 384) -> torch.Tensor:
     if emb.shape[1] != dim:
         raise ValueError(f"text encoder gives {emb.shape[1]}-D embeddings, the prior's schema expects {dim}")
     return emb
-
-
-def pack_context(ctx: dict[str, torch.Tensor], avail: torch.Tensor, schema: ContextSchema) -> torch.Tensor:
-    """(N, C + M): every modality of ``ctx`` flattened in schema order, then δ ``avail`` (N, M) as 0/1 (the
-    ``context`` observation group; ``chip.policies.skill_token.unpack_context`` reads it back)."""
-    n = avail.shape[0]
-    return torch.cat([ctx[name].reshape(n, -1) for name in schema.names] + [avail.float()], -1)
 
 
 class TaskContext:
@@ -57,7 +51,7 @@ class TaskContext:
         text = None
         if self.prompts is not None:
             text = self.prompts[cmd.prompt] * reloc[:, None]
-        ctx, avail = self.observer(sim.root_pos, sim.root_quat, sim.body_pos_w, heightmap=sim.heightmap(), text=text,
+        ctx, avail = self.observer(sim.root_pos, sim.root_quat, sim.body_pos_w, heightmap=self.env.heightmap(), text=text,
                                    **obj)  # fmt: skip
         # the goal modalities: the command's goal tensor of this refresh (built once, the critic reads it too), as
         # the human goal in phase 0 and the object goal in phase 1
@@ -69,7 +63,7 @@ class TaskContext:
 
     @property
     def width(self) -> int:
-        return sum(self.schema.dim(n) for n in self.schema.names) + len(self.schema.names)
+        return context_width(self.schema)
 
     def packed(self) -> torch.Tensor:
         """The context of every env as one (N, C + M) tensor (``pack_context``)."""

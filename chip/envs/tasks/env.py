@@ -5,18 +5,11 @@ from __future__ import annotations
 
 import copy
 
+from chip.envs.common_terms import skill_observations
 from chip.envs.core import Env
 from chip.envs.tasks.config import TaskEnvConfig, resolve
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.envs.tasks.terms import register_task_terms
-from chip.envs.terms import TermConfig
-
-
-def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
-    """The groups a ``SkillTokenPolicy`` reads: the last ``history`` s^prop frames (the core's
-    ``history_length`` of the ``proprio`` term) and the packed prior context."""
-    return {"proprio_history": {"proprio": TermConfig(history_length=int(history))},
-            "context": {"skill_context": TermConfig()}}  # fmt: skip
 
 
 def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "cpu", seed: int = 0,

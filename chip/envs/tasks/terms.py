@@ -112,13 +112,7 @@ def task_goal(env) -> torch.Tensor:
 
 
 def task_height(env) -> torch.Tensor:
-    return env.sim.heightmap().reshape(env.num_envs, -1)
-
-
-# ------------------------------------------------------------------ the skill-token policy's context group
-def skill_context(env) -> torch.Tensor:
-    """(N, C + M): the prior's context tokens of each env's phase and δ (``TaskContext.packed``)."""
-    return env.command.context.packed()
+    return env.heightmap().reshape(env.num_envs, -1)
 
 
 REWARDS = {"nav_pos": nav_pos, "nav_improve": nav_improve, "nav_still": nav_still, "nav_collision": nav_collision,
@@ -130,7 +124,6 @@ OBSERVATIONS = {  # name: (func, width(env, **params))
     "task_privileged": (task_privileged, lambda env: PRIVILEGED_DIM),
     "task_goal": (task_goal, lambda env: GOAL_DIM),
     "task_height": (task_height, lambda env: env.sim.heights[0].numel()),
-    "skill_context": (skill_context, lambda env: env.command.context.width),
 }
 
 

@@ -9,10 +9,13 @@ frame (the core's step contract). Contact history H for P_contact: the 4 physics
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from tensordict import TensorDict
 
 from chip.envs.commands.motion import MotionCommand, object_slot_table
+from chip.envs.common_terms import skill_observations
 from chip.envs.core import ACTION_CLIP, OBS_CLIP, Env
 from chip.envs.tracking.config import TrackingEnvConfig
 
@@ -28,15 +31,22 @@ class TrackingEnv(Env):
     """``Env(cfg, MotionCommand(library))``: batched Stage-I tracking of ``library``'s clips.
 
     Only construction and the motion command's state as attributes (``lib``, ``clip_ids``, ``times``, ...);
-    everything else is the core's.
+    everything else is the core's. ``context`` = (schema, bps, horizon_s) and ``history`` H > 0 add the prior's
+    observation groups ``proprio_history`` (H s^prop frames) and ``context`` (``chip.envs.tracking.context``).
     """
 
-    def __init__(self, cfg: TrackingEnvConfig, library, num_envs: int, device: str = "cpu", seed: int = 0):
+    def __init__(self, cfg: TrackingEnvConfig, library, num_envs: int, device: str = "cpu", seed: int = 0,
+                 context=None, history: int = 0):  # fmt: skip
         when = cfg.terminations.get("object_position")
         if when is not None and when.params.get("when", "present") not in ("present", "active"):
             raise ValueError(f"env.terminations.object_position.params.when={when.params['when']!r}; "
                              "expected 'present' or 'active'")  # fmt: skip
-        command = MotionCommand(library, obs_objects=cfg.obs_objects, scene_boxes=cfg.scene_boxes)
+        if context is not None:
+            if history < 1:
+                raise ValueError(f"a tracking env with the prior's context needs history >= 1, got {history}")
+            cfg = copy.copy(cfg)
+            cfg.observations = {**cfg.observations, **skill_observations(history)}
+        command = MotionCommand(library, obs_objects=cfg.obs_objects, scene_boxes=cfg.scene_boxes, context=context)
         super().__init__(cfg, command, num_envs, device, seed)
 
     lib = property(lambda self: self.command.lib)
