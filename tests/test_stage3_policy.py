@@ -1,5 +1,5 @@
-"""``SkillTokenPolicy`` and the two observation groups it reads: the s^prop history group against Stage II's
-``push_history`` (the reference the Stage-III loop used before), the packed context round trip, sampling,
+"""``SkillTokenPolicy`` and the two observation groups it reads: the s^prop history group against a per-env list
+reference, the packed context round trip, sampling,
 guidance, and loading from Stage-II / Stage-III checkpoints."""
 
 from __future__ import annotations

@@ -109,6 +109,7 @@ class Env:
         self._log_names: list[str] = []
         self._heightmap: torch.Tensor | None = None  # sim.heightmap() of the refresh in progress (``heightmap``)
         self._in_refresh = False
+        self._reads_heightmap = False  # set by the first refresh whose terms read the heightmap
 
         command.bind(self)
         self.reward_terms = bind_rewards(cfg.rewards)
@@ -154,6 +155,8 @@ class Env:
         return self._obs
 
     def _refresh(self) -> None:
+        if self._reads_heightmap:  # cast before the graph: a warp launch is never recorded in a torch CUDA graph
+            self._heightmap = self.sim.heightmap()  # (the graph reads the sim's fixed ``heights`` buffer)
         self.target, groups = self._graph_next()
         # the graph's outputs are overwritten by its next replay: the caller gets its own copies (rsl-rl keeps
         # the observation of act() and stores it only after the next env.step())
@@ -238,10 +241,14 @@ class Env:
 
     def heightmap(self) -> torch.Tensor:
         """(N, S, S) ``sim.heightmap()``, cast once per observation refresh however many terms read it (the
-        critic's ``task_height`` and the prior's context share one cast); outside a refresh, cast on each call."""
+        critic's ``task_height`` and the prior's context share one cast) and, once a refresh has read it, before
+        the refresh's CUDA graph (``_refresh``); outside a refresh, cast on each call."""
         if self._heightmap is None:
-            heights = self.sim.heightmap()
+            # while a torch CUDA graph records the refresh, a warp launch would run now and never on replay:
+            # read the buffer the warm-up just cast; ``_refresh`` casts it before every replay
+            capturing = self.sim.heights.is_cuda and torch.cuda.is_current_stream_capturing()
+            heights = self.sim.heights if capturing else self.sim.heightmap()
             if self._in_refresh:
-                self._heightmap = heights
+                self._heightmap, self._reads_heightmap = heights, True
             return heights
         return self._heightmap

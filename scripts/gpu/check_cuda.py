@@ -5,7 +5,9 @@
 2. the env's CUDA graphs vs the same functions run eagerly on the same state (rewards, terminations,
    observations): deterministic, so it must agree to float tolerance (a rollout-level comparison cannot:
    contact sums are reassociated and the divergence grows chaotically through resets);
-3. rsl-rl's rollout storage holds, for every transition, the observation the action was computed from.
+3. rsl-rl's rollout storage holds, for every transition, the observation the action was computed from;
+4. Stage II's env (the prior's ``context`` and ``proprio_history`` groups, which read the warp-cast heightmap):
+   the observations ``env.step`` returns (graph replay) vs the refresh run eagerly on the same state.
 
     python scripts/gpu/check_cuda.py [--device cuda]
 """
@@ -116,6 +118,30 @@ def check_env(dev: str, num_envs: int = 256, steps: int = 30) -> list[str]:
     return bad
 
 
+def check_prior_env(dev: str, num_envs: int = 64, steps: int = 20) -> list[str]:
+    from chip.context import BPS
+    from chip.envs.tracking.config import TrackingEnvConfig
+    from chip.envs.tracking.context import context_schema
+    from chip.envs.tracking.env import TrackingEnv
+    from chip.motion.library import MotionLibrary
+    from chip.motion.synthetic import synthetic_clips
+
+    lib = MotionLibrary(synthetic_clips(("locomotion", "trashcan"), per_category=4, duration_s=4.0), dev,
+                        progress=False)  # fmt: skip
+    env = TrackingEnv(TrackingEnvConfig(cuda_graph=True), lib, num_envs=num_envs, device=dev, seed=0,
+                      context=(context_schema(lib), BPS().to(dev), 2.0), history=5)  # fmt: skip
+    gen = torch.Generator(device=dev).manual_seed(2)
+    worst = {"context": 0.0, "proprio_history": 0.0}
+    for _ in range(steps):
+        obs = env.step(0.3 * torch.randn(num_envs, env.num_actions, device=dev, generator=gen))[0]
+        eager = env._next_step()[1]  # the same refresh, eagerly (its heightmap cast on the spot)
+        for g in worst:
+            worst[g] = max(worst[g], _max_diff(obs[g], eager[g]))
+    print(f"[prior env] step() vs eager refresh, max |diff| over {steps} steps: context {worst['context']:.2e}, "
+          f"proprio_history {worst['proprio_history']:.2e}")  # fmt: skip
+    return [f"prior env graph vs eager ({k}) {v:.2e}" for k, v in worst.items() if not v < 1e-4]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda")
@@ -124,6 +150,7 @@ def main() -> int:
     bad = check_sim(dev)
     print(f"[check] sim done in {time.time() - t0:.0f} s (includes kernel compilation on a fresh host)")
     bad += check_env(dev)
+    bad += check_prior_env(dev)
     print(f"[check] {'OK' if not bad else 'MISMATCH: ' + '; '.join(bad)} ({time.time() - t0:.0f} s)")
     return 0 if not bad else 1
 
