@@ -58,3 +58,22 @@ def test_the_checker_sees_imports_inside_functions(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from chip.stages.stage1 import train\n    import chip.envs.core\n")
     assert chip_imports(f) == {"stages", "envs"}
+
+
+def test_no_stage_imports_another():
+    """The stage files are wiring over ``chip.stages.run_control``: none imports another stage's module."""
+    stages = {p.stem for p in (CHIP / "stages").glob("stage[0-9].py")}
+    bad = {}
+    for name in sorted(stages):
+        found = set()
+        for node in ast.walk(ast.parse((CHIP / "stages" / f"{name}.py").read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                mods = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            else:
+                continue
+            found |= {m.split(".")[2] for m in mods if m.startswith("chip.stages.") and m.count(".") >= 2}
+        if hits := (found & stages) - {name}:
+            bad[name] = sorted(hits)
+    assert stages == {"stage1", "stage2", "stage3"} and not bad, bad
