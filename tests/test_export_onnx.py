@@ -180,7 +180,7 @@ def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     obs_schema = {**proprio, "proprio_history": {"terms": ["stored"], "size": H * P},
                   "context": {"terms": ["skill_context"], "size": 1268}}  # fmt: skip
     p3 = save_stage3(d / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), obs_schema, "navigation", None,
-                     {"prior": str(p2), "env": {"action_scale": 0.5, "decimation": 4}}, 11)  # fmt: skip
+                     {"prior_checkpoint": str(p2), "env": {"action_scale": 0.5, "decimation": 4}}, 11)  # fmt: skip
     return {"stage2": p2, "stage3": p3}
 
 
