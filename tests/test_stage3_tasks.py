@@ -165,7 +165,7 @@ def test_context_masks_object_modalities_until_the_switch():
     from chip.envs.tasks.context import TaskContext
 
     cmd, env = command("compositional")
-    env.sim.heightmap = lambda: torch.zeros(3, 16, 16)
+    env.heightmap = lambda: torch.zeros(3, 16, 16)  # the env core's one cast per refresh
     env.command = cmd
     schema = ContextSchema()
     prompts = torch.nn.functional.normalize(torch.randn(4, 384), dim=-1)
