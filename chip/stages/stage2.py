@@ -1,9 +1,9 @@
 """Stage II: distil the Stage-I experts into the VQ-VAE student and the interaction prior (paper Sec. 3.4).
 
-Top to bottom: the teachers and the mixed env, the per-step inputs (student input o^E, the s^prop history, the
-context from the clip and the sim), the models, ``train`` (DAgger with annealed teacher forcing, the loop of
-``chip.algorithms.distillation``), the checkpoint, then ``evaluate``. Choices are listed in docs/stage2.md
-("Stage-II wiring").
+Top to bottom: the teachers and the mixed env (its observation groups hold the student input o^E and, as
+``proprio_history`` and ``context``, the prior's inputs: ``chip.envs.tracking.context``), one DAgger step, the
+models, ``train`` (annealed teacher forcing, the loop of ``chip.algorithms.distillation``), the checkpoint, then
+``evaluate`` (its loops: ``chip.eval.distillation``). Choices are listed in docs/stage2.md ("Stage-II wiring").
 
 Per control step: the teacher (``ExpertMixture``, each env routed to the expert of its clip's category) labels
 the state; the env executes ``Distillation.act`` (the teacher's action with probability β_k, else the student's).
