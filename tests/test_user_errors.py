@@ -183,7 +183,7 @@ CASES = [
     ("train backend unknown", "train.py", [*TINY1, "env.sim_backend=physx", "corpus={corpus}"],
      ["field 'env.sim_backend'", "'physx'", "expected one of"]),
     ("train stage=2 backend unknown", "train.py", [*TINY2, "env.sim_backend=bullet", "corpus={corpus2}"],
-     ["field 'env.sim_backend'", "'bullet'"]),
+     ["field 'env.sim_backend'", "'bullet'", "expected one of"]),
     ("train activation unknown", "train.py", [*TINY1, "ppo.activation=relu6", "corpus={corpus}"],
      ["field 'ppo.activation'", "'relu6'", "expected one of"]),
     ("train stage=2 heldout_fraction=1.5", "train.py", [*TINY2, "heldout_fraction=1.5", "corpus={corpus2}"],

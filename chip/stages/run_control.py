@@ -181,8 +181,10 @@ def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: 
     the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s, as
     in Stage III) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
     num_envs=…`` with the reason for each; returns the line."""
-    from chip.sim.backends import resolve_backend
+    from chip.sim.backends import BACKENDS, resolve_backend
 
+    if cfg.env.sim_backend not in BACKENDS:  # the same line as the stages' config checks (``check_choice``)
+        raise ConfigError(f"field 'env.sim_backend': expected one of {list(BACKENDS)}, got {cfg.env.sim_backend!r}")
     why_device = "requested" if cfg.device not in ("auto", None) else \
         ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
     try:
