@@ -90,9 +90,12 @@ def test_history_is_read_back_exactly_from_tensorboard(tmp_path):
         w.add_scalar("Stage2/perplexity", 8.0 - it, it)
         w.add_scalar("Stage2/codes_used", 8.0 - 2 * it, it)
         w.add_scalar("Stage2/bc", 1.0, it)
+        w.add_scalar("Stage2/restarted_codes", [3.0, 0.0, 1.0, 0.0][it], it)
     w.close()
     h = skills.tensorboard_history(tmp_path)
-    assert set(h) == {"Stage2/perplexity", "Stage2/codes_used"}  # only the codebook tags (active_codes not logged)
+    # only the codebook tags (active_codes not logged)
+    assert set(h) == {"Stage2/perplexity", "Stage2/codes_used", "Stage2/restarted_codes"}
+    assert h["Stage2/restarted_codes"]["values"] == [3.0, 0.0, 1.0, 0.0]
     assert h["Stage2/perplexity"] == {"steps": [0, 1, 2, 3], "values": [8.0, 7.0, 6.0, 5.0]}
     assert h["Stage2/codes_used"]["values"] == [8.0, 6.0, 4.0, 2.0]
 

@@ -29,7 +29,8 @@ from chip.envs.terms import TermConfig
 REPORT_KIND = "chip.eval.skills"
 NO_CONTEXT = "no context"
 # the codebook statistics Stage II logs per iteration (chip.stages.stage2.train: Distillation.update → TensorBoard)
-HISTORY_TAGS = ("Stage2/perplexity", "Stage2/codes_used", "Stage2/active_codes")
+HISTORY_TAGS = ("Stage2/perplexity", "Stage2/codes_used", "Stage2/active_codes",
+                "Stage2/restarted_codes")  # the last: codes restarted in the iteration's last VQ update
 
 
 # ------------------------------------------------------------------------------------------- statistics
@@ -339,13 +340,14 @@ def plot_histograms(groups: dict[str, torch.Tensor], title: str, out: Path) -> P
 
 
 def plot_history(history: dict | None, checkpoints: list[dict], n_codes: int, out: Path) -> Path:
-    """Codebook perplexity and codes used per iteration (TensorBoard ``history``) and the EMA-count perplexity
-    and last-update restarts of each saved checkpoint (``checkpoints``)."""
+    """Codebook perplexity, codes used and restarted codes per iteration (TensorBoard ``history``) and the
+    EMA-count perplexity and last-update restarts of each saved checkpoint (``checkpoints``)."""
     plt = _pyplot()
     fig, (ppl_ax, used_ax) = plt.subplots(1, 2, figsize=(12, 3.4))
     history = history or {}
     for tag, ax, label in (("Stage2/perplexity", ppl_ax, "batch perplexity (logged)"),
-                           ("Stage2/codes_used", used_ax, "codes used per batch (logged)")):  # fmt: skip
+                           ("Stage2/codes_used", used_ax, "codes used per batch (logged)"),
+                           ("Stage2/restarted_codes", used_ax, "codes restarted at the last update (logged)")):  # fmt: skip
         if tag in history:
             ax.plot(history[tag]["steps"], history[tag]["values"], lw=1.2, label=label)
     if checkpoints:
