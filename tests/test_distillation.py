@@ -92,3 +92,20 @@ def test_joint_update_lowers_both_losses_on_a_fixed_rollout():
     assert last["bc"] < 0.3 * first["bc"], (first["bc"], last["bc"])
     assert last["loss_prior"] < first["loss_prior"], (first["loss_prior"], last["loss_prior"])
     assert last["prior_top1"] > first["prior_top1"]
+
+
+def test_iteration_perplexity_is_the_summed_code_histogram_over_all_mini_batches():
+    """``perplexity_iteration`` = exp(H) of the codes of every mini-batch sample together (hand computed): with the
+    student's codes fixed by o^E (code 0 for obs[:, 0] < 0, else code 3), 2 epochs over 128 samples."""
+    cfg = DistillationConfig(minibatch_size=32, num_learning_epochs=2, learning_rate=1e-3)
+    alg = tiny(cfg)
+    gen = torch.Generator().manual_seed(3)
+    buf = filled_buffer(gen)
+    first = buf.obs.flatten(0, 1)[:, 0]
+    alg.student.codes = lambda obs: torch.where(obs[:, 0] < 0, 0, 3)  # known tokens
+    n0 = int((first < 0).sum())
+    p = torch.tensor([n0, T * N - n0], dtype=torch.float64) / (T * N)  # each sample seen once per epoch
+    want = float(torch.exp(-(p * p.log()).sum()))
+    stats = alg.update(buf, gen)
+    assert 0 < n0 < T * N
+    assert abs(stats["perplexity_iteration"] - want) < 1e-5 and stats["codes_used_iteration"] == 2.0

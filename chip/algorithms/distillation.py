@@ -106,15 +106,20 @@ class Distillation:
         return torch.where(use_teacher, teacher_action, student_action)
 
     def update(self, buffer: DistillationBuffer, generator: torch.Generator | None = None) -> dict[str, float]:
-        """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics."""
+        """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics (means over the
+        mini-batches), plus ``perplexity_iteration`` / ``codes_used_iteration`` of the code histogram summed over
+        all of the iteration's mini-batches (not bounded by the mini-batch size as the per-batch means are)."""
         self.student.train()
         self.prior.train()
         sums: dict[str, torch.Tensor] = {}  # on the device: one host sync per update, not per mini-batch
+        counts: torch.Tensor | None = None  # (K,) codes of every mini-batch sample
         n = 0
         for mb in buffer.minibatches(self.cfg.minibatch_size, self.cfg.num_learning_epochs, generator):
             prop = mb["prop_hist"][:, -1]
             vq_loss, stats = self.student.loss(mb["obs"], prop, mb["teacher_action"])
             codes = self.student.codes(mb["obs"])  # (B,) detached targets
+            batch_counts = torch.bincount(codes, minlength=self.prior.cfg.n_codes).float()
+            counts = batch_counts if counts is None else counts + batch_counts
             logits = self.prior(mb["prop_hist"], mb["context"], mb["avail"])
             prior_loss = nn.functional.cross_entropy(logits, codes)
             loss = vq_loss + self.cfg.prior_weight * prior_loss
@@ -133,5 +138,8 @@ class Distillation:
         buffer.clear()
         if not sums:
             return {}
-        means = (torch.stack(list(sums.values())) / n).tolist()
-        return dict(zip(sums, means, strict=True))
+        p = counts / counts.sum()  # (K,)
+        entropy = -(p * torch.log(p.clamp(min=1e-30))).sum()  # 0 · log 0 = 0
+        names = [*sums, "perplexity_iteration", "codes_used_iteration"]
+        values = torch.cat((torch.stack(list(sums.values())) / n, torch.stack((entropy.exp(), (counts > 0).sum().float()))))
+        return dict(zip(names, values.tolist(), strict=True))

@@ -30,7 +30,8 @@ REPORT_KIND = "chip.eval.skills"
 NO_CONTEXT = "no context"
 # the codebook statistics Stage II logs per iteration (chip.stages.stage2.train: Distillation.update → TensorBoard)
 HISTORY_TAGS = ("Stage2/perplexity", "Stage2/codes_used", "Stage2/active_codes",
-                "Stage2/restarted_codes")  # the last: codes restarted in the iteration's last VQ update
+                "Stage2/restarted_codes",  # codes restarted in the iteration's last VQ update
+                "Stage2/perplexity_iteration", "Stage2/codes_used_iteration")  # the iteration's whole histogram
 
 
 # ------------------------------------------------------------------------------------------- statistics
@@ -347,6 +348,8 @@ def plot_history(history: dict | None, checkpoints: list[dict], n_codes: int, ou
     history = history or {}
     for tag, ax, label in (("Stage2/perplexity", ppl_ax, "batch perplexity (logged)"),
                            ("Stage2/codes_used", used_ax, "codes used per batch (logged)"),
+                           ("Stage2/perplexity_iteration", ppl_ax, "perplexity of the iteration's codes (logged)"),
+                           ("Stage2/codes_used_iteration", used_ax, "codes used in the iteration (logged)"),
                            ("Stage2/restarted_codes", used_ax, "codes restarted at the last update (logged)")):  # fmt: skip
         if tag in history:
             ax.plot(history[tag]["steps"], history[tag]["values"], lw=1.2, label=label)
