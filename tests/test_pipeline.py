@@ -254,7 +254,19 @@ def test_killed_run_keeps_its_last_packed_state(fake_repo, tmp_path, monkeypatch
     rec = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"]["stage1/hsi"]
     assert rec["runs"][-1]["partial"] is True and rec["iterations"] >= 4
     got = unpack(cfg.out / "stage1_hsi.tar.gz", tmp_path / "k_back")
-    assert load_checkpoint(got["state.pt"], KIND)["iteration"] == rec["iterations"]
+    # the archive's own record names exactly its state; the manifest may be one snapshot older (a kill between the
+    # archive's write and the manifest's), never newer
+    own = json.loads(got["record.json"].read_text())
+    assert load_checkpoint(got["state.pt"], KIND)["iteration"] == own["iterations"] >= rec["iterations"]
+    assert own["runs"][-1]["partial"] is True
+    # the kill between the two writes, made certain: a manifest one snapshot older than the archive
+    doc = json.loads((cfg.out / "MANIFEST.json").read_text())
+    doc["artefacts"]["stage1/hsi"] = {**own, "iterations": own["iterations"] - 5}
+    (cfg.out / "MANIFEST.json").write_text(json.dumps(doc))
+    unpack_outputs(cfg.out, fake_repo, logs_dir=tmp_path / "k_logs")
+    local = Manifest.load(fake_repo / "checkpoints" / "MANIFEST.json").get(1, "hsi")
+    state = load_checkpoint(fake_repo / "checkpoints" / "hsi" / "state.pt", KIND)
+    assert local["iterations"] == state["iteration"] == own["iterations"]  # the archive's record won
 
 
 def test_compact_state_resumes_real_stage1(tmp_path):

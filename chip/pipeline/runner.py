@@ -31,6 +31,7 @@ from chip.utils.checkpoint import CheckpointError
 STAGE1_KIND = "chip.stage1"
 MAX_OUT_FILES = 8  # what one device call brings back
 MAX_OUT_BYTES = 16 * 2**20
+RECORD_FILE = "record.json"  # inside each archive: the manifest record of what the archive holds
 
 
 @dataclass
@@ -126,20 +127,28 @@ class Stage1Step:
                f"run_dir={self.run_dir}", f"corpus={c.corpus}"]  # fmt: skip
         return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
 
-    def snapshot(self, eval_report: dict | None = None, final: bool = False) -> None:
-        """Pack the newest state (and eval) into ``out`` and write the manifest there."""
+    def snapshot(self, t0: float, it0: int, cmd: list[str], report: dict | None = None, partial: bool = True,
+                 train_seconds: float | None = None) -> None:  # fmt: skip
+        """Pack the newest state (and eval) into ``out``, then write the manifest there. The archive carries its
+        own manifest record (``record.json``): a kill between the two writes leaves an archive newer than the
+        manifest, and ``unpack_outputs`` takes the archive's record, which describes exactly what it holds."""
         model = newest_model(self.run_dir)
         if model is not None and model != self.packed_model:
             compact_state(model, self.state_path, STAGE1_KIND)
             self.packed_model = model
+        if self.packed_model is None:
+            return
+        rec = self.record(t0, it0, cmd, report, partial, train_seconds)
+        record_path = self.cfg.work / f"record_{self.step.name}.json"
+        record_path.write_text(json.dumps(rec, indent=1) + "\n")
         files = {"policy.pt": self.run_dir / "policy.pt", "state.pt": self.state_path, "train.log": self.log_path,
-                 "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
-        if eval_report is not None:
+                 "config_history.yaml": self.run_dir / "config_history.yaml", RECORD_FILE: record_path}  # fmt: skip
+        if report is not None:
             files["eval.json"] = self.eval_path
-        if final:
+        if not partial:
             files.update({f"tb_{p.name}": p for p in self.run_dir.glob("events.out.tfevents.*")})
-        if self.packed_model is not None:
-            pack(self.archive, files)
+        pack(self.archive, files)
+        self.manifest.save(self.cfg.out / MANIFEST_FILE)
 
     def run(self, train_s: float) -> None:
         c, e = self.cfg, self.step.name
@@ -156,14 +165,12 @@ class Stage1Step:
                 try:
                     proc.wait(min(c.save_every_s, max(0.1, deadline - time.time())))
                 except subprocess.TimeoutExpired:
-                    self.snapshot()
-                    self.record(t0, it0, cmd, None, partial=True)
+                    self.snapshot(t0, it0, cmd)
             rc = _stop(proc)
         train_seconds = time.time() - t0
         say(c, f"stage1/{e}: training stopped (rc {rc}) after {train_seconds:.0f} s")
         report = self.evaluate()
-        self.snapshot(report, final=True)
-        self.record(t0, it0, cmd, report, partial=False, train_seconds=train_seconds)
+        self.snapshot(t0, it0, cmd, report, partial=False, train_seconds=train_seconds)
 
     def evaluate(self) -> dict | None:
         c, e = self.cfg, self.step.name
@@ -192,11 +199,9 @@ class Stage1Step:
         return report
 
     def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
-               train_seconds: float | None = None) -> None:  # fmt: skip
-        """Update the manifest record of this step (a partial one is replaced by the next) and write it to out."""
+               train_seconds: float | None = None) -> dict:  # fmt: skip
+        """Update the manifest record of this step in memory (a partial run is replaced by the next); returns it."""
         c, e = self.cfg, self.step.name
-        if self.packed_model is None:
-            return
         it = checkpoint_iteration(self.packed_model, STAGE1_KIND)
         rec = self.manifest.entry(1, e)
         if rec["runs"] and rec["runs"][-1].get("partial"):
@@ -220,7 +225,7 @@ class Stage1Step:
         rec["at_goal"] = stage1_at_goal(rec["eval"])
         if rec["at_goal"]:
             rec["files"].pop("state")
-        self.manifest.save(c.out / MANIFEST_FILE)
+        return rec
 
 
 def run_pipeline(cfg: RunnerConfig) -> Manifest:
@@ -283,11 +288,12 @@ def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None) -> list[
     lines = []
     for archive in sorted(out.glob("stage1_*.tar.gz")):
         name = archive.name[len("stage1_"):-len(".tar.gz")]
-        rec = new.get(1, name)
-        if rec is None:
-            raise ValueError(f"{archive}: no manifest record stage1/{name} in {manifest_path}")
         staging = (logs_dir or repo / "runs" / "pipeline") / archive.name.removesuffix(".tar.gz")
         got = unpack(archive, staging)
+        # the archive's own record describes exactly what it holds (the manifest may be one snapshot older)
+        rec = json.loads(got[RECORD_FILE].read_text()) if RECORD_FILE in got else new.get(1, name)
+        if rec is None:
+            raise ValueError(f"{archive}: no manifest record stage1/{name} in {manifest_path} or the archive")
         dest = repo / "checkpoints" / name
         dest.mkdir(parents=True, exist_ok=True)
         for member, key in (("policy.pt", "policy"), ("eval.json", "eval"), ("state.pt", "state")):
