@@ -170,14 +170,21 @@ def test_signal_saves_a_checkpoint_and_exits_nonzero(tmp_path, corpus, sig, code
     cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *TINY, f"corpus={corpus}",
            f"run_dir={run_dir}", "max_iterations=100000", "save_interval=100000"]  # fmt: skip
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
+    # the child starts with SIGINT ignored, as under a background `&` start (issue 28): the stage's own handler
+    # must still turn the signal into a saved checkpoint
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
     seen = []
     for line in proc.stdout:  # wait until training runs (an iteration was logged)
         seen.append(line)
         if "Learning iteration" in line:
             break
     proc.send_signal(sig)
-    rest, _ = proc.communicate(timeout=600)
+    try:
+        rest, _ = proc.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        pytest.fail(f"the stage ignored {signal.Signals(sig).name} and kept training")
     assert proc.returncode == code, "".join(seen[-20:]) + rest[-3000:]
     m = re.search(r"interrupted after iteration (\d+); saved (\S+)", rest)
     assert m, rest[-3000:]

@@ -294,13 +294,19 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated()
 
 
+def _on_sigint(signum, frame) -> None:
+    raise KeyboardInterrupt()
+
+
 @contextlib.contextmanager
 def interrupt_handler():
-    """SIGTERM raises like Ctrl-C (``KeyboardInterrupt`` with ``signum``) inside the block (main thread only);
-    yields the previous SIGTERM handler (None off the main thread), restored on exit; an interrupt that escapes
-    the block becomes ``TrainingInterrupted`` with no checkpoint."""
+    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` (with ``signum``) inside the block (main thread only), also
+    when the process inherited SIGINT ignored (a start with ``&`` from a shell without job control); yields the
+    previous SIGTERM handler (None off the main thread); both handlers are restored on exit; an interrupt that
+    escapes the block becomes ``TrainingInterrupted`` with no checkpoint."""
     in_main = threading.current_thread() is threading.main_thread()
     prev = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
+    prev_int = signal.signal(signal.SIGINT, _on_sigint) if in_main else None
     try:
         yield prev
     except TrainingInterrupted:
@@ -310,6 +316,7 @@ def interrupt_handler():
     finally:
         if in_main:
             signal.signal(signal.SIGTERM, prev)
+            signal.signal(signal.SIGINT, prev_int)
 
 
 def train(cfg: DictConfig) -> Path:

@@ -7,6 +7,7 @@
 
 ``run`` reads env vars (all optional): BUDGET_S (540), OUT (/tmp/out), WORK (/tmp/chip_pipeline), CORPUS
 (data/corpus), DEVICE (cuda), NUM_ENVS (4096), MAX_STEP_S (0 = all that is left), EVAL_RESERVE_S (100),
+MIN_STEP_S (90: no step starts with less training time),
 SAVE_EVERY_S (60), ONLY / SKIP (comma-separated step keys such as stage1/hsi, or stages such as stage1),
 RESTART (step keys whose committed policy has no resumable state and may be replaced by a fresh run),
 TRAIN_ARGS (extra train.py overrides), CHIP_COMMIT (the commit, when the host has no .git).
@@ -79,7 +80,7 @@ def main(argv: list[str]) -> int:
     cfg = RunnerConfig(repo=REPO, out=Path(env("OUT", "/tmp/out")), work=Path(env("WORK", "/tmp/chip_pipeline")),
                        corpus=env("CORPUS", "data/corpus"), device=device, num_envs=int(env("NUM_ENVS", "4096")),
                        budget_s=float(env("BUDGET_S", "540")), max_step_s=float(env("MAX_STEP_S", "0")),
-                       eval_reserve_s=float(env("EVAL_RESERVE_S", "100")),
+                       eval_reserve_s=float(env("EVAL_RESERVE_S", "100")), min_step_s=float(env("MIN_STEP_S", "90")),
                        save_every_s=float(env("SAVE_EVERY_S", "60")), only=_keys("ONLY"), skip=_keys("SKIP"),
                        restart=_keys("RESTART"), train_args=tuple(env("TRAIN_ARGS", "").split()), commit=_commit(),
                        device_name=_device_name(device))  # fmt: skip

@@ -1,0 +1,202 @@
+"""One GPU hold = one detached set of runners that trains until the hold's deadline (issue 28).
+
+A hold is up to ``HOLD_S`` (1800) seconds of one machine, reached through calls of at most ten minutes. The
+first call that can start training calls :func:`start`: it launches one pipeline runner per expert
+(``scripts/gpu/pipeline.py run`` with ``ONLY=stage1/<expert>``), each in a new process session with SIGINT and
+SIGTERM at their default action (a call's shell may have started us with SIGINT ignored), so they keep
+training after the call returns and several experts share the GPU. Every later call only runs
+:func:`collect`: wait up to N seconds (or until every runner has finished), then copy the newest snapshot of
+each runner into the call's output folder, one tar per expert (``hold_<expert>.tar``: its ``MANIFEST.json``,
+its archive, its log) plus ``hold.log``. ``unpack_hold`` brings such a folder back into ``checkpoints/``.
+
+Files under ``hold_dir`` (default ``/tmp/chip_hold``): ``hold.json`` (start, deadline, runners and their
+pids), ``out/<expert>/`` (each runner's ``$OUT``), ``work/`` (their shared ``$WORK``), ``runner_<expert>.log``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+HOLD_FILE = "hold.json"
+T0_FILE = "t0"  # written by the hold's first call (``date +%s``): the deadline counts from it
+MAX_FILES = 8  # what one device call brings back
+MAX_FILE_BYTES = 16 * 2**20
+MAX_TOTAL_BYTES = 64 * 2**20
+
+
+@dataclass
+class HoldConfig:
+    repo: Path
+    hold_dir: Path
+    experts: tuple[str, ...]
+    hold_s: float = 1800.0  # the machine's longest hold, from the first call
+    end_margin_s: float = 150.0  # kept free at the end for the last collect call and the return of its files
+    env: dict[str, str] | None = None  # extra environment for the runners (CORPUS, RESTART, EVAL_RESERVE_S, ...)
+    stagger_s: float = 3.0  # between runner starts (their first MJWarp compiles share one kernel cache)
+    min_budget_s: float = 120.0  # a runner with less time than this before the deadline is not started
+    python: str = sys.executable
+
+
+def _default_signals() -> None:
+    """In the child before exec: SIGINT/SIGTERM back to their default (a background start inherits SIGINT ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def hold_start_time(hold_dir: Path) -> float:
+    """The hold's first call (``hold_dir/t0``), else now."""
+    try:
+        return float((hold_dir / T0_FILE).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return time.time()
+
+
+def start(cfg: HoldConfig) -> dict:
+    """Launch one detached runner per expert; returns (and writes) ``hold.json``. Refuses a second start."""
+    cfg.hold_dir.mkdir(parents=True, exist_ok=True)
+    hold_path = cfg.hold_dir / HOLD_FILE
+    if hold_path.is_file():
+        raise RuntimeError(f"{hold_path} exists: this host's hold has started already (training is never "
+                           "restarted within a hold; use collect)")  # fmt: skip
+    if not cfg.experts:
+        raise ValueError("no experts to train in this hold")
+    t0 = hold_start_time(cfg.hold_dir)
+    deadline = t0 + cfg.hold_s - cfg.end_margin_s
+    runners = {}
+    for i, e in enumerate(cfg.experts):
+        if i:
+            time.sleep(cfg.stagger_s)
+        out = cfg.hold_dir / "out" / e
+        out.mkdir(parents=True, exist_ok=True)
+        budget = deadline - time.time()
+        if budget < cfg.min_budget_s:
+            raise RuntimeError(f"only {budget:.0f} s left before the hold's deadline: nothing started for {e}")
+        env = dict(os.environ, **(cfg.env or {}))
+        env.update(ONLY=f"stage1/{e}", OUT=str(out), WORK=str(cfg.hold_dir / "work"), BUDGET_S=f"{budget:.0f}")
+        log = open(cfg.hold_dir / f"runner_{e}.log", "ab")
+        proc = subprocess.Popen([cfg.python, str(cfg.repo / "scripts" / "gpu" / "pipeline.py"), "run"],
+                                cwd=cfg.repo, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=_default_signals)  # fmt: skip
+        log.close()
+        runners[e] = {"pid": proc.pid, "out": str(out), "budget_s": round(budget)}
+    info = {"t0": t0, "started": time.time(), "deadline": deadline, "hold_s": cfg.hold_s, "runners": runners}
+    hold_path.write_text(json.dumps(info, indent=1) + "\n")
+    return info
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a finished child of this process is a zombie until reaped: not alive
+        done, _ = os.waitpid(pid, os.WNOHANG)
+        return done == 0
+    except ChildProcessError:
+        pass
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return True
+
+
+def running(hold_dir: Path) -> list[str]:
+    info = json.loads((hold_dir / HOLD_FILE).read_text())
+    return [e for e, r in info["runners"].items() if _alive(r["pid"])]
+
+
+def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> list[str]:
+    """Wait up to ``wait_s`` (less once every runner has finished), then pack the newest snapshots into ``out``.
+
+    Returns the lines written to ``out/hold.log``. At most ``MAX_FILES`` files, each ≤ 16 MB, ≤ 64 MB together;
+    what does not fit is named in the log, never silently dropped.
+    """
+    hold_path = hold_dir / HOLD_FILE
+    if not hold_path.is_file():
+        raise FileNotFoundError(f"{hold_path} missing: no hold was started on this host (run start first)")
+    info = json.loads(hold_path.read_text())
+    end = time.time() + wait_s
+    while time.time() < end and running(hold_dir):
+        time.sleep(min(poll_s, max(0.0, end - time.time())))
+    out.mkdir(parents=True, exist_ok=True)
+    alive = set(running(hold_dir))
+    now = time.time()
+    lines = [f"hold: {now - info['t0']:.0f} s since the first call, deadline in {info['deadline'] - now:.0f} s; "
+             f"running: {', '.join(sorted(alive)) or 'none'}"]  # fmt: skip
+    total = 0
+    for e, r in info["runners"].items():
+        src = Path(r["out"])
+        members = [p for p in sorted(src.iterdir()) if p.is_file()] if src.is_dir() else []
+        if not any(p.name.endswith(".tar.gz") for p in members):
+            lines.append(f"{e}: no snapshot yet" + ("" if e in alive else " and its runner has ended"))
+        if not members:
+            continue
+        if len(list(out.glob("hold_*.tar"))) + 2 > MAX_FILES:  # + hold.log
+            lines.append(f"{e}: not packed, {MAX_FILES} files is all a call brings back")
+            continue
+        target = out / f"hold_{e}.tar"
+        with tempfile.NamedTemporaryFile(dir=out, delete=False, suffix=".tmp") as tmp:
+            with tarfile.open(fileobj=tmp, mode="w") as tar:
+                for p in members:
+                    tar.add(p, arcname=p.name)
+                runner_log = hold_dir / f"runner_{e}.log"
+                if runner_log.is_file():
+                    tar.add(runner_log, arcname="runner.log")
+        size = Path(tmp.name).stat().st_size
+        if size > MAX_FILE_BYTES or total + size > MAX_TOTAL_BYTES:
+            os.unlink(tmp.name)
+            lines.append(f"{e}: snapshot of {size / 2**20:.1f} MB does not fit what a call brings back; not packed")
+            continue
+        os.replace(tmp.name, target)
+        total += size
+        newest = max((p.stat().st_mtime for p in members), default=now)
+        lines.append(f"{e}: {'running' if e in alive else 'finished'}, snapshot {now - newest:.0f} s old, "
+                     f"{size / 2**20:.1f} MB")  # fmt: skip
+    try:
+        smi = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.used,memory.total,utilization.gpu",
+                              "--format=csv,noheader"], capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
+        if smi:
+            lines.append(f"gpu: {smi}")
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    (out / "hold.log").write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def unpack_hold(folder: Path, repo: Path) -> list[str]:
+    """Bring every ``hold_<expert>.tar`` of a collect into ``repo/checkpoints`` (via the runner's unpack)."""
+    from chip.pipeline.runner import unpack_outputs
+
+    tars = sorted(folder.glob("hold_*.tar"))
+    if not tars:
+        raise FileNotFoundError(f"{folder}: no hold_<expert>.tar (not the output of a hold's collect)")
+    lines = []
+    for t in tars:
+        name = t.name[len("hold_"):-len(".tar")]
+        with tempfile.TemporaryDirectory() as d, tarfile.open(t) as tar:
+            for m in tar.getmembers():
+                if not m.isfile() or "/" in m.name or m.name.startswith("."):
+                    raise ValueError(f"{t}: unsafe member {m.name!r}")
+            tar.extractall(d, filter="data")
+            if not (Path(d) / "MANIFEST.json").is_file():
+                lines.append(f"{name}: no MANIFEST.json in {t.name}; skipped")
+                continue
+            logs = repo / "runs" / "pipeline" / f"hold_{name}"
+            logs.mkdir(parents=True, exist_ok=True)
+            for extra in ("runner.log", "pipeline.log"):
+                if (Path(d) / extra).is_file():
+                    (logs / extra).write_bytes((Path(d) / extra).read_bytes())
+            lines += unpack_outputs(Path(d), repo, logs_dir=logs)
+    return lines
