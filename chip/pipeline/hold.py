@@ -43,6 +43,8 @@ class HoldConfig:
     env: dict[str, str] | None = None  # extra environment for the runners (CORPUS, RESTART, EVAL_RESERVE_S, ...)
     stagger_s: float = 3.0  # between runner starts (their first MJWarp compiles share one kernel cache)
     min_budget_s: float = 120.0  # a runner with less time than this before the deadline is not started
+    corpus: Path | None = None  # the host's corpus, checked against ``corpus_hash`` before anything starts
+    corpus_hash: str = ""  # ``chip.motion.fingerprint`` of the corpus the hold must train on ("" = not checked)
     python: str = sys.executable
 
 
@@ -60,6 +62,25 @@ def hold_start_time(hold_dir: Path) -> float:
         return time.time()
 
 
+class CorpusMismatch(RuntimeError):
+    """The host's corpus is not the one the hold was given (one line: which folder, which hashes)."""
+
+
+def check_corpus(corpus: Path, expected: str) -> str:
+    """The host corpus's content hash; raises ``CorpusMismatch`` if it differs from ``expected`` (when given) or
+    from the hash its own ``stats.json`` records (a corpus gathered from parts that do not fit together)."""
+    from chip.motion.fingerprint import corpus_fingerprint, recorded_fingerprint
+
+    got = corpus_fingerprint(corpus)
+    if expected and got != expected:
+        raise CorpusMismatch(f"{corpus}: content hash {got} is not the expected {expected}; nothing started")
+    recorded = recorded_fingerprint(corpus)
+    if recorded and got != recorded:
+        raise CorpusMismatch(f"{corpus}: content hash {got} differs from its stats.json content_hash {recorded}; "
+                             "nothing started")  # fmt: skip
+    return got
+
+
 def start(cfg: HoldConfig) -> dict:
     """Launch one detached runner per expert; returns (and writes) ``hold.json``. Refuses a second start."""
     cfg.hold_dir.mkdir(parents=True, exist_ok=True)
@@ -69,6 +90,7 @@ def start(cfg: HoldConfig) -> dict:
                            "restarted within a hold; use collect)")  # fmt: skip
     if not cfg.experts:
         raise ValueError("no experts to train in this hold")
+    corpus_hash = check_corpus(cfg.corpus, cfg.corpus_hash) if cfg.corpus is not None else None
     t0 = hold_start_time(cfg.hold_dir)
     deadline = t0 + cfg.hold_s - cfg.end_margin_s
     runners = {}
@@ -89,7 +111,8 @@ def start(cfg: HoldConfig) -> dict:
                                 preexec_fn=_default_signals)  # fmt: skip
         log.close()
         runners[e] = {"pid": proc.pid, "out": str(out), "budget_s": round(budget)}
-    info = {"t0": t0, "started": time.time(), "deadline": deadline, "hold_s": cfg.hold_s, "runners": runners}
+    info = {"t0": t0, "started": time.time(), "deadline": deadline, "hold_s": cfg.hold_s, "corpus_hash": corpus_hash,
+            "runners": runners}  # fmt: skip
     hold_path.write_text(json.dumps(info, indent=1) + "\n")
     return info
 

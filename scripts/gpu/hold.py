@@ -6,7 +6,8 @@
     python scripts/gpu/hold.py unpack DIR         # here: bring a collect's files into checkpoints/
 
 ``start`` reads env vars: EXPERTS (comma-separated; default: the plan's Stage-I steps, see below), HOLD_S (1800),
-END_MARGIN_S (150), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` written by the first call sets the hold's start),
+END_MARGIN_S (150), CORPUS (the host's corpus; its content hash is checked against CORPUS_SHA256 when given,
+and against its own stats.json), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` written by the first call sets the hold's start),
 and passes the runner's own (CORPUS, RESTART, EVAL_RESERVE_S, NUM_ENVS, CHIP_COMMIT, ...) through. Without
 EXPERTS, every Stage-I step of the plan is trained, except a committed policy without a resumable state that
 RESTART does not name (the runner would skip it anyway).
@@ -51,9 +52,16 @@ def main(argv: list[str]) -> int:
     hold_dir = Path(env("HOLD_DIR", "/tmp/chip_hold"))
     if argv[:1] == ["start"] and len(argv) == 1:
         experts = _keys("EXPERTS") or default_experts()
+        corpus = env("CORPUS")
         cfg = HoldConfig(repo=REPO, hold_dir=hold_dir, experts=experts, hold_s=float(env("HOLD_S", "1800")),
-                         end_margin_s=float(env("END_MARGIN_S", "150")))  # fmt: skip
-        info = start(cfg)
+                         end_margin_s=float(env("END_MARGIN_S", "150")), corpus=Path(corpus) if corpus else None,
+                         corpus_hash=env("CORPUS_SHA256", ""))  # fmt: skip
+        try:
+            info = start(cfg)
+        except (RuntimeError, ValueError, FileNotFoundError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        print(f"hold: corpus {cfg.corpus} {info['corpus_hash'] or '(not checked: no CORPUS)'}")
         for e, r in info["runners"].items():
             print(f"hold: {e} runner pid {r['pid']}, budget {r['budget_s']} s, snapshots in {r['out']}")
         return 0

@@ -29,6 +29,7 @@ import yaml
 from tqdm import tqdm
 
 from chip.motion.categories import CATEGORIES, HAS_OBJECT, HAS_SCENE, SOURCE_WEIGHTS, category_index
+from chip.motion.fingerprint import HASH_KEY, record_fingerprint
 from chip.utils.checkpoint import OutputExists, WriteFailed, check_writable_dir, pid_alive
 
 # Clips per category at --scale 1; source weights, object and scene flags come from the category table.
@@ -212,6 +213,7 @@ def build_corpus(
         records.sort(key=lambda r: (category_index(r["category"]), r["index"]))
         stats = corpus_stats(records)
         write_outputs(build, records, stats, kept)
+        stats[HASH_KEY] = record_fingerprint(build)  # paths are relative: the same hash once swapped in
         swap_in(build, out)
     except BaseException:  # an error or Ctrl-C: the previous corpus stays, the partial build goes
         shutil.rmtree(build, ignore_errors=True)
