@@ -120,3 +120,13 @@ def test_hold_cli_collect_on_a_host_without_a_hold_is_one_line(hold_repo, tmp_pa
     r = subprocess.run([sys.executable, str(hold_repo / "scripts" / "gpu" / "hold.py"), "collect", "0"], env=env,
                        capture_output=True, text=True)  # fmt: skip
     assert r.returncode != 0 and "no hold was started" in r.stderr
+
+
+def test_train_progress_reads_the_newest_rsl_rl_report(tmp_path):
+    from chip.pipeline.hold import train_progress
+
+    log = tmp_path / "train.log"
+    log.write_text("\x1b[1m Learning iteration 12/100 \x1b[0m\n   Steps per second: 123456 \n Mean episode length: 40.50\n"
+                   "\x1b[1m Learning iteration 13/100 \x1b[0m\n   Steps per second: 120000 \n")  # fmt: skip
+    assert train_progress(log) == {"iteration": 13.0, "steps_per_s": 120000.0, "episode_length": 40.5}
+    assert train_progress(tmp_path / "missing.log") == {}

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -140,6 +141,26 @@ def running(hold_dir: Path) -> list[str]:
     return [e for e, r in info["runners"].items() if _alive(r["pid"])]
 
 
+_PROGRESS = {"iteration": re.compile(r"Learning iteration (\d+)/"), "steps_per_s": re.compile(r"Steps per second:\s+(\d+)"),
+             "episode_length": re.compile(r"Mean episode length:\s+([\d.]+)")}  # fmt: skip
+
+
+def train_progress(log: Path, tail_bytes: int = 65536) -> dict[str, float]:
+    """The newest iteration, env steps/s and mean episode length an rsl-rl training log printed."""
+    try:
+        with open(log, "rb") as f:
+            f.seek(max(0, f.seek(0, os.SEEK_END) - tail_bytes))
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return {}
+    got = {}
+    for key, rx in _PROGRESS.items():
+        found = rx.findall(text)
+        if found:
+            got[key] = float(found[-1])
+    return got
+
+
 def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> list[str]:
     """Wait up to ``wait_s`` (less once every runner has finished), then pack the newest snapshots into ``out``.
 
@@ -158,7 +179,7 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
     now = time.time()
     lines = [f"hold: {now - info['t0']:.0f} s since the first call, deadline in {info['deadline'] - now:.0f} s; "
              f"running: {', '.join(sorted(alive)) or 'none'}"]  # fmt: skip
-    total = 0
+    total, total_sps = 0, 0.0
     for e, r in info["runners"].items():
         src = Path(r["out"])
         members = [p for p in sorted(src.iterdir()) if p.is_file()] if src.is_dir() else []
@@ -185,8 +206,12 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
         os.replace(tmp.name, target)
         total += size
         newest = max((p.stat().st_mtime for p in members), default=now)
+        prog = train_progress(hold_dir / "work" / f"train_{e}.log")
+        total_sps += prog.get("steps_per_s", 0.0) if e in alive else 0.0
         lines.append(f"{e}: {'running' if e in alive else 'finished'}, snapshot {now - newest:.0f} s old, "
-                     f"{size / 2**20:.1f} MB")  # fmt: skip
+                     f"{size / 2**20:.1f} MB; " + ", ".join(f"{k} {v:g}" for k, v in prog.items()))  # fmt: skip
+    if total_sps:
+        lines.append(f"env steps/s of the running experts together: {total_sps:.0f}")
     try:
         smi = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.used,memory.total,utilization.gpu",
                               "--format=csv,noheader"], capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
