@@ -198,16 +198,21 @@ def test_symlinked_subdirectory_followed_inside_the_corpus_refused_outside(tmp_p
     from chip.motion.library import CorpusError
 
     corpus = tmp_path / "corpus"
-    _write_corpus(corpus, {"store/a": [(11, "locomotion"), (21, "locomotion")], "b": [(31, "locomotion")]})
+    _write_corpus(corpus, {"store/a": [(11, "locomotion"), (21, "locomotion")], "c": [(51, "locomotion")],
+                           "b": [(31, "locomotion")]})  # fmt: skip
     (corpus / "linked").symlink_to(corpus / "store" / "a", target_is_directory=True)  # inside: followed
     (corpus / "store" / "a" / "loop").symlink_to(corpus / "store", target_is_directory=True)  # cycle: walked once
     (corpus / ".hidden").mkdir()
     _clip(5, 1).save(corpus / ".hidden" / "skip.npz")
     (corpus / "corpus.yaml").write_text(yaml.safe_dump({"sources": [{"name": "l", "path": "linked"},
                                                                      {"name": "b", "path": "b"}]}))  # fmt: skip
-    (corpus / "b" / "more").symlink_to(corpus / "store" / "a", target_is_directory=True)  # nested link: followed
+    (corpus / "b" / "more").symlink_to(corpus / "store" / "a", target_is_directory=True)  # the clips of 'l' again
+    with pytest.raises(CorpusError, match=r"sources\[1\]\.path.*shares 2 clip\(s\) with sources\[0\] \('l'\)"):
+        MotionLibrary(corpus, "cpu", progress=False)
+    (corpus / "b" / "more").unlink()
+    (corpus / "b" / "more").symlink_to(corpus / "c", target_is_directory=True)  # nested link: followed
     lib = MotionLibrary(corpus, "cpu", progress=False)
-    assert lib.clip_num_frames.tolist() == [11, 21, 31, 11, 21] and lib.source_names == ["l", "b"]
+    assert lib.clip_num_frames.tolist() == [11, 21, 31, 51] and lib.source_names == ["l", "b"]
     plain = MotionLibrary(corpus / "store", "cpu", progress=False)  # a directory corpus without yaml
     assert plain.clip_num_frames.tolist() == [11, 21]
     outside = tmp_path / "elsewhere"

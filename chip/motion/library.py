@@ -180,6 +180,17 @@ def read_corpus_yaml(path: Path) -> list[Source]:
             files = _clip_files(src_path, root)
         except FileNotFoundError:
             raise FileNotFoundError(f"{path}: field 'sources[{i}].path': {src_path} does not exist") from None
+        stems = {f.stem for f in files}
+        unknown = sorted(n for n in held if n not in stems)
+        if unknown:
+            raise CorpusError(f"{path}: field 'sources[{i}].heldout': {unknown} name no clip of {entry['path']!r} "
+                              "(a misspelt name would leave its clip in training)")  # fmt: skip
+        for j, other in enumerate(sources):
+            shared = set(map(Path.resolve, files)) & set(map(Path.resolve, other.files))
+            if shared:
+                raise CorpusError(f"{path}: field 'sources[{i}].path': {entry['path']!r} shares {len(shared)} clip(s) "
+                                  f"with sources[{j}] ({other.name!r}), e.g. {sorted(shared)[0].name}; list each "
+                                  "clip folder once")  # fmt: skip
         sources.append(Source(str(entry.get("name", entry["path"])), weight, files, frozenset(held)))
     return sources
 
@@ -191,6 +202,10 @@ def discover_sources(corpus: str | Path) -> list[Source]:
         return read_corpus_yaml(corpus)
     if corpus.is_dir() and (corpus / CORPUS_YAML).is_file():
         return read_corpus_yaml(corpus / CORPUS_YAML)
+    if corpus.is_dir() and ((corpus / CORPUS_YAML).is_symlink() or (corpus / CORPUS_YAML).exists()):
+        # read as a plain clip folder, its sources' weights and held-out lists would silently be lost
+        raise CorpusError(f"{corpus / CORPUS_YAML}: exists but is not a readable file (a directory or a dangling "
+                          "symlink); fix or remove it")  # fmt: skip
     if corpus.is_dir():
         return [Source(corpus.resolve().name or "corpus", 1.0, _clip_files(corpus, corpus.resolve()))]
     raise FileNotFoundError(f"{corpus}: expected a corpus directory or a .yaml source list")
@@ -301,20 +316,22 @@ class MotionLibrary:
             per_source = []
             with tqdm(total=total, desc="loading clips", unit="clip", disable=not progress) as bar:  # closed on a refusal
                 for s in sources:
-                    loaded = []
+                    loaded = []  # (clip, file stem)
                     for f in s.files:
                         cat = peek_category(f) if categories is not None else None
                         if categories is None or cat is None or cat in categories:  # unreadable: load names the error
-                            loaded.append(MotionClip.load(f))
+                            loaded.append((MotionClip.load(f), f.stem))
                         bar.update()
                     per_source.append((s.name, s.weight, loaded, s.heldout))
         else:
-            per_source = [("clips", 1.0, list(corpus), frozenset())]
+            per_source = [("clips", 1.0, [(c, "") for c in corpus], frozenset())]
         clips, clip_source, names, weights = [], [], [], []
         want_reserved = self.split == "real_heldout"
-        for name, weight, loaded, held in per_source:
-            loaded = [c for c in loaded if categories is None or c.category in categories]
-            reserved = [is_reserved_heldout(c.name, c.source, held) for c in loaded]
+        for name, weight, pairs, held in per_source:
+            pairs = [(c, stem) for c, stem in pairs if categories is None or c.category in categories]
+            loaded = [c for c, _ in pairs]
+            # a heldout entry names a clip (or its file stem, which read_corpus_yaml checks exists)
+            reserved = [is_reserved_heldout(c.name, c.source, held, c.joint_pos) or stem in held for c, stem in pairs]
             if not want_reserved:
                 self.excluded_heldout += [c.name for c, r in zip(loaded, reserved) if r]
             kept = [c for c, r in zip(loaded, reserved) if r == want_reserved

@@ -251,6 +251,14 @@ def load_library(corpus: str, expert: str, device: str, split: str = "train"):
                                    f"{list(categories)}); see chip.motion.split.HELDOUT_CLIPS and the "
                                    "corpus.yaml heldout lists") from e  # fmt: skip
         found = sorted({c for s in discover_sources(path) for f in s.files[:200] if (c := peek_category(f))})
+        try:  # only reserved held-out clips of this expert: say so, and how to evaluate on them
+            MotionLibrary(path, "cpu", categories=list(categories), split="real_heldout", progress=False)
+            held = True
+        except EmptyCorpusError:
+            held = False
+        if held:
+            raise EmptyCorpusError(f"corpus {path}: every clip of expert {expert!r} there is a reserved held-out clip "
+                                   "(chip.motion.split), never trained on; evaluate them with split=real_heldout") from e  # fmt: skip
         raise EmptyCorpusError(
             f"corpus {path} has no clips for expert {expert!r} (categories {list(categories)}); "
             f"categories present: {found}"
