@@ -20,7 +20,8 @@ import torch
 from chip.motion.synthetic import write_synthetic_corpus
 from chip.pipeline.manifest import Manifest, ManifestError
 from chip.pipeline.plan import expert_order, plan
-from chip.pipeline.runner import RunnerConfig, run_pipeline, unpack_outputs
+from chip.pipeline.results import unpack_outputs
+from chip.pipeline.runner import RunnerConfig, run_pipeline
 from chip.pipeline.state import compact_state, pack, unpack
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
 from tests.cli import run_script

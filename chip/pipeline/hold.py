@@ -7,7 +7,8 @@ SIGTERM at their default action (a call's shell may have started us with SIGINT 
 training after the call returns and several experts share the GPU. Every later call only runs
 :func:`collect`: wait up to N seconds (or until every runner has finished), then copy the newest snapshot of
 each runner into the call's output folder, one tar per expert (``hold_<expert>.tar``: its ``MANIFEST.json``,
-its archive, its log) plus ``hold.log``. ``unpack_hold`` brings such a folder back into ``checkpoints/``.
+its archive, its log) plus ``hold.log``. ``unpack_hold`` validates such a folder and applies it to
+``checkpoints/`` in one transaction (``chip.pipeline.results``).
 
 Files under ``hold_dir`` (default ``/tmp/chip_hold``): ``hold.json`` (start, deadline, runners and their
 pids), ``out/<expert>/`` (each runner's ``$OUT``), ``work/`` (their shared ``$WORK``), ``runner_<expert>.log``.
@@ -32,6 +33,7 @@ T0_FILE = "t0"  # written by the hold's first call (``date +%s``): the deadline 
 MAX_FILES = 8  # what one device call brings back
 MAX_FILE_BYTES = 16 * 2**20
 MAX_TOTAL_BYTES = 64 * 2**20
+HOLD_LOGS = ("runner.log", "pipeline.log")  # a hold tar's logs besides MANIFEST.json and the archive
 
 
 @dataclass
@@ -182,7 +184,8 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
     total, total_sps = 0, 0.0
     for e, r in info["runners"].items():
         src = Path(r["out"])
-        members = [p for p in sorted(src.iterdir()) if p.is_file()] if src.is_dir() else []
+        names = sorted(src.iterdir()) if src.is_dir() else []
+        members = [p for p in names if p.is_file() and not p.name.startswith(".")]  # not a write's temp file
         if not any(p.name.endswith(".tar.gz") for p in members):
             lines.append(f"{e}: no snapshot yet" + ("" if e in alive else " and its runner has ended"))
         if not members:
@@ -224,27 +227,33 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
 
 
 def unpack_hold(folder: Path, repo: Path) -> list[str]:
-    """Bring every ``hold_<expert>.tar`` of a collect into ``repo/checkpoints`` (via the runner's unpack)."""
-    from chip.pipeline.runner import unpack_outputs
+    """Bring every ``hold_<expert>.tar`` of a collect into ``repo/checkpoints``: all tars validated, then applied in
+    one transaction (``chip.pipeline.results``); each tar's runner and pipeline logs go to ``runs/pipeline``."""
+    from chip.motion.categories import EXPERTS
+    from chip.pipeline.results import ResultError, apply_results, extract_flat
+
+    def allowed(member: str) -> bool:  # the archives' names are checked by apply_results
+        return member in ("MANIFEST.json", *HOLD_LOGS) or (member.startswith("stage") and member.endswith(".tar.gz"))
 
     tars = sorted(folder.glob("hold_*.tar"))
     if not tars:
-        raise FileNotFoundError(f"{folder}: no hold_<expert>.tar (not the output of a hold's collect)")
-    lines = []
-    for t in tars:
-        name = t.name[len("hold_"):-len(".tar")]
-        with tempfile.TemporaryDirectory() as d, tarfile.open(t) as tar:
-            for m in tar.getmembers():
-                if not m.isfile() or "/" in m.name or m.name.startswith("."):
-                    raise ValueError(f"{t}: unsafe member {m.name!r}")
-            tar.extractall(d, filter="data")
-            if not (Path(d) / "MANIFEST.json").is_file():
+        raise ResultError(f"{folder}: no hold_<expert>.tar (not the output of a hold's collect)")
+    lines, folders, logs = [], [], []
+    with tempfile.TemporaryDirectory(prefix="chip_hold_") as d:
+        for t in tars:
+            name = t.name[len("hold_"):-len(".tar")]
+            if name not in EXPERTS:
+                raise ResultError(f"{t}: tar name: expected hold_<expert>.tar with <expert> one of {sorted(EXPERTS)}")
+            got = extract_flat(t, Path(d) / name, allowed, gz=False)
+            if "MANIFEST.json" not in got:
                 lines.append(f"{name}: no MANIFEST.json in {t.name}; skipped")
                 continue
-            logs = repo / "runs" / "pipeline" / f"hold_{name}"
-            logs.mkdir(parents=True, exist_ok=True)
-            for extra in ("runner.log", "pipeline.log"):
-                if (Path(d) / extra).is_file():
-                    (logs / extra).write_bytes((Path(d) / extra).read_bytes())
-            lines += unpack_outputs(Path(d), repo, logs_dir=logs)
+            folders.append(Path(d) / name)
+            logs.append(repo / "runs" / "pipeline" / f"hold_{name}")
+        lines += apply_results(folders, repo, logs) if folders else []
+        for f, log_dir in zip(folders, logs, strict=True):
+            for extra in HOLD_LOGS:
+                if (f / extra).is_file():
+                    log_dir.mkdir(parents=True, exist_ok=True)
+                    (log_dir / extra).write_bytes((f / extra).read_bytes())
     return lines

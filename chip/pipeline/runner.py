@@ -4,7 +4,8 @@ One step = one stage invocation as a subprocess (``scripts/train.py`` with ``res
 SIGINT at the step's deadline: the stage saves its last finished iteration), then its evaluation
 (``scripts/eval.py``). While a step trains, its newest checkpoint is packed into ``out`` every
 ``save_every_s`` seconds together with an updated ``MANIFEST.json``, so a command killed at its time limit
-loses at most that much work. ``unpack_outputs`` brings such a folder back into ``checkpoints/``.
+loses at most that much work. ``chip.pipeline.results`` validates such a folder and applies it to
+``checkpoints/``.
 
 Files of artefact ``stage1/<expert>`` after unpacking: ``checkpoints/<expert>/{policy.pt, eval.json}``, and
 ``state.pt`` (compact, ``chip.pipeline.state``) while the expert is below goal.
@@ -15,7 +16,6 @@ from __future__ import annotations
 import datetime
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest
 from chip.pipeline.plan import Step, plan, stage1_at_goal
-from chip.pipeline.state import archive_name, checkpoint_iteration, compact_state, pack, unpack
+from chip.pipeline.state import archive_name, checkpoint_iteration, compact_state, pack
 from chip.utils.checkpoint import CheckpointError
 
 STAGE1_KIND = "chip.stage1"
@@ -131,7 +131,7 @@ class Stage1Step:
                  train_seconds: float | None = None) -> None:  # fmt: skip
         """Pack the newest state (and eval) into ``out``, then write the manifest there. The archive carries its
         own manifest record (``record.json``): a kill between the two writes leaves an archive newer than the
-        manifest, and ``unpack_outputs`` takes the archive's record, which describes exactly what it holds."""
+        manifest, and ``chip.pipeline.results`` takes the archive's record, which describes exactly what it holds."""
         model = newest_model(self.run_dir)
         if model is not None and model != self.packed_model:
             compact_state(model, self.state_path, STAGE1_KIND)
@@ -273,39 +273,3 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
             say(cfg, f"warning: {p.name} is {p.stat().st_size / 2**20:.1f} MB > 16 MB and will not come back")
     return manifest
 
-
-def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None) -> list[str]:
-    """Bring a run's ``out`` folder into ``repo/checkpoints`` (policies, evals, states, manifest); returns lines.
-
-    The archive's ``state.pt`` is kept only for artefacts below goal (the manifest says which); logs and
-    TensorBoard events go to ``logs_dir`` (default ``repo/runs/pipeline/<archive>``, not tracked).
-    """
-    manifest_path = out / MANIFEST_FILE
-    if not manifest_path.is_file():
-        raise FileNotFoundError(f"{manifest_path} missing: not a pipeline output folder")
-    new = Manifest.load(manifest_path)
-    local = Manifest.load(repo / "checkpoints" / MANIFEST_FILE)
-    lines = []
-    for archive in sorted(out.glob("stage1_*.tar.gz")):
-        name = archive.name[len("stage1_"):-len(".tar.gz")]
-        staging = (logs_dir or repo / "runs" / "pipeline") / archive.name.removesuffix(".tar.gz")
-        got = unpack(archive, staging)
-        # the archive's own record describes exactly what it holds (the manifest may be one snapshot older)
-        rec = json.loads(got[RECORD_FILE].read_text()) if RECORD_FILE in got else new.get(1, name)
-        if rec is None:
-            raise ValueError(f"{archive}: no manifest record stage1/{name} in {manifest_path} or the archive")
-        dest = repo / "checkpoints" / name
-        dest.mkdir(parents=True, exist_ok=True)
-        for member, key in (("policy.pt", "policy"), ("eval.json", "eval"), ("state.pt", "state")):
-            target = dest / member
-            if key in rec["files"] and member in got:
-                shutil.copyfile(got[member], target)
-            elif key in ("state", "eval") and target.exists():
-                target.unlink()  # at goal (no state) / re-trained without an eval: the old file is stale
-        local.artefacts[Manifest.key(1, name)] = rec
-        ev = rec.get("eval") or {}
-        lines.append(f"stage1/{name}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s, "
-                     + (f"success {ev['success_rate']:.1%}, MPJPE {ev['mpjpe_m']:.3f} m" if ev else "no eval")
-                     + (" (at goal)" if rec["at_goal"] else "") + f"; logs in {staging}")  # fmt: skip
-    local.save(repo / "checkpoints" / MANIFEST_FILE)
-    return lines

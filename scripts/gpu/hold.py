@@ -70,7 +70,15 @@ def main(argv: list[str]) -> int:
             print(line)
         return 0
     if argv[:1] == ["unpack"] and len(argv) == 2:
-        for line in unpack_hold(Path(argv[1]), REPO):
+        from chip.pipeline.results import ResultError
+        from chip.utils.checkpoint import WriteFailed
+
+        try:
+            lines = unpack_hold(Path(argv[1]), REPO)
+        except (ResultError, WriteFailed) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        for line in lines:
             print(line)
         return 0
     print(__doc__)

@@ -3,7 +3,7 @@
 
     python scripts/gpu/pipeline.py plan                       # what would run next, from checkpoints/MANIFEST.json
     BUDGET_S=540 OUT=$OUT CORPUS=data/corpus python scripts/gpu/pipeline.py run     # on a GPU host
-    python scripts/gpu/pipeline.py unpack DIR                 # here: bring a run's output into checkpoints/
+    python scripts/gpu/pipeline.py unpack DIR                 # here: validate a run's output, apply it to checkpoints/
 
 ``run`` reads env vars (all optional): BUDGET_S (540), OUT (/tmp/out), WORK (/tmp/chip_pipeline), CORPUS
 (data/corpus), DEVICE (cuda), NUM_ENVS (4096), MAX_STEP_S (0 = all that is left), EVAL_RESERVE_S (100),
@@ -25,7 +25,9 @@ sys.path.insert(0, str(REPO))
 
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest  # noqa: E402
 from chip.pipeline.plan import plan  # noqa: E402
-from chip.pipeline.runner import RunnerConfig, run_pipeline, unpack_outputs  # noqa: E402
+from chip.pipeline.results import ResultError, unpack_outputs  # noqa: E402
+from chip.pipeline.runner import RunnerConfig, run_pipeline  # noqa: E402
+from chip.utils.checkpoint import WriteFailed  # noqa: E402
 
 
 def _keys(var: str) -> tuple[str, ...]:
@@ -72,7 +74,12 @@ def main(argv: list[str]) -> int:
         if len(argv) != 2:
             print("error: usage: scripts/gpu/pipeline.py unpack DIR", file=sys.stderr)
             return 2
-        for line in unpack_outputs(Path(argv[1]), REPO):
+        try:
+            lines = unpack_outputs(Path(argv[1]), REPO)
+        except (ResultError, WriteFailed) as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        for line in lines:
             print(line)
         return 0
     env = os.environ.get

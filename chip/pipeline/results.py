@@ -1,0 +1,383 @@
+"""Validate results that come back from another machine and apply them to ``checkpoints/``, all or nothing.
+
+A results folder is a pipeline runner's ``$OUT``: ``MANIFEST.json`` plus one ``stage1_<expert>.tar.gz`` per
+step (``chip.pipeline.runner``). Nothing in it is trusted. Every folder of a call is checked whole before
+``checkpoints/`` is touched: archive names, regular files only, flat members of known names and bounded sizes,
+the record (``record.json``, else the folder manifest's), every checkpoint loaded as its kind, and no step
+backwards from the committed record. A refusal is one line (``ResultError``) naming the archive and the field.
+
+Then one transaction: each expert's new folder is staged as ``checkpoints/.<expert>.incoming-<pid>``, a journal
+``checkpoints/.unpack-<pid>.json`` is written, the old folders are renamed aside (``.<expert>.old-<pid>``) and
+the staged ones in, and the manifest is written last. An exception restores every swapped folder; a killed
+unpack is rolled back (or, if its manifest was written, finished) by the next one. Logs and TensorBoard events
+go to ``logs_dir/<archive stem>`` (default ``repo/runs/pipeline``) after the commit (not transactional).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import re
+import shutil
+import stat
+import tarfile
+import tempfile
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from chip.motion.categories import EXPERTS
+from chip.pipeline.manifest import MANIFEST_FILE, Manifest, ManifestError
+from chip.pipeline.runner import RECORD_FILE, STAGE1_KIND
+from chip.utils.checkpoint import CheckpointError, WriteFailed, atomic_write_text, load_checkpoint, pid_alive
+
+MAX_MEMBER_BYTES = 64 * 2**20  # one member of an archive (a policy is ~1 MB, a compact state ~4 MB)
+MAX_ARCHIVE_BYTES = 256 * 2**20  # one archive: its file and its members together
+MAX_MEMBERS = 64
+INSTALLED = {"policy": "policy.pt", "state": "state.pt", "eval": "eval.json"}  # record "files" key -> member
+LOG_MEMBERS = (RECORD_FILE, "train.log", "config_history.yaml")
+TB_MEMBER = re.compile(r"tb_events\.out\.tfevents\.[A-Za-z0-9._-]+")
+ARCHIVE = re.compile(r"stage1_(.*)\.tar\.gz")
+
+
+class ResultError(ValueError):
+    """Results from another machine refused: one line naming the archive (or folder) and the field."""
+
+
+def _short(value: object, n: int = 80) -> str:
+    r = repr(value)
+    return r if len(r) <= n else r[: n - 3] + "..."
+
+
+def stage_member_allowed(name: str) -> bool:
+    return name in INSTALLED.values() or name in LOG_MEMBERS or bool(TB_MEMBER.fullmatch(name))
+
+
+def open_regular(path: Path, limit: int):
+    """``path`` opened for reading if it is a regular file (not a link, FIFO or device) of at most ``limit``
+    bytes; checked by ``lstat`` before opening and by ``fstat`` after (never blocks on a FIFO)."""
+    try:
+        st = os.lstat(path)
+    except OSError as e:
+        raise ResultError(f"{path}: not readable ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ResultError(f"{path}: not a regular file (a link, FIFO, device or folder); refused")
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as e:
+        raise ResultError(f"{path}: not readable ({e.strerror})") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_size > limit:
+        os.close(fd)
+        why = "not a regular file" if not stat.S_ISREG(st.st_mode) else f"{st.st_size} bytes > the limit of {limit}"
+        raise ResultError(f"{path}: {why}; refused")
+    return os.fdopen(fd, "rb")
+
+
+def extract_flat(archive: Path, dest: Path, allowed: Callable[[str], bool], gz: bool = True) -> dict[str, Path]:
+    """Extract ``archive`` into ``dest``: only flat regular files with allowed, distinct names, each at most
+    ``MAX_MEMBER_BYTES`` (the header's size checked before reading, the data streamed in chunks), at most
+    ``MAX_ARCHIVE_BYTES`` together. Returns member name -> extracted path."""
+    dest.mkdir(parents=True, exist_ok=True)
+    got: dict[str, Path] = {}
+    total = 0
+    try:
+        with open_regular(archive, MAX_ARCHIVE_BYTES) as f, tarfile.open(fileobj=f, mode="r|gz" if gz else "r|") as tar:
+            for m in tar:
+                if m.type not in (tarfile.REGTYPE, tarfile.AREGTYPE) or "/" in m.name or m.name.startswith(".") \
+                        or not m.name:  # fmt: skip
+                    raise ResultError(f"{archive}: member {_short(m.name)} is not a flat regular file; refused")
+                if not allowed(m.name):
+                    raise ResultError(f"{archive}: member {_short(m.name)} is not a known result file; refused")
+                if m.name in got or len(got) >= MAX_MEMBERS:
+                    raise ResultError(f"{archive}: member {m.name!r} repeated or more than {MAX_MEMBERS} members")
+                total += m.size
+                if m.size > MAX_MEMBER_BYTES or total > MAX_ARCHIVE_BYTES:
+                    raise ResultError(f"{archive}: member {m.name!r} declares {m.size} bytes; limits are "
+                                      f"{MAX_MEMBER_BYTES} a member, {MAX_ARCHIVE_BYTES} an archive")  # fmt: skip
+                with open(dest / m.name, "wb") as out:  # in 1-MiB chunks; tarfile reads no more than m.size
+                    shutil.copyfileobj(tar.extractfile(m), out, 1 << 20)
+                got[m.name] = dest / m.name
+    except (tarfile.TarError, EOFError, OSError, zlib.error) as e:
+        raise ResultError(f"{archive}: not a readable archive ({type(e).__name__}: {e})") from None
+    return got
+
+
+# ----------------------------------------------------------------------------------------------- validation
+def check_record(rec: object, name: str, where: str) -> dict:
+    """``rec`` if it is a well-formed Stage-I record of expert ``name``; else ``ResultError`` naming the field."""
+
+    def bad(key: str, expected: str) -> ResultError:
+        return ResultError(f"{where}: record field {key!r}: expected {expected}, got {_short(rec.get(key))}")
+
+    def number(v: object) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if not isinstance(rec, dict):
+        raise ResultError(f"{where}: record: expected a JSON object, got {type(rec).__name__}")
+    if type(rec.get("stage")) is not int or rec["stage"] != 1:
+        raise bad("stage", "1")
+    if rec.get("name") != name:
+        raise bad("name", repr(name))
+    if type(rec.get("iterations")) is not int or rec["iterations"] < 0:
+        raise bad("iterations", "an int >= 0")
+    if not number(rec.get("gpu_seconds")) or not math.isfinite(rec["gpu_seconds"]) or rec["gpu_seconds"] < 0:
+        raise bad("gpu_seconds", "a finite number >= 0")
+    if not isinstance(rec.get("runs"), list) or not all(isinstance(r, dict) for r in rec["runs"]):
+        raise bad("runs", "a list of objects")
+    if not isinstance(rec.get("at_goal"), bool):
+        raise bad("at_goal", "true or false")
+    ev = rec.get("eval", "missing")
+    if ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in ("success_rate", "mpjpe_m"))):
+        raise bad("eval", "null or an object with numbers 'success_rate' and 'mpjpe_m'")
+    files = rec.get("files")
+    want = {k: f"checkpoints/{name}/{m}" for k, m in INSTALLED.items()}
+    if not isinstance(files, dict) or "policy" not in files or any(want.get(k) != v for k, v in files.items()):
+        raise bad("files", f"'policy' and optionally 'state', 'eval' exactly as {want}")
+    return rec
+
+
+def _check_checkpoints(archive: Path, got: dict[str, Path], rec: dict) -> None:
+    for key in rec["files"]:
+        if INSTALLED[key] not in got:
+            raise ResultError(f"{archive}: record field 'files' names {key!r} but the archive has no {INSTALLED[key]}")
+    installed = {INSTALLED[k] for k in rec["files"]}
+    for member in ("policy.pt", "state.pt"):
+        if member in installed:
+            try:
+                ckpt = load_checkpoint(got[member], STAGE1_KIND)
+            except CheckpointError as e:
+                raise ResultError(f"{archive}: member {member}: " + str(e).replace(str(got[member]), member)) from None
+            if member == "state.pt" and ckpt["iteration"] != rec["iterations"]:
+                raise ResultError(f"{archive}: member state.pt: iteration {ckpt['iteration']} is not the record's "
+                                  f"'iterations' {rec['iterations']}")  # fmt: skip
+    if "eval" in rec["files"]:
+        try:
+            ok = isinstance(json.loads(got["eval.json"].read_bytes()), dict)
+        except (ValueError, UnicodeDecodeError):
+            ok = False
+        if not ok:
+            raise ResultError(f"{archive}: member eval.json: expected a JSON object")
+
+
+def _check_progress(archive: Path, rec: dict, old: dict | None) -> bool:
+    """Whether ``rec`` is new (False: exactly the committed record); refuses a step backwards."""
+    if old is None:
+        return True
+    if rec == old:
+        return False
+    if rec["iterations"] < old.get("iterations", 0):
+        raise ResultError(f"{archive}: record field 'iterations': {rec['iterations']} is behind the committed "
+                          f"{old.get('iterations')} (an older result); refused")  # fmt: skip
+    base = list(old.get("runs", []))
+    if base and base[-1].get("partial"):
+        base.pop()  # a partial run is replaced by the run that continues it
+    if rec["runs"][: len(base)] != base:
+        raise ResultError(f"{archive}: record field 'runs': does not extend the committed {len(base)} finished "
+                          "run(s) (an older or forged history); refused")  # fmt: skip
+    return True
+
+
+@dataclass
+class Accepted:
+    """One archive that passed every check: its record and its extracted files (in a temporary folder)."""
+
+    name: str
+    archive: Path
+    record: dict
+    files: dict[str, Path]
+    logs: Path  # where its logs go
+    new: bool = True  # False: the committed record already is this one
+
+
+def validate_folder(folder: Path, committed: Manifest, scratch: Path, logs_dir: Path) -> list[Accepted]:
+    """Check every archive of ``folder`` (extracted under ``scratch``); refuses the first problem (one line)."""
+    if not folder.is_dir():
+        raise ResultError(f"{folder}: not a folder")
+    if not os.path.lexists(folder / MANIFEST_FILE):
+        raise ResultError(f"{folder / MANIFEST_FILE} missing: not a pipeline output folder")
+    with open_regular(folder / MANIFEST_FILE, MAX_MEMBER_BYTES):
+        pass  # a regular file of a bounded size: now it may be parsed
+    try:
+        sent = Manifest.load(folder / MANIFEST_FILE)
+    except ManifestError as e:
+        raise ResultError(str(e)) from None
+    archives = sorted(folder.glob("stage*.tar.gz"))
+    for a in archives:
+        m = ARCHIVE.fullmatch(a.name)
+        if m is None or m.group(1) not in EXPERTS:
+            raise ResultError(f"{a}: archive name: expected stage1_<expert>.tar.gz with <expert> one of "
+                              f"{sorted(EXPERTS)}; refused")  # fmt: skip
+    accepted = []
+    for a in archives:
+        name = ARCHIVE.fullmatch(a.name).group(1)
+        got = extract_flat(a, scratch / name, stage_member_allowed)
+        if RECORD_FILE in got:
+            try:
+                rec = json.loads(got[RECORD_FILE].read_bytes())
+            except (ValueError, UnicodeDecodeError) as e:
+                raise ResultError(f"{a}: member {RECORD_FILE}: not readable JSON ({e})") from None
+        else:
+            rec = sent.get(1, name)
+            if rec is None:
+                raise ResultError(f"{a}: no record stage1/{name} in the archive or {folder / MANIFEST_FILE}")
+        check_record(rec, name, str(a))
+        _check_checkpoints(a, got, rec)
+        new = _check_progress(a, rec, committed.get(1, name))
+        accepted.append(Accepted(name, a, rec, got, logs_dir / a.name.removesuffix(".tar.gz"), new))
+    return accepted
+
+
+# ----------------------------------------------------------------------------------------------- transaction
+def _journal(ckpt: Path, pid: int) -> Path:
+    return ckpt / f".unpack-{pid}.json"
+
+
+def _incoming(ckpt: Path, name: str, pid: int) -> Path:
+    return ckpt / f".{name}.incoming-{pid}"
+
+
+def _aside(ckpt: Path, name: str, pid: int) -> Path:
+    return ckpt / f".{name}.old-{pid}"
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif os.path.lexists(path):
+        path.unlink()
+
+
+def _roll_back(ckpt: Path, pid: int, had: dict[str, bool]) -> None:
+    """Undo the swaps of transaction ``pid``: each expert's folder back to what it was before."""
+    for name, existed in had.items():
+        dest, aside, inc = ckpt / name, _aside(ckpt, name, pid), _incoming(ckpt, name, pid)
+        if existed and os.path.lexists(aside):
+            _remove(dest)
+            os.rename(aside, dest)
+        elif not existed and not os.path.lexists(inc):
+            _remove(dest)  # swapped in where there was nothing
+        _remove(inc)
+
+
+def recover(ckpt: Path) -> list[str]:
+    """Finish or undo an unpack killed mid-transaction (its journal left behind by a pid that is gone): finished
+    if its manifest was written, else rolled back. Leftover staged folders of gone pids are removed."""
+    notes = []
+    for j in sorted(ckpt.glob(".unpack-*.json")):
+        pid = int(j.stem.split("-")[1]) if j.stem.split("-")[1].isdigit() else -1
+        if pid == os.getpid() or pid < 0:
+            continue
+        if pid_alive(pid):
+            raise ResultError(f"{j}: another unpack (pid {pid}) is applying results; wait for it to end (or, if "
+                              "none runs, its pid was reused: delete this file)")  # fmt: skip
+        try:
+            journal, now = json.loads(j.read_text()), Manifest.load(ckpt / MANIFEST_FILE)
+        except (OSError, ValueError) as e:
+            raise ResultError(f"{j}: the journal of a killed unpack is unreadable ({e}); repair by hand") from None
+        if all(now.get(1, n) == r for n, r in journal["records"].items()):
+            for n in journal["had"]:
+                _remove(_aside(ckpt, n, pid))
+                _remove(_incoming(ckpt, n, pid))
+            notes.append(f"finished the unpack of pid {pid} killed after its manifest was written")
+        else:
+            _roll_back(ckpt, pid, journal["had"])
+            notes.append(f"rolled back the unpack of pid {pid} killed before its manifest was written")
+        j.unlink()
+    for p in ckpt.glob(".*.incoming-*"):
+        tail = p.name.rsplit("-", 1)[1]
+        if tail.isdigit() and int(tail) != os.getpid() and not pid_alive(int(tail)):
+            _remove(p)
+    return notes
+
+
+def _copy(src: Path, dst: Path) -> None:
+    shutil.copyfile(src, dst)
+    with open(dst, "rb+") as f:
+        os.fsync(f.fileno())
+
+
+def commit(accepted: list[Accepted], repo: Path, committed: Manifest) -> None:
+    """Stage every accepted expert folder, swap them all in, write the manifest last; all or nothing."""
+    ckpt, pid = repo / "checkpoints", os.getpid()
+    todo = [a for a in accepted if a.new]
+    if not todo:
+        return
+    had = {a.name: os.path.lexists(ckpt / a.name) for a in todo}
+    journal = _journal(ckpt, pid)
+    try:
+        for a in todo:
+            inc = _incoming(ckpt, a.name, pid)
+            _remove(inc)
+            inc.mkdir(parents=True)
+            for key in a.record["files"]:
+                _copy(a.files[INSTALLED[key]], inc / INSTALLED[key])
+        atomic_write_text(journal, json.dumps({"had": had, "records": {a.name: a.record for a in todo}}))
+        for a in todo:
+            if had[a.name]:
+                os.rename(ckpt / a.name, _aside(ckpt, a.name, pid))
+            os.rename(_incoming(ckpt, a.name, pid), ckpt / a.name)
+        for a in todo:
+            committed.artefacts[Manifest.key(1, a.name)] = a.record
+        committed.save(ckpt / MANIFEST_FILE)
+    except BaseException as e:
+        with contextlib.suppress(OSError):
+            _roll_back(ckpt, pid, had)
+            journal.unlink(missing_ok=True)
+        if isinstance(e, OSError) and not isinstance(e, WriteFailed):
+            raise WriteFailed(e.errno, f"{ckpt}: {e.strerror or e} while applying results; nothing applied") from e
+        raise
+    for a in todo:
+        shutil.rmtree(_aside(ckpt, a.name, pid), ignore_errors=True)
+    journal.unlink(missing_ok=True)
+
+
+def _summary(a: Accepted) -> str:
+    rec, ev = a.record, a.record.get("eval") or {}
+    if not a.new:
+        return f"stage1/{a.name}: already applied (iteration {rec['iterations']}); nothing changed"
+    return (f"stage1/{a.name}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s, "
+            + (f"success {ev['success_rate']:.1%}, MPJPE {ev['mpjpe_m']:.3f} m" if ev else "no eval")
+            + (" (at goal)" if rec["at_goal"] else "") + f"; logs in {a.logs}")  # fmt: skip
+
+
+def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] | None = None) -> list[str]:
+    """Validate every folder, then apply them all in one transaction; returns one line per archive.
+
+    ``logs_dirs[i]``: where folder ``i``'s logs go, ``<logs_dir>/<archive stem>`` (default ``repo/runs/pipeline``).
+    """
+    ckpt = repo / "checkpoints"
+    ckpt.mkdir(parents=True, exist_ok=True)
+    notes = recover(ckpt)
+    try:
+        committed = Manifest.load(ckpt / MANIFEST_FILE)
+    except ManifestError as e:
+        raise ResultError(str(e)) from None
+    logs_dirs = logs_dirs or [None] * len(folders)
+    with tempfile.TemporaryDirectory(prefix="chip_results_") as scratch:
+        accepted: list[Accepted] = []
+        for i, (folder, logs) in enumerate(zip(folders, logs_dirs, strict=True)):
+            logs = logs or repo / "runs" / "pipeline"
+            for a in validate_folder(Path(folder), committed, Path(scratch) / str(i), logs):
+                twin = next((b for b in accepted if b.name == a.name), None)
+                if twin is not None:
+                    raise ResultError(f"{a.archive}: stage1/{a.name} is also in {twin.archive}; one result per expert")
+                accepted.append(a)
+        commit(accepted, repo, committed)
+        for a in accepted:
+            if a.new:
+                a.logs.mkdir(parents=True, exist_ok=True)
+                for member, path in a.files.items():
+                    if member in LOG_MEMBERS or TB_MEMBER.fullmatch(member):
+                        shutil.copyfile(path, a.logs / member)
+    if not accepted:
+        notes.append(f"no stage1_<expert>.tar.gz in {', '.join(map(str, folders))}; nothing applied")
+    return notes + [_summary(a) for a in accepted]
+
+
+def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None) -> list[str]:
+    """``apply_results`` of one runner's ``out`` folder."""
+    return apply_results([out], repo, [logs_dir])
