@@ -84,7 +84,7 @@ def plan(manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, 
         notes.append("stage2/stage2: at goal")
     elif wanted("stage2/stage2"):
         steps.append(Step(2, "stage2", "all six experts at goal or capped; " + (
-            "continuing" if s2.get("files", {}).get("state") else "not trained")))  # fmt: skip
+            "continuing" if s2.get("files", {}).get("policy") else "not trained")))  # fmt: skip
     for task in STAGE3_TASKS:
         rec = manifest.get(3, task) or {}
         if not s2.get("files", {}).get("policy"):

@@ -9,13 +9,23 @@ loses at most that much work. ``chip.pipeline.results`` validates such a folder 
 
 Files of artefact ``stage1/<expert>`` after unpacking: ``checkpoints/<expert>/{policy.pt, eval.json}``, and
 ``state.pt`` (compact, ``chip.pipeline.state``) while the expert is below goal.
+
+Stage II and the Stage-III tasks (``PartsStep``): their compact state (optimiser moments dropped) is both the
+resumable state and what the next stage reads; too large for one returned file, it is split
+(``chip.pipeline.parts``) into flat files ``stage<k>_<name>.state.pt.part000`` … of ``out``, its index
+``state.pt.parts.json`` inside the step's archive. When the parts would not fit what a call brings back
+(``MAX_OUT_FILES`` files, ``MAX_OUT_TOTAL`` bytes) the weights are stored in bfloat16 (normaliser statistics
+float32) and the record's ``state_dropped`` says so. Committed: ``checkpoints/stage2/`` and
+``checkpoints/stage3/<task>/`` hold the parts, the index and ``eval.json``.
 """
 
 from __future__ import annotations
 
 import datetime
 import json
+import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,14 +33,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from chip.pipeline import parts
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest
-from chip.pipeline.plan import Step, plan, stage1_at_goal
-from chip.pipeline.state import archive_name, checkpoint_iteration, compact_state, pack
-from chip.utils.checkpoint import CheckpointError
+from chip.pipeline.plan import STAGE2_GOAL, Step, plan, stage1_at_goal, stage3_at_goal
+from chip.pipeline.state import META_KEYS, archive_name, checkpoint_iteration, compact_state, pack
+from chip.utils.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, save_checkpoint
 
 STAGE1_KIND = "chip.stage1"
+KINDS = {1: STAGE1_KIND, 2: "chip.stage2", 3: "chip.stage3"}
 MAX_OUT_FILES = 8  # what one device call brings back
 MAX_OUT_BYTES = 16 * 2**20
+MAX_OUT_TOTAL = 64 * 2**20
+ARCHIVE_ROOM = 2 * 2**20  # kept free beside the parts for the step's archive (record, eval, logs)
+INDEX_MEMBER = "state.pt.parts.json"  # in a Stage-II/III archive: the parts index of its compact state
 RECORD_FILE = "record.json"  # inside each archive: the manifest record of what the archive holds
 
 
@@ -119,6 +134,10 @@ class Stage1Step:
         self.state_path = cfg.work / f"state_{step.name}.pt"
         self.archive = cfg.out / archive_name(1, step.name)
         self.packed_model: Path | None = None
+        self.kind = STAGE1_KIND
+
+    def resume(self) -> Path | None:
+        return resume_source(self.cfg, self.step, self.run_dir)
 
     def command(self, resume: Path | None) -> list[str]:
         c = self.cfg
@@ -151,11 +170,11 @@ class Stage1Step:
         self.manifest.save(self.cfg.out / MANIFEST_FILE)
 
     def run(self, train_s: float) -> None:
-        c, e = self.cfg, self.step.name
-        resume = resume_source(c, self.step, self.run_dir)
-        it0 = checkpoint_iteration(resume, STAGE1_KIND) if resume else -1
+        c, e = self.cfg, self.step.key
+        resume = self.resume()
+        it0 = checkpoint_iteration(resume, self.kind) if resume else -1
         cmd = self.command(resume)
-        say(c, f"stage1/{e}: {self.step.why}; training {train_s:.0f} s from "
+        say(c, f"{e}: {self.step.why}; training {train_s:.0f} s from "
                f"{'iteration ' + str(it0) + ' (' + str(resume) + ')' if resume else 'scratch'}")  # fmt: skip
         t0 = time.time()
         with open(self.log_path, "a") as log:
@@ -168,18 +187,37 @@ class Stage1Step:
                     self.snapshot(t0, it0, cmd)
             rc = _stop(proc)
         train_seconds = time.time() - t0
-        say(c, f"stage1/{e}: training stopped (rc {rc}) after {train_seconds:.0f} s")
+        say(c, f"{e}: training stopped (rc {rc}) after {train_seconds:.0f} s")
         report = self.evaluate()
         self.snapshot(t0, it0, cmd, report, partial=False, train_seconds=train_seconds)
 
+    def eval_command(self, model: Path) -> list[str]:
+        c = self.cfg
+        return [c.python, str(c.repo / "scripts" / "eval.py"), "stage=1", f"expert={self.step.name}",
+                f"checkpoint={model}", f"device={c.device}", f"corpus={c.corpus}", f"output={self.eval_path}"]
+
+    def eval_model(self) -> Path | None:
+        """The checkpoint the evaluation reads (Stage I: ``policy.pt``; II/III: the newest ``model_<it>.pt``)."""
+        if self.step.stage != 1:
+            return newest_model(self.run_dir)
+        return self.run_dir / "policy.pt" if (self.run_dir / "policy.pt").is_file() else None
+
+    def figures(self, report: dict) -> dict:
+        return eval_figures(report)
+
+    def describe(self, f: dict) -> str:
+        return f"{f['success_rate']:.1%} success, MPJPE {f['mpjpe_m']:.3f} m over {f['num_clips']} clips"
+
+    def at_goal(self, ev: dict | None) -> bool:
+        return stage1_at_goal(ev)
+
     def evaluate(self) -> dict | None:
-        c, e = self.cfg, self.step.name
-        if not (self.run_dir / "policy.pt").is_file():
-            say(c, f"stage1/{e}: no policy.pt written; nothing to evaluate")
+        c, e = self.cfg, self.step.key
+        model = self.eval_model()
+        if model is None:
+            say(c, f"{e}: no checkpoint written; nothing to evaluate")
             return None
-        cmd = [c.python, str(c.repo / "scripts" / "eval.py"), "stage=1", f"expert={e}",
-               f"checkpoint={self.run_dir / 'policy.pt'}", f"device={c.device}", f"corpus={c.corpus}",
-               f"output={self.eval_path}"]  # fmt: skip
+        cmd = self.eval_command(model)
         self.eval_path.unlink(missing_ok=True)
         t0 = time.time()
         with open(self.log_path, "a") as log:
@@ -189,21 +227,20 @@ class Stage1Step:
             except subprocess.TimeoutExpired:
                 rc = "timeout"
         if not self.eval_path.is_file():
-            say(c, f"stage1/{e}: evaluation failed (rc {rc}); see train.log in the archive")
+            say(c, f"{e}: evaluation failed (rc {rc}); see train.log in the archive")
             return None
         report = json.loads(self.eval_path.read_text())
         report["_eval_seconds"] = round(time.time() - t0, 1)
-        f = eval_figures(report)
-        say(c, f"stage1/{e}: eval {f['success_rate']:.1%} success, MPJPE {f['mpjpe_m']:.3f} m over "
-               f"{f['num_clips']} clips ({report['_eval_seconds']:.0f} s)")  # fmt: skip
+        report["_command"] = " ".join(["python", "scripts/eval.py", *cmd[2:]])
+        say(c, f"{e}: eval {self.describe(self.figures(report))} ({report['_eval_seconds']:.0f} s)")
         return report
 
     def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
                train_seconds: float | None = None) -> dict:  # fmt: skip
         """Update the manifest record of this step in memory (a partial run is replaced by the next); returns it."""
-        c, e = self.cfg, self.step.name
-        it = checkpoint_iteration(self.packed_model, STAGE1_KIND)
-        rec = self.manifest.entry(1, e)
+        c, e, stage = self.cfg, self.step.name, self.step.stage
+        it = checkpoint_iteration(self.packed_model, self.kind)
+        rec = self.manifest.entry(stage, e)
         if rec["runs"] and rec["runs"][-1].get("partial"):
             rec["gpu_seconds"] = round(rec["gpu_seconds"] - rec["runs"][-1]["gpu_seconds"], 1)
             rec["runs"].pop()
@@ -211,21 +248,211 @@ class Stage1Step:
         run = {"commit": c.commit, "device": c.device_name, "command": " ".join(["python", str(Path(cmd[1]).relative_to(c.repo)), *cmd[2:]]), "started": datetime.datetime.fromtimestamp(t0).isoformat(
                timespec="seconds"), "gpu_seconds": round(seconds, 1), "iterations_from": it0 + 1,
                "iterations_to": it, "num_envs": c.num_envs, "partial": partial}  # fmt: skip
-        self.manifest.record_run(1, e, run, iterations=it)
-        base = f"checkpoints/{e}"
-        rec["files"] = {"policy": f"{base}/policy.pt", "state": f"{base}/state.pt"}
+        self.manifest.record_run(stage, e, run, iterations=it)
+        if stage == 1:
+            base = f"checkpoints/{e}"
+            rec["files"] = {"policy": f"{base}/policy.pt", "state": f"{base}/state.pt"}
+        else:  # the compact state is the resumable state and what the next stage reads
+            base = committed_dir(stage, e)
+            rec["files"] = {"policy": f"{base}/{parts.index_name(state_stem(stage, e))}"}
+            rec["state_dropped"] = list(self.dropped)
         if report is not None:
-            rec["eval"] = eval_figures(report)
-            rec["eval"]["command"] = f"python scripts/eval.py stage=1 expert={e} checkpoint={base}/policy.pt " \
-                                     f"device={c.device}"  # fmt: skip
+            rec["eval"] = self.figures(report)
+            rec["eval"]["command"] = (f"python scripts/eval.py stage=1 expert={e} checkpoint={base}/policy.pt "
+                                      f"device={c.device}") if stage == 1 else \
+                report["_command"].replace(str(self.eval_model()), rec["files"]["policy"])  # fmt: skip
             rec["files"]["eval"] = f"{base}/eval.json"
         elif not partial:
             rec["eval"] = None  # the policy changed: an older evaluation no longer describes it
             rec["files"].pop("eval", None)
-        rec["at_goal"] = stage1_at_goal(rec["eval"])
-        if rec["at_goal"]:
+        rec["at_goal"] = self.at_goal(rec["eval"])
+        if rec["at_goal"] and stage == 1:
             rec["files"].pop("state")
         return rec
+
+
+# ----------------------------------------------------------------------------------------------- Stage II / III
+def committed_dir(stage: int, name: str) -> str:
+    """Where artefact (stage, name) of Stage II/III lives, relative to the repository root."""
+    return "checkpoints/stage2" if stage == 2 else f"checkpoints/stage3/{name}"
+
+
+def state_stem(stage: int, name: str) -> str:
+    """The file name whose parts hold the compact state of (stage, name): ``stage2_stage2.state.pt``."""
+    return f"stage{stage}_{name}.state.pt"
+
+
+def _weight_fields(ckpt: dict) -> list[str]:
+    return [k for k, v in ckpt.items() if k.endswith("_state_dict") and k != "optimizer_state_dict"
+            and isinstance(v, dict)]  # fmt: skip
+
+
+def to_bf16_state(path: Path, kind: str) -> Path:
+    """Rewrite the checkpoint ``path`` with its weights (every ``*_state_dict`` but the optimiser's) in bfloat16
+    (``parts.to_bfloat16``: normaliser statistics stay float32), marked ``weights_dtype: "bfloat16"``."""
+    ckpt = load_checkpoint(path, kind)
+    state = {k: v for k, v in ckpt.items() if k not in META_KEYS and k != "content_sha256"}
+    state.update({f: parts.to_bfloat16(ckpt[f]) for f in _weight_fields(ckpt)}, weights_dtype="bfloat16")
+    return save_checkpoint(path, state, ckpt["config"], kind, int(ckpt["iteration"]))
+
+
+def materialise(index: Path, dest: Path, kind: str) -> Path:
+    """Join the parts of ``index`` (every part and the whole verified) into ``dest`` and load it as ``kind``; a
+    bfloat16 state is written back with float32 weights. ``PartsError`` / ``CheckpointError`` (one line) if not."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = parts.join(index, dest.with_name(dest.name + ".joined"))
+    ckpt = load_checkpoint(tmp, kind)
+    if ckpt.get("weights_dtype") == "bfloat16":
+        state = {k: v for k, v in ckpt.items() if k not in META_KEYS and k != "content_sha256"}
+        state.update({f: parts.to_float32(ckpt[f]) for f in _weight_fields(ckpt)}, weights_dtype="float32")
+        save_checkpoint(dest, state, ckpt["config"], kind, int(ckpt["iteration"]))
+        tmp.unlink()
+    else:
+        os.replace(tmp, dest)
+    return dest
+
+
+def stage2_figures(report: dict) -> dict:
+    """The manifest's summary of a Stage-II eval JSON (student vs teachers over all categories)."""
+    tr = report["tracking"]
+    vs = tr["student_vs_teacher"]["all"]
+    return {"success_ratio": vs["success_ratio"], "mpjpe_ratio": vs["mpjpe_ratio"], "meets_goal": vs["meets_goal"],
+            "success_rate": tr["student"]["all"]["success_rate"], "mpjpe_m": tr["student"]["all"]["mpjpe_m"],
+            "teacher_success_rate": tr["teacher"]["all"]["success_rate"], "iteration": report.get("iteration"),
+            "prior_accuracy": report.get("prior_accuracy")}  # fmt: skip
+
+
+def stage3_figures(report: dict) -> dict:
+    """The manifest's summary of a Stage-III eval JSON (the paper's Succ/Dist/Coll/Fail)."""
+    s = report["summary"]
+    return {"success_rate": s["succ_pct"] / 100.0, "dist_m": s["dist_m"], "coll": s.get("coll"),
+            "fail_pct": s["fail_pct"], "episodes": s["episodes"], "split": report.get("split"),
+            "protocol": report.get("protocol")}  # fmt: skip
+
+
+def stage2_at_goal(ev: dict | None) -> bool:
+    return bool(ev) and (ev.get("success_ratio") or 0.0) >= STAGE2_GOAL["success_ratio"] - 1e-9 \
+        and (ev.get("mpjpe_ratio") or float("inf")) <= STAGE2_GOAL["mpjpe_ratio"] + 1e-9  # fmt: skip
+
+
+class PartsStep(Stage1Step):
+    """A Stage-II or Stage-III step: as ``Stage1Step``, but its compact state travels as parts (module doc)."""
+
+    def __init__(self, cfg: RunnerConfig, step: Step, manifest: Manifest):
+        super().__init__(cfg, step, manifest)
+        self.kind = KINDS[step.stage]
+        self.stem = state_stem(step.stage, step.name)
+        self.run_dir = cfg.work / "runs" / f"stage{step.stage}_{step.name}"
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.state_path = cfg.work / self.stem
+        self.parts_dir = cfg.work / f"parts_{self.stem}"
+        self.index: Path | None = None  # of the packed state
+        self.dropped = ["optimizer moments"]
+
+    def prior(self) -> Path:
+        """Stage III: the committed Stage-II state joined into the work dir (verified), its ``prior_checkpoint``."""
+        rec = self.manifest.get(2, "stage2") or {}
+        index = self.cfg.repo / rec.get("files", {}).get("policy", f"{committed_dir(2, 'stage2')}/missing")
+        return materialise(index, self.cfg.work / "stage2_prior.pt", KINDS[2])
+
+    def resume(self) -> Path | None:
+        """This host's newest ``model_<it>.pt`` if at least as new as the committed state, else the committed
+        state joined from its parts (``materialise``), else ``None``."""
+        rec = self.manifest.get(self.step.stage, self.step.name) or {}
+        index = rec.get("files", {}).get("policy")
+        local = newest_model(self.run_dir)
+        if local is not None and (not index or checkpoint_iteration(local, self.kind) >= rec.get("iterations", 0)):
+            return local
+        if not index:
+            return None
+        return materialise(self.cfg.repo / index, self.cfg.work / f"committed_{self.stem}", self.kind)
+
+    def command(self, resume: Path | None) -> list[str]:
+        c, s = self.cfg, self.step
+        cmd = [c.python, str(c.repo / "scripts" / "train.py"), f"stage={s.stage}", f"device={c.device}",
+               f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25", f"run_dir={self.run_dir}"]
+        if s.stage == 2:
+            cmd += [f"experts={c.checkpoints}", f"corpus={c.corpus}"]
+        else:
+            cmd += [f"task={s.name}", f"prior_checkpoint={self.prior_path}"]
+        return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
+
+    def out_room(self) -> tuple[int, int]:
+        """(files, bytes) ``out`` has left for this step's parts, beside everything else there and its archive."""
+        mine = (f"stage{self.step.stage}_{self.step.name}.",)
+        others = {p.name: p.stat().st_size for p in self.cfg.out.iterdir()
+                  if p.is_file() and not p.name.startswith(".") and not p.name.startswith(mine)}  # fmt: skip
+        names = set(others) | {MANIFEST_FILE, "pipeline.log"}
+        return MAX_OUT_FILES - len(names) - 1, MAX_OUT_TOTAL - sum(others.values()) - ARCHIVE_ROOM
+
+    def split_state(self, model: Path) -> bool:
+        """Compact ``model``, split it into ``out`` (bfloat16 weights when float32 parts would not fit); False when
+        even that does not fit (nothing written)."""
+        compact_state(model, self.state_path, self.kind)
+        files, room = self.out_room()
+        fits = lambda: math.ceil(self.state_path.stat().st_size / parts.PART_BYTES) <= files \
+            and self.state_path.stat().st_size <= room  # noqa: E731  # fmt: skip
+        dropped = ["optimizer moments"]
+        if not fits():
+            to_bf16_state(self.state_path, self.kind)
+            dropped.append("float32 weights (stored in bfloat16; normaliser statistics float32)")
+        if not fits():
+            say(self.cfg, f"{self.step.key}: the compact state ({self.state_path.stat().st_size / 2**20:.1f} MB in "
+                          f"bfloat16) does not fit {files} files / {room / 2**20:.0f} MB of out; not packed")
+            return False
+        shutil.rmtree(self.parts_dir, ignore_errors=True)
+        self.index = parts.split(self.state_path, self.parts_dir, part_bytes=parts.PART_BYTES)
+        names = {p.name for p in parts.parts_of(self.index)}
+        for p in parts.parts_of(self.index):
+            atomic_write_bytes(self.cfg.out / p.name, p.read_bytes())
+        for p in self.cfg.out.glob(f"{self.stem}.part*"):
+            if p.name not in names:
+                p.unlink()
+        self.dropped = dropped
+        return True
+
+    def snapshot(self, t0: float, it0: int, cmd: list[str], report: dict | None = None, partial: bool = True,
+                 train_seconds: float | None = None) -> None:  # fmt: skip
+        """Split the newest state into ``out``, then pack the archive (record, index, eval, logs), then the
+        manifest (each write atomic; a kill between the parts and the archive leaves parts the archive's index
+        does not name, refused by unpack: the previous collect is the result)."""
+        model = newest_model(self.run_dir)
+        if model is not None and model != self.packed_model and self.split_state(model):
+            self.packed_model = model
+        if self.packed_model is None:
+            return
+        rec = self.record(t0, it0, cmd, report, partial, train_seconds)
+        record_path = self.cfg.work / f"record_{self.stem}.json"
+        record_path.write_text(json.dumps(rec, indent=1) + "\n")
+        files = {INDEX_MEMBER: self.index, "train.log": self.log_path, RECORD_FILE: record_path,
+                 "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
+        if report is not None:
+            files["eval.json"] = self.eval_path
+        if not partial:
+            files.update({f"tb_{p.name}": p for p in self.run_dir.glob("events.out.tfevents.*")})
+        pack(self.cfg.out / archive_name(self.step.stage, self.step.name), files)
+        self.manifest.save(self.cfg.out / MANIFEST_FILE)
+
+    def run(self, train_s: float) -> None:
+        self.prior_path = self.prior() if self.step.stage == 3 else None
+        super().run(train_s)
+
+    def eval_command(self, model: Path) -> list[str]:
+        c, s = self.cfg, self.step
+        cmd = [c.python, str(c.repo / "scripts" / "eval.py"), f"stage={s.stage}", f"checkpoint={model}",
+               f"device={c.device}", f"output={self.eval_path}"]  # fmt: skip
+        return cmd + ([f"task={s.name}"] if s.stage == 3 else [])
+
+    def figures(self, report: dict) -> dict:
+        return stage2_figures(report) if self.step.stage == 2 else stage3_figures(report)
+
+    def describe(self, f: dict) -> str:
+        if self.step.stage == 2:
+            return f"student/teacher success {f['success_ratio']}, MPJPE ratio {f['mpjpe_ratio']}"
+        return f"success {f['success_rate']:.1%}, dist {f['dist_m']:.2f} m, fail {f['fail_pct']:.1f}%"
+
+    def at_goal(self, ev: dict | None) -> bool:
+        return stage2_at_goal(ev) if self.step.stage == 2 else stage3_at_goal(self.step.name, ev)
 
 
 def run_pipeline(cfg: RunnerConfig) -> Manifest:
@@ -250,12 +477,15 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
                      f" ({steps[0].why})")  # fmt: skip
             break
         step = steps[0]
-        if len(done) + 2 >= MAX_OUT_FILES:  # MANIFEST.json + pipeline.log + one archive per step
+        used = {p.name for p in cfg.out.iterdir() if p.is_file() and not p.name.startswith(".")} | {"pipeline.log"}
+        if len(used) + 1 > MAX_OUT_FILES:  # MANIFEST.json + pipeline.log + an archive (and parts) per step
             say(cfg, f"out would exceed {MAX_OUT_FILES} files; next: {step.key}")
             break
         if step.stage != 1:
-            say(cfg, f"{step.key}: {step.why}; Stage {step.stage} steps are not run by this runner yet "
-                     "(scripts/train.py stage=2/3 by hand; docs/pipeline.md)")  # fmt: skip
+            try:
+                PartsStep(cfg, step, manifest).run(min(left, cfg.max_step_s) if cfg.max_step_s > 0 else left)
+            except (parts.PartsError, CheckpointError) as e:
+                say(cfg, f"{step.key}: not run: {e}")
             done.add(step.key)
             continue
         runner = Stage1Step(cfg, step, manifest)
