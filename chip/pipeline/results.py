@@ -1,7 +1,11 @@
 """Validate results that come back from another machine and apply them to ``checkpoints/``, all or nothing.
 
 A results folder is a pipeline runner's ``$OUT``: ``MANIFEST.json`` plus one ``stage1_<expert>.tar.gz`` per
-step (``chip.pipeline.runner``). Nothing in it is trusted. Every folder of a call is checked whole before
+step (``chip.pipeline.runner``), and for Stage II / a Stage-III task ``stage2_stage2.tar.gz`` /
+``stage3_<task>.tar.gz`` (record, eval, logs, the parts index ``state.pt.parts.json``) with the flat parts
+``stage<k>_<name>.state.pt.partNNN`` beside it: every part verified (``parts.verify``), the joined state loaded as
+its kind at the record's iteration; installed as ``checkpoints/stage2/`` and ``checkpoints/stage3/<task>/``
+(index, parts, ``eval.json``). Nothing in it is trusted. Every folder of a call is checked whole before
 ``checkpoints/`` is touched: archive names, regular files only, flat members of known names and bounded sizes,
 the record (``record.json``, else the folder manifest's), every checkpoint loaded as its kind, and no step
 backwards from the committed record. A refusal is one line (``ResultError``) naming the archive and the field.
@@ -30,8 +34,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from chip.motion.categories import EXPERTS
+from chip.pipeline import parts
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest, ManifestError
-from chip.pipeline.runner import RECORD_FILE, STAGE1_KIND
+from chip.pipeline.plan import STAGE3_TASKS
+from chip.pipeline.runner import INDEX_MEMBER, KINDS, RECORD_FILE, STAGE1_KIND, committed_dir, state_stem
 from chip.utils.checkpoint import CheckpointError, WriteFailed, atomic_write_text, load_checkpoint, pid_alive
 
 MAX_MEMBER_BYTES = 64 * 2**20  # one member of an archive (a policy is ~1 MB, a compact state ~4 MB)
@@ -40,7 +46,9 @@ MAX_MEMBERS = 64
 INSTALLED = {"policy": "policy.pt", "state": "state.pt", "eval": "eval.json"}  # record "files" key -> member
 LOG_MEMBERS = (RECORD_FILE, "train.log", "config_history.yaml")
 TB_MEMBER = re.compile(r"tb_events\.out\.tfevents\.[A-Za-z0-9._-]+")
-ARCHIVE = re.compile(r"stage1_(.*)\.tar\.gz")
+ARCHIVE = re.compile(r"stage([123])_(.*)\.tar\.gz")
+NAMES = {1: tuple(EXPERTS), 2: ("stage2",), 3: STAGE3_TASKS}
+MAX_PARTS = 16
 
 
 class ResultError(ValueError):
@@ -54,6 +62,16 @@ def _short(value: object, n: int = 80) -> str:
 
 def stage_member_allowed(name: str) -> bool:
     return name in INSTALLED.values() or name in LOG_MEMBERS or bool(TB_MEMBER.fullmatch(name))
+
+
+def parts_member_allowed(name: str) -> bool:
+    """A Stage-II/III archive: its record, eval, logs and the parts index (the parts lie beside it)."""
+    return name in (INDEX_MEMBER, "eval.json") or name in LOG_MEMBERS or bool(TB_MEMBER.fullmatch(name))
+
+
+def dest_of(stage: int, name: str) -> str:
+    """The folder of artefact (stage, name) relative to ``checkpoints/``: ``hsi``, ``stage2``, ``stage3/<task>``."""
+    return name if stage == 1 else committed_dir(stage, name).removeprefix("checkpoints/")
 
 
 def open_regular(path: Path, limit: int):
@@ -107,8 +125,8 @@ def extract_flat(archive: Path, dest: Path, allowed: Callable[[str], bool], gz: 
 
 
 # ----------------------------------------------------------------------------------------------- validation
-def check_record(rec: object, name: str, where: str) -> dict:
-    """``rec`` if it is a well-formed Stage-I record of expert ``name``; else ``ResultError`` naming the field."""
+def check_record(rec: object, name: str, where: str, stage: int = 1) -> dict:
+    """``rec`` if it is a well-formed record of (``stage``, ``name``); else ``ResultError`` naming the field."""
 
     def bad(key: str, expected: str) -> ResultError:
         return ResultError(f"{where}: record field {key!r}: expected {expected}, got {_short(rec.get(key))}")
@@ -118,8 +136,8 @@ def check_record(rec: object, name: str, where: str) -> dict:
 
     if not isinstance(rec, dict):
         raise ResultError(f"{where}: record: expected a JSON object, got {type(rec).__name__}")
-    if type(rec.get("stage")) is not int or rec["stage"] != 1:
-        raise bad("stage", "1")
+    if type(rec.get("stage")) is not int or rec["stage"] != stage:
+        raise bad("stage", str(stage))
     if rec.get("name") != name:
         raise bad("name", repr(name))
     if type(rec.get("iterations")) is not int or rec["iterations"] < 0:
@@ -131,12 +149,17 @@ def check_record(rec: object, name: str, where: str) -> dict:
     if not isinstance(rec.get("at_goal"), bool):
         raise bad("at_goal", "true or false")
     ev = rec.get("eval", "missing")
-    if ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in ("success_rate", "mpjpe_m"))):
-        raise bad("eval", "null or an object with numbers 'success_rate' and 'mpjpe_m'")
+    need = ("success_rate", "mpjpe_m") if stage == 1 else ("success_rate",)
+    if ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in need)):
+        raise bad("eval", f"null or an object with numbers {need}")
     files = rec.get("files")
-    want = {k: f"checkpoints/{name}/{m}" for k, m in INSTALLED.items()}
+    if stage == 1:
+        want = {k: f"checkpoints/{name}/{m}" for k, m in INSTALLED.items()}
+    else:
+        base = committed_dir(stage, name)
+        want = {"policy": f"{base}/{parts.index_name(state_stem(stage, name))}", "eval": f"{base}/eval.json"}
     if not isinstance(files, dict) or "policy" not in files or any(want.get(k) != v for k, v in files.items()):
-        raise bad("files", f"'policy' and optionally 'state', 'eval' exactly as {want}")
+        raise bad("files", f"'policy' and optionally {sorted(set(want) - {'policy'})} exactly as {want}")
     return rec
 
 
@@ -161,6 +184,57 @@ def _check_checkpoints(archive: Path, got: dict[str, Path], rec: dict) -> None:
             ok = False
         if not ok:
             raise ResultError(f"{archive}: member eval.json: expected a JSON object")
+
+
+def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int, name: str, scratch: Path) -> dict:
+    """A Stage-II/III archive: its index (a member) and every part it names (flat files beside the archive, copied
+    into ``scratch``) verified by ``parts.verify``, the joined state loaded as its kind at the record's iteration.
+    Returns installed file name -> extracted path (index, parts, eval.json)."""
+    stem = state_stem(stage, name)
+    if INDEX_MEMBER not in got:
+        raise ResultError(f"{archive}: record field 'files' names 'policy' but the archive has no {INDEX_MEMBER}")
+    index = scratch / parts.index_name(stem)
+    shutil.copyfile(got[INDEX_MEMBER], index)
+    try:
+        idx = parts.read_index(index)
+    except parts.PartsError as e:
+        raise ResultError(f"{archive}: member {INDEX_MEMBER}: " + str(e).replace(f"{index}: ", "")) from None
+    if idx["name"] != stem:
+        raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'name' is {idx['name']!r}, expected {stem!r}")
+    if not 1 <= len(idx["parts"]) <= MAX_PARTS:
+        raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts': {len(idx['parts'])} parts, expected "
+                          f"1 to {MAX_PARTS}")  # fmt: skip
+    files = {index.name: index}
+    n = len(idx["parts"])
+    for i, rec_part in enumerate(idx["parts"]):
+        pn = rec_part["name"]
+        if not re.fullmatch(re.escape(stem) + r"\.part\d{3}", pn):
+            raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts[{i}].name' is {pn!r}, not {stem}.partNNN")
+        src = archive.parent / pn
+        if not os.path.lexists(src):
+            raise ResultError(f"{src}: missing (part {i + 1} of {n} of {archive.name}); refused")
+        with open_regular(src, MAX_MEMBER_BYTES) as f, open(scratch / pn, "wb") as out:
+            shutil.copyfileobj(f, out, 1 << 20)
+        files[pn] = scratch / pn
+    try:
+        joined = parts.join(index, scratch / f"{stem}.joined")
+    except parts.PartsError as e:
+        raise ResultError(f"{archive}: " + str(e).replace(str(scratch), str(archive.parent)) + "; refused") from None
+    try:
+        ckpt = load_checkpoint(joined, KINDS[stage])
+    except CheckpointError as e:
+        raise ResultError(f"{archive}: joined parts: " + str(e).replace(str(joined), stem)) from None
+    finally:
+        joined.unlink()
+    if ckpt["iteration"] != rec["iterations"]:
+        raise ResultError(f"{archive}: joined parts: iteration {ckpt['iteration']} is not the record's 'iterations' "
+                          f"{rec['iterations']}")  # fmt: skip
+    if "eval" in rec["files"]:
+        if "eval.json" not in got:
+            raise ResultError(f"{archive}: record field 'files' names 'eval' but the archive has no eval.json")
+        _check_checkpoints(archive, got, {"files": {"eval": 1}})
+        files["eval.json"] = got["eval.json"]
+    return files
 
 
 def _check_progress(archive: Path, rec: dict, old: dict | None) -> bool:
@@ -188,9 +262,24 @@ class Accepted:
     name: str
     archive: Path
     record: dict
-    files: dict[str, Path]
+    files: dict[str, Path]  # extracted member or installed name -> path
     logs: Path  # where its logs go
     new: bool = True  # False: the committed record already is this one
+    stage: int = 1
+    installed: dict[str, Path] | None = None  # Stage II/III: file name in its folder -> path (else ``INSTALLED``)
+
+    @property
+    def key(self) -> str:
+        return Manifest.key(self.stage, self.name)
+
+    @property
+    def dest(self) -> str:
+        return dest_of(self.stage, self.name)
+
+    def to_install(self) -> dict[str, Path]:
+        if self.installed is not None:
+            return self.installed
+        return {INSTALLED[k]: self.files[INSTALLED[k]] for k in self.record["files"]}
 
 
 def validate_folder(folder: Path, committed: Manifest, scratch: Path, logs_dir: Path) -> list[Accepted]:
@@ -208,26 +297,33 @@ def validate_folder(folder: Path, committed: Manifest, scratch: Path, logs_dir: 
     archives = sorted(folder.glob("stage*.tar.gz"))
     for a in archives:
         m = ARCHIVE.fullmatch(a.name)
-        if m is None or m.group(1) not in EXPERTS:
+        if m is None or m.group(2) not in NAMES[int(m.group(1))]:
             raise ResultError(f"{a}: archive name: expected stage1_<expert>.tar.gz with <expert> one of "
-                              f"{sorted(EXPERTS)}; refused")  # fmt: skip
+                              f"{sorted(EXPERTS)}, stage2_stage2.tar.gz or stage3_<task>.tar.gz with <task> one of "
+                              f"{list(STAGE3_TASKS)}; refused")  # fmt: skip
     accepted = []
     for a in archives:
-        name = ARCHIVE.fullmatch(a.name).group(1)
-        got = extract_flat(a, scratch / name, stage_member_allowed)
+        stage, name = int(ARCHIVE.fullmatch(a.name).group(1)), ARCHIVE.fullmatch(a.name).group(2)
+        where = scratch / f"stage{stage}_{name}"
+        got = extract_flat(a, where, stage_member_allowed if stage == 1 else parts_member_allowed)
         if RECORD_FILE in got:
             try:
                 rec = json.loads(got[RECORD_FILE].read_bytes())
             except (ValueError, UnicodeDecodeError) as e:
                 raise ResultError(f"{a}: member {RECORD_FILE}: not readable JSON ({e})") from None
         else:
-            rec = sent.get(1, name)
+            rec = sent.get(stage, name)
             if rec is None:
-                raise ResultError(f"{a}: no record stage1/{name} in the archive or {folder / MANIFEST_FILE}")
-        check_record(rec, name, str(a))
-        _check_checkpoints(a, got, rec)
-        new = _check_progress(a, rec, committed.get(1, name))
-        accepted.append(Accepted(name, a, rec, got, logs_dir / a.name.removesuffix(".tar.gz"), new))
+                raise ResultError(f"{a}: no record stage{stage}/{name} in the archive or {folder / MANIFEST_FILE}")
+        check_record(rec, name, str(a), stage)
+        installed = None
+        if stage == 1:
+            _check_checkpoints(a, got, rec)
+        else:
+            (where / "installed").mkdir()
+            installed = _check_parts(a, got, rec, stage, name, where / "installed")
+        new = _check_progress(a, rec, committed.get(stage, name))
+        accepted.append(Accepted(name, a, rec, got, logs_dir / a.name.removesuffix(".tar.gz"), new, stage, installed))
     return accepted
 
 
@@ -236,12 +332,13 @@ def _journal(ckpt: Path, pid: int) -> Path:
     return ckpt / f".unpack-{pid}.json"
 
 
-def _incoming(ckpt: Path, name: str, pid: int) -> Path:
-    return ckpt / f".{name}.incoming-{pid}"
+def _incoming(ckpt: Path, rel: str, pid: int) -> Path:
+    """Beside ``ckpt/rel`` (``hsi``, ``stage2``, ``stage3/<task>``): its staged new folder."""
+    return (ckpt / rel).parent / f".{Path(rel).name}.incoming-{pid}"
 
 
-def _aside(ckpt: Path, name: str, pid: int) -> Path:
-    return ckpt / f".{name}.old-{pid}"
+def _aside(ckpt: Path, rel: str, pid: int) -> Path:
+    return (ckpt / rel).parent / f".{Path(rel).name}.old-{pid}"
 
 
 def _remove(path: Path) -> None:
@@ -278,7 +375,7 @@ def recover(ckpt: Path) -> list[str]:
             journal, now = json.loads(j.read_text()), Manifest.load(ckpt / MANIFEST_FILE)
         except (OSError, ValueError) as e:
             raise ResultError(f"{j}: the journal of a killed unpack is unreadable ({e}); repair by hand") from None
-        if all(now.get(1, n) == r for n, r in journal["records"].items()):
+        if all(now.artefacts.get(k) == r for k, r in journal["records"].items()):
             for n in journal["had"]:
                 _remove(_aside(ckpt, n, pid))
                 _remove(_incoming(ckpt, n, pid))
@@ -287,7 +384,7 @@ def recover(ckpt: Path) -> list[str]:
             _roll_back(ckpt, pid, journal["had"])
             notes.append(f"rolled back the unpack of pid {pid} killed before its manifest was written")
         j.unlink()
-    for p in ckpt.glob(".*.incoming-*"):
+    for p in [*ckpt.glob(".*.incoming-*"), *ckpt.glob("stage3/.*.incoming-*")]:
         tail = p.name.rsplit("-", 1)[1]
         if tail.isdigit() and int(tail) != os.getpid() and not pid_alive(int(tail)):
             _remove(p)
@@ -306,22 +403,22 @@ def commit(accepted: list[Accepted], repo: Path, committed: Manifest) -> None:
     todo = [a for a in accepted if a.new]
     if not todo:
         return
-    had = {a.name: os.path.lexists(ckpt / a.name) for a in todo}
+    had = {a.dest: os.path.lexists(ckpt / a.dest) for a in todo}
     journal = _journal(ckpt, pid)
     try:
         for a in todo:
-            inc = _incoming(ckpt, a.name, pid)
+            inc = _incoming(ckpt, a.dest, pid)
             _remove(inc)
             inc.mkdir(parents=True)
-            for key in a.record["files"]:
-                _copy(a.files[INSTALLED[key]], inc / INSTALLED[key])
-        atomic_write_text(journal, json.dumps({"had": had, "records": {a.name: a.record for a in todo}}))
+            for member, path in a.to_install().items():
+                _copy(path, inc / member)
+        atomic_write_text(journal, json.dumps({"had": had, "records": {a.key: a.record for a in todo}}))
         for a in todo:
-            if had[a.name]:
-                os.rename(ckpt / a.name, _aside(ckpt, a.name, pid))
-            os.rename(_incoming(ckpt, a.name, pid), ckpt / a.name)
+            if had[a.dest]:
+                os.rename(ckpt / a.dest, _aside(ckpt, a.dest, pid))
+            os.rename(_incoming(ckpt, a.dest, pid), ckpt / a.dest)
         for a in todo:
-            committed.artefacts[Manifest.key(1, a.name)] = a.record
+            committed.artefacts[a.key] = a.record
         committed.save(ckpt / MANIFEST_FILE)
     except BaseException as e:
         with contextlib.suppress(OSError):
@@ -331,16 +428,18 @@ def commit(accepted: list[Accepted], repo: Path, committed: Manifest) -> None:
             raise WriteFailed(e.errno, f"{ckpt}: {e.strerror or e} while applying results; nothing applied") from e
         raise
     for a in todo:
-        shutil.rmtree(_aside(ckpt, a.name, pid), ignore_errors=True)
+        shutil.rmtree(_aside(ckpt, a.dest, pid), ignore_errors=True)
     journal.unlink(missing_ok=True)
 
 
 def _summary(a: Accepted) -> str:
     rec, ev = a.record, a.record.get("eval") or {}
     if not a.new:
-        return f"stage1/{a.name}: already applied (iteration {rec['iterations']}); nothing changed"
-    return (f"stage1/{a.name}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s, "
-            + (f"success {ev['success_rate']:.1%}, MPJPE {ev['mpjpe_m']:.3f} m" if ev else "no eval")
+        return f"{a.key}: already applied (iteration {rec['iterations']}); nothing changed"
+    parts_note = f", {len(a.installed) - 1 - ('eval.json' in a.installed)} parts" if a.installed else ""
+    return (f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, "
+            + (f"success {ev['success_rate']:.1%}" + (f", MPJPE {ev['mpjpe_m']:.3f} m" if "mpjpe_m" in ev else "")
+               if ev else "no eval")
             + (" (at goal)" if rec["at_goal"] else "") + f"; logs in {a.logs}")  # fmt: skip
 
 
@@ -362,9 +461,9 @@ def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] 
         for i, (folder, logs) in enumerate(zip(folders, logs_dirs, strict=True)):
             logs = logs or repo / "runs" / "pipeline"
             for a in validate_folder(Path(folder), committed, Path(scratch) / str(i), logs):
-                twin = next((b for b in accepted if b.name == a.name), None)
+                twin = next((b for b in accepted if b.key == a.key), None)
                 if twin is not None:
-                    raise ResultError(f"{a.archive}: stage1/{a.name} is also in {twin.archive}; one result per expert")
+                    raise ResultError(f"{a.archive}: {a.key} is also in {twin.archive}; one result per artefact")
                 accepted.append(a)
         commit(accepted, repo, committed)
         for a in accepted:
@@ -374,7 +473,7 @@ def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] 
                     if member in LOG_MEMBERS or TB_MEMBER.fullmatch(member):
                         shutil.copyfile(path, a.logs / member)
     if not accepted:
-        notes.append(f"no stage1_<expert>.tar.gz in {', '.join(map(str, folders))}; nothing applied")
+        notes.append(f"no stage<k>_<name>.tar.gz in {', '.join(map(str, folders))}; nothing applied")
     return notes + [_summary(a) for a in accepted]
 
 
