@@ -6,8 +6,9 @@ first call that can start training calls :func:`start`: it launches one pipeline
 SIGTERM at their default action (a call's shell may have started us with SIGINT ignored), so they keep
 training after the call returns and several experts share the GPU. Every later call only runs
 :func:`collect`: wait up to N seconds (or until every runner has finished), then copy the newest snapshot of
-each runner into the call's output folder, one tar per expert (``hold_<expert>.tar``: its ``MANIFEST.json``,
-its archive, its log) plus ``hold.log``. ``unpack_hold`` validates such a folder and applies it to
+each runner into the call's output folder, one tar per runner (``hold_<name>.tar``: its ``MANIFEST.json``,
+its archive, its log; a Stage-II/III runner's state parts as separate files beside it) plus ``hold.log``. A
+runner trains an expert, or (``experts`` naming ``stage2`` or a Stage-III task) Stage II or that task. ``unpack_hold`` validates such a folder and applies it to
 ``checkpoints/`` in one transaction (``chip.pipeline.results``).
 
 Files under ``hold_dir`` (default ``/tmp/chip_hold``): ``hold.json`` (start, deadline, runners and their
@@ -49,6 +50,17 @@ class HoldConfig:
     corpus: Path | None = None  # the host's corpus, checked against ``corpus_hash`` before anything starts
     corpus_hash: str = ""  # ``chip.motion.fingerprint`` of the corpus the hold must train on ("" = not checked)
     python: str = sys.executable
+
+
+PART_FILE = re.compile(r"stage[23]_.+\.state\.pt\.part\d{3}")  # a Stage-II/III state's part (chip.pipeline.runner)
+
+
+def step_key(runner: str) -> str:
+    """The plan key a runner named ``runner`` trains: an expert, ``stage2``, or a Stage-III task."""
+    from chip.pipeline.plan import STAGE3_TASKS
+
+    return "stage2/stage2" if runner == "stage2" else f"stage3/{runner}" if runner in STAGE3_TASKS \
+        else f"stage1/{runner}"  # fmt: skip
 
 
 def _default_signals() -> None:
@@ -106,7 +118,7 @@ def start(cfg: HoldConfig) -> dict:
         if budget < cfg.min_budget_s:
             raise RuntimeError(f"only {budget:.0f} s left before the hold's deadline: nothing started for {e}")
         env = dict(os.environ, **(cfg.env or {}))
-        env.update(ONLY=f"stage1/{e}", OUT=str(out), WORK=str(cfg.hold_dir / "work"), BUDGET_S=f"{budget:.0f}")
+        env.update(ONLY=step_key(e), OUT=str(out), WORK=str(cfg.hold_dir / "work"), BUDGET_S=f"{budget:.0f}")
         log = open(cfg.hold_dir / f"runner_{e}.log", "ab")
         proc = subprocess.Popen([cfg.python, str(cfg.repo / "scripts" / "gpu" / "pipeline.py"), "run"],
                                 cwd=cfg.repo, env=env, stdout=log, stderr=subprocess.STDOUT,
@@ -163,11 +175,13 @@ def train_progress(log: Path, tail_bytes: int = 65536) -> dict[str, float]:
     return got
 
 
-def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> list[str]:
+def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0, names: tuple[str, ...] = ()) -> list[str]:
     """Wait up to ``wait_s`` (less once every runner has finished), then pack the newest snapshots into ``out``.
 
     Returns the lines written to ``out/hold.log``. At most ``MAX_FILES`` files, each ≤ 16 MB, ≤ 64 MB together;
-    what does not fit is named in the log, never silently dropped.
+    a Stage-II/III runner's parts travel as separate files beside its tar, and a runner whose tar and parts do
+    not fit together is left out whole and named in the log (``names``: collect only these runners, so a later
+    call brings it).
     """
     hold_path = hold_dir / HOLD_FILE
     if not hold_path.is_file():
@@ -182,16 +196,23 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
     lines = [f"hold: {now - info['t0']:.0f} s since the first call, deadline in {info['deadline'] - now:.0f} s; "
              f"running: {', '.join(sorted(alive)) or 'none'}"]  # fmt: skip
     total, total_sps = 0, 0.0
+    used = 1  # hold.log
     for e, r in info["runners"].items():
+        if names and e not in names:
+            continue
         src = Path(r["out"])
-        names = sorted(src.iterdir()) if src.is_dir() else []
-        members = [p for p in names if p.is_file() and not p.name.startswith(".")]  # not a write's temp file
+        found = sorted(src.iterdir()) if src.is_dir() else []
+        files = [p for p in found if p.is_file() and not p.name.startswith(".")]  # not a write's temp file
+        part_files = [p for p in files if PART_FILE.fullmatch(p.name)]
+        members = [p for p in files if p not in part_files]
         if not any(p.name.endswith(".tar.gz") for p in members):
             lines.append(f"{e}: no snapshot yet" + ("" if e in alive else " and its runner has ended"))
         if not members:
             continue
-        if len(list(out.glob("hold_*.tar"))) + 2 > MAX_FILES:  # + hold.log
-            lines.append(f"{e}: not packed, {MAX_FILES} files is all a call brings back")
+        part_bytes = sum(p.stat().st_size for p in part_files)
+        if used + 1 + len(part_files) > MAX_FILES:
+            lines.append(f"{e}: not packed, its tar and {len(part_files)} parts do not fit the {MAX_FILES} files a "
+                         f"call brings back; a later collect with NAMES={e} brings it")  # fmt: skip
             continue
         target = out / f"hold_{e}.tar"
         with tempfile.NamedTemporaryFile(dir=out, delete=False, suffix=".tmp") as tmp:
@@ -202,17 +223,26 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0) -> li
                 if runner_log.is_file():
                     tar.add(runner_log, arcname="runner.log")
         size = Path(tmp.name).stat().st_size
-        if size > MAX_FILE_BYTES or total + size > MAX_TOTAL_BYTES:
+        big = [p.name for p in part_files if p.stat().st_size > MAX_FILE_BYTES]
+        if size > MAX_FILE_BYTES or big or total + size + part_bytes > MAX_TOTAL_BYTES:
             os.unlink(tmp.name)
-            lines.append(f"{e}: snapshot of {size / 2**20:.1f} MB does not fit what a call brings back; not packed")
+            lines.append(f"{e}: snapshot of {(size + part_bytes) / 2**20:.1f} MB ({len(part_files)} parts) does not "
+                         f"fit what a call brings back; not packed (a later collect with NAMES={e} brings it)")
             continue
+        for p in part_files:  # the parts first: a tar in out always has its parts beside it
+            data = p.read_bytes()
+            with tempfile.NamedTemporaryFile(dir=out, delete=False, suffix=".tmp") as ptmp:
+                ptmp.write(data)
+            os.replace(ptmp.name, out / p.name)
         os.replace(tmp.name, target)
-        total += size
+        total += size + part_bytes
+        used += 1 + len(part_files)
         newest = max((p.stat().st_mtime for p in members), default=now)
         prog = train_progress(hold_dir / "work" / f"train_{e}.log")
         total_sps += prog.get("steps_per_s", 0.0) if e in alive else 0.0
         lines.append(f"{e}: {'running' if e in alive else 'finished'}, snapshot {now - newest:.0f} s old, "
-                     f"{size / 2**20:.1f} MB; " + ", ".join(f"{k} {v:g}" for k, v in prog.items()))  # fmt: skip
+                     f"{(size + part_bytes) / 2**20:.1f} MB" + (f" with {len(part_files)} parts" if part_files else "")
+                     + "; " + ", ".join(f"{k} {v:g}" for k, v in prog.items()))  # fmt: skip
     if total_sps:
         lines.append(f"env steps/s of the running experts together: {total_sps:.0f}")
     try:
@@ -230,7 +260,8 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     """Bring every ``hold_<expert>.tar`` of a collect into ``repo/checkpoints``: all tars validated, then applied in
     one transaction (``chip.pipeline.results``); each tar's runner and pipeline logs go to ``runs/pipeline``."""
     from chip.motion.categories import EXPERTS
-    from chip.pipeline.results import ResultError, apply_results, extract_flat
+    from chip.pipeline.plan import STAGE3_TASKS
+    from chip.pipeline.results import ResultError, apply_results, extract_flat, open_regular
 
     def allowed(member: str) -> bool:  # the archives' names are checked by apply_results
         return member in ("MANIFEST.json", *HOLD_LOGS) or (member.startswith("stage") and member.endswith(".tar.gz"))
@@ -242,12 +273,18 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     with tempfile.TemporaryDirectory(prefix="chip_hold_") as d:
         for t in tars:
             name = t.name[len("hold_"):-len(".tar")]
-            if name not in EXPERTS:
-                raise ResultError(f"{t}: tar name: expected hold_<expert>.tar with <expert> one of {sorted(EXPERTS)}")
+            if name not in (*EXPERTS, "stage2", *STAGE3_TASKS):
+                raise ResultError(f"{t}: tar name: expected hold_<name>.tar with <name> one of {sorted(EXPERTS)}, "
+                                  f"stage2 or one of {list(STAGE3_TASKS)}")  # fmt: skip
             got = extract_flat(t, Path(d) / name, allowed, gz=False)
             if "MANIFEST.json" not in got:
                 lines.append(f"{name}: no MANIFEST.json in {t.name}; skipped")
                 continue
+            prefix = "stage2_stage2." if name == "stage2" else f"stage3_{name}." if name in STAGE3_TASKS else None
+            for p in sorted(folder.iterdir()) if prefix else []:  # its parts lie beside the tars; checked by apply
+                if PART_FILE.fullmatch(p.name) and p.name.startswith(prefix):
+                    with open_regular(p, MAX_FILE_BYTES) as f:
+                        (Path(d) / name / p.name).write_bytes(f.read())
             folders.append(Path(d) / name)
             logs.append(repo / "runs" / "pipeline" / f"hold_{name}")
         lines += apply_results(folders, repo, logs) if folders else []

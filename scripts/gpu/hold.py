@@ -10,7 +10,10 @@ END_MARGIN_S (150), CORPUS (the host's corpus; its content hash is checked again
 and against its own stats.json), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` written by the first call sets the hold's start),
 and passes the runner's own (CORPUS, RESTART, EVAL_RESERVE_S, NUM_ENVS, CHIP_COMMIT, ...) through. Without
 EXPERTS, every Stage-I step of the plan is trained, except a committed policy without a resumable state that
-RESTART does not name (the runner would skip it anyway).
+RESTART does not name (the runner would skip it anyway); when the plan has no Stage-I step left (every expert
+at goal or capped), its next step: ``stage2`` or a Stage-III task. STEPS (e.g. ``stage2`` or ``navigation,
+relocation``) names Stage-II/III runners explicitly. ``collect`` reads NAMES: collect only these runners (a
+runner whose tar and parts did not fit an earlier call is named in that call's hold.log).
 """
 
 from __future__ import annotations
@@ -35,7 +38,10 @@ def default_experts() -> tuple[str, ...]:
     manifest = Manifest.load(REPO / "checkpoints" / MANIFEST_FILE)
     restart = _keys("RESTART")
     chosen = []
-    for s in plan(manifest)[0]:
+    steps = plan(manifest)[0]
+    if steps and all(s.stage != 1 for s in steps):  # every expert at goal or capped: the next Stage-II/III step
+        return ("stage2",) if steps[0].stage == 2 else (steps[0].name,)
+    for s in steps:
         if s.stage != 1:
             continue
         files = (manifest.get(1, s.name) or {}).get("files", {})
@@ -51,7 +57,7 @@ def main(argv: list[str]) -> int:
     env = os.environ.get
     hold_dir = Path(env("HOLD_DIR", "/tmp/chip_hold"))
     if argv[:1] == ["start"] and len(argv) == 1:
-        experts = _keys("EXPERTS") or default_experts()
+        experts = _keys("STEPS") or _keys("EXPERTS") or default_experts()
         corpus = env("CORPUS")
         cfg = HoldConfig(repo=REPO, hold_dir=hold_dir, experts=experts, hold_s=float(env("HOLD_S", "1800")),
                          end_margin_s=float(env("END_MARGIN_S", "150")), corpus=Path(corpus) if corpus else None,
@@ -66,7 +72,7 @@ def main(argv: list[str]) -> int:
             print(f"hold: {e} runner pid {r['pid']}, budget {r['budget_s']} s, snapshots in {r['out']}")
         return 0
     if argv[:1] == ["collect"] and len(argv) == 2:
-        for line in collect(hold_dir, Path(env("OUT", "/tmp/out")), float(argv[1])):
+        for line in collect(hold_dir, Path(env("OUT", "/tmp/out")), float(argv[1]), names=_keys("NAMES")):
             print(line)
         return 0
     if argv[:1] == ["unpack"] and len(argv) == 2:
