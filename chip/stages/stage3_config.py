@@ -33,6 +33,7 @@ class Stage3Config:
     run_dir: str | None = None  # default runs/stage3/<task>/<timestamp>; with resume: the checkpoint's directory
     resume: str | None = None  # a stage-3 model_*.pt: continues its run (π_φ, critic, optimizer, iteration)
     save_interval: int = 50
+    allow_unseen_objects: bool = False  # true: post-train on env.objects the prior never saw (warned, recorded)
     env: TaskEnvConfig = field(default_factory=TaskEnvConfig)
     ppo: PostTrainingConfig = field(default_factory=PostTrainingConfig)
     critic: TaskCriticConfig = field(default_factory=TaskCriticConfig)
