@@ -36,7 +36,7 @@ def filled_buffer(gen: torch.Generator) -> DistillationBuffer:
         obs = centres[skill] + 0.05 * torch.randn(N, OBS, generator=gen)
         prop = torch.randn(N, HIST, PROP, generator=gen)
         goal = torch.nn.functional.one_hot(skill, 10).float()
-        buf.add(obs, prop, {"human_goal": goal}, torch.ones(N, 1, dtype=torch.bool), actions[skill])
+        buf.add(obs, prop, {"human_goal": goal}, torch.ones(N, 1, dtype=torch.bool), actions[skill], skill)
     return buf
 
 

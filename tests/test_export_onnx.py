@@ -173,7 +173,8 @@ def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     prior = tiny_skill_policy(0)
     proprio = {"proprio": {"terms": ["base_ang_vel", "joint_pos"], "size": P}}
     p2 = save_stage2(d / "s2.pt", prior.student, prior.head, BPS(), ContextSchema(), proprio, ["locomotion"],
-                     {"corpus": "none", "env": {"action_scale": 0.25, "decimation": 4}}, 3)  # fmt: skip
+                     {"corpus": "none", "env": {"action_scale": 0.25, "decimation": 4}}, 3,
+                     trained_modalities=dict.fromkeys(ContextSchema().names, 1), trained_objects={})  # fmt: skip
     critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
     pi_phi = tiny_skill_policy(9)
     alg = PostTraining(prior.head, critic, PostTrainingConfig(), type(prior)(pi_phi.head, prior.student, ContextSchema()))

@@ -154,7 +154,7 @@ def stage2_run(tmp_path_factory):
         for _ in range(3):  # training-mode passes: k-means++ init, EMA updates
             student.loss(o_e.repeat(4, 1) + 0.3 * torch.randn(16, o_e.shape[-1]), prop.repeat(4, 1), torch.zeros(16, 29))
         stage2.save(run / f"model_{it}.pt", student.eval(), prior.eval(), bps, schema, env.obs_schema, TEACHERS,
-                    config, it)  # fmt: skip
+                    config, it, trained_modalities=dict.fromkeys(schema.names, 1), trained_objects={})  # fmt: skip
         student.train()
     w = SummaryWriter(str(run))
     for it, (ppl, used) in enumerate([(7.5, 8.0), (5.25, 6.0)]):

@@ -35,7 +35,15 @@ def tiny_stage2_checkpoint(directory: Path) -> Path:
                                          d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
     directory.mkdir(parents=True, exist_ok=True)
     return save_stage2(directory / "model_0.pt", student, prior, BPS(), schema,
-                       {"proprio": {"terms": ["proprio"], "size": 96}}, ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+                       {"proprio": {"terms": ["proprio"], "size": 96}}, ["locomotion"], {"corpus": "none"}, 0,
+                       **all_trained(schema))  # fmt: skip
+
+
+def all_trained(schema: ContextSchema) -> dict:
+    """``trained_modalities`` / ``trained_objects`` of a prior that saw every modality and object category."""
+    from chip.motion.categories import CATEGORY_OBJECT
+
+    return {"trained_modalities": dict.fromkeys(schema.names, 1), "trained_objects": dict.fromkeys(CATEGORY_OBJECT, 1)}
 
 
 @pytest.fixture(scope="module")

@@ -106,7 +106,8 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
 
     policy = tiny()
     p2 = save_stage2(tmp_path / "s2.pt", policy.student, policy.head, BPS(), SCHEMA,
-                     {"proprio": {"terms": ["proprio"], "size": P}}, ["locomotion"], {"corpus": "none"}, 0)  # fmt: skip
+                     {"proprio": {"terms": ["proprio"], "size": P}}, ["locomotion"], {"corpus": "none"}, 0,
+                     trained_modalities=dict.fromkeys(SCHEMA.names, 1), trained_objects={})  # fmt: skip
     from_s2 = SkillTokenPolicy.from_checkpoint(p2)
     ctx, avail = random_context()
     hist = torch.randn(N, H, P)

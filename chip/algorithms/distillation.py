@@ -9,6 +9,10 @@ Choices where the paper is silent (docs/stage2.md): one joint phase, the prior's
 student's tokens, detached, so the prior never shapes the codebook; teacher forcing: each env executes the
 teacher's action with probability β_k = max(0, 1 − k / K_tf) at iteration k, else the student's (per env and
 step), and every state is labelled by the teacher either way.
+
+What the prior trained on is counted from the δ it is fed: ``trained_modalities`` (M,) samples with δ_m = 1,
+``trained_categories`` (C,) samples per clip category with δ_bps or δ_prox = 1 (its object seen); Stage II saves
+them, Stage III masks or refuses what stayed at 0.
 """
 
 from __future__ import annotations
@@ -18,6 +22,10 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+
+from chip.motion.categories import CATEGORIES
+
+OBJECT_MODALITIES = ("bps", "prox")  # the object's shape inputs: a sample with one of them has seen its object
 
 
 @dataclass
@@ -35,7 +43,8 @@ class DistillationConfig:
 
 
 class DistillationBuffer:
-    """Fixed (T, N, ...) tensors of one rollout: student input o^E, s^prop history, context, δ, teacher action."""
+    """Fixed (T, N, ...) tensors of one rollout: student input o^E, s^prop history, context, δ, teacher action,
+    and each sample's clip category (``chip.motion.categories`` id)."""
 
     def __init__(self, horizon: int, num_envs: int, obs_dim: int, history: int, prop_dim: int,
                  context_shapes: dict[str, tuple[int, ...]], num_modalities: int, action_dim: int,
@@ -46,9 +55,10 @@ class DistillationBuffer:
         self.context = {k: torch.zeros(t, n, *s, **f) for k, s in context_shapes.items()}
         self.avail = torch.zeros(t, n, num_modalities, dtype=torch.bool, **f)
         self.teacher_action = torch.zeros(t, n, action_dim, **f)
+        self.category = torch.zeros(t, n, dtype=torch.long, **f)
         self.horizon, self.step = horizon, 0
 
-    def add(self, obs, prop_hist, context: dict[str, torch.Tensor], avail, teacher_action) -> None:
+    def add(self, obs, prop_hist, context: dict[str, torch.Tensor], avail, teacher_action, category) -> None:
         if self.step >= self.horizon:
             raise RuntimeError(f"DistillationBuffer is full ({self.horizon} steps); call clear() after update()")
         i = self.step
@@ -58,6 +68,7 @@ class DistillationBuffer:
             v[i].copy_(context[k])
         self.avail[i].copy_(avail)
         self.teacher_action[i].copy_(teacher_action)
+        self.category[i].copy_(category)
         self.step += 1
 
     def clear(self) -> None:
@@ -67,7 +78,8 @@ class DistillationBuffer:
         """Shuffled mini-batches over the filled steps; every sample exactly once per epoch."""
         flat = lambda x: x[: self.step].flatten(0, 1)  # noqa: E731
         data = {"obs": flat(self.obs), "prop_hist": flat(self.prop_hist), "avail": flat(self.avail),
-                "teacher_action": flat(self.teacher_action), "context": {k: flat(v) for k, v in self.context.items()}}  # fmt: skip
+                "teacher_action": flat(self.teacher_action), "category": flat(self.category),
+                "context": {k: flat(v) for k, v in self.context.items()}}  # fmt: skip
         total = data["obs"].shape[0]
         for _ in range(epochs):
             perm = torch.randperm(total, device=data["obs"].device, generator=generator)
@@ -90,6 +102,10 @@ class Distillation:
         self.student, self.prior, self.cfg = student, prior, cfg
         params = list(student.parameters()) + list(prior.parameters())
         self.optimizer = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        names = prior.schema.names
+        self.trained_modalities = torch.zeros(len(names), dtype=torch.long)  # (M,) samples fed with δ_m = 1
+        self.trained_categories = torch.zeros(len(CATEGORIES), dtype=torch.long)  # (C,) samples with δ_bps|δ_prox
+        self._object_index = [names.index(m) for m in OBJECT_MODALITIES if m in names]
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, prop: torch.Tensor, teacher_action: torch.Tensor, iteration: int,
@@ -108,11 +124,13 @@ class Distillation:
     def update(self, buffer: DistillationBuffer, generator: torch.Generator | None = None) -> dict[str, float]:
         """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics (means over the
         mini-batches), plus ``perplexity_iteration`` / ``codes_used_iteration`` of the code histogram summed over
-        all of the iteration's mini-batches (not bounded by the mini-batch size as the per-batch means are)."""
+        all of the iteration's mini-batches (not bounded by the mini-batch size as the per-batch means are). Adds the
+        δ the prior was fed to ``trained_modalities`` / ``trained_categories`` (each sample once, not per epoch)."""
         self.student.train()
         self.prior.train()
         sums: dict[str, torch.Tensor] = {}  # on the device: one host sync per update, not per mini-batch
         counts: torch.Tensor | None = None  # (K,) codes of every mini-batch sample
+        seen_m = seen_c = 0  # (M,), (C,) samples fed with δ_m = 1 / with their object, summed over the epochs
         n = 0
         for mb in buffer.minibatches(self.cfg.minibatch_size, self.cfg.num_learning_epochs, generator):
             prop = mb["prop_hist"][:, -1]
@@ -120,7 +138,11 @@ class Distillation:
             codes = self.student.codes(mb["obs"])  # (B,) detached targets
             batch_counts = torch.bincount(codes, minlength=self.prior.cfg.n_codes).float()
             counts = batch_counts if counts is None else counts + batch_counts
-            logits = self.prior(mb["prop_hist"], mb["context"], mb["avail"])
+            avail = mb["avail"]  # (B, M) the δ the prior reads (its own modality dropout comes on top)
+            logits = self.prior(mb["prop_hist"], mb["context"], avail)
+            seen_m = seen_m + avail.sum(0)
+            has_object = avail[:, self._object_index].any(-1)  # (B,) False without bps/prox in the schema
+            seen_c = seen_c + torch.bincount(mb["category"][has_object], minlength=len(CATEGORIES))
             prior_loss = nn.functional.cross_entropy(logits, codes)
             loss = vq_loss + self.cfg.prior_weight * prior_loss
             self.optimizer.zero_grad()
@@ -138,6 +160,9 @@ class Distillation:
         buffer.clear()
         if not sums:
             return {}
+        epochs = self.cfg.num_learning_epochs  # every sample is in exactly one mini-batch per epoch
+        self.trained_modalities += (seen_m // epochs).cpu()
+        self.trained_categories += (seen_c // epochs).cpu()
         p = counts / counts.sum()  # (K,)
         entropy = -(p * torch.log(p.clamp(min=1e-30))).sum()  # 0 · log 0 = 0
         names = [*sums, "perplexity_iteration", "codes_used_iteration"]

@@ -44,6 +44,24 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
     return student.eval(), prior.eval(), bps, schema
 
 
+TRAINED_FIELDS = ("trained_modalities", "trained_objects")  # what Stage II fed the prior (chip.stages.stage2)
+
+
+def trained_record(ckpt: dict, source: str = "checkpoint") -> tuple[dict[str, int], dict[str, int]]:
+    """(``trained_modalities`` {modality: samples}, ``trained_objects`` {object category: samples}) of a Stage-II
+    or Stage-III checkpoint dict; one written before these fields is refused (``CheckpointError``, one line)."""
+    if any(f not in ckpt for f in TRAINED_FIELDS):
+        raise CheckpointError(f"{source}: the Stage-II checkpoint predates the field 'trained_modalities' (what the "
+                              "prior trained on); distil it again with train.py stage=2")  # fmt: skip
+    return dict(ckpt["trained_modalities"]), dict(ckpt["trained_objects"])
+
+
+def untrained_modalities(ckpt: dict, schema: ContextSchema, source: str = "checkpoint") -> tuple[str, ...]:
+    """The modalities of ``schema`` that no Stage-II sample carried (count 0 or absent from the record)."""
+    trained = trained_record(ckpt, source)[0]
+    return tuple(m for m in schema.names if int(trained.get(m, 0)) <= 0)
+
+
 def sample_tokens(logits: torch.Tensor, temperature: float, generator: torch.Generator | None = None) -> torch.Tensor:
     """Tokens (N,) of code logits (N, K): a sample of softmax(logits / temperature); ``temperature`` <= 0 = argmax."""
     if temperature <= 0:

@@ -6,6 +6,7 @@ post-trains. One call of ``act(obs)``:
     s^prop history (N, H, P) ← obs["proprio_history"] (N, H·P), oldest frame first
     context {modality: (N, ...)}, δ (N, M) ← obs["context"] (N, C + M)   (``unpack_context``)
     logits (N, K) = head(history, context, δ)        (CFG logits of the head when ``guidance_weight`` > 0)
+    (δ_m forced to 0 for the ``masked`` modalities: those the Stage-II prior never trained)
     token (N,) ~ softmax(logits / temperature)         (argmax when ``temperature`` <= 0)
     action u (N, 29) = D_ψ(s^prop_t, e_token)          (the current frame; the env maps u to PD targets)
 
@@ -24,7 +25,13 @@ from chip.context import BPS, ContextSchema
 from chip.context.packing import unpack_context
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
 from chip.models.student import VQStudent
-from chip.policies.skill import STAGE2_KIND, decode_current, load_stage2_models, sample_tokens
+from chip.policies.skill import (
+    STAGE2_KIND,
+    decode_current,
+    load_stage2_models,
+    sample_tokens,
+    untrained_modalities,
+)
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, written_kind
 
 STAGE3_KIND = "chip.stage3"  # = chip.stages.stage3.CHECKPOINT_KIND (stages sit above policies)
@@ -45,12 +52,18 @@ class SkillTokenPolicy(nn.Module):
     obs_groups = (HISTORY_GROUP, CONTEXT_GROUP)
 
     def __init__(self, head: InteractionPrior, student: VQStudent, schema: ContextSchema, bps: BPS | None = None,
-                 temperature: float = 0.05, guidance_weight: float = 0.0) -> None:  # fmt: skip
+                 temperature: float = 0.05, guidance_weight: float = 0.0,
+                 masked: tuple[str, ...] = ()) -> None:  # fmt: skip
         super().__init__()
         self.head = head.eval()  # eval: its s^prop normaliser frozen, modality dropout off (also while training)
         self.student = student.eval().requires_grad_(False)
         self.schema, self.bps = schema, bps
         self.temperature, self.guidance_weight = float(temperature), float(guidance_weight)
+        unknown = [m for m in masked if m not in schema.names]
+        if unknown:
+            raise ValueError(f"masked modalities {unknown} are not in the schema {list(schema.names)}")
+        self.masked = tuple(masked)
+        self._keep = torch.tensor([m not in masked for m in schema.names])  # (M,) on the device of the first call
 
     @property
     def history(self) -> int:
@@ -62,12 +75,19 @@ class SkillTokenPolicy(nn.Module):
 
     # ---------------------------------------------------------------- building blocks
     def inputs(self, obs) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
-        """(history (N, H, P), context {modality: (N, ...)}, δ (N, M) bool) of the observation groups."""
+        """(history (N, H, P), context {modality: (N, ...)}, δ (N, M) bool) of the observation groups; a
+        ``masked`` modality has δ = 0 and a zero input (what every caller, PPO and its CFG reference too, reads)."""
         flat = obs[HISTORY_GROUP]  # (N, H·P)
         if flat.shape[-1] != self.history * self.prop_dim:
             raise ValueError(f"obs[{HISTORY_GROUP!r}] has width {flat.shape[-1]}; the token head reads "
                              f"{self.history} frames of {self.prop_dim}")  # fmt: skip
-        return token_head_inputs(obs, self.schema, self.history)
+        hist, ctx, avail = token_head_inputs(obs, self.schema, self.history)
+        if not self.masked:
+            return hist, ctx, avail
+        if self._keep.device != avail.device:
+            self._keep = self._keep.to(avail.device)
+        ctx = {k: torch.zeros_like(v) if k in self.masked else v for k, v in ctx.items()}
+        return hist, ctx, avail & self._keep
 
     def logits(self, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
         """(N, K) token logits; classifier-free guided (``cfg_logits``) when ``guidance_weight`` > 0."""
@@ -91,13 +111,14 @@ class SkillTokenPolicy(nn.Module):
 
     # ---------------------------------------------------------------- loading
     @classmethod
-    def from_state(cls, ckpt: dict, device: str = "cpu", **kwargs) -> SkillTokenPolicy:
-        """The policy of a loaded checkpoint dict: a Stage-III one (head = π_φ) or a Stage-II one (head = p_θ)."""
+    def from_state(cls, ckpt: dict, device: str = "cpu", source: str = "checkpoint", **kwargs) -> SkillTokenPolicy:
+        """The policy of a loaded checkpoint dict: a Stage-III one (head = π_φ) or a Stage-II one (head = p_θ),
+        the modalities Stage II never trained masked (``untrained_modalities``; ``source`` names it in errors)."""
         student, prior, bps, schema = load_stage2_models(ckpt, device)
         head = prior
         if ckpt.get("kind") == STAGE3_KIND:
             head = load_token_head(ckpt, "policy_state_dict").to(device).eval()
-        return cls(head, student, schema, bps, **kwargs)
+        return cls(head, student, schema, bps, masked=untrained_modalities(ckpt, schema, source), **kwargs)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", **kwargs) -> SkillTokenPolicy:
@@ -107,7 +128,7 @@ class SkillTokenPolicy(nn.Module):
         if kind not in (STAGE2_KIND, STAGE3_KIND):
             raise CheckpointError(f"checkpoint {path} is of kind {kind!r}; a skill-token policy loads "
                                   f"{STAGE3_KIND!r} or {STAGE2_KIND!r}")  # fmt: skip
-        return cls.from_state(load_checkpoint(path, kind, map_location=device), device, **kwargs)
+        return cls.from_state(load_checkpoint(path, kind, map_location=device), device, str(path), **kwargs)
 
 
 def load_token_head(ckpt: dict, key: str) -> InteractionPrior:

@@ -27,14 +27,14 @@ from chip.algorithms.distillation import (
 )
 from chip.context import BPS, ContextSchema
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
-from chip.envs.tracking.context import context_schema
+from chip.envs.tracking.context import category_modalities, context_schema
 from chip.envs.tracking.env import TrackingEnv
 from chip.eval.distillation import per_category, prior_accuracy, prior_alone, student_vs_teacher, summarize
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
 from chip.motion.categories import EXPERTS, expert_categories
 from chip.policies import ExpertMixture
-from chip.policies.skill import StudentPolicy, load_stage2_models, student_input
+from chip.policies.skill import StudentPolicy, load_stage2_models, student_input, trained_record
 from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy, token_head_inputs
 from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
 from chip.stages.run_control import (
@@ -119,6 +119,46 @@ def check_expert_coverage(corpus: str, experts_dir: str, teachers: tuple[str, ..
     print(f"[stage2] not distilled (no teacher): categories {left} (experts {need})")
 
 
+def untrained_without(teachers: tuple[str, ...]) -> tuple[list[str], list[str], list[str]]:
+    """(experts not distilled, modalities and object categories that only their categories provide): what no
+    Stage-II sample will carry (``chip.envs.tracking.context.category_modalities``; text comes from the corpus)."""
+    from chip.motion.categories import CATEGORY_OBJECT
+
+    missing = [e for e in EXPERTS if e not in teachers]
+    taught = [c for t in teachers for c in expert_categories(t)]
+    left = [c for e in missing for c in expert_categories(e)]
+    have = {m for c in taught for m in category_modalities(c)}
+    modalities = sorted({m for c in left for m in category_modalities(c)} - have)
+    return missing, modalities, [c for c in left if c in CATEGORY_OBJECT]
+
+
+def announce_untrained(teachers: tuple[str, ...]) -> None:
+    """One line, before training, naming what stays untrained because experts are missing (nothing if none)."""
+    missing, modalities, objects = untrained_without(teachers)
+    if missing:
+        print(f"[stage2] experts {missing} not distilled: modalities {modalities} and object categories {objects} "
+              "get no Stage-II sample and stay untrained (Stage III masks them, or refuses a task that needs them)")
+
+
+def trained_counts(alg: Distillation, schema: ContextSchema) -> dict[str, dict[str, int]]:
+    """The checkpoint's record of what the prior was fed: ``trained_modalities`` {modality: samples with δ = 1},
+    ``trained_objects`` {object category: samples with its BPS/proximity available}."""
+    from chip.motion.categories import CATEGORIES, CATEGORY_OBJECT
+
+    per_cat = dict(zip(CATEGORIES, alg.trained_categories.tolist(), strict=True))
+    return {"trained_modalities": dict(zip(schema.names, alg.trained_modalities.tolist(), strict=True)),
+            "trained_objects": {c: per_cat[c] for c in CATEGORY_OBJECT}}  # fmt: skip
+
+
+def restore_counts(alg: Distillation, ckpt: dict, schema: ContextSchema) -> None:
+    """A resume continues the checkpoint's counts (``trained_record`` refused one without them at load)."""
+    from chip.motion.categories import CATEGORIES
+
+    modalities, objects = trained_record(ckpt)
+    alg.trained_modalities = torch.tensor([int(modalities.get(m, 0)) for m in schema.names])
+    alg.trained_categories = torch.tensor([int(objects.get(c, 0)) for c in CATEGORIES])
+
+
 def experts_root(experts_dir: str) -> Path:
     root = Path(experts_dir)
     return root if root.is_absolute() or root.exists() else REPO_ROOT / experts_dir
@@ -180,7 +220,8 @@ def collect_step(env, mixture: ExpertMixture, alg: Distillation, buffer: Distill
     o_e = student_input(obs)
     hist, ctx, avail = token_head_inputs(obs, alg.prior.schema, alg.prior.cfg.history)
     teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
-    buffer.add(o_e, hist, ctx, avail, teacher_action)  # the label is the teacher's, whoever acts
+    category = env.lib.clip_category[env.clip_ids]  # (N,) what the prior's object inputs were of
+    buffer.add(o_e, hist, ctx, avail, teacher_action, category)  # the label is the teacher's, whoever acts
     return env.step(alg.act(o_e, obs["proprio"], teacher_action, iteration))[0]
 
 
@@ -194,14 +235,18 @@ def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tup
 
 
 def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int,
-         optimizer: torch.optim.Optimizer | None = None) -> Path:  # fmt: skip
-    """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs, and
-    the optimizer state (for ``resume``)."""
+         optimizer: torch.optim.Optimizer | None = None, *, trained_modalities: dict[str, int],
+         trained_objects: dict[str, int]) -> Path:  # fmt: skip
+    """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs, the
+    optimizer state (for ``resume``) and what the prior trained on (``trained_counts``; ``text_trained`` is
+    derived from it)."""
     state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
              "bps_state_dict": bps.state_dict(), "context_schema": schema.to_dict(),
              "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict(),
              "obs_schema": obs_schema, "teachers": list(teachers),
-             "text_trained": "text" in schema.names}  # fmt: skip
+             "trained_modalities": {m: int(trained_modalities.get(m, 0)) for m in schema.names},
+             "trained_objects": {c: int(v) for c, v in trained_objects.items()},
+             "text_trained": int(trained_modalities.get("text", 0)) > 0}  # fmt: skip
     if optimizer is not None:
         state["optimizer_state_dict"] = optimizer.state_dict()
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
@@ -243,10 +288,13 @@ def train(cfg: DictConfig) -> Path:
     if ckpt is not None and "optimizer_state_dict" not in ckpt:
         raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
                               "start a new run, or pass it to eval instead")  # fmt: skip
+    if ckpt is not None:
+        trained_record(ckpt, str(cfg.resume))  # one written before the counts: refused before anything is built
     teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
     if ckpt is None:
         check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers),
                               bool(cfg.allow_missing_experts))  # fmt: skip
+    announce_untrained(teachers)
     if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
     if ckpt is not None:
@@ -291,6 +339,7 @@ def train(cfg: DictConfig) -> Path:
     alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
     start_it = 0
     if ckpt is not None:
+        restore_counts(alg, ckpt, schema)
         alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
@@ -323,7 +372,7 @@ def train(cfg: DictConfig) -> Path:
 
     def checkpoint(it: int) -> Path:
         return save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers, run_config,
-                    it, alg.optimizer)  # fmt: skip
+                    it, alg.optimizer, **trained_counts(alg, schema))  # fmt: skip
 
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
         clean_stale_tmp(run_dir)
@@ -353,7 +402,9 @@ def train(cfg: DictConfig) -> Path:
             raise TrainingInterrupted(signal_number(e), path) from None
         finally:
             writer.close()
-    print(f"[stage2] done; checkpoint {path}")
+    counts = trained_counts(alg, schema)
+    print(f"[stage2] done; checkpoint {path}; samples per modality {counts['trained_modalities']}, per object "
+          f"category {counts['trained_objects']}")  # fmt: skip
     return path
 
 

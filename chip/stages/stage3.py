@@ -29,7 +29,7 @@ from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
-from chip.policies.skill import STAGE2_KIND, load_stage2_models
+from chip.policies.skill import STAGE2_KIND, load_stage2_models, trained_record, untrained_modalities
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import (
     GracefulInterrupt,
@@ -105,6 +105,46 @@ def text_enabled(task: str, requested: bool | None, schema, text_trained: bool) 
     return bool(requested)
 
 
+def check_modalities(ckpt2: dict, schema, task_cfg: TaskConfig, source: str) -> tuple[str, ...]:
+    """The modalities Stage II never trained (``untrained_modalities``: Stage III masks them, δ = 0, for π_φ, the
+    CFG reference and the KL), said in one line; one the task requires (``task_cfg.required_modalities``) or
+    the schema lacks is a ``ConfigError`` line instead."""
+    untrained = untrained_modalities(ckpt2, schema, source)
+    bad = [m for m in task_cfg.required_modalities if m in untrained or m not in schema.names]
+    if bad:
+        raise ConfigError(f"task_cfg.required_modalities: the Stage-II prior of {source} never trained {bad} "
+                          f"(trained_modalities {trained_record(ckpt2, source)[0]}); distil with the experts that "
+                          "provide them, or drop them from task_cfg.required_modalities")  # fmt: skip
+    if untrained:
+        print(f"[stage3] modalities {list(untrained)} have no Stage-II sample in {source}: masked (δ = 0) for the "
+              "policy, the CFG reference and the KL")  # fmt: skip
+    return untrained
+
+
+def unseen_objects(task: str, objects, ckpt2: dict, source: str) -> list[str]:
+    """``objects`` (asset ids) of an object task whose category no Stage-II sample saw through BPS/proximity
+    (``trained_objects`` count 0); none for a task without objects."""
+    from chip.motion.categories import OBJECT_CATEGORY
+
+    if not task_class(task).uses_objects:
+        return []
+    seen = trained_record(ckpt2, source)[1]
+    return [o for o in objects if int(seen.get(OBJECT_CATEGORY.get(o, o), 0)) <= 0]
+
+
+def check_objects(task: str, objects, ckpt2: dict, allow: bool, source: str) -> list[str]:
+    """``unseen_objects``: a ``ConfigError`` line naming them, or with ``allow`` one warning line; returns them."""
+    unseen = unseen_objects(task, objects, ckpt2, source)
+    if unseen and not allow:
+        raise ConfigError(f"env.objects: the Stage-II prior of {source} never saw objects {unseen} (trained_objects "
+                          f"{trained_record(ckpt2, source)[1]}); pass env.objects=[...] without them, or "
+                          "allow_unseen_objects=true")  # fmt: skip
+    if unseen:
+        print(f"[stage3] warning: allow_unseen_objects=true: task {task} samples objects {unseen} that the Stage-II "
+              "prior never saw (recorded as unseen_objects in the run config and checkpoint)")  # fmt: skip
+    return unseen
+
+
 def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
     """(4, D) prompt embeddings when the relocation phase uses text (``env.text`` resolved by ``text_enabled``)."""
     if not env_cfg.text or "text" not in schema.names:
@@ -152,11 +192,15 @@ def train(cfg: DictConfig) -> Path:
     # the checkpoint's post-trained weights
     ckpt2 = ckpt if ckpt is not None else load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND,
                                                              map_location=device)  # fmt: skip
+    source = str(cfg.resume or cfg.prior_checkpoint)
     student, prior, bps, schema = load_stage2_models(ckpt2, device)
-    head = copy.deepcopy(prior) if ckpt is None else load_token_head(ckpt, "policy_state_dict").to(device)
-    policy = SkillTokenPolicy(head, student, schema, bps)
+    masked = check_modalities(ckpt2, schema, task_cfg, source)
     env_cfg = env_config(cfg.env)
-    env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, bool(ckpt2.get("text_trained", False)))
+    unseen = check_objects(cfg.task, env_cfg.objects, ckpt2, bool(cfg.allow_unseen_objects), source)
+    run_config["stage2_coverage"] = {"masked_modalities": list(masked), "unseen_objects": unseen}
+    head = copy.deepcopy(prior) if ckpt is None else load_token_head(ckpt, "policy_state_dict").to(device)
+    policy = SkillTokenPolicy(head, student, schema, bps, masked=masked)
+    env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, "text" not in masked)
     run_config["env"]["text"] = env_cfg.text
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
@@ -198,7 +242,8 @@ def train(cfg: DictConfig) -> Path:
         return logs, time.time() - start
 
     def checkpoint(it: int) -> Path:
-        return save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it)
+        return save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it,
+                    unseen_objects=unseen)  # fmt: skip
 
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
         clean_stale_tmp(run_dir)
@@ -238,13 +283,16 @@ def train(cfg: DictConfig) -> Path:
 
 
 def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
-         iteration: int) -> Path:  # fmt: skip
-    """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts;
-    ``SkillTokenPolicy.from_checkpoint`` rebuilds the policy from it alone."""
+         iteration: int, unseen_objects: list[str] | tuple[str, ...] = ()) -> Path:  # fmt: skip
+    """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts and
+    what Stage II trained on (``trained_modalities`` / ``trained_objects``: the masking is rebuilt from them),
+    ``unseen_objects`` accepted by ``allow_unseen_objects``; ``SkillTokenPolicy.from_checkpoint`` rebuilds the
+    policy from it alone."""
     stage2 = {k: ckpt2[k] for k in STAGE2_KEYS}  # the frozen parts, in the current schema layout (the prior's)
     stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
+    modalities, objects = trained_record(ckpt2, str(run_config.get("prior_checkpoint")))
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
-             "text_trained": bool(ckpt2.get("text_trained", False)),
+             "trained_modalities": modalities, "trained_objects": objects, "unseen_objects": list(unseen_objects),
              "stage2_checkpoint": str(upgrade_stage3_config(run_config).get("prior_checkpoint"))}  # fmt: skip
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
@@ -280,7 +328,8 @@ def evaluate(cfg: DictConfig) -> dict:
     knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
     if cfg.checkpoint:
         ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
-        policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), f"CHIP (post-trained on {ckpt['task']})"
+        policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.checkpoint), **knobs)  # untrained: masked
+        label = f"CHIP (post-trained on {ckpt['task']})"
         saved = upgrade_stage3_config(ckpt["config"])
         env_node = dict(saved.get("env", {}))
         task_node = dict(saved.get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
@@ -289,15 +338,21 @@ def evaluate(cfg: DictConfig) -> dict:
         prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
     else:
         ckpt = load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
-        policy, label = SkillTokenPolicy.from_state(ckpt, device, **knobs), "Pretrained prior only"
+        policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.prior_checkpoint), **knobs)
+        label = "Pretrained prior only"
         env_node, task_node, prompts = {}, {}, None
         out_dir = Path(cfg.prior_checkpoint).resolve().parent
     task_node.update(OmegaConf.to_container(cfg.task_cfg) if cfg.get("task_cfg") else {})
     task_cfg = typed_task_config(cfg.task, task_node)
     schema = policy.schema
+    source = str(cfg.checkpoint or cfg.prior_checkpoint)
+    check_modalities(ckpt, schema, task_cfg, source)  # the same masking as ``policy.masked``, said in one line
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
-    trained_text = bool(ckpt.get("text_trained", False)) or prompts is not None
+    unseen = unseen_objects(cfg.task, env_cfg.objects, ckpt, source)  # eval measures them: said, reported
+    if unseen:
+        print(f"[stage3] warning: eval samples objects {unseen} that the Stage-II prior never saw")
+    trained_text = "text" not in policy.masked
     if cfg.checkpoint and cfg.text is None:  # as trained: the checkpoint's prompts, if any
         env_cfg.text = prompts is not None and task_class(cfg.task).uses_objects
     else:
@@ -334,6 +389,7 @@ def evaluate(cfg: DictConfig) -> dict:
     report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label,
               "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
               "guidance_weight": knobs["guidance_weight"], "episode_length_s": env.cfg.episode_length_s,
+              "masked_modalities": list(policy.masked), "unseen_objects": unseen,
               "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
               "episodes": rows}  # fmt: skip
     if video is not None:

@@ -8,3 +8,4 @@ task_cfg:
   table_column: "Scene Nav."
   report_collisions: true
   nav_distance: [1.5, 3.0]
+  required_modalities: []  # e.g. [height]: refuse a Stage-II prior that never trained one (else masked)

@@ -10,3 +10,4 @@ task_cfg:
   reloc_distance: [1.0, 2.0]
   reloc_start_gap: [0.3, 0.8]
   reach_margin: 0.45
+  required_modalities: []  # e.g. [height]: refuse a Stage-II prior that never trained one (else masked)

@@ -26,8 +26,16 @@ class TaskConfig:
     terminations: dict[str, TermConfig] = field(default_factory=dict)
     table_column: str = ""  # its column group in the paper's Table 1 (the eval's markdown row)
     report_collisions: bool = True  # the table shows Coll. (tasks whose success needs walking among furniture)
+    # context modalities the task refuses to run without: Stage III refuses a prior that never trained one of
+    # them (any other untrained modality is masked, δ = 0, with one line; chip.stages.stage3)
+    required_modalities: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        from chip.context.schema import MODALITIES
+
+        bad = [m for m in self.required_modalities if m not in MODALITIES]
+        if bad:
+            raise ValueError(f"task_cfg.required_modalities: {bad} are not modalities; expected some of {MODALITIES}")
         if not self.episode_length_s > 0:
             raise ValueError(f"task_cfg.episode_length_s={self.episode_length_s}: expected > 0 seconds")
         if not self.hold_s >= 0:

@@ -19,7 +19,14 @@ import torch
 from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import GOAL_HUMAN, GOAL_NONE, GOAL_OBJECT, ContextObserver
 from chip.context.packing import context_width, pack_context
-from chip.motion.categories import CATEGORY_TABLE
+from chip.motion.categories import CATEGORY_TABLE, get_category
+
+
+def category_modalities(category: str) -> tuple[str, ...]:
+    """The modalities ``ClipContext`` gives (δ = 1) clips of ``category``: height in a scene; bps, prox and the
+    object goal with an object, else the human goal (text: per clip, from the corpus's embeddings, not listed)."""
+    c = get_category(category)
+    return (("height",) if c.scene else ()) + (("bps", "prox", "object_goal") if c.object_asset else ("human_goal",))
 
 
 def context_schema(lib) -> ContextSchema:
