@@ -52,7 +52,8 @@ stage = int(args["stage"])
 it = load_checkpoint(args["checkpoint"], f"chip.stage{stage}")["iteration"]
 if stage == 2:
     a = {"success_rate": 0.8, "mpjpe_m": 0.05}
-    rep = {"iteration": it, "tracking": {"student": {"all": a}, "teacher": {"all": {"success_rate": 0.9, "mpjpe_m": 0.04}},
+    t = {"success_rate": 0.9, "mpjpe_m": 0.04}
+    rep = {"iteration": it, "tracking": {"student": {"all": a}, "teacher": {"all": t},
            "student_vs_teacher": {"all": {"success_ratio": 0.89, "mpjpe_ratio": 1.25, "meets_goal": False}}}}
 else:
     rep = {"task": args["task"], "split": "train", "protocol": "quick",

@@ -209,7 +209,8 @@ def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int, nam
     for i, rec_part in enumerate(idx["parts"]):
         pn = rec_part["name"]
         if not re.fullmatch(re.escape(stem) + r"\.part\d{3}", pn):
-            raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts[{i}].name' is {pn!r}, not {stem}.partNNN")
+            raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts[{i}].name' is {pn!r}, "
+                              f"not {stem}.partNNN")  # fmt: skip
         src = archive.parent / pn
         if not os.path.lexists(src):
             raise ResultError(f"{src}: missing (part {i + 1} of {n} of {archive.name}); refused")
