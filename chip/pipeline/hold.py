@@ -8,8 +8,9 @@ training after the call returns and several experts share the GPU. Every later c
 :func:`collect`: wait up to N seconds (or until every runner has finished), then copy the newest snapshot of
 each runner into the call's output folder, one tar per runner (``hold_<name>.tar``: its ``MANIFEST.json``,
 its archive, its log; a Stage-II/III runner's state parts as separate files beside it) plus ``hold.log``. A
-runner trains an expert, or (``experts`` naming ``stage2`` or a Stage-III task) Stage II or that task. ``unpack_hold`` validates such a folder and applies it to
-``checkpoints/`` in one transaction (``chip.pipeline.results``).
+runner trains an expert, or (``experts`` naming ``stage2`` or a Stage-III task) Stage II or that task.
+``unpack_hold`` validates such a folder and applies it to ``checkpoints/`` in one transaction
+(``chip.pipeline.results``).
 
 Files under ``hold_dir`` (default ``/tmp/chip_hold``): ``hold.json`` (start, deadline, runners and their
 pids), ``out/<expert>/`` (each runner's ``$OUT``), ``work/`` (their shared ``$WORK``), ``runner_<expert>.log``.
