@@ -117,6 +117,29 @@ def test_unwritable_targets_are_one_line(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- Stage I
+def test_a_run_landing_between_the_check_and_the_lock_is_not_overwritten(tmp_path, corpus, monkeypatch):
+    """Two fresh runs into one run_dir started together: the second to take the lock re-checks under it."""
+    import chip.stages.stage1 as stage1
+    from chip.utils.checkpoint import refuse_existing_run
+
+    run_dir = tmp_path / "run"
+    calls = []
+
+    def racing_check(d, *a, **k):  # the first (unlocked) check passes, then the other run saves its model_0.pt
+        calls.append(d)
+        if len(calls) == 1:
+            refuse_existing_run(d, *a, **k)
+            Path(d).mkdir(parents=True, exist_ok=True)
+            (Path(d) / "model_0.pt").write_bytes(b"the other run's checkpoint")
+            return
+        refuse_existing_run(d, *a, **k)
+
+    monkeypatch.setattr(stage1, "refuse_existing_run", racing_check)
+    with pytest.raises(OutputExists, match="already holds a run"):
+        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=1"), "train")
+    assert (run_dir / "model_0.pt").read_bytes() == b"the other run's checkpoint" and len(calls) == 2
+
+
 def test_fresh_run_into_a_run_dir_with_a_run_is_refused(tmp_path, corpus):
     run_dir = tmp_path / "run"
     run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=1"), "train")

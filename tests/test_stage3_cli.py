@@ -227,3 +227,32 @@ def test_a_saved_config_of_the_old_field_names_is_upgraded():
                    "env": {"split": "train"}, "seed": 1}  # fmt: skip
     assert old["prior"] == "a.pt" and old["ppo"]["cfg_weight"] == 2.0
     assert upgrade_stage3_config(new) == new
+
+
+def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(stage2_checkpoint, tmp_path,
+                                                                               monkeypatch):  # fmt: skip
+    """Two fresh Stage-III runs into one run_dir: the one that takes the lock second re-checks under it."""
+    from hydra import compose, initialize_config_dir
+
+    import chip.stages.stage3 as stage3
+    from chip import CONFIGS_DIR
+    from chip.stages import run
+    from chip.stages.stage3_config import register_stage3_configs
+    from chip.utils.checkpoint import OutputExists, refuse_existing_run
+
+    register_stage3_configs()
+    run_dir, calls = tmp_path / "run", []
+
+    def racing_check(d, *a, **k):  # the unlocked check passes, then the other run writes its model_0.pt
+        calls.append(d)
+        refuse_existing_run(d, *a, **k)
+        if len(calls) == 1:
+            Path(d).mkdir(parents=True, exist_ok=True)
+            (Path(d) / "model_0.pt").write_bytes(b"the other run's checkpoint")
+
+    monkeypatch.setattr(stage3, "refuse_existing_run", racing_check)
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        with pytest.raises(OutputExists, match="already holds a run"):
+            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
+                                                                f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
+    assert (run_dir / "model_0.pt").read_bytes() == b"the other run's checkpoint" and len(calls) == 2

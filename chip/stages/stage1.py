@@ -360,6 +360,8 @@ def train(cfg: DictConfig) -> Path:
     # an interrupt before the runner: nothing saved
     with distributed.process_group(device, info), interrupt_handler() as prev_sigterm, lock:
         if info.is_main:
+            if ckpt is None:  # again under the lock: a run started beside this one may have written since
+                refuse_existing_run(run_dir)
             clean_stale_tmp(run_dir)
         return _train_locked(cfg, device, ckpt, run_dir if info.is_main else None, prev_sigterm, info)
 

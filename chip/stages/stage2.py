@@ -375,6 +375,8 @@ def train(cfg: DictConfig) -> Path:
                     it, alg.optimizer, **trained_counts(alg, schema))  # fmt: skip
 
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
+        if ckpt is None:  # again under the lock: a run started beside this one may have written since
+            refuse_existing_run(run_dir)
         clean_stale_tmp(run_dir)
         record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
         writer = SummaryWriter(str(run_dir))
