@@ -20,7 +20,7 @@ import pytest
 from chip.pipeline.hold import HoldConfig, collect, running, start, unpack_hold
 from chip.pipeline.manifest import Manifest
 from chip.utils.checkpoint import load_checkpoint
-from tests.test_pipeline import FAKE_EVAL, FAKE_TRAIN
+from tests.test_pipeline import FAKE_TRAIN, fake_repo  # noqa: F401 (a fixture)
 
 ROOT = Path(__file__).resolve().parents[1]
 # the stand-in stage without a SIGINT handler of its own: it stops on SIGINT only where SIGINT is at its default
@@ -31,14 +31,11 @@ FAKE_TRAIN_DEFAULT_SIGINT = FAKE_TRAIN.replace("signal.signal(signal.SIGINT, on_
 
 
 @pytest.fixture()
-def hold_repo(tmp_path):
-    repo = tmp_path / "repo"
-    (repo / "scripts").mkdir(parents=True)
-    (repo / "checkpoints").mkdir()
-    (repo / "scripts" / "train.py").write_text(textwrap.dedent(FAKE_TRAIN_DEFAULT_SIGINT))
-    (repo / "scripts" / "eval.py").write_text(textwrap.dedent(FAKE_EVAL))
-    (repo / "scripts" / "gpu").symlink_to(ROOT / "scripts" / "gpu")  # the real runner CLI, run from this repo
-    return repo
+def hold_repo(fake_repo):  # noqa: F811 (the fixture imported above)
+    """test_pipeline's stand-in repo, with the stage that has no SIGINT handler and the real runner CLI."""
+    (fake_repo / "scripts" / "train.py").write_text(textwrap.dedent(FAKE_TRAIN_DEFAULT_SIGINT))
+    (fake_repo / "scripts" / "gpu").symlink_to(ROOT / "scripts" / "gpu")  # run from this repo
+    return fake_repo
 
 
 def hold_env() -> dict[str, str]:

@@ -132,7 +132,8 @@ class Stage1Step:
         self.log_path = cfg.work / f"train_{step.name}.log"
         self.eval_path = cfg.work / f"eval_{step.name}.json"
         self.state_path = cfg.work / f"state_{step.name}.pt"
-        self.archive = cfg.out / archive_name(1, step.name)
+        self.archive = cfg.out / archive_name(step.stage, step.name)
+        self.record_path = cfg.work / f"record_{step.name}.json"
         self.packed_model: Path | None = None
         self.kind = STAGE1_KIND
 
@@ -152,22 +153,29 @@ class Stage1Step:
         own manifest record (``record.json``): a kill between the two writes leaves an archive newer than the
         manifest, and ``chip.pipeline.results`` takes the archive's record, which describes exactly what it holds."""
         model = newest_model(self.run_dir)
-        if model is not None and model != self.packed_model:
-            compact_state(model, self.state_path, STAGE1_KIND)
+        if model is not None and model != self.packed_model and self.pack_state(model):
             self.packed_model = model
         if self.packed_model is None:
             return
         rec = self.record(t0, it0, cmd, report, partial, train_seconds)
-        record_path = self.cfg.work / f"record_{self.step.name}.json"
-        record_path.write_text(json.dumps(rec, indent=1) + "\n")
-        files = {"policy.pt": self.run_dir / "policy.pt", "state.pt": self.state_path, "train.log": self.log_path,
-                 "config_history.yaml": self.run_dir / "config_history.yaml", RECORD_FILE: record_path}  # fmt: skip
+        self.record_path.write_text(json.dumps(rec, indent=1) + "\n")
+        files = {**self.state_members(), "train.log": self.log_path, RECORD_FILE: self.record_path,
+                 "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
         if report is not None:
             files["eval.json"] = self.eval_path
         if not partial:
             files.update({f"tb_{p.name}": p for p in self.run_dir.glob("events.out.tfevents.*")})
         pack(self.archive, files)
         self.manifest.save(self.cfg.out / MANIFEST_FILE)
+
+    def pack_state(self, model: Path) -> bool:
+        """Turn the newest full checkpoint into what the archive carries; False when it cannot be packed."""
+        compact_state(model, self.state_path, STAGE1_KIND)
+        return True
+
+    def state_members(self) -> dict[str, Path]:
+        """Archive members of the packed state."""
+        return {"policy.pt": self.run_dir / "policy.pt", "state.pt": self.state_path}
 
     def run(self, train_s: float) -> None:
         c, e = self.cfg, self.step.key
@@ -346,6 +354,7 @@ class PartsStep(Stage1Step):
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.state_path = cfg.work / self.stem
         self.parts_dir = cfg.work / f"parts_{self.stem}"
+        self.record_path = cfg.work / f"record_{self.stem}.json"
         self.index: Path | None = None  # of the packed state
         self.dropped = ["optimizer moments"]
 
@@ -411,27 +420,13 @@ class PartsStep(Stage1Step):
         self.dropped = dropped
         return True
 
-    def snapshot(self, t0: float, it0: int, cmd: list[str], report: dict | None = None, partial: bool = True,
-                 train_seconds: float | None = None) -> None:  # fmt: skip
-        """Split the newest state into ``out``, then pack the archive (record, index, eval, logs), then the
-        manifest (each write atomic; a kill between the parts and the archive leaves parts the archive's index
-        does not name, refused by unpack: the previous collect is the result)."""
-        model = newest_model(self.run_dir)
-        if model is not None and model != self.packed_model and self.split_state(model):
-            self.packed_model = model
-        if self.packed_model is None:
-            return
-        rec = self.record(t0, it0, cmd, report, partial, train_seconds)
-        record_path = self.cfg.work / f"record_{self.stem}.json"
-        record_path.write_text(json.dumps(rec, indent=1) + "\n")
-        files = {INDEX_MEMBER: self.index, "train.log": self.log_path, RECORD_FILE: record_path,
-                 "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
-        if report is not None:
-            files["eval.json"] = self.eval_path
-        if not partial:
-            files.update({f"tb_{p.name}": p for p in self.run_dir.glob("events.out.tfevents.*")})
-        pack(self.cfg.out / archive_name(self.step.stage, self.step.name), files)
-        self.manifest.save(self.cfg.out / MANIFEST_FILE)
+    def pack_state(self, model: Path) -> bool:
+        """Split the newest state into ``out`` before the archive is packed (a kill between the parts and the
+        archive leaves parts the archive's index does not name, refused by unpack: the previous collect stands)."""
+        return self.split_state(model)
+
+    def state_members(self) -> dict[str, Path]:
+        return {INDEX_MEMBER: self.index}
 
     def run(self, train_s: float) -> None:
         self.prior_path = self.prior() if self.step.stage == 3 else None
