@@ -192,3 +192,17 @@ def test_finite_runaway_world_is_a_runaway_failure_of_that_world_only(test_world
     counts = sim.failure_counts
     assert counts["runaway"] == 1 and counts["nonfinite"] == 0
     assert float(sim.qvel[0].abs().max()) == 0.0  # sent home
+
+
+def test_the_c_mujoco_backend_never_loads_warp(test_world):
+    """``chip.sim`` resolves its backends lazily: a C-MuJoCo simulator steps without importing warp."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from chip.sim import WorldConfig, build_world, make_simulator; "
+            "sim = make_simulator(build_world(WorldConfig()), 2, backend='mujoco'); sim.step(); "
+            "assert type(sim).__name__ == 'MujocoSimulator'; "
+            "print(sorted(m for m in sys.modules if m == 'warp' or m.startswith('mujoco_warp')))")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

@@ -1,20 +1,24 @@
 """Batched simulation of the G1 with objects and furniture (see ``simulator`` for the contract).
 
 Backends: ``Simulator`` (MuJoCo-Warp; GPU, the reference) and ``MujocoSimulator`` (C MuJoCo; CPU), chosen by
-``make_simulator(..., backend="auto"|"warp"|"mujoco")``.
+``make_simulator(..., backend="auto"|"warp"|"mujoco")``. Neither backend is imported until it is used: the
+names below resolve on first access (``__getattr__``), so a C-MuJoCo run never loads warp.
 """
 
-import os as _os
-
-import warp as _wp
-
 from chip.sim.backends import BACKENDS, make_simulator, resolve_backend
+from chip.sim.base import resolve_device
 from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
-from chip.sim.mujoco_backend import MujocoSimulator
-from chip.sim.simulator import Simulator, resolve_device
 
-if not _os.environ.get("CHIP_WARP_VERBOSE"):
-    _wp.config.log_level = _wp.LOG_WARNING  # no per-module compile chatter
+_LAZY = {"Simulator": "chip.sim.simulator", "MujocoSimulator": "chip.sim.mujoco_backend"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'chip.sim' has no attribute {name!r}")
+
 
 __all__ = [
     "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "Simulator", "resolve_device",

@@ -10,6 +10,8 @@ full contact buffer (fixed per-world buffers ``nconmax``/``njmax``).
 
 from __future__ import annotations
 
+import os
+
 import mujoco
 import mujoco_warp as mjw
 import numpy as np
@@ -20,6 +22,9 @@ from chip.robot import g1
 from chip.sim import kernels
 from chip.sim.base import FAILURE_KINDS, SOLVER_LIMIT_NAMES, SimulatorBase, resolve_device
 from chip.sim.builder import World
+
+if not os.environ.get("CHIP_WARP_VERBOSE"):
+    wp.config.log_level = wp.LOG_WARNING  # no per-module compile chatter
 
 # solver limits: not failures (the step is still usable), counted per world and step instead of printed
 SOLVER_LIMITS = dict(zip(SOLVER_LIMIT_NAMES, (mjw.OverflowType.ITERATIONS, mjw.OverflowType.LS_ITERATIONS)))

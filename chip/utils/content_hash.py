@@ -48,13 +48,6 @@ def content_hash(state: dict) -> str:
     return h.hexdigest()
 
 
-def with_content_hash(state: dict, kind: str, iteration: int, config: dict) -> dict:
-    """``state`` plus its hash, computed over what ``save_checkpoint`` will store (state + kind, iteration,
-    config)."""
-    full = {**state, "kind": kind, "iteration": int(iteration), "config": config}
-    return {**state, CONTENT_HASH_KEY: content_hash(full)}
-
-
 def verify_content_hash(ckpt: dict, path) -> bool:
     """True when the checkpoint's hash matches its content, False when it carries none (written before hashes);
     raises ``ContentHashError`` naming ``path`` on a mismatch."""
