@@ -201,9 +201,10 @@ def decode_tokens(ckpt: dict, student, tokens: list[int], args: dict, out_dir: P
     import torch
     from tqdm import tqdm
 
+    from chip.envs.stand import stand_env
     from chip.eval import skills
 
-    env = skills.stand_env(ckpt["config"].get("env", {}), len(tokens), args["decode_s"], args["seed"])
+    env = stand_env(ckpt["config"].get("env", {}), len(tokens), args["decode_s"], args["seed"])
     steps = max(1, round(args["decode_s"] / env.dt))
     frame_steps = sorted({round(i * steps / (args["frames"] - 1)) for i in range(args["frames"])})
     recorder, frames, render_note = None, [[] for _ in tokens], gl_note

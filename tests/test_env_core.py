@@ -113,6 +113,16 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
         Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(history_length=-1)}}), StandCommand(), 1)
 
 
+def test_an_env_without_reward_terms_rewards_zero():
+    """The stand env of ``chip.envs.stand`` (what a Stage-II token does alone) has no reward term: reward 0."""
+    from chip.envs.stand import stand_env
+
+    env = stand_env({}, num_envs=2, duration_s=0.1)
+    _, reward, dones, extras = env.step(torch.zeros(2, env.num_actions))
+    assert torch.equal(reward, torch.zeros(2)) and not dones.any()
+    assert not [k for k in extras["log"] if k.startswith("Reward/")]
+
+
 def test_unknown_term_names_the_registered_ones():
     cfg = StandEnvConfig(rewards={"base_hieght": TermConfig()})
     with pytest.raises(KeyError, match="unknown reward term 'base_hieght'.*'base_height'"):

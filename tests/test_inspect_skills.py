@@ -13,6 +13,7 @@ import pytest
 import torch
 from PIL import Image
 
+from chip.envs.stand import stand_env
 from chip.eval import skills
 from chip.models.vq import EMAQuantizer, VQConfig
 from chip.robot import g1
@@ -171,7 +172,7 @@ def test_decoding_a_token_starts_from_the_stand_and_holds_that_token(stage2_run)
 
     student = load_models(load_checkpoint(stage2_run / "model_1.pt", "chip.stage2"), "cpu")[0]
     tokens = torch.tensor([5, 2, 7])
-    env = skills.stand_env({"action_scale": 1.0}, 3, 0.1)
+    env = stand_env({"action_scale": 1.0}, 3, 0.1)
     steps = []
     rollout = skills.decode_from_stand(env, student, tokens, 5, capture=steps.append)
     assert steps == [0, 1, 2, 3, 4, 5]

@@ -78,7 +78,7 @@ def terms_for(robot: dict, ref: dict, **kw) -> tuple[dict, torch.Tensor, object]
     """The registered reward terms {name: (N,)}, r^E = Σ Δt w term (N,) and the raw errors."""
     env = stub_env(robot, ref, **kw)
     values = [t(env) for t in REWARD_TERMS]
-    total, _ = registry.weighted_sum(REWARD_TERMS, values, DT)
+    total, _ = registry.weighted_sum(REWARD_TERMS, values, DT, torch.zeros(len(values[0])))
     return {t.name: v for t, v in zip(REWARD_TERMS, values)}, total, env.command.raw_errors
 
 

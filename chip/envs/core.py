@@ -208,7 +208,8 @@ class Env:
         """Reward (N,), weighted contributions {term: (N,)}, metrics, reasons {term: (N,) bool} against ``target``."""
         self.failed = self.sim.bad_worlds | self.bad_actions
         self.command.compute_metrics(target)
-        reward, contrib = weighted_sum(self.reward_terms, [t(self) for t in self.reward_terms], self.dt)
+        reward, contrib = weighted_sum(self.reward_terms, [t(self) for t in self.reward_terms], self.dt,
+                                       torch.zeros(self.num_envs, device=self.device))
         # a failed world's kinematics are from the failed substep (NaN/garbage): no reward, finite logs
         reward = torch.where(self.failed, 0.0, torch.nan_to_num(reward))
         contrib = {k: torch.where(self.failed, 0.0, torch.nan_to_num(v)) for k, v in contrib.items()}

@@ -186,7 +186,8 @@ def obs_schema(groups: dict[str, ObservationGroup]) -> dict[str, dict]:
     return {g.name: {"terms": [t.name for t in g.terms], "size": g.size} for g in groups.values()}
 
 
-def weighted_sum(terms: list[BoundTerm], values: list[torch.Tensor], dt: float):
-    """r = Σ_k Δt w_k term_k (N,) and each contribution Δt w_k term_k (N,), keyed by term name."""
+def weighted_sum(terms: list[BoundTerm], values: list[torch.Tensor], dt: float, zeros: torch.Tensor):
+    """r = Σ_k Δt w_k term_k (N,) and each contribution Δt w_k term_k (N,), keyed by term name; ``zeros`` (N,) is
+    the reward of an env without reward terms."""
     contrib = {t.name: (dt * t.weight) * v for t, v in zip(terms, values)}
-    return torch.stack(list(contrib.values()), dim=0).sum(0), contrib
+    return (torch.stack(list(contrib.values()), dim=0).sum(0) if contrib else zeros), contrib

@@ -11,20 +11,16 @@ histograms   per motion category of each sample's clip and per context modality 
 
 Rollouts (given an env built by the caller): ``collect_codes`` steps the reference-conditioned student over clips
 and records its tokens (and the prior's argmax tokens); ``decode_from_stand`` holds one token per world from the
-G1 stand keyframe at rest (``StandCommand``) and records what the decoder D_ψ does with it. Figures: matplotlib
+G1 stand keyframe at rest (an env of ``chip.envs.stand``) and records what the decoder D_ψ does with it. Figures: matplotlib
 (Agg). ``REPORT_KIND`` is the report's ``kind``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
-
-from chip.envs.core import EnvConfig
-from chip.envs.terms import TermConfig
 
 REPORT_KIND = "chip.eval.skills"
 NO_CONTEXT = "no context"
@@ -166,60 +162,6 @@ def collect_codes(env, student, prior, input_fn, clip_ids: torch.Tensor, steps: 
                 progress(1)
     cat = lambda k: torch.cat(rows[k]).cpu() if rows[k] else None  # noqa: E731
     return {k: cat(k) for k in rows}
-
-
-class StandCommand:
-    """No reference: every world starts (and restarts after a failed world) in the G1 stand keyframe at rest."""
-
-    def world_config(self, cfg, device: str):
-        from chip.sim import WorldConfig
-
-        return WorldConfig(self_collision=cfg.self_collision)
-
-    def bind(self, env) -> None:
-        self.env, self.metrics = env, {}
-
-    def resample(self, env_ids: torch.Tensor, **args) -> dict[str, torch.Tensor]:
-        return {}  # sim.reset's defaults: the stand keyframe, zero velocity
-
-    def advance(self, dt: float) -> None:
-        pass
-
-    def next_target(self):
-        return None
-
-    def compute_metrics(self, target) -> None:
-        self.metrics = {}
-
-    def metrics_log(self) -> dict[str, torch.Tensor]:
-        return {}
-
-    def finished(self) -> torch.Tensor:
-        return torch.zeros(self.env.num_envs, dtype=torch.bool, device=self.env.device)
-
-
-@dataclass
-class StandEnvConfig(EnvConfig):
-    """The Stage-II env's core settings (action scale, decimation, ...) with s^prop as its only observation and
-    only the failed-world termination (a fall is measured, not ended)."""
-
-    sim_backend: str = "mujoco"
-    cuda_graph: bool = False
-    rewards: dict = field(default_factory=lambda: {"action_rate": TermConfig(weight=0.0)})  # the core sums ≥ 1 term
-    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig()})
-    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig()}})
-
-
-def stand_env(env_settings: dict, num_envs: int, duration_s: float, seed: int = 0):
-    """An ``Env`` of ``StandCommand`` on the CPU (C MuJoCo) with the core settings of a Stage-II run's ``env``
-    config (``action_scale``, ``decimation``, ``self_collision``); no time-out within ``duration_s``."""
-    from chip.envs.core import Env
-    from chip.envs.terms import register_builtin_terms
-
-    register_builtin_terms()
-    keep = {k: env_settings[k] for k in ("action_scale", "decimation", "self_collision") if k in env_settings}
-    cfg = StandEnvConfig(episode_length_s=duration_s + 1.0, **keep)
-    return Env(cfg, StandCommand(), num_envs, device="cpu", seed=seed)
 
 
 @torch.inference_mode()
