@@ -62,6 +62,19 @@ def resolve_device(device: str) -> str:
 class SimulatorBase:
     """``num_worlds`` copies of a ``World`` on ``device``: the parts both backends share (module docstring).
 
+    Options (keyword-only, the same for both backends):
+        decimation: physics steps per control step (4 x 0.005 s = 50 Hz control).
+        nconmax: contacts per world (MuJoCo-Warp's shared buffer holds ``nconmax * N``; None: sized from the
+            world; C MuJoCo grows its own).
+        njmax: constraint rows per world (as ``nconmax``).
+        heightmap_in_step: compute the heightmap inside every ``step()``.
+        heightmap_size / heightmap_extent: grid cells per side / side length [m] of the heightmap.
+        heightmap_objects: whether object geoms show in the heightmap (floor and scene always do); without them
+            the heightmap is computed in closed form from the furniture boxes (exact, no ray casting).
+        track_contacts: accumulate per-body contact forces every substep (``contact_forces``); with ``False``
+            only non-finite/runaway state and constraint overflow are detected.
+        use_cuda_graph: capture ``step()`` as one CUDA graph (MuJoCo-Warp on CUDA only).
+
     A backend's ``__init__`` calls ``super().__init__`` first (checks, shared settings, heightmap grid), builds
     its engine state and the ``VIEW_NAMES`` tensors, then calls ``_init_state_tensors()`` and sets
     ``_ready = True`` (from then on the views cannot be re-assigned).
@@ -75,12 +88,16 @@ class SimulatorBase:
         world: World,
         num_worlds: int,
         device: str,
-        decimation: int,
-        heightmap_in_step: bool,
-        heightmap_size: int,
-        heightmap_extent: float,
-        heightmap_objects: bool,
-        track_contacts: bool,
+        *,
+        decimation: int = 4,
+        nconmax: int | None = None,
+        njmax: int | None = None,
+        heightmap_in_step: bool = False,
+        heightmap_size: int = 16,
+        heightmap_extent: float = 1.6,
+        heightmap_objects: bool = True,
+        track_contacts: bool = True,
+        use_cuda_graph: bool = True,
     ) -> None:
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}")
@@ -91,6 +108,7 @@ class SimulatorBase:
         self.num_worlds = num_worlds
         self.device = resolve_device(device)
         self.decimation = decimation
+        self.nconmax, self.njmax, self.use_cuda_graph = nconmax, njmax, use_cuda_graph
         self.dt = decimation * world.model.opt.timestep
         self.heightmap_in_step = heightmap_in_step
         self.track_contacts = track_contacts

@@ -122,7 +122,7 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
 class MujocoSimulator(SimulatorBase):
     """``num_worlds`` copies of a ``World`` on C MuJoCo, stepped on ``nthread`` threads (CPU only).
 
-    Arguments as ``Simulator`` (``nconmax``, ``njmax`` and ``use_cuda_graph`` are accepted and unused), plus
+    Options as ``SimulatorBase``'s (``nconmax``, ``njmax`` and ``use_cuda_graph`` are accepted and unused), plus
     ``nthread``: worker threads, default all available CPUs; ``torch_threads``: torch's intra-op thread count
     to set (process-wide), default 1, None leaves it. Torch's OpenMP workers and the batch's threads compete
     for the same cores: on 2 cores at 64 envs the env ran 700 env steps/s with torch's default 2 threads and
@@ -137,17 +137,9 @@ class MujocoSimulator(SimulatorBase):
         world: World,
         num_worlds: int,
         device: str = "cpu",
-        decimation: int = 4,
-        nconmax: int | None = None,
-        njmax: int | None = None,
-        heightmap_in_step: bool = False,
-        heightmap_size: int = 16,
-        heightmap_extent: float = 1.6,
-        heightmap_objects: bool = True,
-        track_contacts: bool = True,
-        use_cuda_graph: bool = True,
         nthread: int | None = None,
         torch_threads: int | None = 1,
+        **options,
     ) -> None:
         if device != "cpu":
             raise ValueError(
@@ -156,13 +148,12 @@ class MujocoSimulator(SimulatorBase):
         nthread = available_cpus() if nthread is None else nthread
         if nthread < 1:
             raise ValueError(f"nthread must be >= 1, got {nthread}")
-        super().__init__(world, num_worlds, device, decimation, heightmap_in_step, heightmap_size, heightmap_extent,
-                         heightmap_objects, track_contacts)  # fmt: skip
+        super().__init__(world, num_worlds, device, **options)
         if torch_threads is not None:
             torch.set_num_threads(torch_threads)
         _route_warnings()
-        self.nthread, self.nconmax, self.njmax = nthread, nconmax, njmax
-        if track_contacts:
+        self.nthread = nthread
+        if self.track_contacts:
             self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(
                 world
             )

@@ -37,42 +37,17 @@ class Simulator(SimulatorBase):
         world: from ``chip.sim.builder.build_world``.
         num_worlds: batch size N.
         device: 'cpu' (warp's CPU backend; tests) or 'cuda[:N]'.
-        decimation: physics steps per control step (4 x 0.005 s = 50 Hz control).
-        nconmax: contacts per world (the shared buffer holds ``nconmax * N``).
-        njmax: constraint rows per world.
-        heightmap_in_step: ray-cast the heightmap inside every ``step()`` (captured in the graph).
-        heightmap_size / heightmap_extent: grid cells per side / side length [m] of the heightmap.
-        heightmap_objects: whether object geoms show in the heightmap (floor and scene always do); without them
-                the heightmap is computed in closed form from the furniture boxes (exact, no ray casting).
-        track_contacts: accumulate per-body contact forces every substep (``contact_forces``); the per-world
-            contact counts behind contact-overflow detection come from the same kernel, so with ``False``
-            only non-finite/runaway state and constraint overflow are detected.
-        use_cuda_graph: capture ``step()`` as one CUDA graph (GPU only).
+        options: keyword-only, ``SimulatorBase``'s (decimation, buffer sizes, heightmap, contacts, CUDA graph).
     """
 
     backend = "warp"
     _VIEW_NOTE = "a fixed buffer shared with warp (CUDA graphs keep its pointer)"
 
-    def __init__(
-        self,
-        world: World,
-        num_worlds: int,
-        device: str = "cuda",
-        decimation: int = 4,
-        nconmax: int | None = None,
-        njmax: int | None = None,
-        heightmap_in_step: bool = False,
-        heightmap_size: int = 16,
-        heightmap_extent: float = 1.6,
-        heightmap_objects: bool = True,
-        track_contacts: bool = True,
-        use_cuda_graph: bool = True,
-    ) -> None:
-        super().__init__(world, num_worlds, device, decimation, heightmap_in_step, heightmap_size, heightmap_extent,
-                         heightmap_objects, track_contacts)  # fmt: skip
+    def __init__(self, world: World, num_worlds: int, device: str = "cuda", **options) -> None:
+        super().__init__(world, num_worlds, device, **options)
         mjm = world.model
-        self.nconmax = nconmax or 24 + 8 * world.num_objects + (16 if world.num_scene_boxes else 0)
-        self.njmax = njmax or 4 * self.nconmax + 40
+        self.nconmax = self.nconmax or 24 + 8 * world.num_objects + (16 if world.num_scene_boxes else 0)
+        self.njmax = self.njmax or 4 * self.nconmax + 40
 
         mjd = mujoco.MjData(mjm)
         self._home_qpos_np = self._home_qpos(mjm)
@@ -92,7 +67,7 @@ class Simulator(SimulatorBase):
         self._make_views()
         self._graph = None
         self._kin_graph = None
-        self._use_graph = use_cuda_graph and self.device.startswith("cuda")
+        self._use_graph = self.use_cuda_graph and self.device.startswith("cuda")
         self._ready = True
 
     # ------------------------------------------------------------------ setup
