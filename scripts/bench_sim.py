@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from chip.robot import g1
-from chip.sim import MujocoSimulator, Simulator, WorldConfig, build_world
+from chip.sim import MujocoSimulator, WarpSimulator, WorldConfig, build_world
 from chip.sim.mujoco_backend import available_cpus
 
 CONFIGS = (("none", False), ("none", True), ("rays", True), ("closed_form", True))  # (heightmap, contacts)
@@ -63,7 +63,7 @@ def _targets(num_worlds: int, device: str, seed: int) -> torch.Tensor:
     return base + 0.3 * torch.randn(num_worlds, 29, generator=gen, device=device)
 
 
-def bench_raw_warp(sim: Simulator, steps: int, seed: int) -> float:
+def bench_raw_warp(sim: WarpSimulator, steps: int, seed: int) -> float:
     """Physics steps/s of bare ``mjw.step`` x decimation (graph-captured on CUDA), same model and buffers."""
     import mujoco_warp as mjw
     import warp as wp
@@ -212,7 +212,7 @@ def main() -> None:
         if not cpu or "warp" in args.backends:
             steps = args.warp_steps if cpu else args.steps
             for heightmap, contacts in CONFIGS:
-                sim = Simulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap != "none",
+                sim = WarpSimulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap != "none",
                                 heightmap_objects=heightmap == "rays", track_contacts=contacts)  # fmt: skip
                 raw = bench_raw_warp(sim, steps, seed=0)
                 env = bench_env(sim, steps, seed=0)

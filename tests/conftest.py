@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import pytest
 
-from chip.sim import Simulator, WorldConfig, build_world
+from chip.sim import WarpSimulator, WorldConfig, build_world
 
 
 class UnitBox:
@@ -31,4 +31,4 @@ def test_world():
 @pytest.fixture(scope="session")
 def sim3(test_world):
     """Three worlds of ``test_world`` on warp's CPU device (tests reset it to what they need)."""
-    return Simulator(test_world, num_worlds=3, device="cpu")
+    return WarpSimulator(test_world, num_worlds=3, device="cpu")

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from chip.robot import g1
-from chip.sim import MujocoSimulator, Simulator
+from chip.sim import MujocoSimulator, WarpSimulator
 from chip.sim.builder import CAT_FLOOR, CAT_OBJECT, CAT_SCENE
 from chip.utils.rotations import quat_apply
 
@@ -30,7 +30,7 @@ def sim3(request, sim3):  # overrides conftest's warp sim3 in this module: each 
     return sim3 if request.param == "warp" else request.getfixturevalue("mujoco_sim3")
 
 
-def _stand(sim: Simulator, z: float = 0.757) -> None:
+def _stand(sim: WarpSimulator, z: float = 0.757) -> None:
     n = sim.num_worlds
     sim.set_active_objects(None, torch.zeros(n, sim.world.num_objects, dtype=torch.bool))
     sim.set_scene(None, torch.zeros(n, 0, 3), torch.zeros(n, 0, 3), torch.zeros(n, 0))
@@ -203,10 +203,10 @@ def test_bad_inputs_raise(sim3):
 
 def test_unknown_device_raises(test_world):
     with pytest.raises(ValueError, match="unknown device"):
-        Simulator(test_world, num_worlds=1, device="tpu")
+        WarpSimulator(test_world, num_worlds=1, device="tpu")
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="no CUDA device"):
-            Simulator(test_world, num_worlds=1, device="cuda")
+            WarpSimulator(test_world, num_worlds=1, device="cuda")
 
 
 def test_solver_limits_are_counted_per_world_step_not_printed(sim3):

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from chip.robot import g1
-from chip.sim import MujocoSimulator, Simulator, make_simulator, resolve_backend
+from chip.sim import MujocoSimulator, WarpSimulator, make_simulator, resolve_backend
 from chip.sim.base import SimulatorBase
 from chip.sim.builder import CAT_OBJECT, CAT_SCENE
 
@@ -157,24 +157,24 @@ def test_backend_selection(test_world):
         MujocoSimulator(test_world, num_worlds=1, device="cuda")
     sim = make_simulator(test_world, 2, device="cpu", backend="auto", torch_threads=None)
     assert isinstance(sim, MujocoSimulator) and isinstance(sim, SimulatorBase)  # the same contract
-    assert isinstance(make_simulator(test_world, 1, device="cpu", backend="warp"), Simulator)
+    assert isinstance(make_simulator(test_world, 1, device="cpu", backend="warp"), WarpSimulator)
 
 
 def test_backends_are_siblings_over_one_base(test_world):
     """Both backends are ``SimulatorBase`` subclasses, neither inherits the other; the base's checks, view
     guard, heightmap grid and state tables are what each of them runs."""
-    assert issubclass(Simulator, SimulatorBase) and issubclass(MujocoSimulator, SimulatorBase)
-    assert not issubclass(MujocoSimulator, Simulator) and not issubclass(Simulator, MujocoSimulator)
-    sims = [Simulator(test_world, 2, device="cpu", heightmap_size=4, heightmap_extent=0.8),
+    assert issubclass(WarpSimulator, SimulatorBase) and issubclass(MujocoSimulator, SimulatorBase)
+    assert not issubclass(MujocoSimulator, WarpSimulator) and not issubclass(WarpSimulator, MujocoSimulator)
+    sims = [WarpSimulator(test_world, 2, device="cpu", heightmap_size=4, heightmap_extent=0.8),
             MujocoSimulator(test_world, 2, heightmap_size=4, heightmap_extent=0.8)]  # fmt: skip
     for sim in sims:
         np.testing.assert_allclose(sim.heightmap_grid[:4, 0], -0.3)  # cell centres (i + 0.5)·0.2 - 0.4
         np.testing.assert_allclose(sim.heightmap_grid[:4, 1], [-0.3, -0.1, 0.1, 0.3])
         assert sim.home_qpos.shape == (test_world.model.nq,) and sim.bad_worlds.shape == (2,)
-        with pytest.raises(AttributeError, match=r"Simulator.qpos is a fixed buffer"):
+        with pytest.raises(AttributeError, match=r"WarpSimulator.qpos is a fixed buffer"):
             sim.qpos = torch.zeros_like(sim.qpos)
         torch.testing.assert_close(sim.joint_pos, STAND.expand(2, -1))  # the base's reset: the home state
-    for cls in (Simulator, MujocoSimulator):
+    for cls in (WarpSimulator, MujocoSimulator):
         with pytest.raises(ValueError, match="num_worlds must be >= 1"):
             cls(test_world, 0, device="cpu")
         with pytest.raises(ValueError, match="decimation must be >= 1"):

@@ -13,7 +13,7 @@ import numpy as np
 
 
 class VideoRecorder:
-    """Renders world ``env_id`` of a ``chip.sim.Simulator`` with a camera following the pelvis.
+    """Renders world ``env_id`` of a ``chip.sim.WarpSimulator`` with a camera following the pelvis.
 
     ``ok`` is False (and ``reason`` says why) when no OpenGL backend is available (set MUJOCO_GL=egl or osmesa).
     """

@@ -1,6 +1,6 @@
 """Batched simulation of the G1 with objects and furniture (see ``simulator`` for the contract).
 
-Backends: ``Simulator`` (MuJoCo-Warp; GPU, the reference) and ``MujocoSimulator`` (C MuJoCo; CPU), chosen by
+Backends: ``WarpSimulator`` (MuJoCo-Warp; GPU, the reference) and ``MujocoSimulator`` (C MuJoCo; CPU), chosen by
 ``make_simulator(..., backend="auto"|"warp"|"mujoco")``. Neither backend is imported until it is used: the
 names below resolve on first access (``__getattr__``), so a C-MuJoCo run never loads warp.
 """
@@ -9,7 +9,7 @@ from chip.sim.backends import BACKENDS, make_simulator, resolve_backend
 from chip.sim.base import resolve_device
 from chip.sim.builder import CONTACT_CATEGORIES, World, WorldConfig, build_world
 
-_LAZY = {"Simulator": "chip.sim.simulator", "MujocoSimulator": "chip.sim.mujoco_backend"}
+_LAZY = {"WarpSimulator": "chip.sim.simulator", "MujocoSimulator": "chip.sim.mujoco_backend"}
 
 
 def __getattr__(name: str):
@@ -21,6 +21,6 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "Simulator", "resolve_device",
+    "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "WarpSimulator", "resolve_device",
     "BACKENDS", "MujocoSimulator", "make_simulator", "resolve_backend",
 ]  # fmt: skip

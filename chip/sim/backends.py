@@ -25,12 +25,12 @@ def resolve_backend(backend: str, device: str) -> tuple[str, str]:
 
 
 def make_simulator(world, num_worlds: int, device: str = "cpu", backend: str = "auto", **kwargs):
-    """A ``Simulator`` (warp) or ``MujocoSimulator`` for ``world``; ``kwargs`` as ``Simulator``."""
+    """A ``WarpSimulator`` (warp) or ``MujocoSimulator`` for ``world``; ``kwargs`` as ``WarpSimulator``."""
     name, _ = resolve_backend(backend, device)
     if name == "mujoco":
         from chip.sim.mujoco_backend import MujocoSimulator
 
         return MujocoSimulator(world, num_worlds, device=device, **kwargs)
-    from chip.sim.simulator import Simulator
+    from chip.sim.simulator import WarpSimulator
 
-    return Simulator(world, num_worlds, device=device, **kwargs)
+    return WarpSimulator(world, num_worlds, device=device, **kwargs)

@@ -1,7 +1,7 @@
 """What both simulator backends share: ``SimulatorBase`` owns the step contract below, the torch views' names
 and guards, argument checks, the heightmap grid, failure bookkeeping, ``reset``/``set_active_objects``/
 ``set_scene`` (they only write the views) and the world-frame state properties. The backends are siblings:
-``chip.sim.simulator.Simulator`` (MuJoCo-Warp, zero-copy views of warp arrays; GPU, the reference) and
+``chip.sim.simulator.WarpSimulator`` (MuJoCo-Warp, zero-copy views of warp arrays; GPU, the reference) and
 ``chip.sim.mujoco_backend.MujocoSimulator`` (C MuJoCo batch, float32 mirrors; CPU). A backend provides
 ``step``, ``_kinematics``, ``_run``, ``_heightmap_from_boxes`` and ``_heightmap_from_rays``.
 
@@ -151,7 +151,7 @@ class SimulatorBase:
     def __setattr__(self, name: str, value) -> None:
         if name in VIEW_NAMES and getattr(self, "_ready", False):
             raise AttributeError(
-                f"Simulator.{name} is {self._VIEW_NOTE}; write in place instead, "
+                f"WarpSimulator.{name} is {self._VIEW_NOTE}; write in place instead, "
                 f"e.g. sim.{name}[:] = value or sim.{name}.copy_(value)"
             )
         object.__setattr__(self, name, value)

@@ -4,7 +4,7 @@ Every world of a batch shares this model; what differs per world is set at run t
 
 * **Objects.** One free body per object asset in ``WorldConfig.objects``. A world uses any subset of them;
   the others are *parked*: pinned every physics step at a far-away hover pose where nothing can touch them
-  (see ``Simulator.set_active_objects``).
+  (see ``WarpSimulator.set_active_objects``).
 * **Furniture.** ``WorldConfig.scene_boxes`` mocap bodies, each carrying one box geom. Their poses come from
   the per-world ``mocap_pos``/``mocap_quat`` and their sizes from a per-world (batched) ``geom_size``,
   together with the derived ``geom_rbound`` and ``geom_aabb`` (collision culling reads those). Unused slots

@@ -1,4 +1,4 @@
-"""Warp kernels of the sim layer: pure functions of arrays, launched (and graph-captured) by ``Simulator``."""
+"""Warp kernels of the sim layer: pure functions of arrays, launched (and graph-captured) by ``WarpSimulator``."""
 
 from __future__ import annotations
 

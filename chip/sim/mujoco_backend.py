@@ -1,6 +1,6 @@
-"""Batched G1 simulation on C MuJoCo (``mujoco.batch.Batch``): the ``Simulator`` contract for CPU training.
+"""Batched G1 simulation on C MuJoCo (``mujoco.batch.Batch``): the ``WarpSimulator`` contract for CPU training.
 
-A sibling of the MuJoCo-Warp ``chip.sim.simulator.Simulator`` over ``chip.sim.base.SimulatorBase`` (read its
+A sibling of the MuJoCo-Warp ``chip.sim.simulator.WarpSimulator`` over ``chip.sim.base.SimulatorBase`` (read its
 step contract): the same float32 torch buffers under the same names and shapes, the same
 ``reset``/``set_active_objects``/``set_scene`` (the base's: they only write those buffers), per-world furniture and objects, per-category contact forces, the heightmap and failure
 handling. What differs is underneath:

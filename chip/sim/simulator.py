@@ -30,7 +30,7 @@ if not os.environ.get("CHIP_WARP_VERBOSE"):
 SOLVER_LIMITS = dict(zip(SOLVER_LIMIT_NAMES, (mjw.OverflowType.ITERATIONS, mjw.OverflowType.LS_ITERATIONS)))
 
 
-class Simulator(SimulatorBase):
+class WarpSimulator(SimulatorBase):
     """``num_worlds`` copies of a ``World`` stepped in parallel on ``device``.
 
     Args:
@@ -209,4 +209,4 @@ class Simulator(SimulatorBase):
         self.bad_worlds.copy_(bad)
         self._send_home(bad)
 
-__all__ = ["FAILURE_KINDS", "Simulator", "resolve_device"]
+__all__ = ["FAILURE_KINDS", "WarpSimulator", "resolve_device"]

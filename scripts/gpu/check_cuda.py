@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """GPU correctness check, run first on a fresh host (exits 1 on any mismatch):
 
-1. ``Simulator.step`` graph-captured vs eager on CUDA, and CUDA vs C MuJoCo (robot qpos after 40 physics steps);
+1. ``WarpSimulator.step`` graph-captured vs eager on CUDA, and CUDA vs C MuJoCo (robot qpos after 40 physics steps);
 2. the env's CUDA graphs vs the same functions run eagerly on the same state (rewards, terminations,
    observations): deterministic, so it must agree to float tolerance (a rollout-level comparison cannot:
    contact sums are reassociated and the divergence grows chaotically through resets);
@@ -23,10 +23,10 @@ import numpy as np
 import torch
 
 from chip.robot import g1
-from chip.sim import Simulator, WorldConfig, build_world
+from chip.sim import WarpSimulator, WorldConfig, build_world
 
 
-def run(sim: Simulator, targets: torch.Tensor, steps: int) -> torch.Tensor:
+def run(sim: WarpSimulator, targets: torch.Tensor, steps: int) -> torch.Tensor:
     sim.reset(None)
     for _ in range(steps):
         sim.ctrl.copy_(targets)
@@ -41,12 +41,12 @@ def check_sim(dev: str) -> list[str]:
     targets = torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev) + 0.1 * torch.randn(
         n, 29, generator=gen, device=dev
     )
-    graphed = run(Simulator(world, n, device=dev, use_cuda_graph=True), targets, steps)
-    eager = run(Simulator(world, n, device=dev, use_cuda_graph=False), targets, steps)
+    graphed = run(WarpSimulator(world, n, device=dev, use_cuda_graph=True), targets, steps)
+    eager = run(WarpSimulator(world, n, device=dev, use_cuda_graph=False), targets, steps)
     robot = slice(0, 36)
     d_graph = (graphed[:, robot] - eager[:, robot]).abs().max().item()
     m, d = world.model, mujoco.MjData(world.model)
-    sim = Simulator(world, 1, device=dev)
+    sim = WarpSimulator(world, 1, device=dev)
     sim.reset(None)
     d.qpos[:] = sim.qpos[0].double().cpu().numpy()
     d.ctrl[:] = targets[0].double().cpu().numpy()

@@ -1,8 +1,8 @@
 """``MotionCommand``: the reference motion the policy tracks (clip, time, objects and scene of each env).
 
 Objects: the world holds one free body per object asset of the library's clips; a world whose clip has no
-object in a world slot parks it (``Simulator.set_active_objects``). Scenes: clips with a scene run in worlds
-whose furniture slots hold that scene (``Simulator.set_scene``), set at every reset. Reference-state
+object in a world slot parks it (``WarpSimulator.set_active_objects``). Scenes: clips with a scene run in worlds
+whose furniture slots hold that scene (``WarpSimulator.set_scene``), set at every reset. Reference-state
 initialisation (RSI): new episodes start at ``library.sample`` (source weights, uniform start time).
 
 Observation slots follow the clip, not the world: observation slot k holds the clip's own k-th object
