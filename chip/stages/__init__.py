@@ -8,9 +8,12 @@ ALL_STAGES = (1, 2, 3)
 def run(cfg, mode: str):
     """Run ``mode`` ('train' or 'eval') of stage ``cfg.stage``."""
     stage = cfg.stage
-    if stage not in ALL_STAGES:
+    if stage == "baseline" or (stage == 3 and mode == "eval" and _baseline_checkpoint(cfg)):
+        # TokenHSI-/MaskedMimic-style; their eval is the Stage-III evaluator (chip.baselines.stage.evaluate)
+        from chip.baselines import stage as module
+    elif stage not in ALL_STAGES:
         raise ValueError(f"unknown stage={stage!r}; valid stages: {list(ALL_STAGES)}")
-    if stage == 3:
+    elif stage == 3:
         from chip.stages import stage3 as module
     elif stage == 2:
         from chip.stages import stage2 as module
@@ -22,6 +25,12 @@ def run(cfg, mode: str):
     if mode == "eval":
         return module.evaluate(cfg)
     raise ValueError(f"unknown mode {mode!r}; expected 'train' or 'eval'")
+
+
+def _baseline_checkpoint(cfg) -> bool:
+    from chip.baselines import baseline_method
+
+    return bool(cfg.get("checkpoint")) and baseline_method(cfg.checkpoint) is not None
 
 
 def run_cli(cfg, mode: str) -> None:

@@ -25,9 +25,10 @@ import sys
 from chip.utils.config import ConfigError, bare_argument_error
 
 STAGES = (1, 2, 3)
-STAGE_CONFIGS = {"train": {1: "train", 2: "train_stage2", 3: "train_stage3"},
+BASELINE = "baseline"  # train.py stage=baseline method=…: chip.baselines (its checkpoints: eval.py task=… checkpoint=)
+STAGE_CONFIGS = {"train": {1: "train", 2: "train_stage2", 3: "train_stage3", BASELINE: "train_baseline"},
                  "eval": {1: "eval", 2: "eval_stage2", 3: "eval_stage3"}}  # fmt: skip
-SCHEMAS = {"train": {1: "TrainConfig", 2: "Stage2Config", 3: "Stage3Config"},
+SCHEMAS = {"train": {1: "TrainConfig", 2: "Stage2Config", 3: "Stage3Config", BASELINE: "BaselineConfig"},
            "eval": {1: "EvalConfig", 2: "Stage2EvalConfig", 3: "Stage3EvalConfig"}}  # fmt: skip
 
 
@@ -60,6 +61,8 @@ def choose_stage(overrides: list) -> int:
     if "stage" not in keys:
         return 3 if "task" in keys else 1
     value = keys["stage"].value()
+    if value == BASELINE:
+        return BASELINE
     if isinstance(value, str) and value.isdigit():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int) or value not in STAGES:  # 2.0 == 2: not a stage
@@ -144,7 +147,7 @@ def run_stage(cfg, mode: str) -> None:
     from chip.stages import run_cli
 
     try:
-        if cfg.stage == 3:
+        if cfg.stage in (3, BASELINE):
             from chip.stages.stage3_config import (
                 check_rooms,  # validate_stage3_*_config's check, before loading
             )
@@ -168,6 +171,9 @@ def main(mode: str, argv: list[str] | None = None) -> None:
         stage = choose_stage(overrides)
     except ConfigError as e:
         fail(str(e))
+    if stage not in STAGE_CONFIGS[mode]:  # eval.py stage=baseline
+        fail("a baseline checkpoint is evaluated by Stage III's command: python scripts/eval.py task=TASK "
+             "checkpoint=PATH")
     config_name = STAGE_CONFIGS[mode][stage]
 
     import hydra
@@ -178,6 +184,9 @@ def main(mode: str, argv: list[str] | None = None) -> None:
 
     register_configs()
     register_stage3_configs()
+    from chip.baselines.config import register_baseline_configs
+
+    register_baseline_configs()
     from chip.stages.stage3_config import RENAMED_FIELDS
 
     if stage == 3 and (problem := renamed_field_error(overrides, RENAMED_FIELDS[mode])) is not None:
