@@ -77,3 +77,73 @@ def test_no_stage_imports_another():
         if hits := (found & stages) - {name}:
             bad[name] = sorted(hits)
     assert stages == {"stage1", "stage2", "stage3"} and not bad, bad
+
+
+def module_graph() -> dict[str, set[str]]:
+    """``{module: modules of chip it imports}`` over every file of chip/ (imports inside functions included)."""
+    mods = {".".join(p.relative_to(CHIP.parent).with_suffix("").parts).removesuffix(".__init__"): p
+            for p in CHIP.rglob("*.py")}  # fmt: skip
+    graph = {}
+    for mod, path in mods.items():
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:  # ``from pkg import submodule``: the submodule
+                names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in mods else node.module
+                         for a in node.names]  # fmt: skip
+            else:
+                continue
+            found |= {n for n in names if n in mods and n != mod and not mod.startswith(n + ".")}
+        graph[mod] = found
+    return graph
+
+
+def import_loops(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+# the loops left (issue 32 §3): the term registry imports the built-in term modules, which import its TermConfig
+KNOWN_LOOPS = [["chip.envs.common_terms", "chip.envs.terms"]]
+
+
+def test_no_new_import_loops():
+    assert import_loops(module_graph()) == KNOWN_LOOPS
+
+
+def test_the_loop_finder_sees_a_loop_through_a_function_level_import():
+    assert import_loops({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert import_loops({"a": {"b"}, "b": set()}) == []
+
+
+def test_the_module_graph_follows_submodule_imports():
+    graph = module_graph()
+    assert "chip.stages.stage2" in graph["chip.stages"]  # ``from chip.stages import stage2`` inside ``run``
+    assert "chip.envs.tasks.context" in graph["chip.envs.tasks.command"]  # a function-level import

@@ -85,6 +85,11 @@ class TaskCommand:
     def task(self) -> str:
         return self.name
 
+    @property
+    def relocating(self) -> torch.Tensor:
+        """(N,) bool: the env is in its relocation phase (its goal is the object's target)."""
+        return self.phase == RELOC
+
     # ------------------------------------------------------------------ setup
     def world_config(self, cfg, device: str):
         from chip.assets.scenes import MAX_SCENE_BOXES
@@ -155,7 +160,7 @@ class TaskCommand:
         root_pos, root_quat = sim.root_pos, sim.root_quat
         human = human_goal(root_pos, root_quat, self.nav_goal_xy())
         obj = object_goal(root_pos, root_quat, self.target)
-        return torch.where((self.phase == RELOC)[:, None], obj, human)
+        return torch.where(self.relocating[:, None], obj, human)
 
     # ------------------------------------------------------------------ command interface
     def resample(self, env_ids: torch.Tensor, scene_ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:

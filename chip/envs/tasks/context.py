@@ -13,7 +13,6 @@ import torch
 from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import ContextObserver
 from chip.context.packing import context_width, pack_context
-from chip.envs.tasks.command import RELOC
 
 PROMPTS: tuple[str, ...] = ("push the object to the target", "lift and move the object to the target",
                             "pull the object to the target", "kick the object to the target")  # fmt: skip
@@ -43,7 +42,7 @@ class TaskContext:
 
     def __call__(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         cmd, sim = self.env.command, self.env.sim
-        reloc = cmd.phase == RELOC  # (N,)
+        reloc = cmd.relocating  # (N,)
         obj = dict(object_index=None)
         if cmd.uses_objects:
             obj_pos, obj_quat = cmd.object_pose()
