@@ -148,19 +148,19 @@ def test_resume_keeps_foreign_checkpoints_history_and_honours_run_dir(tmp_path, 
     stale = r1 / f".model_7.pt.{_dead_pid()}.tmp"
     stale.write_bytes(b"partial")
 
-    last = run(config("train", *base, f"resume={r1 / 'model_1.pt'}", "max_iterations=3"), "train")
+    last = run(config("train", *base, f"resume={r1 / 'model_2.pt'}", "max_iterations=3"), "train")
     names = sorted(p.name for p in r1.glob("model_*.pt"))
-    assert names == ["model_1.pt", "model_3.pt", "model_4.pt", "model_best.pt"], names  # resumed-from + best kept
-    assert Path(last) == r1 / "model_4.pt" and Path(last).is_file()
+    assert names == ["model_1.pt", "model_2.pt", "model_4.pt", "model_5.pt", "model_best.pt"], names  # resumed-from, older + best kept
+    assert Path(last) == r1 / "model_5.pt" and Path(last).is_file()
     assert not stale.exists() and not (r1 / ".lock").exists()
     history = yaml.safe_load((r1 / "config_history.yaml").read_text())
-    assert [h["start_iteration"] for h in history] == [0, 2]
-    assert history[0]["resumed_from"] is None and history[1]["resumed_from"] == str(r1 / "model_1.pt")
-    assert yaml.safe_load((r1 / "config.yaml").read_text())["resume"] == str(r1 / "model_1.pt")
+    assert [h["start_iteration"] for h in history] == [0, 3]
+    assert history[0]["resumed_from"] is None and history[1]["resumed_from"] == str(r1 / "model_2.pt")
+    assert yaml.safe_load((r1 / "config.yaml").read_text())["resume"] == str(r1 / "model_2.pt")
 
     run(config("train", *base, f"resume={last}", f"run_dir={r2}", "max_iterations=1", "log_git_diff=false"), "train")
-    assert (r2 / "model_5.pt").is_file() and not (r1 / "model_5.pt").exists()
-    assert load_checkpoint(r2 / "model_5.pt", CHECKPOINT_KIND)["iteration"] == 5
+    assert (r2 / "model_6.pt").is_file() and not (r1 / "model_6.pt").exists()
+    assert load_checkpoint(r2 / "model_6.pt", CHECKPOINT_KIND)["iteration"] == 6
     assert not list(r2.rglob("*.diff"))  # git logging off: no diff of the working tree in the run dir
 
 

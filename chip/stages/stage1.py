@@ -60,7 +60,10 @@ from chip.utils.checkpoint import (
     load_checkpoint,
     prune_checkpoints,
     refuse_existing_run,
+    refuse_resume_overwrite,
     refuse_to_replace,
+    restore_rng_state,
+    rng_state,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
@@ -199,6 +202,7 @@ class ChipRunner(OnPolicyRunner):
         state["learning_rate"] = self.alg.learning_rate
         state["elapsed_steps"] = int(self.logger.tot_timesteps if elapsed_steps is None else elapsed_steps)
         state["world_size"] = int(self.gpu_world_size)  # informational: resume works with any number of ranks
+        state["rng_state"] = rng_state(self.env.unwrapped.generator)  # a resume continues these streams
         return state
 
     def save(self, path: str, infos: dict | None = None) -> None:
@@ -218,12 +222,21 @@ class ChipRunner(OnPolicyRunner):
         self.snapshot.mark_saved(iteration, self.last_checkpoint)
         return self.last_checkpoint
 
-    def load_checkpoint(self, ckpt: dict) -> None:
-        """Restore actor, critic (incl. normalisers), optimizer and lr; continue after its iteration."""
+    def load_checkpoint(self, ckpt: dict, learning_rate: float | None = None) -> None:
+        """Restore actor, critic (incl. normalisers), optimizer, lr and the step counter; continue after its
+        iteration. ``learning_rate``: this run's ``ppo.learning_rate``; when it differs from the one the
+        checkpoint's run was started with, it replaces the checkpoint's (possibly adapted) lr, else that lr
+        continues."""
         self.alg.load(ckpt, load_cfg=None, strict=True)
         self.alg.learning_rate = float(ckpt.get("learning_rate", self.alg.learning_rate))
+        was = _get(ckpt.get("config", {}), "ppo.learning_rate")
+        if learning_rate is not None and was is not None and float(learning_rate) != float(was):
+            print(f"[stage1] ppo.learning_rate={learning_rate} (the checkpoint's run: {was}, its lr now "
+                  f"{self.alg.learning_rate:.3g}): continuing with {learning_rate}")  # fmt: skip
+            self.alg.learning_rate = float(learning_rate)
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate
+        self.logger.tot_timesteps = int(ckpt.get("elapsed_steps", 0))  # env steps so far continue, not restart
         self.current_learning_iteration = int(ckpt["iteration"]) + 1
 
 
@@ -356,12 +369,16 @@ def train(cfg: DictConfig) -> Path:
         check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
         if ckpt is None:
             refuse_existing_run(run_dir)  # a fresh run never mixes its files with another run's
+        else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
+            refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
     lock = RunDirLock(run_dir) if info.is_main else contextlib.nullcontext()
     # an interrupt before the runner: nothing saved
     with distributed.process_group(device, info), interrupt_handler() as prev_sigterm, lock:
         if info.is_main:
             if ckpt is None:  # again under the lock: a run started beside this one may have written since
                 refuse_existing_run(run_dir)
+            else:
+                refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
             clean_stale_tmp(run_dir)
         return _train_locked(cfg, device, ckpt, run_dir if info.is_main else None, prev_sigterm, info)
 
@@ -395,7 +412,11 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     runner = ChipRunner(env, train_cfg, None if log_dir is None else str(log_dir), device, run_config,
                         cfg.keep_checkpoints, cfg.log_git_diff)  # fmt: skip
     if ckpt is not None:
-        runner.load_checkpoint(ckpt)  # every rank loads the same file; learn() broadcasts rank 0's weights anyway
+        runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)  # every rank loads the same file (rank 0's weights)
+        # the random streams continue where the checkpoint's run left them (rank 0's; other ranks: reseeded
+        # from (seed + rank, iteration)), never restart at the seed
+        restore_rng_state(ckpt.get("rng_state") if info.rank == 0 else None, seed, int(ckpt["iteration"]),
+                          env.generator)  # fmt: skip
     return runner
 
 

@@ -54,7 +54,10 @@ from chip.utils.checkpoint import (
     clean_stale_tmp,
     load_checkpoint,
     refuse_existing_run,
+    refuse_resume_overwrite,
     refuse_to_replace,
+    restore_rng_state,
+    rng_state,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
@@ -236,7 +239,7 @@ def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tup
 
 def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int,
          optimizer: torch.optim.Optimizer | None = None, *, trained_modalities: dict[str, int],
-         trained_objects: dict[str, int]) -> Path:  # fmt: skip
+         trained_objects: dict[str, int], rng: dict | None = None) -> Path:  # fmt: skip
     """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs, the
     optimizer state (for ``resume``) and what the prior trained on (``trained_counts``; ``text_trained`` is
     derived from it)."""
@@ -249,6 +252,8 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
              "text_trained": int(trained_modalities.get("text", 0)) > 0}  # fmt: skip
     if optimizer is not None:
         state["optimizer_state_dict"] = optimizer.state_dict()
+    if rng is not None:  # the random streams, continued by a resume (``rng_state``)
+        state["rng_state"] = rng
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
     state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
@@ -315,6 +320,8 @@ def train(cfg: DictConfig) -> Path:
     check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
     if ckpt is None:
         refuse_existing_run(run_dir)  # a fresh run never mixes its files with another run's
+    else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
+        refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
 
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
@@ -341,6 +348,9 @@ def train(cfg: DictConfig) -> Path:
     if ckpt is not None:
         restore_counts(alg, ckpt, schema)
         alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+        for group in alg.optimizer.param_groups:  # a constant lr: this run's distill.learning_rate applies
+            group["lr"] = float(cfg.distill.learning_rate)
+        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator)
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
     horizon = cfg.distill.num_steps_per_env
@@ -372,11 +382,13 @@ def train(cfg: DictConfig) -> Path:
 
     def checkpoint(it: int) -> Path:
         return save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers, run_config,
-                    it, alg.optimizer, **trained_counts(alg, schema))  # fmt: skip
+                    it, alg.optimizer, **trained_counts(alg, schema), rng=rng_state(env.generator))  # fmt: skip
 
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
         if ckpt is None:  # again under the lock: a run started beside this one may have written since
             refuse_existing_run(run_dir)
+        else:
+            refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
         clean_stale_tmp(run_dir)
         record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
         writer = SummaryWriter(str(run_dir))

@@ -56,7 +56,10 @@ from chip.utils.checkpoint import (
     clean_stale_tmp,
     load_checkpoint,
     refuse_existing_run,
+    refuse_resume_overwrite,
     refuse_to_replace,
+    restore_rng_state,
+    rng_state,
     save_checkpoint,
 )
 from chip.utils.config import ConfigError
@@ -163,6 +166,18 @@ def typed_task_config(task: str, overrides) -> TaskConfig:
         raise ConfigError(str(e)) from None
 
 
+def resumed_stage2_source(ckpt: dict, cfg) -> str | None:
+    """The Stage-II checkpoint a resumed Stage-III run was post-trained from (its parts are carried by ``ckpt``):
+    kept in the run config and every new checkpoint. A different ``prior_checkpoint=`` is not used; said."""
+    came_from = ckpt.get("stage2_checkpoint")
+    if came_from in (None, "None"):
+        came_from = upgrade_stage3_config(ckpt.get("config", {})).get("prior_checkpoint")
+    if cfg.prior_checkpoint and came_from and str(cfg.prior_checkpoint) != str(came_from):
+        print(f"[stage3] prior_checkpoint={cfg.prior_checkpoint} is not used by a resume: the Stage-II parts come "
+              f"from {cfg.resume} (post-trained from {came_from})")  # fmt: skip
+    return came_from
+
+
 # ------------------------------------------------------------------------------------------- train
 def train(cfg: DictConfig) -> Path:
     """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
@@ -186,6 +201,9 @@ def train(cfg: DictConfig) -> Path:
         run_dir = REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
     if ckpt is None:  # a fresh run never mixes its files with another run's
         refuse_existing_run(run_dir)
+    else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
+        refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
+        run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
     check_writable_dir(run_dir, "run_dir")
 
     # the Stage-II parts (a Stage-III checkpoint carries them too); the token head π_φ: a copy of the prior or
@@ -211,9 +229,13 @@ def train(cfg: DictConfig) -> Path:
     start_it = 0
     if ckpt is not None:
         alg.load_state_dict(ckpt)
+        for group in alg.optimizer.param_groups:  # a constant lr: this run's ppo.learning_rate applies
+            group["lr"] = float(cfg.ppo.learning_rate)
         start_it = int(ckpt["iteration"]) + 1
         print(f"[stage3] resumed {cfg.resume} at iteration {start_it}")
     gen = torch.Generator(device=device).manual_seed(cfg.seed + start_it)
+    if ckpt is not None:  # the random streams continue where the checkpoint's run left them
+        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator, gen)
     horizon = cfg.ppo.num_steps_per_env
     state = {"obs": env.get_observations(), "ep_return": torch.zeros(env.num_envs, device=device)}
     print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
@@ -243,11 +265,13 @@ def train(cfg: DictConfig) -> Path:
 
     def checkpoint(it: int) -> Path:
         return save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it,
-                    unseen_objects=unseen)  # fmt: skip
+                    unseen_objects=unseen, rng=rng_state(env.generator, gen))  # fmt: skip
 
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
         if ckpt is None:  # again under the lock: a run started beside this one may have written since
             refuse_existing_run(run_dir)
+        else:
+            refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
         clean_stale_tmp(run_dir)
         record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
         writer = SummaryWriter(str(run_dir))
@@ -285,7 +309,7 @@ def train(cfg: DictConfig) -> Path:
 
 
 def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
-         iteration: int, unseen_objects: list[str] | tuple[str, ...] = ()) -> Path:  # fmt: skip
+         iteration: int, unseen_objects: list[str] | tuple[str, ...] = (), rng: dict | None = None) -> Path:  # fmt: skip
     """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts and
     what Stage II trained on (``trained_modalities`` / ``trained_objects``: the masking is rebuilt from them),
     ``unseen_objects`` accepted by ``allow_unseen_objects``; ``SkillTokenPolicy.from_checkpoint`` rebuilds the
@@ -296,6 +320,8 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "trained_modalities": modalities, "trained_objects": objects, "unseen_objects": list(unseen_objects),
              "stage2_checkpoint": str(upgrade_stage3_config(run_config).get("prior_checkpoint"))}  # fmt: skip
+    if rng is not None:  # the random streams, continued by a resume (``rng_state``)
+        state["rng_state"] = rng
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 

@@ -153,33 +153,76 @@ class RunDirLock:
         self.path = Path(run_dir) / self.NAME
         self.held = False
 
-    def acquire(self) -> RunDirLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = f"{os.getpid()} {socket.gethostname()}\n"
-        for _ in range(2):  # second try after removing a stale lock
+    def _owner(self) -> tuple[int, str, str]:
+        """(pid, host, raw text) of the lock file as it is now; pid -1 when unreadable."""
+        try:
+            text = self.path.read_text(errors="replace")
+        except FileNotFoundError:
+            return -1, "?", ""
+        owner = text.split()
+        pid = int(owner[0]) if owner and owner[0].isdigit() else -1
+        return pid, owner[1] if len(owner) > 1 else "?", text
+
+    def _create(self, me: str) -> bool:
+        """Create the lock file holding ``me`` whole (a hard link of a written temp file: the name never exists
+        empty or half written); False if it exists."""
+        tmp = self.path.with_name(f".lock.{id(self)}.{os.getpid()}.tmp")  # pid last: clean_stale_tmp
+        tmp.write_text(me)
+        try:
+            os.link(tmp, self.path)
+            return True
+        except FileExistsError:
+            return False
+        except OSError:  # a file system without hard links: an exclusive create, then the content
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
-                owner = self.path.read_text(errors="replace").split()
-                pid = int(owner[0]) if owner and owner[0].isdigit() else -1
-                host = owner[1] if len(owner) > 1 else "?"
-                if host == socket.gethostname() and pid > 0 and not pid_alive(pid):
-                    print(f"[lock] removing stale lock {self.path} of dead process {pid}")
-                    self.path.unlink(missing_ok=True)
-                    continue
-                raise RunDirLocked(
-                    f"{self.path}: run directory is in use by process {pid} on host {host}; wait for it, pass "
-                    "another run_dir=, or delete the lock file if that process is gone"
-                ) from None
+                return False
             with os.fdopen(fd, "w") as f:
                 f.write(me)
-            self.held = True
-            return self
-        raise RunDirLocked(f"{self.path}: could not take the lock")
+            return True
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def acquire(self) -> RunDirLock:
+        """Take the lock, or raise ``RunDirLocked`` naming its live owner. A stale lock (dead pid, this host) is
+        taken over under an exclusive ``flock`` of the run directory: the lock is re-read under it and removed
+        only if it is still the stale one, so of several processes taking over one stale lock exactly one wins."""
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        me = f"{os.getpid()} {socket.gethostname()}\n"
+        for _ in range(3):  # a lock that vanished between our create and our read: try again
+            if self._create(me):
+                self.held = True
+                return self
+            pid, host, text = self._owner()
+            if host == socket.gethostname() and pid > 0 and not pid_alive(pid):
+                dfd = os.open(self.path.parent, os.O_RDONLY)
+                try:
+                    fcntl.flock(dfd, fcntl.LOCK_EX)  # one takeover at a time (released when dfd closes)
+                    if self._owner()[2] == text:  # still the stale lock we saw (not one a rival just took)
+                        print(f"[lock] removing stale lock {self.path} of dead process {pid}")
+                        self.path.unlink(missing_ok=True)
+                        if self._create(me):
+                            self.held = True
+                            return self
+                finally:
+                    os.close(dfd)
+                continue
+            if not text:  # released between our create and our read
+                continue
+            raise RunDirLocked(
+                f"{self.path}: run directory is in use by process {pid} on host {host}; wait for it, pass "
+                "another run_dir=, or delete the lock file if that process is gone"
+            ) from None
+        pid, host, _ = self._owner()
+        raise RunDirLocked(f"{self.path}: could not take the lock (held by process {pid} on host {host})")
 
     def release(self) -> None:
         if self.held:
-            self.path.unlink(missing_ok=True)
+            if self._owner()[0] == os.getpid():  # only our own lock file
+                self.path.unlink(missing_ok=True)
             self.held = False
 
     def __enter__(self) -> RunDirLock:
@@ -338,6 +381,63 @@ def refuse_existing_run(run_dir: str | Path, markers: tuple[str, ...] = RUN_MARK
             f"run_dir {run_dir} already holds a run ({shown}); pass resume=<one of its model_*.pt> to continue "
             "it, or another run_dir= for a new run"
         )
+
+
+_MODEL_RE = re.compile(r"^model_(\d+)\.pt$")
+
+
+def newer_checkpoints(run_dir: str | Path, iteration: int) -> list[str]:
+    """Names of the ``model_<k>.pt`` in ``run_dir`` with ``k > iteration``, by iteration."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        return []
+    found = [(int(m.group(1)), p.name) for p in run_dir.iterdir() if (m := _MODEL_RE.match(p.name))]
+    return [name for k, name in sorted(found) if k > int(iteration)]
+
+
+def refuse_resume_overwrite(run_dir: str | Path, resume: str | Path, iteration: int) -> None:
+    """Raise ``OutputExists`` when a resume from ``resume`` (a checkpoint of ``iteration``) into ``run_dir``
+    would write over checkpoints newer than it there: the same run's (``resume=run/model_0.pt`` beside
+    ``model_1.pt``) or another run's (``resume=A/model_0.pt run_dir=B`` with ``B/model_1.pt``). Call it before the
+    run's setup and again under the run-dir lock."""
+    newer = newer_checkpoints(run_dir, iteration)
+    if not newer:
+        return
+    shown = ", ".join(newer[:4]) + (f", ... ({len(newer)} files)" if len(newer) > 4 else "")
+    same = Path(resume).resolve().parent == Path(run_dir).resolve()
+    whose = "its run has" if same else "holds"
+    raise OutputExists(
+        f"resume={resume} continues after iteration {iteration}, but run_dir {run_dir} {whose} newer checkpoints "
+        f"({shown}) that it would overwrite; resume from {newer[-1]} of {run_dir}, or pass another (empty) "
+        f"run_dir= to branch from iteration {iteration}"
+    )
+
+
+def rng_state(*generators: torch.Generator) -> dict:
+    """The random streams a training run draws from: torch's global CPU (and current CUDA) generator and
+    ``generators`` (e.g. the env's), as CPU byte tensors for a checkpoint; ``restore_rng_state`` continues them."""
+    state = {"torch": torch.get_rng_state(), "generators": [g.get_state() for g in generators]}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state()
+    return state
+
+
+def restore_rng_state(saved: dict | None, seed: int, iteration: int, *generators: torch.Generator) -> bool:
+    """Continue the streams of ``rng_state`` (a resume draws what the uninterrupted run would have drawn next,
+    never the seed's first numbers again); a checkpoint without them (older, or another rank's) reseeds every
+    stream from ``(seed, iteration)`` instead of ``seed``. True when the saved streams were restored."""
+    if isinstance(saved, dict) and len(saved.get("generators", ())) == len(generators):
+        torch.set_rng_state(saved["torch"].cpu())
+        if "cuda" in saved and torch.cuda.is_available():
+            torch.cuda.set_rng_state(saved["cuda"].cpu())
+        for g, s in zip(generators, saved["generators"], strict=True):
+            g.set_state(s.cpu())
+        return True
+    derived = (int(seed) * 1_000_003 + int(iteration) + 1) % 2**63
+    torch.manual_seed(derived)
+    for i, g in enumerate(generators):
+        g.manual_seed((derived + 7919 * (i + 1)) % 2**63)
+    return False
 
 
 VIDEO_KIND = "video"  # MP4 / GIF files, recognised by their magic bytes
