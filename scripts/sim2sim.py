@@ -185,6 +185,20 @@ def parse_args(argv: list[str]) -> dict[str, str]:
     return args
 
 
+CPU_KIND, REPORT_KIND = "chip.sim2sim.cpu", "chip.sim2sim"  # the ``kind`` of the two reports (what may be replaced)
+
+
+def check_outputs(out_dir: Path, names: list[str]) -> None:
+    """``OutputExists`` / ``WriteFailed`` (one line) when an output would replace a file this script did not write
+    (``refuse_to_replace``: its own kind, or a report of before the field) or ``out_dir`` takes no files."""
+    from chip.utils.checkpoint import check_writable_dir, refuse_to_replace
+
+    for name in names:
+        refuse_to_replace(out_dir / f"{name}_cpu.json", CPU_KIND, "output", legacy_keys=("sim_backend", "episodes"))
+    refuse_to_replace(out_dir / "sim2sim.json", REPORT_KIND, "output", legacy_keys=("tolerances", "experts"))
+    check_writable_dir(out_dir, "out_dir")
+
+
 def run(args: dict[str, str]) -> dict[str, dict]:
     """Re-evaluate and compare every committed expert; writes ``out_dir/<expert>_cpu.json`` and
     ``out_dir/sim2sim.json``; returns {expert: comparison}."""
@@ -193,18 +207,26 @@ def run(args: dict[str, str]) -> dict[str, dict]:
     root = Path(args["checkpoints"])
     root = root if root.is_absolute() or root.exists() else ROOT / root
     out_dir = Path(args["out_dir"])
+    experts = committed_experts(root)
+    check_outputs(out_dir, [name for name, _, _ in experts])  # before any re-evaluation, never after
     results = {}
-    for name, policy, eval_json in committed_experts(root):
-        gpu = json.loads(eval_json.read_text())
+    for name, policy, eval_json in experts:
+        try:
+            gpu = json.loads(eval_json.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ValueError(f"{eval_json}: not a JSON eval report ({type(e).__name__}: {e})") from None
+        if not isinstance(gpu, dict):
+            raise ValueError(f"{eval_json}: expected a JSON object (the report of scripts/eval.py)")
         if not isinstance(gpu.get("episodes"), list):
             raise ValueError(f"{eval_json}: field 'episodes' missing; expected the per-clip list of scripts/eval.py")
         horizon = float(args["horizon_s"]) if args["horizon_s"] else float(gpu["horizon_s"])
         print(f"[sim2sim] {name}: CPU (C MuJoCo) re-evaluation of {policy}, horizon {horizon:g} s, "
               f"{args['clips'] if args['clips'] != '0' else 'all'} clips ...", flush=True)
         cpu = cpu_reevaluate(policy, args["corpus"] or None, int(args["clips"]), horizon, int(args["num_envs"]))
-        write_report(out_dir / f"{name}_cpu.json", cpu)
+        write_report(out_dir / f"{name}_cpu.json", {"kind": CPU_KIND, **cpu})
         results[name] = compare_reports(gpu, cpu)
-    write_report(out_dir / "sim2sim.json", {"tolerances": TOLERANCES.__dict__, "experts": results})
+    write_report(out_dir / "sim2sim.json", {"kind": REPORT_KIND, "tolerances": TOLERANCES.__dict__,
+                                            "experts": results})  # fmt: skip
     return results
 
 

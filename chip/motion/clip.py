@@ -398,6 +398,19 @@ def read_npz(path: str | Path, expected: str = "a readable .npz file") -> dict[s
         raise MotionFormatError(path, "<file>", f"expected {expected} ({_reason(e)})") from e
 
 
+def is_clip_file(path: str | Path) -> bool:
+    """Whether ``path`` is a CHIP clip file (an ``.npz`` holding the clip's required fields); reads only the
+    archive's directory, never an array. What the importer may replace (``chip.motion.importers``)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+    except Exception:  # noqa: BLE001 - not a zip: not a clip
+        return False
+    return all(f"{k}.npy" in names for k in REQUIRED_FIELDS)
+
+
 def peek_category(path: str | Path) -> str | None:
     """The ``category`` of a clip file, reading only that field; None if it cannot be read."""
     try:

@@ -566,14 +566,27 @@ def validate_meta(meta: ClipMeta) -> None:
         raise ValueError(f"--joint-order {meta.joint_order!r}: expected one of {list(JOINT_ORDERS)}")
 
 
+def refuse_foreign_outputs(outputs: list[Path]) -> None:
+    """``OutputExists`` (one line) when an output path holds anything but a CHIP clip (``is_clip_file``): the
+    importer replaces only clips, never e.g. a checkpoint, a corpus file or another program's ``.npz``."""
+    from chip.motion.clip import is_clip_file
+    from chip.utils.checkpoint import OutputExists
+
+    foreign = [p for p in outputs if (p.exists() or p.is_symlink()) and not (p.is_file() and is_clip_file(p))]
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise OutputExists(f"output {foreign[0]}{more} exists and is not a CHIP clip; refusing to replace it: pass "
+                           "another output path or delete it first")  # fmt: skip
+
+
 def import_path(
     src: str | Path, dst: str | Path, fmt: str, meta: ClipMeta | None = None, progress: bool = True
 ) -> tuple[list[Path], dict[Path, str]]:
     """Import a file to ``dst`` (.npz), or every ``fmt`` file under directory ``src`` into directory ``dst``.
 
     Returns (written clip paths, {bad input file: error message}); bad files are reported, the rest converted.
-    Refuses (``ValueError``) an output that would overwrite an input, and an existing directory as the
-    output of a file input. Stale ``.*.tmp`` files of killed writes in ``dst`` are removed first.
+    Refuses (``ValueError``) an output that would overwrite an input, an existing directory as the output of a
+    file input, and (``OutputExists``, before anything is written) an output path holding anything but a clip. Stale ``.*.tmp`` files of killed writes in ``dst`` are removed first.
     """
     from chip.utils.checkpoint import clean_stale_tmp
 
@@ -585,6 +598,7 @@ def import_path(
             raise ValueError(f"output {dst} is an existing directory; a file input needs an output .npz path")
         if out.resolve() == src.resolve():
             raise ValueError(f"output {out} is the input file; choose another output path")
+        refuse_foreign_outputs([out])
         clean_stale_tmp(out.parent)
         return [import_file(src, fmt, meta).save(out)], {}
     if not src.is_dir():
@@ -596,6 +610,7 @@ def import_path(
     clash = [p for p in files if (dst / p.relative_to(src).with_suffix(".npz")).resolve() in inputs]
     if clash:
         raise ValueError(f"output {dst} would overwrite input files (e.g. {clash[0]}); choose another output directory")
+    refuse_foreign_outputs([dst / p.relative_to(src).with_suffix(".npz") for p in files])  # before any write
     clean_stale_tmp(dst, recursive=True)
     written, failed = [], {}
     for path in tqdm(files, desc=f"import {fmt}", unit="file", disable=not progress):
