@@ -41,7 +41,7 @@ def test_discriminator_separates_corpus_from_random_actions(windows):
     real, fake = windows
     assert real.shape == fake.shape == (64, W, FRAME_DIM)
     torch.manual_seed(0)
-    amp = AMP(AMPConfig(window=W, hidden=[64, 32], learning_rate=1e-3, updates=40, batch_size=32), "cpu")
+    amp = AMP(AMPConfig(window=W, hidden=[64, 32], learning_rate=3e-3, updates=80, batch_size=32), "cpu")
     gen = torch.Generator().manual_seed(1)
     train_real, test_real, train_fake, test_fake = real[:32], real[32:], fake[:32], fake[32:]
     pick = lambda n: train_real[torch.randint(32, (n,), generator=gen)]  # noqa: E731
@@ -50,7 +50,8 @@ def test_discriminator_separates_corpus_from_random_actions(windows):
     with torch.no_grad():
         d_real, d_fake = amp.disc(test_real), amp.disc(test_fake)
     auc = (d_real[:, None] > d_fake[None, :]).float().mean()  # P(D ranks a corpus window above a random one)
-    assert auc >= 0.95, (auc, stats)  # on windows it never trained on
+    acc = 0.5 * ((d_real > 0).float().mean() + (d_fake < 0).float().mean())  # as a classifier at logit 0
+    assert auc >= 0.95 and acc >= 0.9, (auc, acc, stats)  # on windows it never trained on
     assert d_real.mean() - d_fake.mean() > before + 1.0
     from chip.baselines.amp import style_reward
 

@@ -14,7 +14,7 @@ from test_stage2_cli import corpus, experts  # noqa: F401 - module fixtures: syn
 from chip.baselines import KINDS
 from chip.utils.checkpoint import load_checkpoint
 
-COMMON = ["task=navigation", "num_envs=4", "max_iterations=2", "device=cpu"]
+COMMON = ["task=navigation", "num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1"]
 TOKENHSI = ["env.scenes=[room_000,room_001]", "env.pool_points=256", "tokenhsi.ppo.num_steps_per_env=4",
             "tokenhsi.ppo.minibatch_size=8", "tokenhsi.policy.d_model=16", "tokenhsi.policy.n_heads=2",
             "tokenhsi.policy.d_ff=32", "tokenhsi.policy.n_layers=1", "tokenhsi.policy.tokenizer_hidden=16",
@@ -25,6 +25,11 @@ MASKEDMIMIC = ["maskedmimic.num_steps_per_env=4", "maskedmimic.minibatch_size=8"
                "maskedmimic.model.d_ff=32", "maskedmimic.model.n_layers=1", "maskedmimic.model.tokenizer_hidden=16",
                "maskedmimic.model.latent_dim=4", "maskedmimic.model.encoder_hidden=[16]",
                "maskedmimic.model.decoder_hidden=[16]"]  # fmt: skip
+def moved(a: dict, b: dict) -> list[str]:
+    """The floating-point tensors that differ between two state dicts."""
+    return [k for k, v in a.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.equal(v, b[k])]
+
+
 EVAL = ["device=cpu", "num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]"]
 
 
@@ -65,6 +70,10 @@ def test_tokenhsi_trains_and_the_stage3_evaluator_scores_it(corpus, tmp_path):  
     ckpt = load_checkpoint(run_dir / "model_1.pt", KINDS["tokenhsi"])  # weights_only
     assert ckpt["iteration"] == 1 and ckpt["task"] == "navigation" and ckpt["config"]["method"] == "tokenhsi"
     assert ckpt["policy_state_dict"]["log_std"].shape == (29,)
+    first = load_checkpoint(run_dir / "model_0.pt", KINDS["tokenhsi"])
+    assert any(k.startswith("backbone.transformer") for k in moved(ckpt["policy_state_dict"], first["policy_state_dict"]))
+    assert "log_std" in moved(ckpt["policy_state_dict"], first["policy_state_dict"])
+    assert "out.weight" in moved(ckpt["disc_state_dict"], first["disc_state_dict"])  # the discriminator trains
     assert "disc_state_dict" in ckpt and ckpt["context_schema"]["names"] == ["height", "bps", "prox", "human_goal",
                                                                               "object_goal"]  # fmt: skip
     assert (run_dir / "config.yaml").is_file() and list(run_dir.glob("events.out.tfevents*"))
@@ -80,6 +89,9 @@ def test_maskedmimic_distils_and_runs_zero_shot(corpus, experts, tmp_path):  # n
     ckpt = load_checkpoint(run_dir / "model_1.pt", KINDS["maskedmimic"])
     assert ckpt["teachers"] == ["locomotion", "trashcan"] and ckpt["future_s"] == [0.2, 0.5, 1.0, 2.0]
     assert ckpt["model_config"]["prop_dim"] == ckpt["obs_schema"]["proprio"]["size"]
+    changed = moved(ckpt["model_state_dict"], load_checkpoint(run_dir / "model_0.pt", KINDS["maskedmimic"])["model_state_dict"])
+    for part in ("encoder.", "decoder.", "transformer.", "prior_head.", "time_emb"):
+        assert any(k.startswith(part) for k in changed), part  # encoder, prior and decoder all learn
     assert all(torch.isfinite(v).all() for v in ckpt["model_state_dict"].values() if torch.is_tensor(v) and v.is_floating_point())
     evaluate_and_tabulate(run_dir / "model_1.pt", "maskedmimic_navigation", "MaskedMimic-style", tmp_path)
 
