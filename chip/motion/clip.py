@@ -77,6 +77,13 @@ Z_RANGE_M = (-1.0, 5.0)
 
 REQUIRED_FIELDS = ("format_version", "fps", "root_pos", "root_quat", "joint_pos", "joint_names", "category")
 STRING_FIELDS = ("scene_id", "text", "category", "source", "license", "name")
+ARRAY_FIELDS = ("root_pos", "root_quat", "joint_pos", "object_pos", "object_quat", "object_active")
+# what ``load`` reads of a file: the format's fields only (any other member is never decompressed), each at most
+# FIELD_BYTES (declared uncompressed size, checked before reading): per-frame arrays up to 1 h at 1000 Hz of
+# float64 joint_pos (835 MB) ... in practice 50 Hz float32 (21 MB for 1 h); everything else is small
+CLIP_FIELDS = tuple(dict.fromkeys((*REQUIRED_FIELDS, *ARRAY_FIELDS, "object_names", "object_assets",
+                                   "text_embedding", *STRING_FIELDS)))  # fmt: skip
+ARRAY_FIELD_BYTES, SMALL_FIELD_BYTES = 1 << 30, 1 << 20
 
 
 class MotionFormatError(ValueError):
@@ -348,7 +355,7 @@ class MotionClip:
     def load(cls, path: str | Path) -> MotionClip:
         """Read and validate a clip file; raises ``MotionFormatError`` naming the file and field on bad input."""
         path = Path(path)
-        arrays = read_npz(path, "a readable .npz clip")
+        arrays = read_clip_fields(path)
         try:
             clip = cls.from_arrays(arrays, origin=str(path))
         except MotionFormatError:
@@ -411,11 +418,38 @@ def is_clip_file(path: str | Path) -> bool:
     return all(f"{k}.npy" in names for k in REQUIRED_FIELDS)
 
 
+def field_bound(name: str) -> int:
+    """The most bytes (uncompressed) ``read_clip_fields`` reads of the clip field ``name``."""
+    return ARRAY_FIELD_BYTES if name in ARRAY_FIELDS else SMALL_FIELD_BYTES
+
+
+def read_clip_fields(path: str | Path, fields: tuple[str, ...] = CLIP_FIELDS) -> dict[str, np.ndarray]:
+    """The clip's ``fields`` present in the ``.npz`` (no pickles), each checked against ``field_bound`` on its
+    declared size before it is read; other members are not read. A field over its bound or any decode error
+    is a ``MotionFormatError`` naming the file (and the field)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {}
+            for name in fields:
+                if name not in data.files:
+                    continue
+                names = data.zip.namelist()
+                size = data.zip.getinfo(f"{name}.npy" if f"{name}.npy" in names else name).file_size
+                if size > field_bound(name):
+                    raise MotionFormatError(path, name, f"expected at most {field_bound(name)} bytes, the file "
+                                                        f"declares {size}")  # fmt: skip
+                out[name] = data[name]
+            return out
+    except MotionFormatError:
+        raise
+    except Exception as e:  # noqa: BLE001 - BadZipFile, zlib.error, EOFError, ValueError, OSError, ...
+        raise MotionFormatError(path, "<file>", f"expected a readable .npz clip ({_reason(e)})") from e
+
+
 def peek_category(path: str | Path) -> str | None:
     """The ``category`` of a clip file, reading only that field; None if it cannot be read."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            value = data["category"]
+        value = read_clip_fields(path, ("category",))["category"]
         return str(value.item()) if value.ndim == 0 else None
     except Exception:  # noqa: BLE001 - the full load names the problem
         return None

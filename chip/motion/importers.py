@@ -261,7 +261,7 @@ def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
 # array itself with ``np.frombuffer`` from bytes of exactly the declared size.
 SAFE_DTYPES = frozenset(f"{k}{n}" for k, sizes in (("b", (1,)), ("i", (1, 2, 4, 8)), ("u", (1, 2, 4, 8)),
                                                    ("f", (2, 4, 8))) for n in sizes)  # fmt: skip
-MAX_PICKLE_DEPTH = 32  # nesting of dicts/lists in a GMR pickle
+MAX_PICKLE_DEPTH = 8  # nesting of dicts/lists in a GMR pickle (real files: a dict of arrays, depth 2)
 
 
 class _DTypeSpec:
@@ -327,23 +327,32 @@ def _latin1(text="", encoding="latin1"):
 _NDARRAY = object()  # stands for numpy.ndarray; not callable, only accepted as _reconstruct's first argument
 
 
-def _finish(value, depth: int = 0):
-    """Replace array builders by their arrays (dicts, lists and tuples walked; nothing else is left)."""
+def _finish(value, depth: int = 0, memo: dict | None = None):
+    """Replace array builders by their arrays (dicts, lists and tuples walked; nothing else is left). A node the
+    pickle shares (``l = [l, l]`` nested 22 times: 870 KB, 4 M paths) is converted once and stays shared
+    (``memo`` by id), so the walk costs the pickle's size, not its number of paths; deeper than
+    ``MAX_PICKLE_DEPTH`` (a cycle included) is refused."""
     if depth > MAX_PICKLE_DEPTH:
         raise pickle.UnpicklingError(f"refusing a pickle nested deeper than {MAX_PICKLE_DEPTH}")
+    memo = {} if memo is None else memo
+    if id(value) in memo:
+        return memo[id(value)]
     if isinstance(value, _ArraySpec):
         if value.array is None:
             raise pickle.UnpicklingError("refusing an ndarray without its data")
-        return value.array
-    if isinstance(value, _DTypeSpec):
-        return value.dtype
-    if value is _NDARRAY:
+        out = value.array
+    elif isinstance(value, _DTypeSpec):
+        out = value.dtype
+    elif value is _NDARRAY:
         raise pickle.UnpicklingError("refusing a bare numpy.ndarray reference")
-    if isinstance(value, dict):
-        return {_finish(k, depth + 1): _finish(v, depth + 1) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(_finish(v, depth + 1) for v in value)
-    return value
+    elif isinstance(value, dict):
+        out = {_finish(k, depth + 1, memo): _finish(v, depth + 1, memo) for k, v in value.items()}
+    elif isinstance(value, (list, tuple)):
+        out = type(value)(_finish(v, depth + 1, memo) for v in value)
+    else:
+        return value
+    memo[id(value)] = out
+    return out
 
 
 class _ArrayUnpickler(pickle.Unpickler):
