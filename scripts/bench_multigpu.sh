@@ -9,14 +9,19 @@ out=${OUTPUT:-docs/benchmarks/multigpu.json}
 tmp=$(mktemp -d)
 for n in ${GPUS:-1 2 4}; do
   timeout "${RUN_T:-900}" python -m torch.distributed.run --standalone --nproc_per_node="$n" \
-    scripts/bench_multigpu.py --device "${DEVICE:-cuda}" --num-envs "${NUM_ENVS:-4096}" \
+    scripts/bench_train.py --backends warp --device "${DEVICE:-cuda}" --num-envs "${NUM_ENVS:-4096}" \
     --iterations "${ITERS:-10}" --warmup "${WARMUP:-2}" ${BENCH_CORPUS:+--corpus $BENCH_CORPUS} \
     --output "$tmp/n$n.json"
 done
 python - "$tmp" "$out" <<'EOF'
 import json, subprocess, sys
 from pathlib import Path
-runs = sorted((json.loads(p.read_text()) for p in Path(sys.argv[1]).glob("n*.json")), key=lambda r: r["world_size"])
+runs = []
+for p in Path(sys.argv[1]).glob("n*.json"):  # one scripts/bench_train.py result per N
+    r = json.loads(p.read_text())
+    runs.append({k: r[k] for k in ("date", "device", "world_size", "num_envs_per_rank", "iterations", "torch")}
+                | {"backend": r.get("backend"), "env_steps_per_s": r["results"][0]["train_env_steps_per_s"]})
+runs.sort(key=lambda r: r["world_size"])
 base = next((r["env_steps_per_s"] for r in runs if r["world_size"] == 1), None)
 for r in runs:
     r["efficiency"] = round(r["env_steps_per_s"] / (r["world_size"] * base), 3) if base else None

@@ -4,6 +4,13 @@
     python scripts/bench_train.py --device cuda --num-envs 4096 --iterations 20 [--expert trashcan]
         [--corpus data/corpus] [--output docs/benchmarks/stage1_train.json]
     python scripts/bench_train.py --device cpu --num-envs 64 --output docs/benchmarks/cpu_backend_train.json
+    torchrun --standalone --nproc_per_node=N scripts/bench_train.py --device cuda --num-envs 4096 --output F.json
+
+Under ``torchrun`` every rank builds its env and ``ChipRunner`` exactly as ``train`` does (``cuda:LOCAL_RANK``,
+seed ``seed + rank``, mini-batches sized for all ranks' envs, gradients all-reduced by rsl-rl); the PPO figure
+counts the envs of all ranks (the ranks meet at a barrier before and after the timed iterations), the
+collection and physics figures are rank 0's; rank 0 writes the JSON (``scripts/bench_multigpu.sh`` runs N = 1,
+2, 4 and writes ``docs/benchmarks/multigpu.json``).
 
 ``--backends`` (default: mujoco and warp on the CPU, warp on CUDA) runs each sim backend in turn
 (``env.sim_backend``) and reports them side by side with the CPU model. Without ``--corpus`` a synthetic corpus
@@ -29,10 +36,12 @@ import torch
 def _sync(device: str) -> None:
     if device.startswith("cuda"):
         torch.cuda.synchronize()
+    if torch.distributed.is_initialized():
+        torch.distributed.barrier()
 
 
-def bench(backend: str, args) -> dict:
-    """Throughput of one sim backend: PPO end to end, collection only, raw ``sim.step``."""
+def bench(backend: str, args, device: str, info) -> dict:
+    """Throughput of one sim backend: PPO end to end (all ranks), collection only, raw ``sim.step`` (this rank)."""
     from omegaconf import OmegaConf
 
     from chip.algorithms.ppo import PPOConfig
@@ -41,9 +50,10 @@ def bench(backend: str, args) -> dict:
     from chip.motion.categories import expert_categories
     from chip.motion.library import MotionLibrary
     from chip.motion.synthetic import synthetic_clips
-    from chip.stages.stage1 import ChipRunner, load_library, resolve_device, rsl_rl_config
+    from chip.stages.stage1 import ChipRunner, load_library, rsl_rl_config
+    from chip.utils import distributed
 
-    device = resolve_device(args.device)
+    torch.manual_seed(distributed.seed_for_rank(0, info))
     torch.set_num_threads(args.torch_threads)  # the mujoco backend lowers it to 1 when it is built
     if args.corpus:
         lib = load_library(args.corpus, args.expert, device)
@@ -52,10 +62,10 @@ def bench(backend: str, args) -> dict:
                             device, progress=False)  # fmt: skip
     cfg = TrackingEnvConfig()
     cfg.sim_backend = backend
-    env = TrackingEnv(cfg, lib, num_envs=args.num_envs, device=device)
+    env = TrackingEnv(cfg, lib, num_envs=args.num_envs, device=device, seed=distributed.seed_for_rank(0, info))
     ppo = OmegaConf.structured(PPOConfig)
-    train_cfg = rsl_rl_config(ppo, args.num_envs, save_interval=10**9)
-    runner = ChipRunner(env, train_cfg, log_dir=None, device=device, run_config={})
+    train_cfg = rsl_rl_config(ppo, args.num_envs * info.world_size, save_interval=10**9)
+    runner = ChipRunner(env, train_cfg, log_dir=None, device=device, run_config={}, log_git_diff=False)
     horizon = train_cfg["num_steps_per_env"]
 
     runner.learn(args.warmup)
@@ -64,7 +74,7 @@ def bench(backend: str, args) -> dict:
     runner.learn(args.iterations)
     _sync(device)
     train_s = time.perf_counter() - t0
-    train_sps = args.iterations * horizon * args.num_envs / train_s
+    train_sps = args.iterations * horizon * args.num_envs * info.world_size / train_s
 
     # collection only: policy inference + env.step
     policy = runner.get_inference_policy(device)
@@ -95,6 +105,7 @@ def bench(backend: str, args) -> dict:
         "simulator": type(sim).__name__,
         "horizon": horizon,
         "torch_threads": torch.get_num_threads(),
+        "num_mini_batches": train_cfg["algorithm"]["num_mini_batches"],
         "train_env_steps_per_s": round(train_sps),
         "collect_env_steps_per_s": round(collect_sps),
         "raw_physics_control_steps_per_s": round(physics_sps),
@@ -128,9 +139,17 @@ def main() -> None:
     model = next(
         (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?"
     )
-    name = torch.cuda.get_device_name(0) if args.device.startswith("cuda") else "cpu"
+    from chip.stages.stage1 import resolve_device
+    from chip.utils import distributed
+
+    info = distributed.dist_info()
+    device = resolve_device(args.device, info)
+    name = torch.cuda.get_device_name(device) if device.startswith("cuda") else "cpu"
     result = {
         "device": name,
+        "world_size": info.world_size,
+        "num_envs_per_rank": args.num_envs,
+        "torch": torch.__version__,
         "cpu": f"{model}, {os.cpu_count()} CPUs",
         "date": datetime.date.today().isoformat(),
         "command": "python scripts/bench_train.py " + " ".join(sys.argv[1:]),
@@ -141,11 +160,17 @@ def main() -> None:
         "load_average_at_start": os.getloadavg(),
         "results": [],
     }
-    for backend in backends:
-        result["results"].append(bench(backend, args))
-        print(json.dumps(result["results"][-1]), flush=True)
+    with distributed.process_group(device, info):
+        if info.is_distributed:
+            result["backend"] = distributed.backend_for(device)
+        for backend in backends:
+            result["results"].append(bench(backend, args, device, info))
+            if info.is_main:
+                print(json.dumps(result["results"][-1]), flush=True)
     result["load_average_at_end"] = os.getloadavg()
     text = json.dumps(result, indent=2)
+    if not info.is_main:
+        return
     print(text)
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
