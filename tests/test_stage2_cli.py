@@ -76,7 +76,7 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
 
     report_path = tmp_path / "eval.json"
     out = cli("eval.py", "stage=2", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu", "num_envs=4",
-              "horizon_s=0.3", "accuracy_steps=3", "prior_horizon_s=0.3", f"output={report_path}")  # fmt: skip
+              "horizon_s=1.0", "accuracy_steps=3", "prior_horizon_s=1.0", f"output={report_path}")  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(report_path.read_text())
     assert report["kind"] == "chip.eval.stage2"  # what lets a later eval replace this report (and nothing else)

@@ -39,6 +39,14 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
     except RuntimeError as e:
         raise CheckpointError(f"Stage-II weights do not fit the models their configs describe "
                               f"({str(e).splitlines()[0]})") from e  # fmt: skip
+    codes = int(student.quantizer.codebook.shape[0])  # each config matches its weights; they must match each other
+    if prior.cfg.n_codes != codes or student.cfg.n_codes != codes:
+        raise CheckpointError(f"Stage-II checkpoint: prior_config n_codes={prior.cfg.n_codes} and student_config "
+                              f"n_codes={student.cfg.n_codes}, but the student's codebook has {codes} codes; the "
+                              "prior would emit codes the decoder does not have")  # fmt: skip
+    if prior.cfg.prop_dim != student.cfg.prop_dim:
+        raise CheckpointError(f"Stage-II checkpoint: prior_config prop_dim={prior.cfg.prop_dim} but student_config "
+                              f"prop_dim={student.cfg.prop_dim}; the two were not trained together")  # fmt: skip
     bps = BPS(n_points=schema.dim("bps")).to(device)
     bps.load_state_dict(ckpt["bps_state_dict"])
     return student.eval(), prior.eval(), bps, schema

@@ -165,9 +165,10 @@ STAGE2_TRAIN_RULES = {
     "prior.n_layers": (int, ">=", 1), "prior.n_heads": (int, ">=", 1), "prior.d_ff": (int, ">=", 1),
     "prior.tokenizer_hidden": (int, ">=", 1), "heldout_fraction": (float, "in", (0, 1)),
 }  # fmt: skip
-# Stage II keeps horizons > 0 (its CLI test runs 0.3 s); its owner decides about MIN_EVAL_HORIZON_S
-STAGE2_EVAL_RULES = {"horizon_s": (float, ">", 0), "num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0),
-                     "accuracy_steps": (int, ">=", 1), "prior_horizon_s": (float, ">", 0),
+# Stage II: the same bound as Stage I (a horizon shorter than the first fall reports 100 % success, or no falls)
+STAGE2_EVAL_RULES = {"horizon_s": (float, ">=", MIN_EVAL_HORIZON_S), "num_envs": (int, ">=", 1),
+                     "num_episodes": (int, ">=", 0), "accuracy_steps": (int, ">=", 1),
+                     "prior_horizon_s": (float, ">=", MIN_EVAL_HORIZON_S),
                      "prior_temperature": (float, ">", 0)}  # fmt: skip
 
 

@@ -252,6 +252,10 @@ def save_checkpoint(path: str | Path, state: dict, config: dict, kind: str, iter
 def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> dict:
     """Load and validate a checkpoint of ``kind``; raises ``CheckpointError`` with the reason.
 
+    Every consumer (train resume, eval, Stage II's teachers, Stage III's prior, ``export_onnx``,
+    ``inspect_skills``, unpack) loads through here, so a checkpoint with a NaN/inf tensor is refused for all of
+    them, also when its content hash matches (``nonfinite_tensors``).
+
     A checkpoint carrying a content hash must match it (bytes changed after writing: refused, naming the
     file); one without a hash (written before hashes existed, e.g. the committed ``checkpoints/*/policy.pt``)
     loads unverified."""
@@ -279,7 +283,23 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
         verify_content_hash(ckpt, path)
     except ContentHashError as e:
         raise CheckpointError(str(e)) from None
+    bad = nonfinite_tensors(ckpt)
+    if bad:  # a diverged run saved as it was, or values edited and re-hashed: never acted on or trained on
+        more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
+        raise CheckpointError(f"checkpoint {path}: non-finite values (NaN/inf) in {', '.join(bad[:3])}{more}; "
+                              "use an earlier checkpoint of that run")  # fmt: skip
     return ckpt
+
+
+def nonfinite_tensors(obj, prefix: str = "") -> list[str]:
+    """Dotted names of the floating-point tensors under ``obj`` (nested dicts / lists) holding NaN or inf."""
+    if isinstance(obj, torch.Tensor):
+        return [prefix or "<tensor>"] if obj.is_floating_point() and not bool(torch.isfinite(obj).all()) else []
+    if isinstance(obj, dict):
+        return [n for k, v in obj.items() for n in nonfinite_tensors(v, f"{prefix}.{k}" if prefix else str(k))]
+    if isinstance(obj, (list, tuple)):
+        return [n for i, v in enumerate(obj) for n in nonfinite_tensors(v, f"{prefix}[{i}]")]
+    return []
 
 
 def prune_checkpoints(written: list[Path], keep: int) -> list[Path]:
