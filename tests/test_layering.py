@@ -1,8 +1,10 @@
 """The package layering of docs/architecture.md, checked on the source (every import, also inside functions):
 
 utils import nothing of chip; robot/assets/sim/motion/context/models never import envs, policies, algorithms,
-stages, eval or pipeline; models never import sim or envs; policies and algorithms never import stages; the
-pipeline runner imports none of the layers it launches as subprocesses.
+stages, baselines, eval or pipeline; models never import sim or envs; policies and algorithms never import stages;
+the baselines sit at the level of the stages (they may import stages, envs, policies, algorithms, models, ...,
+never pipeline or export); the pipeline runner imports none of the layers it launches as subprocesses (of the
+baselines only their names and kinds, ``chip.baselines``, and the tables' run ids, ``chip.baselines.tables``).
 """
 
 from __future__ import annotations
@@ -13,16 +15,20 @@ from pathlib import Path
 import pytest
 
 CHIP = Path(__file__).parents[1] / "chip"
-HIGH = {"envs", "policies", "algorithms", "stages", "eval", "pipeline", "export"}
+HIGH = {"envs", "policies", "algorithms", "stages", "baselines", "eval", "pipeline", "export"}
 FORBIDDEN = {
     "utils": {"*"},
     "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
     "models": HIGH | {"sim"},
-    "policies": {"stages", "eval", "pipeline", "export"}, "algorithms": {"stages", "eval", "envs", "pipeline", "export"},
-    "envs": {"policies", "algorithms", "stages", "eval", "pipeline", "export"}, "stages": {"pipeline", "export"},
-    "eval": {"stages", "pipeline", "export"},
+    "policies": {"stages", "baselines", "eval", "pipeline", "export"},
+    "algorithms": {"stages", "baselines", "eval", "envs", "pipeline", "export"},
+    "envs": {"policies", "algorithms", "stages", "baselines", "eval", "pipeline", "export"},
+    "stages": {"pipeline", "export"},
+    "eval": {"stages", "baselines", "pipeline", "export"},
+    # the baselines sit at the level of the stages (issue 31): trained and evaluated by the stages' commands
+    "baselines": {"pipeline", "export"},
     # deployment exports sit above the policies and are imported by nothing of chip
-    "export": {"sim", "envs", "algorithms", "stages", "eval", "pipeline"},
+    "export": {"sim", "envs", "algorithms", "stages", "baselines", "eval", "pipeline"},
     # the runner launches the stages as subprocesses: it imports none of the layers that run them
     "pipeline": {"sim", "envs", "models", "policies", "algorithms", "stages", "eval", "export"},
 }  # fmt: skip
@@ -52,6 +58,18 @@ def test_lower_layers_never_import_higher_ones(package):
         if hits:
             bad[str(path.relative_to(CHIP.parent))] = sorted(hits)
     assert not bad, f"chip/{package} imports higher layers: {bad}"
+
+
+PIPELINE_MAY_READ = {"chip.baselines", "chip.baselines.tables"}  # names, kinds, run ids: no torch, no stage code
+
+
+def test_the_pipeline_reads_only_the_baselines_names_and_table_ids():
+    graph = module_graph()
+    reached = {m for mod, deps in graph.items() if mod.startswith("chip.pipeline") for m in deps
+               if m.startswith("chip.baselines")}  # fmt: skip
+    assert reached and reached <= PIPELINE_MAY_READ, reached
+    for mod in PIPELINE_MAY_READ:  # and those import nothing of chip but utils
+        assert all(d.startswith("chip.utils") for d in graph[mod]), (mod, graph[mod])
 
 
 def test_the_checker_sees_imports_inside_functions(tmp_path):

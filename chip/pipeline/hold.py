@@ -7,8 +7,10 @@ SIGTERM at their default action (a call's shell may have started us with SIGINT 
 training after the call returns and several experts share the GPU. Every later call only runs
 :func:`collect`: wait up to N seconds (or until every runner has finished), then copy the newest snapshot of
 each runner into the call's output folder, one tar per runner (``hold_<name>.tar``: its ``MANIFEST.json``,
-its archive, its log; a Stage-II/III runner's state parts as separate files beside it) plus ``hold.log``. A
-runner trains an expert, or (``experts`` naming ``stage2`` or a Stage-III task) Stage II or that task.
+its archive, its log; a Stage-II/III or baseline runner's state parts as separate files beside it) plus
+``hold.log``. A runner trains an expert, or (``experts`` naming ``stage2``, a Stage-III task or a baseline of
+``chip.pipeline.plan.BASELINES``: ``tokenhsi-navigation``, ``maskedmimic``, …) Stage II, that task or that
+baseline; ``runner_name`` turns a plan key (``baseline/maskedmimic``) into a runner's name.
 ``unpack_hold`` validates such a folder and applies it to ``checkpoints/`` in one transaction
 (``chip.pipeline.results``).
 
@@ -53,15 +55,40 @@ class HoldConfig:
     python: str = sys.executable
 
 
-PART_FILE = re.compile(r"stage[23]_.+\.state\.pt\.part\d{3}")  # a Stage-II/III state's part (chip.pipeline.runner)
+PART_FILE = re.compile(r"(stage[23]|baseline)_.+\.state\.pt\.part\d{3}")  # a Stage-II/III or baseline state's part
 
 
 def step_key(runner: str) -> str:
-    """The plan key a runner named ``runner`` trains: an expert, ``stage2``, or a Stage-III task."""
-    from chip.pipeline.plan import STAGE3_TASKS
+    """The plan key a runner named ``runner`` trains: an expert, ``stage2``, a Stage-III task or a baseline."""
+    from chip.pipeline.plan import BASELINES, STAGE3_TASKS
 
     return "stage2/stage2" if runner == "stage2" else f"stage3/{runner}" if runner in STAGE3_TASKS \
-        else f"stage1/{runner}"  # fmt: skip
+        else f"baseline/{runner}" if runner in BASELINES else f"stage1/{runner}"  # fmt: skip
+
+
+def runner_name(key: str) -> str:
+    """A runner's name from a plan key or a name: ``baseline/tokenhsi-navigation`` → ``tokenhsi-navigation``,
+    ``stage3/navigation`` → ``navigation``, ``stage2/stage2`` → ``stage2``, ``stage1/hsi`` → ``hsi``; a name as is.
+    ``ValueError`` for anything that is not a step of the plan."""
+    from chip.motion.categories import EXPERTS
+    from chip.pipeline.plan import BASELINES, STAGE3_TASKS
+
+    name = key.split("/", 1)[1] if "/" in key else key
+    if name not in (*EXPERTS, "stage2", *STAGE3_TASKS, *BASELINES) or ("/" in key and step_key(name) != key):
+        raise ValueError(f"{key!r} is not a step: expected stage1/<expert>, stage2, stage3/<task> or baseline/<name> "
+                         f"with <name> one of {list(BASELINES)}")  # fmt: skip
+    return name
+
+
+def part_prefix(runner: str) -> str | None:
+    """The file-name prefix of a runner's state parts (None: a Stage-I runner has none)."""
+    from chip.pipeline.state import archive_name
+
+    key = step_key(runner)
+    stage, name = key.split("/")
+    if stage == "stage1":
+        return None
+    return archive_name(stage if stage == "baseline" else int(stage[-1]), name).removesuffix("tar.gz")
 
 
 def _default_signals() -> None:
@@ -261,11 +288,12 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     """Bring every ``hold_<expert>.tar`` of a collect into ``repo/checkpoints``: all tars validated, then applied in
     one transaction (``chip.pipeline.results``); each tar's runner and pipeline logs go to ``runs/pipeline``."""
     from chip.motion.categories import EXPERTS
-    from chip.pipeline.plan import STAGE3_TASKS
+    from chip.pipeline.plan import BASELINES, STAGE3_TASKS
     from chip.pipeline.results import ResultError, apply_results, extract_flat, open_regular
 
     def allowed(member: str) -> bool:  # the archives' names are checked by apply_results
-        return member in ("MANIFEST.json", *HOLD_LOGS) or (member.startswith("stage") and member.endswith(".tar.gz"))
+        return member in ("MANIFEST.json", *HOLD_LOGS) or (member.startswith(("stage", "baseline"))
+                                                           and member.endswith(".tar.gz"))  # fmt: skip
 
     tars = sorted(folder.glob("hold_*.tar"))
     if not tars:
@@ -274,14 +302,14 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     with tempfile.TemporaryDirectory(prefix="chip_hold_") as d:
         for t in tars:
             name = t.name[len("hold_"):-len(".tar")]
-            if name not in (*EXPERTS, "stage2", *STAGE3_TASKS):
+            if name not in (*EXPERTS, "stage2", *STAGE3_TASKS, *BASELINES):
                 raise ResultError(f"{t}: tar name: expected hold_<name>.tar with <name> one of {sorted(EXPERTS)}, "
-                                  f"stage2 or one of {list(STAGE3_TASKS)}")  # fmt: skip
+                                  f"stage2, one of {list(STAGE3_TASKS)} or one of {list(BASELINES)}")  # fmt: skip
             got = extract_flat(t, Path(d) / name, allowed, gz=False)
             if "MANIFEST.json" not in got:
                 lines.append(f"{name}: no MANIFEST.json in {t.name}; skipped")
                 continue
-            prefix = "stage2_stage2." if name == "stage2" else f"stage3_{name}." if name in STAGE3_TASKS else None
+            prefix = part_prefix(name)
             for p in sorted(folder.iterdir()) if prefix else []:  # its parts lie beside the tars; checked by apply
                 if PART_FILE.fullmatch(p.name) and p.name.startswith(prefix):
                     with open_regular(p, MAX_FILE_BYTES) as f:

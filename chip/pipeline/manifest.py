@@ -1,4 +1,5 @@
-"""``checkpoints/MANIFEST.json``: one record per committed artefact (an expert, the Stage-II model, a task).
+"""``checkpoints/MANIFEST.json``: one record per committed artefact (an expert, the Stage-II model, a task,
+a baseline: ``baseline/tokenhsi-<task>``, ``baseline/maskedmimic``).
 
 Schema (version 1)::
 
@@ -35,19 +36,20 @@ class Manifest:
     artefacts: dict[str, dict] = field(default_factory=dict)  # key "stage<k>/<name>"
 
     @staticmethod
-    def key(stage: int, name: str) -> str:
-        return f"stage{stage}/{name}"
+    def key(stage: int | str, name: str) -> str:
+        """``stage1/hsi``, ``stage2/stage2``, ``stage3/<task>``; a baseline (stage ``"baseline"``): ``baseline/<name>``."""
+        return f"{stage}/{name}" if isinstance(stage, str) else f"stage{stage}/{name}"
 
-    def get(self, stage: int, name: str) -> dict | None:
+    def get(self, stage: int | str, name: str) -> dict | None:
         return self.artefacts.get(self.key(stage, name))
 
-    def entry(self, stage: int, name: str) -> dict:
+    def entry(self, stage: int | str, name: str) -> dict:
         """The record of (stage, name), created empty if missing."""
         return self.artefacts.setdefault(self.key(stage, name), {
             "stage": stage, "name": name, "files": {}, "iterations": 0, "gpu_seconds": 0.0,
             "at_goal": False, "eval": None, "runs": []})  # fmt: skip
 
-    def record_run(self, stage: int, name: str, run: dict, iterations: int | None = None) -> dict:
+    def record_run(self, stage: int | str, name: str, run: dict, iterations: int | None = None) -> dict:
         """Append one run (commit, device, command, gpu_seconds, ...) and add its GPU seconds to the total."""
         e = self.entry(stage, name)
         e["runs"].append(run)

@@ -15,6 +15,14 @@ Then one transaction: each expert's new folder is staged as ``checkpoints/.<expe
 the staged ones in, and the manifest is written last. An exception restores every swapped folder; a killed
 unpack is rolled back (or, if its manifest was written, finished) by the next one. Logs and TensorBoard events
 go to ``logs_dir/<archive stem>`` (default ``repo/runs/pipeline``) after the commit (not transactional).
+
+Baselines (issue 31 §5): ``baseline_<name>.tar.gz`` (``name`` in ``chip.pipeline.plan.BASELINES``) with its parts,
+checked like a Stage-II/III archive (the joined weights loaded as the method's kind, ``chip.baselines.KINDS``) plus
+one ``eval_<task>.json`` per evaluated task (a Stage-III report of that task, split and method); installed as
+``checkpoints/baseline/<name>/``. A baseline whose budget is spent (``at_goal``) also has its reports written
+where ``scripts/tables.py`` reads them, ``docs/results/tables/<method>_<task>_s<seed>.json``, after the commit.
+A fresh baseline run may have fewer iterations than the committed one (no resume); it must still extend the
+committed runs.
 """
 
 from __future__ import annotations
@@ -36,8 +44,8 @@ from pathlib import Path
 from chip.motion.categories import EXPERTS
 from chip.pipeline import parts
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest, ManifestError
-from chip.pipeline.plan import STAGE3_TASKS
-from chip.pipeline.runner import INDEX_MEMBER, KINDS, RECORD_FILE, STAGE1_KIND, committed_dir, state_stem
+from chip.pipeline.plan import BASELINE, BASELINES, STAGE3_TASKS
+from chip.pipeline.runner import INDEX_MEMBER, RECORD_FILE, STAGE1_KIND, committed_dir, kind_of, state_stem
 from chip.utils.checkpoint import CheckpointError, WriteFailed, atomic_write_text, load_checkpoint, pid_alive
 
 MAX_MEMBER_BYTES = 64 * 2**20  # one member of an archive (a policy is ~1 MB, a compact state ~4 MB)
@@ -46,9 +54,25 @@ MAX_MEMBERS = 64
 INSTALLED = {"policy": "policy.pt", "state": "state.pt", "eval": "eval.json"}  # record "files" key -> member
 LOG_MEMBERS = (RECORD_FILE, "train.log", "config_history.yaml")
 TB_MEMBER = re.compile(r"tb_events\.out\.tfevents\.[A-Za-z0-9._-]+")
-ARCHIVE = re.compile(r"stage([123])_(.*)\.tar\.gz")
-NAMES = {1: tuple(EXPERTS), 2: ("stage2",), 3: STAGE3_TASKS}
+ARCHIVE = re.compile(r"(stage[123]|baseline)_(.*)\.tar\.gz")
+NAMES = {1: tuple(EXPERTS), 2: ("stage2",), 3: STAGE3_TASKS, BASELINE: tuple(BASELINES)}
+REPORT_NUMBERS = ("episodes", "succ_pct", "dist_m", "fail_pct")  # of a Stage-III report's summary
+
+
+def parse_archive(name: str) -> tuple[int | str, str] | None:
+    """(stage, name) of a known archive name (``stage1_hsi.tar.gz``, ``baseline_maskedmimic.tar.gz``), else None."""
+    m = ARCHIVE.fullmatch(name)
+    if m is None:
+        return None
+    stage = BASELINE if m.group(1) == BASELINE else int(m.group(1)[-1])
+    return (stage, m.group(2)) if m.group(2) in NAMES[stage] else None
+
+
+def table_run_id(name: str, task: str) -> str:
+    """The ``chip.baselines.tables`` run a baseline's report of ``task`` fills: ``tokenhsi_navigation`` …"""
+    return f"{BASELINES[name].method}_{task}"
 MAX_PARTS = 16
+PART_NAME = re.compile(r"\.part\d{3}$")
 
 
 class ResultError(ValueError):
@@ -69,7 +93,13 @@ def parts_member_allowed(name: str) -> bool:
     return name in (INDEX_MEMBER, "eval.json") or name in LOG_MEMBERS or bool(TB_MEMBER.fullmatch(name))
 
 
-def dest_of(stage: int, name: str) -> str:
+def baseline_member_allowed(name: str) -> Callable[[str], bool]:
+    """A baseline archive: as a Stage-II/III archive, with ``eval_<task>.json`` per task instead of ``eval.json``."""
+    evals = {f"eval_{t}.json" for t in BASELINES[name].tasks}
+    return lambda m: m != "eval.json" and (m in evals or parts_member_allowed(m))
+
+
+def dest_of(stage: int | str, name: str) -> str:
     """The folder of artefact (stage, name) relative to ``checkpoints/``: ``hsi``, ``stage2``, ``stage3/<task>``."""
     return name if stage == 1 else committed_dir(stage, name).removeprefix("checkpoints/")
 
@@ -125,7 +155,7 @@ def extract_flat(archive: Path, dest: Path, allowed: Callable[[str], bool], gz: 
 
 
 # ----------------------------------------------------------------------------------------------- validation
-def check_record(rec: object, name: str, where: str, stage: int = 1) -> dict:
+def check_record(rec: object, name: str, where: str, stage: int | str = 1) -> dict:
     """``rec`` if it is a well-formed record of (``stage``, ``name``); else ``ResultError`` naming the field."""
 
     def bad(key: str, expected: str) -> ResultError:
@@ -136,8 +166,8 @@ def check_record(rec: object, name: str, where: str, stage: int = 1) -> dict:
 
     if not isinstance(rec, dict):
         raise ResultError(f"{where}: record: expected a JSON object, got {type(rec).__name__}")
-    if type(rec.get("stage")) is not int or rec["stage"] != stage:
-        raise bad("stage", str(stage))
+    if type(rec.get("stage")) is not type(stage) or rec["stage"] != stage:
+        raise bad("stage", repr(stage))
     if rec.get("name") != name:
         raise bad("name", repr(name))
     if type(rec.get("iterations")) is not int or rec["iterations"] < 0:
@@ -150,11 +180,24 @@ def check_record(rec: object, name: str, where: str, stage: int = 1) -> dict:
         raise bad("at_goal", "true or false")
     ev = rec.get("eval", "missing")
     need = ("success_rate", "mpjpe_m") if stage == 1 else ("success_rate",)
-    if ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in need)):
+    if stage == BASELINE:
+        tasks = BASELINES[name].tasks
+        if ev is not None and not (isinstance(ev, dict) and ev and set(ev) <= set(tasks) and all(
+                isinstance(v, dict) and all(number(v.get(k)) for k in need) for v in ev.values())):  # fmt: skip
+            raise bad("eval", f"null or an object {{task: {{success_rate: number, ...}}}} with tasks of {list(tasks)}")
+        budget = rec.get("budget")
+        if not (isinstance(budget, dict) and number(budget.get("train_seconds")) and
+                math.isfinite(budget["train_seconds"]) and budget["train_seconds"] >= 0):  # fmt: skip
+            raise bad("budget", "an object with a finite number 'train_seconds' >= 0")
+    elif ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in need)):
         raise bad("eval", f"null or an object with numbers {need}")
     files = rec.get("files")
     if stage == 1:
         want = {k: f"checkpoints/{name}/{m}" for k, m in INSTALLED.items()}
+    elif stage == BASELINE:
+        base = committed_dir(stage, name)
+        want = {"policy": f"{base}/{parts.index_name(state_stem(stage, name))}",
+                **{f"eval_{t}": f"{base}/eval_{t}.json" for t in BASELINES[name].tasks}}
     else:
         base = committed_dir(stage, name)
         want = {"policy": f"{base}/{parts.index_name(state_stem(stage, name))}", "eval": f"{base}/eval.json"}
@@ -186,7 +229,29 @@ def _check_checkpoints(archive: Path, got: dict[str, Path], rec: dict) -> None:
             raise ResultError(f"{archive}: member eval.json: expected a JSON object")
 
 
-def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int, name: str, scratch: Path) -> dict:
+def _check_report(archive: Path, member: Path, name: str, task: str) -> None:
+    """A baseline's ``eval_<task>.json``: a Stage-III report of ``task`` on split ``train`` by the baseline's method,
+    with a seed and the summary numbers the tables read."""
+    try:
+        rep = json.loads(member.read_bytes())
+    except (ValueError, UnicodeDecodeError):
+        rep = None
+    where = f"{archive}: member {member.name}"
+    if not isinstance(rep, dict):
+        raise ResultError(f"{where}: expected a JSON object")
+    want = {"task": task, "split": "train", "method": BASELINES[name].method}
+    for k, v in want.items():
+        if rep.get(k) != v:
+            raise ResultError(f"{where}: field {k!r}: expected {v!r}, got {_short(rep.get(k))}")
+    if type(rep.get("seed")) is not int:
+        raise ResultError(f"{where}: field 'seed': expected an int, got {_short(rep.get('seed'))}")
+    s = rep.get("summary")
+    if not isinstance(s, dict) or not all(isinstance(s.get(k), (int, float)) and not isinstance(s.get(k), bool)
+                                          and math.isfinite(s[k]) for k in REPORT_NUMBERS):  # fmt: skip
+        raise ResultError(f"{where}: field 'summary': expected finite numbers {list(REPORT_NUMBERS)}")
+
+
+def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int | str, name: str, scratch: Path) -> dict:
     """A Stage-II/III archive: its index (a member) and every part it names (flat files beside the archive, copied
     into ``scratch``) verified by ``parts.verify``, the joined state loaded as its kind at the record's iteration.
     Returns installed file name -> extracted path (index, parts, eval.json)."""
@@ -222,7 +287,7 @@ def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int, nam
     except parts.PartsError as e:
         raise ResultError(f"{archive}: " + str(e).replace(str(scratch), str(archive.parent)) + "; refused") from None
     try:
-        ckpt = load_checkpoint(joined, KINDS[stage])
+        ckpt = load_checkpoint(joined, kind_of(stage, name))
     except CheckpointError as e:
         raise ResultError(f"{archive}: joined parts: " + str(e).replace(str(joined), stem)) from None
     finally:
@@ -235,6 +300,14 @@ def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int, nam
             raise ResultError(f"{archive}: record field 'files' names 'eval' but the archive has no eval.json")
         _check_checkpoints(archive, got, {"files": {"eval": 1}})
         files["eval.json"] = got["eval.json"]
+    for key in sorted(k for k in rec["files"] if k.startswith("eval_")):  # a baseline's reports, one per task
+        member, task = f"{key}.json", key.removeprefix("eval_")
+        if member not in got:
+            raise ResultError(f"{archive}: record field 'files' names {key!r} but the archive has no {member}")
+        if task not in (rec.get("eval") or {}):
+            raise ResultError(f"{archive}: record field 'eval': no figures for {task!r}, whose report it carries")
+        _check_report(archive, got[member], name, task)
+        files[member] = got[member]
     return files
 
 
@@ -244,7 +317,7 @@ def _check_progress(archive: Path, rec: dict, old: dict | None) -> bool:
         return True
     if rec == old:
         return False
-    if rec["iterations"] < old.get("iterations", 0):
+    if rec["iterations"] < old.get("iterations", 0) and rec["stage"] != BASELINE:  # a baseline run starts afresh
         raise ResultError(f"{archive}: record field 'iterations': {rec['iterations']} is behind the committed "
                           f"{old.get('iterations')} (an older result); refused")  # fmt: skip
     base = list(old.get("runs", []))
@@ -266,7 +339,7 @@ class Accepted:
     files: dict[str, Path]  # extracted member or installed name -> path
     logs: Path  # where its logs go
     new: bool = True  # False: the committed record already is this one
-    stage: int = 1
+    stage: int | str = 1
     installed: dict[str, Path] | None = None  # Stage II/III: file name in its folder -> path (else ``INSTALLED``)
 
     @property
@@ -296,17 +369,20 @@ def validate_folder(folder: Path, committed: Manifest, scratch: Path, logs_dir: 
     except ManifestError as e:
         raise ResultError(str(e)) from None
     archives = sorted(folder.glob("stage*.tar.gz"))
+    archives = sorted([*archives, *folder.glob("baseline*.tar.gz")])
     for a in archives:
-        m = ARCHIVE.fullmatch(a.name)
-        if m is None or m.group(2) not in NAMES[int(m.group(1))]:
+        if parse_archive(a.name) is None:
             raise ResultError(f"{a}: archive name: expected stage1_<expert>.tar.gz with <expert> one of "
-                              f"{sorted(EXPERTS)}, stage2_stage2.tar.gz or stage3_<task>.tar.gz with <task> one of "
-                              f"{list(STAGE3_TASKS)}; refused")  # fmt: skip
+                              f"{sorted(EXPERTS)}, stage2_stage2.tar.gz, stage3_<task>.tar.gz with <task> one of "
+                              f"{list(STAGE3_TASKS)} or baseline_<name>.tar.gz with <name> one of "
+                              f"{list(BASELINES)}; refused")  # fmt: skip
     accepted = []
     for a in archives:
-        stage, name = int(ARCHIVE.fullmatch(a.name).group(1)), ARCHIVE.fullmatch(a.name).group(2)
-        where = scratch / f"stage{stage}_{name}"
-        got = extract_flat(a, where, stage_member_allowed if stage == 1 else parts_member_allowed)
+        stage, name = parse_archive(a.name)
+        where = scratch / a.name.removesuffix(".tar.gz")
+        allowed = stage_member_allowed if stage == 1 else baseline_member_allowed(name) if stage == BASELINE \
+            else parts_member_allowed  # fmt: skip
+        got = extract_flat(a, where, allowed)
         if RECORD_FILE in got:
             try:
                 rec = json.loads(got[RECORD_FILE].read_bytes())
@@ -385,7 +461,7 @@ def recover(ckpt: Path) -> list[str]:
             _roll_back(ckpt, pid, journal["had"])
             notes.append(f"rolled back the unpack of pid {pid} killed before its manifest was written")
         j.unlink()
-    for p in [*ckpt.glob(".*.incoming-*"), *ckpt.glob("stage3/.*.incoming-*")]:
+    for p in [*ckpt.glob(".*.incoming-*"), *ckpt.glob("stage3/.*.incoming-*"), *ckpt.glob("baseline/.*.incoming-*")]:
         tail = p.name.rsplit("-", 1)[1]
         if tail.isdigit() and int(tail) != os.getpid() and not pid_alive(int(tail)):
             _remove(p)
@@ -437,17 +513,46 @@ def _summary(a: Accepted) -> str:
     rec, ev = a.record, a.record.get("eval") or {}
     if not a.new:
         return f"{a.key}: already applied (iteration {rec['iterations']}); nothing changed"
-    parts_note = f", {len(a.installed) - 1 - ('eval.json' in a.installed)} parts" if a.installed else ""
+    parts_note = f", {sum(bool(PART_NAME.search(n)) for n in a.installed)} parts" if a.installed else ""
+    if a.stage == BASELINE:
+        tasks = "; ".join(f"{t} success {v['success_rate']:.1%}" for t, v in ev.items()) or "no eval"
+        b = rec["budget"]["train_seconds"]
+        return (f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, budget {b:.0f} s "
+                f"({'spent' if rec['at_goal'] else 'not spent'}); {tasks}; logs in {a.logs}")
     return (f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, "
             + (f"success {ev['success_rate']:.1%}" + (f", MPJPE {ev['mpjpe_m']:.3f} m" if "mpjpe_m" in ev else "")
                if ev else "no eval")
             + (" (at goal)" if rec["at_goal"] else "") + f"; logs in {a.logs}")  # fmt: skip
 
 
-def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] | None = None) -> list[str]:
+def write_table_reports(accepted: list[Accepted], tables_dir: Path) -> list[str]:
+    """Each baseline with its budget spent: its reports as ``tables_dir/<method>_<task>_s<seed>.json`` (what
+    ``scripts/tables.py`` reads); also for a record already applied, so a repeated unpack repairs a missing one."""
+    from chip.baselines.tables import report_path  # pure: run ids and report paths of the tables
+
+    lines = []
+    for a in accepted:
+        if a.stage != BASELINE:
+            continue
+        if not a.record["at_goal"]:
+            lines.append(f"{a.key}: not written to the tables (budget not spent or not evaluated)")
+            continue
+        for key in sorted(k for k in a.record["files"] if k.startswith("eval_")):
+            task = key.removeprefix("eval_")
+            data = a.installed[f"{key}.json"].read_bytes()
+            dst = report_path(tables_dir, table_run_id(a.name, task), json.loads(data)["seed"])
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(dst, data.decode())
+            lines.append(f"{a.key}: {task} report -> {dst} (python scripts/tables.py renders it)")
+    return lines
+
+
+def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] | None = None,
+                  tables_dir: Path | None = None) -> list[str]:  # fmt: skip
     """Validate every folder, then apply them all in one transaction; returns one line per archive.
 
-    ``logs_dirs[i]``: where folder ``i``'s logs go, ``<logs_dir>/<archive stem>`` (default ``repo/runs/pipeline``).
+    ``logs_dirs[i]``: where folder ``i``'s logs go, ``<logs_dir>/<archive stem>`` (default ``repo/runs/pipeline``);
+    ``tables_dir``: where the baselines' reports go (default ``repo/docs/results/tables``).
     """
     ckpt = repo / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
@@ -473,11 +578,12 @@ def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] 
                 for member, path in a.files.items():
                     if member in LOG_MEMBERS or TB_MEMBER.fullmatch(member):
                         shutil.copyfile(path, a.logs / member)
+        tables = write_table_reports(accepted, tables_dir or repo / "docs" / "results" / "tables")
     if not accepted:
         notes.append(f"no stage<k>_<name>.tar.gz in {', '.join(map(str, folders))}; nothing applied")
-    return notes + [_summary(a) for a in accepted]
+    return notes + [_summary(a) for a in accepted] + tables
 
 
-def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None) -> list[str]:
+def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None, tables_dir: Path | None = None) -> list[str]:
     """``apply_results`` of one runner's ``out`` folder."""
-    return apply_results([out], repo, [logs_dir])
+    return apply_results([out], repo, [logs_dir], tables_dir)

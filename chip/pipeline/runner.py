@@ -17,6 +17,13 @@ resumable state and what the next stage reads; too large for one returned file, 
 (``MAX_OUT_FILES`` files, ``MAX_OUT_TOTAL`` bytes) the weights are stored in bfloat16 (normaliser statistics
 float32) and the record's ``state_dropped`` says so. Committed: ``checkpoints/stage2/`` and
 ``checkpoints/stage3/<task>/`` hold the parts, the index and ``eval.json``.
+
+Baselines (``BaselineStep``, issue 31 §5): ``baseline/tokenhsi-<task>`` and ``baseline/maskedmimic`` after the
+Stage-III tasks, stored like a Stage-II/III step (parts of their weights, every optimiser's moments dropped) under
+``checkpoints/baseline/<name>/`` with one ``eval_<task>.json`` per task. The baselines have no ``resume=``: a
+baseline step starts from scratch and runs only when this invocation can give it its whole budget (CHIP's
+training seconds, ``chip.pipeline.plan.chip_budget_s``) in one run, trained exactly that long; a run cut off
+(killed call, machine taken back) leaves a partial record and is planned again from scratch.
 """
 
 from __future__ import annotations
@@ -35,12 +42,37 @@ from pathlib import Path
 
 from chip.pipeline import parts
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest
-from chip.pipeline.plan import STAGE2_GOAL, Step, plan, stage1_at_goal, stage3_at_goal
-from chip.pipeline.state import META_KEYS, archive_name, checkpoint_iteration, compact_state, pack
+from chip.pipeline.plan import (
+    BASELINE,
+    BASELINES,
+    STAGE2_GOAL,
+    Step,
+    baseline_status,
+    plan,
+    stage1_at_goal,
+    stage3_at_goal,
+)
+from chip.pipeline.state import (
+    META_KEYS,
+    archive_name,
+    checkpoint_iteration,
+    compact_state,
+    compact_weights,
+    pack,
+)
 from chip.utils.checkpoint import CheckpointError, atomic_write_bytes, load_checkpoint, save_checkpoint
 
 STAGE1_KIND = "chip.stage1"
 KINDS = {1: STAGE1_KIND, 2: "chip.stage2", 3: "chip.stage3"}
+
+
+def kind_of(stage: int | str, name: str) -> str:
+    """The checkpoint kind of artefact (stage, name); a baseline's is its method's (``chip.baselines.KINDS``)."""
+    if stage == BASELINE:
+        from chip.baselines import KINDS as BASELINE_KINDS  # names only: chip.baselines imports nothing heavy
+
+        return BASELINE_KINDS[BASELINES[name].method]
+    return KINDS[stage]
 MAX_OUT_FILES = 8  # what one device call brings back
 MAX_OUT_BYTES = 16 * 2**20
 MAX_OUT_TOTAL = 64 * 2**20
@@ -67,6 +99,7 @@ class RunnerConfig:
     skip: tuple[str, ...] = ()
     restart: tuple[str, ...] = ()  # step keys allowed to start over although a policy without a state is committed
     train_args: tuple[str, ...] = ()  # extra train.py overrides
+    eval_args: tuple[str, ...] = ()  # extra eval.py overrides of the baselines' evaluations (EVAL_ARGS)
     commit: str = ""
     device_name: str = ""
     python: str = sys.executable
@@ -162,7 +195,7 @@ class Stage1Step:
         files = {**self.state_members(), "train.log": self.log_path, RECORD_FILE: self.record_path,
                  "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
         if report is not None:
-            files["eval.json"] = self.eval_path
+            files.update(self.eval_members(report))
         if not partial:
             files.update({f"tb_{p.name}": p for p in self.run_dir.glob("events.out.tfevents.*")})
         pack(self.archive, files)
@@ -172,6 +205,10 @@ class Stage1Step:
         """Turn the newest full checkpoint into what the archive carries; False when it cannot be packed."""
         compact_state(model, self.state_path, STAGE1_KIND)
         return True
+
+    def eval_members(self, report: dict) -> dict[str, Path]:
+        """Archive members of the evaluation."""
+        return {"eval.json": self.eval_path}
 
     def state_members(self) -> dict[str, Path]:
         """Archive members of the packed state."""
@@ -243,6 +280,19 @@ class Stage1Step:
         say(c, f"{e}: eval {self.describe(self.figures(report))} ({report['_eval_seconds']:.0f} s)")
         return report
 
+    def run_entry(self, t0: float, it0: int, cmd: list[str], eval_seconds: float, partial: bool,
+                  train_seconds: float | None, it: int) -> dict:  # fmt: skip
+        """One manifest run: ``gpu_seconds`` = training + evaluation wall, ``train_seconds`` = training alone (so far,
+        for a partial run): the baselines' budgets are CHIP's training seconds (``chip.pipeline.plan``)."""
+        c = self.cfg
+        train = (time.time() - t0) if train_seconds is None else train_seconds
+        return {"commit": c.commit, "device": c.device_name,
+                "command": " ".join(["python", str(Path(cmd[1]).relative_to(c.repo)), *cmd[2:]]),
+                "started": datetime.datetime.fromtimestamp(t0).isoformat(timespec="seconds"),
+                "gpu_seconds": round(train + (eval_seconds if train_seconds is not None else 0), 1),
+                "train_seconds": round(train, 1), "iterations_from": it0 + 1, "iterations_to": it,
+                "num_envs": c.num_envs, "partial": partial}  # fmt: skip
+
     def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
                train_seconds: float | None = None) -> dict:  # fmt: skip
         """Update the manifest record of this step in memory (a partial run is replaced by the next); returns it."""
@@ -252,10 +302,7 @@ class Stage1Step:
         if rec["runs"] and rec["runs"][-1].get("partial"):
             rec["gpu_seconds"] = round(rec["gpu_seconds"] - rec["runs"][-1]["gpu_seconds"], 1)
             rec["runs"].pop()
-        seconds = (time.time() - t0) if train_seconds is None else train_seconds + (report or {}).get("_eval_seconds", 0)
-        run = {"commit": c.commit, "device": c.device_name, "command": " ".join(["python", str(Path(cmd[1]).relative_to(c.repo)), *cmd[2:]]), "started": datetime.datetime.fromtimestamp(t0).isoformat(
-               timespec="seconds"), "gpu_seconds": round(seconds, 1), "iterations_from": it0 + 1,
-               "iterations_to": it, "num_envs": c.num_envs, "partial": partial}  # fmt: skip
+        run = self.run_entry(t0, it0, cmd, (report or {}).get("_eval_seconds", 0), partial, train_seconds, it)
         self.manifest.record_run(stage, e, run, iterations=it)
         if stage == 1:
             base = f"checkpoints/{e}"
@@ -280,18 +327,21 @@ class Stage1Step:
 
 
 # ----------------------------------------------------------------------------------------------- Stage II / III
-def committed_dir(stage: int, name: str) -> str:
-    """Where artefact (stage, name) of Stage II/III lives, relative to the repository root."""
+def committed_dir(stage: int | str, name: str) -> str:
+    """Where artefact (stage, name) of Stage II/III or a baseline lives, relative to the repository root."""
+    if stage == BASELINE:
+        return f"checkpoints/baseline/{name}"
     return "checkpoints/stage2" if stage == 2 else f"checkpoints/stage3/{name}"
 
 
-def state_stem(stage: int, name: str) -> str:
-    """The file name whose parts hold the compact state of (stage, name): ``stage2_stage2.state.pt``."""
-    return f"stage{stage}_{name}.state.pt"
+def state_stem(stage: int | str, name: str) -> str:
+    """The file name whose parts hold the compact state of (stage, name): ``stage2_stage2.state.pt``,
+    ``baseline_maskedmimic.state.pt``."""
+    return archive_name(stage, name).removesuffix(".tar.gz") + ".state.pt"
 
 
 def _weight_fields(ckpt: dict) -> list[str]:
-    return [k for k, v in ckpt.items() if k.endswith("_state_dict") and k != "optimizer_state_dict"
+    return [k for k, v in ckpt.items() if k.endswith("_state_dict") and not k.endswith("optimizer_state_dict")
             and isinstance(v, dict)]  # fmt: skip
 
 
@@ -348,7 +398,7 @@ class PartsStep(Stage1Step):
 
     def __init__(self, cfg: RunnerConfig, step: Step, manifest: Manifest):
         super().__init__(cfg, step, manifest)
-        self.kind = KINDS[step.stage]
+        self.kind = kind_of(step.stage, step.name)
         self.stem = state_stem(step.stage, step.name)
         self.run_dir = cfg.work / "runs" / f"stage{step.stage}_{step.name}"
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -388,7 +438,7 @@ class PartsStep(Stage1Step):
 
     def out_room(self) -> tuple[int, int]:
         """(files, bytes) ``out`` has left for this step's parts, beside everything else there and its archive."""
-        mine = (f"stage{self.step.stage}_{self.step.name}.",)
+        mine = (archive_name(self.step.stage, self.step.name).removesuffix("tar.gz"),)
         others = {p.name: p.stat().st_size for p in self.cfg.out.iterdir()
                   if p.is_file() and not p.name.startswith(".") and not p.name.startswith(mine)}  # fmt: skip
         names = set(others) | {MANIFEST_FILE, "pipeline.log"}
@@ -397,7 +447,7 @@ class PartsStep(Stage1Step):
     def split_state(self, model: Path) -> bool:
         """Compact ``model``, split it into ``out`` (bfloat16 weights when float32 parts would not fit); False when
         even that does not fit (nothing written)."""
-        compact_state(model, self.state_path, self.kind)
+        self.compact(model)
         files, room = self.out_room()
         fits = lambda: math.ceil(self.state_path.stat().st_size / parts.PART_BYTES) <= files \
             and self.state_path.stat().st_size <= room  # noqa: E731  # fmt: skip
@@ -419,6 +469,9 @@ class PartsStep(Stage1Step):
                 p.unlink()
         self.dropped = dropped
         return True
+
+    def compact(self, model: Path) -> Path:
+        return compact_state(model, self.state_path, self.kind)
 
     def pack_state(self, model: Path) -> bool:
         """Split the newest state into ``out`` before the archive is packed (a kill between the parts and the
@@ -450,6 +503,123 @@ class PartsStep(Stage1Step):
         return stage2_at_goal(ev) if self.step.stage == 2 else stage3_at_goal(self.step.name, ev)
 
 
+class BaselineStep(PartsStep):
+    """A baseline (``plan.BASELINES``): trained from scratch for exactly ``step.budget_s`` seconds (no resume),
+    snapshotted as parts like a Stage-II/III step, evaluated by ``scripts/eval.py task=T checkpoint=…`` on each of
+    its tasks (the Stage-III evaluator; the report is what ``scripts/tables.py`` reads)."""
+
+    def __init__(self, cfg: RunnerConfig, step: Step, manifest: Manifest):
+        super().__init__(cfg, step, manifest)
+        self.spec = BASELINES[step.name]
+        stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
+        self.run_dir = cfg.work / "runs" / f"baseline_{step.name}_{stamp}_{os.getpid()}"  # every run a fresh one
+        self.eval_paths = {t: cfg.work / f"eval_{step.name}_{t}.json" for t in self.spec.tasks}
+        self.dropped = ["optimizer moments"]
+
+    def resume(self) -> Path | None:
+        return None  # the baselines have no resume= (docs/baselines.md): every run starts from scratch
+
+    def compact(self, model: Path) -> Path:
+        return compact_weights(model, self.state_path, self.kind)
+
+    def command(self, resume: Path | None) -> list[str]:
+        c, spec = self.cfg, self.spec
+        cmd = [c.python, str(c.repo / "scripts" / "train.py"), "stage=baseline", f"method={spec.method}",
+               f"device={c.device}", f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25",
+               f"run_dir={self.run_dir}", f"corpus={c.corpus}"]  # fmt: skip
+        cmd += [f"task={spec.tasks[0]}"] if spec.method == "tokenhsi" else [f"experts={c.checkpoints}"]
+        return cmd + list(c.train_args)
+
+    def eval_command(self, model: Path, task: str) -> list[str]:  # type: ignore[override]
+        c = self.cfg
+        return [c.python, str(c.repo / "scripts" / "eval.py"), f"task={task}", f"checkpoint={model}",
+                f"device={c.device}", f"output={self.eval_paths[task]}", *c.eval_args]  # fmt: skip
+
+    def evaluate(self) -> dict | None:
+        """``{task: report}`` of the tasks whose evaluation wrote a report (each within ``eval_reserve_s``)."""
+        c, key = self.cfg, self.step.key
+        model = self.eval_model()
+        if model is None:
+            say(c, f"{key}: no checkpoint written; nothing to evaluate")
+            return None
+        got = {}
+        for task in self.spec.tasks:
+            cmd, path = self.eval_command(model, task), self.eval_paths[task]
+            path.unlink(missing_ok=True)
+            t0 = time.time()
+            with open(self.log_path, "a") as log:
+                try:
+                    rc = subprocess.run(cmd, cwd=c.repo, stdout=log, stderr=subprocess.STDOUT,
+                                        timeout=c.eval_reserve_s).returncode  # fmt: skip
+                except subprocess.TimeoutExpired:
+                    rc = "timeout"
+            if not path.is_file():
+                say(c, f"{key}: evaluation on {task} failed (rc {rc}); see train.log in the archive")
+                continue
+            report = json.loads(path.read_text())
+            report["_eval_seconds"] = round(time.time() - t0, 1)
+            report["_command"] = " ".join(["python", "scripts/eval.py", *cmd[2:]])
+            path.write_text(json.dumps(report, indent=1))  # what unpack installs and the tables read
+            say(c, f"{key}: eval on {task}: {self.describe(stage3_figures(report))} ({report['_eval_seconds']:.0f} s)")
+            got[task] = report
+        return got or None
+
+    def eval_members(self, report: dict) -> dict[str, Path]:
+        return {f"eval_{t}.json": self.eval_paths[t] for t in report}
+
+    def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
+               train_seconds: float | None = None) -> dict:  # fmt: skip
+        """The baseline's manifest record: files (parts index, ``eval_<task>``), ``eval`` per task (or None: a new
+        run's checkpoint has no evaluation until it ends), ``budget``, ``at_goal`` = budget spent and evaluated."""
+        name, spec = self.step.name, self.spec
+        it = checkpoint_iteration(self.packed_model, self.kind)
+        rec = self.manifest.entry(BASELINE, name)
+        if rec["runs"] and rec["runs"][-1].get("partial"):
+            rec["gpu_seconds"] = round(rec["gpu_seconds"] - rec["runs"][-1]["gpu_seconds"], 1)
+            rec["runs"].pop()
+        eval_s = sum(r.get("_eval_seconds", 0) for r in (report or {}).values())
+        self.manifest.record_run(BASELINE, name, self.run_entry(t0, it0, cmd, eval_s, partial, train_seconds, it),
+                                 iterations=it)  # fmt: skip
+        base = committed_dir(BASELINE, name)
+        rec["files"] = {"policy": f"{base}/{parts.index_name(self.stem)}"}
+        rec["state_dropped"] = list(self.dropped)
+        rec["method"], rec["tasks"] = spec.method, list(spec.tasks)
+        rec["budget"] = {"train_seconds": self.step.budget_s, "from": Manifest.key(*spec.budget_from),
+                         "rule": "CHIP's training seconds of that record, trained from scratch in one run"}
+        rec["eval"] = None  # a fresh run: the previous run's evaluation does not describe this checkpoint
+        if report:
+            rec["eval"] = {}
+            for task, r in report.items():
+                rec["eval"][task] = {**stage3_figures(r), "seed": r.get("seed"),
+                                     "command": r["_command"].replace(str(self.eval_model()), rec["files"]["policy"])}
+                rec["files"][f"eval_{task}"] = f"{base}/eval_{task}.json"
+        spent, _ = baseline_status(rec, self.step.budget_s)
+        rec["at_goal"] = bool(spent and rec["eval"] and set(rec["eval"]) == set(spec.tasks))
+        return rec
+
+    def describe(self, f: dict) -> str:
+        return f"success {f['success_rate']:.1%}, dist {f['dist_m']:.2f} m, fail {f['fail_pct']:.1f}%"
+
+    def at_goal(self, ev: dict | None) -> bool:
+        return bool((self.manifest.get(BASELINE, self.step.name) or {}).get("at_goal"))
+
+
+def run_baseline(cfg: RunnerConfig, step: Step, manifest: Manifest, left: float) -> None:
+    """Run a baseline step if this invocation can give it its whole budget in one run (no resume); else say why."""
+    evals = len(BASELINES[step.name].tasks)
+    avail = left - (evals - 1) * cfg.eval_reserve_s  # one evaluation is already reserved in ``left``
+    avail = min(avail, cfg.max_step_s) if cfg.max_step_s > 0 else avail
+    if avail < step.budget_s:
+        need = step.budget_s + evals * cfg.eval_reserve_s + 15.0
+        say(cfg, f"{step.key}: not started: it must train {step.budget_s:.0f} s in one run (the baselines have no "
+                 f"resume=) and only {avail:.0f} s are left; an invocation with {need:.0f} s left runs it")  # fmt: skip
+        return
+    try:
+        BaselineStep(cfg, step, manifest).run(step.budget_s)
+    except (parts.PartsError, CheckpointError) as e:
+        say(cfg, f"{step.key}: not run: {e}")
+
+
 def run_pipeline(cfg: RunnerConfig) -> Manifest:
     """Run planned steps until the budget is spent; ``cfg.out`` holds the manifest and one archive per step."""
     start = time.time()
@@ -476,6 +646,10 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
         if len(used) + 1 > MAX_OUT_FILES:  # MANIFEST.json + pipeline.log + an archive (and parts) per step
             say(cfg, f"out would exceed {MAX_OUT_FILES} files; next: {step.key}")
             break
+        if step.stage == BASELINE:
+            run_baseline(cfg, step, manifest, left)
+            done.add(step.key)
+            continue
         if step.stage != 1:
             try:
                 PartsStep(cfg, step, manifest).run(min(left, cfg.max_step_s) if cfg.max_step_s > 0 else left)

@@ -33,12 +33,25 @@ def compact_state(src: str | Path, dst: str | Path, kind: str) -> Path:
     return save_checkpoint(dst, state, ckpt["config"], kind, ckpt["iteration"])
 
 
+def compact_weights(src: str | Path, dst: str | Path, kind: str) -> Path:
+    """``compact_state`` for a checkpoint with several optimisers (a baseline: PPO and the AMP discriminator):
+    the moments of every ``*optimizer_state_dict`` dropped, their ``param_groups`` kept."""
+    ckpt = load_checkpoint(src, kind)
+    opts = [k for k in ckpt if k.endswith("optimizer_state_dict")]
+    if not opts or not all(isinstance(ckpt[k], dict) and "param_groups" in ckpt[k] for k in opts):
+        raise CheckpointError(f"{src}: no optimizer_state_dict with param_groups: not a full training checkpoint")
+    state = {k: v for k, v in ckpt.items() if k not in META_KEYS}
+    state.update({k: {"state": {}, "param_groups": ckpt[k]["param_groups"]} for k in opts}, compact=True)
+    return save_checkpoint(dst, state, ckpt["config"], kind, ckpt["iteration"])
+
+
 def checkpoint_iteration(path: str | Path, kind: str) -> int:
     return int(load_checkpoint(path, kind)["iteration"])
 
 
-def archive_name(stage: int, name: str) -> str:
-    return f"stage{stage}_{name}.tar.gz"
+def archive_name(stage: int | str, name: str) -> str:
+    """``stage1_hsi.tar.gz``, ``stage3_navigation.tar.gz``; a baseline: ``baseline_tokenhsi-navigation.tar.gz``."""
+    return f"{stage}_{name}.tar.gz" if isinstance(stage, str) else f"stage{stage}_{name}.tar.gz"
 
 
 def pack(out: str | Path, files: dict[str, Path]) -> Path:

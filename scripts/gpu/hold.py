@@ -11,8 +11,10 @@ and against its own stats.json), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` writ
 and passes the runner's own (CORPUS, RESTART, EVAL_RESERVE_S, NUM_ENVS, CHIP_COMMIT, ...) through. Without
 EXPERTS, every Stage-I step of the plan is trained, except a committed policy without a resumable state that
 RESTART does not name (the runner would skip it anyway); when the plan has no Stage-I step left (every expert
-at goal or capped), its next step: ``stage2`` or a Stage-III task. STEPS (e.g. ``stage2`` or ``navigation,
-relocation``) names Stage-II/III runners explicitly. ``collect`` reads NAMES: collect only these runners (a
+at goal or capped), its next step: ``stage2``, a Stage-III task or a baseline. STEPS (e.g. ``stage2``,
+``navigation,relocation`` or ``baseline/tokenhsi-navigation,baseline/maskedmimic``: plan keys or runner names)
+names Stage-II/III and baseline runners explicitly; a baseline runner trains only if the hold has its whole
+budget left (the baselines have no resume; the runner says so in its log otherwise). ``collect`` reads NAMES: collect only these runners (a
 runner whose tar and parts did not fit an earlier call is named in that call's hold.log).
 """
 
@@ -25,7 +27,7 @@ from pathlib import Path
 REPO = Path(__file__).absolute().parents[2]
 sys.path.insert(0, str(REPO))
 
-from chip.pipeline.hold import HoldConfig, collect, start, unpack_hold  # noqa: E402
+from chip.pipeline.hold import HoldConfig, collect, runner_name, start, unpack_hold  # noqa: E402
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest  # noqa: E402
 from chip.pipeline.plan import plan  # noqa: E402
 
@@ -40,7 +42,7 @@ def default_experts() -> tuple[str, ...]:
     chosen = []
     steps = plan(manifest)[0]
     if steps and all(s.stage != 1 for s in steps):  # every expert at goal or capped: the next Stage-II/III step
-        return ("stage2",) if steps[0].stage == 2 else (steps[0].name,)
+        return (runner_name(steps[0].key),)
     for s in steps:
         if s.stage != 1:
             continue
@@ -57,7 +59,11 @@ def main(argv: list[str]) -> int:
     env = os.environ.get
     hold_dir = Path(env("HOLD_DIR", "/tmp/chip_hold"))
     if argv[:1] == ["start"] and len(argv) == 1:
-        experts = _keys("STEPS") or _keys("EXPERTS") or default_experts()
+        try:
+            experts = tuple(runner_name(k) for k in _keys("STEPS")) or _keys("EXPERTS") or default_experts()
+        except ValueError as e:
+            print(f"error: STEPS: {e}", file=sys.stderr)
+            return 1
         corpus = env("CORPUS")
         cfg = HoldConfig(repo=REPO, hold_dir=hold_dir, experts=experts, hold_s=float(env("HOLD_S", "1800")),
                          end_margin_s=float(env("END_MARGIN_S", "150")), corpus=Path(corpus) if corpus else None,

@@ -10,7 +10,7 @@
 MIN_STEP_S (90: no step starts with less training time),
 SAVE_EVERY_S (60), ONLY / SKIP (comma-separated step keys such as stage1/hsi, or stages such as stage1),
 RESTART (step keys whose committed policy has no resumable state and may be replaced by a fresh run),
-TRAIN_ARGS (extra train.py overrides), CHIP_COMMIT (the commit, when the host has no .git).
+TRAIN_ARGS (extra train.py overrides), EVAL_ARGS (extra eval.py overrides of the baselines' evaluations), CHIP_COMMIT (the commit, when the host has no .git).
 """
 
 from __future__ import annotations
@@ -89,7 +89,8 @@ def main(argv: list[str]) -> int:
                        budget_s=float(env("BUDGET_S", "540")), max_step_s=float(env("MAX_STEP_S", "0")),
                        eval_reserve_s=float(env("EVAL_RESERVE_S", "100")), min_step_s=float(env("MIN_STEP_S", "90")),
                        save_every_s=float(env("SAVE_EVERY_S", "60")), only=_keys("ONLY"), skip=_keys("SKIP"),
-                       restart=_keys("RESTART"), train_args=tuple(env("TRAIN_ARGS", "").split()), commit=_commit(),
+                       restart=_keys("RESTART"), train_args=tuple(env("TRAIN_ARGS", "").split()),
+                       eval_args=tuple(env("EVAL_ARGS", "").split()), commit=_commit(),
                        device_name=_device_name(device))  # fmt: skip
     run_pipeline(cfg)
     return 0
