@@ -193,3 +193,13 @@ def test_a_stage2_checkpoint_whose_sizes_disagree_is_refused(tmp_path):
     out = run_script("train.py", "stage=3", "task=navigation", f"prior_checkpoint={path}", "device=cpu",
                      "num_envs=2", f"run_dir={tmp_path / 'run'}", full_error=False)  # fmt: skip
     assert "codebook has 8 codes" in _one_error_line(out)
+
+
+def test_a_checkpoint_path_that_is_a_device_or_directory_says_what_it_is(tmp_path):
+    from tests.cli import run_script
+
+    for path, what in (("/dev/zero", "a character device"), (str(tmp_path), "a directory")):
+        out = run_script("eval.py", "stage=1", "expert=trashcan", f"checkpoint={path}", "device=cpu",
+                         f"output={tmp_path / 'e.json'}", full_error=False)  # fmt: skip
+        line = _one_error_line(out)
+        assert f"checkpoint {path} is {what}, not a checkpoint file" in line and "does not exist" not in line

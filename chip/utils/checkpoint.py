@@ -260,6 +260,13 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
     file); one without a hash (written before hashes existed, e.g. the committed ``checkpoints/*/policy.pt``)
     loads unverified."""
     path = Path(path)
+    if path.exists() and not path.is_file():  # /dev/zero, a FIFO, a directory: say what it is
+        import stat
+
+        mode = path.stat().st_mode
+        what = "a directory" if stat.S_ISDIR(mode) else "a character device" if stat.S_ISCHR(mode) else \
+            "a FIFO" if stat.S_ISFIFO(mode) else "a block device" if stat.S_ISBLK(mode) else "not a regular file"  # fmt: skip
+        raise CheckpointError(f"checkpoint {path} is {what}, not a checkpoint file; pass a model_*.pt or policy.pt")
     if not path.is_file():
         near = sorted(p.name for p in path.parent.glob("*.pt")) if path.parent.is_dir() else []
         hint = f"; checkpoints in {path.parent}: {near}" if near else ""
