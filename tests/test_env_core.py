@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from chip.envs.core import Env, EnvConfig
-from chip.envs.terms import TermConfig, register_terms
+from chip.envs.term_config import TermConfig
+from chip.envs.terms import register_terms
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv

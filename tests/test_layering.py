@@ -148,12 +148,8 @@ def import_loops(graph: dict[str, set[str]]) -> list[list[str]]:
     return sorted(out)
 
 
-# the loops left (issue 32 §3): the term registry imports the built-in term modules, which import its TermConfig
-KNOWN_LOOPS = [["chip.envs.common_terms", "chip.envs.terms"]]
-
-
-def test_no_new_import_loops():
-    assert import_loops(module_graph()) == KNOWN_LOOPS
+def test_no_import_loops():
+    assert import_loops(module_graph()) == []
 
 
 def test_the_loop_finder_sees_a_loop_through_a_function_level_import():

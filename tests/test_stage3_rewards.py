@@ -13,7 +13,8 @@ from chip.envs.tasks.command import NAV, RELOC, EpisodeEnd
 from chip.envs.tasks.config import navigation_rewards, relocation_rewards
 from chip.envs.tasks.registry import task_class, task_config
 from chip.envs.tasks.terms import register_task_terms
-from chip.envs.terms import TermConfig, bind_rewards, bind_terminations
+from chip.envs.term_config import TermConfig
+from chip.envs.terms import bind_rewards, bind_terminations
 from chip.eval.tasks import markdown_table, summarize
 
 

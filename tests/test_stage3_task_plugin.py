@@ -13,7 +13,7 @@ import torch
 from chip.envs.tasks.command import NAV, EpisodeEnd, Placement, TaskCommand
 from chip.envs.tasks.config import base_terminations, shared_penalties
 from chip.envs.tasks.registry import TaskConfig, register_task, task_class, task_config
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 
 FIXTURES = Path(__file__).parent / "fixtures" / "task_plugin"
 

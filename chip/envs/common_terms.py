@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 from chip.envs.tracking import observations as O
 from chip.envs.tracking import rewards as R
 from chip.robot import g1

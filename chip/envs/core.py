@@ -28,8 +28,8 @@ import torch
 from tensordict import TensorDict
 
 from chip.envs import actions as A
+from chip.envs.term_config import TermConfig
 from chip.envs.terms import (
-    TermConfig,
     bind_observations,
     bind_rewards,
     bind_terminations,

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import torch
 
 from chip.envs.core import Env, EnvConfig
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 
 
 class StandCommand:

@@ -24,22 +24,13 @@ and call pure tensor functions (e.g. ``chip.envs.tracking.rewards``), which stay
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import torch
 
 from chip.envs.history import FrameHistory
-
-
-@dataclass
-class TermConfig:
-    """One configured term: the registered ``func`` name (default: the entry's key), weight and params."""
-
-    weight: float = 1.0  # rewards only: contribution Δt · weight · term
-    params: dict[str, Any] = field(default_factory=dict)
-    func: str | None = None
-    history_length: int = 0  # observations only: H > 0 = the last H values, oldest first, flattened (H · size)
+from chip.envs.term_config import TermConfig
 
 
 @dataclass(frozen=True)

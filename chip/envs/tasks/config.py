@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from chip.envs.core import EnvConfig
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 
 RELOCATION_OBJECTS: tuple[str, ...] = ("box", "largetable", "plasticbox", "trashcan", "woodchair")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass, field
 
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 
 BUILTIN_TASK_MODULES = ("chip.envs.tasks.navigation", "chip.envs.tasks.relocation", "chip.envs.tasks.compositional")
 _TASKS: dict[str, type] = {}

@@ -9,7 +9,7 @@ import torch
 from chip.envs.tasks.command import RELOC, EpisodeEnd, Placement, TaskCommand
 from chip.envs.tasks.config import base_terminations, relocation_rewards, shared_penalties
 from chip.envs.tasks.registry import TaskConfig, register_task
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 
 
 def relocation_terminations() -> dict[str, TermConfig]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 from chip.envs.core import EnvConfig
-from chip.envs.terms import TermConfig
+from chip.envs.term_config import TermConfig
 from chip.envs.tracking.rewards import TERM_NAMES, RewardConfig
 from chip.envs.tracking.terminations import TerminationConfig
 
