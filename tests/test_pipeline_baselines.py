@@ -18,6 +18,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from test_stage2_cli import corpus  # noqa: F401 - module fixture: a synthetic corpus
 
 from chip.baselines import KINDS
 from chip.baselines.tables import render
@@ -293,3 +294,31 @@ def test_hold_start_with_steps_naming_a_baseline(repo, tmp_path):
     rec = Manifest.load(repo / "checkpoints" / "MANIFEST.json").get("baseline", "tokenhsi-navigation")
     assert rec["at_goal"] and 8.0 <= rec["runs"][-1]["train_seconds"] < 8.0 + BUDGET_SLACK_S
     assert (repo / "docs" / "results" / "tables" / "tokenhsi_navigation_s0.json").is_file()
+
+
+# ----------------------------------------------------------------------------------------------- the real baseline
+def test_the_real_tiny_tokenhsi_through_the_runner(corpus, tmp_path, monkeypatch):  # noqa: F811
+    """``train.py stage=baseline method=tokenhsi`` (tiny, 4 CPU envs) for CHIP's 40 s, stopped by the runner's
+    SIGINT, evaluated by the real ``eval.py task=navigation``, unpacked into a Table-1 cell."""
+    from test_baselines_cli import TOKENHSI
+
+    repo = tmp_path / "repo"
+    (repo / "checkpoints").mkdir(parents=True)
+    (repo / "scripts").symlink_to(ROOT / "scripts")
+    chip_manifest(stage3_s={"navigation": 40.0}).save(repo / "checkpoints" / "MANIFEST.json")
+    monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    cfg = RunnerConfig(repo=repo, out=tmp_path / "out", work=tmp_path / "work", corpus=str(corpus), device="cpu",
+                       num_envs=4, budget_s=600.0, eval_reserve_s=240.0, min_step_s=1.0, save_every_s=10.0,
+                       only=("baseline/tokenhsi-navigation",), train_args=tuple(TOKENHSI),
+                       eval_args=("num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]"))  # fmt: skip
+    run_pipeline(cfg)
+    log = (cfg.work / "train_tokenhsi-navigation.log").read_text()
+    rec = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"].get("baseline/tokenhsi-navigation")
+    assert rec is not None and rec["at_goal"], log[-3000:]
+    assert "interrupted after iteration" in log  # the runner's SIGINT ended it, not max_iterations
+    assert 40.0 <= rec["runs"][-1]["train_seconds"] < 40.0 + BUDGET_SLACK_S
+    assert rec["eval"]["navigation"]["episodes"] == 4
+    unpack_outputs(cfg.out, repo, logs_dir=tmp_path / "logs", tables_dir=tmp_path / "tables")
+    report = json.loads((tmp_path / "tables" / "tokenhsi_navigation_s0.json").read_text())
+    assert report["method"] == "tokenhsi" and report["trained_task"] == "navigation"
+    assert cell(render(tmp_path / "tables"), "TokenHSI-style", 1).startswith(f"{report['summary']['succ_pct']:.1f} (")
