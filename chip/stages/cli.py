@@ -51,8 +51,21 @@ def parse_overrides(argv: list[str]) -> list:
     try:
         return parser.parse_overrides(plain)
     except OverrideParseException as e:
-        raise ConfigError(f"argument {e.override!r} is not a valid override ({e.message.splitlines()[0]}); quote "
-                          "a value with spaces or brackets, e.g. ppo.hidden_dims='[256,256]'") from None  # fmt: skip
+        raise ConfigError(f"argument {e.override!r} is not a valid override ({e.message.splitlines()[0]})"
+                          f"{quoting_hint(e.override)}") from None  # fmt: skip
+
+
+def quoting_hint(override: str) -> str:
+    """The hint of a malformed override: shell quoting only for a value with spaces or brackets (what the shell
+    splits or globs); a character Hydra reads only inside its own quotes (``ö``, ``#``, ``=``): name it and the
+    form that passes."""
+    key, _, value = override.partition("=")
+    if re.search(r"[\s\[\]{}()]", value):
+        return "; quote a value with spaces or brackets, e.g. ppo.hidden_dims='[256,256]'"
+    odd = sorted({c for c in value if not (c.isascii() and (c.isalnum() or c in "/-_.+:~@%$*?|\\"))})
+    if odd and "'" not in value:
+        return f"; Hydra reads {''.join(odd)!r} only inside quotes: pass {key}=\"'{value}'\""
+    return ""
 
 
 def choose_stage(overrides: list) -> int:

@@ -24,9 +24,42 @@ def _holds(v, op: str, bound) -> bool:
     return v >= bound if op == ">=" else v > bound
 
 
+# a config number beyond this overflows float32 once squared (a value loss of 1e20-scaled rewards is inf)
+MAX_MAGNITUDE = 1e12
+SEED_RANGE = (0, 2**63 - 1)  # torch.manual_seed takes < 2**64 and numpy no negatives; seed + iteration stays in range
+
+
+def _numbers(node, prefix: str = ""):
+    """(dotted name, value) of every leaf of a plain config (dicts and lists)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _numbers(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(node, (list, tuple)):
+        for i, v in enumerate(node):
+            yield from _numbers(v, f"{prefix}[{i}]")
+    else:
+        yield prefix, node
+
+
+def check_numbers(cfg, what: str) -> None:
+    """Raise ``ConfigError`` for a ``seed`` outside ``SEED_RANGE`` or any float that is NaN, inf or of magnitude
+    over ``MAX_MAGNITUDE`` (a reward weight or PPO coefficient of 1e308 overflows to inf in the first update)."""
+    from omegaconf import DictConfig, OmegaConf
+
+    if isinstance(cfg, DictConfig):
+        cfg = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=False)
+    for name, v in _numbers(cfg):
+        if name.split(".")[-1] == "seed" and not isinstance(v, bool) and isinstance(v, int):
+            if not SEED_RANGE[0] <= v <= SEED_RANGE[1]:
+                raise ConfigError(f"{what}: field '{name}': expected an integer in [0, 2**63 - 1], got {v}")
+        elif isinstance(v, float) and not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
+            raise ConfigError(f"{what}: field '{name}': expected a finite number of magnitude <= {MAX_MAGNITUDE:g} "
+                              f"(beyond it float32 arithmetic overflows), got {v!r}")  # fmt: skip
+
+
 def check_fields(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> None:
     """Raise ``ConfigError`` for the first field not of ``type`` or not ``op`` its bound: ">=", ">" a number, or
-    "in" an open interval ``(lo, hi)``."""
+    "in" an open interval ``(lo, hi)``; then for any seed or float of ``cfg`` out of range (``check_numbers``)."""
     for name, (kind, op, bound) in rules.items():
         v = _get(cfg, name)
         typed = (isinstance(v, int) if kind is int else isinstance(v, (int, float)) and math.isfinite(v))
@@ -34,6 +67,7 @@ def check_fields(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> N
             num = "an integer" if kind is int else "a finite number"
             want = f"in ({bound[0]}, {bound[1]})" if op == "in" else f"{op} {bound}"
             raise ConfigError(f"{what}: field '{name}': expected {num} {want}, got {v!r}")
+    check_numbers(cfg, what)
 
 
 def check_choice(cfg, what: str, name: str, choices) -> None:

@@ -1,0 +1,51 @@
+"""Issue 29 §5, the remaining one-line errors: each command below ends in one stderr line ``error: …`` (or, for
+SIGINT, one line and exit 130), never a traceback, before any rollout. The commands run as ``python scripts/<script>``
+would (``test_user_errors.run_here``, in this process); SIGINT goes to a real child process. docs/reliability.md
+(§5) lists each promise with the mutation its test catches."""
+
+from __future__ import annotations
+
+import pytest
+from test_user_errors import TINY1, TINY3, classify, run_here
+
+from chip import REPO_ROOT
+
+COMMITTED = REPO_ROOT / "checkpoints" / "trashcan" / "policy.pt"
+
+
+def one_line(script: str, *argv: str) -> str:
+    code, _, stderr = run_here(script, *argv)
+    assert classify(code, stderr) == "one line" and code == 1, stderr[-3000:]
+    return stderr
+
+
+def test_the_quoting_hint_only_where_the_value_has_spaces_or_brackets(tmp_path):
+    err = one_line("eval.py", "stage=1", f"checkpoint={tmp_path}/ö/policy.pt", "device=cpu")
+    assert "spaces or brackets" not in err  # shell quoting does not help: Hydra's lexer refuses 'ö' unquoted
+    assert f"Hydra reads 'ö' only inside quotes: pass checkpoint=\"'{tmp_path}/ö/policy.pt'\"" in err
+    err = one_line("eval.py", "stage=1", f"checkpoint='{tmp_path}/ö/policy.pt'", "device=cpu")  # the form given
+    assert "does not exist" in err
+    err = one_line("train.py", *TINY1, "ppo.hidden_dims=[16")
+    assert "quote a value with spaces or brackets, e.g. ppo.hidden_dims='[256,256]'" in err
+
+
+@pytest.mark.parametrize("seed", ["18446744073709551617", "-1"])
+def test_a_seed_beyond_64_bits_or_negative_is_one_line(seed, tmp_path):
+    err = one_line("train.py", *TINY1, f"seed={seed}", f"run_dir={tmp_path}/run")
+    assert f"field 'seed': expected an integer in [0, 2**63 - 1], got {seed}" in err
+    assert not (tmp_path / "run").exists()
+    err = one_line("eval.py", "stage=3", "task=navigation", "prior_checkpoint=x.pt", f"seed={seed}", "device=cpu")
+    assert f"stage-3 eval config: field 'seed': expected an integer in [0, 2**63 - 1], got {seed}" in err
+
+
+@pytest.mark.parametrize("field,value", [("env.rewards.body_pos.weight", "1e308"), ("ppo.value_loss_coef", "inf"),
+                                         ("ppo.entropy_coef", "nan")])  # fmt: skip
+def test_a_weight_that_would_overflow_is_refused_naming_the_field(field, value, tmp_path):
+    err = one_line("train.py", *TINY1, f"{field}={value}", f"run_dir={tmp_path}/run")
+    assert f"train config: field '{field}': expected a finite number of magnitude <= 1e+12" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_stage3_coefficient_that_would_overflow_is_refused():
+    err = one_line("train.py", *TINY3, "prior_checkpoint=x.pt", "ppo.kl_coef=1e308")
+    assert "stage-3 train config: field 'ppo.kl_coef': expected a finite number of magnitude <= 1e+12" in err
