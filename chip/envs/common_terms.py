@@ -64,5 +64,4 @@ def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
 
 REWARDS = {"action_rate": action_rate, "joint_limit": joint_limit, "undesired_contacts": undesired_contacts}
 TERMINATIONS = {"bad_world": bad_world}
-OBSERVATIONS = {"proprio": (proprio, lambda env: 9 + 3 * J),  # name: (func, width(env))
-                "skill_context": (skill_context, lambda env: env.command.context.width)}
+OBSERVATIONS = {"proprio": proprio, "skill_context": skill_context}

@@ -114,7 +114,7 @@ class Env:
         command.bind(self)
         self.reward_terms = bind_rewards(cfg.rewards)
         self.termination_terms = bind_terminations(cfg.terminations)
-        self.obs_groups = bind_observations(cfg.observations, self)
+        self.obs_groups = bind_observations(cfg.observations)  # widths: from the first refresh below
         self.weights = {t.name: t.weight for t in self.reward_terms}
         # the per-step tensor work (reward/termination, next target + observations) as two CUDA graphs
         self._graph_post = GraphedFn(self._post_step, device, enabled=cfg.cuda_graph)

@@ -15,8 +15,9 @@ Registration is explicit: ``register_terms`` (or the ``reward_term`` / ``termina
 
 The env core evaluates the configured terms in config order and logs each one (``Reward/<name>``,
 ``Termination/<name>``) without further wiring. An observation term with ``history_length = H`` gives its last
-H values, oldest first, flattened (as mjlab's ``history_length``; the core keeps them, ``chip.envs.history``). Observation terms also register their width
-(``size(env, **params) -> int``), so observation groups know their sizes without stepping the env.
+H values, oldest first, flattened (as mjlab's ``history_length``; the core keeps them, ``chip.envs.history``). A
+term's width is read from its first value (the env's first refresh, before any step), as mjlab's observation
+manager does: no separate width function to keep in step with the term.
 Terms are thin adapters: they read the env and the command's typed properties (``chip.envs.commands.base``)
 and call pure tensor functions (e.g. ``chip.envs.tracking.rewards``), which stay testable without an env.
 """
@@ -32,16 +33,9 @@ import torch
 from chip.envs.history import FrameHistory
 from chip.envs.term_config import TermConfig
 
-
-@dataclass(frozen=True)
-class ObservationTermSpec:
-    func: Callable[..., torch.Tensor]  # (env, **params) -> (N, size)
-    size: Callable[..., int]  # (env, **params) -> width, without stepping the env
-
-
 REWARD_TERMS: dict[str, Callable[..., torch.Tensor]] = {}
 TERMINATION_TERMS: dict[str, Callable[..., torch.Tensor]] = {}
-OBSERVATION_TERMS: dict[str, ObservationTermSpec] = {}
+OBSERVATION_TERMS: dict[str, Callable[..., torch.Tensor]] = {}
 
 
 def _register(table: dict, name: str, value) -> None:
@@ -70,11 +64,11 @@ def termination_term(name: str):
     return deco
 
 
-def observation_term(name: str, size: Callable[..., int]):
-    """Register ``func(env, **params) -> (N, size)`` as observation term ``name`` of width ``size(env, **params)``."""
+def observation_term(name: str):
+    """Register ``func(env, **params) -> (N, width)`` as observation term ``name``."""
 
     def deco(func):
-        _register(OBSERVATION_TERMS, name, ObservationTermSpec(func, size))
+        _register(OBSERVATION_TERMS, name, func)
         return func
 
     return deco
@@ -83,17 +77,12 @@ def observation_term(name: str, size: Callable[..., int]):
 def register_terms(
     rewards: dict[str, Callable] | None = None,
     terminations: dict[str, Callable] | None = None,
-    observations: dict[str, tuple[Callable, Callable]] | None = None,
+    observations: dict[str, Callable] | None = None,
 ) -> None:
-    """Register ``{name: func}`` rewards / terminations and ``{name: (func, size)}`` observations."""
-    for name, func in (rewards or {}).items():
-        _register(REWARD_TERMS, name, func)
-    for name, func in (terminations or {}).items():
-        _register(TERMINATION_TERMS, name, func)
-    for name, (func, size) in (observations or {}).items():
-        spec = OBSERVATION_TERMS.get(name)
-        if spec is None or spec.func is not func:  # the same function registered again is a no-op
-            _register(OBSERVATION_TERMS, name, ObservationTermSpec(func, size))
+    """Register ``{name: func}`` rewards, terminations and observations (the same function again is a no-op)."""
+    for table, terms in ((REWARD_TERMS, rewards), (TERMINATION_TERMS, terminations), (OBSERVATION_TERMS, observations)):
+        for name, func in (terms or {}).items():
+            _register(table, name, func)
 
 
 def register_builtin_terms() -> None:
@@ -139,36 +128,39 @@ def bind_terminations(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
 
 @dataclass
 class ObservationGroup:
-    """Named observation terms concatenated in order; ``size`` is known before any step."""
+    """Named observation terms concatenated in order; each term's width (``sizes``) is read from its first value."""
 
     name: str
     terms: list[BoundTerm]
-    sizes: list[int]
+    sizes: list[int] | None = None  # per term (H times the term's width with a history); set by the first call
 
     @property
     def size(self) -> int:
+        if self.sizes is None:
+            raise RuntimeError(f"observation group {self.name!r}: its width is known after the env's first refresh")
         return sum(self.sizes)
 
     def __call__(self, env) -> torch.Tensor:
-        parts = [t(env) for t in self.terms]
+        parts = [t(env) for t in self.terms]  # each (N, width)
+        if self.sizes is None:
+            self.sizes = [int(p.shape[-1]) for p in parts]
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
 
 
-def bind_observations(cfg: dict[str, dict[str, TermConfig]], env) -> dict[str, ObservationGroup]:
-    """Observation groups ``{group: {term: TermConfig}}`` bound to ``env`` (sizes evaluated now); a term with
-    ``history_length`` H > 0 gives its last H values (``chip.envs.history.FrameHistory``), H times its size."""
+def bind_observations(cfg: dict[str, dict[str, TermConfig]]) -> dict[str, ObservationGroup]:
+    """Observation groups ``{group: {term: TermConfig}}``; a term with ``history_length`` H > 0 gives its last H
+    values (``chip.envs.history.FrameHistory``), H times its width."""
     register_builtin_terms()
     groups = {}
     for group, terms in cfg.items():
-        bound, sizes = [], []
+        bound = []
         for k, c in terms.items():
-            spec = _lookup(OBSERVATION_TERMS, "observation", k, c)
+            func = _lookup(OBSERVATION_TERMS, "observation", k, c)
             h = c.history_length
             if not isinstance(h, int) or isinstance(h, bool) or h < 0:
                 raise ValueError(f"observations.{group}.{k}.history_length: expected an integer >= 0, got {h!r}")
-            bound.append(BoundTerm(k, spec.func, 1.0, dict(c.params), FrameHistory(h) if h else None))
-            sizes.append(int(spec.size(env, **c.params)) * max(h, 1))
-        groups[group] = ObservationGroup(group, bound, sizes)
+            bound.append(BoundTerm(k, func, 1.0, dict(c.params), FrameHistory(h) if h else None))
+        groups[group] = ObservationGroup(group, bound)
     return groups
 
 

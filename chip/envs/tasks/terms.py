@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import torch
 
-from chip.context.goal import GOAL_DIM
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import NAV, RELOC
-from chip.envs.tasks.observations import PRIVILEGED_DIM, privileged_obs
+from chip.envs.tasks.observations import privileged_obs
 from chip.envs.terms import register_terms
 
 
@@ -120,11 +119,7 @@ REWARDS = {"nav_pos": nav_pos, "nav_improve": nav_improve, "nav_still": nav_stil
            "reloc_target": reloc_target, "reloc_improve": reloc_improve, "reloc_success": reloc_success,
            "reloc_failure": reloc_failure, "energy": energy}  # fmt: skip
 TERMINATIONS = {"fall": fall, "reloc_done": reloc_done}
-OBSERVATIONS = {  # name: (func, width(env, **params))
-    "task_privileged": (task_privileged, lambda env: PRIVILEGED_DIM),
-    "task_goal": (task_goal, lambda env: GOAL_DIM),
-    "task_height": (task_height, lambda env: env.sim.heights[0].numel()),
-}
+OBSERVATIONS = {"task_privileged": task_privileged, "task_goal": task_goal, "task_height": task_height}
 
 
 def register_task_terms() -> None:

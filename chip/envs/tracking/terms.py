@@ -123,8 +123,4 @@ REWARDS = {"anchor_pos": anchor_pos, "anchor_rot": anchor_rot, "body_pos": body_
            "body_lin_vel": body_lin_vel, "body_ang_vel": body_ang_vel, "object_pos": object_pos,
            "object_rot": object_rot}  # fmt: skip
 TERMINATIONS = {"anchor_height": anchor_height, "body_position": body_position, "object_position": object_position}
-OBSERVATIONS = {  # name: (func, width(env))
-    "reference": (reference, lambda env: 15 * B + J),
-    "object": (object_, lambda env: 22 * env.command.obs_objects),
-    "privileged": (privileged, lambda env: 15 * B + 3 * B + 4 * L + 1 + 6 * env.command.obs_objects),
-}
+OBSERVATIONS = {"reference": reference, "object": object_, "privileged": privileged}
