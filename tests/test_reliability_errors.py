@@ -49,3 +49,23 @@ def test_a_weight_that_would_overflow_is_refused_naming_the_field(field, value, 
 def test_a_stage3_coefficient_that_would_overflow_is_refused():
     err = one_line("train.py", *TINY3, "prior_checkpoint=x.pt", "ppo.kl_coef=1e308")
     assert "stage-3 train config: field 'ppo.kl_coef': expected a finite number of magnitude <= 1e+12" in err
+
+
+def test_a_run_dir_name_too_long_for_the_file_system_is_one_line(tmp_path):
+    err = one_line("train.py", *TINY1, f"run_dir={tmp_path}/{'r' * 300}")
+    assert "run_dir" in err and "is 300 bytes, over the file system's limit of 255 bytes for one name" in err
+
+
+def test_an_output_name_too_long_is_refused_before_the_rollout(tmp_path, monkeypatch):
+    """250 bytes pass NAME_MAX but not the report's temp file ``.<name>.<pid>.tmp``: the report would be lost."""
+    import chip.eval.tracking as tracking
+
+    def rollout(*a, **k):
+        raise AssertionError("the rollout started")
+
+    monkeypatch.setattr(tracking, "evaluate_tracking", rollout)
+    name = "e" * 245 + ".json"
+    err = one_line("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{name}")
+    assert "eval output" in err and "with its temp file's '.' and '.<pid>.tmp', over the file system's limit" in err
+    err = one_line("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{'e' * 300}/e.json")
+    assert "is 300 bytes, over the file system's limit of 255 bytes" in err

@@ -22,6 +22,7 @@ Never losing or mixing runs (for every stage's training loop and CLI):
 - ``refuse_to_replace(path, expected_kind)``: an output path may replace only a file of its own kind (the
   ``kind`` field of a CHIP JSON/YAML/checkpoint, or a video for ``VIDEO_KIND``), never e.g. a checkpoint.
 - ``check_writable_dir(dir)``: create and probe an output directory up front (file in the way, read-only).
+- ``check_name_lengths(path)``: a name over the file system's limits is refused up front (both calls above run it).
 """
 
 from __future__ import annotations
@@ -509,6 +510,7 @@ def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output"
     wrong ``output=`` (a checkpoint, a corpus file, a directory) is refused at once and never replaced.
     """
     path = Path(path)
+    check_name_lengths(path, what, atomic=True)  # the report is written after the work: its name must fit now
     if not path.exists() and not path.is_symlink():
         return path
     if path.is_dir():
@@ -533,10 +535,49 @@ def _json_has_keys(path: Path, keys: tuple[str, ...]) -> bool:
     return isinstance(doc, dict) and "kind" not in doc and all(k in doc for k in keys)
 
 
+def _fs_limit(path: Path, name: str, default: int) -> int:
+    """``os.pathconf(name)`` of the nearest existing ancestor of ``path`` (``default`` where none answers)."""
+    for p in (path, *path.parents):
+        try:
+            return int(os.pathconf(p, name))
+        except (OSError, ValueError):
+            continue
+    return default
+
+
+def check_name_lengths(path: str | Path, what: str = "output", atomic: bool = False) -> Path:
+    """``WriteFailed`` (one line) if a component of ``path`` is longer than the file system allows (NAME_MAX,
+    255 bytes on ext4/xfs/tmpfs) or the whole path than PATH_MAX; ``atomic``: also the temp file
+    ``.<name>.<pid>.tmp`` that ``atomic_write_bytes`` writes beside it. Call it before the work whose result
+    goes there (an eval's report is written after its rollout)."""
+    path = Path(path).absolute()
+    name_max = _fs_limit(path, "PC_NAME_MAX", 255)
+    names = [(part, len(os.fsencode(part))) for part in path.parts[1:]]
+    if atomic:
+        tmp = f".{path.name}.{os.getpid()}.tmp"
+        names.append((tmp, len(os.fsencode(tmp))))
+
+    def short(text: str, n: int) -> str:
+        return text if len(text) <= n else f"{text[:n]}…"
+
+    for i, (part, n) in enumerate(names):
+        if n > name_max:
+            extra = " with its temp file's '.' and '.<pid>.tmp'" if atomic and i == len(names) - 1 else ""
+            raise WriteFailed(errno.ENAMETOOLONG, f"{what} {short(str(path), 80)}: the name {short(part, 24)} is {n} "
+                              f"bytes{extra}, over the file system's limit of {name_max} bytes for one name; pass a "
+                              "shorter name")  # fmt: skip
+    path_max = _fs_limit(path, "PC_PATH_MAX", 4096)
+    if len(os.fsencode(str(path))) + (len(str(os.getpid())) + 6 if atomic else 0) >= path_max:
+        raise WriteFailed(errno.ENAMETOOLONG, f"{what} {short(str(path), 80)}: the path is over the file system's "
+                          f"limit of {path_max} bytes; pass a shorter path")  # fmt: skip
+    return path
+
+
 def check_writable_dir(directory: str | Path, what: str = "output directory") -> Path:
     """Create ``directory`` (and parents) and prove a file can be written in it; ``WriteFailed`` (one line)
     if a file is in the way, it is read-only, or the disk refuses. Call it before long work."""
     directory = Path(directory)
+    check_name_lengths(directory, what)  # before exists(): a name over NAME_MAX raises there on some Pythons
     if directory.exists() and not directory.is_dir():
         raise WriteFailed(errno.ENOTDIR, f"{what} {directory} is a file, not a directory; pass a directory path")
     try:
