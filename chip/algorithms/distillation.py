@@ -17,13 +17,15 @@ them, Stage III masks or refuses what stayed at 0.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from chip.motion.categories import CATEGORIES
+from chip.policies.skill import student_input
+from chip.policies.skill_token import token_head_inputs
 
 OBJECT_MODALITIES = ("bps", "prox")  # the object's shape inputs: a sample with one of them has seen its object
 
@@ -95,6 +97,13 @@ def teacher_forcing_probability(iteration: int, cfg: DistillationConfig) -> floa
     return max(0.0, 1.0 - iteration / cfg.teacher_forcing_iterations)
 
 
+def dagger_transition(obs, prior: nn.Module, teacher_action: torch.Tensor, category: torch.Tensor) -> tuple:
+    """What ``DistillationBuffer.add`` keeps of the state the env is in: (o^E, s^prop history, context, δ of the
+    ``prior``'s inputs, the *teacher's* action, each env's clip category): the label is the teacher's, whoever acts."""
+    hist, ctx, avail = token_head_inputs(obs, prior.schema, prior.cfg.history)
+    return student_input(obs), hist, ctx, avail, teacher_action, category
+
+
 class Distillation:
     """Student (``chip.models.student.VQStudent``) and prior (``chip.models.prior.InteractionPrior``) trained jointly."""
 
@@ -106,11 +115,24 @@ class Distillation:
         self.trained_modalities = torch.zeros(len(names), dtype=torch.long)  # (M,) samples fed with δ_m = 1
         self.trained_categories = torch.zeros(len(CATEGORIES), dtype=torch.long)  # (C,) samples with δ_bps|δ_prox
         self._object_index = [names.index(m) for m in OBJECT_MODALITIES if m in names]
+        self.storage, self.teacher, self.transition = None, None, None  # ``init_storage``
+
+    def init_storage(self, storage: DistillationBuffer, teacher: Callable[[dict], tuple[torch.Tensor, torch.Tensor]]) -> None:
+        """The rollout buffer that ``act`` + ``process_env_step`` fill and ``update`` reads; ``teacher(obs)``:
+        (the teacher's action (N, A), each env's clip category (N,)) for the state the env is in."""
+        self.storage, self.teacher = storage, teacher
 
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, prop: torch.Tensor, teacher_action: torch.Tensor, iteration: int,
-            generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
-        """The action (N, A) the env executes: the teacher's with probability β_k per env, else the student's."""
+    def act(self, obs, prop: torch.Tensor | None = None, teacher_action: torch.Tensor | None = None,
+            iteration: int = 0, generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+        """The action (N, A) the env executes: the teacher's with probability β_k per env, else the student's.
+
+        ``obs`` the env's observation groups (a TensorDict): one DAgger step of the rollout; the teacher (``init_storage``)
+        labels the state and its ``dagger_transition`` is kept for ``process_env_step``. ``obs`` a tensor: o^E,
+        with ``prop`` and ``teacher_action`` given."""
+        if not isinstance(obs, torch.Tensor):  # the env's observation groups
+            self.transition = dagger_transition(obs, self.prior, *self.teacher(obs))
+            obs, prop, teacher_action = self.transition[0], obs["proprio"], self.transition[4]
         beta = teacher_forcing_probability(iteration, self.cfg)
         if beta >= 1.0:
             return teacher_action
@@ -121,11 +143,17 @@ class Distillation:
         use_teacher = torch.rand(obs.shape[0], 1, device=obs.device, generator=generator) < beta
         return torch.where(use_teacher, teacher_action, student_action)
 
-    def update(self, buffer: DistillationBuffer, generator: torch.Generator | None = None) -> dict[str, float]:
+    def process_env_step(self, *_) -> None:
+        """After the env executed ``act``'s action: the labelled state goes into the storage."""
+        self.storage.add(*self.transition)
+        self.transition = None
+
+    def update(self, buffer: DistillationBuffer | None = None, generator: torch.Generator | None = None) -> dict[str, float]:
         """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics (means over the
         mini-batches), plus ``perplexity_iteration`` / ``codes_used_iteration`` of the code histogram summed over
         all of the iteration's mini-batches (not bounded by the mini-batch size as the per-batch means are). Adds the
         δ the prior was fed to ``trained_modalities`` / ``trained_categories`` (each sample once, not per epoch)."""
+        buffer = self.storage if buffer is None else buffer
         self.student.train()
         self.prior.train()
         sums: dict[str, torch.Tensor] = {}  # on the device: one host sync per update, not per mini-batch

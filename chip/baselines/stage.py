@@ -65,7 +65,7 @@ def run_iterations(prefix: str, cfg, run_dir: Path, run_config: dict, iterate, s
     with RunDirLock(run_dir), GracefulInterrupt() as stop:
         refuse_existing_run(run_dir)  # again under the lock: a run started beside this one may have written since
         clean_stale_tmp(run_dir)
-        record_config(run_dir, run_config, 0, None)
+        record_config(run_dir, run_config, 0, None, prefix)
         writer = SummaryWriter(str(run_dir))
         report = IterationReport(prefix, 0, cfg.max_iterations)
         path, done, saved = None, -1, None

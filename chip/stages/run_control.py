@@ -66,8 +66,10 @@ class TrainingInterrupted(Exception):
         super().__init__(f"training interrupted by {signal.Signals(signum).name}; {saved}")
 
 
-def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None) -> None:
-    """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start)."""
+def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None,
+                  stage: str) -> None:
+    """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start);
+    ``stage``: the prefix of the line that says an unreadable history was kept aside."""
     hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
     history = []
     if hist_path.is_file():
@@ -76,7 +78,7 @@ def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed
             assert isinstance(history, list)
         except Exception:  # noqa: BLE001 - keep the unreadable file aside, start a new history
             hist_path.replace(hist_path.with_name(hist_path.name + ".unreadable"))
-            print(f"[stage1] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
+            print(f"[{stage}] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
             history = []
     elif cfg_path.is_file():  # a run dir from before the history existed: keep its config as the first entry
         history = [{"started": None, "start_iteration": None, "resumed_from": None,

@@ -18,9 +18,6 @@ only swaps its NCCL-only init for ``chip.utils.distributed``); rank 0 alone writ
 from __future__ import annotations
 
 import contextlib
-import datetime
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -29,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from rsl_rl.models import MLPModel
 from rsl_rl.runners import OnPolicyRunner
 
-from chip import REPO_ROOT
+from chip import REPO_ROOT, repo_path
 from chip.algorithms.ppo import ChipPPO
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
 from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
@@ -42,13 +39,16 @@ from chip.stages.run_control import (  # noqa: F401 - CPU_NUM_ENVS, MIB_PER_ENV,
     CUDA_NUM_ENVS,
     MIB_PER_ENV,
     USER_ERRORS,
+    GracefulInterrupt,
     NonFiniteLoss,
     TrainingInterrupted,
     announce_setup,
     check_memory,
     record_config,
     resolve_device,
+    signal_number,
 )
+from chip.stages.run_loop import choose_run_dir
 from chip.utils import distributed
 from chip.utils.checkpoint import (
     VIDEO_KIND,
@@ -66,7 +66,7 @@ from chip.utils.checkpoint import (
     rng_state,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError
+from chip.utils.config import ConfigError, typed_config
 
 CHECKPOINT_KIND = "chip.stage1"
 EVAL_KIND = "chip.eval.stage1"  # the ``kind`` field of eval reports (an output= may replace only one of these)
@@ -248,9 +248,7 @@ def load_library(corpus: str, expert: str, device: str, split: str = "train"):
     from chip.motion.library import EmptyCorpusError, MotionLibrary, discover_sources
 
     categories = expert_categories(expert)
-    path = Path(corpus)
-    if not path.is_absolute() and not path.exists():
-        path = REPO_ROOT / corpus
+    path = repo_path(corpus)
     if not path.exists():
         raise FileNotFoundError(
             f"motion corpus {corpus!r} not found (also looked in {REPO_ROOT}); build it with "
@@ -280,7 +278,7 @@ def load_library(corpus: str, expert: str, device: str, split: str = "train"):
 
 def env_config(cfg: DictConfig) -> TrackingEnvConfig:
     """The typed env config from the Hydra node ``cfg.env``."""
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), cfg.env))
+    return typed_config(TrackingEnvConfig, cfg.env)
 
 
 def _get(d: dict, dotted: str):
@@ -305,41 +303,6 @@ def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> N
 
 
 # ------------------------------------------------------------------------------------------- train
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM turned into an exception (handled like Ctrl-C)."""
-
-    signum = signal.SIGTERM
-
-
-def _on_sigterm(signum, frame) -> None:
-    raise _Terminated()
-
-
-def _on_sigint(signum, frame) -> None:
-    raise KeyboardInterrupt()
-
-
-@contextlib.contextmanager
-def interrupt_handler():
-    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` (with ``signum``) inside the block (main thread only), also
-    when the process inherited SIGINT ignored (a start with ``&`` from a shell without job control); yields the
-    previous SIGTERM handler (None off the main thread); both handlers are restored on exit; an interrupt that
-    escapes the block becomes ``TrainingInterrupted`` with no checkpoint."""
-    in_main = threading.current_thread() is threading.main_thread()
-    prev = signal.signal(signal.SIGTERM, _on_sigterm) if in_main else None
-    prev_int = signal.signal(signal.SIGINT, _on_sigint) if in_main else None
-    try:
-        yield prev
-    except TrainingInterrupted:
-        raise
-    except KeyboardInterrupt as e:
-        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
-    finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, prev)
-            signal.signal(signal.SIGINT, prev_int)
-
-
 def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
@@ -358,13 +321,7 @@ def train(cfg: DictConfig) -> Path:
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
                               f"{sorted(p.name for p in Path(cfg.resume).parent.glob('model_*.pt'))}")  # fmt: skip
-    if cfg.run_dir:
-        run_dir = Path(cfg.run_dir)
-    elif ckpt is not None:
-        run_dir = Path(cfg.resume).resolve().parent
-    else:
-        stamp = datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
-        run_dir = REPO_ROOT / "runs" / "stage1" / cfg.expert / stamp
+    run_dir = choose_run_dir(cfg.run_dir, cfg.resume if ckpt is not None else None, "stage1", cfg.expert)
     if info.is_main:
         check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
         if ckpt is None:
@@ -372,15 +329,19 @@ def train(cfg: DictConfig) -> Path:
         else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
             refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
     lock = RunDirLock(run_dir) if info.is_main else contextlib.nullcontext()
-    # an interrupt before the runner: nothing saved
-    with distributed.process_group(device, info), interrupt_handler() as prev_sigterm, lock:
-        if info.is_main:
-            if ckpt is None:  # again under the lock: a run started beside this one may have written since
-                refuse_existing_run(run_dir)
-            else:
-                refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
-            clean_stale_tmp(run_dir)
-        return _train_locked(cfg, device, ckpt, run_dir if info.is_main else None, prev_sigterm, info)
+    # the stages' interrupt scheme (``GracefulInterrupt``): its own SIGINT handler also when the process started
+    # with SIGINT ignored; an interrupt before the runner: nothing saved
+    with distributed.process_group(device, info), GracefulInterrupt() as stop, lock:
+        try:
+            if info.is_main:
+                if ckpt is None:  # again under the lock: a run started beside this one may have written since
+                    refuse_existing_run(run_dir)
+                else:
+                    refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
+                clean_stale_tmp(run_dir)
+            return _train_locked(cfg, device, ckpt, run_dir if info.is_main else None, stop, info)
+        except KeyboardInterrupt as e:
+            raise TrainingInterrupted(signal_number(e), None) from None
 
 
 def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path | None,
@@ -420,7 +381,7 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     return runner
 
 
-def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path | None, prev_sigterm,
+def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path | None, stop: GracefulInterrupt,
                   info: distributed.DistInfo) -> Path | None:  # fmt: skip
     runner = make_runner(cfg, device, ckpt, run_dir, info)
     env = runner.env.unwrapped
@@ -429,7 +390,7 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
         if ckpt is not None:
             print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
         record_config(run_dir, run_config, runner.current_learning_iteration,
-                      str(cfg.resume) if cfg.resume else None)  # fmt: skip
+                      str(cfg.resume) if cfg.resume else None, "stage1")  # fmt: skip
         ranks = f" x {info.world_size} ranks" if info.is_distributed else ""
         print(f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
               f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
@@ -441,14 +402,13 @@ def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM (preemption): keep what was learned so far
-        if prev_sigterm is not None:
-            signal.signal(signal.SIGTERM, prev_sigterm)  # a second SIGTERM kills; the write is atomic
+        stop.restore()  # a second signal during the save takes the previous behaviour; the write is atomic
         if not info.is_main:  # rank 0 saves (all ranks hold the same weights)
-            raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), None) from None
+            raise TrainingInterrupted(signal_number(e), None) from None
         path = save_on_interrupt(runner, run_dir, cfg.resume)
         if runner.logger.writer is not None:
             runner.logger.writer.flush()
-        raise TrainingInterrupted(getattr(e, "signum", signal.SIGINT), path) from None
+        raise TrainingInterrupted(signal_number(e), path) from None
     if info.is_main:
         print(f"[stage1] done in {time.time() - start:.1f}s; checkpoint {runner.last_checkpoint}")
     return runner.last_checkpoint
@@ -510,8 +470,7 @@ def evaluate(cfg: DictConfig) -> dict:
         )
     corpus = cfg.corpus or saved.get("corpus")
     lib = load_library(corpus, cfg.expert, device, cfg.split)
-    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig),
-                                                  upgrade_env_config(saved.get("env", {}))))
+    env_cfg = typed_config(TrackingEnvConfig, upgrade_env_config(saved.get("env", {})))
     env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
     num_episodes = cfg.num_episodes or lib.num_clips
     env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)

@@ -11,18 +11,17 @@ the state; the env executes ``Distillation.act`` (the teacher's action with prob
 
 from __future__ import annotations
 
-import datetime
-import time
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from chip import REPO_ROOT
+from chip import repo_path
 from chip.algorithms.distillation import (
     Distillation,
     DistillationBuffer,
     DistillationConfig,
+    dagger_transition,
     teacher_forcing_probability,
 )
 from chip.context import BPS, ContextSchema
@@ -35,32 +34,21 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.motion.categories import EXPERTS, expert_categories
 from chip.policies import ExpertMixture
 from chip.policies.skill import StudentPolicy, load_stage2_models, student_input, trained_record
-from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy, token_head_inputs
+from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy
 from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
-from chip.stages.run_control import (
-    GracefulInterrupt,
-    IterationReport,
-    TrainingInterrupted,
-    announce_setup,
-    check_finite,
-    record_config,
-    resolve_device,
-    signal_number,
-)
+from chip.stages.run_control import announce_setup, resolve_device
+from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.utils.checkpoint import (
     CheckpointError,
-    RunDirLock,
     check_writable_dir,
-    clean_stale_tmp,
     load_checkpoint,
     refuse_existing_run,
-    refuse_resume_overwrite,
     refuse_to_replace,
     restore_rng_state,
     rng_state,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError
+from chip.utils.config import ConfigError, typed_config
 
 CHECKPOINT_KIND = "chip.stage2"
 EVAL_KIND = "chip.eval.stage2"  # the ``kind`` field of eval reports (an output= may replace only one of these)
@@ -72,9 +60,7 @@ PRIOR_GROUPS = (HISTORY_GROUP, CONTEXT_GROUP)  # the prior's observation groups 
 # ------------------------------------------------------------------------------------------- teachers + env
 def find_teachers(experts_dir: str, teachers) -> tuple[str, ...]:
     """The experts to distil: ``teachers`` if given (each must exist), else every ``DIR/<expert>/policy.pt``."""
-    root = Path(experts_dir)
-    if not root.is_absolute() and not root.exists():
-        root = REPO_ROOT / experts_dir
+    root = repo_path(experts_dir)
     if teachers:
         unknown = [t for t in teachers if t not in EXPERTS]
         if unknown:
@@ -96,9 +82,7 @@ def corpus_categories(corpus: str) -> set[str]:
     from chip.motion.clip import peek_category
     from chip.motion.library import discover_sources
 
-    path = Path(corpus)
-    if not path.is_absolute() and not path.exists():
-        path = REPO_ROOT / corpus
+    path = repo_path(corpus)
     if not path.exists():
         raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
     return {c for s in discover_sources(path) for f in s.files if (c := peek_category(f))}
@@ -163,8 +147,7 @@ def restore_counts(alg: Distillation, ckpt: dict, schema: ContextSchema) -> None
 
 
 def experts_root(experts_dir: str) -> Path:
-    root = Path(experts_dir)
-    return root if root.is_absolute() or root.exists() else REPO_ROOT / experts_dir
+    return repo_path(experts_dir)
 
 
 def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, split: str = "all",
@@ -176,9 +159,7 @@ def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, spli
     from chip.motion.library import EmptyCorpusError, MotionLibrary
     from chip.motion.split import split_filter
 
-    path = Path(corpus)
-    if not path.is_absolute() and not path.exists():
-        path = REPO_ROOT / corpus
+    path = repo_path(corpus)
     if not path.exists():
         raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
     categories = [c for t in teachers for c in expert_categories(t)]
@@ -217,15 +198,21 @@ def teacher_index(mixture: ExpertMixture, env: TrackingEnv) -> torch.Tensor:
     return mixture.expert_index(env.lib.clip_category[env.clip_ids])
 
 
+def dagger_step(env, alg: Distillation, obs, iteration: int):
+    """One DAgger step, as rsl-rl's runners step: ``alg.act`` (the teacher labels the state, the β-mixed action
+    is returned), ``env.step``, ``alg.process_env_step`` (the labelled state into the storage); the next obs."""
+    actions = alg.act(obs, iteration=iteration)
+    obs = env.step(actions)[0]
+    alg.process_env_step()
+    return obs
+
+
 def collect_step(env, mixture: ExpertMixture, alg: Distillation, buffer: DistillationBuffer, obs, iteration: int):
-    """One DAgger step: store (o^E, s^prop history, context, δ, the *teacher's* action) for the state the env is
-    in, execute the β-mixed action (``Distillation.act``); returns the next observations."""
-    o_e = student_input(obs)
-    hist, ctx, avail = token_head_inputs(obs, alg.prior.schema, alg.prior.cfg.history)
-    teacher_action = mixture.act(obs, teacher_index(mixture, env)).clone()
-    category = env.lib.clip_category[env.clip_ids]  # (N,) what the prior's object inputs were of
-    buffer.add(o_e, hist, ctx, avail, teacher_action, category)  # the label is the teacher's, whoever acts
-    return env.step(alg.act(o_e, obs["proprio"], teacher_action, iteration))[0]
+    """``dagger_step`` with an explicit ``buffer`` and ``mixture``'s experts as the teachers (the same
+    ``dagger_transition`` and ``Distillation.act``); returns the next observations."""
+    transition = dagger_transition(obs, alg.prior, *dagger_teacher(env, mixture)(obs))
+    buffer.add(*transition)
+    return env.step(alg.act(transition[0], obs["proprio"], transition[4], iteration))[0]
 
 
 # ------------------------------------------------------------------------------------------- models
@@ -264,7 +251,7 @@ load_models = load_stage2_models  # (ckpt, device) -> student, prior, bps, schem
 
 # ------------------------------------------------------------------------------------------- train
 def env_config(node) -> TrackingEnvConfig:
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), node))
+    return typed_config(TrackingEnvConfig, node)
 
 
 MODEL_GROUPS = ("student", "prior")  # config groups whose sizes a resume takes from the checkpoint
@@ -282,19 +269,22 @@ def check_resumed_model_sizes(cfg: DictConfig, saved: dict, path: str) -> None:
                                   "resume continues the checkpoint's models; drop the override or start a new run")
 
 
-def train(cfg: DictConfig) -> Path:
-    """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
-    from torch.utils.tensorboard import SummaryWriter
-
-    device = resolve_device(cfg.device)
-    announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
-    validate_stage2_config(cfg)
-    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device) if cfg.resume else None
-    if ckpt is not None and "optimizer_state_dict" not in ckpt:
+def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
+    """The ``resume=`` checkpoint, refused with one line when it cannot continue (no optimizer state, no trained
+    counts) before anything is built; None for a fresh run."""
+    if not cfg.resume:
+        return None
+    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device)
+    if "optimizer_state_dict" not in ckpt:
         raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
                               "start a new run, or pass it to eval instead")  # fmt: skip
-    if ckpt is not None:
-        trained_record(ckpt, str(cfg.resume))  # one written before the counts: refused before anything is built
+    trained_record(ckpt, str(cfg.resume))  # one written before the counts: refused before anything is built
+    return ckpt
+
+
+def choose_teachers(cfg: DictConfig, ckpt: dict | None) -> tuple[str, ...]:
+    """The experts to distil (a resume: the checkpoint's), their coverage of the corpus checked and what stays
+    untrained said; a resume's ``teachers=`` and model sizes must be the checkpoint's."""
     teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
     if ckpt is None:
         check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers),
@@ -304,122 +294,110 @@ def train(cfg: DictConfig) -> Path:
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
     if ckpt is not None:
         check_resumed_model_sizes(cfg, ckpt["config"], cfg.resume)
-    torch.manual_seed(cfg.seed)
-    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
+    return teachers
+
+
+def run_config_of(cfg: DictConfig, teachers: tuple[str, ...], ckpt: dict | None) -> dict:
+    """The resolved config recorded with the run; a resume records the checkpoint's model sizes (they run)."""
     run_config = OmegaConf.to_container(cfg, resolve=True)
     run_config["teachers"] = list(teachers)
     if ckpt is not None:  # the models that run are the checkpoint's: record their sizes, not the defaults
         for group in MODEL_GROUPS:
             run_config[group] = {**run_config[group], **ckpt["config"].get(group, {})}
-    if cfg.run_dir:
-        run_dir = Path(cfg.run_dir)
-    elif ckpt is not None:
-        run_dir = Path(cfg.resume).resolve().parent
-    else:
-        run_dir = REPO_ROOT / "runs" / "stage2" / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
-    check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
-    if ckpt is None:
-        refuse_existing_run(run_dir)  # a fresh run never mixes its files with another run's
-    else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
-        refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
+    return run_config
 
-    mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
-    lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
-    if ckpt is None:
-        schema, bps, hist_len = context_schema(lib), BPS(seed=cfg.seed).to(device), int(cfg.prior.history)
-    else:  # the checkpoint's models: their context schema, BPS points and history length
-        student, prior, bps, schema = load_models(ckpt, device)
-        student.train(), prior.train()
-        hist_len = prior.cfg.history
-    # the env gives the prior's inputs as observation groups: proprio_history (H s^prop frames) and context
+
+def restore(alg: Distillation, ckpt: dict, cfg: DictConfig, env: TrackingEnv, loop: RunLoop) -> None:
+    """A resume continues the checkpoint's counts, optimizer (at this run's lr) and random streams."""
+    restore_counts(alg, ckpt, alg.prior.schema)
+    alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+    restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator)
+    loop.resumed(alg.optimizer, cfg.distill.learning_rate)
+
+
+def dagger_teacher(env: TrackingEnv, mixture: ExpertMixture):
+    """``Distillation.init_storage``'s teacher: each env's expert's action and its clip's category."""
+    return lambda obs: (mixture.act(obs, teacher_index(mixture, env)).clone(), env.lib.clip_category[env.clip_ids])
+
+
+def env_and_models(cfg: DictConfig, ckpt: dict | None, lib, mixture: ExpertMixture, device: str):
+    """The mixed env (its observation groups hold the prior's inputs: proprio_history, H s^prop frames, and
+    context) and the models: fresh ones sized by the env, or a resume's (their context schema, BPS points and
+    history length). Returns (env, student, prior, bps, schema)."""
+    student, prior, bps, schema = (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib)) \
+        if ckpt is None else load_models(ckpt, device)  # fmt: skip
+    hist_len = int(cfg.prior.history) if ckpt is None else prior.cfg.history
     env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed,
                       context=(schema, bps, cfg.human_goal_horizon_s), history=hist_len)  # fmt: skip
     check_teacher_layout(mixture, env)
-
     obs = env.get_observations()
-    prop_dim, obs_dim = obs["proprio"].shape[-1], student_input(obs).shape[-1]
     if ckpt is None:
-        student, prior = build_models(cfg, obs_dim, prop_dim, schema)
-        student, prior = student.to(device), prior.to(device)
+        sizes = student_input(obs).shape[-1], obs["proprio"].shape[-1]
+        student, prior = (m.to(device) for m in build_models(cfg, *sizes, schema))
     else:
         check_obs_layout(ckpt["obs_schema"], env.obs_schema, cfg.resume, "resume with the env settings of that run")
+    return env, student.train(), prior.train(), bps, schema
+
+
+class DaggerRollout:
+    """``collect``: ``horizon`` DAgger steps into ``alg.storage`` (``dagger_step``: teacher labels, β-mixed
+    actions); ``update``: the algorithm's update on it."""
+
+    def __init__(self, env: TrackingEnv, mixture: ExpertMixture, alg: Distillation, horizon: int) -> None:
+        self.env, self.alg, self.horizon, self.obs = env, alg, horizon, env.get_observations()
+        self.obs_dim, self.prop_dim = student_input(self.obs).shape[-1], self.obs["proprio"].shape[-1]
+        schema = alg.prior.schema
+        alg.init_storage(DistillationBuffer(horizon, env.num_envs, self.obs_dim, alg.prior.cfg.history, self.prop_dim,
+                                            {m: schema.shape(m) for m in schema.names}, len(schema.names),
+                                            env.num_actions, env.device), dagger_teacher(env, mixture))  # fmt: skip
+
+    def collect(self, it: int) -> dict:
+        for _ in range(self.horizon):
+            self.obs = dagger_step(self.env, self.alg, self.obs, it)
+        return {}
+
+    def update(self, it: int) -> dict:
+        return self.alg.update(self.alg.storage)
+
+
+def train(cfg: DictConfig) -> Path:
+    """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
+    device = resolve_device(cfg.device)
+    announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
+    validate_stage2_config(cfg)
+    ckpt = resumed_checkpoint(cfg, device)
+    teachers = choose_teachers(cfg, ckpt)
+    torch.manual_seed(cfg.seed)
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
+    loop = RunLoop("stage2", choose_run_dir(cfg.run_dir, cfg.resume, "stage2"), run_config_of(cfg, teachers, ckpt),
+                   cfg.resume, ckpt, refuse_existing_run)  # fmt: skip
+    mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
+    lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
+    env, student, prior, bps, schema = env_and_models(cfg, ckpt, lib, mixture, device)
     alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
-    start_it = 0
     if ckpt is not None:
-        restore_counts(alg, ckpt, schema)
-        alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
-        for group in alg.optimizer.param_groups:  # a constant lr: this run's distill.learning_rate applies
-            group["lr"] = float(cfg.distill.learning_rate)
-        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator)
-        start_it = int(ckpt["iteration"]) + 1
-        print(f"[stage2] resumed {cfg.resume} at iteration {start_it}")
-    horizon = cfg.distill.num_steps_per_env
-    shapes = {m: schema.shape(m) for m in schema.names}
-    buffer = DistillationBuffer(horizon, env.num_envs, obs_dim, hist_len, prop_dim, shapes, len(schema.names),
-                                env.num_actions, device)  # fmt: skip
+        restore(alg, ckpt, cfg, env, loop)
+    rollout = DaggerRollout(env, mixture, alg, cfg.distill.num_steps_per_env)
     print(f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
-          f"o^E={obs_dim} s^prop={prop_dim} run_dir={run_dir}")  # fmt: skip
-
-    rollout = {"obs": obs}
-
-    def collect(it: int) -> float:
-        """Collect ``horizon`` steps (teacher labels, β-mixed actions); returns the seconds it took."""
-        start, obs = time.time(), rollout["obs"]
-        for _ in range(horizon):
-            obs = collect_step(env, mixture, alg, buffer, obs, it)
-        rollout["obs"] = obs
-        return time.time() - start
-
-    def log(it: int, stats: dict, collect_s: float, update_s: float) -> None:
-        stats["collect_s"], stats["update_s"] = collect_s, update_s
-        stats["teacher_forcing_beta"] = teacher_forcing_probability(it, alg.cfg)
-        stats["restarted_codes"] = float(student.quantizer.last_restarts)  # in the iteration's last VQ update
-        stats["env_steps_per_s"] = horizon * env.num_envs / max(collect_s, 1e-9)
-        for k, v in stats.items():
-            writer.add_scalar(f"Stage2/{k}", v, it)
-        report.print(it, stats, ("bc", "loss_prior", "prior_top1", "perplexity", "teacher_forcing_beta",
-                                 "env_steps_per_s"))  # fmt: skip
-
-    def checkpoint(it: int) -> Path:
-        return save(run_dir / f"model_{it}.pt", student, prior, bps, schema, env.obs_schema, teachers, run_config,
-                    it, alg.optimizer, **trained_counts(alg, schema), rng=rng_state(env.generator))  # fmt: skip
-
-    with RunDirLock(run_dir), GracefulInterrupt() as stop:
-        if ckpt is None:  # again under the lock: a run started beside this one may have written since
-            refuse_existing_run(run_dir)
-        else:
-            refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
-        clean_stale_tmp(run_dir)
-        record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
-        writer = SummaryWriter(str(run_dir))
-        report = IterationReport("stage2", start_it, cfg.max_iterations)
-        path, done, saved = None, start_it - 1, None  # done: the last iteration whose update completed
-        print("[stage2] collecting the first rollout; then one line per iteration with its ETA", flush=True)
-        try:
-            for it in range(start_it, start_it + cfg.max_iterations):
-                collect_s = collect(it)  # an interrupt here drops this partial rollout
-                with stop.critical():  # the update and the counter advance together
-                    t = time.time()
-                    stats = alg.update(buffer)
-                    check_finite(stats, it, "stage2", path)
-                    done = it
-                log(it, stats, collect_s, time.time() - t)
-                if (it + 1) % cfg.save_interval == 0 or it + 1 == start_it + cfg.max_iterations:
-                    with stop.critical():
-                        path, saved = checkpoint(it), it
-        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
-            stop.restore()  # a second signal during the save takes the previous behaviour; the write is atomic
-            if done >= start_it and saved != done:
-                path = checkpoint(done)
-            writer.flush()
-            print(f"[stage2] interrupted after iteration {done}; saved {path}")
-            raise TrainingInterrupted(signal_number(e), path) from None
-        finally:
-            writer.close()
+          f"o^E={rollout.obs_dim} s^prop={rollout.prop_dim} run_dir={loop.run_dir}")  # fmt: skip
+    path = loop.learn(cfg.max_iterations, cfg.save_interval, rollout.horizon * env.num_envs, rollout.collect,
+                      rollout.update, lambda p, it: save(p, student, prior, bps, schema, env.obs_schema, teachers,
+                                                         loop.run_config, it, alg.optimizer, **trained_counts(alg, schema),
+                                                         rng=rng_state(env.generator)),
+                      lambda it, collect_s, update_s: iteration_stats(alg, it, collect_s, update_s), REPORT_KEYS)  # fmt: skip
     counts = trained_counts(alg, schema)
     print(f"[stage2] done; checkpoint {path}; samples per modality {counts['trained_modalities']}, per object "
           f"category {counts['trained_objects']}")  # fmt: skip
     return path
+
+
+REPORT_KEYS = ("bc", "loss_prior", "prior_top1", "perplexity", "teacher_forcing_beta", "env_steps_per_s")
+
+
+def iteration_stats(alg: Distillation, it: int, collect_s: float, update_s: float) -> dict[str, float]:
+    """Stage II's statistics beside the update's: timings, β_k, codes restarted in the iteration's last VQ update."""
+    return {"collect_s": collect_s, "update_s": update_s, "teacher_forcing_beta": teacher_forcing_probability(it, alg.cfg),
+            "restarted_codes": float(alg.student.quantizer.last_restarts)}  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------- evaluate

@@ -14,7 +14,6 @@ its observation groups ``context`` and ``proprio_history``):
 from __future__ import annotations
 
 import copy
-import datetime
 import json
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from chip import REPO_ROOT
+from chip import repo_path
 from chip.algorithms.post_training import PostTraining, PostTrainingConfig, TaskCritic, TaskCriticConfig
 from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.context import prompt_embeddings
@@ -31,17 +30,8 @@ from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
 from chip.policies.skill import STAGE2_KIND, load_stage2_models, trained_record, untrained_modalities
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
-from chip.stages.run_control import (
-    GracefulInterrupt,
-    IterationReport,
-    TrainingInterrupted,
-    announce_setup,
-    check_finite,
-    format_duration,
-    record_config,
-    resolve_device,
-    signal_number,
-)
+from chip.stages.run_control import announce_setup, format_duration, resolve_device
+from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.stages.stage3_config import (
     upgrade_stage3_config,
     validate_stage3_config,
@@ -50,19 +40,16 @@ from chip.stages.stage3_config import (
 from chip.utils.checkpoint import (
     CheckpointError,
     OutputExists,
-    RunDirLock,
     atomic_write_text,
     check_writable_dir,
-    clean_stale_tmp,
     load_checkpoint,
     refuse_existing_run,
-    refuse_resume_overwrite,
     refuse_to_replace,
     restore_rng_state,
     rng_state,
     save_checkpoint,
 )
-from chip.utils.config import ConfigError
+from chip.utils.config import ConfigError, typed_config
 
 CHECKPOINT_KIND = "chip.stage3"
 REPORT_KIND = "chip.eval.stage3"  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
@@ -72,13 +59,11 @@ STAGE2_KEYS = ("student_state_dict", "student_config", "prior_state_dict", "prio
 
 
 # ------------------------------------------------------------------------------------------- Stage II + env
-def _path(p: str) -> Path:
-    path = Path(p)
-    return path if path.is_absolute() or path.exists() else REPO_ROOT / p
+CRITIC_GROUPS = ("privileged", "goal", "height")  # the task critic's observation groups (docs/stage3.md)
 
 
 def env_config(node) -> TaskEnvConfig:
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TaskEnvConfig), node))
+    return typed_config(TaskEnvConfig, node)
 
 
 def build_env(task: str, task_cfg: TaskConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy, prompts,
@@ -179,36 +164,11 @@ def resumed_stage2_source(ckpt: dict, cfg) -> str | None:
 
 
 # ------------------------------------------------------------------------------------------- train
-def train(cfg: DictConfig) -> Path:
-    """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
-    checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
-    from torch.utils.tensorboard import SummaryWriter
-
-    task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
-    device = resolve_device(cfg.device)
-    announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
-    validate_stage3_config(cfg)
-    torch.manual_seed(cfg.seed)
-    run_config = OmegaConf.to_container(cfg, resolve=True)
-    ckpt = load_checkpoint(_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
-    if ckpt is not None and ckpt["task"] != cfg.task:
-        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
-    if cfg.run_dir:
-        run_dir = Path(cfg.run_dir)
-    elif ckpt is not None:
-        run_dir = _path(cfg.resume).resolve().parent
-    else:
-        run_dir = REPO_ROOT / "runs" / "stage3" / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")
-    if ckpt is None:  # a fresh run never mixes its files with another run's
-        refuse_existing_run(run_dir)
-    else:  # a resume never writes over newer checkpoints (of its run or of another run in run_dir)
-        refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
-        run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
-    check_writable_dir(run_dir, "run_dir")
-
-    # the Stage-II parts (a Stage-III checkpoint carries them too); the token head π_φ: a copy of the prior or
-    # the checkpoint's post-trained weights
-    ckpt2 = ckpt if ckpt is not None else load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND,
+def stage2_parts(cfg: DictConfig, ckpt: dict | None, task_cfg: TaskConfig, run_config: dict, device: str):
+    """The Stage-II parts (a Stage-III checkpoint carries them too), what Stage II never trained (said, recorded)
+    and the policy: the token head π_φ a copy of the prior, or the checkpoint's post-trained weights. Returns
+    (Stage-II checkpoint, policy, prior, env config, unseen objects)."""
+    ckpt2 = ckpt if ckpt is not None else load_checkpoint(repo_path(cfg.prior_checkpoint), STAGE2_KIND,
                                                              map_location=device)  # fmt: skip
     source = str(cfg.resume or cfg.prior_checkpoint)
     student, prior, bps, schema = load_stage2_models(ckpt2, device)
@@ -220,90 +180,81 @@ def train(cfg: DictConfig) -> Path:
     policy = SkillTokenPolicy(head, student, schema, bps, masked=masked)
     env_cfg.text = text_enabled(cfg.task, env_cfg.text, schema, "text" not in masked)
     run_config["env"]["text"] = env_cfg.text
-    prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, schema)
-    env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
-    critic_groups = ("privileged", "goal", "height")
-    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in critic_groups},
-                        TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
-    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
-    start_it = 0
-    if ckpt is not None:
-        alg.load_state_dict(ckpt)
-        for group in alg.optimizer.param_groups:  # a constant lr: this run's ppo.learning_rate applies
-            group["lr"] = float(cfg.ppo.learning_rate)
-        start_it = int(ckpt["iteration"]) + 1
-        print(f"[stage3] resumed {cfg.resume} at iteration {start_it}")
-    gen = torch.Generator(device=device).manual_seed(cfg.seed + start_it)
-    if ckpt is not None:  # the random streams continue where the checkpoint's run left them
-        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator, gen)
-    horizon = cfg.ppo.num_steps_per_env
-    state = {"obs": env.get_observations(), "ep_return": torch.zeros(env.num_envs, device=device)}
-    print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
-          f"context={list(schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
-          f"prior_context={cfg.ppo.prior_context} run_dir={run_dir}")  # fmt: skip
+    return ckpt2, policy, prior, env_cfg, unseen
 
-    def collect() -> tuple[dict, float]:
-        """One rollout of ``horizon`` steps into ``alg.storage``; (per-term log means, seconds)."""
-        start, logs = time.time(), {}
-        obs, ep_return = state["obs"], state["ep_return"]
+
+class TaskRollout:
+    """``collect``: one rollout of ``horizon`` steps into ``alg.storage`` (``alg.act``, ``env.step``,
+    ``alg.process_env_step``); its logs: the env's per-term means and the mean return of the episodes that ended."""
+
+    def __init__(self, env, alg: PostTraining, gen: torch.Generator, horizon: int) -> None:
+        self.env, self.alg, self.gen, self.horizon = env, alg, gen, horizon
+        self.obs, self.ep_return = env.get_observations(), torch.zeros(env.num_envs, device=env.device)
+
+    def collect(self, it: int) -> dict:
+        self.alg.storage_reset()  # an interrupted rollout leaves a partial storage behind
+        logs, device, ep_return = {}, self.env.device, self.ep_return
         done_sum, done_count = torch.zeros((), device=device), torch.zeros((), device=device)
-        for _ in range(horizon):
-            actions = alg.act(obs, gen)
-            obs, reward, dones, extras = env.step(actions)
-            alg.process_env_step(reward, dones, extras["time_outs"])
+        for _ in range(self.horizon):
+            actions = self.alg.act(self.obs, self.gen)
+            self.obs, reward, dones, extras = self.env.step(actions)
+            self.alg.process_env_step(reward, dones, extras["time_outs"])
             ep_return += reward
             done_sum += (ep_return * dones).sum()
             done_count += dones.sum()
             ep_return = torch.where(dones, 0.0, ep_return)
             for k, v in extras["log"].items():  # summed on the device: one host read per iteration
-                logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / horizon
-        state.update(obs=obs, ep_return=ep_return)
+                logs[k] = logs.get(k, 0.0) + torch.as_tensor(v, device=device) / self.horizon
+        self.ep_return = ep_return
         logs = {k: float(v) for k, v in logs.items()}
         if int(done_count):
             logs["episode_return"] = float(done_sum / done_count)
-        return logs, time.time() - start
+        return logs
 
-    def checkpoint(it: int) -> Path:
-        return save(run_dir / f"model_{it}.pt", alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it,
-                    unseen_objects=unseen, rng=rng_state(env.generator, gen))  # fmt: skip
+    def update(self, it: int) -> dict:
+        self.alg.compute_returns(self.obs)
+        return self.alg.update()
 
-    with RunDirLock(run_dir), GracefulInterrupt() as stop:
-        if ckpt is None:  # again under the lock: a run started beside this one may have written since
-            refuse_existing_run(run_dir)
-        else:
-            refuse_resume_overwrite(run_dir, cfg.resume, ckpt["iteration"])
-        clean_stale_tmp(run_dir)
-        record_config(run_dir, run_config, start_it, str(cfg.resume) if cfg.resume else None)
-        writer = SummaryWriter(str(run_dir))
-        report = IterationReport("stage3", start_it, cfg.max_iterations)
-        path, done, saved = None, start_it - 1, None  # done: the last iteration whose update completed
-        print("[stage3] collecting the first rollout; then one line per iteration with its ETA", flush=True)
-        try:
-            for it in range(start_it, start_it + cfg.max_iterations):
-                alg.storage_reset()  # an interrupted rollout leaves a partial storage behind
-                logs, collect_s = collect()
-                with stop.critical():  # the update and the counter advance together
-                    alg.compute_returns(state["obs"])
-                    stats = alg.update()
-                    check_finite(stats, it, "stage3", path)
-                    done = it
-                stats["env_steps_per_s"] = horizon * env.num_envs / max(collect_s, 1e-9)
-                for k, v in {**{f"Stage3/{k}": v for k, v in stats.items()}, **logs}.items():
-                    writer.add_scalar(k, v, it)
-                report.print(it, {**stats, **logs}, ("episode_return", "surrogate", "value", "kl_prior", "entropy",
-                                                     "env_steps_per_s"))  # fmt: skip
-                if (it + 1) % cfg.save_interval == 0 or it + 1 == start_it + cfg.max_iterations:
-                    with stop.critical():
-                        path, saved = checkpoint(it), it
-        except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
-            stop.restore()
-            if done >= start_it and saved != done:
-                path = checkpoint(done)
-            writer.flush()
-            print(f"[stage3] interrupted after iteration {done}; saved {path}")
-            raise TrainingInterrupted(signal_number(e), path) from None
-        finally:
-            writer.close()
+
+REPORT_KEYS = ("episode_return", "surrogate", "value", "kl_prior", "entropy", "env_steps_per_s")
+
+
+def train(cfg: DictConfig) -> Path:
+    """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
+    checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
+    task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
+    device = resolve_device(cfg.device)
+    announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
+    validate_stage3_config(cfg)
+    torch.manual_seed(cfg.seed)
+    run_config = OmegaConf.to_container(cfg, resolve=True)
+    ckpt = load_checkpoint(repo_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    if ckpt is not None and ckpt["task"] != cfg.task:
+        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
+    loop = RunLoop("stage3", choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task), run_config, cfg.resume, ckpt,
+                   refuse_existing_run)  # fmt: skip
+    if ckpt is not None:
+        run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
+    ckpt2, policy, prior, env_cfg, unseen = stage2_parts(cfg, ckpt, task_cfg, run_config, device)
+    prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, policy.schema)
+    env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
+    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS},
+                        TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
+    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
+    if ckpt is not None:
+        alg.load_state_dict(ckpt)
+        loop.resumed(alg.optimizer, cfg.ppo.learning_rate)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
+    if ckpt is not None:  # the random streams continue where the checkpoint's run left them
+        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator, gen)
+    rollout, horizon = TaskRollout(env, alg, gen, cfg.ppo.num_steps_per_env), cfg.ppo.num_steps_per_env
+    print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
+          f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
+          f"prior_context={cfg.ppo.prior_context} run_dir={loop.run_dir}")  # fmt: skip
+    path = loop.learn(cfg.max_iterations, cfg.save_interval, horizon * env.num_envs, rollout.collect, rollout.update,
+                      lambda p, it: save(p, alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it,
+                                         unseen_objects=unseen, rng=rng_state(env.generator, gen)),
+                      keys=REPORT_KEYS)  # fmt: skip
     print(f"[stage3] done; checkpoint {path}")
     return path
 
@@ -355,7 +306,7 @@ def evaluate(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
     if cfg.checkpoint:
-        ckpt = load_checkpoint(_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
+        ckpt = load_checkpoint(repo_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
         policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.checkpoint), **knobs)  # untrained: masked
         label = f"CHIP (post-trained on {ckpt['task']})"
         saved = upgrade_stage3_config(ckpt["config"])
@@ -365,7 +316,7 @@ def evaluate(cfg: DictConfig) -> dict:
             env_node.update(episode_length_s=0.0, rewards={}, terminations={})
         prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
     else:
-        ckpt = load_checkpoint(_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
+        ckpt = load_checkpoint(repo_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
         policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.prior_checkpoint), **knobs)
         label = "Pretrained prior only"
         env_node, task_node, prompts = {}, {}, None

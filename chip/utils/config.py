@@ -107,3 +107,11 @@ def key_value_args(argv: list[str], defaults: dict[str, str | None]) -> dict[str
             raise ConfigError(f"argument {arg!r}: expected one of {[f + '=...' for f in defaults]}")
         args[key] = value
     return args
+
+
+def typed_config(cls, node):
+    """The dataclass ``cls`` from a config node (a dict or ``DictConfig``) merged over its defaults (OmegaConf's
+    type checks: a wrong field or value is an error naming it)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), node))
