@@ -5,6 +5,12 @@ would (``test_user_errors.run_here``, in this process); SIGINT goes to a real ch
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
+
 import pytest
 from test_user_errors import TINY1, TINY3, classify, run_here
 
@@ -69,3 +75,45 @@ def test_an_output_name_too_long_is_refused_before_the_rollout(tmp_path, monkeyp
     assert "eval output" in err and "with its temp file's '.' and '.<pid>.tmp', over the file system's limit" in err
     err = one_line("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{'e' * 300}/e.json")
     assert "is 300 bytes, over the file system's limit of 255 bytes" in err
+
+
+def interrupted(script: str, *argv: str, after_s: float = 0.0, marker: str | None = None) -> tuple[int, str]:
+    """(exit code, stderr) of ``python scripts/<script> ARGV`` started with SIGINT at its default action (as from
+    a terminal, whatever this process inherited), sent SIGINT ``after_s`` seconds after its start or once
+    ``marker`` shows on its stderr."""
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    p = subprocess.Popen([sys.executable, str(REPO_ROOT / "scripts" / script), *argv], cwd=REPO_ROOT, env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    err = b""
+    try:
+        if marker is not None:
+            while marker.encode() not in err:
+                chunk = os.read(p.stderr.fileno(), 65536)
+                assert chunk, f"exited before {marker!r}: {err.decode(errors='replace')[-2000:]}"
+                err += chunk
+        time.sleep(after_s)
+        p.send_signal(signal.SIGINT)
+        err += p.communicate(timeout=120)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    return p.returncode, err.decode(errors="replace")
+
+
+def test_sigint_during_the_imports_is_one_line_and_exit_130(tmp_path):
+    for script, argv in (("eval.py", ["stage=1", f"checkpoint={COMMITTED}", "device=cpu"]),
+                         ("train.py", [*TINY1, f"run_dir={tmp_path}/run"])):  # fmt: skip
+        code, err = interrupted(script, *argv, after_s=1.0)  # the first output comes after ~5 s of imports
+        assert code == 130 and classify(1, err) == "one line", err[-3000:]
+        assert "error: interrupted (SIGINT)" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_sigint_mid_eval_is_one_line_and_writes_no_report(tmp_path):
+    out = tmp_path / "e.json"
+    code, err = interrupted("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", "num_envs=2",
+                            "num_episodes=2", "horizon_s=20", f"output={out}", marker="evaluating:", after_s=0.5)  # fmt: skip
+    assert code == 130 and classify(1, err) == "one line", err[-3000:]
+    assert "error: interrupted (SIGINT); the eval report was not written" in err and not out.exists()
