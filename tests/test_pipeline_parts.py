@@ -56,7 +56,7 @@ if stage == 2:
     rep = {"iteration": it, "tracking": {"student": {"all": a}, "teacher": {"all": t},
            "student_vs_teacher": {"all": {"success_ratio": 0.89, "mpjpe_ratio": 1.25, "meets_goal": False}}}}
 else:
-    rep = {"task": args["task"], "split": "train", "protocol": "quick",
+    rep = {"task": args["task"], "split": "train", "seed": 0, "protocol": "quick", "device": "cpu",
            "summary": {"episodes": 4, "succ_pct": 50.0, "dist_m": 0.4, "coll": 0.1, "fail_pct": 25.0}}
 json.dump(rep, open(args["output"], "w"))
 '''
@@ -141,9 +141,16 @@ def test_stage3_gets_the_joined_stage2_state_as_prior(repo, tmp_path):
     assert f"PRIOR {cfg.work / 'stage2_prior.pt'} 6 torch.float32" in log, log
     rec = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"]["stage3/navigation"]
     assert rec["eval"]["success_rate"] == 0.5 and rec["eval"]["fail_pct"] == 25.0 and rec["iterations"] == 6
-    unpack_outputs(cfg.out, repo, logs_dir=tmp_path / "logs3")
+    lines = unpack_outputs(cfg.out, repo, logs_dir=tmp_path / "logs3")
     assert (repo / "checkpoints" / "stage3" / "navigation" / "stage3_navigation.state.pt.parts.json").is_file()
     assert Manifest.load(repo / "checkpoints" / "MANIFEST.json").get(3, "navigation")["iterations"] == 6
+    # its evaluation is CHIP's Table-1 cell: written where scripts/tables.py reads it
+    from chip.baselines.tables import render
+
+    report = repo / "docs" / "results" / "tables" / "chip_navigation_s0.json"
+    assert any(str(report) in line for line in lines) and json.loads(report.read_text())["task"] == "navigation"
+    row = next(line for line in render(report.parent).splitlines() if line.startswith("| CHIP |")).split(" | ")
+    assert row[1].startswith("50.0 (") and row[5].startswith("not run")  # navigation filled, relocation not run
 
 
 @pytest.mark.parametrize("damage", ["corrupt", "missing", "truncated"])

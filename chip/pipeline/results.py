@@ -526,12 +526,25 @@ def _summary(a: Accepted) -> str:
 
 
 def write_table_reports(accepted: list[Accepted], tables_dir: Path) -> list[str]:
-    """Each baseline with its budget spent: its reports as ``tables_dir/<method>_<task>_s<seed>.json`` (what
-    ``scripts/tables.py`` reads); also for a record already applied, so a repeated unpack repairs a missing one."""
+    """Each baseline with its budget spent: its reports as ``tables_dir/<method>_<task>_s<seed>.json``, and each
+    Stage-III task's evaluation on the training rooms as CHIP's row (``chip_<task>_s<seed>.json``): what
+    ``scripts/tables.py`` reads; also for a record already applied, so a repeated unpack repairs a missing one."""
     from chip.baselines.tables import report_path  # pure: run ids and report paths of the tables
 
     lines = []
     for a in accepted:
+        if a.stage == 3 and a.installed is not None and "eval.json" in a.installed:
+            data = a.installed["eval.json"].read_bytes()
+            rep = json.loads(data)
+            if rep.get("task") != a.name or rep.get("split") != "train" or not isinstance(rep.get("seed"), int):
+                lines.append(f"{a.key}: not written to the tables (its eval.json is not task={a.name} split=train "
+                             "with a seed)")  # fmt: skip
+                continue
+            dst = report_path(tables_dir, f"chip_{a.name}", rep["seed"])
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(dst, data.decode())
+            lines.append(f"{a.key}: report -> {dst} (CHIP's row; python scripts/tables.py renders it)")
+            continue
         if a.stage != BASELINE:
             continue
         if not a.record["at_goal"]:

@@ -365,7 +365,7 @@ def evaluate(cfg: DictConfig) -> dict:
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)
     summary = summarize(rows)
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label,
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed, "protocol": protocol, "label": label,
               "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
               "guidance_weight": knobs["guidance_weight"], "episode_length_s": env.cfg.episode_length_s,
               "masked_modalities": list(policy.masked), "unseen_objects": unseen,
