@@ -139,7 +139,7 @@ def main() -> None:
     model = next(
         (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?"
     )
-    from chip.stages.stage1 import resolve_device
+    from chip.stages.run_control import resolve_device
     from chip.utils import distributed
 
     info = distributed.dist_info()

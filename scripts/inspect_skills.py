@@ -78,15 +78,16 @@ def parse_args(argv: list[str]) -> dict:
 # ------------------------------------------------------------------------------------------- inputs
 def load_stage2(path: Path) -> dict:
     """The verified Stage-II checkpoint dict; ``UsageError`` naming what the file is otherwise."""
-    from chip.stages.stage2 import CHECKPOINT_KIND
     from chip.utils.checkpoint import load_checkpoint, written_kind
+    from chip.utils.kinds import STAGE1_KIND, STAGE3_KIND
+    from chip.utils.kinds import STAGE2_KIND as CHECKPOINT_KIND
 
     if not path.is_file():
         near = sorted(p.name for p in path.parent.glob("*.pt")) if path.parent.is_dir() else []
         raise UsageError(f"checkpoint {path} not found" + (f"; checkpoints in {path.parent}: {near}" if near else ""))
     kind = written_kind(path)
     if kind != CHECKPOINT_KIND:
-        what = {"chip.stage1": "a Stage-I expert", "chip.stage3": "a Stage-III policy"}.get(kind, "not a CHIP checkpoint" if kind is None else f"a {kind!r} file")  # fmt: skip
+        what = {STAGE1_KIND: "a Stage-I expert", STAGE3_KIND: "a Stage-III policy"}.get(kind, "not a CHIP checkpoint" if kind is None else f"a {kind!r} file")  # fmt: skip
         raise UsageError(f"checkpoint {path} is {what} (kind {kind!r}); inspect_skills reads a Stage-II checkpoint "
                          f"(kind '{CHECKPOINT_KIND}': runs/stage2/<stamp>/model_N.pt from train.py stage=2)")  # fmt: skip
     return load_checkpoint(path, CHECKPOINT_KIND)
@@ -339,16 +340,16 @@ def main(argv: list[str]) -> int:
               "OSMesa, or pass render=auto", file=sys.stderr)
         return 1
     from chip.eval.tracking import write_report
-    from chip.stages.stage1 import USER_ERRORS
+    from chip.stages.run_control import USER_ERRORS
 
     try:
         path = Path(args["checkpoint"])
         ckpt = load_stage2(path)
         out_dir = Path(args["out_dir"]) if args["out_dir"] else path.resolve().parent / f"skills_{path.stem}"
         prepare_out_dir(out_dir)
-        from chip.stages.stage2 import load_models
+        from chip.policies.skill import load_stage2_models
 
-        models = load_models(ckpt, "cpu")
+        models = load_stage2_models(ckpt, "cpu")
         report = build_report(path, ckpt, models, args, out_dir)
         write_report(out_dir / REPORT, report)
     except (*USER_ERRORS, UsageError, FileNotFoundError) as e:

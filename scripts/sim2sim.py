@@ -104,8 +104,9 @@ def cpu_reevaluate(checkpoint: Path, corpus: str | None, clips: int, horizon_s: 
     from chip.envs.tracking.env import TrackingEnv
     from chip.eval.tracking import evaluate_tracking
     from chip.policies import Policy
-    from chip.stages.stage1 import CHECKPOINT_KIND, checkpoint_obs_schema, load_library, schema_mismatch
+    from chip.stages.stage1 import checkpoint_obs_schema, load_library, schema_mismatch
     from chip.utils.checkpoint import CheckpointError, load_checkpoint
+    from chip.utils.kinds import STAGE1_KIND as CHECKPOINT_KIND
 
     ckpt = load_checkpoint(checkpoint, CHECKPOINT_KIND)
     saved = ckpt["config"]
@@ -231,7 +232,7 @@ def run(args: dict[str, str]) -> dict[str, dict]:
 
 
 def main(argv: list[str]) -> int:
-    from chip.stages.stage1 import USER_ERRORS
+    from chip.stages.run_control import USER_ERRORS
 
     try:
         args = parse_args(argv)

@@ -167,7 +167,7 @@ def stage2_run(tmp_path_factory):
 
 
 def test_decoding_a_token_starts_from_the_stand_and_holds_that_token(stage2_run):
-    from chip.stages.stage2 import load_models
+    from chip.policies.skill import load_stage2_models as load_models
     from chip.utils.checkpoint import load_checkpoint
 
     student = load_models(load_checkpoint(stage2_run / "model_1.pt", "chip.stage2"), "cpu")[0]

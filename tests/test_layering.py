@@ -1,7 +1,7 @@
 """The package layering of docs/architecture.md, checked on the source (every import, also inside functions):
 
 utils import nothing of chip; robot/assets/sim/motion/context/models never import envs, policies, algorithms,
-stages, baselines, eval or pipeline; models never import sim or envs; policies and algorithms never import stages;
+stages, baselines, eval or pipeline; models never import sim or envs; policies never import algorithms (issue 32); policies and algorithms never import stages;
 the baselines sit at the level of the stages (they may import stages, envs, policies, algorithms, models, ...,
 never pipeline or export); the pipeline runner imports none of the layers it launches as subprocesses (of the
 baselines only their names and kinds, ``chip.baselines``, and the tables' run ids, ``chip.baselines.tables``).
@@ -20,7 +20,7 @@ FORBIDDEN = {
     "utils": {"*"},
     "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
     "models": HIGH | {"sim"},
-    "policies": {"stages", "baselines", "eval", "pipeline", "export"},
+    "policies": {"algorithms", "stages", "baselines", "eval", "pipeline", "export"},
     "algorithms": {"stages", "baselines", "eval", "envs", "pipeline", "export"},
     "envs": {"policies", "algorithms", "stages", "baselines", "eval", "pipeline", "export"},
     "stages": {"pipeline", "export"},
@@ -95,6 +95,23 @@ def test_no_stage_imports_another():
         if hits := (found & stages) - {name}:
             bad[name] = sorted(hits)
     assert stages == {"stage1", "stage2", "stage3"} and not bad, bad
+
+
+def test_scripts_use_only_the_stages_public_names():
+    """A script imports from a stage module only the names of its ``__all__`` (issue 32: no reaching in)."""
+    public = {}
+    for path in (CHIP / "stages").glob("stage[0-9].py"):
+        tree = ast.parse(path.read_text())
+        public[f"chip.stages.{path.stem}"] = next(set(ast.literal_eval(n.value)) for n in tree.body
+                                                  if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "__all__"
+                                                                                       for t in n.targets))  # fmt: skip
+    bad = {}
+    for path in sorted((CHIP.parent / "scripts").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module in public:
+                if hits := {a.name for a in node.names} - public[node.module]:
+                    bad.setdefault(str(path.relative_to(CHIP.parent)), set()).update(hits)
+    assert len(public) == 3 and not bad, bad
 
 
 def module_graph() -> dict[str, set[str]]:

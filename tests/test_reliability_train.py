@@ -298,7 +298,7 @@ def test_device_cuda_without_cuda_is_one_line(tmp_path):
 
 
 def test_num_envs_beyond_memory_is_refused_up_front(tmp_path):
-    from chip.stages.stage1 import MIB_PER_ENV, check_memory
+    from chip.stages.run_control import MIB_PER_ENV, check_memory
 
     gib = 2**30
     check_memory(1000, 24, "cpu", available=gib)  # 1000 x 0.8 MiB = 0.78 GiB fits in 1 GiB

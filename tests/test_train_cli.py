@@ -157,7 +157,7 @@ def test_killed_write_leaves_last_good_checkpoint(tmp_path, monkeypatch):
 
 
 def test_setup_line_names_device_backend_and_auto_scale(capsys):
-    from chip.stages.stage1 import CPU_NUM_ENVS, announce_setup
+    from chip.stages.run_control import CPU_NUM_ENVS, announce_setup
 
     cfg = config("train", "stage=1", "device=cpu")
     assert cfg.num_envs == 0  # the default means auto

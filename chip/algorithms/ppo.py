@@ -14,22 +14,19 @@ with the mean/std over all ranks (rsl-rl normalises per rank), and the returned 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from rsl_rl.algorithms import PPO
 
+from chip.models.actor_critic import ActorConfig
 from chip.utils import distributed
 
 
 @dataclass
-class PPOConfig:
-    """Stage-I PPO settings (paper supplement table "Key hyperparameters for Stage I")."""
+class PPOConfig(ActorConfig):
+    """Stage-I PPO settings (paper supplement table "Key hyperparameters for Stage I"); the actor's network
+    fields first (``chip.models.actor_critic.ActorConfig``)."""
 
-    hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])
-    activation: str = "elu"
-    # not in the paper: 0.25 at env.action_scale 1 is BeyondMimic's joint-space exploration noise (chip.envs.actions)
-    init_noise_std: float = 0.25
-    obs_normalization: bool = True  # rsl-rl empirical normalisation of actor and critic inputs
     learning_rate: float = 1.0e-3
     schedule: str = "adaptive"
     desired_kl: float = 0.01

@@ -14,8 +14,10 @@
 
 from __future__ import annotations
 
+from chip.utils.kinds import BASELINE_KINDS
+
 METHODS = ("tokenhsi", "maskedmimic")
-KINDS = {m: f"chip.baseline.{m}" for m in METHODS}  # the checkpoint ``kind`` of each method
+KINDS = {m: BASELINE_KINDS[m] for m in METHODS}  # the checkpoint ``kind`` of each method (chip.utils.kinds)
 LABELS = {"tokenhsi": "TokenHSI-style", "maskedmimic": "MaskedMimic-style"}  # their Table-1 rows
 
 

@@ -15,7 +15,6 @@ One control step of each method:
 
 from __future__ import annotations
 
-import datetime
 import json
 import sys
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from chip import REPO_ROOT
+from chip import repo_path
 from chip.baselines import KINDS, LABELS, METHODS, baseline_method
 from chip.baselines.config import validate_baseline_config
 from chip.context import BPS, ContextSchema
@@ -40,6 +39,7 @@ from chip.stages.run_control import (
     resolve_device,
     signal_number,
 )
+from chip.stages.run_loop import choose_run_dir
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
@@ -97,11 +97,6 @@ def run_iterations(prefix: str, cfg, run_dir: Path, run_config: dict, iterate, s
     return path
 
 
-def _path(p: str) -> Path:
-    path = Path(p)
-    return path if path.is_absolute() or path.exists() else REPO_ROOT / p
-
-
 def train(cfg: DictConfig) -> Path:
     """Train ``cfg.method`` (module docstring); returns the last checkpoint path."""
     check_choice(cfg, "baseline train config", "method", METHODS)
@@ -115,8 +110,7 @@ def train(cfg: DictConfig) -> Path:
     validate_baseline_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
-        REPO_ROOT / "runs" / "baseline" / cfg.method / cfg.task / datetime.datetime.now().strftime("%Y%m%d_%H%M%S")  # fmt: skip
+    run_dir = choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task)
     refuse_existing_run(run_dir)
     check_writable_dir(run_dir, "run_dir")
     build = train_tokenhsi if cfg.method == "tokenhsi" else train_maskedmimic
@@ -147,7 +141,7 @@ def train_tokenhsi(cfg, device: str, run_dir: Path, run_config: dict) -> Path:
     alg = TokenPPO(policy, critic, PostTrainingConfig(**OmegaConf.to_container(c.ppo)))
     amp_cfg = AMPConfig(**OmegaConf.to_container(c.amp))
     amp = AMP(amp_cfg, device)
-    lib = MotionLibrary(_path(cfg.corpus), device, categories=amp_cfg.categories, progress=False, split="train")
+    lib = MotionLibrary(repo_path(cfg.corpus), device, categories=amp_cfg.categories, progress=False, split="train")
     default_q = env.default_joint_pos
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     horizon, w = c.ppo.num_steps_per_env, amp_cfg.window
@@ -345,11 +339,11 @@ def evaluate(cfg: DictConfig) -> dict:
 
     validate_stage3_eval_config(cfg)
     task_class(cfg.task)
-    method = baseline_method(_path(cfg.checkpoint))
+    method = baseline_method(repo_path(cfg.checkpoint))
     if method is None:
         raise CheckpointError(f"{cfg.checkpoint} is not a baseline checkpoint (kinds {list(KINDS.values())})")
     device = resolve_device(cfg.device)
-    ckpt = load_checkpoint(_path(cfg.checkpoint), KINDS[method], map_location=device)
+    ckpt = load_checkpoint(repo_path(cfg.checkpoint), KINDS[method], map_location=device)
     policy, schema, bps, history = load_policy(ckpt, method, device, str(cfg.checkpoint))
     saved = ckpt["config"]
     env_node = dict(saved.get("env", {})) if method == "tokenhsi" else {}  # maskedmimic: the task's defaults
@@ -362,7 +356,7 @@ def evaluate(cfg: DictConfig) -> dict:
     env_cfg.split, env_cfg.scenes, env_cfg.text = cfg.split, list(cfg.scenes) if cfg.scenes else None, False
     if cfg.text:
         raise ConfigError(f"text=true: the {LABELS[method]} checkpoint reads no text prompts on the tasks")
-    out_dir = _path(cfg.checkpoint).resolve().parent
+    out_dir = repo_path(cfg.checkpoint).resolve().parent
     json_path, md_path = report_paths(cfg.output, out_dir / f"eval_{method}_{cfg.task}_{cfg.split}.json")
     video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
     refuse_foreign_outputs(json_path, md_path, video_path)

@@ -28,9 +28,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chip.policies.policy import STAGE1_KIND, Policy
+from chip.policies.policy import Policy
 from chip.robot import g1
 from chip.utils.checkpoint import OutputExists, atomic_write_bytes, load_checkpoint, refuse_to_replace
+from chip.utils.kinds import STAGE1_KIND
 
 ONNX_KIND = "chip.onnx.stage1"  # metadata 'kind' of the Stage-I graphs written here
 SKILL_TOKEN_ONNX_KIND = "chip.onnx.skill_token"  # ... and of the skill-token graphs (chip.export.skill_token)

@@ -43,14 +43,9 @@ from chip.export.onnx import (
     write_graph,
 )
 from chip.models.prior import InteractionPrior, cfg_combine, cfg_masks
-from chip.policies.skill import STAGE2_KIND
-from chip.policies.skill_token import (
-    CONTEXT_GROUP,
-    HISTORY_GROUP,
-    STAGE3_KIND,
-    SkillTokenPolicy,
-)
+from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, written_kind
+from chip.utils.kinds import STAGE2_KIND, STAGE3_KIND
 
 INPUT_NAMES = (HISTORY_GROUP, CONTEXT_GROUP, "guidance_weight", "temperature", "uniform")
 OUTPUT_NAMES = ("actions", "tokens", "logits")

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
+from chip.models.actor_critic import ACTOR_GROUPS, ActorConfig, stage1_actor
 from chip.robot import g1
 from chip.utils.checkpoint import CheckpointError, load_checkpoint
-
-STAGE1_KIND = "chip.stage1"  # = chip.stages.stage1.CHECKPOINT_KIND (stages sit above policies)
-ACTOR_GROUPS = ("proprio", "reference", "object")  # observation groups the Stage-I actor reads, in order
+from chip.utils.kinds import STAGE1_KIND
 
 
 def group_sizes(ckpt: dict, path: str | Path) -> dict[str, int]:
@@ -44,9 +44,6 @@ class Policy:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", name: str = "") -> Policy:
         """The Stage-I actor (with its observation normaliser) of checkpoint ``path`` (``policy.pt`` or ``model_N.pt``)."""
-        from chip.algorithms.ppo import PPOConfig
-        from chip.models.actor_critic import TanhMLPModel
-
         ckpt = load_checkpoint(path, STAGE1_KIND, map_location=device)
         if "actor_state_dict" not in ckpt:
             raise CheckpointError(f"checkpoint {path}: field 'actor_state_dict' missing")
@@ -55,12 +52,10 @@ class Policy:
         if missing:
             raise CheckpointError(f"checkpoint {path}: observation groups {missing} missing from its layout "
                                   f"{sizes}; the Stage-I actor reads {list(ACTOR_GROUPS)}")  # fmt: skip
-        ppo = OmegaConf.merge(OmegaConf.structured(PPOConfig), ckpt.get("config", {}).get("ppo", {}))
-        dummy = TensorDict({g: torch.zeros(1, sizes[g]) for g in ACTOR_GROUPS}, batch_size=[1])
-        dist = {"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"}
-        actor = TanhMLPModel(dummy, {"actor": list(ACTOR_GROUPS)}, "actor", g1.NUM_JOINTS,
-                             hidden_dims=list(ppo.hidden_dims), activation=ppo.activation,
-                             obs_normalization=ppo.obs_normalization, distribution_cfg=dist)  # fmt: skip
+        saved = ckpt.get("config", {}).get("ppo", {})
+        fields = {f.name for f in dataclasses.fields(ActorConfig)}
+        net = OmegaConf.merge(OmegaConf.structured(ActorConfig), {k: v for k, v in saved.items() if k in fields})
+        actor = stage1_actor(sizes, net, g1.NUM_JOINTS)
         try:
             actor.load_state_dict(ckpt["actor_state_dict"], strict=True)
         except RuntimeError as e:

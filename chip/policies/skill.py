@@ -18,8 +18,8 @@ from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
 from chip.models.student import StudentConfig, VQStudent
 from chip.policies.policy import ACTOR_GROUPS
 from chip.utils.checkpoint import CheckpointError, load_checkpoint
+from chip.utils.kinds import STAGE2_KIND
 
-STAGE2_KIND = "chip.stage2"  # = chip.stages.stage2.CHECKPOINT_KIND (stages sit above policies)
 MODEL_FIELDS = ("student_state_dict", "prior_state_dict", "bps_state_dict", "context_schema", "student_config",
                 "prior_config")  # fmt: skip
 

@@ -26,15 +26,14 @@ from chip.context.packing import unpack_context
 from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
 from chip.models.student import VQStudent
 from chip.policies.skill import (
-    STAGE2_KIND,
     decode_current,
     load_stage2_models,
     sample_tokens,
     untrained_modalities,
 )
 from chip.utils.checkpoint import CheckpointError, load_checkpoint, written_kind
+from chip.utils.kinds import STAGE2_KIND, STAGE3_KIND
 
-STAGE3_KIND = "chip.stage3"  # = chip.stages.stage3.CHECKPOINT_KIND (stages sit above policies)
 HISTORY_GROUP, CONTEXT_GROUP = "proprio_history", "context"  # the observation groups the policy reads
 
 

@@ -30,7 +30,8 @@ def run(cfg, mode: str):
 def _baseline_checkpoint(cfg) -> bool:
     from chip.baselines import baseline_method
 
-    return bool(cfg.get("checkpoint")) and baseline_method(cfg.checkpoint) is not None
+    checkpoint = getattr(cfg, "checkpoint", None)  # a DictConfig or any namespace (missing: None)
+    return bool(checkpoint) and baseline_method(checkpoint) is not None
 
 
 def run_cli(cfg, mode: str) -> None:

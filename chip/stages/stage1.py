@@ -29,21 +29,15 @@ from rsl_rl.runners import OnPolicyRunner
 from chip import REPO_ROOT, repo_path
 from chip.algorithms.ppo import ChipPPO
 from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
-from chip.envs.tracking.env import ACTOR_GROUPS, CRITIC_GROUPS, TrackingEnv
+from chip.envs.tracking.env import TrackingEnv
 from chip.envs.vecenv import RslRlVecEnv
-from chip.models.actor_critic import TanhMLPModel
+from chip.models.actor_critic import ACTOR_GROUPS, CRITIC_GROUPS, TanhMLPModel, gaussian_distribution
 from chip.motion.categories import expert_categories
 from chip.stages.config import validate_eval_config, validate_train_config
-from chip.stages.run_control import (  # noqa: F401 - CPU_NUM_ENVS, MIB_PER_ENV, check_memory, USER_ERRORS: Stage I's API too
-    CPU_NUM_ENVS,
-    CUDA_NUM_ENVS,
-    MIB_PER_ENV,
-    USER_ERRORS,
+from chip.stages.run_control import (
     GracefulInterrupt,
-    NonFiniteLoss,
     TrainingInterrupted,
     announce_setup,
-    check_memory,
     record_config,
     resolve_device,
     signal_number,
@@ -67,9 +61,10 @@ from chip.utils.checkpoint import (
     save_checkpoint,
 )
 from chip.utils.config import ConfigError, typed_config
+from chip.utils.kinds import STAGE1_EVAL_KIND, STAGE1_KIND
 
-CHECKPOINT_KIND = "chip.stage1"
-EVAL_KIND = "chip.eval.stage1"  # the ``kind`` field of eval reports (an output= may replace only one of these)
+CHECKPOINT_KIND = STAGE1_KIND
+EVAL_KIND = STAGE1_EVAL_KIND  # the ``kind`` field of eval reports (an output= may replace only one of these)
 LEGACY_EVAL_KEYS = ("expert", "success_rate", "episodes")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
 # config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
@@ -78,7 +73,7 @@ NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normal
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
     """The rsl-rl runner dict for ``ppo`` (a ``PPOConfig``); mini-batches = num_envs·horizon / minibatch size."""
     num_mini_batches = max(1, (num_envs * ppo.num_steps_per_env) // ppo.minibatch_size)
-    dist = {"class_name": "GaussianDistribution", "init_std": ppo.init_noise_std, "std_type": "scalar"}
+    dist = gaussian_distribution(ppo.init_noise_std)
     net = {"hidden_dims": list(ppo.hidden_dims), "activation": ppo.activation,
            "obs_normalization": ppo.obs_normalization}  # fmt: skip
     return {
@@ -490,4 +485,7 @@ def evaluate(cfg: DictConfig) -> dict:
     return report
 
 
-__all__ = ["ChipPPO", "ChipRunner", "rsl_rl_config", "train", "evaluate", "CHECKPOINT_KIND", "TrainingInterrupted"]
+# the public functions (scripts use these, never the rest): the stage's commands, its runner and rsl-rl config,
+# its library and the checkpoint observation-schema check
+__all__ = ["CHECKPOINT_KIND", "ChipRunner", "checkpoint_obs_schema", "evaluate", "load_library", "make_runner",
+           "rsl_rl_config", "schema_mismatch", "train"]  # fmt: skip

@@ -49,9 +49,10 @@ from chip.utils.checkpoint import (
     save_checkpoint,
 )
 from chip.utils.config import ConfigError, typed_config
+from chip.utils.kinds import STAGE2_EVAL_KIND, STAGE2_KIND
 
-CHECKPOINT_KIND = "chip.stage2"
-EVAL_KIND = "chip.eval.stage2"  # the ``kind`` field of eval reports (an output= may replace only one of these)
+CHECKPOINT_KIND = STAGE2_KIND
+EVAL_KIND = STAGE2_EVAL_KIND  # the ``kind`` field of eval reports (an output= may replace only one of these)
 LEGACY_EVAL_KEYS = ("checkpoint", "teachers", "tracking", "prior_accuracy")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
 PRIOR_GROUPS = (HISTORY_GROUP, CONTEXT_GROUP)  # the prior's observation groups of the env (not the teachers')
@@ -246,7 +247,6 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
 
 
-load_models = load_stage2_models  # (ckpt, device) -> student, prior, bps, schema; chip.policies.skill owns it
 
 
 # ------------------------------------------------------------------------------------------- train
@@ -325,7 +325,7 @@ def env_and_models(cfg: DictConfig, ckpt: dict | None, lib, mixture: ExpertMixtu
     context) and the models: fresh ones sized by the env, or a resume's (their context schema, BPS points and
     history length). Returns (env, student, prior, bps, schema)."""
     student, prior, bps, schema = (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib)) \
-        if ckpt is None else load_models(ckpt, device)  # fmt: skip
+        if ckpt is None else load_stage2_models(ckpt, device)  # fmt: skip
     hist_len = int(cfg.prior.history) if ckpt is None else prior.cfg.history
     env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed,
                       context=(schema, bps, cfg.human_goal_horizon_s), history=hist_len)  # fmt: skip
@@ -415,7 +415,7 @@ def evaluate(cfg: DictConfig) -> dict:
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
-    student, prior, bps, schema = load_models(ckpt, device)
+    student, prior, bps, schema = load_stage2_models(ckpt, device)
     teachers = tuple(ckpt["teachers"])
     experts_dir = cfg.experts or saved["experts"]
     find_teachers(experts_dir, teachers)
@@ -468,4 +468,7 @@ def evaluate(cfg: DictConfig) -> dict:
     return report
 
 
-__all__ = ["CHECKPOINT_KIND", "find_teachers", "student_input", "train", "evaluate"]
+# the public functions (scripts use these, never the rest): the stage's commands, the teachers, the mixed
+# library and env config, the checkpoint's observation-layout check
+__all__ = ["CHECKPOINT_KIND", "check_obs_layout", "env_config", "evaluate", "find_teachers", "load_mixed_library",
+           "train"]  # fmt: skip

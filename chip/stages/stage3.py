@@ -28,7 +28,7 @@ from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
-from chip.policies.skill import STAGE2_KIND, load_stage2_models, trained_record, untrained_modalities
+from chip.policies.skill import load_stage2_models, trained_record, untrained_modalities
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import announce_setup, format_duration, resolve_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
@@ -50,9 +50,10 @@ from chip.utils.checkpoint import (
     save_checkpoint,
 )
 from chip.utils.config import ConfigError, typed_config
+from chip.utils.kinds import STAGE2_KIND, STAGE3_EVAL_KIND, STAGE3_KIND
 
-CHECKPOINT_KIND = "chip.stage3"
-REPORT_KIND = "chip.eval.stage3"  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
+CHECKPOINT_KIND = STAGE3_KIND
+REPORT_KIND = STAGE3_EVAL_KIND  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
 MD_MARKER = f"<!-- {REPORT_KIND} -->"  # first line of the eval's markdown table (its own file, never the JSON)
 STAGE2_KEYS = ("student_state_dict", "student_config", "prior_state_dict", "prior_config", "bps_state_dict",
                "context_schema")  # fmt: skip

@@ -18,10 +18,9 @@ from chip.envs.commands.motion import MotionCommand, object_slot_table
 from chip.envs.common_terms import skill_observations
 from chip.envs.core import ACTION_CLIP, OBS_CLIP, Env
 from chip.envs.tracking.config import TrackingEnvConfig
+from chip.models.actor_critic import ACTOR_GROUPS, CRITIC_GROUPS  # the Stage-I actor's and critic's groups
 
 OBS_GROUPS = ("proprio", "reference", "object", "privileged")
-ACTOR_GROUPS = ["proprio", "reference", "object"]
-CRITIC_GROUPS = ["proprio", "reference", "object", "privileged"]
 
 __all__ = ["ACTION_CLIP", "ACTOR_GROUPS", "CRITIC_GROUPS", "OBS_CLIP", "OBS_GROUPS", "TrackingEnv",
            "object_slot_table"]  # fmt: skip
