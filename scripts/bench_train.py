@@ -139,11 +139,11 @@ def main() -> None:
     model = next(
         (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?"
     )
-    from chip.stages.run_control import resolve_device
+    from chip.stages.run_control import training_device
     from chip.utils import distributed
 
     info = distributed.dist_info()
-    device = resolve_device(args.device, info)
+    device = training_device(args.device, info)
     name = torch.cuda.get_device_name(device) if device.startswith("cuda") else "cpu"
     result = {
         "device": name,

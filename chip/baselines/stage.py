@@ -36,8 +36,8 @@ from chip.stages.run_control import (
     check_finite,
     format_duration,
     record_config,
-    resolve_device,
     signal_number,
+    training_device,
 )
 from chip.stages.run_loop import choose_run_dir
 from chip.utils.checkpoint import (
@@ -100,7 +100,7 @@ def run_iterations(prefix: str, cfg, run_dir: Path, run_config: dict, iterate, s
 def train(cfg: DictConfig) -> Path:
     """Train ``cfg.method`` (module docstring); returns the last checkpoint path."""
     check_choice(cfg, "baseline train config", "method", METHODS)
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     steps = cfg.tokenhsi.ppo.num_steps_per_env if cfg.method == "tokenhsi" else cfg.maskedmimic.num_steps_per_env
     node = cfg.env if cfg.method == "tokenhsi" else cfg.tracking_env
     announce_setup(f"baseline:{cfg.method}", OmegaConf.create({"env": node, "num_envs": cfg.num_envs,
@@ -342,7 +342,7 @@ def evaluate(cfg: DictConfig) -> dict:
     method = baseline_method(repo_path(cfg.checkpoint))
     if method is None:
         raise CheckpointError(f"{cfg.checkpoint} is not a baseline checkpoint (kinds {list(KINDS.values())})")
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     ckpt = load_checkpoint(repo_path(cfg.checkpoint), KINDS[method], map_location=device)
     policy, schema, bps, history = load_policy(ckpt, method, device, str(cfg.checkpoint))
     saved = ckpt["config"]

@@ -43,9 +43,11 @@ USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, Run
                distributed.DistributedError, OutputExists, WriteFailed, NonFiniteLoss)  # fmt: skip
 
 
-def resolve_device(device: str, info: distributed.DistInfo | None = None) -> str:
-    """'auto' → 'cuda:LOCAL_RANK' if available else 'cpu', 'cuda' → 'cuda:LOCAL_RANK' (LOCAL_RANK: 0 outside
-    torchrun); other values are validated by the sim layer."""
+def training_device(device: str, info: distributed.DistInfo | None = None) -> str:
+    """The device a stage trains or evaluates on: 'auto' → 'cuda:LOCAL_RANK' if available else 'cpu', 'cuda' →
+    'cuda:LOCAL_RANK' (LOCAL_RANK: 0 outside torchrun); other values are validated by the sim layer
+    (``chip.sim.resolve_device``, which maps a device string for one simulator); a bad value is a ``ConfigError``
+    naming the field."""
     from chip.sim import resolve_device as sim_resolve
 
     try:

@@ -39,8 +39,8 @@ from chip.stages.run_control import (
     TrainingInterrupted,
     announce_setup,
     record_config,
-    resolve_device,
     signal_number,
+    training_device,
 )
 from chip.stages.run_loop import choose_run_dir
 from chip.utils import distributed
@@ -310,7 +310,7 @@ def train(cfg: DictConfig) -> Path:
     validate_train_config(cfg)
     expert_categories(cfg.expert)  # fail fast on a typo
     info = distributed.dist_info()
-    device = resolve_device(cfg.device, info)
+    device = training_device(cfg.device, info)
     announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)  # resolves num_envs=0 (auto)
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
     if ckpt is not None and ckpt.get("policy_only"):
@@ -455,7 +455,7 @@ def evaluate(cfg: DictConfig) -> dict:
     out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}{tag}.json"
     video = (Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4") if cfg.video else None
     check_eval_outputs(out, video)  # before the rollout: a wrong output= is refused at once, never replaced
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     if saved.get("expert") != cfg.expert:

@@ -36,7 +36,7 @@ from chip.policies import ExpertMixture
 from chip.policies.skill import StudentPolicy, load_stage2_models, student_input, trained_record
 from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy
 from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
-from chip.stages.run_control import announce_setup, resolve_device
+from chip.stages.run_control import announce_setup, training_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.utils.checkpoint import (
     CheckpointError,
@@ -362,7 +362,7 @@ class DaggerRollout:
 
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage2_config(cfg)
     ckpt = resumed_checkpoint(cfg, device)
@@ -412,7 +412,7 @@ def evaluate(cfg: DictConfig) -> dict:
     # before the checkpoint loads and the rollout: a wrong output= is refused at once, never replaced
     refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
     check_writable_dir(out.parent, "eval output directory")
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     student, prior, bps, schema = load_stage2_models(ckpt, device)

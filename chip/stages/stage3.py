@@ -30,7 +30,7 @@ from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
 from chip.policies.skill import load_stage2_models, trained_record, untrained_modalities
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
-from chip.stages.run_control import announce_setup, format_duration, resolve_device
+from chip.stages.run_control import announce_setup, format_duration, training_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.stages.stage3_config import (
     upgrade_stage3_config,
@@ -224,7 +224,7 @@ def train(cfg: DictConfig) -> Path:
     """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
@@ -304,7 +304,7 @@ def evaluate(cfg: DictConfig) -> dict:
     """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
     validate_stage3_eval_config(cfg)
     task_class(cfg.task)  # an unknown task: one line naming the registered ones
-    device = resolve_device(cfg.device)
+    device = training_device(cfg.device)
     knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
     if cfg.checkpoint:
         ckpt = load_checkpoint(repo_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
