@@ -117,3 +117,140 @@ def test_sigint_mid_eval_is_one_line_and_writes_no_report(tmp_path):
                             "num_episodes=2", "horizon_s=20", f"output={out}", marker="evaluating:", after_s=0.5)  # fmt: skip
     assert code == 130 and classify(1, err) == "one line", err[-3000:]
     assert "error: interrupted (SIGINT); the eval report was not written" in err and not out.exists()
+
+
+def resaved(src, dst, kind: str, edit) -> str:
+    """A copy of checkpoint ``src`` at ``dst`` with ``edit(state)`` applied, re-saved (so its content hash matches)."""
+    from chip.utils.checkpoint import load_checkpoint, save_checkpoint
+
+    ckpt = load_checkpoint(src, kind)
+    edit(ckpt)
+    meta = ("schema_version", "kind", "content_sha256", "config", "config_yaml", "iteration")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(dst, {k: v for k, v in ckpt.items() if k not in meta}, ckpt["config"], kind, ckpt["iteration"])
+    return str(dst)
+
+
+def transposed(state: dict) -> dict:
+    return {k: v.t().contiguous() if getattr(v, "ndim", 0) == 2 else v for k, v in state.items()}
+
+
+@pytest.fixture(scope="module")
+def stage1_run(tmp_path_factory) -> tuple[str, list[str]]:
+    """A 1-iteration Stage-I run: (its model_0.pt, the train arguments that resume it)."""
+    from chip.motion.synthetic import write_synthetic_corpus
+
+    root = tmp_path_factory.mktemp("stage1_run")
+    args = [*TINY1, f"corpus={write_synthetic_corpus(root / 'corpus', ('trashcan',), 1, 1.0)}"]
+    code, _, err = run_here("train.py", *args, f"run_dir={root / 'run'}")
+    assert code == 0, err[-3000:]
+    return str(root / "run" / "model_0.pt"), args
+
+
+def swap_moments(ckpt: dict) -> None:
+    for state in ckpt["optimizer_state_dict"]["state"].values():
+        state.update(transposed(state))
+
+
+@pytest.mark.parametrize("case", ["critic-less", "swapped", "swapped moments"])
+def test_a_stage1_resume_checkpoint_without_critic_or_with_swapped_shapes_is_one_line(case, stage1_run, tmp_path):
+    src, args = stage1_run
+    if case == "swapped moments":  # Adam's state: torch's load_state_dict takes it; the first step would fail
+        bad = resaved(src, tmp_path / "a" / "model_0.pt", "chip.stage1", swap_moments)
+        want = [f"checkpoint {bad}: optimizer_state_dict 'exp_avg' of parameter "]
+    elif case == "critic-less":
+        bad = resaved(src, tmp_path / "a" / "model_0.pt", "chip.stage1", lambda c: c.pop("critic_state_dict"))
+        want = [f"checkpoint {bad}: critic_state_dict missing or empty; a resume needs"]
+    else:
+        bad = resaved(src, tmp_path / "a" / "model_0.pt", "chip.stage1",
+                      lambda c: c.update(actor_state_dict=transposed(c["actor_state_dict"])))  # fmt: skip
+        want = [f"checkpoint {bad}: its weights do not fit the model this run builds: size mismatch for ", "(and "]
+    err = one_line("train.py", *args, f"resume={bad}")
+    assert all(w in err for w in want), err
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["model_0.pt"]  # nothing trained or saved
+
+
+@pytest.fixture(scope="module")
+def stage2_checkpoint(tmp_path_factory) -> str:
+    from test_stage3_cli import tiny_stage2_checkpoint
+
+    return str(tiny_stage2_checkpoint(tmp_path_factory.mktemp("stage2")))
+
+
+@pytest.fixture(scope="module")
+def stage3_run(stage2_checkpoint, tmp_path_factory) -> str:
+    run = tmp_path_factory.mktemp("stage3_run") / "run"
+    code, _, err = run_here("train.py", *TINY3, f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run}")
+    assert code == 0, err[-3000:]
+    return str(run / "model_0.pt")
+
+
+@pytest.mark.parametrize("case", ["critic-less", "swapped critic", "swapped policy"])
+def test_a_stage3_resume_checkpoint_without_critic_or_with_swapped_shapes_is_one_line(case, stage3_run, tmp_path):
+    dst = tmp_path / "a" / "model_0.pt"
+    if case == "critic-less":
+        bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.pop("critic_state_dict"))
+        want = "critic_state_dict missing or empty; a resume needs"
+    elif case == "swapped critic":
+        bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.update(critic_state_dict=transposed(c["critic_state_dict"])))
+        want = "its weights do not fit the model this run builds: size mismatch for"
+    else:
+        bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.update(policy_state_dict=transposed(c["policy_state_dict"])))
+        want = "'policy_state_dict' does not fit the prior its config describes (size mismatch for"
+    err = one_line("train.py", *TINY3, f"resume={bad}")
+    assert f"checkpoint {bad}: {want}" in err, err
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["model_0.pt"]
+
+
+@pytest.fixture(scope="module")
+def stage2_run(tmp_path_factory) -> tuple[str, list[str]]:
+    """A 1-iteration Stage-II run: (its model_0.pt, the train arguments that resume it)."""
+    from test_user_errors import TINY2
+
+    from chip.motion.synthetic import write_synthetic_corpus
+
+    root = tmp_path_factory.mktemp("stage2_run")
+    args = [*TINY2, f"corpus={write_synthetic_corpus(root / 'corpus', ('locomotion', 'trashcan'), 1, 1.0)}"]
+    code, _, err = run_here("train.py", *args, f"run_dir={root / 'run'}")
+    assert code == 0, err[-3000:]
+    return str(root / "run" / "model_0.pt"), args
+
+
+@pytest.mark.parametrize("case", ["prior-less", "swapped student", "swapped moments"])
+def test_a_stage2_resume_checkpoint_without_a_part_or_with_swapped_shapes_is_one_line(case, stage2_run, tmp_path):
+    src, args = stage2_run
+    dst = tmp_path / "a" / "model_0.pt"
+    if case == "prior-less":
+        bad, want = resaved(src, dst, "chip.stage2", lambda c: c.pop("prior_state_dict")), "prior_state_dict missing"
+    elif case == "swapped student":
+        bad = resaved(src, dst, "chip.stage2", lambda c: c.update(student_state_dict=transposed(c["student_state_dict"])))
+        want = "Stage-II weights do not fit the models their configs describe (size mismatch for"
+    else:
+        bad, want = resaved(src, dst, "chip.stage2", swap_moments), "optimizer_state_dict 'exp_avg' of parameter"
+    err = one_line("train.py", *args, f"resume={bad}")
+    assert f"checkpoint {bad}: {want}" in err, err
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["model_0.pt"]
+
+
+BAD_SCHEMAS = [  # (edit of the stored context_schema, what the line says)
+    (lambda s: {**s, "names": ["height", "bogus"]},
+     "field 'context_schema.names': expected distinct names among ['height', 'bps', 'prox', 'human_goal', "
+     "'object_goal', 'text'], got ['height', 'bogus']"),
+    (lambda s: {**s, "colour": [3]}, "field 'context_schema': unknown keys ['colour'], expected keys among ['height',"),
+    (lambda s: "height,bps", "field 'context_schema': expected a dict of the keys ['height', 'bps'"),
+    (lambda s: {**s, "height": [-1, 16]}, "field 'context_schema.height': expected a shape of positive integers, "
+                                          "got [-1, 16]"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("i", range(len(BAD_SCHEMAS)))
+def test_a_bad_context_schema_names_the_field_and_the_expected_values(i, stage2_checkpoint, tmp_path):
+    edit, want = BAD_SCHEMAS[i]
+    bad = resaved(stage2_checkpoint, tmp_path / "model_0.pt", "chip.stage2",
+                  lambda c: c.update(context_schema=edit(c["context_schema"])))  # fmt: skip
+    err = one_line("train.py", *TINY3, f"prior_checkpoint={bad}", f"run_dir={tmp_path / 'run'}")
+    assert f"checkpoint {bad}: {want}" in err, err
+    if i == 0:  # eval of the pretrained prior reads it the same way
+        err = one_line("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={bad}", "device=cpu",
+                       f"output={tmp_path / 'e.json'}")  # fmt: skip
+        assert want in err, err

@@ -12,7 +12,7 @@ goals merged, a kind flag at index 9); ``upgrade_schema_dict`` maps them to the 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 MODALITIES: tuple[str, ...] = ("height", "bps", "prox", "human_goal", "object_goal", "text")
 LEGACY_GOAL = "goal"  # the merged goal modality of schemas written before the split
@@ -51,15 +51,41 @@ class ContextSchema:
 
     @classmethod
     def from_dict(cls, d: dict) -> ContextSchema:
-        return cls(**{k: tuple(v) for k, v in upgrade_schema_dict(d).items()})
+        """The schema a checkpoint stored; ``CheckpointError`` (one line naming the field and the expected
+        values) for one that is not a dict of known keys, distinct known ``names`` and positive-integer shapes."""
+        return cls(**{k: tuple(v) for k, v in upgrade_schema_dict(d).items()})  # checked by is_legacy_schema
 
     def without(self, name: str) -> ContextSchema:
         """This schema with modality ``name`` left out (a modality no training data holds)."""
         return ContextSchema(**{**asdict(self), "names": tuple(n for n in self.names if n != name)})
 
 
+def check_schema_dict(d) -> None:
+    """``CheckpointError`` unless ``d`` is a stored schema (``ContextSchema.to_dict``, or the legacy layout)."""
+    from chip.utils.checkpoint import CheckpointError
+
+    keys = [f.name for f in fields(ContextSchema)]
+    if not isinstance(d, dict):
+        raise CheckpointError(f"field 'context_schema': expected a dict of the keys {keys}, got {type(d).__name__}")
+    unknown = sorted(str(k) for k in d if k not in keys and k != LEGACY_GOAL)
+    if unknown:
+        raise CheckpointError(f"field 'context_schema': unknown keys {unknown}, expected keys among {keys}")
+    names = d.get("names", MODALITIES)
+    allowed = (*MODALITIES, LEGACY_GOAL)
+    if (not isinstance(names, (list, tuple)) or len(set(map(str, names))) != len(names)
+            or any(n not in allowed for n in names)):  # fmt: skip
+        raise CheckpointError(f"field 'context_schema.names': expected distinct names among {list(MODALITIES)}, "
+                              f"got {names!r}")  # fmt: skip
+    for k, shape in d.items():
+        if k != "names" and (not isinstance(shape, (list, tuple)) or not shape
+                             or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in shape)):  # fmt: skip
+            raise CheckpointError(f"field 'context_schema.{k}': expected a shape of positive integers, got {shape!r}")
+
+
 def is_legacy_schema(d: dict) -> bool:
-    """Whether a stored schema dict has the merged ``goal`` modality (written before the goal split)."""
+    """Whether a stored schema dict has the merged ``goal`` modality (written before the goal split); every read
+    of a stored schema passes here, so a malformed one is refused here (``check_schema_dict``)."""
+    check_schema_dict(d)
     return LEGACY_GOAL in d.get("names", ())
 
 

@@ -37,8 +37,10 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
         student.load_state_dict(ckpt["student_state_dict"])
         prior.load_state_dict(prior_state)
     except RuntimeError as e:
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
         raise CheckpointError(f"Stage-II weights do not fit the models their configs describe "
-                              f"({str(e).splitlines()[0]})") from e  # fmt: skip
+                              f"({lines[1 if len(lines) > 1 else 0]}{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})"
+                              ) from e  # fmt: skip
     codes = int(student.quantizer.codebook.shape[0])  # each config matches its weights; they must match each other
     if prior.cfg.n_codes != codes or student.cfg.n_codes != codes:
         raise CheckpointError(f"Stage-II checkpoint: prior_config n_codes={prior.cfg.n_codes} and student_config "

@@ -137,5 +137,7 @@ def load_token_head(ckpt: dict, key: str) -> InteractionPrior:
     try:
         head.load_state_dict(state)
     except RuntimeError as e:
-        raise CheckpointError(f"'{key}' does not fit the prior its config describes ({str(e).splitlines()[0]})") from e
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
+        raise CheckpointError(f"'{key}' does not fit the prior its config describes ({lines[1 if len(lines) > 1 else 0]}"
+                              f"{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})") from e  # fmt: skip
     return head

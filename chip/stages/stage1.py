@@ -49,6 +49,7 @@ from chip.utils.checkpoint import (
     CheckpointError,
     IterationSnapshot,
     RunDirLock,
+    check_optimizer_state,
     check_writable_dir,
     clean_stale_tmp,
     load_checkpoint,
@@ -56,9 +57,11 @@ from chip.utils.checkpoint import (
     refuse_existing_run,
     refuse_resume_overwrite,
     refuse_to_replace,
+    require_state_dicts,
     restore_rng_state,
     rng_state,
     save_checkpoint,
+    weights_mismatch,
 )
 from chip.utils.config import ConfigError, typed_config
 from chip.utils.kinds import STAGE1_EVAL_KIND, STAGE1_KIND
@@ -316,6 +319,8 @@ def train(cfg: DictConfig) -> Path:
     if ckpt is not None and ckpt.get("policy_only"):
         raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
                               f"{sorted(p.name for p in Path(cfg.resume).parent.glob('model_*.pt'))}")  # fmt: skip
+    if ckpt is not None:  # a critic-less (or optimizer-less) file: one line now, not a KeyError after the setup
+        require_state_dicts(ckpt, cfg.resume, ("actor_state_dict", "critic_state_dict", "optimizer_state_dict"))
     run_dir = choose_run_dir(cfg.run_dir, cfg.resume if ckpt is not None else None, "stage1", cfg.expert)
     if info.is_main:
         check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save
@@ -368,7 +373,11 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     runner = ChipRunner(env, train_cfg, None if log_dir is None else str(log_dir), device, run_config,
                         cfg.keep_checkpoints, cfg.log_git_diff)  # fmt: skip
     if ckpt is not None:
-        runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)  # every rank loads the same file (rank 0's weights)
+        try:  # every rank loads the same file (rank 0's weights); a swapped or resized tensor: one line
+            runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)
+        except (RuntimeError, ValueError) as e:
+            raise weights_mismatch(cfg.resume, e) from e
+        check_optimizer_state(runner.alg.optimizer, cfg.resume)
         # the random streams continue where the checkpoint's run left them (rank 0's; other ranks: reseeded
         # from (seed + rank, iteration)), never restart at the seed
         restore_rng_state(ckpt.get("rng_state") if info.rank == 0 else None, seed, int(ckpt["iteration"]),

@@ -40,10 +40,12 @@ from chip.stages.run_control import announce_setup, training_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.utils.checkpoint import (
     CheckpointError,
+    check_optimizer_state,
     check_writable_dir,
     load_checkpoint,
     refuse_existing_run,
     refuse_to_replace,
+    require_state_dicts,
     restore_rng_state,
     rng_state,
     save_checkpoint,
@@ -279,6 +281,7 @@ def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
         raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
                               "start a new run, or pass it to eval instead")  # fmt: skip
     trained_record(ckpt, str(cfg.resume))  # one written before the counts: refused before anything is built
+    require_state_dicts(ckpt, cfg.resume, ("student_state_dict", "prior_state_dict", "optimizer_state_dict"))
     return ckpt
 
 
@@ -311,6 +314,7 @@ def restore(alg: Distillation, ckpt: dict, cfg: DictConfig, env: TrackingEnv, lo
     """A resume continues the checkpoint's counts, optimizer (at this run's lr) and random streams."""
     restore_counts(alg, ckpt, alg.prior.schema)
     alg.optimizer.load_state_dict(ckpt["optimizer_state_dict"])
+    check_optimizer_state(alg.optimizer, cfg.resume)  # swapped Adam moments: one line, not a failed first step
     restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator)
     loop.resumed(alg.optimizer, cfg.distill.learning_rate)
 
@@ -324,8 +328,13 @@ def env_and_models(cfg: DictConfig, ckpt: dict | None, lib, mixture: ExpertMixtu
     """The mixed env (its observation groups hold the prior's inputs: proprio_history, H s^prop frames, and
     context) and the models: fresh ones sized by the env, or a resume's (their context schema, BPS points and
     history length). Returns (env, student, prior, bps, schema)."""
-    student, prior, bps, schema = (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib)) \
-        if ckpt is None else load_stage2_models(ckpt, device)  # fmt: skip
+    try:
+        student, prior, bps, schema = (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib)) \
+            if ckpt is None else load_stage2_models(ckpt, device)  # fmt: skip
+    except CheckpointError as e:  # a resume's models: name its file
+        if ckpt is None:
+            raise
+        raise CheckpointError(f"checkpoint {cfg.resume}: {e}") from e
     hist_len = int(cfg.prior.history) if ckpt is None else prior.cfg.history
     env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed,
                       context=(schema, bps, cfg.human_goal_horizon_s), history=hist_len)  # fmt: skip

@@ -41,13 +41,16 @@ from chip.utils.checkpoint import (
     CheckpointError,
     OutputExists,
     atomic_write_text,
+    check_optimizer_state,
     check_writable_dir,
     load_checkpoint,
     refuse_existing_run,
     refuse_to_replace,
+    require_state_dicts,
     restore_rng_state,
     rng_state,
     save_checkpoint,
+    weights_mismatch,
 )
 from chip.utils.config import ConfigError, typed_config
 from chip.utils.kinds import STAGE2_KIND, STAGE3_EVAL_KIND, STAGE3_KIND
@@ -230,20 +233,32 @@ def train(cfg: DictConfig) -> Path:
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
     ckpt = load_checkpoint(repo_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
+    if ckpt is not None:  # a critic-less (or optimizer-less) file: one line now, not a KeyError after the setup
+        require_state_dicts(ckpt, cfg.resume, ("policy_state_dict", "critic_state_dict", "optimizer_state_dict"))
     if ckpt is not None and ckpt["task"] != cfg.task:
         raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
     loop = RunLoop("stage3", choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task), run_config, cfg.resume, ckpt,
                    refuse_existing_run)  # fmt: skip
     if ckpt is not None:
         run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
-    ckpt2, policy, prior, env_cfg, unseen = stage2_parts(cfg, ckpt, task_cfg, run_config, device)
+    try:
+        ckpt2, policy, prior, env_cfg, unseen = stage2_parts(cfg, ckpt, task_cfg, run_config, device)
+    except CheckpointError as e:  # the parts come from cfg.resume (a resume) or cfg.prior_checkpoint: name it
+        source = str(cfg.resume if ckpt is not None else cfg.prior_checkpoint)
+        if source in str(e):
+            raise
+        raise CheckpointError(f"checkpoint {source}: {e}") from e
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, policy.schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
     critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS},
                         TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
     if ckpt is not None:
-        alg.load_state_dict(ckpt)
+        try:  # a swapped or resized critic / optimizer tensor: one line naming the file
+            alg.load_state_dict(ckpt)
+        except (RuntimeError, ValueError) as e:
+            raise weights_mismatch(cfg.resume, e) from e
+        check_optimizer_state(alg.optimizer, cfg.resume)
         loop.resumed(alg.optimizer, cfg.ppo.learning_rate)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
     if ckpt is not None:  # the random streams continue where the checkpoint's run left them

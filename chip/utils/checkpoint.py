@@ -299,6 +299,34 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
     return ckpt
 
 
+def require_state_dicts(ckpt: dict, path: str | Path, fields: tuple[str, ...], what: str = "a resume") -> None:
+    """``CheckpointError`` (one line naming the file) unless every one of ``fields`` is a non-empty dict (a
+    critic-less or optimizer-less checkpoint cannot continue a run)."""
+    bad = [f for f in fields if not isinstance(ckpt.get(f), dict) or not ckpt[f]]
+    if bad:
+        raise CheckpointError(f"checkpoint {path}: {', '.join(bad)} missing or empty; {what} needs {list(fields)} "
+                              "(a model_*.pt that train.py wrote)")  # fmt: skip
+
+
+def weights_mismatch(path: str | Path, e: Exception, what: str = "the model this run builds") -> CheckpointError:
+    """One line for a ``load_state_dict`` failure (torch lists each mismatch on a line of its own)."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    detail = lines[1] if len(lines) > 1 else lines[0] if lines else type(e).__name__
+    more = f" (and {len(lines) - 2} more)" if len(lines) > 2 else ""
+    return CheckpointError(f"checkpoint {path}: its weights do not fit {what}: {detail}{more}")
+
+
+def check_optimizer_state(optimizer: torch.optim.Optimizer, path: str | Path) -> None:
+    """``CheckpointError`` if a loaded optimizer's per-parameter state (Adam's moments) has another shape than its
+    parameter (``Optimizer.load_state_dict`` does not check; the first step would fail mid-training)."""
+    for group in optimizer.param_groups:
+        for i, param in enumerate(group["params"]):
+            for key, value in optimizer.state.get(param, {}).items():
+                if isinstance(value, torch.Tensor) and value.dim() and value.shape != param.shape:
+                    raise CheckpointError(f"checkpoint {path}: optimizer_state_dict '{key}' of parameter {i} has "
+                                          f"shape {list(value.shape)}, the parameter {list(param.shape)}")  # fmt: skip
+
+
 def nonfinite_tensors(obj, prefix: str = "") -> list[str]:
     """Dotted names of the floating-point tensors under ``obj`` (nested dicts / lists) holding NaN or inf."""
     if isinstance(obj, torch.Tensor):
