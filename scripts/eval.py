@@ -8,18 +8,12 @@ output, an unquoted path with spaces) prints one line ``error: ...`` and exits 1
 ``HYDRA_FULL_ERROR=1`` shows Hydra's report and the traceback).
 """
 
-import os
 import sys
 
 if __name__ == "__main__":
-    try:  # SIGINT during the imports or the rollout: one line, exit 130 (HYDRA_FULL_ERROR=1: the traceback)
+    from chip.utils.sigint import sigint_is_one_line
+
+    with sigint_is_one_line("the eval report was not written"):  # SIGINT during the imports or the rollout
         from chip.stages.cli import main
 
         main("eval", sys.argv[1:])
-    except KeyboardInterrupt:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        for bar in list(getattr(getattr(sys.modules.get("tqdm"), "tqdm", None), "_instances", ())):
-            bar.close()  # an open progress bar ends its line first: the error is a line of its own
-        print("error: interrupted (SIGINT); the eval report was not written", file=sys.stderr)
-        sys.exit(130)

@@ -7,18 +7,12 @@ unquoted path with spaces) prints one line ``error: ...`` and exits 1 (``chip.st
 ``HYDRA_FULL_ERROR=1`` shows Hydra's report and the traceback); SIGINT/SIGTERM save a checkpoint and exit 130/143.
 """
 
-import os
 import sys
 
 if __name__ == "__main__":
-    try:  # SIGINT during the imports or the setup: one line, exit 130 (HYDRA_FULL_ERROR=1: the traceback)
+    from chip.utils.sigint import sigint_is_one_line
+
+    with sigint_is_one_line("before training started; no checkpoint written"):  # SIGINT during the imports or the setup
         from chip.stages.cli import main
 
         main("train", sys.argv[1:])
-    except KeyboardInterrupt:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1":
-            raise
-        for bar in list(getattr(getattr(sys.modules.get("tqdm"), "tqdm", None), "_instances", ())):
-            bar.close()  # an open progress bar ends its line first: the error is a line of its own
-        print("error: interrupted (SIGINT); before training started; no checkpoint written", file=sys.stderr)
-        sys.exit(130)

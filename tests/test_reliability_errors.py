@@ -254,3 +254,29 @@ def test_a_bad_context_schema_names_the_field_and_the_expected_values(i, stage2_
         err = one_line("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={bad}", "device=cpu",
                        f"output={tmp_path / 'e.json'}")  # fmt: skip
         assert want in err, err
+
+
+GUARDED = """
+import os, signal, time
+from chip.utils.sigint import sigint_is_one_line
+with sigint_is_one_line("nothing written"):
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(2)
+    except KeyboardInterrupt:  # what numpy's import does with an interrupt that lands inside it
+        raise RecursionError("maximum recursion depth exceeded") from None
+print("finished")
+"""
+
+
+@pytest.mark.parametrize("inherited", [signal.SIG_DFL, signal.SIG_IGN])
+def test_an_interrupt_that_surfaces_as_another_exception_is_still_one_line(inherited):
+    """The SIGINT landing inside an import (seen as a RecursionError from numpy's): one line, exit 130; a process
+    that inherited SIGINT ignored (a background start) keeps ignoring it and finishes."""
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    out = subprocess.run([sys.executable, "-c", GUARDED], cwd=REPO_ROOT, env=env, capture_output=True, text=True,
+                         timeout=120, preexec_fn=lambda: signal.signal(signal.SIGINT, inherited))  # fmt: skip
+    if inherited == signal.SIG_DFL:
+        assert (out.returncode, out.stderr, out.stdout) == (130, "error: interrupted (SIGINT); nothing written\n", "")
+    else:
+        assert (out.returncode, out.stdout) == (0, "finished\n"), out.stderr
