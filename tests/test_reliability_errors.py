@@ -170,6 +170,13 @@ def test_a_stage1_resume_checkpoint_without_critic_or_with_swapped_shapes_is_one
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["model_0.pt"]  # nothing trained or saved
 
 
+def test_a_policy_only_export_as_resume_is_one_line_naming_the_checkpoints(stage1_run):
+    """``resume=policy.pt`` (an export without critic or optimizer): one line naming the run's model_*.pt files."""
+    _, args = stage1_run
+    err = one_line("train.py", *args, f"resume={COMMITTED}")
+    assert f"{COMMITTED} is a policy-only export (no critic/optimizer); resume from one of" in err, err
+
+
 @pytest.fixture(scope="module")
 def stage2_checkpoint(tmp_path_factory) -> str:
     from test_stage3_cli import tiny_stage2_checkpoint

@@ -301,6 +301,19 @@ def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> N
 
 
 # ------------------------------------------------------------------------------------------- train
+def resumed_checkpoint(resume: str | None) -> dict | None:
+    """The checkpoint of ``resume=`` (None without one), checked before the setup: a policy-only export or a
+    critic-less (or optimizer-less) file is one line now, not a ``KeyError`` after the env is built."""
+    if not resume:
+        return None
+    ckpt = load_checkpoint(resume, CHECKPOINT_KIND)
+    if ckpt.get("policy_only"):
+        raise CheckpointError(f"{resume} is a policy-only export (no critic/optimizer); resume from one of "
+                              f"{sorted(p.name for p in Path(resume).parent.glob('model_*.pt'))}")  # fmt: skip
+    require_state_dicts(ckpt, resume, ("actor_state_dict", "critic_state_dict", "optimizer_state_dict"))
+    return ckpt
+
+
 def train(cfg: DictConfig) -> Path:
     """Train (or resume) one Stage-I expert; returns the last checkpoint path.
 
@@ -315,12 +328,7 @@ def train(cfg: DictConfig) -> Path:
     info = distributed.dist_info()
     device = training_device(cfg.device, info)
     announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)  # resolves num_envs=0 (auto)
-    ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND) if cfg.resume else None
-    if ckpt is not None and ckpt.get("policy_only"):
-        raise CheckpointError(f"{cfg.resume} is a policy-only export (no critic/optimizer); resume from one of "
-                              f"{sorted(p.name for p in Path(cfg.resume).parent.glob('model_*.pt'))}")  # fmt: skip
-    if ckpt is not None:  # a critic-less (or optimizer-less) file: one line now, not a KeyError after the setup
-        require_state_dicts(ckpt, cfg.resume, ("actor_state_dict", "critic_state_dict", "optimizer_state_dict"))
+    ckpt = resumed_checkpoint(cfg.resume)
     run_dir = choose_run_dir(cfg.run_dir, cfg.resume if ckpt is not None else None, "stage1", cfg.expert)
     if info.is_main:
         check_writable_dir(run_dir, "run_dir")  # a file there, read-only: one line now, not at the first save

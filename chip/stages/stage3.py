@@ -232,37 +232,20 @@ def train(cfg: DictConfig) -> Path:
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    ckpt = load_checkpoint(repo_path(cfg.resume), CHECKPOINT_KIND, map_location=device) if cfg.resume else None
-    if ckpt is not None:  # a critic-less (or optimizer-less) file: one line now, not a KeyError after the setup
-        require_state_dicts(ckpt, cfg.resume, ("policy_state_dict", "critic_state_dict", "optimizer_state_dict"))
-    if ckpt is not None and ckpt["task"] != cfg.task:
-        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
+    ckpt = resumed_checkpoint(cfg, device)
     loop = RunLoop("stage3", choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task), run_config, cfg.resume, ckpt,
                    refuse_existing_run)  # fmt: skip
     if ckpt is not None:
         run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
-    try:
-        ckpt2, policy, prior, env_cfg, unseen = stage2_parts(cfg, ckpt, task_cfg, run_config, device)
-    except CheckpointError as e:  # the parts come from cfg.resume (a resume) or cfg.prior_checkpoint: name it
-        source = str(cfg.resume if ckpt is not None else cfg.prior_checkpoint)
-        if source in str(e):
-            raise
-        raise CheckpointError(f"checkpoint {source}: {e}") from e
+    ckpt2, policy, prior, env_cfg, unseen = named_stage2_parts(cfg, ckpt, task_cfg, run_config, device)
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, policy.schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
     critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS},
                         TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
-    if ckpt is not None:
-        try:  # a swapped or resized critic / optimizer tensor: one line naming the file
-            alg.load_state_dict(ckpt)
-        except (RuntimeError, ValueError) as e:
-            raise weights_mismatch(cfg.resume, e) from e
-        check_optimizer_state(alg.optimizer, cfg.resume)
-        loop.resumed(alg.optimizer, cfg.ppo.learning_rate)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
-    if ckpt is not None:  # the random streams continue where the checkpoint's run left them
-        restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), env.generator, gen)
+    if ckpt is not None:
+        resume_training(ckpt, cfg, alg, loop, env.generator, gen)
     rollout, horizon = TaskRollout(env, alg, gen, cfg.ppo.num_steps_per_env), cfg.ppo.num_steps_per_env
     print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
           f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
@@ -273,6 +256,42 @@ def train(cfg: DictConfig) -> Path:
                       keys=REPORT_KEYS)  # fmt: skip
     print(f"[stage3] done; checkpoint {path}")
     return path
+
+
+def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
+    """The checkpoint of ``cfg.resume`` (None without one), checked before the setup: one line for a critic-less
+    or optimizer-less file or one of another task, not a ``KeyError`` after the env is built."""
+    if not cfg.resume:
+        return None
+    ckpt = load_checkpoint(repo_path(cfg.resume), CHECKPOINT_KIND, map_location=device)
+    require_state_dicts(ckpt, cfg.resume, ("policy_state_dict", "critic_state_dict", "optimizer_state_dict"))
+    if ckpt["task"] != cfg.task:
+        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
+    return ckpt
+
+
+def named_stage2_parts(cfg: DictConfig, ckpt: dict | None, task_cfg: TaskConfig, run_config: dict, device: str):
+    """``stage2_parts``; a ``CheckpointError`` names the file the parts came from (``cfg.resume`` on a resume, else
+    ``cfg.prior_checkpoint``)."""
+    try:
+        return stage2_parts(cfg, ckpt, task_cfg, run_config, device)
+    except CheckpointError as e:
+        source = str(cfg.resume if ckpt is not None else cfg.prior_checkpoint)
+        if source in str(e):
+            raise
+        raise CheckpointError(f"checkpoint {source}: {e}") from e
+
+
+def resume_training(ckpt: dict, cfg: DictConfig, alg: PostTraining, loop: RunLoop, *generators) -> None:
+    """Continue ``ckpt``'s run: π_φ, critic and optimizer (a swapped or resized tensor: one line naming the file),
+    this run's learning rate, and the random streams where the checkpoint's run left them."""
+    try:
+        alg.load_state_dict(ckpt)
+    except (RuntimeError, ValueError) as e:
+        raise weights_mismatch(cfg.resume, e) from e
+    check_optimizer_state(alg.optimizer, cfg.resume)
+    loop.resumed(alg.optimizer, cfg.ppo.learning_rate)
+    restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), *generators)
 
 
 def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
