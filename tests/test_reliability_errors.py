@@ -112,9 +112,13 @@ def test_sigint_during_the_imports_is_one_line_and_exit_130(tmp_path):
 
 
 def test_sigint_mid_eval_is_one_line_and_writes_no_report(tmp_path):
+    from chip.motion.synthetic import write_synthetic_corpus
+
     out = tmp_path / "e.json"
+    corpus = write_synthetic_corpus(tmp_path / "corpus", ("trashcan",), 2, 20.0)  # a clean clone has no data/corpus
     code, err = interrupted("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", "num_envs=2",
-                            "num_episodes=2", "horizon_s=20", f"output={out}", marker="evaluating:", after_s=0.5)  # fmt: skip
+                            "num_episodes=2", "horizon_s=20", f"corpus={corpus}", f"output={out}",
+                            marker="evaluating:", after_s=0.5)  # fmt: skip
     assert code == 130 and classify(1, err) == "one line", err[-3000:]
     assert "error: interrupted (SIGINT); the eval report was not written" in err and not out.exists()
 
