@@ -100,15 +100,12 @@ def test_env_config_binds_the_paper_table_in_order():
     assert [t.name for t in TERMINATION_TERMS] == ["anchor_height", "body_position", "object_position", "bad_world"]
 
 
-def test_binding_registers_the_builtin_terms_itself(monkeypatch):
-    """An empty registry (nothing imported for its side effects) still binds the Stage-I config."""
-    for table in ("REWARD_TERMS", "TERMINATION_TERMS", "OBSERVATION_TERMS"):
-        monkeypatch.setattr(registry, table, {})
-    bound = registry.bind_rewards(TrackingEnvConfig().rewards)
-    assert [t.name for t in bound] == list(R.TERM_NAMES)
-    assert {"proprio", "reference", "object", "privileged"} <= set(registry.OBSERVATION_TERMS)
-    with pytest.raises(KeyError, match="unknown reward term 'nope'"):
-        registry.bind_rewards({"nope": registry.TermConfig()})
+def test_each_entry_holds_the_function_of_its_name():
+    """The Stage-I entries are named as their term functions (no table between name and function)."""
+    for bound in (REWARD_TERMS, TERMINATION_TERMS):
+        assert all(t.func.__name__ == t.name for t in bound)
+    with pytest.raises(ValueError, match="rewards.nope.func='chip.envs.tracking.terms:nope' does not resolve"):
+        registry.bind_rewards({"nope": registry.TermConfig("chip.envs.tracking.terms:nope")})
 
 
 def test_perfect_tracking_gives_unit_kernels_and_full_reward():
@@ -340,7 +337,7 @@ def test_object_termination_checks_present_objects_by_default_and_active_ones_on
                           present=torch.tensor([[True], [True], [False]]))  # fmt: skip
     assert reasons_of(env)["object_position"] == [True, True, False]
     cfg = TrackingEnvConfig().terminations
-    cfg["object_position"] = registry.TermConfig(params={"threshold": 0.5, "when": "active"})
+    cfg["object_position"].params = {"threshold": 0.5, "when": "active"}
     assert reasons_of(env, cfg)["object_position"] == [True, False, False]
 
 
@@ -349,6 +346,6 @@ def test_threshold_zero_disables_a_termination():
     cfg = TrackingEnvConfig().terminations
     assert reasons_of(env, cfg)["anchor_height"] == [True, False]
     for name in ("anchor_height", "body_position"):
-        cfg[name] = registry.TermConfig(params={"threshold": 0.0})
+        cfg[name].params = {"threshold": 0.0}
     r = reasons_of(env, cfg)
     assert r["anchor_height"] == [False, False] and r["body_position"] == [False, False]

@@ -11,8 +11,8 @@ import torch
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import NAV, RELOC, EpisodeEnd
 from chip.envs.tasks.config import navigation_rewards, relocation_rewards
+from chip.envs.tasks import terms as task_terms
 from chip.envs.tasks.registry import task_class, task_config
-from chip.envs.tasks.terms import register_task_terms
 from chip.envs.term_config import TermConfig
 from chip.envs.terms import bind_rewards, bind_terminations
 from chip.eval.tasks import markdown_table, summarize
@@ -134,10 +134,9 @@ def goal_env() -> SimpleNamespace:
     return SimpleNamespace(command=cmd, sim=sim, default_joint_pos=torch.zeros(j), undesired_contact_bodies=undesired)
 
 
-def test_registered_task_terms_read_the_typed_command_properties():
-    register_task_terms()
+def test_task_terms_read_the_typed_command_properties():
     env = goal_env()
-    rewards = bind_rewards({**navigation_rewards(), **relocation_rewards(), "energy": TermConfig()})
+    rewards = bind_rewards({**navigation_rewards(), **relocation_rewards(), "energy": TermConfig(task_terms.energy)})
     got = {t.name: t(env) for t in rewards}
     e = math.exp
     expected = {
@@ -154,5 +153,5 @@ def test_registered_task_terms_read_the_typed_command_properties():
     assert set(got) == set(expected)
     for name, want in expected.items():
         assert torch.allclose(got[name], torch.tensor(want), atol=1e-6), (name, got[name])
-    terms = {t.name: t(env) for t in bind_terminations({"fall": TermConfig(), "reloc_done": TermConfig()})}
+    terms = {t.name: t(env) for t in bind_terminations({"fall": TermConfig(task_terms.fall), "reloc_done": TermConfig(task_terms.reloc_done)})}
     assert terms["fall"].tolist() == [False, True, True] and terms["reloc_done"].tolist() == [False, True, False]

@@ -22,7 +22,8 @@ FIXTURES = Path(__file__).parent / "fixtures" / "task_plugin"
 class KeepAwayConfig(TaskConfig):
     episode_length_s: float = 2.0
     distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # the region to avoid, from the start [m]
-    rewards: dict = field(default_factory=lambda: {"nav_improve": TermConfig(weight=-1.0), **shared_penalties()})
+    rewards: dict = field(default_factory=lambda: {
+        "nav_improve": TermConfig("chip.envs.tasks.terms:nav_improve", weight=-1.0), **shared_penalties()})
     terminations: dict = field(default_factory=base_terminations)
     table_column: str = "Keep away"
     report_collisions: bool = False

@@ -1,8 +1,8 @@
 """Terms every G1 env shares (Stage I tracking, Stage II distillation, Stage III tasks): they read the env core
 and the simulator, never the command's own state; the one exception is ``skill_context``, the prior's context
 that a command offering it holds as ``command.context`` (``chip.envs.tracking.context.ClipContext`` for the
-clips, ``chip.envs.tasks.context.TaskContext`` for a task). Plain functions and tables;
-``chip.envs.terms.register_builtin_terms`` registers them.
+clips, ``chip.envs.tasks.context.TaskContext`` for a task). Plain functions, held by the config entries that
+use them (``chip.envs.terms``).
 
 Shapes: N envs, J = 29 joints, L = 30 robot bodies, C contact categories.
 """
@@ -58,10 +58,5 @@ def skill_context(env) -> torch.Tensor:
 def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
     """The groups a skill-token policy (and Stage II's prior) reads: ``proprio_history``, the last ``history``
     s^prop frames (the core's ``history_length`` of the ``proprio`` term), and ``context``, the packed context."""
-    return {"proprio_history": {"proprio": TermConfig(history_length=int(history))},
-            "context": {"skill_context": TermConfig()}}  # fmt: skip
-
-
-REWARDS = {"action_rate": action_rate, "joint_limit": joint_limit, "undesired_contacts": undesired_contacts}
-TERMINATIONS = {"bad_world": bad_world}
-OBSERVATIONS = {"proprio": proprio, "skill_context": skill_context}
+    return {"proprio_history": {"proprio": TermConfig(proprio, history_length=int(history))},
+            "context": {"skill_context": TermConfig(skill_context)}}

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from chip.envs import common_terms as C
 from chip.envs.core import Env, EnvConfig
 from chip.envs.term_config import TermConfig
 
@@ -50,8 +51,8 @@ class StandEnvConfig(EnvConfig):
     sim_backend: str = "mujoco"
     cuda_graph: bool = False
     rewards: dict = field(default_factory=dict)
-    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig()})
-    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig()}})
+    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig(C.bad_world)})
+    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig(C.proprio)}})
 
 
 def stand_env(env_settings: dict, num_envs: int, duration_s: float, seed: int = 0) -> Env:

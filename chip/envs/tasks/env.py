@@ -9,7 +9,6 @@ from chip.envs.common_terms import skill_observations
 from chip.envs.core import Env
 from chip.envs.tasks.config import TaskEnvConfig, resolve
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
-from chip.envs.tasks.terms import register_task_terms
 
 
 def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "cpu", seed: int = 0,
@@ -26,7 +25,6 @@ def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "c
         value = getattr(task_cfg, name, None)
         if value is not None and len(value) != 2:
             raise ValueError(f"task_cfg.{name}={list(value)}: expected [min, max] in metres")
-    register_task_terms()  # the shared and Stage-I terms are registered by every bind_* (chip.envs.terms)
     if context is not None:
         cfg.observations = {**cfg.observations, **skill_observations(history)}
     return Env(cfg, cls(cfg, task_cfg, seed, context), num_envs, device, seed)

@@ -14,7 +14,7 @@ from chip.envs.term_config import TermConfig
 
 def relocation_terminations() -> dict[str, TermConfig]:
     """Fall, failed worlds, and success: the object held within ``success_radius`` for ``hold_s``."""
-    return {**base_terminations(), "reloc_done": TermConfig()}
+    return {**base_terminations(), "reloc_done": TermConfig("chip.envs.tasks.terms:reloc_done")}
 
 
 @dataclass

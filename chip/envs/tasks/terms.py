@@ -3,8 +3,8 @@
 its ``metrics`` dict. Navigation terms count only in phase 0, relocation terms only in phase 1 (``step_phase``:
 the phase the step started in). Shared penalties are the common terms of the same name (``action_rate``,
 ``joint_limit``, ``undesired_contacts``; ``chip.envs.common_terms``); the policy's s^prop history is the common
-``proprio`` term with the core's ``history_length``. Plain functions and tables, registered by
-``register_task_terms`` (``chip.envs.tasks.env.make_task_env`` calls it)."""
+``proprio`` term with the core's ``history_length``. Plain functions, held by the config entries of
+``chip.envs.tasks.config`` and the task configs (as ``"chip.envs.tasks.terms:<name>"``)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ import torch
 from chip.envs.tasks import rewards as R
 from chip.envs.tasks.command import NAV, RELOC
 from chip.envs.tasks.observations import privileged_obs
-from chip.envs.terms import register_terms
 
 
 def _gate(env, phase: int) -> torch.Tensor:
@@ -113,15 +112,3 @@ def task_goal(env) -> torch.Tensor:
 def task_height(env) -> torch.Tensor:
     return env.heightmap().reshape(env.num_envs, -1)
 
-
-REWARDS = {"nav_pos": nav_pos, "nav_improve": nav_improve, "nav_still": nav_still, "nav_collision": nav_collision,
-           "nav_root_velocity": nav_root_velocity, "nav_success": nav_success, "nav_failure": nav_failure,
-           "reloc_target": reloc_target, "reloc_improve": reloc_improve, "reloc_success": reloc_success,
-           "reloc_failure": reloc_failure, "energy": energy}  # fmt: skip
-TERMINATIONS = {"fall": fall, "reloc_done": reloc_done}
-OBSERVATIONS = {"task_privileged": task_privileged, "task_goal": task_goal, "task_height": task_height}
-
-
-def register_task_terms() -> None:
-    """Register the task terms (and, through ``bind_*``, the shared ones); idempotent."""
-    register_terms(REWARDS, TERMINATIONS, OBSERVATIONS)

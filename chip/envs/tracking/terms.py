@@ -1,6 +1,6 @@
 """Stage-I terms: thin adapters from the env (core + a ``TrackingCommand``'s typed properties) to the pure
-functions of ``rewards``, ``terminations`` and ``observations``. Plain functions and tables;
-``chip.envs.terms.register_builtin_terms`` registers them (the shared ones are ``chip.envs.common_terms``).
+functions of ``rewards``, ``terminations`` and ``observations``. Plain functions, held by the config entries
+of ``chip.envs.tracking.config`` (the shared ones are ``chip.envs.common_terms``).
 Shapes as there; K = ``command.obs_objects``."""
 
 from __future__ import annotations
@@ -118,9 +118,3 @@ def privileged(env) -> torch.Tensor:
     return O.privileged_obs(body_pos, body_quat, body_lin, body_ang, aligned, env.sim.contact_forces,
                             c.to_obs_slots(o_lin), c.to_obs_slots(o_ang), c.obs_present())  # fmt: skip
 
-
-REWARDS = {"anchor_pos": anchor_pos, "anchor_rot": anchor_rot, "body_pos": body_pos, "body_rot": body_rot,
-           "body_lin_vel": body_lin_vel, "body_ang_vel": body_ang_vel, "object_pos": object_pos,
-           "object_rot": object_rot}  # fmt: skip
-TERMINATIONS = {"anchor_height": anchor_height, "body_position": body_position, "object_position": object_position}
-OBSERVATIONS = {"reference": reference, "object": object_, "privileged": privileged}
