@@ -15,7 +15,6 @@ One control step of each method:
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -43,7 +42,6 @@ from chip.stages.run_loop import choose_run_dir
 from chip.utils.checkpoint import (
     CheckpointError,
     RunDirLock,
-    atomic_write_text,
     check_writable_dir,
     clean_stale_tmp,
     load_checkpoint,
@@ -326,14 +324,15 @@ def evaluate(cfg: DictConfig) -> dict:
     writes the Stage-III report (JSON + markdown row) labelled with the method."""
     from chip.envs.tasks.env import make_task_env
     from chip.envs.tasks.registry import task_class
-    from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
+    from chip.eval.tasks import evaluate_rooms, write_report
     from chip.stages.stage3 import (
         MD_MARKER,
         REPORT_KIND,
         env_config,
-        refuse_foreign_outputs,
-        report_paths,
-        typed_task_config,
+        eval_outputs,
+        eval_task_config,
+        goal_video,
+        saved_task_nodes,
     )
     from chip.stages.stage3_config import validate_stage3_eval_config
 
@@ -345,57 +344,22 @@ def evaluate(cfg: DictConfig) -> dict:
     device = training_device(cfg.device)
     ckpt = load_checkpoint(repo_path(cfg.checkpoint), KINDS[method], map_location=device)
     policy, schema, bps, history = load_policy(ckpt, method, device, str(cfg.checkpoint))
-    saved = ckpt["config"]
-    env_node = dict(saved.get("env", {})) if method == "tokenhsi" else {}  # maskedmimic: the task's defaults
-    task_node = dict(saved.get("task_cfg") or {}) if method == "tokenhsi" and ckpt["task"] == cfg.task else {}
-    if method == "tokenhsi" and ckpt["task"] != cfg.task:  # another task's episode length, rewards, terminations
-        env_node.update(episode_length_s=0.0, rewards={}, terminations={})
-    task_node.update(OmegaConf.to_container(cfg.task_cfg) if cfg.get("task_cfg") else {})
-    task_cfg = typed_task_config(cfg.task, task_node)
+    env_node, task_node = saved_task_nodes(ckpt["config"] if method == "tokenhsi" else None, ckpt["task"], cfg.task)
+    task_cfg = eval_task_config(cfg, task_node)  # maskedmimic: the task's defaults
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes, env_cfg.text = cfg.split, list(cfg.scenes) if cfg.scenes else None, False
     if cfg.text:
         raise ConfigError(f"text=true: the {LABELS[method]} checkpoint reads no text prompts on the tasks")
     out_dir = repo_path(cfg.checkpoint).resolve().parent
-    json_path, md_path = report_paths(cfg.output, out_dir / f"eval_{method}_{cfg.task}_{cfg.split}.json")
-    video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
-    refuse_foreign_outputs(json_path, md_path, video_path)
-    rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
-    num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
+    json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_{method}_{cfg.task}_{cfg.split}.json")
     label = f"{LABELS[method]} ({'trained on ' + ckpt['task'] if method == 'tokenhsi' else 'zero-shot'})"
-    print(f"[baseline] eval {label} on {cfg.task} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
-    env = make_task_env(cfg.task, env_cfg, min(cfg.num_envs, num), device, cfg.seed, task_cfg, (schema, bps, None),
-                        history)  # fmt: skip
-    scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
-    video = None
-    if cfg.video:
-        from chip.stages.stage3_video import GoalVideo
-
-        video = GoalVideo(env, 0, cfg.video_width, cfg.video_height)
-    t0 = time.time()
-
-    def progress(wave: int, waves: int, done: int) -> None:
-        per_wave = (time.time() - t0) / wave
-        print(f"[baseline] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · {per_wave:.1f} s/wave · "
-              f"ETA {format_duration(per_wave * (waves - wave))}", flush=True)
-
-    rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
-    per_scene = {}
-    for r in rows:
-        per_scene.setdefault(r["scene"], []).append(r)
-    summary = summarize(rows)
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": protocol, "label": label,
+    run = evaluate_rooms(cfg, env_cfg, device, lambda n: make_task_env(cfg.task, env_cfg, n, device, cfg.seed,
+                                                                       task_cfg, (schema, bps, None), history),
+                         policy, f"{label} on {cfg.task}", "baseline", format_duration, video_path,
+                         goal_video(cfg))  # fmt: skip
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": run.protocol, "label": label,
               "method": method, "checkpoint": str(cfg.checkpoint), "trained_task": ckpt["task"], "device": device,
               "seed": int(cfg.seed), "command": "python scripts/eval.py " + " ".join(sys.argv[1:]),
-              "episode_length_s": env.cfg.episode_length_s, "deterministic": True,
-              "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
-              "episodes": rows}  # fmt: skip
-    if video is not None:
-        saved_video = video.save(video_path, fps=1.0 / env.dt)
-        report["video"] = str(saved_video) if saved_video else None
-    atomic_write_text(json_path, json.dumps(report, indent=1))
-    atomic_write_text(md_path, f"{MD_MARKER}\n{cfg.task}, split={cfg.split}, {summary['episodes']} episodes "
-                      f"({protocol}), device={device}\n\n" + markdown_table(task_cfg, summary, label))  # fmt: skip
-    print(f"[baseline] {cfg.task} ({cfg.split}): Succ {summary['succ_pct']:.1f}% Dist {summary['dist_m']:.2f} m "
-          f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {json_path} and {md_path}")
+              "episode_length_s": run.env.cfg.episode_length_s, "deterministic": True, **run.report}
+    write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "baseline")
     return report

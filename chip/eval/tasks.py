@@ -2,17 +2,24 @@
 
 ``rollouts`` runs one episode per requested room, ``env.num_envs`` at a time; success and Dist are the task's own
 (``env.command.outcome``), Coll. the fraction of frames with a non-foot body pushing furniture, Fail. a fall.
-``summarize`` averages them; ``markdown_table`` is one row in the task's Table-1 column group.
+``summarize`` averages them; ``markdown_table`` is one row in the task's Table-1 column group. ``evaluate_rooms``
+is the evaluation of Stage III and of the baselines (protocol, rollouts, video, summaries); ``write_report`` their
+report files.
 """
 
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
 from chip.envs.tasks.command import EpisodeEnd
 from chip.envs.tasks.registry import TaskConfig
+from chip.utils.checkpoint import atomic_write_text
 
 
 @torch.inference_mode()
@@ -87,3 +94,60 @@ def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
         ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
     return (f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
             f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
+
+
+@dataclass
+class TaskEval:
+    """What ``evaluate_rooms`` measured: the env it built, the protocol's description, a row per episode and
+    ``report`` (the report's measured fields)."""
+
+    env: object
+    protocol: str
+    rows: list[dict]
+    report: dict
+
+    @property
+    def summary(self) -> dict:
+        return self.report["summary"]
+
+
+def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object], policy, what: str, prefix: str,
+                   duration: Callable[[float], str], video_path: Path | None = None,
+                   make_video: Callable[[object], object] | None = None) -> TaskEval:  # fmt: skip
+    """The evaluation of ``policy`` in the rooms of ``env_cfg`` (``cfg``: the eval config's ``split``,
+    ``num_episodes``, ``full_protocol``, ``num_envs``, ``seed``): the protocol (said), ``make_env(num_envs)``, one
+    line per wave with its ETA (``duration`` formats it), ``make_video(env)`` saved to ``video_path``."""
+    rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
+    num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
+    print(f"[{prefix}] eval {what} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
+    env = make_env(min(cfg.num_envs, num))
+    scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
+    video = make_video(env) if make_video is not None else None
+    t0 = time.time()
+
+    def progress(wave: int, waves: int, done: int) -> None:
+        per_wave = (time.time() - t0) / wave
+        print(f"[{prefix}] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · {per_wave:.1f} s/wave · "
+              f"ETA {duration(per_wave * (waves - wave))}", flush=True)
+
+    rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
+    per_scene: dict[str, list[dict]] = {}
+    for r in rows:
+        per_scene.setdefault(r["scene"], []).append(r)
+    report = {"summary": summarize(rows), "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
+              "episodes": rows}
+    if video is not None:
+        saved = video.save(video_path, fps=1.0 / env.dt)
+        report["video"] = str(saved) if saved else None
+    return TaskEval(env, protocol, rows, report)
+
+
+def write_report(report: dict, json_path: Path, md_path: Path, marker: str, task_cfg: TaskConfig, label: str,
+                 prefix: str) -> None:
+    """The JSON report and its markdown table (first line ``marker``), then the figures in one line."""
+    s, task, split = report["summary"], report["task"], report["split"]
+    atomic_write_text(json_path, json.dumps(report, indent=1))
+    atomic_write_text(md_path, f"{marker}\n{task}, split={split}, {s['episodes']} episodes "
+                      f"({report['protocol']}), device={report['device']}\n\n" + markdown_table(task_cfg, s, label))
+    print(f"[{prefix}] {task} ({split}): Succ {s['succ_pct']:.1f}% Dist {s['dist_m']:.2f} m "
+          f"Coll {s['coll']:.3f} Fail {s['fail_pct']:.1f}%; written to {json_path} and {md_path}")

@@ -14,8 +14,6 @@ its observation groups ``context`` and ``proprio_history``):
 from __future__ import annotations
 
 import copy
-import json
-import time
 from pathlib import Path
 
 import torch
@@ -27,7 +25,7 @@ from chip.envs.tasks.config import TaskEnvConfig
 from chip.envs.tasks.context import prompt_embeddings
 from chip.envs.tasks.env import make_task_env
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
-from chip.eval.tasks import eval_protocol, markdown_table, rollouts, summarize
+from chip.eval.tasks import evaluate_rooms, write_report
 from chip.policies.skill import load_stage2_models, trained_record, untrained_modalities
 from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import announce_setup, format_duration, training_device
@@ -40,7 +38,6 @@ from chip.stages.stage3_config import (
 from chip.utils.checkpoint import (
     CheckpointError,
     OutputExists,
-    atomic_write_text,
     check_optimizer_state,
     check_writable_dir,
     load_checkpoint,
@@ -334,86 +331,86 @@ def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | No
         check_writable_dir(d, "eval output directory")
 
 
+def evaluated_policy(cfg: DictConfig, device: str) -> tuple[dict, SkillTokenPolicy, str]:
+    """(checkpoint, policy, label) of ``checkpoint=`` (π_φ) or, without one, ``prior_checkpoint=`` (the prior)."""
+    path = cfg.checkpoint or cfg.prior_checkpoint
+    ckpt = load_checkpoint(repo_path(path), CHECKPOINT_KIND if cfg.checkpoint else STAGE2_KIND, map_location=device)
+    policy = SkillTokenPolicy.from_state(ckpt, device, str(path), temperature=cfg.temperature,
+                                         guidance_weight=float(cfg.get("guidance_weight", 0.0)))  # untrained: masked
+    return ckpt, policy, f"CHIP (post-trained on {ckpt['task']})" if cfg.checkpoint else "Pretrained prior only"
+
+
+def saved_task_nodes(saved: dict | None, trained_task: str | None, task: str) -> tuple[dict, dict]:
+    """(env node, task_cfg node) of a checkpoint's run config ``saved`` (None: the task's defaults): its env, and
+    its task_cfg where it was trained on ``task``; another task's episode length, rewards and terminations."""
+    if saved is None:
+        return {}, {}
+    env_node = dict(saved.get("env", {}))
+    if trained_task != task:
+        env_node.update(episode_length_s=0.0, rewards={}, terminations={})
+        return env_node, {}
+    return env_node, dict(saved.get("task_cfg") or {})
+
+
+def eval_task_config(cfg: DictConfig, saved_task_cfg: dict) -> TaskConfig:
+    """The evaluated task's typed config: its defaults < the checkpoint's ``saved_task_cfg`` < ``task_cfg.x=``."""
+    return typed_task_config(cfg.task, OmegaConf.merge(saved_task_cfg, cfg.get("task_cfg") or {}))
+
+
+def eval_text(cfg: DictConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy, prompts):
+    """``env_cfg.text`` (with ``checkpoint=`` and ``text=null``: as trained) and the prompts it needs (or None)."""
+    if cfg.checkpoint and cfg.text is None:
+        env_cfg.text = prompts is not None and task_class(cfg.task).uses_objects
+    else:
+        env_cfg.text = text_enabled(cfg.task, cfg.text, policy.schema, "text" not in policy.masked)
+    if env_cfg.text and prompts is None:
+        prompts = task_prompts(env_cfg, policy.schema)
+    return prompts if env_cfg.text else None
+
+
+def eval_outputs(cfg: DictConfig, default: Path) -> tuple[Path, Path, Path | None]:
+    """(JSON, markdown, video or None) paths of an eval, refused before the rollout (``refuse_foreign_outputs``)."""
+    json_path, md_path = report_paths(cfg.output, default)
+    video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
+    refuse_foreign_outputs(json_path, md_path, video_path)  # before minutes of rollout, never after
+    return json_path, md_path, video_path
+
+
+def goal_video(cfg: DictConfig):
+    """``make_video(env)`` of ``chip.eval.tasks.evaluate_rooms`` with ``video=true`` (world 0), else None."""
+    if not cfg.video:
+        return None
+    from chip.stages.stage3_video import GoalVideo
+
+    return lambda env: GoalVideo(env, 0, cfg.video_width, cfg.video_height)
+
+
 def evaluate(cfg: DictConfig) -> dict:
     """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
     validate_stage3_eval_config(cfg)
     task_class(cfg.task)  # an unknown task: one line naming the registered ones
     device = training_device(cfg.device)
-    knobs = dict(temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0)))
-    if cfg.checkpoint:
-        ckpt = load_checkpoint(repo_path(cfg.checkpoint), CHECKPOINT_KIND, map_location=device)
-        policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.checkpoint), **knobs)  # untrained: masked
-        label = f"CHIP (post-trained on {ckpt['task']})"
-        saved = upgrade_stage3_config(ckpt["config"])
-        env_node = dict(saved.get("env", {}))
-        task_node = dict(saved.get("task_cfg") or {}) if ckpt["task"] == cfg.task else {}
-        if ckpt["task"] != cfg.task:  # another task's defaults (episode length, rewards, terminations)
-            env_node.update(episode_length_s=0.0, rewards={}, terminations={})
-        prompts, out_dir = ckpt.get("prompts"), Path(cfg.checkpoint).resolve().parent
-    else:
-        ckpt = load_checkpoint(repo_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
-        policy = SkillTokenPolicy.from_state(ckpt, device, str(cfg.prior_checkpoint), **knobs)
-        label = "Pretrained prior only"
-        env_node, task_node, prompts = {}, {}, None
-        out_dir = Path(cfg.prior_checkpoint).resolve().parent
-    task_node.update(OmegaConf.to_container(cfg.task_cfg) if cfg.get("task_cfg") else {})
-    task_cfg = typed_task_config(cfg.task, task_node)
-    schema = policy.schema
-    source = str(cfg.checkpoint or cfg.prior_checkpoint)
-    check_modalities(ckpt, schema, task_cfg, source)  # the same masking as ``policy.masked``, said in one line
+    ckpt, policy, label = evaluated_policy(cfg, device)
+    env_node, task_node = saved_task_nodes(ckpt["config"] if cfg.checkpoint else None, ckpt.get("task"), cfg.task)
+    task_cfg, source = eval_task_config(cfg, task_node), str(cfg.checkpoint or cfg.prior_checkpoint)
+    check_modalities(ckpt, policy.schema, task_cfg, source)  # the same masking as ``policy.masked``, said in one line
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
     unseen = unseen_objects(cfg.task, env_cfg.objects, ckpt, source)  # eval measures them: said, reported
     if unseen:
         print(f"[stage3] warning: eval samples objects {unseen} that the Stage-II prior never saw")
-    trained_text = "text" not in policy.masked
-    if cfg.checkpoint and cfg.text is None:  # as trained: the checkpoint's prompts, if any
-        env_cfg.text = prompts is not None and task_class(cfg.task).uses_objects
-    else:
-        env_cfg.text = text_enabled(cfg.task, cfg.text, schema, trained_text)
-    if env_cfg.text and prompts is None:
-        prompts = task_prompts(env_cfg, schema)
-    if not env_cfg.text:
-        prompts = None
-    json_path, md_path = report_paths(cfg.output, out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json")
-    video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
-    refuse_foreign_outputs(json_path, md_path, video_path)  # before minutes of rollout, never after
-    rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
-    num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
-    print(f"[stage3] eval {cfg.task} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
-    env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, min(cfg.num_envs, num), device, cfg.seed)
-    scenes = torch.arange(num, device=device) % env.command.pools.num_scenes
-    video = None
-    if cfg.video:
-        from chip.stages.stage3_video import GoalVideo
-
-        video = GoalVideo(env, 0, cfg.video_width, cfg.video_height)
-    t0 = time.time()
-
-    def progress(wave: int, waves: int, done: int) -> None:
-        per_wave = (time.time() - t0) / wave
-        print(f"[stage3] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · {per_wave:.1f} s/wave · "
-              f"ETA {format_duration(per_wave * (waves - wave))}", flush=True)
-
-    rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
-    per_scene = {}
-    for r in rows:
-        per_scene.setdefault(r["scene"], []).append(r)
-    summary = summarize(rows)
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed, "protocol": protocol, "label": label,
-              "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
-              "guidance_weight": knobs["guidance_weight"], "episode_length_s": env.cfg.episode_length_s,
-              "masked_modalities": list(policy.masked), "unseen_objects": unseen,
-              "summary": summary, "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
-              "episodes": rows}  # fmt: skip
-    if video is not None:
-        saved = video.save(video_path, fps=1.0 / env.dt)
-        report["video"] = str(saved) if saved else None
-    atomic_write_text(json_path, json.dumps(report, indent=1))
-    atomic_write_text(md_path, f"{MD_MARKER}\n{cfg.task}, split={cfg.split}, {summary['episodes']} episodes "
-                      f"({protocol}), device={device}\n\n" + markdown_table(task_cfg, summary, label))  # fmt: skip
-    print(f"[stage3] {cfg.task} ({cfg.split}): Succ {summary['succ_pct']:.1f}% Dist {summary['dist_m']:.2f} m "
-          f"Coll {summary['coll']:.3f} Fail {summary['fail_pct']:.1f}%; written to {json_path} and {md_path}")  # fmt: skip
+    prompts = eval_text(cfg, env_cfg, policy, ckpt.get("prompts") if cfg.checkpoint else None)
+    out_dir = Path(source).resolve().parent
+    json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json")
+    run = evaluate_rooms(cfg, env_cfg, device, lambda n: build_env(cfg.task, task_cfg, env_cfg, policy, prompts, n,
+                                                                   device, cfg.seed),
+                         policy, cfg.task, "stage3", format_duration, video_path, goal_video(cfg))  # fmt: skip
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed, "protocol": run.protocol,
+              "label": label, "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint,
+              "device": device, "temperature": cfg.temperature, "guidance_weight": policy.guidance_weight,
+              "episode_length_s": run.env.cfg.episode_length_s, "masked_modalities": list(policy.masked),
+              "unseen_objects": unseen, **run.report}
+    write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "stage3")
     return report
 
 
