@@ -165,10 +165,14 @@ class PostTraining:
         self.skill = policy if isinstance(policy, SkillTokenPolicy) else None
         head = policy.head if self.skill is not None else policy
         # π_φ = a copy of p_θ; eval mode keeps its s^prop normaliser frozen and its modality dropout off
-        self.policy = (copy.deepcopy(prior) if head is None else head).eval().requires_grad_(True)
-        self.critic = critic
-        params = list(self.policy.parameters()) + list(self.critic.parameters())
-        self.optimizer = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
+        self.attach((copy.deepcopy(prior) if head is None else head).eval().requires_grad_(True), critic)
+
+    def attach(self, policy: nn.Module, critic: TaskCritic) -> None:
+        """The trained networks (the policy whose ``policy_state_dict`` is saved, the critic), their AdamW and an
+        empty rollout storage."""
+        self.policy, self.critic = policy, critic
+        params = list(policy.parameters()) + list(critic.parameters())
+        self.optimizer = torch.optim.AdamW(params, lr=self.cfg.learning_rate, weight_decay=self.cfg.weight_decay)
         self.storage: Rollout | None = None
         self._step: dict = {}
 
@@ -248,6 +252,17 @@ class PostTraining:
         c = self.cfg
         logp_all = F.log_softmax(self.policy(hist, ctx, avail, drop=False), -1)  # (B, K)
         logp = logp_all.gather(-1, tokens[:, None])[:, 0]
+        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+        kl = categorical_kl(logp_all, ref_log_prob).mean() if ref_log_prob is not None else logp.new_zeros(())
+        loss, parts = self.ppo_loss(logp, old_log_prob, advantages, critic_obs, old_values, returns, entropy)
+        parts["kl_prior"] = kl.detach()
+        return loss + c.kl_coef * kl, parts
+
+    def ppo_loss(self, logp, old_log_prob, advantages, critic_obs, old_values, returns,
+                 entropy) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+        """The clipped surrogate + the (clipped) value loss − the entropy bonus of one mini-batch (``logp``: log
+        π(sample) (B,)) and its parts (detached)."""
+        c = self.cfg
         ratio = torch.exp(logp - old_log_prob)
         surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - c.clip_param, 1 + c.clip_param)).mean()
         values = self.critic(critic_obs)[:, 0]
@@ -256,10 +271,8 @@ class PostTraining:
             value_loss = torch.max((values - returns).square(), (clipped - returns).square()).mean()
         else:
             value_loss = (values - returns).square().mean()
-        entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-        kl = categorical_kl(logp_all, ref_log_prob).mean() if ref_log_prob is not None else logp.new_zeros(())
-        loss = surrogate + c.value_loss_coef * value_loss - c.entropy_coef * entropy + c.kl_coef * kl
-        parts = {"surrogate": surrogate, "value": value_loss, "entropy": entropy, "kl_prior": kl,
+        loss = surrogate + c.value_loss_coef * value_loss - c.entropy_coef * entropy
+        parts = {"surrogate": surrogate, "value": value_loss, "entropy": entropy,
                  "ratio_clipped": ((ratio - 1).abs() > c.clip_param).float().mean()}  # fmt: skip
         return loss, {k: v.detach() for k, v in parts.items()}
 

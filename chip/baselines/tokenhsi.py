@@ -106,12 +106,8 @@ class TokenPPO(PostTraining):
         if cfg.kl_coef != 0:
             raise ValueError(f"TokenPPO has no prior to regularise toward: ppo.kl_coef must be 0, got {cfg.kl_coef}")
         self.cfg, self.prior, self.skill = cfg, None, None
-        self.policy, self.critic = policy.eval(), critic  # eval: the normaliser moves only in update_normalization
-        params = list(policy.parameters()) + list(critic.parameters())
-        self.optimizer = torch.optim.AdamW(params, lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-        self.storage: Rollout | None = None
+        self.attach(policy.eval(), critic)  # eval: the normaliser moves only in update_normalization
         self.actions: torch.Tensor | None = None  # (T·N, 29)
-        self._step: dict = {}
 
     @torch.no_grad()
     def act(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -137,20 +133,9 @@ class TokenPPO(PostTraining):
     def loss(self, hist, ctx, avail, critic_obs, rows, old_log_prob, old_values, returns, advantages,
              ref_log_prob) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
         """The clipped PPO loss of one mini-batch (Gaussian log-probs summed over the 29 joints)."""
-        c = self.cfg
-        actions = self.actions[rows]  # (B, 29)
         dist = self.policy.distribution(hist, ctx, avail)
-        ratio = torch.exp(dist.log_prob(actions).sum(-1) - old_log_prob)
-        surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - c.clip_param, 1 + c.clip_param)).mean()
-        values = self.critic(critic_obs)[:, 0]
-        if c.use_clipped_value_loss:
-            clipped = old_values + (values - old_values).clamp(-c.clip_param, c.clip_param)
-            value_loss = torch.max((values - returns).square(), (clipped - returns).square()).mean()
-        else:
-            value_loss = (values - returns).square().mean()
-        entropy = dist.entropy().sum(-1).mean()
-        loss = surrogate + c.value_loss_coef * value_loss - c.entropy_coef * entropy
-        parts = {"surrogate": surrogate, "value": value_loss, "entropy": entropy,
-                 "ratio_clipped": ((ratio - 1).abs() > c.clip_param).float().mean(),
-                 "action_std": self.policy.log_std.exp().mean()}  # fmt: skip
-        return loss, {k: v.detach() for k, v in parts.items()}
+        logp = dist.log_prob(self.actions[rows]).sum(-1)  # (B,) of the sampled actions (B, 29)
+        loss, parts = self.ppo_loss(logp, old_log_prob, advantages, critic_obs, old_values, returns,
+                                    dist.entropy().sum(-1).mean())  # fmt: skip
+        parts["action_std"] = self.policy.log_std.exp().mean().detach()
+        return loss, parts
