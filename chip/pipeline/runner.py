@@ -262,8 +262,16 @@ class Stage1Step:
         if model is None:
             say(c, f"{e}: no checkpoint written; nothing to evaluate")
             return None
-        cmd = self.eval_command(model)
-        self.eval_path.unlink(missing_ok=True)
+        report = self.eval_report(self.eval_command(model), self.eval_path, "evaluation")
+        if report is not None:
+            say(c, f"{e}: eval {self.describe(self.figures(report))} ({report['_eval_seconds']:.0f} s)")
+        return report
+
+    def eval_report(self, cmd: list[str], path: Path, what: str) -> dict | None:
+        """Run the eval command ``cmd`` (within ``eval_reserve_s``, its output in the step's log) that writes
+        ``path``; the report with its ``_eval_seconds`` and ``_command``, or None (said) when none was written."""
+        c = self.cfg
+        path.unlink(missing_ok=True)
         t0 = time.time()
         with open(self.log_path, "a") as log:
             try:
@@ -271,13 +279,12 @@ class Stage1Step:
                                     timeout=c.eval_reserve_s).returncode  # fmt: skip
             except subprocess.TimeoutExpired:
                 rc = "timeout"
-        if not self.eval_path.is_file():
-            say(c, f"{e}: evaluation failed (rc {rc}); see train.log in the archive")
+        if not path.is_file():
+            say(c, f"{self.step.key}: {what} failed (rc {rc}); see train.log in the archive")
             return None
-        report = json.loads(self.eval_path.read_text())
+        report = json.loads(path.read_text())
         report["_eval_seconds"] = round(time.time() - t0, 1)
         report["_command"] = " ".join(["python", "scripts/eval.py", *cmd[2:]])
-        say(c, f"{e}: eval {self.describe(self.figures(report))} ({report['_eval_seconds']:.0f} s)")
         return report
 
     def run_entry(self, t0: float, it0: int, cmd: list[str], eval_seconds: float, partial: bool,
@@ -544,22 +551,10 @@ class BaselineStep(PartsStep):
             return None
         got = {}
         for task in self.spec.tasks:
-            cmd, path = self.eval_command(model, task), self.eval_paths[task]
-            path.unlink(missing_ok=True)
-            t0 = time.time()
-            with open(self.log_path, "a") as log:
-                try:
-                    rc = subprocess.run(cmd, cwd=c.repo, stdout=log, stderr=subprocess.STDOUT,
-                                        timeout=c.eval_reserve_s).returncode  # fmt: skip
-                except subprocess.TimeoutExpired:
-                    rc = "timeout"
-            if not path.is_file():
-                say(c, f"{key}: evaluation on {task} failed (rc {rc}); see train.log in the archive")
+            report = self.eval_report(self.eval_command(model, task), self.eval_paths[task], f"evaluation on {task}")
+            if report is None:
                 continue
-            report = json.loads(path.read_text())
-            report["_eval_seconds"] = round(time.time() - t0, 1)
-            report["_command"] = " ".join(["python", "scripts/eval.py", *cmd[2:]])
-            path.write_text(json.dumps(report, indent=1))  # what unpack installs and the tables read
+            self.eval_paths[task].write_text(json.dumps(report, indent=1))  # what unpack installs and the tables read
             say(c, f"{key}: eval on {task}: {self.describe(stage3_figures(report))} ({report['_eval_seconds']:.0f} s)")
             got[task] = report
         return got or None
