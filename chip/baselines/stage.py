@@ -3,7 +3,8 @@
 
 Reused, not repeated: the task env (``chip.envs.tasks``) and Stage III's config helpers, report paths and output
 checks (``chip.stages.stage3``); Stage II's teachers, mixed library and layout checks (``chip.stages.stage2``);
-run dirs, locks, interrupts and per-iteration reports (``chip.stages.run_control``, ``chip.utils.checkpoint``).
+the run loop of Stages II and III (``chip.stages.run_loop.RunLoop``: run dir, lock, interrupts, per-iteration
+reports, checkpoint cadence; no resume).
 
 One control step of each method:
 
@@ -16,7 +17,6 @@ One control step of each method:
 from __future__ import annotations
 
 import sys
-import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -27,72 +27,12 @@ from chip import repo_path
 from chip.baselines import KINDS, LABELS, METHODS, baseline_method
 from chip.baselines.config import validate_baseline_config
 from chip.context import BPS, ContextSchema
-from chip.stages.run_control import (
-    GracefulInterrupt,
-    IterationReport,
-    TrainingInterrupted,
-    announce_setup,
-    check_finite,
-    format_duration,
-    record_config,
-    signal_number,
-    training_device,
-)
-from chip.stages.run_loop import choose_run_dir
-from chip.utils.checkpoint import (
-    CheckpointError,
-    RunDirLock,
-    check_writable_dir,
-    clean_stale_tmp,
-    load_checkpoint,
-    refuse_existing_run,
-    save_checkpoint,
-)
+from chip.stages.run_control import announce_setup, format_duration, training_device
+from chip.stages.run_loop import RunLoop, choose_run_dir
+from chip.utils.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from chip.utils.config import ConfigError, check_choice
 
 CRITIC_GROUPS = ("privileged", "goal", "height")  # Stage III's critic inputs
-
-
-# ------------------------------------------------------------------------------------------- the loop
-def run_iterations(prefix: str, cfg, run_dir: Path, run_config: dict, iterate, save, keys: tuple[str, ...]) -> Path:
-    """``iterate(it) -> (stats, critical)`` for ``cfg.max_iterations`` iterations under the run dir's lock;
-    ``critical()`` runs the update (not cut by a signal), ``save(it) -> path`` every ``cfg.save_interval`` and at
-    the end; SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
-    from torch.utils.tensorboard import SummaryWriter
-
-    with RunDirLock(run_dir), GracefulInterrupt() as stop:
-        refuse_existing_run(run_dir)  # again under the lock: a run started beside this one may have written since
-        clean_stale_tmp(run_dir)
-        record_config(run_dir, run_config, 0, None, prefix)
-        writer = SummaryWriter(str(run_dir))
-        report = IterationReport(prefix, 0, cfg.max_iterations)
-        path, done, saved = None, -1, None
-        print(f"[{prefix}] collecting the first rollout; then one line per iteration with its ETA", flush=True)
-        try:
-            for it in range(cfg.max_iterations):
-                logs, update = iterate(it)
-                with stop.critical():
-                    stats = update()
-                    check_finite(stats, it, prefix, path)
-                    done = it
-                stats.update(logs)
-                for k, v in stats.items():
-                    writer.add_scalar(f"Baseline/{k}", v, it)
-                report.print(it, stats, keys)
-                if (it + 1) % cfg.save_interval == 0 or it + 1 == cfg.max_iterations:
-                    with stop.critical():
-                        path, saved = save(it), it
-        except KeyboardInterrupt as e:
-            stop.restore()
-            if done >= 0 and saved != done:
-                path = save(done)
-            writer.flush()
-            print(f"[{prefix}] interrupted after iteration {done}; saved {path}")
-            raise TrainingInterrupted(signal_number(e), path) from None
-        finally:
-            writer.close()
-    print(f"[{prefix}] done; checkpoint {path}")
-    return path
 
 
 def train(cfg: DictConfig) -> Path:
@@ -108,15 +48,16 @@ def train(cfg: DictConfig) -> Path:
     validate_baseline_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
-    run_dir = choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task)
-    refuse_existing_run(run_dir)
-    check_writable_dir(run_dir, "run_dir")
+    prefix = f"baseline:{cfg.method}"  # no resume (docs/baselines.md): every run starts from scratch
+    loop = RunLoop(prefix, choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task), run_config, None, None)
     build = train_tokenhsi if cfg.method == "tokenhsi" else train_maskedmimic
-    return build(cfg, device, run_dir, run_config)
+    path = build(cfg, device, loop, run_config)
+    print(f"[{prefix}] done; checkpoint {path}")
+    return path
 
 
 # ------------------------------------------------------------------------------------------- TokenHSI-style
-def train_tokenhsi(cfg, device: str, run_dir: Path, run_config: dict) -> Path:
+def train_tokenhsi(cfg, device: str, loop: RunLoop, run_config: dict) -> Path:
     from chip.algorithms.post_training import PostTrainingConfig, TaskCritic, TaskCriticConfig
     from chip.baselines.amp import AMP, AMPConfig, WindowHistory, corpus_windows, sim_frames, style_reward
     from chip.baselines.tokenhsi import TokenPolicy, TokenPolicyConfig, TokenPPO
@@ -148,10 +89,10 @@ def train_tokenhsi(cfg, device: str, run_dir: Path, run_config: dict) -> Path:
     valid = torch.zeros(horizon, env.num_envs, dtype=torch.bool, device=device)
     state = {"obs": env.get_observations(), "ep_return": torch.zeros(env.num_envs, device=device)}
     print(f"[baseline:tokenhsi] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} "
-          f"context={list(schema.names)} amp_clips={lib.num_clips} window={w} run_dir={run_dir}")  # fmt: skip
+          f"context={list(schema.names)} amp_clips={lib.num_clips} window={w} run_dir={loop.run_dir}")  # fmt: skip
 
-    def iterate(it: int):
-        start, logs, obs, ep_return = time.time(), {}, state["obs"], state["ep_return"]
+    def collect(it: int) -> dict[str, float]:
+        logs, obs, ep_return = {}, state["obs"], state["ep_return"]
         done_sum = done_count = style_sum = torch.zeros((), device=device)
         alg.storage_reset()
         for t in range(horizon):
@@ -173,30 +114,28 @@ def train_tokenhsi(cfg, device: str, run_dir: Path, run_config: dict) -> Path:
         logs["style_reward"] = float(style_sum)
         if int(done_count):
             logs["episode_return"] = float(done_sum / done_count)
-        logs["env_steps_per_s"] = horizon * env.num_envs / max(time.time() - start, 1e-9)
+        return logs
 
-        def update() -> dict[str, float]:
-            alg.compute_returns(state["obs"])
-            stats = alg.update()
-            real = lambda n: corpus_windows(lib, n, w, env.dt, default_q, gen)  # noqa: E731
-            policy_windows = fake[valid] if bool(valid.any()) else fake.flatten(0, 1)
-            stats.update(amp.update(policy_windows, real, gen) if amp_cfg.updates else {})
-            return stats
+    def update(it: int) -> dict[str, float]:
+        alg.compute_returns(state["obs"])
+        stats = alg.update()
+        real = lambda n: corpus_windows(lib, n, w, env.dt, default_q, gen)  # noqa: E731
+        policy_windows = fake[valid] if bool(valid.any()) else fake.flatten(0, 1)
+        stats.update(amp.update(policy_windows, real, gen) if amp_cfg.updates else {})
+        return stats
 
-        return logs, update
-
-    def save(it: int) -> Path:
+    def save(path: Path, it: int) -> Path:
         state_dict = {**alg.state_dict(), **amp.state_dict(), "bps_state_dict": bps.state_dict(),
                       "context_schema": schema.to_dict(), "policy_config": asdict(pcfg), "prop_dim": prop_dim,
                       "obs_schema": env.obs_schema, "task": cfg.task, "method": "tokenhsi"}  # fmt: skip
-        return save_checkpoint(run_dir / f"model_{it}.pt", state_dict, run_config, KINDS["tokenhsi"], it)
+        return save_checkpoint(path, state_dict, run_config, KINDS["tokenhsi"], it)
 
-    return run_iterations("baseline:tokenhsi", cfg, run_dir, run_config, iterate, save,
-                          ("episode_return", "style_reward", "surrogate", "value", "disc_accuracy", "env_steps_per_s"))
+    return loop.learn(cfg.max_iterations, cfg.save_interval, horizon * env.num_envs, collect, update, save,
+                      keys=("episode_return", "style_reward", "surrogate", "value", "disc_accuracy", "env_steps_per_s"))
 
 
 # ------------------------------------------------------------------------------------------- MaskedMimic-style
-def train_maskedmimic(cfg, device: str, run_dir: Path, run_config: dict) -> Path:
+def train_maskedmimic(cfg, device: str, loop: RunLoop, run_config: dict) -> Path:
     from dataclasses import replace
 
     from chip.algorithms.distillation import DistillationBuffer, teacher_forcing_probability
@@ -238,11 +177,10 @@ def train_maskedmimic(cfg, device: str, run_dir: Path, run_config: dict) -> Path
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     state = {"obs": obs}
     print(f"[baseline:maskedmimic] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} "
-          f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} run_dir={run_dir}")
+          f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} run_dir={loop.run_dir}")
 
-    def iterate(it: int):
-        start, obs = time.time(), state["obs"]
-        beta = teacher_forcing_probability(it, mcfg)
+    def collect(it: int) -> dict[str, float]:
+        obs, beta = state["obs"], teacher_forcing_probability(it, mcfg)
         for _ in range(horizon):
             prop = obs["proprio"]
             ctx, avail = unpack_context(obs["context"], schema)
@@ -254,45 +192,43 @@ def train_maskedmimic(cfg, device: str, run_dir: Path, run_config: dict) -> Path
             use_teacher = torch.rand(prop.shape[0], 1, device=device, generator=gen) < beta
             obs = env.step(torch.where(use_teacher, teacher, student))[0]
         state["obs"] = obs
-        logs = {"teacher_forcing_beta": beta, "env_steps_per_s": horizon * env.num_envs / max(time.time() - start, 1e-9)}
+        return {"teacher_forcing_beta": beta}
 
-        def update() -> dict[str, float]:
-            model.train()
-            sums, n, counts = {}, 0, torch.zeros(len(probs), device=device)
-            for mb in buffer.minibatches(mcfg.minibatch_size, mcfg.num_learning_epochs, gen):
-                fut = mb["obs"]
-                root, body = fut[:, : 3 * nf].view(-1, nf, 3), fut[:, 3 * nf :].view(-1, nf, 3 * NUM_BODIES)
-                ids, visible = sample_masks(fut.shape[0], probs, keep, keep_prob,
-                                            constraint_available(mb["avail"], schema, nf), gen)  # fmt: skip
-                counts += torch.bincount(ids, minlength=len(probs))
-                loss, parts = model.loss(mb["prop_hist"][:, -1], mb["context"], mb["avail"], root, body, visible,
-                                         mb["teacher_action"], mcfg.kl_weight, gen)  # fmt: skip
-                optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), mcfg.max_grad_norm)
-                optimizer.step()
-                for k, v in parts.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n += 1
-            buffer.clear()
-            model.eval()
-            stats = {k: float(v) / max(n, 1) for k, v in sums.items()}
-            share = (counts / counts.sum().clamp(min=1)).tolist()
-            stats.update({f"mask_{name}": s for name, s in zip(mcfg.masks, share, strict=True)})
-            return stats
+    def update(it: int) -> dict[str, float]:
+        model.train()
+        sums, n, counts = {}, 0, torch.zeros(len(probs), device=device)
+        for mb in buffer.minibatches(mcfg.minibatch_size, mcfg.num_learning_epochs, gen):
+            fut = mb["obs"]
+            root, body = fut[:, : 3 * nf].view(-1, nf, 3), fut[:, 3 * nf :].view(-1, nf, 3 * NUM_BODIES)
+            ids, visible = sample_masks(fut.shape[0], probs, keep, keep_prob,
+                                        constraint_available(mb["avail"], schema, nf), gen)  # fmt: skip
+            counts += torch.bincount(ids, minlength=len(probs))
+            loss, parts = model.loss(mb["prop_hist"][:, -1], mb["context"], mb["avail"], root, body, visible,
+                                     mb["teacher_action"], mcfg.kl_weight, gen)  # fmt: skip
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), mcfg.max_grad_norm)
+            optimizer.step()
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+        buffer.clear()
+        model.eval()
+        stats = {k: float(v) / max(n, 1) for k, v in sums.items()}
+        share = (counts / counts.sum().clamp(min=1)).tolist()
+        stats.update({f"mask_{name}": s for name, s in zip(mcfg.masks, share, strict=True)})
+        return stats
 
-        return logs, update
-
-    def save(it: int) -> Path:
+    def save(path: Path, it: int) -> Path:
         state_dict = {"model_state_dict": model.state_dict(), "model_config": asdict(model.cfg),
                       "optimizer_state_dict": optimizer.state_dict(), "bps_state_dict": bps.state_dict(),
                       "context_schema": schema.to_dict(), "future_s": list(mcfg.future_s),
                       "max_speed": mcfg.max_speed, "obs_schema": env.obs_schema, "teachers": list(teachers),
                       "task": cfg.task, "method": "maskedmimic"}  # fmt: skip
-        return save_checkpoint(run_dir / f"model_{it}.pt", state_dict, run_config, KINDS["maskedmimic"], it)
+        return save_checkpoint(path, state_dict, run_config, KINDS["maskedmimic"], it)
 
-    return run_iterations("baseline:maskedmimic", cfg, run_dir, run_config, iterate, save,
-                          ("action_mse", "kl", "teacher_forcing_beta", "env_steps_per_s"))
+    return loop.learn(cfg.max_iterations, cfg.save_interval, horizon * env.num_envs, collect, update, save,
+                      keys=("action_mse", "kl", "teacher_forcing_beta", "env_steps_per_s"))
 
 
 # ------------------------------------------------------------------------------------------- evaluate
