@@ -217,18 +217,6 @@ def test_runs_and_reports_never_replace_what_they_did_not_write(stage2_checkpoin
         assert notes.read_text() == "# my notes\n"
 
 
-def test_a_saved_config_of_the_old_field_names_is_upgraded():
-    """``prior`` -> ``prior_checkpoint``, ``ppo.cfg_weight`` -> ``ppo.guidance_weight``; the saved dict untouched."""
-    from chip.stages.stage3_config import upgrade_stage3_config
-
-    old = {"prior": "a.pt", "ppo": {"cfg_weight": 2.0, "kl_coef": 0.01}, "env": {"split": "train"}, "seed": 1}
-    new = upgrade_stage3_config(old)
-    assert new == {"prior_checkpoint": "a.pt", "ppo": {"guidance_weight": 2.0, "kl_coef": 0.01},
-                   "env": {"split": "train"}, "seed": 1}  # fmt: skip
-    assert old["prior"] == "a.pt" and old["ppo"]["cfg_weight"] == 2.0
-    assert upgrade_stage3_config(new) == new
-
-
 def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(stage2_checkpoint, tmp_path,
                                                                                monkeypatch):  # fmt: skip
     """Two fresh Stage-III runs into one run_dir: the one that takes the lock second re-checks under it."""

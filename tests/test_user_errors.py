@@ -165,12 +165,6 @@ CASES = [
                                                          "+ppo.kl=0", "device=cpu"], ["'+ppo.kl=0': '+' adds"]),
     ("train ++key on no field", "train.py", [*TINY1, "++ppo.learning_rat=1e-3", "corpus={corpus}"],
      ["'ppo.learning_rat' is not a field of the stage-1 train config (TrainConfig) ('++' adds it)"]),
-    ("train stage=3 old prior=", "train.py", [*TINY3, "prior={stage2}"],
-     ["field 'prior' was renamed 'prior_checkpoint': pass prior_checkpoint={stage2}"]),
-    ("eval stage=3 old prior=", "eval.py", ["stage=3", "task=navigation", "prior={stage2}", "device=cpu"],
-     ["field 'prior' was renamed 'prior_checkpoint': pass prior_checkpoint={stage2}"]),
-    ("train stage=3 old ppo.cfg_weight=", "train.py", [*TINY3, "prior_checkpoint={stage2}", "ppo.cfg_weight=2"],
-     ["field 'ppo.cfg_weight' was renamed 'ppo.guidance_weight': pass ppo.guidance_weight=2"]),
     # ---- values that cannot mean anything
     ("train device=cuda without CUDA", "train.py", [*TINY1, "device=cuda", "corpus={corpus}", "run_dir={root}/r1"],
      ["field 'device'", "'cuda'", "no CUDA"]),

@@ -41,7 +41,7 @@ class PostTrainingConfig:
     num_learning_epochs: int = 2
     max_grad_norm: float = 1.0
     kl_coef: float = 0.01  # λ_KL; 0 = the "w/o prior regularisation" ablation (no prior passes at all)
-    guidance_weight: float = 1.5  # the CFG scale w_m of the KL reference, every active modality (was cfg_weight)
+    guidance_weight: float = 1.5  # the CFG scale w_m of the KL reference, every active modality
     prior_context: bool = True  # False = the "w/o context prior" ablation: KL to the unconditional prior
     entropy_coef: float = 0.0  # choice: the KL to the prior already keeps π_φ stochastic
     value_loss_coef: float = 1.0  # choice: Stage I's

@@ -5,8 +5,7 @@
 2. the stage: ``stage=N`` read with Hydra's own override parser (Hydra refuses an int as a config-group
    choice, so ``stage=2`` cannot be a group; ``STAGE_CONFIGS`` maps it to the stage's primary config); an unknown
    stage lists the valid ones; ``task=…`` without ``stage=`` means Stage III (``eval.py task=compositional``);
-   a renamed Stage-III field (``stage3_config.RENAMED_FIELDS``, e.g. ``prior=`` -> ``prior_checkpoint=``) names the
-   new key; a ``+key=value`` (Hydra adds the key silently) is refused, ``++key=value`` where ``key`` is not a field;
+   a ``+key=value`` (Hydra adds the key silently) is refused, ``++key=value`` where ``key`` is not a field;
 3. the composition, once, through Hydra's compose API: an unknown ``expert=`` / ``task=`` lists the files of
    its config group, an unknown field or a value of the wrong type names the field (Hydra's own report spans
    up to 13 lines);
@@ -91,16 +90,6 @@ def added_key_error(overrides: list, mode: str, stage: int) -> str | None:
             return (f"'{o.input_line}': '+' adds a new key to {describe(mode, stage)}, which the stage never reads; "
                     f"set a field without '+' (`python scripts/{mode}.py stage={stage} --cfg job` prints every "
                     "field)")  # fmt: skip
-    return None
-
-
-def renamed_field_error(overrides: list, renamed: dict[str, str]) -> str | None:
-    """One line for an override of a renamed field (``renamed``: old -> new), naming the new key."""
-    for o in overrides:
-        if o.key_or_group in renamed:
-            new = renamed[o.key_or_group]
-            value = o.input_line.split("=", 1)[1] if "=" in o.input_line else "…"
-            return f"field '{o.key_or_group}' was renamed '{new}': pass {new}={value}"
     return None
 
 
@@ -200,10 +189,6 @@ def main(mode: str, argv: list[str] | None = None) -> None:
     from chip.baselines.config import register_baseline_configs
 
     register_baseline_configs()
-    from chip.stages.stage3_config import RENAMED_FIELDS
-
-    if stage == 3 and (problem := renamed_field_error(overrides, RENAMED_FIELDS[mode])) is not None:
-        fail(problem)
     if (problem := added_key_error(overrides, mode, stage)) is not None:
         fail(problem)  # also under HYDRA_FULL_ERROR=1 and with Hydra flags: Hydra itself accepts it silently
     if not full_error() and not any(a.startswith("-") for a in argv):

@@ -31,7 +31,6 @@ from chip.policies.skill_token import SkillTokenPolicy, load_token_head
 from chip.stages.run_control import announce_setup, format_duration, training_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
 from chip.stages.stage3_config import (
-    upgrade_stage3_config,
     validate_stage3_config,
     validate_stage3_eval_config,
 )
@@ -157,7 +156,7 @@ def resumed_stage2_source(ckpt: dict, cfg) -> str | None:
     kept in the run config and every new checkpoint. A different ``prior_checkpoint=`` is not used; said."""
     came_from = ckpt.get("stage2_checkpoint")
     if came_from in (None, "None"):
-        came_from = upgrade_stage3_config(ckpt.get("config", {})).get("prior_checkpoint")
+        came_from = ckpt.get("config", {}).get("prior_checkpoint")
     if cfg.prior_checkpoint and came_from and str(cfg.prior_checkpoint) != str(came_from):
         print(f"[stage3] prior_checkpoint={cfg.prior_checkpoint} is not used by a resume: the Stage-II parts come "
               f"from {cfg.resume} (post-trained from {came_from})")  # fmt: skip
@@ -302,7 +301,7 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     modalities, objects = trained_record(ckpt2, str(run_config.get("prior_checkpoint")))
     state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
              "trained_modalities": modalities, "trained_objects": objects, "unseen_objects": list(unseen_objects),
-             "stage2_checkpoint": str(upgrade_stage3_config(run_config).get("prior_checkpoint"))}  # fmt: skip
+             "stage2_checkpoint": str(run_config.get("prior_checkpoint"))}  # fmt: skip
     if rng is not None:  # the random streams, continued by a resume (``rng_state``)
         state["rng_state"] = rng
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)

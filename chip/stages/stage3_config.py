@@ -2,9 +2,6 @@
 
 Ablations are overrides: ``ppo.kl_coef=0`` (w/o prior regularisation), ``ppo.prior_context=false`` (KL to the
 unconditional prior), ``eval.py stage=3 prior_checkpoint=STAGE2.pt`` without ``checkpoint`` (pretrained prior only).
-
-Renamed fields (``RENAMED_FIELDS``): the old spelling on the command line is one ``error:`` line naming the new
-key (``chip.stages.cli``); a saved run config of the old spelling loads through ``upgrade_stage3_config``.
 """
 
 from __future__ import annotations
@@ -76,24 +73,6 @@ STAGE3_TRAIN_RULES = {
 }  # fmt: skip
 STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">=", 0),
                      "guidance_weight": (float, ">=", 0)}  # fmt: skip
-
-
-# old spelling -> new one, per command (``chip.stages.cli`` refuses the old one; ``upgrade_stage3_config`` migrates)
-RENAMED_FIELDS = {"train": {"prior": "prior_checkpoint", "ppo.cfg_weight": "ppo.guidance_weight"},
-                  "eval": {"prior": "prior_checkpoint"}}  # fmt: skip
-
-
-def upgrade_stage3_config(saved: dict) -> dict:
-    """A copy of a saved Stage-III run config (a checkpoint's ``config``) with the old field names renamed."""
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
-    for old, new in RENAMED_FIELDS["train"].items():
-        *parents, leaf = old.split(".")
-        node = out
-        for p in parents:
-            node = node.get(p) if isinstance(node, dict) else None
-        if isinstance(node, dict) and leaf in node:
-            node.setdefault(new.split(".")[-1], node.pop(leaf))
-    return out
 
 
 def check_rooms(cfg, train: bool) -> None:
