@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import pytest
 import torch
 
+from chip.envs.common_terms import bad_world, proprio
 from chip.envs.core import Env, EnvConfig
 from chip.envs.term_config import TermConfig
-from chip.envs.common_terms import bad_world, proprio
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv

@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import torch
 
 from chip.envs.tasks import rewards as R
+from chip.envs.tasks import terms as task_terms
 from chip.envs.tasks.command import NAV, RELOC, EpisodeEnd
 from chip.envs.tasks.config import navigation_rewards, relocation_rewards
-from chip.envs.tasks import terms as task_terms
 from chip.envs.tasks.registry import task_class, task_config
 from chip.envs.term_config import TermConfig
 from chip.envs.terms import bind_rewards, bind_terminations

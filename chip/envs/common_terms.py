@@ -41,12 +41,49 @@ def bad_world(env) -> torch.Tensor:
     return env.failed
 
 
-# ------------------------------------------------------------------ observations
+# ------------------------------------------------------------------ observations: the parts of s^prop
+def projected_gravity(env) -> torch.Tensor:
+    """R(q)ᵀ g (N, 3): the base orientation as gravity in the base frame."""
+    return O.projected_gravity(env.sim.root_quat)
+
+
+def base_lin_vel(env) -> torch.Tensor:
+    """R(q)ᵀ v (N, 3): the base linear velocity in the base frame."""
+    return O.in_base_frame(env.sim.root_quat, env.sim.root_lin_vel_w)
+
+
+def base_ang_vel(env) -> torch.Tensor:
+    """R(q)ᵀ ω (N, 3): the base angular velocity in the base frame."""
+    return O.in_base_frame(env.sim.root_quat, env.sim.root_ang_vel_w)
+
+
+def joint_pos(env) -> torch.Tensor:
+    """q − q_default (N, J)."""
+    return env.sim.joint_pos - env.default_joint_pos
+
+
+def joint_vel(env) -> torch.Tensor:
+    """q̇ (N, J)."""
+    return env.sim.joint_vel
+
+
+def last_action(env) -> torch.Tensor:
+    """u_{t-1} (N, J): the action applied last."""
+    return env.last_actions
+
+
+# s^prop's parts in its order
+PROPRIO_PARTS = (projected_gravity, base_lin_vel, base_ang_vel, joint_pos, joint_vel, last_action)
+
+
+def proprio_terms() -> dict[str, TermConfig]:
+    """The ``proprio`` group: s^prop (N, 9 + 3J) as its parts, each a term of its own name."""
+    return {f.__name__: TermConfig(f) for f in PROPRIO_PARTS}
+
+
 def proprio(env) -> torch.Tensor:
-    """s^prop (N, 9 + 3J): gravity, base velocities in the base frame, joint offsets, velocities, last action."""
-    sim = env.sim
-    return O.proprio_obs(sim.root_quat, sim.root_lin_vel_w, sim.root_ang_vel_w, sim.joint_pos, sim.joint_vel,
-                         env.default_joint_pos, env.last_actions)  # fmt: skip
+    """s^prop (N, 9 + 3J) as one frame, its parts concatenated: the term of the ``proprio_history`` group."""
+    return torch.cat([f(env) for f in PROPRIO_PARTS], dim=-1)
 
 
 def skill_context(env) -> torch.Tensor:
@@ -57,6 +94,7 @@ def skill_context(env) -> torch.Tensor:
 
 def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
     """The groups a skill-token policy (and Stage II's prior) reads: ``proprio_history``, the last ``history``
-    s^prop frames (the core's ``history_length`` of the ``proprio`` term), and ``context``, the packed context."""
+    s^prop frames (the core's ``history_length`` of the one-frame ``proprio`` term: frame after frame, each
+    frame all parts), and ``context``, the packed context."""
     return {"proprio_history": {"proprio": TermConfig(proprio, history_length=int(history))},
             "context": {"skill_context": TermConfig(skill_context)}}

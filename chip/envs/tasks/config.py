@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from chip.envs.common_terms import proprio_terms
 from chip.envs.core import EnvConfig
 from chip.envs.term_config import TermConfig
 
@@ -53,7 +54,7 @@ def base_terminations() -> dict[str, TermConfig]:
 
 def task_observations() -> dict[str, dict[str, TermConfig]]:
     """Groups: the prior's s^prop (``proprio``, Stage I's layout) and the critic's inputs."""
-    return {"proprio": {"proprio": TermConfig(C + "proprio")},
+    return {"proprio": proprio_terms(),
             "privileged": {"task_privileged": TermConfig(T + "task_privileged")},
             "goal": {"task_goal": TermConfig(T + "task_goal")},
             "height": {"task_height": TermConfig(T + "task_height")}}  # fmt: skip

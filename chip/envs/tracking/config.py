@@ -42,8 +42,9 @@ def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
 
 
 def observation_groups() -> dict[str, dict[str, TermConfig]]:
-    """Stage-I observation groups, one term each (layout in ``chip.envs.tracking.observations``)."""
-    return {"proprio": {"proprio": TermConfig(C.proprio)}, "reference": {"reference": TermConfig(T.reference)},
+    """Stage-I observation groups (layout in ``chip.envs.tracking.observations``): s^prop and the reference as
+    their parts, each a term of its own name; the object slots and the critic's state one term each."""
+    return {"proprio": C.proprio_terms(), "reference": {f.__name__: TermConfig(f) for f in T.REFERENCE_PARTS},
             "object": {"object": TermConfig(T.object_)}, "privileged": {"privileged": TermConfig(T.privileged)}}
 
 

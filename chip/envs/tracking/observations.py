@@ -5,7 +5,8 @@ the reference relative to the current humanoid state, independent of the world h
 (first two rotation-matrix columns). Shapes: N envs, B = 14 tracked bodies, K = object slots in the
 observation (fixed per config so every expert shares one o^E layout), J = 29 joints, L = 30 robot bodies.
 
-Groups (dims for B = 14, J = 29, K = 1, L = 30):
+Groups (dims for B = 14, J = 29, K = 1, L = 30); ``proprio`` and ``reference`` are configured as their parts
+(``chip.envs.common_terms.PROPRIO_PARTS``, ``chip.envs.tracking.terms.REFERENCE_PARTS``; docs/observations.md):
     proprio    (N, 96)  gravity in base (3), base lin vel in base (3), base ang vel in base (3),
                         joint pos − default (J), joint vel (J), last action (J)
     reference  (N, 239) next reference frame: body pos (B·3), body rot6 (B·6), body lin vel (B·3), body ang vel
@@ -44,6 +45,18 @@ def rot6_in_heading(q_heading: torch.Tensor, quats: torch.Tensor) -> torch.Tenso
     return quat_to_rot6(quat_mul(q, quats)).flatten(1)
 
 
+def projected_gravity(root_quat: torch.Tensor) -> torch.Tensor:
+    """R(q)ᵀ g (N, 3) of the base quaternions (N, 4), g = (0, 0, -1)."""
+    g = torch.zeros(root_quat.shape[:-1] + (3,), dtype=root_quat.dtype, device=root_quat.device)
+    g[..., 2] = GRAVITY_W[2]
+    return quat_apply_inv(root_quat, g)
+
+
+def in_base_frame(root_quat: torch.Tensor, v_w: torch.Tensor) -> torch.Tensor:
+    """R(q)ᵀ v (N, 3) of world vectors (N, 3)."""
+    return quat_apply_inv(root_quat, v_w)
+
+
 def proprio_obs(
     root_quat: torch.Tensor,  # (N, 4)
     root_lin_vel_w: torch.Tensor,  # (N, 3)
@@ -54,13 +67,11 @@ def proprio_obs(
     last_action: torch.Tensor,  # (N, J)
 ) -> torch.Tensor:
     """s^prop = [R(q)ᵀ g, R(q)ᵀ v, R(q)ᵀ ω, q - q_default, q̇, u_{t-1}] (N, 9 + 3J)."""
-    g = torch.zeros_like(root_lin_vel_w)
-    g[:, 2] = GRAVITY_W[2]
     return torch.cat(
         (
-            quat_apply_inv(root_quat, g),
-            quat_apply_inv(root_quat, root_lin_vel_w),
-            quat_apply_inv(root_quat, root_ang_vel_w),
+            projected_gravity(root_quat),
+            in_base_frame(root_quat, root_lin_vel_w),
+            in_base_frame(root_quat, root_ang_vel_w),
             joint_pos - default_joint_pos,
             joint_vel,
             last_action,

@@ -12,6 +12,7 @@ from chip.envs.tracking import observations as O
 from chip.envs.tracking import rewards as R
 from chip.envs.tracking import terminations as T
 from chip.robot import g1
+from chip.utils.rotations import yaw_quat
 
 B, J, L = len(g1.TRACKING_BODIES), g1.NUM_JOINTS, len(g1.BODY_NAMES)
 
@@ -89,13 +90,43 @@ def object_position(env, threshold: float, when: str = "present") -> torch.Tenso
     return T.object_position_exceeded(err, mask, threshold)
 
 
-# ------------------------------------------------------------------ observations
-def reference(env) -> torch.Tensor:
-    c = _command(env)
-    body_pos, body_quat, _, _ = c.tracked_state()
-    ref = c.target_next
-    return O.reference_obs(body_pos[:, 0], body_quat[:, 0], ref.body_pos, ref.body_quat, ref.body_lin_vel,
-                           ref.body_ang_vel, ref.joint_pos, env.default_joint_pos)  # fmt: skip
+# ------------------------------------------------------------------ observations: the parts of the reference
+def _heading(env) -> tuple[torch.Tensor, torch.Tensor]:
+    """The current pelvis position (N, 3) and heading q_h = Yaw(q_pelvis) (N, 4)."""
+    body_pos, body_quat, _, _ = _command(env).tracked_state()
+    return body_pos[:, 0], yaw_quat(body_quat[:, 0])
+
+
+def ref_body_pos(env) -> torch.Tensor:
+    """The next reference frame's tracked body positions in the heading frame (N, 3B)."""
+    anchor, qh = _heading(env)
+    return O.points_in_heading(anchor, qh, _command(env).target_next.body_pos)
+
+
+def ref_body_rot6(env) -> torch.Tensor:
+    """... their orientations relative to the heading, 6-D (N, 6B)."""
+    return O.rot6_in_heading(_heading(env)[1], _command(env).target_next.body_quat)
+
+
+def ref_body_lin_vel(env) -> torch.Tensor:
+    """... their linear velocities in the heading frame (N, 3B)."""
+    return O.vectors_in_heading(_heading(env)[1], _command(env).target_next.body_lin_vel)
+
+
+def ref_body_ang_vel(env) -> torch.Tensor:
+    """... their angular velocities in the heading frame (N, 3B)."""
+    return O.vectors_in_heading(_heading(env)[1], _command(env).target_next.body_ang_vel)
+
+
+def ref_joint_pos(env) -> torch.Tensor:
+    """The next reference frame's joint positions − default (N, J)."""
+    return _command(env).target_next.joint_pos - env.default_joint_pos
+
+
+REFERENCE_PARTS = (ref_body_pos, ref_body_rot6, ref_body_lin_vel, ref_body_ang_vel, ref_joint_pos)
+
+
+# ------------------------------------------------------------------ observations: one term each
 
 
 def object_(env) -> torch.Tensor:
