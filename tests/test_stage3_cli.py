@@ -244,3 +244,32 @@ def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(
             run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
                                                                 f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
     assert (run_dir / "model_0.pt").read_bytes() == b"the other run's checkpoint" and len(calls) == 2
+
+
+def test_eval_task_cfg_is_defaults_then_the_checkpoint_then_the_command_line(stage2_checkpoint, tmp_path):
+    """``eval.py task=T checkpoint=…``: the task's defaults < the checkpoint's saved ``task_cfg`` < ``task_cfg.x=``
+    (the task's node holds only what is set, so its defaults never override the checkpoint); an unknown
+    ``task_cfg`` field is refused by the composition (the node has the typed config's fields)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+
+    from chip import CONFIGS_DIR
+    from chip.stages import run
+    from chip.stages.stage3_config import register_stage3_configs
+
+    register_stage3_configs()
+    run_dir = tmp_path / "run"
+    base = ["stage=3", "task=navigation", "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_000]"]
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        train = [o for o in TINY if not o.startswith("max_iterations")] + ["max_iterations=1"]
+        run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
+                    f"run_dir={run_dir}", "task_cfg.episode_length_s=0.2", *train]), "train")  # fmt: skip
+        ckpt = run_dir / "model_0.pt"
+        lengths = []
+        for extra in ([], ["task_cfg.episode_length_s=0.1"]):
+            cfg = compose(config_name="eval_stage3", overrides=[*base, f"checkpoint={ckpt}", *extra,
+                                                                 f"output={tmp_path / f'e{len(lengths)}.json'}"])
+            lengths.append(run(cfg, "eval")["episode_length_s"])
+        with pytest.raises(ConfigCompositionException, match="task_cfg.nope"):
+            compose(config_name="eval_stage3", overrides=[*base, "task_cfg.nope=1"])
+    assert lengths == [0.2, 0.1]  # the checkpoint's over the default 10 s; the command line's over the checkpoint's

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from chip.envs.tasks.command import NAV, EpisodeEnd, Placement, TaskCommand
 from chip.envs.tasks.config import base_terminations, shared_penalties
@@ -20,7 +21,7 @@ FIXTURES = Path(__file__).parent / "fixtures" / "task_plugin"
 
 @dataclass
 class KeepAwayConfig(TaskConfig):
-    episode_length_s: float = 2.0
+    episode_length_s: float = 0.1
     distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # the region to avoid, from the start [m]
     rewards: dict = field(default_factory=lambda: {
         "nav_improve": TermConfig("chip.envs.tasks.terms:nav_improve", weight=-1.0), **shared_penalties()})
@@ -72,7 +73,7 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
         cfg = compose(config_name="eval_stage3", overrides=[f"hydra.searchpath=[file://{FIXTURES}]", "stage=3",
                       "task=keep_away", f"prior_checkpoint={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
                       "scenes=[room_000]", f"output={out}"])  # fmt: skip
-    assert cfg.task == "keep_away" and cfg.task_cfg.episode_length_s == 0.1  # from its yaml
+    assert cfg.task == "keep_away" and OmegaConf.get_type(cfg.task_cfg) is KeepAwayConfig  # its node, by its yaml
     report = run(cfg, "eval")
     assert report["task"] == "keep_away" and report["episode_length_s"] == 0.1
     assert report["summary"]["episodes"] == 2 and all(e["steps"] == 5 for e in report["episodes"])  # 0.1 s / 0.02 s
@@ -84,15 +85,21 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
 
 
 @pytest.mark.parametrize("task", ["navigation", "relocation", "compositional"])
-def test_each_builtin_task_yaml_states_its_config_defaults(task):
-    """configs/task/<task>.yaml lists the task's scalar fields with the typed config's defaults (no drift)."""
-    import dataclasses
-
+def test_each_builtin_task_yaml_only_selects_its_typed_config(task):
+    """configs/task/<task>.yaml selects the task's node and states no value: the composed ``task_cfg`` has the typed
+    config's type and fields, all unset, and yields the dataclass defaults (one place for each default)."""
     import yaml
+    from hydra import compose, initialize_config_dir
 
     from chip import CONFIGS_DIR
+    from chip.stages.stage3 import typed_task_config
+    from chip.stages.stage3_config import register_stage3_configs
 
-    doc = yaml.safe_load((CONFIGS_DIR / "task" / f"{task}.yaml").read_text())
-    cfg = task_config(task)
-    want = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in ("rewards", "terminations")}
-    assert doc["task"] == task and doc["task_cfg"] == want
+    assert yaml.safe_load((CONFIGS_DIR / "task" / f"{task}.yaml").read_text()) == {"defaults": [{"/task_cfg": task}],
+                                                                                  "task": task}  # fmt: skip
+    register_stage3_configs()
+    with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
+        node = compose(config_name="train_stage3", overrides=["stage=3", f"task={task}"]).task_cfg
+    assert OmegaConf.get_type(node) is task_class(task).config_cls
+    assert all(OmegaConf.is_missing(node, k) for k in node)
+    assert typed_task_config(task, node) == task_config(task)

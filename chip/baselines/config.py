@@ -84,4 +84,8 @@ def validate_baseline_config(cfg) -> None:
 
 
 def register_baseline_configs() -> None:
+    """The schema, and the ``task_cfg/<task>`` nodes of the built-in tasks (stored as they register)."""
+    from chip.envs.tasks.registry import task_names
+
+    task_names()
     ConfigStore.instance().store(name="train_baseline_schema", node=BaselineConfig)

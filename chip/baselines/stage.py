@@ -47,7 +47,10 @@ def train(cfg: DictConfig) -> Path:
         cfg.num_envs = 64 if device == "cpu" else 4096  # announce_setup's auto (it resolved a copy)
     validate_baseline_config(cfg)
     torch.manual_seed(cfg.seed)
-    run_config = OmegaConf.to_container(cfg, resolve=True)
+    from chip.stages.stage3 import task_cfg_record, typed_task_config
+
+    task_cfg = task_cfg_record(typed_task_config(cfg.task, cfg.get("task_cfg")))
+    run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg}  # every field, not ???
     prefix = f"baseline:{cfg.method}"  # no resume (docs/baselines.md): every run starts from scratch
     loop = RunLoop(prefix, choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task), run_config, None, None)
     build = train_tokenhsi if cfg.method == "tokenhsi" else train_maskedmimic

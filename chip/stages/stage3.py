@@ -144,11 +144,17 @@ def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
 
 
 def typed_task_config(task: str, overrides) -> TaskConfig:
-    """The task's typed config with the ``task_cfg`` overrides; a bad field is one ``ConfigError`` line."""
+    """The task's typed config with the ``task_cfg`` overrides (unset ``???`` fields: the defaults); a bad field
+    is one ``ConfigError`` line."""
     try:
         return task_config(task, OmegaConf.to_container(overrides) if isinstance(overrides, DictConfig) else overrides)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+
+
+def task_cfg_record(task_cfg: TaskConfig) -> dict:
+    """The run config's ``task_cfg``: every field of the typed config (what an eval of the checkpoint reads)."""
+    return OmegaConf.to_container(OmegaConf.structured(task_cfg))
 
 
 def resumed_stage2_source(ckpt: dict, cfg) -> str | None:
@@ -227,7 +233,7 @@ def train(cfg: DictConfig) -> Path:
     announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
-    run_config = OmegaConf.to_container(cfg, resolve=True)
+    run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg_record(task_cfg)}
     ckpt = resumed_checkpoint(cfg, device)
     loop = RunLoop("stage3", choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task), run_config, cfg.resume, ckpt,
                    refuse_existing_run)  # fmt: skip

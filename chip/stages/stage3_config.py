@@ -21,7 +21,8 @@ class Stage3Config:
 
     stage: int = 3
     task: str = "navigation"  # a registered task (chip.envs.tasks.registry), chosen by the Hydra group configs/task/
-    task_cfg: dict = field(default_factory=dict)  # overrides of that task's typed config (e.g. task_cfg.hold_s=2.0)
+    task_cfg: dict = field(default_factory=dict)  # overrides of the task's typed config (task_cfg.hold_s=2.0);
+    # its node (configs/task/<task>.yaml selects it) has the config's fields, unset (???) = the dataclass defaults
     prior_checkpoint: str | None = None  # the Stage-II model_*.pt (train.py stage=2): prior, decoder, codebook
     num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (as Stages I and II); num_envs=N always wins
     max_iterations: int = 1000  # iterations of this invocation (also after resume)
@@ -43,7 +44,7 @@ class Stage3EvalConfig:
 
     stage: int = 3
     task: str = "compositional"  # a registered task, chosen by the Hydra group configs/task/
-    task_cfg: dict = field(default_factory=dict)  # overrides of the task's typed config (else: the checkpoint's)
+    task_cfg: dict = field(default_factory=dict)  # overrides: defaults < the checkpoint's task_cfg < task_cfg.x=
     checkpoint: str | None = None
     prior_checkpoint: str | None = None  # a Stage-II model_*.pt (without checkpoint=)
     split: str = "train"  # train = in-distribution rooms, heldout = the 10 held-out rooms
@@ -119,6 +120,10 @@ def validate_stage3_eval_config(cfg, repo_root=None) -> None:
 
 
 def register_stage3_configs() -> None:
+    """The schemas, and the ``task_cfg/<task>`` nodes of the built-in tasks (stored as they register)."""
+    from chip.envs.tasks.registry import task_names
+
+    task_names()
     cs = ConfigStore.instance()
     cs.store(name="train_stage3_schema", node=Stage3Config)
     cs.store(name="eval_stage3_schema", node=Stage3EvalConfig)

@@ -1,7 +1,9 @@
 """Stage-III tasks registered by name: a task is one ``TaskCommand`` subclass with its typed ``TaskConfig``
-(goals, rewards, terminations, success metric, table column), plus one file ``configs/task/<name>.yaml``.
+(goals, rewards, terminations, success metric, table column: its defaults, in one place), plus one file
+``configs/task/<name>.yaml`` that selects it.
 
-``@register_task("name", NameConfig)`` on the command class registers it; ``task_class(name)`` finds it (the
+``@register_task("name", NameConfig)`` on the command class registers it and stores Hydra's config node
+``task_cfg/<name>`` (``task_config_node``), which the yaml selects; ``task_class(name)`` finds it (the
 built-in tasks are imported explicitly on first use, so a lookup never depends on what was imported before).
 """
 
@@ -50,9 +52,24 @@ def register_task(name: str, config_cls: type[TaskConfig]):
             raise ValueError(f"task {name!r} is registered twice ({_TASKS[name].__qualname__}, {cls.__qualname__})")
         cls.name, cls.config_cls = name, config_cls
         _TASKS[name] = cls
+        from hydra.core.config_store import ConfigStore
+
+        ConfigStore.instance().store(group="task_cfg", name=name, node=task_config_node(config_cls))
         return cls
 
     return deco
+
+
+def task_config_node(config_cls: type[TaskConfig]):
+    """The ``task_cfg`` node of a task: its config's fields and types (``task_cfg.x=`` is checked by Hydra) with
+    every value unset (``???``), so that it holds only what is set: the defaults stay the dataclass's and a
+    checkpoint's saved ``task_cfg`` is not overridden by them (``task_config`` merges only what is set)."""
+    from omegaconf import MISSING, OmegaConf
+
+    node = OmegaConf.structured(config_cls)
+    for key in node:
+        node[key] = MISSING
+    return node
 
 
 def _load_builtin() -> None:
