@@ -118,7 +118,7 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
     p3 = save_stage3(tmp_path / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), {}, "navigation", None,
                      {"prior_checkpoint": str(p2)}, 0)  # fmt: skip
     from_s3 = SkillTokenPolicy.from_checkpoint(p3)
-    torch.testing.assert_close(from_s3.head(hist, ctx, avail, drop=False), alg.policy(hist, ctx, avail, drop=False))
+    torch.testing.assert_close(from_s3.head(hist, ctx, avail, drop=False), alg.token_head(hist, ctx, avail, drop=False))
     assert not torch.allclose(from_s3.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
     torch.testing.assert_close(from_s3.decode(hist, torch.arange(N)), policy.decode(hist, torch.arange(N)))
     torch.save({"kind": "chip.stage1", "schema_version": 1}, tmp_path / "s1.pt")

@@ -100,10 +100,10 @@ def test_policy_starts_as_the_prior_and_frozen_parts_get_no_gradient():
                                       vq=VQConfig(n_codes=K, dim=4))).requires_grad_(False)  # fmt: skip
     hist, ctx, avail = inputs()
     # equal weights; the frozen prior may take torch's no-grad transformer fast path, hence float-level tolerance
-    assert torch.allclose(alg.policy(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False), atol=1e-5)
+    assert torch.allclose(alg.token_head(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False), atol=1e-5)
     prior_before = tensors(alg.prior)
     student_before = tensors(student)
-    policy_before = tensors(alg.policy)
+    policy_before = tensors(alg.token_head)
     fill_rollout(alg)
     tokens = alg.storage.tokens[0]
     student.decode(hist[:, -1], tokens)  # decoding the sampled tokens, as the stage does
@@ -113,7 +113,7 @@ def test_policy_starts_as_the_prior_and_frozen_parts_get_no_gradient():
     assert all(p.grad is None for p in student.parameters())
     assert all(torch.equal(v, prior_before[k]) for k, v in tensors(alg.prior).items())
     assert all(torch.equal(v, student_before[k]) for k, v in tensors(student).items())  # codebook included
-    assert any(not torch.equal(v, policy_before[k]) for k, v in tensors(alg.policy).items())  # π_φ trains
+    assert any(not torch.equal(v, policy_before[k]) for k, v in tensors(alg.token_head).items())  # π_φ trains
 
 
 def test_kl_term_pulls_the_policy_to_the_reference():
@@ -122,8 +122,8 @@ def test_kl_term_pulls_the_policy_to_the_reference():
     alg.cfg.value_loss_coef = 0.0
     hist, ctx, avail = inputs()
     ref = reference_log_probs(alg.prior, hist, ctx, avail, 1.5, True)
-    kl0 = categorical_kl(F.log_softmax(alg.policy(hist, ctx, avail, drop=False), -1), ref).mean()
-    opt = torch.optim.Adam(alg.policy.parameters(), lr=1e-2)
+    kl0 = categorical_kl(F.log_softmax(alg.token_head(hist, ctx, avail, drop=False), -1), ref).mean()
+    opt = torch.optim.Adam(alg.token_head.parameters(), lr=1e-2)
     for _ in range(30):
         loss, _ = alg.loss(hist, ctx, avail, {"privileged": torch.zeros(B, 5), "goal": torch.zeros(B, 10)},
                            torch.zeros(B, dtype=torch.long), torch.zeros(B), torch.zeros(B), torch.zeros(B),
@@ -131,7 +131,7 @@ def test_kl_term_pulls_the_policy_to_the_reference():
         opt.zero_grad()
         loss.backward()
         opt.step()
-    kl1 = categorical_kl(F.log_softmax(alg.policy(hist, ctx, avail, drop=False), -1), ref).mean()
+    kl1 = categorical_kl(F.log_softmax(alg.token_head(hist, ctx, avail, drop=False), -1), ref).mean()
     assert kl1 < 0.2 * kl0
 
 

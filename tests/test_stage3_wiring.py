@@ -99,7 +99,7 @@ def test_tokens_are_sampled_at_temperature_one_and_stored_with_their_log_prob():
                             {k: rep(v) for k, v in cobs.items()}, g)  # fmt: skip
     alg.process_env_step(torch.zeros(12000), torch.zeros(12000, dtype=torch.bool), torch.zeros(12000, dtype=torch.bool))
     with torch.no_grad():
-        logits = alg.policy(hist, ctx, avail, drop=False)
+        logits = alg.token_head(hist, ctx, avail, drop=False)
     p = torch.softmax(logits, -1)  # (4, K)
     for other in (0.5, 2.0):  # the test tells temperatures apart
         assert float((torch.softmax(logits / other, -1) - p).abs().max()) > 0.1
@@ -128,14 +128,14 @@ def test_the_policy_reads_the_full_context_and_the_update_starts_at_ratio_one():
     log-probs are π_φ's on those inputs (recomputed), so the first mini-batch's ratios are all 1: surrogate =
     −mean(A) of that mini-batch, nothing clipped. π_φ's s^prop normaliser stays frozen (eval mode)."""
     alg = make_alg(tiny_prior(p_mask=0.9), num_learning_epochs=2, minibatch_size=12)
-    seen = record_delta(alg.policy)
-    norm = {k: v.clone() for k, v in alg.policy.prop_norm.state_dict().items()}
+    seen = record_delta(alg.token_head)
+    norm = {k: v.clone() for k, v in alg.token_head.prop_norm.state_dict().items()}
     steps = fill(alg)
     assert len(seen) == len(steps) and all(torch.equal(a, s[2]) for a, s in zip(seen, steps, strict=True))
     st = alg.storage
     for t, (hist, ctx, avail, _) in enumerate(steps):
         with torch.no_grad():
-            logp = F.log_softmax(alg.policy(hist, ctx, avail, drop=False), -1)
+            logp = F.log_softmax(alg.token_head(hist, ctx, avail, drop=False), -1)
         torch.testing.assert_close(st.log_prob[t], logp.gather(-1, st.tokens[t, :, None])[:, 0], atol=1e-5, rtol=0)
     seen.clear()
     first = {}
@@ -156,7 +156,7 @@ def test_the_policy_reads_the_full_context_and_the_update_starts_at_ratio_one():
     assert torch.equal(seen[0], first["avail"])  # the first mini-batch: no δ dropped
     torch.testing.assert_close(first["parts"]["surrogate"], -first["advantages"].mean(), atol=1e-6, rtol=0)
     assert float(first["parts"]["ratio_clipped"]) == 0.0
-    assert all(torch.equal(v, norm[k]) for k, v in alg.policy.prop_norm.state_dict().items())
+    assert all(torch.equal(v, norm[k]) for k, v in alg.token_head.prop_norm.state_dict().items())
 
 
 def test_the_stored_reference_is_the_frozen_priors_cfg_at_the_configured_weight():
@@ -173,7 +173,7 @@ def test_the_stored_reference_is_the_frozen_priors_cfg_at_the_configured_weight(
         alg.update()
     hist, ctx, avail, _ = steps[0]
     with torch.no_grad():
-        moved = F.log_softmax(alg.policy(hist, ctx, avail, drop=False), -1)
+        moved = F.log_softmax(alg.token_head(hist, ctx, avail, drop=False), -1)
         assert float((moved - F.log_softmax(frozen(hist, ctx, avail, drop=False), -1)).abs().max()) > 1e-3  # π_φ moved
     alg = make_alg(tiny_prior(), prior_context=False)
     steps = fill(alg)
@@ -239,7 +239,7 @@ def test_one_update_is_the_hand_computed_ppo_step():
     alg.compute_returns(last)
     st.log_prob += 0.5 * torch.randn(st.log_prob.shape, generator=g)  # ratios away from 1
     st.values += 0.6 * torch.randn(st.values.shape, generator=g)  # old values away from V
-    ref_policy, ref_critic = copy.deepcopy(alg.policy), copy.deepcopy(alg.critic)
+    ref_policy, ref_critic = copy.deepcopy(alg.token_head), copy.deepcopy(alg.critic)
     old_lp, old_v, tokens, ref = st.log_prob.clone(), st.values.clone(), st.tokens.clone(), st.ref_log_prob.clone()
     alg.update()
 
@@ -266,7 +266,7 @@ def test_one_update_is_the_hand_computed_ppo_step():
     entropy = -(p * logp_all).sum(-1).mean()
     kl = (p * (logp_all - f(ref))).sum(-1).mean()
     (surrogate + 0.5 * value_loss - 0.01 * entropy + 0.3 * kl).backward()
-    for name, model, hand in (("policy", alg.policy, ref_policy), ("critic", alg.critic, ref_critic)):
+    for name, model, hand in (("policy", alg.token_head, ref_policy), ("critic", alg.critic, ref_critic)):
         for (k, param), ref_param in zip(model.named_parameters(), hand.parameters(), strict=True):
             state = alg.optimizer.state.get(param, {})
             got = state["exp_avg"] / 0.1 if "exp_avg" in state else torch.zeros_like(param)  # AdamW β₁ = 0.9

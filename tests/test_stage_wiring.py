@@ -19,7 +19,7 @@ def test_stage3_loss_uses_kl_policy_to_reference():
     alg = make_alg(kl_coef=1.0)
     hist, ctx, avail = inputs(3)
     g = torch.Generator().manual_seed(5)
-    logits = alg.policy(hist, ctx, avail, drop=False).detach()
+    logits = alg.token_head(hist, ctx, avail, drop=False).detach()
     ref = F.log_softmax(3.0 * torch.randn(B, logits.shape[-1], generator=g), -1)  # far from π: asymmetric KL
     tokens = torch.zeros(B, dtype=torch.long)
     zeros = torch.zeros(B)

@@ -156,22 +156,25 @@ class PostTraining:
     """PPO for π_φ with the KL to the frozen CFG prior; ``critic`` a ``TaskCritic``.
 
     ``policy``: the ``SkillTokenPolicy`` whose token head is π_φ (``act(obs)`` then returns actions), or π_φ
-    alone (an ``InteractionPrior``; ``act_tokens`` only), or None: π_φ = a copy of ``prior``."""
+    alone (an ``InteractionPrior``; ``act_tokens`` only), or None: π_φ = a copy of ``prior``. Attributes:
+    ``token_head`` (π_φ, the network trained and saved as ``policy_state_dict``) and ``skill_policy`` (the
+    ``SkillTokenPolicy`` around it, obs → actions; None without one)."""
 
     def __init__(self, prior: InteractionPrior, critic: TaskCritic, cfg: PostTrainingConfig,
                  policy: SkillTokenPolicy | InteractionPrior | None = None) -> None:  # fmt: skip
         self.cfg = cfg
         self.prior = prior.eval().requires_grad_(False)  # frozen reference p_θ
-        self.skill = policy if isinstance(policy, SkillTokenPolicy) else None
-        head = policy.head if self.skill is not None else policy
+        self.skill_policy = policy if isinstance(policy, SkillTokenPolicy) else None
+        head = policy.head if self.skill_policy is not None else policy
         # π_φ = a copy of p_θ; eval mode keeps its s^prop normaliser frozen and its modality dropout off
-        self.attach((copy.deepcopy(prior) if head is None else head).eval().requires_grad_(True), critic)
+        self.token_head = (copy.deepcopy(prior) if head is None else head).eval().requires_grad_(True)
+        self.attach(self.token_head, critic)
 
-    def attach(self, policy: nn.Module, critic: TaskCritic) -> None:
-        """The trained networks (the policy whose ``policy_state_dict`` is saved, the critic), their AdamW and an
+    def attach(self, trained: nn.Module, critic: TaskCritic) -> None:
+        """The trained networks (``trained``: saved as ``policy_state_dict``; the critic), their AdamW and an
         empty rollout storage."""
-        self.policy, self.critic = policy, critic
-        params = list(policy.parameters()) + list(critic.parameters())
+        self.trained, self.critic = trained, critic
+        params = list(trained.parameters()) + list(critic.parameters())
         self.optimizer = torch.optim.AdamW(params, lr=self.cfg.learning_rate, weight_decay=self.cfg.weight_decay)
         self.storage: Rollout | None = None
         self._step: dict = {}
@@ -190,15 +193,15 @@ class PostTraining:
     def act(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
         """Actions (N, 29) of the env's observation groups ``obs``: the skill-token policy's inputs → a token
         sampled from π_φ (stored with its log-prob, value, reference) → the frozen decoder."""
-        hist, ctx, avail = self.skill.inputs(obs)
+        hist, ctx, avail = self.skill_policy.inputs(obs)
         tokens = self.act_tokens(hist, ctx, avail, {g: obs[g] for g in self.critic.groups}, generator)
-        return self.skill.decode(hist, tokens)
+        return self.skill_policy.decode(hist, tokens)
 
     @torch.no_grad()
     def act_tokens(self, hist: torch.Tensor, ctx: dict, avail: torch.Tensor, critic_obs: dict,
                    generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
         """Sample tokens (N,) from π_φ (temperature 1) and keep the step's inputs, log-prob, value and reference."""
-        logits = self.policy(hist, ctx, avail, drop=False)  # (N, K)
+        logits = self.token_head(hist, ctx, avail, drop=False)  # (N, K)
         tokens = sample_tokens(logits, 1.0, generator)
         ref = reference_log_probs(self.prior, hist, ctx, avail, self.cfg.guidance_weight, self.cfg.prior_context) \
             if self.with_kl else None  # fmt: skip
@@ -250,7 +253,7 @@ class PostTraining:
              ref_log_prob) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
         """L_post of one mini-batch and its parts (detached)."""
         c = self.cfg
-        logp_all = F.log_softmax(self.policy(hist, ctx, avail, drop=False), -1)  # (B, K)
+        logp_all = F.log_softmax(self.token_head(hist, ctx, avail, drop=False), -1)  # (B, K)
         logp = logp_all.gather(-1, tokens[:, None])[:, 0]
         entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
         kl = categorical_kl(logp_all, ref_log_prob).mean() if ref_log_prob is not None else logp.new_zeros(())
@@ -293,7 +296,7 @@ class PostTraining:
                 loss, parts = self.loss(*(take(x, idx) for x in flat))
                 self.optimizer.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.policy.parameters(), c.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.trained.parameters(), c.max_grad_norm)
                 nn.utils.clip_grad_norm_(self.critic.parameters(), c.max_grad_norm)
                 self.optimizer.step()
                 for k, v in parts.items():
@@ -304,10 +307,10 @@ class PostTraining:
 
     # ---------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict:
-        return {"policy_state_dict": self.policy.state_dict(), "critic_state_dict": self.critic.state_dict(),
+        return {"policy_state_dict": self.trained.state_dict(), "critic_state_dict": self.critic.state_dict(),
                 "optimizer_state_dict": self.optimizer.state_dict()}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
-        self.policy.load_state_dict(state["policy_state_dict"])
+        self.trained.load_state_dict(state["policy_state_dict"])
         self.critic.load_state_dict(state["critic_state_dict"])
         self.optimizer.load_state_dict(state["optimizer_state_dict"])

@@ -105,8 +105,9 @@ class TokenPPO(PostTraining):
     def __init__(self, policy: TokenPolicy, critic: TaskCritic, cfg: PostTrainingConfig) -> None:
         if cfg.kl_coef != 0:
             raise ValueError(f"TokenPPO has no prior to regularise toward: ppo.kl_coef must be 0, got {cfg.kl_coef}")
-        self.cfg, self.prior, self.skill = cfg, None, None
-        self.attach(policy.eval(), critic)  # eval: the normaliser moves only in update_normalization
+        self.cfg, self.prior, self.skill_policy, self.token_head = cfg, None, None, None
+        self.policy = policy.eval()  # eval: the normaliser moves only in update_normalization
+        self.attach(self.policy, critic)
         self.actions: torch.Tensor | None = None  # (T·N, 29)
 
     @torch.no_grad()
