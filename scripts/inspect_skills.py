@@ -148,7 +148,6 @@ def collect(ckpt: dict, models, args: dict) -> tuple[dict, dict]:
     import torch
     from tqdm import tqdm
 
-    from chip.envs.tracking.config import upgrade_env_config
     from chip.envs.tracking.env import TrackingEnv
     from chip.eval.skills import collect_codes, round_robin
     from chip.policies.skill import student_input
@@ -160,11 +159,11 @@ def collect(ckpt: dict, models, args: dict) -> tuple[dict, dict]:
     lib = load_mixed_library(corpus, teachers, "cpu")
     order = round_robin(lib.clip_category)
     clip_ids = order[: args["clips"]] if args["clips"] else order
-    env_cfg = env_config(upgrade_env_config(saved.get("env", {})))
+    env_cfg = env_config(saved["env"])
     env_cfg.sim_backend, env_cfg.cuda_graph = "mujoco", False
     env_cfg.episode_length_s = float(args["steps"])  # ≥ 1 s per step: never a time-out within the rollout
     env = TrackingEnv(env_cfg, lib, num_envs=min(args["num_envs"], clip_ids.numel()), device="cpu", seed=args["seed"],
-                      context=(schema, bps, saved.get("human_goal_horizon_s", 2.0)), history=prior.cfg.history)  # fmt: skip
+                      context=(schema, bps, saved["human_goal_horizon_s"]), history=prior.cfg.history)  # fmt: skip
     check_obs_layout(ckpt["obs_schema"], env.obs_schema, args["checkpoint"], "inspect it with its own env settings")
     torch.manual_seed(args["seed"])
     waves = math.ceil(clip_ids.numel() / env.num_envs)

@@ -100,11 +100,11 @@ def cpu_reevaluate(checkpoint: Path, corpus: str | None, clips: int, horizon_s: 
     0 = all), the env configured as saved in the checkpoint."""
     from omegaconf import OmegaConf
 
-    from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
+    from chip.envs.tracking.config import TrackingEnvConfig
     from chip.envs.tracking.env import TrackingEnv
     from chip.eval.tracking import evaluate_tracking
     from chip.policies import Policy
-    from chip.stages.stage1 import checkpoint_obs_schema, load_library, schema_mismatch
+    from chip.stages.stage1 import load_library, schema_mismatch
     from chip.utils.checkpoint import CheckpointError, load_checkpoint
     from chip.utils.kinds import STAGE1_KIND as CHECKPOINT_KIND
 
@@ -112,13 +112,12 @@ def cpu_reevaluate(checkpoint: Path, corpus: str | None, clips: int, horizon_s: 
     saved = ckpt["config"]
     expert = saved.get("expert")
     lib = load_library(corpus or saved.get("corpus"), expert, "cpu")
-    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig),
-                                                  upgrade_env_config(saved.get("env", {}))))  # fmt: skip
+    env_cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), saved["env"]))
     env_cfg.sim_backend, env_cfg.cuda_graph = "mujoco", False
     env_cfg.episode_length_s = horizon_s + 1.0  # the evaluation ends episodes itself
     episodes = min(clips, lib.num_clips) if clips else lib.num_clips
     env = TrackingEnv(env_cfg, lib, num_envs=min(num_envs, episodes), device="cpu", seed=0)
-    if (why := schema_mismatch(checkpoint_obs_schema(ckpt), env.obs_schema)) is not None:
+    if (why := schema_mismatch(ckpt.get("obs_schema"), env.obs_schema)) is not None:
         raise CheckpointError(f"checkpoint {checkpoint}: observation schema does not match this env: {why}")
     from chip.sim.mujoco_backend import MujocoSimulator
 
@@ -191,12 +190,12 @@ CPU_KIND, REPORT_KIND = "chip.sim2sim.cpu", "chip.sim2sim"  # the ``kind`` of th
 
 def check_outputs(out_dir: Path, names: list[str]) -> None:
     """``OutputExists`` / ``WriteFailed`` (one line) when an output would replace a file this script did not write
-    (``refuse_to_replace``: its own kind, or a report of before the field) or ``out_dir`` takes no files."""
+    (``refuse_to_replace``: one of its own kind) or ``out_dir`` takes no files."""
     from chip.utils.checkpoint import check_writable_dir, refuse_to_replace
 
     for name in names:
-        refuse_to_replace(out_dir / f"{name}_cpu.json", CPU_KIND, "output", legacy_keys=("sim_backend", "episodes"))
-    refuse_to_replace(out_dir / "sim2sim.json", REPORT_KIND, "output", legacy_keys=("tolerances", "experts"))
+        refuse_to_replace(out_dir / f"{name}_cpu.json", CPU_KIND, "output")
+    refuse_to_replace(out_dir / "sim2sim.json", REPORT_KIND, "output")
     check_writable_dir(out_dir, "out_dir")
 
 

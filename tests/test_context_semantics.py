@@ -1,5 +1,5 @@
 """The paper's context semantics (issue 19, section 1): two goal modalities, scene availability per category,
-text only when trained, and the exact upgrade of priors written with the merged goal token."""
+text only when trained; a schema with the merged goal token of before the split is refused."""
 
 from __future__ import annotations
 
@@ -7,56 +7,27 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from torch import nn
 
 from chip.context import BPS, ContextSchema
-from chip.context.goal import KIND_INDEX
-from chip.context.schema import upgrade_schema_dict
-from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
 from chip.motion.categories import category_index
+from chip.policies.skill import MODEL_FIELDS, load_stage2_models
+from chip.utils.checkpoint import CheckpointError
 from chip.utils.config import ConfigError
 
 
-def test_schema_has_the_papers_two_goal_modalities():
+def test_schema_has_the_papers_two_goal_modalities_and_refuses_the_merged_goal():
     names = ContextSchema().names
     assert names == ("height", "bps", "prox", "human_goal", "object_goal", "text")
-    legacy = {"height": [16, 16], "goal": [10], "text": [384], "names": ["height", "goal", "text"]}
-    assert upgrade_schema_dict(legacy)["names"] == ["height", "human_goal", "object_goal", "text"]
-    assert ContextSchema.from_dict(legacy).names == ("height", "human_goal", "object_goal", "text")
-
-
-def test_legacy_merged_goal_prior_upgrades_exactly():
-    """The legacy object token = goal-MLP(x with the kind flag x[9] = 1) + the goal type embedding; after the
-    upgrade the object_goal token of x (no flag) must be the same vector, the human_goal token unchanged."""
-    torch.manual_seed(0)
-    schema = ContextSchema(names=("height", "human_goal", "object_goal"))
-    prior = InteractionPrior(PriorConfig(prop_dim=7, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2,
-                                         d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
-    new_state = prior.state_dict()
-    # a legacy state: the goal tokenizer = some MLP, type rows [height, goal]
-    legacy_mlp = nn.Sequential(nn.Linear(10, 16), nn.GELU(), nn.Linear(16, 16))
-    legacy = {k: v for k, v in new_state.items() if "human_goal" not in k and "object_goal" not in k}
-    for k, v in legacy_mlp.state_dict().items():
-        legacy[f"tokenizer.proj.goal.{k}"] = v.clone()
-    type_goal = torch.randn(16)
-    legacy["tokenizer.type_emb"] = torch.stack((new_state["tokenizer.type_emb"][0], type_goal))
-    legacy_schema = {"height": [16, 16], "goal": [10], "names": ["height", "goal"]}
-    legacy["tokenizer._extra_state"] = {"schema": legacy_schema}
-
-    schema_dict, state = upgrade_prior_state(legacy_schema, legacy)
-    upgraded = InteractionPrior(prior.cfg, ContextSchema.from_dict(schema_dict))
-    upgraded.load_state_dict(state)  # strict: every key fits the split layout
-    x = torch.randn(4, 10)
-    x[:, 3:] = 0  # the goal tensors' padding
-    tok = upgraded.tokenizer
-    with torch.no_grad():
-        want_obj = legacy_mlp(x + nn.functional.one_hot(torch.tensor(KIND_INDEX), 10)) + type_goal
-        want_human = legacy_mlp(x) + type_goal
-        got_obj = tok.proj["object_goal"](x) + tok.type_emb[schema_dict["names"].index("object_goal")]
-        got_human = tok.proj["human_goal"](x) + tok.type_emb[schema_dict["names"].index("human_goal")]
-    torch.testing.assert_close(got_obj, want_obj, atol=1e-5, rtol=0)
-    torch.testing.assert_close(got_human, want_human, atol=1e-5, rtol=0)
-    assert upgrade_prior_state(schema_dict, state)[1] is state  # the current layout passes through
+    merged = {"height": [16, 16], "goal": [10], "text": [384], "names": ["height", "goal", "text"]}
+    want = (
+        r"^field 'context_schema\.names': \['height', 'goal', 'text'\] holds the merged 'goal' modality; "
+        r"expected 'human_goal' and 'object_goal' in its place"
+    )
+    ckpt = {**dict.fromkeys(MODEL_FIELDS, {}), "context_schema": merged}  # a Stage-II checkpoint of that schema
+    for load in (ContextSchema.from_dict, lambda d: load_stage2_models(ckpt, "cpu")):
+        with pytest.raises(CheckpointError, match=want) as e:
+            load(merged)
+        assert "\n" not in str(e.value)
 
 
 def test_text_modality_only_when_the_corpus_holds_embeddings():

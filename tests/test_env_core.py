@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import pytest
 import torch
 
-from chip.envs.common_terms import bad_world, proprio
 from chip.envs.core import Env, EnvConfig
 from chip.envs.term_config import TermConfig
+from chip.envs.terms import register_terms
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
@@ -25,6 +25,9 @@ OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox
 # ------------------------------------------------------------------ a toy task: stand at a base height
 def base_height(env, sigma: float) -> torch.Tensor:  # (N,)
     return torch.exp(-torch.square(env.command.height_error / sigma))  # a typed property of the command
+
+
+register_terms(rewards={"base_height": base_height})
 
 
 class StandCommand:
@@ -68,10 +71,9 @@ class StandCommand:
 @dataclass
 class StandEnvConfig(EnvConfig):
     episode_length_s: float = 1.0
-    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(base_height, weight=1.0,
-                                                                           params={"sigma": 0.1})})
-    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig(bad_world)})
-    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig(proprio)}})
+    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(weight=1.0, params={"sigma": 0.1})})
+    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig()})
+    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig()}})
 
 
 def test_toy_task_env_is_one_command_and_one_config():
@@ -91,7 +93,7 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     the sequence of plain ``proprio`` observations of the same env (a new episode: its first value 3 times)."""
     h = 3
     cfg = StandEnvConfig(episode_length_s=0.1, observations={  # 5 control steps per episode
-        "now": {"proprio": TermConfig(proprio)}, "hist": {"proprio": TermConfig(proprio, history_length=h)}})
+        "now": {"proprio": TermConfig()}, "hist": {"proprio": TermConfig(history_length=h)}})  # fmt: skip
     env = Env(cfg, StandCommand(), num_envs=2)
     assert env.obs_schema["hist"] == {"terms": ["proprio"], "size": h * 96}
     obs = env.get_observations()
@@ -109,7 +111,7 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     again = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh without a step: no push
     torch.testing.assert_close(again["hist"], torch.cat(frames[-h:], -1))
     with pytest.raises(ValueError, match=r"observations.hist.proprio.history_length: expected an integer >= 0"):
-        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(proprio, history_length=-1)}}), StandCommand(), 1)
+        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(history_length=-1)}}), StandCommand(), 1)
 
 
 def test_an_env_without_reward_terms_rewards_zero():
@@ -122,17 +124,10 @@ def test_an_env_without_reward_terms_rewards_zero():
     assert not [k for k in extras["log"] if k.startswith("Reward/")]
 
 
-def test_a_term_is_its_function_stored_as_module_function():
-    """The entry holds the function (as ``"module:function"``, what a saved config records), resolved at binding;
-    a reference that does not resolve, or none, is refused naming the entry."""
-    entry = TermConfig(base_height, params={"sigma": 0.1})
-    assert entry.func == f"{__name__}:base_height"
-    assert Env(StandEnvConfig(rewards={"h": entry}), StandCommand(), 1).reward_terms[0].func is base_height
-    for func, why in ((f"{__name__}:base_hieght", "does not resolve"), (None, "expected the term's function")):
-        with pytest.raises(ValueError, match=f"rewards.h.func=.*{why}"):
-            Env(StandEnvConfig(rewards={"h": TermConfig(func)}), StandCommand(), num_envs=1)
-    with pytest.raises(ValueError, match="define it at module level"):
-        TermConfig(lambda env: env.failed)
+def test_unknown_term_names_the_registered_ones():
+    cfg = StandEnvConfig(rewards={"base_hieght": TermConfig()})
+    with pytest.raises(KeyError, match="unknown reward term 'base_hieght'.*'base_height'"):
+        Env(cfg, StandCommand(), num_envs=1)
 
 
 # ------------------------------------------------------------------ object slots follow the clip
@@ -165,31 +160,27 @@ def test_object_slot_zero_holds_the_clips_own_object(mixed_env):
     assert torch.all(obs[:, :3].norm(dim=-1) > 0.3) and torch.all(obs[:, -1] == 1.0)  # every clip sees its object
 
 
-def test_legacy_checkpoints_load_and_fit_the_schema(mixed_env):
-    """The committed checkpoints/*/policy.pt and tests/data/legacy_policy_stage1.pt (written before the term
-    registry: flat reward/termination config and ``obs_dims`` only) load and fit the env's schema."""
+def test_committed_checkpoints_load_and_fit_the_schema(mixed_env):
+    """The committed checkpoints/*/policy.pt load, their saved ``env`` config is the current layout as it is, and
+    their ``obs_schema`` fits the env's."""
     from pathlib import Path
 
     from omegaconf import OmegaConf
 
-    from chip.envs.tracking.config import upgrade_env_config
-    from chip.stages.stage1 import checkpoint_obs_schema, schema_mismatch
+    from chip.stages.stage1 import schema_mismatch
     from chip.utils.checkpoint import load_checkpoint
 
     paths = sorted(Path(__file__).parents[1].glob("checkpoints/*/policy.pt"))
     assert paths, "checkpoints/<expert>/policy.pt are committed: this test checks they still load"
-    legacy = Path(__file__).parent / "data" / "legacy_policy_stage1.pt"
-    assert "rewards" not in load_checkpoint(legacy, "chip.stage1")["config"]["env"]  # really the old layout
-    paths.append(legacy)
     for path in paths:
         ckpt = load_checkpoint(path, "chip.stage1")
-        env = OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), upgrade_env_config(ckpt["config"]["env"]))
+        env = OmegaConf.merge(OmegaConf.structured(TrackingEnvConfig), ckpt["config"]["env"])
         cfg = OmegaConf.to_object(env)
         assert cfg.rewards["body_pos"].weight == 1.0 and cfg.rewards["body_pos"].params == {"sigma": 0.3}
         assert cfg.terminations["object_position"].params == {"threshold": 0.5, "when": "present"}
-        assert schema_mismatch(checkpoint_obs_schema(ckpt), mixed_env.obs_schema) is None
+        assert schema_mismatch(ckpt["obs_schema"], mixed_env.obs_schema) is None
     wrong = {**mixed_env.obs_schema, "object": {"terms": ["object"], "size": 44}}
-    assert "object" in schema_mismatch(checkpoint_obs_schema(ckpt), wrong)
+    assert "object" in schema_mismatch(ckpt["obs_schema"], wrong)
 
 
 def test_chip_ppo_lives_in_algorithms_and_old_paths_resolve():

@@ -138,11 +138,12 @@ def stage2_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("skills")
     corpus = write_synthetic_corpus(root / "corpus", TEACHERS, 2, 0.4)  # 0.4 s clips: they end within the rollout
     lib = stage2.load_mixed_library(str(corpus), TEACHERS, "cpu")
-    env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=4, device="cpu")
+    schema, bps = context_schema(lib), BPS(seed=0)
+    env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=4, device="cpu",
+                      context=(schema, bps, 2.0), history=PriorConfig().history)  # the Stage-II env's groups
     obs = env.get_observations()
     o_e, prop = student_input(obs), obs["proprio"]
     torch.manual_seed(0)
-    schema, bps = context_schema(lib), BPS(seed=0)
     student = VQStudent(StudentConfig(obs_dim=o_e.shape[-1], prop_dim=prop.shape[-1], encoder_hidden=(32,),
                                       decoder_hidden=(32,), vq=VQConfig(n_codes=K, dim=8)))  # fmt: skip
     prior = InteractionPrior(PriorConfig(prop_dim=prop.shape[-1], n_codes=K, d_model=32, n_layers=1, n_heads=2,

@@ -80,3 +80,22 @@ def test_groups_are_bit_identical_to_the_recorded_layout(recorded, prefix, make)
     assert sorted(now) == sorted(want)
     for k, v in want.items():
         assert now[k].shape == v.shape and now[k].tobytes() == v.tobytes(), k  # bit for bit (also -0.0)
+
+
+@pytest.mark.parametrize("expert", EXPERTS)
+def test_committed_experts_build_their_env_from_their_own_config(expert):
+    """As ``eval.py stage=1`` does: the env of the checkpoint's saved ``env`` config binds every term and has
+    the checkpoint's ``obs_schema``, parts included."""
+    from chip.envs.tracking.config import TrackingEnvConfig
+    from chip.envs.tracking.env import TrackingEnv
+    from chip.motion.library import MotionLibrary
+    from chip.motion.synthetic import synthetic_clip
+    from chip.utils.checkpoint import load_checkpoint
+    from chip.utils.config import typed_config
+
+    ckpt = load_checkpoint(ROOT / "checkpoints" / expert / "policy.pt", "chip.stage1")
+    cfg = typed_config(TrackingEnvConfig, {**ckpt["config"]["env"], "sim_backend": "mujoco"})
+    lib = MotionLibrary([synthetic_clip("trashcan", 1.0)], "cpu", progress=False)
+    env = TrackingEnv(cfg, lib, num_envs=1)
+    assert env.obs_schema == ckpt["obs_schema"] and len(env.reward_terms) == 11
+    assert ckpt["obs_schema"]["proprio"]["terms"][0] == "projected_gravity"

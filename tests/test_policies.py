@@ -72,23 +72,21 @@ def test_from_checkpoint_acts_as_the_trained_actor(trained):
     assert not torch.equal(policy.act(noisy, deterministic=False), policy.act(noisy))
 
 
-def test_legacy_obs_dims_are_read_and_a_wrong_layout_refused(trained, tmp_path):
-    run_dir, corpus = trained
+def test_a_wrong_or_missing_obs_schema_is_refused(trained, tmp_path):
+    run_dir, _ = trained
     ckpt = load_checkpoint(run_dir / "policy.pt", CHECKPOINT_KIND)
-    schema = ckpt["obs_schema"]  # {group: {"terms": [...], "size": int}}
+    schema = ckpt["obs_schema"]  # {group: {"terms": [...], "size": int}}: the one record of the layout
     assert set(schema) >= {"proprio", "reference", "object"} and all(s["terms"] for s in schema.values())
-    legacy = {"actor_state_dict": ckpt["actor_state_dict"], "obs_dims": {g: s["size"] for g, s in schema.items()}}
-    path = save_checkpoint(tmp_path / "legacy.pt", legacy, ckpt["config"], CHECKPOINT_KIND, 1)
-    obs, _ = _env_obs(corpus)
-    assert torch.equal(Policy.from_checkpoint(path).act(obs), Policy.from_checkpoint(run_dir / "policy.pt").act(obs))
+    assert not any("obs_dims" in load_checkpoint(run_dir / f, CHECKPOINT_KIND) for f in ("policy.pt", "model_1.pt"))
     state = {"actor_state_dict": ckpt["actor_state_dict"], "obs_schema": schema}
     state["obs_schema"]["object"]["size"] += 1
     bad = save_checkpoint(tmp_path / "bad.pt", state, ckpt["config"], CHECKPOINT_KIND, 1)
     with pytest.raises(CheckpointError, match="bad.pt: 'actor_state_dict' does not fit"):
         Policy.from_checkpoint(bad)
     del state["obs_schema"]
-    with pytest.raises(CheckpointError, match="neither field 'obs_schema' nor 'obs_dims'"):
+    with pytest.raises(CheckpointError, match=r"none\.pt: field 'obs_schema' missing; expected \{group") as e:
         Policy.from_checkpoint(save_checkpoint(tmp_path / "none.pt", state, ckpt["config"], CHECKPOINT_KIND, 1))
+    assert "\n" not in str(e.value)
 
 
 class _Constant(torch.nn.Module):

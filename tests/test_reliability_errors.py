@@ -291,3 +291,18 @@ def test_an_interrupt_that_surfaces_as_another_exception_is_still_one_line(inher
         assert (out.returncode, out.stderr, out.stdout) == (130, "error: interrupted (SIGINT); nothing written\n", "")
     else:
         assert (out.returncode, out.stdout) == (0, "finished\n"), out.stderr
+
+
+def test_a_checkpoint_of_another_schema_version_is_one_line_naming_both(tmp_path):
+    """No upgrade path: a checkpoint whose ``schema_version`` is not the current one is refused by the shared
+    loader (``chip.utils.checkpoint.load_checkpoint``), the file and both versions named."""
+    import torch
+
+    from chip.utils.checkpoint import SCHEMA_VERSION
+
+    ckpt = torch.load(COMMITTED, map_location="cpu", weights_only=True)
+    ckpt["schema_version"] = SCHEMA_VERSION + 1  # outside the content hash: only the version differs
+    torch.save(ckpt, tmp_path / "policy.pt")
+    err = one_line("eval.py", "stage=1", "expert=trashcan", f"checkpoint={tmp_path}/policy.pt", "device=cpu")
+    versions = f"field 'schema_version' is {SCHEMA_VERSION + 1}, expected {SCHEMA_VERSION}"
+    assert f"checkpoint {tmp_path}/policy.pt: {versions}" in err

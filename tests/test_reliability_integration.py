@@ -179,6 +179,11 @@ def test_stage2_eval_output_of_another_kind_is_refused_before_anything_loads(tmp
     with pytest.raises(OutputExists, match="is a CHIP 'chip.stage2' file"):  # not "checkpoint does not exist"
         run(cfg, "eval")
     assert other.read_bytes() == before
+    kindless = tmp_path / "eval_stage2.json"  # a Stage-II report without its ``kind`` field: not replaced either
+    kindless.write_text(json.dumps({"checkpoint": "x", "teachers": [], "tracking": {}, "prior_accuracy": {}}))
+    cfg.output = str(kindless)
+    with pytest.raises(OutputExists, match="eval_stage2.json exists and is not a file this command wrote"):
+        run(cfg, "eval")
 
 
 # ------------------------------------------------------------------------------------------- CLI + video

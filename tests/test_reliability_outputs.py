@@ -175,3 +175,9 @@ def test_eval_output_pointing_at_a_checkpoint_is_refused_before_the_rollout(tmp_
     with pytest.raises(FileNotFoundError, match="motion corpus"):  # an own report is fine to replace: on to the corpus
         (tmp_path / "eval.json").write_text(json.dumps({"kind": EVAL_KIND}))
         run(config("eval", *base, f"output={tmp_path / 'eval.json'}"), "eval")
+    committed = json.loads((COMMITTED.parent / "eval.json").read_text())
+    assert next(iter(committed.items())) == ("kind", EVAL_KIND)  # as the eval writes it: first, then the report
+    del committed["kind"]  # the committed report as it was before: a report without the field is not replaced
+    (tmp_path / "kindless.json").write_text(json.dumps(committed))
+    with pytest.raises(OutputExists, match="kindless.json exists and is not a file this command wrote"):
+        run(config("eval", *base, f"output={tmp_path / 'kindless.json'}"), "eval")

@@ -1,6 +1,6 @@
 """Stage II's prior inputs as observation groups of the tracking env (``chip.envs.tracking.context``): the
-``context`` group is the clip context packed, ``proprio_history`` the last H s^prop frames; old checkpoints
-without those groups still load (``stage2.check_obs_layout``)."""
+``context`` group is the clip context packed, ``proprio_history`` the last H s^prop frames; a checkpoint's
+groups must be the env's (``stage2.check_obs_layout``)."""
 
 from __future__ import annotations
 
@@ -67,14 +67,13 @@ def test_a_context_without_history_or_with_another_bps_size_is_refused(env):
         make(context=(schema, BPS(n_points=8), 1.0), history=2)
 
 
-def test_checkpoint_layout_old_checkpoints_without_the_prior_groups_load_other_sizes_refused(env):
+def test_checkpoint_layout_other_groups_or_sizes_are_refused(env):
     from chip.stages.stage2 import check_obs_layout
 
     now = env.obs_schema
-    old = {g: v for g, v in now.items() if g not in ("proprio_history", "context")}  # written before the groups
+    old = {g: v for g, v in now.items() if g not in ("proprio_history", "context")}  # without the prior's groups
     check_obs_layout(now, now, "model_3.pt", "hint")
-    check_obs_layout(old, now, "model_3.pt", "hint")
     for bad in ({**now, "proprio": {"size": 95}}, {**now, "context": {"size": 7}},
-                {g: v for g, v in now.items() if g != "context"}):  # fmt: skip
+                {g: v for g, v in now.items() if g != "context"}, old):  # fmt: skip
         with pytest.raises(CheckpointError, match=r"model_3\.pt: observation groups .* hint"):
             check_obs_layout(bad, now, "model_3.pt", "hint")

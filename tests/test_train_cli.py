@@ -122,10 +122,11 @@ def test_corpus_without_the_experts_clips_lists_categories(corpus):
 
 
 def test_checkpoint_from_another_config_is_rejected(tmp_path):
-    ckpt = {"config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}}, "obs_dims": {"a": 1}}
+    ckpt = {"config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}},
+            "obs_schema": {"a": {"terms": ["a"], "size": 1}}}
     run_config = {"expert": "trashcan", "ppo": {"hidden_dims": [256, 256]}}
     with pytest.raises(CheckpointError, match="expert: checkpoint 'locomotion' vs this run 'trashcan'") as e:
-        check_compatible(ckpt, run_config, {"a": {"terms": ["a"], "size": 1}}, "x.pt")  # legacy obs_dims fit
+        check_compatible(ckpt, run_config, {"a": {"terms": ["a"], "size": 1}}, "x.pt")  # the schema fits
     assert "hidden_dims" in str(e.value) and "pass expert=locomotion" in str(e.value)
     path = save_checkpoint(tmp_path / "m.pt", {"actor_state_dict": {}}, ckpt["config"], CHECKPOINT_KIND, 3)
     with pytest.raises(CheckpointError, match="Stage-I 'locomotion' expert, not 'trashcan'"):

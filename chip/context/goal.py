@@ -4,7 +4,7 @@ Layout: [0:3] displacement root → target, everything else 0 (the paper's layou
     human  = planar target displacement (x, y, 0), clipped to ``max_dist`` (paper: 4 m, compositional task)
     object = 3-D object-target position relative to the root (not clipped)
 The two goals are separate modalities (``human_goal``, ``object_goal``: own token, own CFG term), so no kind
-flag is needed; schemas before the split merged them and set index ``KIND_INDEX`` = 1 for object goals.
+flag is needed.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import torch
 
 from chip.utils.rotations import quat_apply_inv, yaw_quat
 
-GOAL_DIM, KIND_INDEX = 10, 9  # KIND_INDEX: the legacy merged goal's kind flag (see upgrade_prior_state)
+GOAL_DIM = 10
 
 
 def _in_heading(root_pos: torch.Tensor, root_quat: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -4,9 +4,8 @@ A model stores its schema (``ContextSchema.to_dict``) so a checkpoint can refuse
 Order matters: the availability mask δ (B, M) and the prior's type embeddings follow ``names``.
 
 The paper's modalities: context M_C = {height, bps, prox}, goals M_G = {human goal, object goal} (one token and
-one CFG term each), and optional text. Schemas written before the goal split hold one ``goal`` modality (the two
-goals merged, a kind flag at index 9); ``upgrade_schema_dict`` maps them to the split layout
-(``chip.models.prior.upgrade_prior_state`` maps the weights).
+one CFG term each), and optional text. A stored schema with the merged ``goal`` modality of before the goal
+split is refused (``check_schema_dict``).
 """
 
 from __future__ import annotations
@@ -15,7 +14,6 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 MODALITIES: tuple[str, ...] = ("height", "bps", "prox", "human_goal", "object_goal", "text")
-LEGACY_GOAL = "goal"  # the merged goal modality of schemas written before the split
 
 
 @dataclass(frozen=True)
@@ -53,7 +51,8 @@ class ContextSchema:
     def from_dict(cls, d: dict) -> ContextSchema:
         """The schema a checkpoint stored; ``CheckpointError`` (one line naming the field and the expected
         values) for one that is not a dict of known keys, distinct known ``names`` and positive-integer shapes."""
-        return cls(**{k: tuple(v) for k, v in upgrade_schema_dict(d).items()})  # checked by is_legacy_schema
+        check_schema_dict(d)
+        return cls(**{k: tuple(v) for k, v in d.items()})
 
     def without(self, name: str) -> ContextSchema:
         """This schema with modality ``name`` left out (a modality no training data holds)."""
@@ -61,41 +60,27 @@ class ContextSchema:
 
 
 def check_schema_dict(d) -> None:
-    """``CheckpointError`` unless ``d`` is a stored schema (``ContextSchema.to_dict``, or the legacy layout)."""
+    """``CheckpointError`` unless ``d`` is a stored schema (``ContextSchema.to_dict``)."""
     from chip.utils.checkpoint import CheckpointError
 
     keys = [f.name for f in fields(ContextSchema)]
     if not isinstance(d, dict):
         raise CheckpointError(f"field 'context_schema': expected a dict of the keys {keys}, got {type(d).__name__}")
-    unknown = sorted(str(k) for k in d if k not in keys and k != LEGACY_GOAL)
+    names = d.get("names", MODALITIES)
+    if isinstance(names, (list, tuple)) and "goal" in names:  # the merged goal of before the goal split
+        raise CheckpointError(
+            f"field 'context_schema.names': {list(names)} holds the merged 'goal' modality; expected "
+            f"'human_goal' and 'object_goal' in its place (names among {list(MODALITIES)}): distil it again "
+            "with train.py stage=2"
+        )
+    unknown = sorted(str(k) for k in d if k not in keys)
     if unknown:
         raise CheckpointError(f"field 'context_schema': unknown keys {unknown}, expected keys among {keys}")
-    names = d.get("names", MODALITIES)
-    allowed = (*MODALITIES, LEGACY_GOAL)
     if (not isinstance(names, (list, tuple)) or len(set(map(str, names))) != len(names)
-            or any(n not in allowed for n in names)):  # fmt: skip
+            or any(n not in MODALITIES for n in names)):  # fmt: skip
         raise CheckpointError(f"field 'context_schema.names': expected distinct names among {list(MODALITIES)}, "
                               f"got {names!r}")  # fmt: skip
     for k, shape in d.items():
         if k != "names" and (not isinstance(shape, (list, tuple)) or not shape
                              or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in shape)):  # fmt: skip
             raise CheckpointError(f"field 'context_schema.{k}': expected a shape of positive integers, got {shape!r}")
-
-
-def is_legacy_schema(d: dict) -> bool:
-    """Whether a stored schema dict has the merged ``goal`` modality (written before the goal split); every read
-    of a stored schema passes here, so a malformed one is refused here (``check_schema_dict``)."""
-    check_schema_dict(d)
-    return LEGACY_GOAL in d.get("names", ())
-
-
-def upgrade_schema_dict(d: dict) -> dict:
-    """A stored schema dict in the current layout: ``goal`` → ``human_goal``, ``object_goal`` at its place."""
-    if not is_legacy_schema(d):
-        return dict(d)
-    d = dict(d)
-    shape = d.pop(LEGACY_GOAL, (10,))
-    names = []
-    for n in d["names"]:
-        names += ["human_goal", "object_goal"] if n == LEGACY_GOAL else [n]
-    return {**d, "human_goal": list(shape), "object_goal": list(shape), "names": names}

@@ -112,7 +112,7 @@ def provenance(ckpt: dict, checkpoint_path: Path, commit: str) -> dict[str, obje
 
 def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: str) -> dict[str, object]:
     """Everything a deployment needs beside the weights (see the module docstring)."""
-    schema = ckpt.get("obs_schema") or {g: {"terms": [g], "size": s} for g, s in policy.obs_sizes.items()}
+    schema = ckpt["obs_schema"]  # present: ``Policy.from_checkpoint`` refuses a checkpoint without it
     return {
         "kind": ONNX_KIND,
         "schema_version": ONNX_SCHEMA_VERSION,

@@ -16,8 +16,7 @@ import torch.nn.functional as F
 from rsl_rl.modules import EmpiricalNormalization
 from torch import nn
 
-from chip.context.goal import KIND_INDEX
-from chip.context.schema import LEGACY_GOAL, ContextSchema, is_legacy_schema, upgrade_schema_dict
+from chip.context.schema import ContextSchema
 from chip.context.tokens import ContextTokenizer
 
 
@@ -94,32 +93,6 @@ class InteractionPrior(nn.Module):
     def loss(self, prop, ctx, avail, codes) -> torch.Tensor:
         """L_prior: cross-entropy (mean over the batch) to the student's tokens (B,)."""
         return F.cross_entropy(self(prop, ctx, avail), codes)
-
-
-def upgrade_prior_state(schema: dict, state: dict, prefix: str = "tokenizer.") -> tuple[dict, dict]:
-    """(schema dict, prior state dict) of a prior written with the merged ``goal`` modality, in the split layout.
-
-    Exact: ``human_goal`` gets the ``goal`` tokenizer; ``object_goal`` the same weights with the first layer's
-    bias shifted by its kind-flag column (the legacy object goal carried x[9] = 1, the split one carries 0); both
-    keep the ``goal`` type embedding. A clip holds at most one goal, and attention is order-free over the context
-    tokens, so every logit is unchanged. Current-layout inputs are returned as they are.
-    """
-    if not is_legacy_schema(schema):
-        return schema, state
-    old_names, new = list(schema["names"]), upgrade_schema_dict(schema)
-    state = dict(state)
-    src = f"{prefix}proj.{LEGACY_GOAL}."
-    goal = {k[len(src):]: state.pop(k) for k in list(state) if k.startswith(src)}
-    for name in ("human_goal", "object_goal"):
-        for k, v in goal.items():
-            state[f"{prefix}proj.{name}.{k}"] = v.clone()
-    b0 = f"{prefix}proj.object_goal.0.bias"
-    state[b0] = state[b0] + goal["0.weight"][:, KIND_INDEX]
-    type_emb, i = state[f"{prefix}type_emb"], old_names.index(LEGACY_GOAL)
-    state[f"{prefix}type_emb"] = torch.cat((type_emb[: i + 1], type_emb[i : i + 1], type_emb[i + 1 :]))
-    if f"{prefix}_extra_state" in state:
-        state[f"{prefix}_extra_state"] = {"schema": new}
-    return new, state
 
 
 def cfg_masks(avail: torch.Tensor) -> torch.Tensor:

@@ -16,19 +16,18 @@ from chip.utils.kinds import STAGE1_KIND
 
 
 def group_sizes(ckpt: dict, path: str | Path) -> dict[str, int]:
-    """Width of every observation group a checkpoint was trained on: ``obs_schema`` if saved, else ``obs_dims``."""
-    schema = ckpt.get("obs_schema")
-    if schema is not None:
-        try:
-            return {g: int(spec["size"]) for g, spec in schema.items()}
-        except (AttributeError, KeyError, TypeError, ValueError):
-            raise CheckpointError(f"checkpoint {path}: field 'obs_schema' is {schema!r}; expected "
-                                  "{group: {'terms': [...], 'size': int}}") from None  # fmt: skip
-    dims = ckpt.get("obs_dims")
-    if not isinstance(dims, dict):
-        raise CheckpointError(f"checkpoint {path}: neither field 'obs_schema' nor 'obs_dims' is present; "
-                              "cannot size the actor's inputs")  # fmt: skip
-    return {g: int(s) for g, s in dims.items()}
+    """Width of every observation group a checkpoint was trained on (its ``obs_schema``)."""
+    if "obs_schema" not in ckpt:
+        raise CheckpointError(
+            f"checkpoint {path}: field 'obs_schema' missing; expected "
+            "{group: {'terms': [...], 'size': int}}"
+        )
+    schema = ckpt["obs_schema"]
+    try:
+        return {g: int(spec["size"]) for g, spec in schema.items()}
+    except (AttributeError, KeyError, TypeError, ValueError):
+        raise CheckpointError(f"checkpoint {path}: field 'obs_schema' is {schema!r}; expected "
+                              "{group: {'terms': [...], 'size': int}}") from None  # fmt: skip
 
 
 class Policy:

@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from chip.context import BPS, ContextSchema
-from chip.models.prior import InteractionPrior, PriorConfig, upgrade_prior_state
+from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
 from chip.policies.policy import ACTOR_GROUPS
 from chip.utils.checkpoint import CheckpointError, load_checkpoint
@@ -29,13 +29,12 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
     missing = [k for k in MODEL_FIELDS if k not in ckpt]
     if missing:
         raise CheckpointError(f"Stage-II checkpoint lacks fields {missing}; it has {sorted(ckpt)}")
-    schema_dict, prior_state = upgrade_prior_state(ckpt["context_schema"], ckpt["prior_state_dict"])
-    schema = ContextSchema.from_dict(schema_dict)
+    schema = ContextSchema.from_dict(ckpt["context_schema"])
     student = VQStudent(StudentConfig.from_dict(ckpt["student_config"])).to(device)
     prior = InteractionPrior(PriorConfig(**ckpt["prior_config"]), schema).to(device)
     try:
         student.load_state_dict(ckpt["student_state_dict"])
-        prior.load_state_dict(prior_state)
+        prior.load_state_dict(ckpt["prior_state_dict"])
     except RuntimeError as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
         raise CheckpointError(f"Stage-II weights do not fit the models their configs describe "

@@ -23,7 +23,7 @@ from torch import nn
 
 from chip.context import BPS, ContextSchema
 from chip.context.packing import unpack_context
-from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, upgrade_prior_state
+from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
 from chip.models.student import VQStudent
 from chip.policies.skill import (
     decode_current,
@@ -132,10 +132,10 @@ class SkillTokenPolicy(nn.Module):
 
 def load_token_head(ckpt: dict, key: str) -> InteractionPrior:
     """The prior architecture of ``ckpt`` (``prior_config``, ``context_schema``) with the weights ``ckpt[key]``."""
-    schema, state = upgrade_prior_state(ckpt["context_schema"], ckpt[key])
-    head = InteractionPrior(PriorConfig(**ckpt["prior_config"]), ContextSchema.from_dict(schema))
+    schema = ContextSchema.from_dict(ckpt["context_schema"])
+    head = InteractionPrior(PriorConfig(**ckpt["prior_config"]), schema)
     try:
-        head.load_state_dict(state)
+        head.load_state_dict(ckpt[key])
     except RuntimeError as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
         raise CheckpointError(f"'{key}' does not fit the prior its config describes ({lines[1 if len(lines) > 1 else 0]}"

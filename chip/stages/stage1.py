@@ -28,7 +28,7 @@ from rsl_rl.runners import OnPolicyRunner
 
 from chip import REPO_ROOT, repo_path
 from chip.algorithms.ppo import ChipPPO
-from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
+from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
 from chip.envs.vecenv import RslRlVecEnv
 from chip.models.actor_critic import ACTOR_GROUPS, CRITIC_GROUPS, TanhMLPModel, gaussian_distribution
@@ -68,7 +68,6 @@ from chip.utils.kinds import STAGE1_EVAL_KIND, STAGE1_KIND
 
 CHECKPOINT_KIND = STAGE1_KIND
 EVAL_KIND = STAGE1_EVAL_KIND  # the ``kind`` field of eval reports (an output= may replace only one of these)
-LEGACY_EVAL_KEYS = ("expert", "success_rate", "episodes")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
 # config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
@@ -106,24 +105,11 @@ def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
     }
 
 
-def checkpoint_obs_schema(ckpt: dict) -> dict | None:
-    """The checkpoint's ``obs_schema``; checkpoints from before it carry ``obs_dims`` (sizes only, legacy)."""
-    if "obs_schema" in ckpt:
-        return ckpt["obs_schema"]
-    if "obs_dims" in ckpt:
-        return {g: {"size": int(d)} for g, d in ckpt["obs_dims"].items()}
-    return None
-
-
 def schema_mismatch(saved: dict | None, schema: dict) -> str | None:
-    """Why a checkpoint's schema does not fit ``schema`` (legacy schemas compare sizes only), or None."""
+    """Why a checkpoint's ``obs_schema`` (None: it has none) does not fit ``schema``, or None."""
     if saved is None:
         return "checkpoint has no observation schema"
-    if all("terms" in s for s in saved.values()):
-        return None if saved == schema else f"checkpoint {saved} vs this run {schema}"
-    sizes = {g: s["size"] for g, s in schema.items()}
-    saved_sizes = {g: s["size"] for g, s in saved.items()}
-    return None if saved_sizes == sizes else f"checkpoint sizes {saved_sizes} vs this run {sizes}"
+    return None if saved == schema else f"checkpoint {saved} vs this run {schema}"
 
 
 class ChipRunner(OnPolicyRunner):
@@ -196,7 +182,6 @@ class ChipRunner(OnPolicyRunner):
         state = self.alg.save()
         state["infos"] = infos
         state["obs_schema"] = self.env.unwrapped.obs_schema
-        state["obs_dims"] = {g: v["size"] for g, v in state["obs_schema"].items()}  # legacy readers
         state["learning_rate"] = self.alg.learning_rate
         state["elapsed_steps"] = int(self.logger.tot_timesteps if elapsed_steps is None else elapsed_steps)
         state["world_size"] = int(self.gpu_world_size)  # informational: resume works with any number of ranks
@@ -211,7 +196,7 @@ class ChipRunner(OnPolicyRunner):
     def write_checkpoint(self, path: str | Path, iteration: int, state: dict) -> Path:
         """Write ``model_<it>.pt`` and ``policy.pt`` of ``state`` (after ``iteration``), prune, mark it saved."""
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, iteration)
-        policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "obs_dims", "elapsed_steps")}
+        policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "elapsed_steps")}
         policy["actor_state_dict"] = {k: v.cpu() for k, v in policy["actor_state_dict"].items()}  # loads anywhere
         save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
                         CHECKPOINT_KIND, iteration)  # fmt: skip
@@ -290,7 +275,7 @@ def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> N
     saved = ckpt.get("config", {})
     diffs = [f"{f}: checkpoint {_get(saved, f)!r} vs this run {_get(run_config, f)!r}"
              for f in NETWORK_FIELDS if _get(saved, f) != _get(run_config, f)]  # fmt: skip
-    if (why := schema_mismatch(checkpoint_obs_schema(ckpt), schema)) is not None:
+    if (why := schema_mismatch(ckpt.get("obs_schema"), schema)) is not None:
         diffs.append(f"observation schema: {why}")
     if diffs:
         raise CheckpointError(
@@ -451,7 +436,7 @@ def save_on_interrupt(runner: ChipRunner, run_dir: Path, resumed_from: str | Non
 # ------------------------------------------------------------------------------------------- evaluate
 def check_eval_outputs(out: Path, video: Path | None) -> None:
     """Refuse (one line) an eval output that would replace a file of another kind or cannot be written."""
-    refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
+    refuse_to_replace(out, EVAL_KIND, "eval output")
     check_writable_dir(out.parent, "eval output directory")
     if video is not None:
         for path in (video, video.with_suffix(".gif")):  # MP4, or the GIF fallback next to it (chip.eval.video)
@@ -482,11 +467,11 @@ def evaluate(cfg: DictConfig) -> dict:
         )
     corpus = cfg.corpus or saved.get("corpus")
     lib = load_library(corpus, cfg.expert, device, cfg.split)
-    env_cfg = typed_config(TrackingEnvConfig, upgrade_env_config(saved.get("env", {})))
+    env_cfg = typed_config(TrackingEnvConfig, saved["env"])
     env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
     num_episodes = cfg.num_episodes or lib.num_clips
     env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
-    if (why := schema_mismatch(checkpoint_obs_schema(ckpt), env.obs_schema)) is not None:
+    if (why := schema_mismatch(ckpt.get("obs_schema"), env.obs_schema)) is not None:
         raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
                               "(different env.obs_objects or code version)")  # fmt: skip
     from chip.policies import Policy
@@ -504,5 +489,5 @@ def evaluate(cfg: DictConfig) -> dict:
 
 # the public functions (scripts use these, never the rest): the stage's commands, its runner and rsl-rl config,
 # its library and the checkpoint observation-schema check
-__all__ = ["CHECKPOINT_KIND", "ChipRunner", "checkpoint_obs_schema", "evaluate", "load_library", "make_runner",
-           "rsl_rl_config", "schema_mismatch", "train"]  # fmt: skip
+__all__ = ["CHECKPOINT_KIND", "ChipRunner", "evaluate", "load_library", "make_runner", "rsl_rl_config",
+           "schema_mismatch", "train"]

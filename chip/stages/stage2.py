@@ -25,7 +25,7 @@ from chip.algorithms.distillation import (
     teacher_forcing_probability,
 )
 from chip.context import BPS, ContextSchema
-from chip.envs.tracking.config import TrackingEnvConfig, upgrade_env_config
+from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.context import category_modalities, context_schema
 from chip.envs.tracking.env import TrackingEnv
 from chip.eval.distillation import per_category, prior_accuracy, prior_alone, student_vs_teacher, summarize
@@ -34,7 +34,7 @@ from chip.models.student import StudentConfig, VQStudent
 from chip.motion.categories import EXPERTS, expert_categories
 from chip.policies import ExpertMixture
 from chip.policies.skill import StudentPolicy, load_stage2_models, student_input, trained_record
-from chip.policies.skill_token import CONTEXT_GROUP, HISTORY_GROUP, SkillTokenPolicy
+from chip.policies.skill_token import SkillTokenPolicy
 from chip.stages.config import Stage2Config, validate_stage2_config, validate_stage2_eval_config
 from chip.stages.run_control import announce_setup, training_device
 from chip.stages.run_loop import RunLoop, choose_run_dir
@@ -55,9 +55,7 @@ from chip.utils.kinds import STAGE2_EVAL_KIND, STAGE2_KIND
 
 CHECKPOINT_KIND = STAGE2_KIND
 EVAL_KIND = STAGE2_EVAL_KIND  # the ``kind`` field of eval reports (an output= may replace only one of these)
-LEGACY_EVAL_KEYS = ("checkpoint", "teachers", "tracking", "prior_accuracy")  # reports from before the kind field
 POLICY_FILE = "policy.pt"  # the teachers' file inside DIR/<expert>/
-PRIOR_GROUPS = (HISTORY_GROUP, CONTEXT_GROUP)  # the prior's observation groups of the env (not the teachers')
 
 
 # ------------------------------------------------------------------------------------------- teachers + env
@@ -185,12 +183,9 @@ def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
 
 
 def check_obs_layout(saved: dict, current: dict, path, hint: str) -> None:
-    """A checkpoint's observation groups must have this env's sizes. Checkpoints written before the prior's
-    inputs became observation groups lack ``proprio_history`` and ``context``; those two may be new here."""
+    """A checkpoint's observation groups (its ``obs_schema``) must be this env's, at the same sizes."""
     sizes = lambda schema: {g: v["size"] for g, v in schema.items()}  # noqa: E731
     was, now = sizes(saved), sizes(current)
-    if not set(PRIOR_GROUPS) & set(was):
-        now = {g: n for g, n in now.items() if g not in PRIOR_GROUPS}
     if was != now:
         raise CheckpointError(f"{path}: observation groups {was} do not match this env's {now}; {hint}")
 
@@ -277,10 +272,7 @@ def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
     if not cfg.resume:
         return None
     ckpt = load_checkpoint(cfg.resume, CHECKPOINT_KIND, map_location=device)
-    if "optimizer_state_dict" not in ckpt:
-        raise CheckpointError(f"{cfg.resume}: no optimizer state (written before stage-2 resume existed); "
-                              "start a new run, or pass it to eval instead")  # fmt: skip
-    trained_record(ckpt, str(cfg.resume))  # one written before the counts: refused before anything is built
+    trained_record(ckpt, str(cfg.resume))  # refused before anything is built
     require_state_dicts(ckpt, cfg.resume, ("student_state_dict", "prior_state_dict", "optimizer_state_dict"))
     return ckpt
 
@@ -419,7 +411,7 @@ def evaluate(cfg: DictConfig) -> dict:
     validate_stage2_eval_config(cfg)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
     # before the checkpoint loads and the rollout: a wrong output= is refused at once, never replaced
-    refuse_to_replace(out, EVAL_KIND, "eval output", legacy_keys=LEGACY_EVAL_KEYS)
+    refuse_to_replace(out, EVAL_KIND, "eval output")
     check_writable_dir(out.parent, "eval output directory")
     device = training_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
@@ -430,10 +422,10 @@ def evaluate(cfg: DictConfig) -> dict:
     find_teachers(experts_dir, teachers)
     mixture = ExpertMixture.from_dir(experts_root(experts_dir), teachers, device)
     lib = load_mixed_library(cfg.corpus or saved["corpus"], teachers, device)
-    env_cfg = env_config(upgrade_env_config(saved.get("env", {})))
+    env_cfg = env_config(saved["env"])
     env_cfg.episode_length_s = max(cfg.horizon_s, cfg.prior_horizon_s) + 1.0
     num_episodes = cfg.num_episodes or lib.num_clips
-    horizon = saved.get("human_goal_horizon_s", 2.0)
+    horizon = saved["human_goal_horizon_s"]
     env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed,
                       context=(schema, bps, horizon), history=prior.cfg.history)  # fmt: skip
     check_obs_layout(ckpt["obs_schema"], env.obs_schema, cfg.checkpoint, "evaluate it with its own env settings")
@@ -451,14 +443,14 @@ def evaluate(cfg: DictConfig) -> dict:
     # the prior's code accuracy on clips distillation never saw (all clips if the split held none of these)
     from chip.motion.split import is_heldout
 
-    fraction = float(saved.get("heldout_fraction", 0.0))
+    fraction = float(saved["heldout_fraction"])
     held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
     policy = SkillTokenPolicy(prior, student, schema, bps, temperature=cfg.prior_temperature)
     accuracy = prior_accuracy(env, policy, cfg.accuracy_steps, torch.tensor(held or list(range(lib.num_clips))))
     accuracy_clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
                       "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
 
-    free_cfg = env_config(upgrade_env_config(saved.get("env", {})))
+    free_cfg = env_config(saved["env"])
     # no reference to deviate from: only a failed (bad) world ends an episode; falls are measured below
     free_cfg.terminations = {k: v for k, v in free_cfg.terminations.items() if k == "bad_world"}
     free_cfg.episode_length_s = cfg.prior_horizon_s + 1.0
