@@ -26,8 +26,8 @@ def tracking_env():
     from chip.motion.library import MotionLibrary
     from chip.motion.synthetic import synthetic_clip
 
-    lib = MotionLibrary([synthetic_clip("trashcan", 2.0, name="t"), synthetic_clip("locomotion", 2.0, yaw=0.4,
-                                                                                  name="l")], "cpu", progress=False)
+    clips = [synthetic_clip("trashcan", 2.0, name="t"), synthetic_clip("locomotion", 2.0, yaw=0.4, name="l")]
+    lib = MotionLibrary(clips, "cpu", progress=False)
     schema = dataclasses.replace(context_schema(lib), bps=(8,))
     env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=2, device="cpu", seed=0,
                       context=(schema, BPS(n_points=8, seed=0), 1.0), history=2)
@@ -39,8 +39,8 @@ def task_env():
     from chip.envs.tasks.config import TaskEnvConfig
     from chip.envs.tasks.env import make_task_env
 
-    return make_task_env("navigation", TaskEnvConfig(scenes=["room_000"], pool_points=64, sim_backend="mujoco"),
-                         2, "cpu", 0)
+    cfg = TaskEnvConfig(scenes=["room_000"], pool_points=64, sim_backend="mujoco")
+    return make_task_env("navigation", cfg, 2, "cpu", 0)
 
 
 def rollout(env, prefix: str) -> dict[str, np.ndarray]:
@@ -62,7 +62,8 @@ def rollout(env, prefix: str) -> dict[str, np.ndarray]:
     return out
 
 
-def record() -> None:  # run once, before the split: python -c "import tests.test_observation_reference as t; t.record()"
+def record() -> None:
+    """Run once, before the split: ``python -c "import tests.test_observation_reference as t; t.record()"``."""
     torch.manual_seed(0)
     np.savez_compressed(FIXTURE, **rollout(tracking_env(), "tracking"), **rollout(task_env(), "task"))
 
