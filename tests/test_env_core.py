@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import pytest
 import torch
 
+from chip.envs.common_terms import bad_world, proprio
 from chip.envs.core import Env, EnvConfig
 from chip.envs.term_config import TermConfig
-from chip.envs.terms import register_terms
 from chip.envs.tracking import observations as O
 from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.env import TrackingEnv
@@ -25,9 +25,6 @@ OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox
 # ------------------------------------------------------------------ a toy task: stand at a base height
 def base_height(env, sigma: float) -> torch.Tensor:  # (N,)
     return torch.exp(-torch.square(env.command.height_error / sigma))  # a typed property of the command
-
-
-register_terms(rewards={"base_height": base_height})
 
 
 class StandCommand:
@@ -71,9 +68,10 @@ class StandCommand:
 @dataclass
 class StandEnvConfig(EnvConfig):
     episode_length_s: float = 1.0
-    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(weight=1.0, params={"sigma": 0.1})})
-    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig()})
-    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig()}})
+    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(base_height, weight=1.0,
+                                                                           params={"sigma": 0.1})})
+    terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig(bad_world)})
+    observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig(proprio)}})
 
 
 def test_toy_task_env_is_one_command_and_one_config():
@@ -93,7 +91,7 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     the sequence of plain ``proprio`` observations of the same env (a new episode: its first value 3 times)."""
     h = 3
     cfg = StandEnvConfig(episode_length_s=0.1, observations={  # 5 control steps per episode
-        "now": {"proprio": TermConfig()}, "hist": {"proprio": TermConfig(history_length=h)}})  # fmt: skip
+        "now": {"proprio": TermConfig(proprio)}, "hist": {"proprio": TermConfig(proprio, history_length=h)}})
     env = Env(cfg, StandCommand(), num_envs=2)
     assert env.obs_schema["hist"] == {"terms": ["proprio"], "size": h * 96}
     obs = env.get_observations()
@@ -111,7 +109,7 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     again = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh without a step: no push
     torch.testing.assert_close(again["hist"], torch.cat(frames[-h:], -1))
     with pytest.raises(ValueError, match=r"observations.hist.proprio.history_length: expected an integer >= 0"):
-        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(history_length=-1)}}), StandCommand(), 1)
+        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(proprio, history_length=-1)}}), StandCommand(), 1)
 
 
 def test_an_env_without_reward_terms_rewards_zero():
@@ -124,10 +122,17 @@ def test_an_env_without_reward_terms_rewards_zero():
     assert not [k for k in extras["log"] if k.startswith("Reward/")]
 
 
-def test_unknown_term_names_the_registered_ones():
-    cfg = StandEnvConfig(rewards={"base_hieght": TermConfig()})
-    with pytest.raises(KeyError, match="unknown reward term 'base_hieght'.*'base_height'"):
-        Env(cfg, StandCommand(), num_envs=1)
+def test_a_term_is_its_function_stored_as_module_function():
+    """The entry holds the function (as ``"module:function"``, what a saved config records), resolved at binding;
+    a reference that does not resolve, or none, is refused naming the entry."""
+    entry = TermConfig(base_height, params={"sigma": 0.1})
+    assert entry.func == f"{__name__}:base_height"
+    assert Env(StandEnvConfig(rewards={"h": entry}), StandCommand(), 1).reward_terms[0].func is base_height
+    for func, why in ((f"{__name__}:base_hieght", "does not resolve"), (None, "expected the term's function")):
+        with pytest.raises(ValueError, match=f"rewards.h.func=.*{why}"):
+            Env(StandEnvConfig(rewards={"h": TermConfig(func)}), StandCommand(), num_envs=1)
+    with pytest.raises(ValueError, match="define it at module level"):
+        TermConfig(lambda env: env.failed)
 
 
 # ------------------------------------------------------------------ object slots follow the clip

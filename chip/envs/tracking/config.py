@@ -1,6 +1,6 @@
 """Typed configuration of the Stage-I tracking environment (also the Hydra schema of ``env.*``).
 
-Terms are config entries ``{name: TermConfig(weight, params)}`` (``chip.envs.terms``); the defaults are the
+Terms are config entries ``{name: TermConfig(func, weight, params)}`` (``chip.envs.terms``); the defaults are the
 paper's (``RewardConfig``, ``TerminationConfig``).
 """
 
@@ -8,36 +8,43 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from chip.envs import common_terms as C
 from chip.envs.core import EnvConfig
 from chip.envs.term_config import TermConfig
+from chip.envs.tracking import terms as T
 from chip.envs.tracking.rewards import TERM_NAMES, RewardConfig
 from chip.envs.tracking.terminations import TerminationConfig
 
-# the rewards whose term is an RBF kernel of an error (parameter sigma)
-KERNEL_TERMS = ("anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel",
-                "object_pos", "object_rot")  # fmt: skip
+# the rewards whose term is an RBF kernel of an error (parameter sigma), then the penalties: the paper's order
+KERNEL_TERMS = (T.anchor_pos, T.anchor_rot, T.body_pos, T.body_rot, T.body_lin_vel, T.body_ang_vel,
+                T.object_pos, T.object_rot)
+PENALTY_TERMS = (C.action_rate, C.joint_limit, C.undesired_contacts)
 
 
 def reward_terms(r: RewardConfig) -> dict[str, TermConfig]:
-    """The Stage-I reward entries of the paper's table, in its order (``TERM_NAMES``)."""
-    params = {k: {"sigma": getattr(r, f"sigma_{k}")} for k in KERNEL_TERMS}
+    """The Stage-I reward entries of the paper's table, in its order (``TERM_NAMES``), each named as its term."""
+    params = {f.__name__: {"sigma": getattr(r, f"sigma_{f.__name__}")} for f in KERNEL_TERMS}
     params["undesired_contacts"] = {"threshold": r.contact_threshold}
-    return {k: TermConfig(weight=getattr(r, f"w_{k}"), params=params.get(k, {})) for k in TERM_NAMES}
+    terms = {f.__name__: f for f in KERNEL_TERMS + PENALTY_TERMS}
+    return {k: TermConfig(terms[k], weight=getattr(r, f"w_{k}"), params=params.get(k, {})) for k in TERM_NAMES}
 
 
 def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
     """The Stage-I termination entries (``threshold <= 0`` disables one)."""
     return {
-        "anchor_height": TermConfig(params={"threshold": t.anchor_height}),
-        "body_position": TermConfig(params={"threshold": t.body_position}),
-        "object_position": TermConfig(params={"threshold": t.object_position, "when": t.object_position_when}),
-        "bad_world": TermConfig(),
+        "anchor_height": TermConfig(T.anchor_height, params={"threshold": t.anchor_height}),
+        "body_position": TermConfig(T.body_position, params={"threshold": t.body_position}),
+        "object_position": TermConfig(T.object_position,
+                                      params={"threshold": t.object_position, "when": t.object_position_when}),
+        "bad_world": TermConfig(C.bad_world),
     }
 
 
 def observation_groups() -> dict[str, dict[str, TermConfig]]:
-    """Stage-I observation groups, one term each (layout in ``chip.envs.tracking.observations``)."""
-    return {g: {g: TermConfig()} for g in ("proprio", "reference", "object", "privileged")}
+    """Stage-I observation groups (layout in ``chip.envs.tracking.observations``): s^prop and the reference as
+    their parts, each a term of its own name; the object slots and the critic's state one term each."""
+    return {"proprio": C.proprio_terms(), "reference": {f.__name__: TermConfig(f) for f in T.REFERENCE_PARTS},
+            "object": {"object": TermConfig(T.object_)}, "privileged": {"privileged": TermConfig(T.privileged)}}
 
 
 @dataclass
