@@ -63,7 +63,7 @@ def rollout(env, prefix: str) -> dict[str, np.ndarray]:
 
 
 def record() -> None:
-    """Run once, before the split: ``python -c "import tests.test_observation_reference as t; t.record()"``."""
+    """Run once, before the split: ``python -c "import tests.test_observation_reference as t; t.record()"``"""
     torch.manual_seed(0)
     np.savez_compressed(FIXTURE, **rollout(tracking_env(), "tracking"), **rollout(task_env(), "task"))
 

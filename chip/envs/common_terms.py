@@ -31,8 +31,10 @@ def joint_limit(env) -> torch.Tensor:
 
 
 def undesired_contacts(env, threshold: float = 1.0) -> torch.Tensor:
-    """P_contact: undesired bodies whose contact force (summed over the C categories, (N, L)) exceeds ``threshold`` N."""
-    return R.undesired_contact_penalty(env.sim.contact_forces.sum(-1), env.undesired_contact_bodies, threshold)
+    """P_contact: undesired bodies whose contact force (summed over the C categories, (N, L)) exceeds
+    ``threshold`` N."""
+    force = env.sim.contact_forces.sum(-1)  # (N, L)
+    return R.undesired_contact_penalty(force, env.undesired_contact_bodies, threshold)
 
 
 # ------------------------------------------------------------------ terminations (each (N,) bool)

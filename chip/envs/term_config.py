@@ -16,7 +16,7 @@ def func_ref(func: Callable) -> str:
     """``"module:qualname"`` of a module-level function (a lambda or local function has none)."""
     ref = f"{func.__module__}:{func.__qualname__}"
     if "<" in ref:
-        raise ValueError(f"term function {ref}: define it at module level, so that a saved config can name it")
+        raise ValueError(f"term function {ref}: define it at module level (a saved config names it)")
     return ref
 
 
@@ -27,7 +27,7 @@ class TermConfig:
     func: str | None = None  # "module:function", or the function itself (stored as its reference)
     weight: float = 1.0  # rewards only: contribution Δt · weight · term
     params: dict[str, Any] = field(default_factory=dict)
-    history_length: int = 0  # observations only: H > 0 = the last H values, oldest first, flattened (H · size)
+    history_length: int = 0  # observations only: H > 0 = the last H values, oldest first, flattened (H·size)
     noise: float = 0.0  # observations only: n > 0 adds U(-n, n) to each value (before the history)
 
     def __post_init__(self) -> None:

@@ -81,16 +81,16 @@ def bind_terminations(cfg: dict[str, TermConfig]) -> list[BoundTerm]:
 
 @dataclass
 class ObservationGroup:
-    """Named observation terms concatenated in order; each term's width (``sizes``) is read from its first value."""
+    """Named observation terms concatenated in order; each term's width (``sizes``): from its first value."""
 
     name: str
     terms: list[BoundTerm]
-    sizes: list[int] | None = None  # per term (H times the term's width with a history); set by the first call
+    sizes: list[int] | None = None  # per term (H × its width with a history); set by the first call
 
     @property
     def size(self) -> int:
         if self.sizes is None:
-            raise RuntimeError(f"observation group {self.name!r}: its width is known after the env's first refresh")
+            raise RuntimeError(f"observation group {self.name!r}: its width is known after the first refresh")
         return sum(self.sizes)
 
     def __call__(self, env) -> torch.Tensor:
@@ -101,8 +101,8 @@ class ObservationGroup:
 
 
 def bind_observations(cfg: dict[str, dict[str, TermConfig]]) -> dict[str, ObservationGroup]:
-    """Observation groups ``{group: {term: TermConfig}}``; a term with ``history_length`` H > 0 gives its last H
-    values (``chip.envs.history.FrameHistory``), H times its width."""
+    """Observation groups ``{group: {term: TermConfig}}``; a term with ``history_length`` H > 0 gives its
+    last H values (``chip.envs.history.FrameHistory``), H times its width."""
     groups = {}
     for group, terms in cfg.items():
         if not terms:
@@ -126,7 +126,7 @@ def obs_schema(groups: dict[str, ObservationGroup]) -> dict[str, dict]:
 
 
 def weighted_sum(terms: list[BoundTerm], values: list[torch.Tensor], dt: float, zeros: torch.Tensor):
-    """r = Σ_k Δt w_k term_k (N,) and each contribution Δt w_k term_k (N,), keyed by term name; ``zeros`` (N,) is
-    the reward of an env without reward terms."""
+    """r = Σ_k Δt w_k term_k (N,) and each contribution Δt w_k term_k (N,), keyed by term name; ``zeros``
+    (N,) is the reward of an env without reward terms."""
     contrib = {t.name: (dt * t.weight) * v for t, v in zip(terms, values)}
     return (torch.stack(list(contrib.values()), dim=0).sum(0) if contrib else zeros), contrib

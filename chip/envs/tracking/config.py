@@ -1,7 +1,7 @@
 """Typed configuration of the Stage-I tracking environment (also the Hydra schema of ``env.*``).
 
-Terms are config entries ``{name: TermConfig(func, weight, params)}`` (``chip.envs.terms``); the defaults are the
-paper's (``RewardConfig``, ``TerminationConfig``).
+Terms are config entries ``{name: TermConfig(func, weight, params)}`` (``chip.envs.terms``); the defaults
+are the paper's (``RewardConfig``, ``TerminationConfig``).
 """
 
 from __future__ import annotations
@@ -22,11 +22,12 @@ PENALTY_TERMS = (C.action_rate, C.joint_limit, C.undesired_contacts)
 
 
 def reward_terms(r: RewardConfig) -> dict[str, TermConfig]:
-    """The Stage-I reward entries of the paper's table, in its order (``TERM_NAMES``), each named as its term."""
+    """The Stage-I reward entries of the paper's table in its order (``TERM_NAMES``), named as their terms."""
     params = {f.__name__: {"sigma": getattr(r, f"sigma_{f.__name__}")} for f in KERNEL_TERMS}
     params["undesired_contacts"] = {"threshold": r.contact_threshold}
     terms = {f.__name__: f for f in KERNEL_TERMS + PENALTY_TERMS}
-    return {k: TermConfig(terms[k], weight=getattr(r, f"w_{k}"), params=params.get(k, {})) for k in TERM_NAMES}
+    return {k: TermConfig(terms[k], weight=getattr(r, f"w_{k}"), params=params.get(k, {}))
+            for k in TERM_NAMES}
 
 
 def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
@@ -34,8 +35,8 @@ def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
     return {
         "anchor_height": TermConfig(T.anchor_height, params={"threshold": t.anchor_height}),
         "body_position": TermConfig(T.body_position, params={"threshold": t.body_position}),
-        "object_position": TermConfig(T.object_position,
-                                      params={"threshold": t.object_position, "when": t.object_position_when}),
+        "object_position": TermConfig(T.object_position, params={"threshold": t.object_position,
+                                                                 "when": t.object_position_when}),
         "bad_world": TermConfig(C.bad_world),
     }
 
@@ -44,7 +45,8 @@ def observation_groups() -> dict[str, dict[str, TermConfig]]:
     """Stage-I observation groups (layout in ``chip.envs.tracking.observations``): s^prop and the reference as
     their parts, each a term of its own name; the object slots and the critic's state one term each."""
     return {"proprio": C.proprio_terms(), "reference": {f.__name__: TermConfig(f) for f in T.REFERENCE_PARTS},
-            "object": {"object": TermConfig(T.object_)}, "privileged": {"privileged": TermConfig(T.privileged)}}
+            "object": {"object": TermConfig(T.object_)},
+            "privileged": {"privileged": TermConfig(T.privileged)}}
 
 
 @dataclass

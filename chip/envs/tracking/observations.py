@@ -5,8 +5,9 @@ the reference relative to the current humanoid state, independent of the world h
 (first two rotation-matrix columns). Shapes: N envs, B = 14 tracked bodies, K = object slots in the
 observation (fixed per config so every expert shares one o^E layout), J = 29 joints, L = 30 robot bodies.
 
-Groups (dims for B = 14, J = 29, K = 1, L = 30); ``proprio`` and ``reference`` are configured as their parts
-(``chip.envs.common_terms.PROPRIO_PARTS``, ``chip.envs.tracking.terms.REFERENCE_PARTS``; docs/observations.md):
+Groups (dims for B = 14, J = 29, K = 1, L = 30); ``proprio`` and ``reference`` are configured as their
+parts (``chip.envs.common_terms.PROPRIO_PARTS``, ``chip.envs.tracking.terms.REFERENCE_PARTS``;
+docs/observations.md):
     proprio    (N, 96)  gravity in base (3), base lin vel in base (3), base ang vel in base (3),
                         joint pos − default (J), joint vel (J), last action (J)
     reference  (N, 239) next reference frame: body pos (B·3), body rot6 (B·6), body lin vel (B·3), body ang vel
