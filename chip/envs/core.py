@@ -1,8 +1,8 @@
 """The env core: N G1 worlds, PD actions, resets, done/time-out bookkeeping, CUDA graphs and logging.
 
 What the policy is asked to do comes from a *command* (``chip.envs.commands``): the reference motion for
-tracking (``MotionCommand``), a task goal later. Rewards, terminations and observations are registered terms
-(``chip.envs.terms``) bound to the config entries ``cfg.rewards``, ``cfg.terminations``, ``cfg.observations``.
+tracking (``MotionCommand``), a task goal later. Rewards, terminations and observations are terms: the config
+entries ``cfg.rewards``, ``cfg.terminations``, ``cfg.observations`` hold their functions (``chip.envs.terms``).
 A task env is ``Env(cfg, command)``; nothing subclasses another env's internals.
 
 Step contract (``Env.step(actions)``, one control step):
