@@ -247,9 +247,9 @@ def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(
 
 
 def test_eval_task_cfg_is_defaults_then_the_checkpoint_then_the_command_line(stage2_checkpoint, tmp_path):
-    """``eval.py task=T checkpoint=…``: the task's defaults < the checkpoint's saved ``task_cfg`` < ``task_cfg.x=``
-    (the task's node holds only what is set, so its defaults never override the checkpoint); an unknown
-    ``task_cfg`` field is refused by the composition (the node has the typed config's fields)."""
+    """``eval.py task=T checkpoint=…``: the task's defaults < the checkpoint's saved ``task_cfg`` <
+    ``task_cfg.x=`` (the task's node holds only what is set, so its defaults never override the checkpoint);
+    an unknown ``task_cfg`` field is refused by the composition (the node has the typed config's fields)."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import ConfigCompositionException
 
@@ -267,9 +267,10 @@ def test_eval_task_cfg_is_defaults_then_the_checkpoint_then_the_command_line(sta
         ckpt = run_dir / "model_0.pt"
         lengths = []
         for extra in ([], ["task_cfg.episode_length_s=0.1"]):
-            cfg = compose(config_name="eval_stage3", overrides=[*base, f"checkpoint={ckpt}", *extra,
-                                                                 f"output={tmp_path / f'e{len(lengths)}.json'}"])
+            out = tmp_path / f"e{len(lengths)}.json"
+            overrides = [*base, f"checkpoint={ckpt}", *extra, f"output={out}"]
+            cfg = compose(config_name="eval_stage3", overrides=overrides)
             lengths.append(run(cfg, "eval")["episode_length_s"])
         with pytest.raises(ConfigCompositionException, match="task_cfg.nope"):
             compose(config_name="eval_stage3", overrides=[*base, "task_cfg.nope=1"])
-    assert lengths == [0.2, 0.1]  # the checkpoint's over the default 10 s; the command line's over the checkpoint's
+    assert lengths == [0.2, 0.1]  # the checkpoint's over the default (10 s), the command line's over both

@@ -73,7 +73,7 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
         cfg = compose(config_name="eval_stage3", overrides=[f"hydra.searchpath=[file://{FIXTURES}]", "stage=3",
                       "task=keep_away", f"prior_checkpoint={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
                       "scenes=[room_000]", f"output={out}"])  # fmt: skip
-    assert cfg.task == "keep_away" and OmegaConf.get_type(cfg.task_cfg) is KeepAwayConfig  # its node, by its yaml
+    assert cfg.task == "keep_away" and OmegaConf.get_type(cfg.task_cfg) is KeepAwayConfig  # its yaml's node
     report = run(cfg, "eval")
     assert report["task"] == "keep_away" and report["episode_length_s"] == 0.1
     assert report["summary"]["episodes"] == 2 and all(e["steps"] == 5 for e in report["episodes"])  # 0.1 s / 0.02 s
@@ -86,8 +86,8 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
 
 @pytest.mark.parametrize("task", ["navigation", "relocation", "compositional"])
 def test_each_builtin_task_yaml_only_selects_its_typed_config(task):
-    """configs/task/<task>.yaml selects the task's node and states no value: the composed ``task_cfg`` has the typed
-    config's type and fields, all unset, and yields the dataclass defaults (one place for each default)."""
+    """configs/task/<task>.yaml selects the task's node and states no value: the composed ``task_cfg`` has the
+    typed config's type and fields, all unset, and yields the dataclass defaults (one place for a default)."""
     import yaml
     from hydra import compose, initialize_config_dir
 
@@ -95,8 +95,8 @@ def test_each_builtin_task_yaml_only_selects_its_typed_config(task):
     from chip.stages.stage3 import typed_task_config
     from chip.stages.stage3_config import register_stage3_configs
 
-    assert yaml.safe_load((CONFIGS_DIR / "task" / f"{task}.yaml").read_text()) == {"defaults": [{"/task_cfg": task}],
-                                                                                  "task": task}  # fmt: skip
+    doc = yaml.safe_load((CONFIGS_DIR / "task" / f"{task}.yaml").read_text())
+    assert doc == {"defaults": [{"/task_cfg": task}], "task": task}
     register_stage3_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         node = compose(config_name="train_stage3", overrides=["stage=3", f"task={task}"]).task_cfg

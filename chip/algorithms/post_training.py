@@ -175,7 +175,8 @@ class PostTraining:
         empty rollout storage."""
         self.trained, self.critic = trained, critic
         params = list(trained.parameters()) + list(critic.parameters())
-        self.optimizer = torch.optim.AdamW(params, lr=self.cfg.learning_rate, weight_decay=self.cfg.weight_decay)
+        c = self.cfg
+        self.optimizer = torch.optim.AdamW(params, lr=c.learning_rate, weight_decay=c.weight_decay)
         self.storage: Rollout | None = None
         self._step: dict = {}
 
@@ -263,8 +264,8 @@ class PostTraining:
 
     def ppo_loss(self, logp, old_log_prob, advantages, critic_obs, old_values, returns,
                  entropy) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
-        """The clipped surrogate + the (clipped) value loss − the entropy bonus of one mini-batch (``logp``: log
-        π(sample) (B,)) and its parts (detached)."""
+        """The clipped surrogate + the (clipped) value loss − the entropy bonus of one mini-batch
+        (``logp``: log π(sample) (B,)) and its parts (detached)."""
         c = self.cfg
         ratio = torch.exp(logp - old_log_prob)
         surrogate = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - c.clip_param, 1 + c.clip_param)).mean()

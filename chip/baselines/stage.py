@@ -52,7 +52,8 @@ def train(cfg: DictConfig) -> Path:
     task_cfg = task_cfg_record(typed_task_config(cfg.task, cfg.get("task_cfg")))
     run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg}  # every field, not ???
     prefix = f"baseline:{cfg.method}"  # no resume (docs/baselines.md): every run starts from scratch
-    loop = RunLoop(prefix, choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task), run_config, None, None)
+    run_dir = choose_run_dir(cfg.run_dir, None, "baseline", cfg.method, cfg.task)
+    loop = RunLoop(prefix, run_dir, run_config, None, None)
     build = train_tokenhsi if cfg.method == "tokenhsi" else train_maskedmimic
     path = build(cfg, device, loop, run_config)
     print(f"[{prefix}] done; checkpoint {path}")
@@ -92,7 +93,8 @@ def train_tokenhsi(cfg, device: str, loop: RunLoop, run_config: dict) -> Path:
     valid = torch.zeros(horizon, env.num_envs, dtype=torch.bool, device=device)
     state = {"obs": env.get_observations(), "ep_return": torch.zeros(env.num_envs, device=device)}
     print(f"[baseline:tokenhsi] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} "
-          f"context={list(schema.names)} amp_clips={lib.num_clips} window={w} run_dir={loop.run_dir}")  # fmt: skip
+          f"context={list(schema.names)} amp_clips={lib.num_clips} window={w} "
+          f"run_dir={loop.run_dir}")  # fmt: skip
 
     def collect(it: int) -> dict[str, float]:
         logs, obs, ep_return = {}, state["obs"], state["ep_return"]
@@ -133,8 +135,9 @@ def train_tokenhsi(cfg, device: str, loop: RunLoop, run_config: dict) -> Path:
                       "obs_schema": env.obs_schema, "task": cfg.task, "method": "tokenhsi"}  # fmt: skip
         return save_checkpoint(path, state_dict, run_config, KINDS["tokenhsi"], it)
 
+    keys = ("episode_return", "style_reward", "surrogate", "value", "disc_accuracy", "env_steps_per_s")
     return loop.learn(cfg.max_iterations, cfg.save_interval, horizon * env.num_envs, collect, update, save,
-                      keys=("episode_return", "style_reward", "surrogate", "value", "disc_accuracy", "env_steps_per_s"))
+                      keys=keys)
 
 
 # ------------------------------------------------------------------------------------------- MaskedMimic-style
@@ -180,7 +183,8 @@ def train_maskedmimic(cfg, device: str, loop: RunLoop, run_config: dict) -> Path
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     state = {"obs": obs}
     print(f"[baseline:maskedmimic] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} "
-          f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} run_dir={loop.run_dir}")
+          f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} "
+          f"run_dir={loop.run_dir}")
 
     def collect(it: int) -> dict[str, float]:
         obs, beta = state["obs"], teacher_forcing_probability(it, mcfg)
@@ -283,7 +287,8 @@ def evaluate(cfg: DictConfig) -> dict:
     device = training_device(cfg.device)
     ckpt = load_checkpoint(repo_path(cfg.checkpoint), KINDS[method], map_location=device)
     policy, schema, bps, history = load_policy(ckpt, method, device, str(cfg.checkpoint))
-    env_node, task_node = saved_task_nodes(ckpt["config"] if method == "tokenhsi" else None, ckpt["task"], cfg.task)
+    saved = ckpt["config"] if method == "tokenhsi" else None
+    env_node, task_node = saved_task_nodes(saved, ckpt["task"], cfg.task)
     task_cfg = eval_task_config(cfg, task_node)  # maskedmimic: the task's defaults
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes, env_cfg.text = cfg.split, list(cfg.scenes) if cfg.scenes else None, False
@@ -292,13 +297,14 @@ def evaluate(cfg: DictConfig) -> dict:
     out_dir = repo_path(cfg.checkpoint).resolve().parent
     json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_{method}_{cfg.task}_{cfg.split}.json")
     label = f"{LABELS[method]} ({'trained on ' + ckpt['task'] if method == 'tokenhsi' else 'zero-shot'})"
-    run = evaluate_rooms(cfg, env_cfg, device, lambda n: make_task_env(cfg.task, env_cfg, n, device, cfg.seed,
-                                                                       task_cfg, (schema, bps, None), history),
-                         policy, f"{label} on {cfg.task}", "baseline", format_duration, video_path,
-                         goal_video(cfg))  # fmt: skip
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": run.protocol, "label": label,
-              "method": method, "checkpoint": str(cfg.checkpoint), "trained_task": ckpt["task"], "device": device,
-              "seed": int(cfg.seed), "command": "python scripts/eval.py " + " ".join(sys.argv[1:]),
+    make_env = lambda n: make_task_env(cfg.task, env_cfg, n, device, cfg.seed, task_cfg,  # noqa: E731
+                                       (schema, bps, None), history)  # fmt: skip
+    run = evaluate_rooms(cfg, env_cfg, device, make_env, policy, f"{label} on {cfg.task}", "baseline",
+                         format_duration, video_path, goal_video(cfg))
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": run.protocol,
+              "label": label, "method": method, "checkpoint": str(cfg.checkpoint),
+              "trained_task": ckpt["task"], "device": device, "seed": int(cfg.seed),
+              "command": "python scripts/eval.py " + " ".join(sys.argv[1:]),
               "episode_length_s": run.env.cfg.episode_length_s, "deterministic": True, **run.report}
     write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "baseline")
     return report

@@ -2,9 +2,9 @@
 
 ``rollouts`` runs one episode per requested room, ``env.num_envs`` at a time; success and Dist are the task's own
 (``env.command.outcome``), Coll. the fraction of frames with a non-foot body pushing furniture, Fail. a fall.
-``summarize`` averages them; ``markdown_table`` is one row in the task's Table-1 column group. ``evaluate_rooms``
-is the evaluation of Stage III and of the baselines (protocol, rollouts, video, summaries); ``write_report`` their
-report files.
+``summarize`` averages them; ``markdown_table`` is one row in the task's Table-1 column group.
+``evaluate_rooms`` is the evaluation of Stage III and of the baselines (protocol, rollouts, video, summaries);
+``write_report`` their report files.
 """
 
 from __future__ import annotations
@@ -111,12 +111,12 @@ class TaskEval:
         return self.report["summary"]
 
 
-def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object], policy, what: str, prefix: str,
-                   duration: Callable[[float], str], video_path: Path | None = None,
+def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object], policy, what: str,
+                   prefix: str, duration: Callable[[float], str], video_path: Path | None = None,
                    make_video: Callable[[object], object] | None = None) -> TaskEval:  # fmt: skip
     """The evaluation of ``policy`` in the rooms of ``env_cfg`` (``cfg``: the eval config's ``split``,
-    ``num_episodes``, ``full_protocol``, ``num_envs``, ``seed``): the protocol (said), ``make_env(num_envs)``, one
-    line per wave with its ETA (``duration`` formats it), ``make_video(env)`` saved to ``video_path``."""
+    ``num_episodes``, ``full_protocol``, ``num_envs``, ``seed``): the protocol (said), ``make_env(num_envs)``,
+    one line per wave with its ETA (``duration`` formats it), ``make_video(env)`` saved to ``video_path``."""
     rooms = len(env_cfg.scenes) if env_cfg.scenes else (40 if cfg.split == "train" else 10)
     num, protocol = eval_protocol(cfg.num_episodes, rooms, device, bool(cfg.get("full_protocol", False)))
     print(f"[{prefix}] eval {what} ({cfg.split}, {rooms} rooms): {protocol}", flush=True)
@@ -127,15 +127,15 @@ def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object],
 
     def progress(wave: int, waves: int, done: int) -> None:
         per_wave = (time.time() - t0) / wave
-        print(f"[{prefix}] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · {per_wave:.1f} s/wave · "
-              f"ETA {duration(per_wave * (waves - wave))}", flush=True)
+        print(f"[{prefix}] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · "
+              f"{per_wave:.1f} s/wave · ETA {duration(per_wave * (waves - wave))}", flush=True)
 
     rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
     per_scene: dict[str, list[dict]] = {}
     for r in rows:
         per_scene.setdefault(r["scene"], []).append(r)
-    report = {"summary": summarize(rows), "per_scene": {s: summarize(v) for s, v in sorted(per_scene.items())},
-              "episodes": rows}
+    scenes_summary = {s: summarize(v) for s, v in sorted(per_scene.items())}
+    report = {"summary": summarize(rows), "per_scene": scenes_summary, "episodes": rows}
     if video is not None:
         saved = video.save(video_path, fps=1.0 / env.dt)
         report["video"] = str(saved) if saved else None
@@ -147,7 +147,8 @@ def write_report(report: dict, json_path: Path, md_path: Path, marker: str, task
     """The JSON report and its markdown table (first line ``marker``), then the figures in one line."""
     s, task, split = report["summary"], report["task"], report["split"]
     atomic_write_text(json_path, json.dumps(report, indent=1))
-    atomic_write_text(md_path, f"{marker}\n{task}, split={split}, {s['episodes']} episodes "
-                      f"({report['protocol']}), device={report['device']}\n\n" + markdown_table(task_cfg, s, label))
+    head = f"{marker}\n{task}, split={split}, {s['episodes']} episodes ({report['protocol']}), "
+    head += f"device={report['device']}"
+    atomic_write_text(md_path, f"{head}\n\n" + markdown_table(task_cfg, s, label))
     print(f"[{prefix}] {task} ({split}): Succ {s['succ_pct']:.1f}% Dist {s['dist_m']:.2f} m "
           f"Coll {s['coll']:.3f} Fail {s['fail_pct']:.1f}%; written to {json_path} and {md_path}")

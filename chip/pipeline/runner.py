@@ -269,7 +269,7 @@ class Stage1Step:
 
     def eval_report(self, cmd: list[str], path: Path, what: str) -> dict | None:
         """Run the eval command ``cmd`` (within ``eval_reserve_s``, its output in the step's log) that writes
-        ``path``; the report with its ``_eval_seconds`` and ``_command``, or None (said) when none was written."""
+        ``path``; the report with its ``_eval_seconds`` and ``_command``, or None (said) without one."""
         c = self.cfg
         path.unlink(missing_ok=True)
         t0 = time.time()
@@ -551,10 +551,11 @@ class BaselineStep(PartsStep):
             return None
         got = {}
         for task in self.spec.tasks:
-            report = self.eval_report(self.eval_command(model, task), self.eval_paths[task], f"evaluation on {task}")
+            path = self.eval_paths[task]
+            report = self.eval_report(self.eval_command(model, task), path, f"evaluation on {task}")
             if report is None:
                 continue
-            self.eval_paths[task].write_text(json.dumps(report, indent=1))  # what unpack installs and the tables read
+            path.write_text(json.dumps(report, indent=1))  # what unpack installs and the tables read
             say(c, f"{key}: eval on {task}: {self.describe(stage3_figures(report))} ({report['_eval_seconds']:.0f} s)")
             got[task] = report
         return got or None

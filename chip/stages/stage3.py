@@ -144,8 +144,8 @@ def task_prompts(env_cfg: TaskEnvConfig, schema) -> torch.Tensor | None:
 
 
 def typed_task_config(task: str, overrides) -> TaskConfig:
-    """The task's typed config with the ``task_cfg`` overrides (unset ``???`` fields: the defaults); a bad field
-    is one ``ConfigError`` line."""
+    """The task's typed config with the ``task_cfg`` overrides (unset ``???`` fields: the defaults); a bad
+    field is one ``ConfigError`` line."""
     try:
         return task_config(task, OmegaConf.to_container(overrides) if isinstance(overrides, DictConfig) else overrides)
     except ValueError as e:
@@ -153,7 +153,7 @@ def typed_task_config(task: str, overrides) -> TaskConfig:
 
 
 def task_cfg_record(task_cfg: TaskConfig) -> dict:
-    """The run config's ``task_cfg``: every field of the typed config (what an eval of the checkpoint reads)."""
+    """The run config's ``task_cfg``: every field of the typed config (what an eval of the run reads)."""
     return OmegaConf.to_container(OmegaConf.structured(task_cfg))
 
 
@@ -337,17 +337,20 @@ def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | No
 
 
 def evaluated_policy(cfg: DictConfig, device: str) -> tuple[dict, SkillTokenPolicy, str]:
-    """(checkpoint, policy, label) of ``checkpoint=`` (π_φ) or, without one, ``prior_checkpoint=`` (the prior)."""
-    path = cfg.checkpoint or cfg.prior_checkpoint
-    ckpt = load_checkpoint(repo_path(path), CHECKPOINT_KIND if cfg.checkpoint else STAGE2_KIND, map_location=device)
+    """(checkpoint, policy, label) of ``checkpoint=`` (π_φ) or, without one, ``prior_checkpoint=`` (the
+    prior); the modalities Stage II never trained are masked."""
+    path, kind = (cfg.checkpoint, CHECKPOINT_KIND) if cfg.checkpoint else (cfg.prior_checkpoint, STAGE2_KIND)
+    ckpt = load_checkpoint(repo_path(path), kind, map_location=device)
     policy = SkillTokenPolicy.from_state(ckpt, device, str(path), temperature=cfg.temperature,
-                                         guidance_weight=float(cfg.get("guidance_weight", 0.0)))  # untrained: masked
-    return ckpt, policy, f"CHIP (post-trained on {ckpt['task']})" if cfg.checkpoint else "Pretrained prior only"
+                                         guidance_weight=float(cfg.get("guidance_weight", 0.0)))  # fmt: skip
+    label = f"CHIP (post-trained on {ckpt['task']})" if cfg.checkpoint else "Pretrained prior only"
+    return ckpt, policy, label
 
 
 def saved_task_nodes(saved: dict | None, trained_task: str | None, task: str) -> tuple[dict, dict]:
-    """(env node, task_cfg node) of a checkpoint's run config ``saved`` (None: the task's defaults): its env, and
-    its task_cfg where it was trained on ``task``; another task's episode length, rewards and terminations."""
+    """(env node, task_cfg node) of a checkpoint's run config ``saved`` (None: the task's defaults): its
+    env, and its task_cfg where it was trained on ``task``; else ``task``'s episode length, rewards and
+    terminations."""
     if saved is None:
         return {}, {}
     env_node = dict(saved.get("env", {}))
@@ -358,12 +361,12 @@ def saved_task_nodes(saved: dict | None, trained_task: str | None, task: str) ->
 
 
 def eval_task_config(cfg: DictConfig, saved_task_cfg: dict) -> TaskConfig:
-    """The evaluated task's typed config: its defaults < the checkpoint's ``saved_task_cfg`` < ``task_cfg.x=``."""
+    """The evaluated task's typed config: defaults < the checkpoint's ``saved_task_cfg`` < ``task_cfg.x=``."""
     return typed_task_config(cfg.task, OmegaConf.merge(saved_task_cfg, cfg.get("task_cfg") or {}))
 
 
 def eval_text(cfg: DictConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy, prompts):
-    """``env_cfg.text`` (with ``checkpoint=`` and ``text=null``: as trained) and the prompts it needs (or None)."""
+    """``env_cfg.text`` (with ``checkpoint=`` and ``text=null``: as trained) and its prompts (or None)."""
     if cfg.checkpoint and cfg.text is None:
         env_cfg.text = prompts is not None and task_class(cfg.task).uses_objects
     else:
@@ -374,9 +377,12 @@ def eval_text(cfg: DictConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy,
 
 
 def eval_outputs(cfg: DictConfig, default: Path) -> tuple[Path, Path, Path | None]:
-    """(JSON, markdown, video or None) paths of an eval, refused before the rollout (``refuse_foreign_outputs``)."""
+    """(JSON, markdown, video or None) paths of an eval, refused before the rollout
+    (``refuse_foreign_outputs``)."""
     json_path, md_path = report_paths(cfg.output, default)
-    video_path = (Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")) if cfg.video else None
+    video_path = None
+    if cfg.video:
+        video_path = Path(cfg.video_path) if cfg.video_path else json_path.with_suffix(".mp4")
     refuse_foreign_outputs(json_path, md_path, video_path)  # before minutes of rollout, never after
     return json_path, md_path, video_path
 
@@ -396,9 +402,10 @@ def evaluate(cfg: DictConfig) -> dict:
     task_class(cfg.task)  # an unknown task: one line naming the registered ones
     device = training_device(cfg.device)
     ckpt, policy, label = evaluated_policy(cfg, device)
-    env_node, task_node = saved_task_nodes(ckpt["config"] if cfg.checkpoint else None, ckpt.get("task"), cfg.task)
+    saved = ckpt["config"] if cfg.checkpoint else None
+    env_node, task_node = saved_task_nodes(saved, ckpt.get("task"), cfg.task)
     task_cfg, source = eval_task_config(cfg, task_node), str(cfg.checkpoint or cfg.prior_checkpoint)
-    check_modalities(ckpt, policy.schema, task_cfg, source)  # the same masking as ``policy.masked``, said in one line
+    check_modalities(ckpt, policy.schema, task_cfg, source)  # ``policy.masked``, said in one line
     env_cfg = env_config(env_node)
     env_cfg.split, env_cfg.scenes = cfg.split, list(cfg.scenes) if cfg.scenes else None
     unseen = unseen_objects(cfg.task, env_cfg.objects, ckpt, source)  # eval measures them: said, reported
@@ -407,14 +414,15 @@ def evaluate(cfg: DictConfig) -> dict:
     prompts = eval_text(cfg, env_cfg, policy, ckpt.get("prompts") if cfg.checkpoint else None)
     out_dir = Path(source).resolve().parent
     json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json")
-    run = evaluate_rooms(cfg, env_cfg, device, lambda n: build_env(cfg.task, task_cfg, env_cfg, policy, prompts, n,
-                                                                   device, cfg.seed),
-                         policy, cfg.task, "stage3", format_duration, video_path, goal_video(cfg))  # fmt: skip
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed, "protocol": run.protocol,
-              "label": label, "checkpoint": cfg.checkpoint, "prior_checkpoint": cfg.prior_checkpoint,
-              "device": device, "temperature": cfg.temperature, "guidance_weight": policy.guidance_weight,
-              "episode_length_s": run.env.cfg.episode_length_s, "masked_modalities": list(policy.masked),
-              "unseen_objects": unseen, **run.report}
+    make_env = lambda n: build_env(cfg.task, task_cfg, env_cfg, policy, prompts, n, device,  # noqa: E731
+                                   cfg.seed)  # fmt: skip
+    run = evaluate_rooms(cfg, env_cfg, device, make_env, policy, cfg.task, "stage3", format_duration,
+                         video_path, goal_video(cfg))
+    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed,
+              "protocol": run.protocol, "label": label, "checkpoint": cfg.checkpoint,
+              "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
+              "guidance_weight": policy.guidance_weight, "episode_length_s": run.env.cfg.episode_length_s,
+              "masked_modalities": list(policy.masked), "unseen_objects": unseen, **run.report}
     write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "stage3")
     return report
 

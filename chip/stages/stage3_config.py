@@ -21,8 +21,9 @@ class Stage3Config:
 
     stage: int = 3
     task: str = "navigation"  # a registered task (chip.envs.tasks.registry), chosen by the Hydra group configs/task/
-    task_cfg: dict = field(default_factory=dict)  # overrides of the task's typed config (task_cfg.hold_s=2.0);
-    # its node (configs/task/<task>.yaml selects it) has the config's fields, unset (???) = the dataclass defaults
+    # overrides of the task's typed config (task_cfg.hold_s=2.0); its node (configs/task/<task>.yaml
+    # selects it) has the config's fields, unset (???) = the dataclass defaults
+    task_cfg: dict = field(default_factory=dict)
     prior_checkpoint: str | None = None  # the Stage-II model_*.pt (train.py stage=2): prior, decoder, codebook
     num_envs: int = 0  # 0 = auto: 4096 on CUDA, 64 on the CPU (as Stages I and II); num_envs=N always wins
     max_iterations: int = 1000  # iterations of this invocation (also after resume)
@@ -44,7 +45,7 @@ class Stage3EvalConfig:
 
     stage: int = 3
     task: str = "compositional"  # a registered task, chosen by the Hydra group configs/task/
-    task_cfg: dict = field(default_factory=dict)  # overrides: defaults < the checkpoint's task_cfg < task_cfg.x=
+    task_cfg: dict = field(default_factory=dict)  # defaults < the checkpoint's task_cfg < these overrides
     checkpoint: str | None = None
     prior_checkpoint: str | None = None  # a Stage-II model_*.pt (without checkpoint=)
     split: str = "train"  # train = in-distribution rooms, heldout = the 10 held-out rooms

@@ -61,7 +61,7 @@ def register_task(name: str, config_cls: type[TaskConfig]):
 
 
 def task_config_node(config_cls: type[TaskConfig]):
-    """The ``task_cfg`` node of a task: its config's fields and types (``task_cfg.x=`` is checked by Hydra) with
+    """The ``task_cfg`` node of a task: its config's fields and types (Hydra checks ``task_cfg.x=``) with
     every value unset (``???``), so that it holds only what is set: the defaults stay the dataclass's and a
     checkpoint's saved ``task_cfg`` is not overridden by them (``task_config`` merges only what is set)."""
     from omegaconf import MISSING, OmegaConf
