@@ -92,7 +92,7 @@ def test_finite_teacher_weights_are_checked(tmp_path):
 
 
 def test_stage3_eval_protocol_quick_on_cpu_full_by_flag():
-    from chip.stages.stage3 import eval_protocol
+    from chip.eval.tasks import eval_protocol
 
     assert eval_protocol(0, 40, "cpu", False)[0] == 40 and "quick" in eval_protocol(0, 40, "cpu", False)[1]
     assert eval_protocol(0, 10, "cpu", True) == (1000, "full: 100 episodes per room (the paper's protocol)")
