@@ -31,8 +31,9 @@ OBJECT_MODALITIES = ("bps", "prox")  # the object's shape inputs: a sample with 
 
 
 @dataclass
-class DistillationConfig:
-    """Supplement, Stage II: horizon 32, mini-batch 8192, 3 mini-epochs, AdamW 2e-4, gradient clip 1.0."""
+class DaggerSchedule:
+    """Supplement, Stage II: horizon 32, mini-batch 8192, 3 mini-epochs, AdamW 2e-4, gradient clip 1.0,
+    teacher forcing (``teacher_forcing_probability``); Stage II's and the MaskedMimic-style baseline's."""
 
     num_steps_per_env: int = 32
     minibatch_size: int = 8192
@@ -40,8 +41,14 @@ class DistillationConfig:
     learning_rate: float = 2.0e-4
     weight_decay: float = 1.0e-6
     max_grad_norm: float = 1.0
-    prior_weight: float = 1.0
     teacher_forcing_iterations: int = 100  # K_tf: β falls linearly from 1 to 0 over these iterations
+
+
+@dataclass
+class DistillationConfig(DaggerSchedule):
+    """Stage II: the DAgger schedule and the prior's weight in the loss."""
+
+    prior_weight: float = 1.0
 
 
 class DistillationBuffer:
@@ -90,7 +97,7 @@ class DistillationBuffer:
                 yield {k: ({c: x[idx] for c, x in v.items()} if isinstance(v, dict) else v[idx]) for k, v in data.items()}
 
 
-def teacher_forcing_probability(iteration: int, cfg: DistillationConfig) -> float:
+def teacher_forcing_probability(iteration: int, cfg: DaggerSchedule) -> float:
     """β_k = max(0, 1 − k / K_tf); K_tf = 0 means the student acts from the start."""
     if cfg.teacher_forcing_iterations <= 0:
         return 0.0

@@ -24,6 +24,7 @@ import torch
 from rsl_rl.modules import EmpiricalNormalization
 from torch import nn
 
+from chip.algorithms.distillation import DaggerSchedule
 from chip.baselines.masks import MaskPattern, default_patterns
 from chip.context import ContextSchema, ContextTokenizer
 from chip.context.packing import unpack_context
@@ -51,21 +52,15 @@ class MaskedMimicModelConfig:
 
 
 @dataclass
-class MaskedMimicConfig:
-    """The model, the constraints and the DAgger distillation (Stage II's schedule and optimizer)."""
+class MaskedMimicConfig(DaggerSchedule):
+    """The model, the constraints and the DAgger distillation (Stage II's schedule and optimizer,
+    ``DaggerSchedule``)."""
 
     model: MaskedMimicModelConfig = field(default_factory=MaskedMimicModelConfig)
     future_s: list[float] = field(default_factory=lambda: [0.2, 0.5, 1.0, 2.0])  # future constraint times [s]
     masks: dict[str, MaskPattern] = field(default_factory=default_patterns)
     kl_weight: float = 0.01  # β
     max_speed: float = 1.0  # zero-shot: a navigation target at most this × future_s[-1] away [m/s] (choice)
-    num_steps_per_env: int = 32
-    minibatch_size: int = 8192
-    num_learning_epochs: int = 3
-    learning_rate: float = 2.0e-4
-    weight_decay: float = 1.0e-6
-    max_grad_norm: float = 1.0
-    teacher_forcing_iterations: int = 100  # β_k of chip.algorithms.distillation.teacher_forcing_probability
 
 
 def env_schema(text: bool) -> ContextSchema:

@@ -153,42 +153,52 @@ def render(results_dir: str | Path, seeds: tuple[int, ...] = (0,), reason: str =
              "parts into `$WORK/stage2_prior.pt`); `{output}` in an eval command is "
              "`<results_dir>/<run>_s<seed>.json`.", ""]  # fmt: skip
     for t in tables():
-        head = ["Method"] + [f"{TASK_NAMES[task]}: {METRICS[m][0]}" for task, ms in t.columns.items() for m in ms]
-        lines += [f"## {t.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for label, by_task in t.rows:
-            cells = [label]
-            for task, ms in t.columns.items():
-                rid = by_task[task]
-                ref = refs.setdefault(rid, len(refs) + 1)
-                got = cache[rid]
-                if not got:
-                    cells += [f"not run [r{ref}]"] + [""] * (len(ms) - 1)
-                    continue
-                p = pool(list(got.values()))
-                for m in ms:
-                    _, key, fmt = METRICS[m]
-                    text = fmt.format(p[key])
-                    if m == "succ":
-                        text += " ({:.1f}–{:.1f})".format(*p["succ_ci"])
-                    cells.append(text + (f" [r{ref}]" if m == ms[0] else ""))
-            lines.append("| " + " | ".join(cells) + " |")
-        lines += ([""] + [t.note] if t.note else []) + [""]
+        lines += table_lines(t, cache, refs)
     lines += ["## Runs", ""]
     for rid, ref in refs.items():
-        run, got = all_runs[rid], cache[rid]
-        lines.append(f"**[r{ref}] `{rid}`** — task={run.task}, split={run.split}, seeds {list(seeds)}")
-        if got:
-            p = pool(list(got.values()))
-            missing = [s for s in seeds if s not in got]
-            lines.append(f"- result: {p['episodes']} episodes over seeds {sorted(got)} on {', '.join(p['devices'])} "
-                         f"({'; '.join(p['protocols'])}); Succ. {p['succ_pct']:.1f} % (95 % Wilson "
-                         f"{p['succ_ci'][0]:.1f}–{p['succ_ci'][1]:.1f} %, {p['successes']}/{p['episodes']})"
-                         + (f"; seeds {missing} not run ({reason})" if missing else ""))  # fmt: skip
-        else:
-            lines.append(f"- not run ({reason}); device, episodes and interval come with its reports")
-        for cmd in run.train:
-            lines.append(f"- train: `{cmd}`")
-        out = report_path(results_dir, rid, 0).as_posix().replace("_s0.json", "_s{seed}.json")
-        lines.append(f"- eval: `{run.eval.replace('{output}', out)}`")
-        lines.append("")
+        lines += run_lines(results_dir, all_runs[rid], ref, cache[rid], seeds, reason)
     return "\n".join(lines)
+
+
+def table_lines(t: Table, cache: dict[str, dict[int, dict]], refs: dict[str, int]) -> list[str]:
+    """One table's markdown: a row per method, each value cell with its run's reference ``[rN]`` (a run not
+    yet in ``refs`` gets the next number)."""
+    head = ["Method"] + [f"{TASK_NAMES[task]}: {METRICS[m][0]}" for task, ms in t.columns.items() for m in ms]
+    lines = [f"## {t.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for label, by_task in t.rows:
+        cells = [label]
+        for task, ms in t.columns.items():
+            rid = by_task[task]
+            ref = refs.setdefault(rid, len(refs) + 1)
+            got = cache[rid]
+            if not got:
+                cells += [f"not run [r{ref}]"] + [""] * (len(ms) - 1)
+                continue
+            p = pool(list(got.values()))
+            for m in ms:
+                _, key, fmt = METRICS[m]
+                text = fmt.format(p[key])
+                if m == "succ":
+                    text += " ({:.1f}–{:.1f})".format(*p["succ_ci"])
+                cells.append(text + (f" [r{ref}]" if m == ms[0] else ""))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + ([""] + [t.note] if t.note else []) + [""]
+
+
+def run_lines(results_dir: Path, run: Run, ref: int, got: dict[int, dict], seeds: tuple[int, ...],
+              reason: str) -> list[str]:
+    """The ``## Runs`` entry of ``run`` (reference ``[r<ref>]``): its result or why not run, its commands."""
+    lines = [f"**[r{ref}] `{run.id}`** — task={run.task}, split={run.split}, seeds {list(seeds)}"]
+    if got:
+        p = pool(list(got.values()))
+        missing = [s for s in seeds if s not in got]
+        tail = f"; seeds {missing} not run ({reason})" if missing else ""
+        devices, protocols, (lo, hi) = ", ".join(p["devices"]), "; ".join(p["protocols"]), p["succ_ci"]
+        lines.append(f"- result: {p['episodes']} episodes over seeds {sorted(got)} on {devices} ({protocols}); "
+                     f"Succ. {p['succ_pct']:.1f} % (95 % Wilson {lo:.1f}–{hi:.1f} %, "
+                     f"{p['successes']}/{p['episodes']})" + tail)
+    else:
+        lines.append(f"- not run ({reason}); device, episodes and interval come with its reports")
+    lines += [f"- train: `{cmd}`" for cmd in run.train]
+    out = report_path(results_dir, run.id, 0).as_posix().replace("_s0.json", "_s{seed}.json")
+    return lines + [f"- eval: `{run.eval.replace('{output}', out)}`", ""]
