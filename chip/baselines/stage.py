@@ -120,7 +120,7 @@ class AMPRollout:
     def collect(self, it: int) -> dict[str, float]:
         env, alg, c, device, horizon = self.env, self.alg, self.amp.cfg, self.env.device, self.horizon
         logs, obs, ep_return = {}, self.obs, self.ep_return
-        done_sum = done_count = style_sum = torch.zeros((), device=device)
+        done_sum, done_count, style_sum = (torch.zeros((), device=device) for _ in range(3))  # three tensors
         alg.storage_reset()
         for t in range(horizon):
             actions = alg.act(obs, self.gen)
