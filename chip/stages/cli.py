@@ -162,12 +162,11 @@ def run_stage(cfg, mode: str) -> None:
     run_cli(cfg, mode)
 
 
-def main(mode: str, argv: list[str] | None = None) -> None:
-    """``python scripts/{mode}.py ARGV`` (``mode``: 'train' or 'eval'); ``argv`` defaults to ``sys.argv[1:]``,
-    and ``hydra.main`` reads ``sys.argv`` itself, so the two must agree."""
-    argv = sys.argv[1:] if argv is None else argv
+def chosen_stage(mode: str, argv: list[str]) -> tuple[list, str]:
+    """The parsed overrides and the stage they pick; a bare argument, a bad override or ``eval.py
+    stage=baseline`` is one ``error:`` line, before Hydra and before any heavy import."""
     if (problem := bare_argument_error(argv)) is not None:
-        fail(problem)  # before Hydra (its "missing EQUAL" says nothing of quoting) and before any heavy import
+        fail(problem)  # Hydra's "missing EQUAL" says nothing of quoting
     try:
         overrides = parse_overrides(argv)
         stage = choose_stage(overrides)
@@ -176,11 +175,11 @@ def main(mode: str, argv: list[str] | None = None) -> None:
     if stage not in STAGE_CONFIGS[mode]:  # eval.py stage=baseline
         fail("a baseline checkpoint is evaluated by Stage III's command: python scripts/eval.py task=TASK "
              "checkpoint=PATH")
-    config_name = STAGE_CONFIGS[mode][stage]
+    return overrides, stage
 
-    import hydra
 
-    from chip import CONFIGS_DIR
+def register_all() -> None:
+    """Every structured config (Stages I-III, the baselines) in Hydra's ConfigStore."""
     from chip.stages.config import register_configs
     from chip.stages.stage3_config import register_stage3_configs
 
@@ -189,18 +188,40 @@ def main(mode: str, argv: list[str] | None = None) -> None:
     from chip.baselines.config import register_baseline_configs
 
     register_baseline_configs()
+
+
+def check_overrides(mode: str, stage: str, config_name: str, argv: list[str], overrides: list) -> None:
+    """A key Hydra would add silently, or an override its composition refuses, is one ``error:`` line (the
+    composition check only without Hydra flags and ``HYDRA_FULL_ERROR``)."""
     if (problem := added_key_error(overrides, mode, stage)) is not None:
         fail(problem)  # also under HYDRA_FULL_ERROR=1 and with Hydra flags: Hydra itself accepts it silently
-    if not full_error() and not any(a.startswith("-") for a in argv):
-        try:
-            compose(config_name, argv)
-        except Exception as e:  # noqa: BLE001 - any composition failure is the user's override
-            fail(composition_error(e, mode, stage))
-        if any(o.is_force_add() for o in overrides):
-            plain = [a for a in argv if not a.startswith("++")]
-            if (key := unknown_forced_key(compose(config_name, plain), overrides)) is not None:
-                fail(f"'{key}' is not a field of {describe(mode, stage)} ('++' adds it); check its spelling "
-                     f"(`python scripts/{mode}.py stage={stage} --cfg job` prints every field)")  # fmt: skip
+    if full_error() or any(a.startswith("-") for a in argv):
+        return
+    try:
+        compose(config_name, argv)
+    except Exception as e:  # noqa: BLE001 - any composition failure is the user's override
+        fail(composition_error(e, mode, stage))
+    if any(o.is_force_add() for o in overrides):
+        plain = [a for a in argv if not a.startswith("++")]
+        if (key := unknown_forced_key(compose(config_name, plain), overrides)) is not None:
+            fail(f"'{key}' is not a field of {describe(mode, stage)} ('++' adds it); check its spelling "
+                 f"(`python scripts/{mode}.py stage={stage} --cfg job` prints every field)")  # fmt: skip
+
+
+def main(mode: str, argv: list[str] | None = None) -> None:
+    """``python scripts/{mode}.py ARGV`` (``mode``: 'train' or 'eval'); ``argv`` defaults to ``sys.argv[1:]``,
+    and ``hydra.main`` reads ``sys.argv`` itself, so the two must agree."""
+    argv = sys.argv[1:] if argv is None else argv
+    overrides, stage = chosen_stage(mode, argv)
+    config_name = STAGE_CONFIGS[mode][stage]
+
+    import hydra
+
+    from chip import CONFIGS_DIR
+
+    register_all()
+    check_overrides(mode, stage, config_name, argv, overrides)
+
     @hydra.main(version_base="1.3", config_path=str(CONFIGS_DIR), config_name=config_name)
     def task(cfg) -> None:
         run_stage(cfg, mode)

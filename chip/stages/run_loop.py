@@ -80,14 +80,9 @@ class RunLoop:
         """Run ``iterations`` iterations from ``self.start``; returns the last checkpoint written. TensorBoard:
         the update's statistics (plus ``extra`` and ``env_steps_per_s``) as ``<Stage>/<name>``, the rollout's logs
         under their own names; the iteration line shows ``keys`` of both."""
-        from torch.utils.tensorboard import SummaryWriter
-
         start = self.start
         with RunDirLock(self.run_dir), GracefulInterrupt() as stop:
-            self.refuse_conflicts()  # again under the lock: a run started beside this one may have written since
-            clean_stale_tmp(self.run_dir)
-            record_config(self.run_dir, self.run_config, start, self.resume, self.stage)
-            self.writer, report = SummaryWriter(str(self.run_dir)), IterationReport(self.stage, start, iterations)
+            report = self.open_run(iterations)
             path, done, saved = None, start - 1, None  # done: the last iteration whose update completed
             print(f"[{self.stage}] collecting the first rollout; then one line per iteration with its ETA", flush=True)
             try:
@@ -108,13 +103,29 @@ class RunLoop:
                             path, saved = save(self.run_dir / f"model_{it}.pt", it), it
             except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
                 stop.restore()  # a second signal during the save takes the previous behaviour; the write is atomic
-                path = save(self.run_dir / f"model_{done}.pt", done) if done >= start and saved != done else path
-                self.writer.flush()
-                print(f"[{self.stage}] interrupted after iteration {done}; saved {path}")
-                raise TrainingInterrupted(signal_number(e), path) from None
+                if done >= start and saved != done:
+                    path = save(self.run_dir / f"model_{done}.pt", done)
+                self.interrupted(e, path, done)
             finally:
                 self.writer.close()
         return path
+
+    def open_run(self, iterations: int) -> IterationReport:
+        """Under the lock: the refusals again (a run started beside this one may have written since), stale
+        temporary files removed, ``config.yaml`` recorded, the TensorBoard writer opened; the iteration line."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.refuse_conflicts()
+        clean_stale_tmp(self.run_dir)
+        record_config(self.run_dir, self.run_config, self.start, self.resume, self.stage)
+        self.writer = SummaryWriter(str(self.run_dir))
+        return IterationReport(self.stage, self.start, iterations)
+
+    def interrupted(self, e: KeyboardInterrupt, path: Path | None, done: int) -> None:
+        """After an interrupt's save: the line naming the last finished iteration, ``TrainingInterrupted``."""
+        self.writer.flush()
+        print(f"[{self.stage}] interrupted after iteration {done}; saved {path}")
+        raise TrainingInterrupted(signal_number(e), path) from None
 
     def write_scalars(self, it: int, stats: dict[str, float], logs: dict[str, float]) -> None:
         """TensorBoard: ``stats`` as ``<Stage>/<name>``, ``logs`` under their own names."""

@@ -444,38 +444,48 @@ def check_eval_outputs(out: Path, video: Path | None) -> None:
         check_writable_dir(video.parent, "video directory")
 
 
+def eval_outputs(cfg: DictConfig) -> tuple[Path, Path | None]:
+    """The report (``eval_<expert>[_<split>].json``) and video paths, refused before the rollout if they would
+    replace a file this command did not write; a held-out eval never replaces the train-clip report."""
+    ckpt_dir = Path(cfg.checkpoint).resolve().parent
+    tag = "" if cfg.split == "train" else f"_{cfg.split}"
+    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}{tag}.json"
+    video = (Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4") if cfg.video else None
+    check_eval_outputs(out, video)
+    return out, video
+
+
+def eval_env(cfg: DictConfig, ckpt: dict, lib, num_episodes: int, device: str) -> TrackingEnv:
+    """The checkpoint's own env (its saved config; episodes end by the evaluation), its schema checked."""
+    env_cfg = typed_config(TrackingEnvConfig, ckpt["config"]["env"])
+    env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
+    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
+    if (why := schema_mismatch(ckpt.get("obs_schema"), env.obs_schema)) is not None:
+        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
+                              "(different env.obs_objects or code version)")  # fmt: skip
+    return env
+
+
 def evaluate(cfg: DictConfig) -> dict:
     """Roll out the checkpoint's policy over the expert's clips; writes and returns the metrics JSON."""
     from chip.eval.tracking import evaluate_tracking, write_report
+    from chip.policies import Policy
 
     if not cfg.checkpoint:
         raise ValueError("eval needs checkpoint=PATH (a model_*.pt written by scripts/train.py)")
     validate_eval_config(cfg)
     expert_categories(cfg.expert)
-    ckpt_dir = Path(cfg.checkpoint).resolve().parent
-    tag = "" if cfg.split == "train" else f"_{cfg.split}"  # a held-out eval never replaces the train-clip report
-    out = Path(cfg.output) if cfg.output else ckpt_dir / f"eval_{cfg.expert}{tag}.json"
-    video = (Path(cfg.video_path) if cfg.video_path else ckpt_dir / f"eval_{cfg.expert}.mp4") if cfg.video else None
-    check_eval_outputs(out, video)  # before the rollout: a wrong output= is refused at once, never replaced
+    out, video = eval_outputs(cfg)
     device = training_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     if saved.get("expert") != cfg.expert:
-        raise CheckpointError(
-            f"checkpoint {cfg.checkpoint} is a Stage-I '{saved.get('expert')}' expert, not '{cfg.expert}'; "
-            f"pass expert={saved.get('expert')}"
-        )
+        raise CheckpointError(f"checkpoint {cfg.checkpoint} is a Stage-I '{saved.get('expert')}' expert, not "
+                              f"'{cfg.expert}'; pass expert={saved.get('expert')}")  # fmt: skip
     corpus = cfg.corpus or saved.get("corpus")
     lib = load_library(corpus, cfg.expert, device, cfg.split)
-    env_cfg = typed_config(TrackingEnvConfig, saved["env"])
-    env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
     num_episodes = cfg.num_episodes or lib.num_clips
-    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
-    if (why := schema_mismatch(ckpt.get("obs_schema"), env.obs_schema)) is not None:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
-                              "(different env.obs_objects or code version)")  # fmt: skip
-    from chip.policies import Policy
-
+    env = eval_env(cfg, ckpt, lib, num_episodes, device)
     policy = Policy.from_checkpoint(cfg.checkpoint, device)
     report = evaluate_tracking(env, policy, num_episodes, cfg.horizon_s, video_path=video,
                                video_size=(cfg.video_width, cfg.video_height))  # fmt: skip

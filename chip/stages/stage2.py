@@ -29,6 +29,7 @@ from chip.envs.tracking.config import TrackingEnvConfig
 from chip.envs.tracking.context import category_modalities, context_schema
 from chip.envs.tracking.env import TrackingEnv
 from chip.eval.distillation import per_category, prior_accuracy, prior_alone, student_vs_teacher, summarize
+from chip.eval.tracking import evaluate_tracking, write_report
 from chip.models.prior import InteractionPrior, PriorConfig
 from chip.models.student import StudentConfig, VQStudent
 from chip.motion.categories import EXPERTS, expert_categories
@@ -402,66 +403,80 @@ def iteration_stats(alg: Distillation, it: int, collect_s: float, update_s: floa
 
 
 # ------------------------------------------------------------------------------------------- evaluate
-def evaluate(cfg: DictConfig) -> dict:
-    """Student vs teachers (per category, same clips), prior top-k per modality subset, prior acting alone."""
-    from chip.eval.tracking import evaluate_tracking, write_report
-
+def eval_output(cfg: DictConfig) -> Path:
+    """``output=`` or ``eval_stage2.json`` beside the checkpoint; refused before anything loads if it would
+    replace a file that is not a Stage-II report or its directory is not writable."""
     if not cfg.checkpoint:
         raise ConfigError("eval stage=2 needs checkpoint=PATH (a model_*.pt written by train.py stage=2)")
     validate_stage2_eval_config(cfg)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).resolve().parent / "eval_stage2.json"
-    # before the checkpoint loads and the rollout: a wrong output= is refused at once, never replaced
     refuse_to_replace(out, EVAL_KIND, "eval output")
     check_writable_dir(out.parent, "eval output directory")
-    device = training_device(cfg.device)
+    return out
+
+
+def eval_env(cfg: DictConfig, ckpt: dict, lib, models, episode_s: float, num_envs: int, device: str,
+             free: bool = False) -> TrackingEnv:
+    """The checkpoint's env with the prior's groups, episodes of ``episode_s``; ``free``: no reference to
+    deviate from, so only a failed (bad) world ends an episode (falls are measured by ``prior_alone``)."""
+    _, prior, bps, schema = models
+    env_cfg = env_config(ckpt["config"]["env"])
+    env_cfg.episode_length_s = episode_s
+    if free:
+        env_cfg.terminations = {k: v for k, v in env_cfg.terminations.items() if k == "bad_world"}
+    context = (schema, bps, ckpt["config"]["human_goal_horizon_s"])
+    return TrackingEnv(env_cfg, lib, num_envs=num_envs, device=device, seed=cfg.seed, context=context,
+                       history=prior.cfg.history)  # fmt: skip
+
+
+def tracking_tables(env: TrackingEnv, student, mixture: ExpertMixture, lib, cfg: DictConfig, num_episodes: int):
+    """Student and teachers on the same clips (same seed): per-category tables, their comparison, the episodes."""
+    teacher_fn = lambda obs: mixture.act(obs, teacher_index(mixture, env))  # noqa: E731
+    reports = {}
+    for name, act in (("student", StudentPolicy(student)), ("teacher", teacher_fn)):
+        torch.manual_seed(cfg.seed)
+        reports[name] = evaluate_tracking(env, act, num_episodes, cfg.horizon_s)
+    tracking = {k: {"all": summarize(r["episodes"]), **per_category(r, lib)} for k, r in reports.items()}
+    tracking["student_vs_teacher"] = student_vs_teacher(tracking)
+    return tracking, reports
+
+
+def heldout_accuracy(env: TrackingEnv, policy: SkillTokenPolicy, lib, fraction: float, steps: int):
+    """The prior's code accuracy on clips distillation never saw (all clips if the split held none of these)."""
+    from chip.motion.split import is_heldout
+
+    held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
+    accuracy = prior_accuracy(env, policy, steps, torch.tensor(held or list(range(lib.num_clips))))
+    clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
+             "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
+    return accuracy, clips
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Student vs teachers (per category, same clips), prior top-k per modality subset, prior acting alone."""
+    out, device = eval_output(cfg), training_device(cfg.device)
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
-    saved = ckpt["config"]
-    student, prior, bps, schema = load_stage2_models(ckpt, device)
-    teachers = tuple(ckpt["teachers"])
+    saved, models, teachers = ckpt["config"], load_stage2_models(ckpt, device), tuple(ckpt["teachers"])
+    student, prior, bps, schema = models
     experts_dir = cfg.experts or saved["experts"]
     find_teachers(experts_dir, teachers)
     mixture = ExpertMixture.from_dir(experts_root(experts_dir), teachers, device)
     lib = load_mixed_library(cfg.corpus or saved["corpus"], teachers, device)
-    env_cfg = env_config(saved["env"])
-    env_cfg.episode_length_s = max(cfg.horizon_s, cfg.prior_horizon_s) + 1.0
     num_episodes = cfg.num_episodes or lib.num_clips
-    horizon = saved["human_goal_horizon_s"]
-    env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed,
-                      context=(schema, bps, horizon), history=prior.cfg.history)  # fmt: skip
+    episode_s, num_envs = max(cfg.horizon_s, cfg.prior_horizon_s) + 1.0, min(cfg.num_envs, num_episodes)
+    env = eval_env(cfg, ckpt, lib, models, episode_s, num_envs, device)
     check_obs_layout(ckpt["obs_schema"], env.obs_schema, cfg.checkpoint, "evaluate it with its own env settings")
     check_teacher_layout(mixture, env)
-
-    student_fn = StudentPolicy(student)
-    teacher_fn = lambda obs: mixture.act(obs, teacher_index(mixture, env))  # noqa: E731
-    torch.manual_seed(cfg.seed)
-    rep_s = evaluate_tracking(env, student_fn, num_episodes, cfg.horizon_s)
-    torch.manual_seed(cfg.seed)
-    rep_t = evaluate_tracking(env, teacher_fn, num_episodes, cfg.horizon_s)
-    tracking = {"student": {"all": summarize(rep_s["episodes"]), **per_category(rep_s, lib)},
-                "teacher": {"all": summarize(rep_t["episodes"]), **per_category(rep_t, lib)}}
-    tracking["student_vs_teacher"] = student_vs_teacher(tracking)
-    # the prior's code accuracy on clips distillation never saw (all clips if the split held none of these)
-    from chip.motion.split import is_heldout
-
-    fraction = float(saved["heldout_fraction"])
-    held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
+    tracking, reps = tracking_tables(env, student, mixture, lib, cfg, num_episodes)
     policy = SkillTokenPolicy(prior, student, schema, bps, temperature=cfg.prior_temperature)
-    accuracy = prior_accuracy(env, policy, cfg.accuracy_steps, torch.tensor(held or list(range(lib.num_clips))))
-    accuracy_clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
-                      "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
-
-    free_cfg = env_config(saved["env"])
-    # no reference to deviate from: only a failed (bad) world ends an episode; falls are measured below
-    free_cfg.terminations = {k: v for k, v in free_cfg.terminations.items() if k == "bad_world"}
-    free_cfg.episode_length_s = cfg.prior_horizon_s + 1.0
-    free_env = TrackingEnv(free_cfg, lib, num_envs=env.num_envs, device=device, seed=cfg.seed,
-                           context=(schema, bps, horizon), history=prior.cfg.history)  # fmt: skip
+    fraction = float(saved["heldout_fraction"])
+    accuracy, accuracy_clips = heldout_accuracy(env, policy, lib, fraction, cfg.accuracy_steps)
+    free_env = eval_env(cfg, ckpt, lib, models, cfg.prior_horizon_s + 1.0, env.num_envs, device, free=True)
     free = prior_alone(free_env, policy, cfg.prior_horizon_s, cfg.fall_height_m, cfg.seed)
-
     report = {"kind": EVAL_KIND, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
-              "teachers": list(teachers), "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking, "prior_accuracy": accuracy,
-              "prior_accuracy_clips": accuracy_clips,
-              "prior_alone": free, "student_episodes": rep_s["episodes"], "teacher_episodes": rep_t["episodes"]}  # fmt: skip
+              "teachers": list(teachers), "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking,
+              "prior_accuracy": accuracy, "prior_accuracy_clips": accuracy_clips, "prior_alone": free,
+              "student_episodes": reps["student"]["episodes"], "teacher_episodes": reps["teacher"]["episodes"]}  # fmt: skip
     write_report(out, report)
     print(f"[stage2] student success {tracking['student']['all']['success_rate']:.2f} vs teacher "
           f"{tracking['teacher']['all']['success_rate']:.2f}; prior top1 {accuracy.get('all/top1', float('nan')):.2f};"
