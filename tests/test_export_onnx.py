@@ -208,11 +208,11 @@ def run_graph(path: Path, inputs: dict[str, np.ndarray], w: float, t: float):
 
 
 def test_skill_token_graph_equals_the_policy_token_for_token(skill_checkpoints, skill_graph):
-    """Argmax (w = 0: the conditional logits; w = 2.5: ``cfg_logits``) equals ``SkillTokenPolicy.act`` exactly on
+    """Argmax (w = 0: the conditional logits; w = 2.5: ``guided_logits``) equals ``SkillTokenPolicy.act`` exactly on
     the tokens and to 1e-5 on the actions; sampling with fixed noise equals the Gumbel-max sample of the policy's
     logits by hand; the head is π_φ, not the prior; the batch is dynamic (exported with 2)."""
     from chip.export.skill_token import compare_with_torch, random_inputs
-    from chip.models.prior import cfg_logits
+    from chip.models.prior import guided_logits
     from chip.policies.skill_token import SkillTokenPolicy
 
     policy = SkillTokenPolicy.from_checkpoint(skill_checkpoints["stage3"])
@@ -225,7 +225,7 @@ def test_skill_token_graph_equals_the_policy_token_for_token(skill_checkpoints, 
     for w in (0.0, 2.5):
         actions, tokens, logits = run_graph(skill_graph, inputs, w, 0.0)
         with torch.no_grad():
-            want = cfg_logits(policy.head, hist, ctx, avail, w) if w else policy.head(hist, ctx, avail, drop=False)
+            want = guided_logits(policy.head, hist, ctx, avail, w) if w else policy.head(hist, ctx, avail, drop=False)
         np.testing.assert_allclose(logits, want.numpy(), atol=1e-5)
         np.testing.assert_array_equal(tokens, want.argmax(-1).numpy())
         policy.guidance_weight = w

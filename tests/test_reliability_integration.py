@@ -150,7 +150,7 @@ def test_stage2_num_envs_auto_is_in_the_schema_and_resolved_before_validation():
     assert cfg.num_envs == 0 and cfg.allow_missing_experts is False
     with pytest.raises(ConfigError, match="field 'num_envs'"):
         validate_stage2_config(cfg)  # 0 is auto, never a valid resolved value
-    announce_setup("stage2", cfg, "cpu", num_steps_per_env=cfg.distill.num_steps_per_env)
+    cfg.num_envs = announce_setup("stage2", cfg, "cpu", num_steps_per_env=cfg.distill.num_steps_per_env)[0]
     assert cfg.num_envs == 64
     validate_stage2_config(cfg)
 

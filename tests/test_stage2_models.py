@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from chip.context import ContextSchema
-from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits, modality_dropout
+from chip.models.prior import InteractionPrior, PriorConfig, guided_logits, modality_dropout
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import EMAQuantizer, VQConfig
 
@@ -188,9 +188,9 @@ def test_cfg_combines_unconditional_and_single_modality_logits():
         only = none.clone()
         only[:, SCHEMA.index(name)] = avail[:, SCHEMA.index(name)]
         want += wm * avail[:, SCHEMA.index(name) : SCHEMA.index(name) + 1] * (prior(prop, ctx, only) - uncond)
-    torch.testing.assert_close(cfg_logits(prior, prop, ctx, avail, w), want, atol=1e-5, rtol=0)
-    torch.testing.assert_close(cfg_logits(prior, prop, ctx, avail, 0.0), uncond, atol=1e-5, rtol=0)
-    torch.testing.assert_close(cfg_logits(prior, prop, ctx, none, 3.0), uncond, atol=1e-5, rtol=0)
+    torch.testing.assert_close(guided_logits(prior, prop, ctx, avail, w), want, atol=1e-5, rtol=0)
+    torch.testing.assert_close(guided_logits(prior, prop, ctx, avail, 0.0), uncond, atol=1e-5, rtol=0)
+    torch.testing.assert_close(guided_logits(prior, prop, ctx, none, 3.0), uncond, atol=1e-5, rtol=0)
 
 
 def test_prior_learns_codes_from_context():

@@ -10,7 +10,7 @@ import torch
 from chip.context import BPS, ContextSchema
 from chip.context.packing import context_width, pack_context, unpack_context
 from chip.envs.history import FrameHistory
-from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
+from chip.models.prior import InteractionPrior, PriorConfig, guided_logits
 from chip.models.student import StudentConfig, VQStudent
 from chip.models.vq import VQConfig
 from chip.policies.skill_token import SkillTokenPolicy
@@ -87,7 +87,7 @@ def test_act_samples_the_heads_tokens_and_guidance_uses_cfg_logits():
     want = policy.student.decode(hist[:, -1], policy.head(hist, ctx, avail, drop=False).argmax(-1))
     torch.testing.assert_close(policy.act(obs), want)
     policy.guidance_weight = 2.5
-    guided = cfg_logits(policy.head, hist, ctx, avail, 2.5).argmax(-1)
+    guided = guided_logits(policy.head, hist, ctx, avail, 2.5).argmax(-1)
     torch.testing.assert_close(policy.act(obs), policy.student.decode(hist[:, -1], guided))
     policy.guidance_weight, policy.temperature = 0.0, 1.0  # a sample: reproducible with the generator
     a = policy.act(obs, torch.Generator().manual_seed(3))

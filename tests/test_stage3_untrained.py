@@ -131,13 +131,13 @@ def test_distillation_counts_each_sample_once_not_per_epoch():
 
 def test_stage3_masks_height_for_the_policy_the_cfg_reference_and_the_kl(distilled, tmp_path, capsys, monkeypatch):
     """Navigation gives δ_height = 1 everywhere; on a prior that never trained height, every δ that π_φ (rollout
-    and update), the CFG reference (``cfg_logits``) and the KL read has height 0, said in one line; the run config
+    and update), the CFG reference (``guided_logits``) and the KL read has height 0, said in one line; the run config
     and checkpoint record it and the Stage-III checkpoint's policy loads masked."""
     import chip.algorithms.post_training as pt
     from chip.policies.skill_token import SkillTokenPolicy
 
     seen = {"act": [], "reference": [], "update": [], "obs_height": []}
-    act_tokens, loss, cfg_logits = pt.PostTraining.act_tokens, pt.PostTraining.loss, pt.cfg_logits
+    act_tokens, loss, guided_logits = pt.PostTraining.act_tokens, pt.PostTraining.loss, pt.guided_logits
     inputs = SkillTokenPolicy.inputs
 
     def rec(key, fn):
@@ -155,7 +155,7 @@ def test_stage3_masks_height_for_the_policy_the_cfg_reference_and_the_kl(distill
 
     monkeypatch.setattr(pt.PostTraining, "act_tokens", rec("act", act_tokens))
     monkeypatch.setattr(pt.PostTraining, "loss", rec("update", loss))
-    monkeypatch.setattr(pt, "cfg_logits", rec("reference", cfg_logits))
+    monkeypatch.setattr(pt, "guided_logits", rec("reference", guided_logits))
     monkeypatch.setattr(SkillTokenPolicy, "inputs", raw_inputs)
     run_dir = tmp_path / "run"
     compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={distilled['ckpt']}",

@@ -22,11 +22,12 @@ from chip.stages.run_control import (
 
 def test_announce_resolves_auto_num_envs_like_stage1():
     cfg = OmegaConf.create({"device": "auto", "num_envs": 0, "env": {"sim_backend": "auto"}})
-    line = announce_setup("stage3", cfg, "cpu")
-    assert cfg.num_envs == 64 and "num_envs=64 (auto for the CPU" in line and "device=cpu (auto: no CUDA" in line
+    num_envs, line = announce_setup("stage3", cfg, "cpu")
+    assert num_envs == 64 and cfg.num_envs == 0 and "num_envs=64 (auto for the CPU" in line and "device=cpu (auto: no CUDA" in line
     assert "sim backend=mujoco" in line and "GPU" not in line
     cfg = OmegaConf.create({"device": "cpu", "num_envs": 7, "env": {"sim_backend": "auto"}})
-    assert "num_envs=7 (requested)" in announce_setup("stage2", cfg, "cpu") and cfg.num_envs == 7
+    num_envs, line = announce_setup("stage2", cfg, "cpu")
+    assert num_envs == 7 and "num_envs=7 (requested)" in line
 
 
 def test_iteration_line_counts_and_eta(monkeypatch):

@@ -52,8 +52,7 @@ def auto_num_envs(name: str) -> int:
 
     cfg = OmegaConf.create(OmegaConf.to_container(composed(name)))
     with contextlib.redirect_stdout(io.StringIO()):
-        announce_setup("test", cfg, "cuda", num_steps_per_env=1)
-    return int(cfg.num_envs)
+        return announce_setup("test", cfg, "cuda", num_steps_per_env=1)[0]
 
 
 def mlp_layout(mlp: nn.Module) -> tuple[list[int], str, str]:

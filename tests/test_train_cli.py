@@ -162,10 +162,10 @@ def test_setup_line_names_device_backend_and_auto_scale(capsys):
 
     cfg = config("train", "stage=1", "device=cpu")
     assert cfg.num_envs == 0  # the default means auto
-    line = announce_setup("stage1", cfg, "cpu")
-    assert cfg.num_envs == CPU_NUM_ENVS == 64
+    num_envs, line = announce_setup("stage1", cfg, "cpu")
+    assert num_envs == CPU_NUM_ENVS == 64 and cfg.num_envs == 0  # returned, the config left as composed
     assert "device=cpu (requested)" in line and "sim backend=mujoco (auto: C MuJoCo" in line
     assert "num_envs=64 (auto for the CPU; num_envs=N overrides)" in line and line in capsys.readouterr().out
     cfg = config("train", "stage=1", "device=cpu", "num_envs=8", "env.sim_backend=warp")
-    line = announce_setup("stage1", cfg, "cpu")
-    assert cfg.num_envs == 8 and "num_envs=8 (requested)" in line and "sim backend=warp (requested)" in line
+    num_envs, line = announce_setup("stage1", cfg, "cpu")
+    assert num_envs == 8 and "num_envs=8 (requested)" in line and "sim backend=warp (requested)" in line

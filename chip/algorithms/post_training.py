@@ -2,7 +2,7 @@
 (paper Sec. 3.5, supp. table "Stage III RL post-training hyperparameters").
 
     L_post = L_PPO + λ_KL · E_t[ KL(π_φ(·|s, U) ‖ p_cfg(·|s, U)) ],   p_cfg = softmax(ℓ_cfg)
-    ℓ_cfg  = ℓ_uncond + Σ_{m ∈ A(U)} w_m (ℓ_m − ℓ_uncond)              (``chip.models.prior.cfg_logits``)
+    ℓ_cfg  = ℓ_uncond + Σ_{m ∈ A(U)} w_m (ℓ_m − ℓ_uncond)              (``chip.models.prior.guided_logits``)
 
 The task policy π_φ is a copy of the prior p_θ (same transformer, 1024-way categorical), trained: the token head
 of a ``chip.policies.skill_token.SkillTokenPolicy``, whose frozen VQ decoder D_ψ and codebook turn the sampled
@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from rsl_rl.modules import EmpiricalNormalization
 from torch import nn
 
-from chip.models.prior import InteractionPrior, cfg_logits
+from chip.models.prior import InteractionPrior, guided_logits
 from chip.policies.skill import sample_tokens
 from chip.policies.skill_token import SkillTokenPolicy
 
@@ -53,10 +53,10 @@ def reference_log_probs(prior: InteractionPrior, hist: torch.Tensor, ctx: dict[s
                         avail: torch.Tensor, guidance_weight: float, use_context: bool) -> torch.Tensor:  # fmt: skip
     """log p_cfg (B, K) of the frozen prior; ``use_context=False``: log softmax(ℓ_uncond).
 
-    All 1 + M prior passes run as one batched call (``cfg_logits``)."""
+    All 1 + M prior passes run as one batched call (``guided_logits``)."""
     with torch.no_grad():
         if use_context:
-            logits = cfg_logits(prior, hist, ctx, avail, guidance_weight)
+            logits = guided_logits(prior, hist, ctx, avail, guidance_weight)
         else:
             logits = prior(hist, ctx, torch.zeros_like(avail), drop=False)
         return F.log_softmax(logits, -1)

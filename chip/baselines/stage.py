@@ -59,9 +59,7 @@ def train(cfg: DictConfig) -> Path:
     tokenhsi = cfg.method == "tokenhsi"
     steps = cfg.tokenhsi.ppo.num_steps_per_env if tokenhsi else cfg.maskedmimic.num_steps_per_env
     shown = {"env": cfg.env if tokenhsi else cfg.tracking_env, "num_envs": cfg.num_envs, "device": cfg.device}
-    announce_setup(f"baseline:{cfg.method}", OmegaConf.create(shown), device, num_steps_per_env=steps)
-    if cfg.num_envs == 0:
-        cfg.num_envs = 64 if device == "cpu" else 4096  # announce_setup's auto (it resolved a copy)
+    cfg.num_envs = announce_setup(f"baseline:{cfg.method}", OmegaConf.create(shown), device, num_steps_per_env=steps)[0]
     validate_baseline_config(cfg)
     torch.manual_seed(cfg.seed)
     from chip.stages.stage3 import task_cfg_record, typed_task_config

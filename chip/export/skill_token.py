@@ -54,7 +54,7 @@ SKILL_TOKEN_KINDS = (STAGE2_KIND, STAGE3_KIND)  # checkpoints this module export
 
 def guided_logits(head: InteractionPrior, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor,
                   weight: torch.Tensor) -> torch.Tensor:  # fmt: skip
-    """(B, K): ``cfg_logits(head, …, weight)`` where ``weight`` () > 0, else ``head(hist, ctx, avail)``; one pass
+    """(B, K): ``guided_logits(head, …, weight)`` where ``weight`` () > 0, else ``head(hist, ctx, avail)``; one pass
     over the (2 + M)·B rows [δ, ``cfg_masks(δ)``]. hist (B, H, P), ctx {modality: (B, ...)}, avail δ (B, M)."""
     b, m = avail.shape
     rows = torch.cat((avail, cfg_masks(avail)))  # ((2 + M)·B, M)

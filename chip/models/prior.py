@@ -111,7 +111,7 @@ def cfg_combine(logits: torch.Tensor, avail: torch.Tensor, w: torch.Tensor) -> t
 
 
 @torch.no_grad()
-def cfg_logits(
+def guided_logits(
     prior: InteractionPrior,
     prop: torch.Tensor,  # (B, H, P)
     ctx: dict[str, torch.Tensor],

@@ -23,7 +23,7 @@ from torch import nn
 
 from chip.context import BPS, ContextSchema
 from chip.context.packing import unpack_context
-from chip.models.prior import InteractionPrior, PriorConfig, cfg_logits
+from chip.models.prior import InteractionPrior, PriorConfig, guided_logits
 from chip.models.student import VQStudent
 from chip.policies.skill import (
     decode_current,
@@ -89,9 +89,9 @@ class SkillTokenPolicy(nn.Module):
         return hist, ctx, avail & self._keep
 
     def logits(self, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor) -> torch.Tensor:
-        """(N, K) token logits; classifier-free guided (``cfg_logits``) when ``guidance_weight`` > 0."""
+        """(N, K) token logits; classifier-free guided (``guided_logits``) when ``guidance_weight`` > 0."""
         if self.guidance_weight > 0:
-            return cfg_logits(self.head, hist, ctx, avail, self.guidance_weight)
+            return guided_logits(self.head, hist, ctx, avail, self.guidance_weight)
         return self.head(hist, ctx, avail, drop=False)
 
     def decode(self, hist: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:

@@ -180,11 +180,12 @@ def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: 
         )
 
 
-def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: int | None = None) -> str:
-    """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU) in ``cfg``, refuse a ``num_envs`` far beyond
-    the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s, as
+def announce_setup(prefix: str, cfg, device: str, info=None,
+                   num_steps_per_env: int | None = None) -> tuple[int, str]:
+    """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU; ``cfg`` stays as it is), refuse a ``num_envs``
+    far beyond the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s, as
     in Stage III) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
-    num_envs=…`` with the reason for each; returns the line."""
+    num_envs=…`` with the reason for each; returns (num_envs, the line)."""
     from chip.sim.backends import BACKENDS, resolve_backend
 
     if cfg.env.sim_backend not in BACKENDS:  # the same line as the stages' config checks (``check_choice``)
@@ -195,20 +196,21 @@ def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: 
         backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
     except ValueError as e:  # e.g. sim_backend=mujoco on CUDA
         raise ConfigError(f"field 'env.sim_backend': {e}") from None
-    if cfg.num_envs == 0:
-        cfg.num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
+    num_envs = int(cfg.num_envs)
+    if num_envs == 0:
+        num_envs = CPU_NUM_ENVS if device == "cpu" else CUDA_NUM_ENVS
         why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
     else:
         why_envs = "requested"
     if num_steps_per_env is None and "ppo" in cfg and "num_steps_per_env" in cfg.ppo:
         num_steps_per_env = cfg.ppo.num_steps_per_env
     if num_steps_per_env is not None:
-        check_memory(cfg.num_envs, num_steps_per_env, device)
+        check_memory(num_envs, num_steps_per_env, device)
     line = (f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
-            f"num_envs={cfg.num_envs} ({why_envs})")  # fmt: skip
+            f"num_envs={num_envs} ({why_envs})")  # fmt: skip
     if info is None or info.is_main:
         print(line, flush=True)
-    return line
+    return num_envs, line
 
 
 def format_duration(seconds: float) -> str:

@@ -312,7 +312,7 @@ def train(cfg: DictConfig) -> Path:
     expert_categories(cfg.expert)  # fail fast on a typo
     info = distributed.dist_info()
     device = training_device(cfg.device, info)
-    announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)  # resolves num_envs=0 (auto)
+    cfg.num_envs = announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
     ckpt = resumed_checkpoint(cfg.resume)
     run_dir = choose_run_dir(cfg.run_dir, cfg.resume if ckpt is not None else None, "stage1", cfg.expert)
     if info.is_main:

@@ -365,7 +365,7 @@ class DaggerRollout:
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
     device = training_device(cfg.device)
-    announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)  # num_envs=0 -> auto
+    cfg.num_envs = announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
     validate_stage2_config(cfg)
     ckpt = resumed_checkpoint(cfg, device)
     teachers = choose_teachers(cfg, ckpt)

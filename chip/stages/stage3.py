@@ -230,7 +230,7 @@ def train(cfg: DictConfig) -> Path:
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
     device = training_device(cfg.device)
-    announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)  # num_envs=0 -> auto
+    cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg_record(task_cfg)}
