@@ -5,7 +5,8 @@
 
 Without ``--corpus`` it synthesises random-but-valid clips in memory (so it runs on a bare GPU host). Each
 measurement: warm-up calls, then ``--iters`` timed calls on fresh random (clip, time) batches generated up
-front, with CUDA synchronisation around the timed region (``--cuda-graph`` adds a graph-replay timing). Writes ``docs/benchmarks/motion.json``:
+front, with CUDA synchronisation around the timed region (``--cuda-graph`` adds a graph-replay timing). Writes
+``docs/benchmarks/motion.json``:
 ``{"device", "date", "results": [{"num_queries", "lookups_per_s"}], ...}``.
 """
 
@@ -88,7 +89,11 @@ def main(argv: list[str] | None = None) -> None:
     lib = MotionLibrary(corpus, device)
     _sync(device)
     load_s = time.perf_counter() - start
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+    name = (
+        torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+    )
     results = []
     for n in a.queries:
         rate = bench(lib, n, a.iters, a.warmup)

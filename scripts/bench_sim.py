@@ -164,60 +164,90 @@ def bench_furniture_mechanism(world, n: int, steps: int, nthread: int) -> list[d
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cuda")
-    ap.add_argument(
-        "--worlds", type=int, nargs="+", default=None, help="default 1024 4096 8192 (cuda), 64 256 (cpu)"
-    )
+    ap.add_argument("--worlds", type=int, nargs="+", default=None, help="default 1024 4096 8192 (cuda), 64 256 (cpu)")
     ap.add_argument("--steps", type=int, default=200, help="control steps timed per measurement")
-    ap.add_argument(
-        "--warp-steps", type=int, default=40, help="control steps per warp measurement on the CPU (slow)"
-    )
+    ap.add_argument("--warp-steps", type=int, default=40, help="control steps per warp measurement on the CPU (slow)")
     ap.add_argument("--backends", nargs="+", default=["mujoco", "warp"], help="on the CPU")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     cpu = args.device == "cpu"
     worlds = args.worlds or ([64, 256] if cpu else [1024, 4096, 8192])
-    out_path = Path(
-        args.out or ("docs/benchmarks/cpu_backend_sim.json" if cpu else "docs/benchmarks/sim.json")
-    )
-    world = build_world(
-        WorldConfig(scene_boxes=8)
-    )  # furniture slots, so both heightmap paths have boxes to see
+    out_path = Path(args.out or ("docs/benchmarks/cpu_backend_sim.json" if cpu else "docs/benchmarks/sim.json"))
+    world = build_world(WorldConfig(scene_boxes=8))  # furniture slots, so both heightmap paths have boxes to see
     device = "cpu" if cpu else torch.cuda.get_device_name()
-    out = {"device": device, "cpu": cpu_model(), "threads": available_cpus(), "date": datetime.date.today().isoformat(),
-           "command": "python scripts/bench_sim.py " + " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
-                                                                for k, v in vars(args).items() if v is not None),
-           "load_average_at_start": os.getloadavg(), "results": [], "furniture_mechanism": []}  # fmt: skip
+    out = {
+        "device": device,
+        "cpu": cpu_model(),
+        "threads": available_cpus(),
+        "date": datetime.date.today().isoformat(),
+        "command": "python scripts/bench_sim.py "
+        + " ".join(
+            f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
+            for k, v in vars(args).items()
+            if v is not None
+        ),
+        "load_average_at_start": os.getloadavg(),
+        "results": [],
+        "furniture_mechanism": [],
+    }
     out_path.parent.mkdir(parents=True, exist_ok=True)
 
     def record(row: dict) -> None:
         print(json.dumps(row), flush=True)
         out["results"].append(row)
         out["load_average_now"] = os.getloadavg()  # other processes on the cores skew every figure
-        out_path.write_text(
-            json.dumps(out, indent=2) + "\n"
-        )  # after every row: a cut-short run keeps its rows
+        out_path.write_text(json.dumps(out, indent=2) + "\n")  # after every row: a cut-short run keeps its rows
 
     for n in worlds:
         ceiling = None
         if cpu and "mujoco" in args.backends:
             for heightmap, contacts in CONFIGS:
-                sim = MujocoSimulator(world, n, heightmap_in_step=heightmap != "none", heightmap_objects=heightmap == "rays",
-                                      track_contacts=contacts)  # fmt: skip
+                sim = MujocoSimulator(
+                    world,
+                    n,
+                    heightmap_in_step=heightmap != "none",
+                    heightmap_objects=heightmap == "rays",
+                    track_contacts=contacts,
+                )
                 ceiling = ceiling or bench_raw_rollout(sim, args.steps, seed=0)
                 env = bench_env(sim, args.steps, seed=0)
-                record(dict(backend="mujoco", num_worlds=n, heightmap=heightmap, contacts=contacts, raw="mujoco.rollout",
-                            raw_physics_steps_per_s=ceiling, env_physics_steps_per_s=env, ratio=env / ceiling))  # fmt: skip
+                record(
+                    dict(
+                        backend="mujoco",
+                        num_worlds=n,
+                        heightmap=heightmap,
+                        contacts=contacts,
+                        raw="mujoco.rollout",
+                        raw_physics_steps_per_s=ceiling,
+                        env_physics_steps_per_s=env,
+                        ratio=env / ceiling,
+                    )
+                )
             out["furniture_mechanism"] += bench_furniture_mechanism(world, n, args.steps, available_cpus())
             out_path.write_text(json.dumps(out, indent=2) + "\n")
         if not cpu or "warp" in args.backends:
             steps = args.warp_steps if cpu else args.steps
             for heightmap, contacts in CONFIGS:
-                sim = WarpSimulator(world, num_worlds=n, device=args.device, heightmap_in_step=heightmap != "none",
-                                heightmap_objects=heightmap == "rays", track_contacts=contacts)  # fmt: skip
+                sim = WarpSimulator(
+                    world,
+                    num_worlds=n,
+                    device=args.device,
+                    heightmap_in_step=heightmap != "none",
+                    heightmap_objects=heightmap == "rays",
+                    track_contacts=contacts,
+                )
                 raw = bench_raw_warp(sim, steps, seed=0)
                 env = bench_env(sim, steps, seed=0)
-                row = dict(backend="warp", num_worlds=n, heightmap=heightmap, contacts=contacts, raw="mjw.step",
-                           raw_physics_steps_per_s=raw, env_physics_steps_per_s=env, ratio=env / raw)  # fmt: skip
+                row = dict(
+                    backend="warp",
+                    num_worlds=n,
+                    heightmap=heightmap,
+                    contacts=contacts,
+                    raw="mjw.step",
+                    raw_physics_steps_per_s=raw,
+                    env_physics_steps_per_s=env,
+                    ratio=env / raw,
+                )
                 if cpu and ceiling:
                     row["ratio_to_mujoco_rollout"] = env / ceiling
                 record(row)

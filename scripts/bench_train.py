@@ -58,8 +58,9 @@ def bench(backend: str, args, device: str, info) -> dict:
     if args.corpus:
         lib = load_library(args.corpus, args.expert, device)
     else:
-        lib = MotionLibrary(synthetic_clips(expert_categories(args.expert), per_category=8, duration_s=10.0),
-                            device, progress=False)  # fmt: skip
+        lib = MotionLibrary(
+            synthetic_clips(expert_categories(args.expert), per_category=8, duration_s=10.0), device, progress=False
+        )
     cfg = TrackingEnvConfig()
     cfg.sim_backend = backend
     env = TrackingEnv(cfg, lib, num_envs=args.num_envs, device=device, seed=distributed.seed_for_rank(0, info))
@@ -125,9 +126,7 @@ def main() -> None:
     p.add_argument(
         "--backends", nargs="+", default=None, help="sim backends (default: mujoco warp on cpu, warp on cuda)"
     )
-    p.add_argument(
-        "--torch-threads", type=int, default=torch.get_num_threads(), help="before each backend is built"
-    )
+    p.add_argument("--torch-threads", type=int, default=torch.get_num_threads(), help="before each backend is built")
     p.add_argument("--output", default=None, help="JSON file (default: print only)")
     args = p.parse_args()
     cpu = args.device == "cpu"
@@ -136,9 +135,7 @@ def main() -> None:
     import subprocess
 
     lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-    model = next(
-        (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?"
-    )
+    model = next((line.split(":", 1)[1].strip() for line in lscpu.splitlines() if line.startswith("Model name")), "?")
     from chip.stages.run_control import training_device
     from chip.utils import distributed
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Store the text embedding of every clip of a corpus in the clip (rewrites each .npz atomically).
 
-    python scripts/embed_text.py data/corpus        # needs: pip install -e '.[text]'
+python scripts/embed_text.py data/corpus        # needs: pip install -e '.[text]'
 """
 
 from __future__ import annotations

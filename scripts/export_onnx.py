@@ -26,7 +26,9 @@ def parse_args(argv: list[str]) -> dict[str, str]:
     args = key_value_args(argv, FIELDS)
     for key in ("checkpoint", "output"):
         if not args[key]:
-            raise ValueError(f"field '{key}' is required: python scripts/export_onnx.py checkpoint=PATH output=FILE.onnx")
+            raise ValueError(
+                f"field '{key}' is required: python scripts/export_onnx.py checkpoint=PATH output=FILE.onnx"
+            )
     if args["verify"].lower() not in ("true", "false"):
         raise ValueError(f"field 'verify': expected true or false, got {args['verify']!r}")
     try:
@@ -57,14 +59,18 @@ def export(args: dict[str, str]) -> tuple[Path, bool]:
     size = f"{out.stat().st_size / 1e6:.2f} MB"
     if skill:
         inputs = ", ".join(f"{i['name']} {tuple(i['shape'][1:]) if i['shape'] else '()'}" for i in meta["inputs"])
-        print(f"[export] wrote {out} ({size}): inputs {inputs} -> actions (29), tokens, logits ({meta['n_codes']}); "
-              f"{meta['token_head']}, iteration {meta['iteration']}, {meta['control_rate_hz']:g} Hz, "
-              f"commit {meta['commit'][:12]}")  # fmt: skip
+        print(
+            f"[export] wrote {out} ({size}): inputs {inputs} -> actions (29), tokens, logits ({meta['n_codes']}); "
+            f"{meta['token_head']}, iteration {meta['iteration']}, {meta['control_rate_hz']:g} Hz, "
+            f"commit {meta['commit'][:12]}"
+        )
     else:
         inputs = ", ".join(f"{i['name']} ({i['size']})" for i in meta["inputs"])
-        print(f"[export] wrote {out} ({size}): inputs {inputs} -> actions (29); "
-              f"expert {meta['expert']!r}, iteration {meta['iteration']}, {meta['control_rate_hz']:g} Hz, "
-              f"commit {meta['commit'][:12]}")
+        print(
+            f"[export] wrote {out} ({size}): inputs {inputs} -> actions (29); "
+            f"expert {meta['expert']!r}, iteration {meta['iteration']}, {meta['control_rate_hz']:g} Hz, "
+            f"commit {meta['commit'][:12]}"
+        )
     return out, skill
 
 
@@ -78,12 +84,16 @@ def verify(args: dict[str, str], out: Path, skill: bool) -> int:
         policy = SkillTokenPolicy.from_checkpoint(args["checkpoint"], "cpu")
         r = compare_with_torch(out, policy, random_inputs(policy, 256))
         diff, bad = r["max_action_diff"], r["token_mismatches"]
-        print(f"[export] onnxruntime vs torch on 256 random inputs x (guidance, temperature) in {{(0, 0), (2, 0), "
-              f"(0, 1), (2, 0.05)}}: tokens equal {r['samples'] - bad}/{r['samples']}, max |Δaction| = {diff:.2e} "
-              f"(tolerance {tol:g})")  # fmt: skip
+        print(
+            f"[export] onnxruntime vs torch on 256 random inputs x (guidance, temperature) in {{(0, 0), (2, 0), "
+            f"(0, 1), (2, 0.05)}}: tokens equal {r['samples'] - bad}/{r['samples']}, max |Δaction| = {diff:.2e} "
+            f"(tolerance {tol:g})"
+        )
         if bad:
-            print(f"error: {out}: onnxruntime and torch chose different tokens on {bad} of {r['samples']} inputs",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"error: {out}: onnxruntime and torch chose different tokens on {bad} of {r['samples']} inputs",
+                file=sys.stderr,
+            )
             return 1
     else:
         from chip.export.onnx import max_abs_difference, random_observations
@@ -91,7 +101,9 @@ def verify(args: dict[str, str], out: Path, skill: bool) -> int:
 
         policy = Policy.from_checkpoint(args["checkpoint"], "cpu")
         diff = max_abs_difference(out, policy, random_observations(policy, 256))
-        print(f"[export] onnxruntime vs torch on 256 random observations: max |Δaction| = {diff:.2e} (tolerance {tol:g})")
+        print(
+            f"[export] onnxruntime vs torch on 256 random observations: max |Δaction| = {diff:.2e} (tolerance {tol:g})"
+        )
     if not diff <= tol:
         print(f"error: {out}: onnxruntime and torch differ by {diff:.2e} > {tol:g}", file=sys.stderr)
         return 1

@@ -49,11 +49,16 @@ def visual_entries(xml_text: str) -> list[dict]:
             mesh = geom.get("mesh")
             if mesh is None or geom.get("class") != "visual":
                 continue
-            entries.append({
-                "body": name, "mesh": mesh, "file": files[mesh],
-                "pos": _floats(geom.get("pos"), [0, 0, 0]), "quat": _floats(geom.get("quat"), [1, 0, 0, 0]),
-                "rgba": colours.get(geom.get("material", "silver"), [0.7, 0.7, 0.7, 1]),
-            })  # fmt: skip
+            entries.append(
+                {
+                    "body": name,
+                    "mesh": mesh,
+                    "file": files[mesh],
+                    "pos": _floats(geom.get("pos"), [0, 0, 0]),
+                    "quat": _floats(geom.get("quat"), [1, 0, 0, 0]),
+                    "rgba": colours.get(geom.get("material", "silver"), [0.7, 0.7, 0.7, 1]),
+                }
+            )
     return entries
 
 

@@ -36,8 +36,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--source", default="", help="dataset the motion comes from")
     p.add_argument("--license", default="")
     p.add_argument("--name", default="", help="clip name (single file only; default: file stem)")
-    p.add_argument("--joint-order", default="unitree", choices=sorted(JOINT_ORDERS),
-                   help="joint column order of files that do not name their joints")  # fmt: skip
+    p.add_argument(
+        "--joint-order",
+        default="unitree",
+        choices=sorted(JOINT_ORDERS),
+        help="joint column order of files that do not name their joints",
+    )
     p.add_argument("--fps", type=float, default=None, help="source frame rate when the file lacks or misstates it")
     return p.parse_args(argv)
 
@@ -45,9 +49,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     a = parse_args(argv)
     meta = ClipMeta(
-        category=a.category, object_assets=tuple(a.object_asset), scene_id=a.scene_id, text=a.text,
-        source=a.source or a.format, license=a.license, name=a.name, fps=a.fps, joint_order=a.joint_order,
-    )  # fmt: skip
+        category=a.category,
+        object_assets=tuple(a.object_asset),
+        scene_id=a.scene_id,
+        text=a.text,
+        source=a.source or a.format,
+        license=a.license,
+        name=a.name,
+        fps=a.fps,
+        joint_order=a.joint_order,
+    )
     try:
         written, failed = import_path(a.input, a.output, a.format, meta)
     except (MotionFormatError, FileNotFoundError, ValueError) as e:

@@ -8,7 +8,8 @@ and ``quality.json`` (per-clip quality metrics; clips failing them are regenerat
 The corpus is built in a hidden sibling directory and swapped in whole at the end: killed midway, ``--out``
 keeps the previous corpus intact. Non-procedural sources of the existing ``corpus.yaml`` (e.g.
 ``real_locomotion`` from ``scripts/fetch_real_motions.py``) are kept, with their clip folders and yaml entries.
-An ``--out`` holding other files a build did not write, or one that cannot be written, is refused with one line. ``.*.tmp`` and build leftovers of a killed earlier run are removed at the start.
+An ``--out`` holding other files a build did not write, or one that cannot be written, is refused with one line.
+``.*.tmp`` and build leftovers of a killed earlier run are removed at the start.
 Every usage error (a bad option value, an unknown option, an unquoted path with spaces) is one line ``error: ...``,
 exit 1, before anything is built.
 """
@@ -43,10 +44,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     if extra:
         i = argv.index(extra[0])
         prev = argv[i - 1] if i else ""
-        out = prev[len("--out="):] if prev.startswith("--out=") else prev if i > 1 and argv[i - 2] == "--out" else None
+        out = prev[len("--out=") :] if prev.startswith("--out=") else prev if i > 1 and argv[i - 2] == "--out" else None
         if out is not None and not extra[0].startswith("-"):  # --out /data/my corpus
-            ap.error(f"argument {extra[0]!r} is not an option; if it belongs to --out {out} (a path with spaces), "
-                     f"quote it: --out '{out} {' '.join(extra)}'")  # fmt: skip
+            ap.error(
+                f"argument {extra[0]!r} is not an option; if it belongs to --out {out} (a path with spaces), "
+                f"quote it: --out '{out} {' '.join(extra)}'"
+            )
         ap.error(f"unrecognized arguments: {' '.join(extra)}")
     if not (math.isfinite(args.scale) and args.scale > 0):
         ap.error(f"--scale must be a finite number > 0, got {args.scale}")

@@ -41,8 +41,9 @@ OBS_DIM, PROP_DIM = 357, 96  # o^E = proprio 96 + reference 239 + one object slo
 
 def commit() -> str:
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              check=True).stdout.strip()  # fmt: skip
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head
@@ -77,8 +78,14 @@ class Data:
         hist = prop.unsqueeze(1) + drift.flip(1).cumsum(1).flip(1) - drift[:, -1:]  # last frame = s_t
         ctx = {n: torch.randn(b, *self.schema.shape(n), generator=g) for n in self.schema.names}
         avail = torch.rand(b, len(self.schema.names), generator=g) < 0.7
-        return {"obs": obs, "prop": prop, "hist": hist, "ctx": ctx, "avail": avail,
-                "action": torch.tanh(z @ self.teacher)}  # fmt: skip
+        return {
+            "obs": obs,
+            "prop": prop,
+            "hist": hist,
+            "ctx": ctx,
+            "avail": avail,
+            "action": torch.tanh(z @ self.teacher),
+        }
 
 
 def train(student: VQStudent, prior: InteractionPrior, data: Data, steps: int, batch: int) -> dict:
@@ -124,8 +131,10 @@ def compare(student, prior, d: dict, keep: tuple[str, ...]) -> dict:
         tv[f"T{t}"] = float(0.5 * (torch.softmax(logits / t, -1) - torch.softmax(logits2 / t, -1)).abs().sum(-1).mean())
     codes, codes2 = student.codes(d["obs"]), s2.codes(d["obs"])
     return {
-        "logits_max_abs_diff": float(diff.max()), "logits_mean_abs_diff": float(diff.mean()),
-        "logits_std": float(logits.std()), "top1_top2_margin_median": float(margin.median()),
+        "logits_max_abs_diff": float(diff.max()),
+        "logits_mean_abs_diff": float(diff.mean()),
+        "logits_std": float(logits.std()),
+        "top1_top2_margin_median": float(margin.median()),
         "top1_agreement": float(agree.float().mean()),
         "top1_disagreement_max_margin": float(margin[~agree].max()) if bool((~agree).any()) else 0.0,
         "mean_total_variation": tv,
@@ -134,7 +143,7 @@ def compare(student, prior, d: dict, keep: tuple[str, ...]) -> dict:
         "decoded_action_max_abs_diff_random_tokens": float((act_r - act_r2).abs().max()),
         "decoded_action_abs_mean": float(act.abs().mean()),
         "student_code_agreement_encoder": float((codes == codes2).float().mean()),
-    }  # fmt: skip
+    }
 
 
 def nbytes(obj) -> int:
@@ -146,14 +155,29 @@ def nbytes(obj) -> int:
 def sizes(student, prior, schema) -> dict:
     """File sizes: the Stage-II checkpoint without optimizer (as ``save_stage2_bf16`` writes it) and the part
     Stage III needs (prior, decoder, codebook), float32 vs bfloat16."""
-    ckpt = {"kind": parts.STAGE2_KIND, "iteration": 0, "config": {}, "student_state_dict": student.state_dict(),
-            "prior_state_dict": prior.state_dict(), "context_schema": schema.to_dict(),
-            "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict()}  # fmt: skip
-    stage3 = {"prior": prior.state_dict(), "decoder": student.decoder.state_dict(),
-              "codebook": student.quantizer.state_dict()}
+    ckpt = {
+        "kind": parts.STAGE2_KIND,
+        "iteration": 0,
+        "config": {},
+        "student_state_dict": student.state_dict(),
+        "prior_state_dict": prior.state_dict(),
+        "context_schema": schema.to_dict(),
+        "student_config": student.cfg.to_dict(),
+        "prior_config": prior.cfg.to_dict(),
+    }
+    stage3 = {
+        "prior": prior.state_dict(),
+        "decoder": student.decoder.state_dict(),
+        "codebook": student.quantizer.state_dict(),
+    }
     with tempfile.TemporaryDirectory() as tmp:
-        f32 = save_checkpoint(Path(tmp) / "f32.pt", {k: v for k, v in ckpt.items() if k not in parts.DROPPED_FIELDS},
-                              {}, parts.STAGE2_KIND, 0)  # fmt: skip
+        f32 = save_checkpoint(
+            Path(tmp) / "f32.pt",
+            {k: v for k, v in ckpt.items() if k not in parts.DROPPED_FIELDS},
+            {},
+            parts.STAGE2_KIND,
+            0,
+        )
         bf16 = parts.save_stage2_bf16(ckpt, Path(tmp) / "bf16.pt")
         n32, n16 = f32.stat().st_size, bf16.stat().st_size
         loaded = parts.load_stage2_bf16(bf16)
@@ -163,10 +187,12 @@ def sizes(student, prior, schema) -> dict:
     return {
         "parameters": {"student": count(student), "decoder": count(student.decoder), "prior": count(prior)},
         "stage2_checkpoint_bytes": {"float32": n32, "bfloat16": n16},
-        "stage3_part_bytes": {"float32": nbytes(stage3), "bfloat16": nbytes({k: parts.to_bfloat16(v)
-                                                                             for k, v in stage3.items()})},
+        "stage3_part_bytes": {
+            "float32": nbytes(stage3),
+            "bfloat16": nbytes({k: parts.to_bfloat16(v) for k, v in stage3.items()}),
+        },
         "bfloat16_checkpoint_parts_of_15MiB": n_parts,
-    }  # fmt: skip
+    }
 
 
 def main() -> None:
@@ -189,17 +215,29 @@ def main() -> None:
     d = data.batch(args.eval_batch)
     out = {
         "what": "bfloat16 storage of the Stage-II weights (loaded back as float32, float32 arithmetic)",
-        "device": f"cpu ({cpu_name()}, {torch.get_num_threads()} threads)", "torch": torch.__version__,
-        "commit": commit(), "command": "python scripts/measure_bf16_storage.py " + " ".join(sys.argv[1:]),
-        "models": {"obs_dim": OBS_DIM, "prop_dim": PROP_DIM, "student": student_cfg.to_dict(),
-                   "prior": prior_cfg.to_dict(), "context": list(schema.names)},
-        "training": {"steps": args.steps, "batch": args.batch, "seed": args.seed, "losses": losses,
-                     "seconds": round(time.time() - t0, 1)},
+        "device": f"cpu ({cpu_name()}, {torch.get_num_threads()} threads)",
+        "torch": torch.__version__,
+        "commit": commit(),
+        "command": "python scripts/measure_bf16_storage.py " + " ".join(sys.argv[1:]),
+        "models": {
+            "obs_dim": OBS_DIM,
+            "prop_dim": PROP_DIM,
+            "student": student_cfg.to_dict(),
+            "prior": prior_cfg.to_dict(),
+            "context": list(schema.names),
+        },
+        "training": {
+            "steps": args.steps,
+            "batch": args.batch,
+            "seed": args.seed,
+            "losses": losses,
+            "seconds": round(time.time() - t0, 1),
+        },
         "eval_batch": args.eval_batch,
         "normalisers_float32": compare(student, prior, d, parts.KEEP_FLOAT32),
         "all_bfloat16": compare(student, prior, d, ()),
         "sizes": sizes(student, prior, schema),
-    }  # fmt: skip
+    }
     for k in ("encoder_hidden", "decoder_hidden"):
         out["models"]["student"][k] = list(out["models"]["student"][k])
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

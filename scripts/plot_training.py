@@ -76,8 +76,14 @@ def plot_runs(runs: list[Scalars], labels: list[str], groups: list[tuple[str, li
             for k, (scalars, label) in enumerate(zip(runs, labels)):
                 if tag in scalars:
                     steps, values = scalars[tag]
-                    ax.plot(steps, values, color=colours[k % len(colours)], lw=1.2, label=label,
-                            marker="." if len(steps) < 3 else None)  # fmt: skip
+                    ax.plot(
+                        steps,
+                        values,
+                        color=colours[k % len(colours)],
+                        lw=1.2,
+                        label=label,
+                        marker="." if len(steps) < 3 else None,
+                    )
             ax.set_title(tag, fontsize=9)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)

@@ -31,9 +31,7 @@ from chip.motion.procedural.world import build_world_spec, set_frame  # noqa: E4
 
 def world_for(clip: MotionClip) -> mujoco.MjModel:
     """Compiled render world: robot primitives visible (group 3), object meshes, scene boxes."""
-    spec = build_world_spec(
-        get_scene(clip.scene_id) if clip.scene_id else None, clip.object_assets, visual=True
-    )
+    spec = build_world_spec(get_scene(clip.scene_id) if clip.scene_id else None, clip.object_assets, visual=True)
     for g in spec.geoms:
         if g.name.startswith("obj") and g.group == 3:
             g.group = 4  # object primitives that have a mesh drawn over them: hidden

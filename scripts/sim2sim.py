@@ -23,8 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FIELDS = {"checkpoints": "checkpoints", "clips": "0", "horizon_s": "", "corpus": "", "out_dir": "runs/sim2sim",
-          "num_envs": "64"}  # fmt: skip
+FIELDS = {
+    "checkpoints": "checkpoints",
+    "clips": "0",
+    "horizon_s": "",
+    "corpus": "",
+    "out_dir": "runs/sim2sim",
+    "num_envs": "64",
+}
 
 
 @dataclass(frozen=True)
@@ -61,17 +67,29 @@ def compare_reports(gpu: dict, cpu: dict, tol: Tolerances = TOLERANCES) -> dict:
             continue
         g_success, complete = gpu_outcome_at(g, horizon_steps)
         both_tracked = complete and g_success and c["success"]
-        rows.append({"clip": c["clip"], "gpu_success": g_success, "cpu_success": bool(c["success"]),
-                     "gpu_steps": g["steps"], "cpu_steps": c["steps"], "gpu_mpjpe_m": g["mpjpe_m"] if complete else None,
-                     "cpu_mpjpe_m": c["mpjpe_m"], "complete": complete,
-                     "mpjpe_diff_m": abs(g["mpjpe_m"] - c["mpjpe_m"]) if both_tracked else None})  # fmt: skip
+        rows.append(
+            {
+                "clip": c["clip"],
+                "gpu_success": g_success,
+                "cpu_success": bool(c["success"]),
+                "gpu_steps": g["steps"],
+                "cpu_steps": c["steps"],
+                "gpu_mpjpe_m": g["mpjpe_m"] if complete else None,
+                "cpu_mpjpe_m": c["mpjpe_m"],
+                "complete": complete,
+                "mpjpe_diff_m": abs(g["mpjpe_m"] - c["mpjpe_m"]) if both_tracked else None,
+            }
+        )
     n = len(rows)
     agree = sum(r["gpu_success"] == r["cpu_success"] for r in rows)
     diffs = [r["mpjpe_diff_m"] for r in rows if r["mpjpe_diff_m"] is not None]
     complete = [r for r in rows if r["complete"]]
     mean = lambda xs: sum(xs) / len(xs) if xs else float("nan")  # noqa: E731
-    mean_diff = abs(mean([r["gpu_mpjpe_m"] for r in complete]) - mean([r["cpu_mpjpe_m"] for r in complete])) \
-        if complete else 0.0  # fmt: skip
+    mean_diff = (
+        abs(mean([r["gpu_mpjpe_m"] for r in complete]) - mean([r["cpu_mpjpe_m"] for r in complete]))
+        if complete
+        else 0.0
+    )
     failures = []
     if n == 0:
         failures.append("no clip in common")
@@ -80,19 +98,26 @@ def compare_reports(gpu: dict, cpu: dict, tol: Tolerances = TOLERANCES) -> dict:
     worst = max(diffs, default=0.0)
     if worst > tol.max_clip_mpjpe_diff_m:
         bad = [r["clip"] for r in rows if (r["mpjpe_diff_m"] or 0.0) > tol.max_clip_mpjpe_diff_m]
-        failures.append(f"per-clip |ΔMPJPE| {worst * 1000:.1f} mm > {tol.max_clip_mpjpe_diff_m * 1000:g} mm ({', '.join(bad[:5])})")
+        failures.append(
+            f"per-clip |ΔMPJPE| {worst * 1000:.1f} mm > {tol.max_clip_mpjpe_diff_m * 1000:g} mm ({', '.join(bad[:5])})"
+        )
     if not math.isfinite(mean_diff) or mean_diff > tol.max_mean_mpjpe_diff_m:
         failures.append(f"mean |ΔMPJPE| {mean_diff * 1000:.1f} mm > {tol.max_mean_mpjpe_diff_m * 1000:g} mm")
     return {
-        "clips_compared": n, "outcome_agreement": agree, "clips_cpu_only": cpu_only,
+        "clips_compared": n,
+        "outcome_agreement": agree,
+        "clips_cpu_only": cpu_only,
         "clips_gpu_only": sorted(set(gpu_by_clip) - {c["clip"] for c in cpu["episodes"]}),
         "gpu_success_rate": mean([float(r["gpu_success"]) for r in rows]),
         "cpu_success_rate": mean([float(r["cpu_success"]) for r in rows]),
         "gpu_mean_mpjpe_m": mean([r["gpu_mpjpe_m"] for r in complete]),
         "cpu_mean_mpjpe_m": mean([r["cpu_mpjpe_m"] for r in complete]),
-        "max_clip_mpjpe_diff_m": worst, "mean_mpjpe_diff_m": mean_diff,
-        "passed": not failures, "failures": failures, "rows": rows,
-    }  # fmt: skip
+        "max_clip_mpjpe_diff_m": worst,
+        "mean_mpjpe_diff_m": mean_diff,
+        "passed": not failures,
+        "failures": failures,
+        "rows": rows,
+    }
 
 
 def cpu_reevaluate(checkpoint: Path, corpus: str | None, clips: int, horizon_s: float, num_envs: int = 64) -> dict:
@@ -124,16 +149,27 @@ def cpu_reevaluate(checkpoint: Path, corpus: str | None, clips: int, horizon_s: 
     if not isinstance(env.sim, MujocoSimulator):
         raise RuntimeError(f"sim2sim: expected the C MuJoCo backend, got {type(env.sim).__name__}")
     report = evaluate_tracking(env, Policy.from_checkpoint(checkpoint, "cpu"), episodes, horizon_s)
-    return {**report, "expert": expert, "checkpoint": str(checkpoint), "iteration": ckpt["iteration"],
-            "corpus": str(corpus or saved.get("corpus")), "device": "cpu", "sim_backend": type(env.sim).__name__, "dt_s": env.dt}  # fmt: skip
+    return {
+        **report,
+        "expert": expert,
+        "checkpoint": str(checkpoint),
+        "iteration": ckpt["iteration"],
+        "corpus": str(corpus or saved.get("corpus")),
+        "device": "cpu",
+        "sim_backend": type(env.sim).__name__,
+        "dt_s": env.dt,
+    }
 
 
 def committed_experts(root: Path) -> list[tuple[str, Path, Path]]:
     """(expert dir name, policy.pt, eval.json) of every ``root/<name>/`` holding both, sorted by name."""
     if not root.is_dir():
         raise FileNotFoundError(f"checkpoints directory {root} not found")
-    found = [(d.name, d / "policy.pt", d / "eval.json") for d in sorted(root.iterdir())
-             if (d / "policy.pt").is_file() and (d / "eval.json").is_file()]  # fmt: skip
+    found = [
+        (d.name, d / "policy.pt", d / "eval.json")
+        for d in sorted(root.iterdir())
+        if (d / "policy.pt").is_file() and (d / "eval.json").is_file()
+    ]
     if not found:
         raise FileNotFoundError(f"{root}: no <expert>/policy.pt with an eval.json beside it")
     return found
@@ -141,30 +177,40 @@ def committed_experts(root: Path) -> list[tuple[str, Path, Path]]:
 
 def format_table(results: dict[str, dict], tol: Tolerances = TOLERANCES) -> str:
     """One table, one row per expert, then the reasons of the failing ones."""
-    head = f"{'expert':<12} {'clips':>5} {'agree':>7} {'success gpu/cpu':>16} {'MPJPE gpu/cpu [m]':>18} " \
-           f"{'max|Δ| clip':>11} {'|Δ| mean':>9}  result"  # fmt: skip
+    head = (
+        f"{'expert':<12} {'clips':>5} {'agree':>7} {'success gpu/cpu':>16} {'MPJPE gpu/cpu [m]':>18} "
+        f"{'max|Δ| clip':>11} {'|Δ| mean':>9}  result"
+    )
     lines = [head, "-" * len(head)]
     for name, r in results.items():
-        lines.append(f"{name:<12} {r['clips_compared']:>5} {r['outcome_agreement']:>3}/{r['clips_compared']:<3} "
-                     f"{100 * r['gpu_success_rate']:>6.1f}/{100 * r['cpu_success_rate']:<5.1f} %  "
-                     f"{r['gpu_mean_mpjpe_m']:>8.4f}/{r['cpu_mean_mpjpe_m']:<8.4f} {r['max_clip_mpjpe_diff_m'] * 1000:>8.1f} mm "
-                     f"{r['mean_mpjpe_diff_m'] * 1000:>6.1f} mm  {'ok' if r['passed'] else 'FAIL'}")  # fmt: skip
-    lines.append(f"tolerances: outcome agreement >= {tol.min_outcome_agreement:.0%}, per-clip |ΔMPJPE| <= "
-                 f"{tol.max_clip_mpjpe_diff_m * 1000:g} mm (clips both tracked to the end), mean |ΔMPJPE| <= "
-                 f"{tol.max_mean_mpjpe_diff_m * 1000:g} mm")  # fmt: skip
+        lines.append(
+            f"{name:<12} {r['clips_compared']:>5} {r['outcome_agreement']:>3}/{r['clips_compared']:<3} "
+            f"{100 * r['gpu_success_rate']:>6.1f}/{100 * r['cpu_success_rate']:<5.1f} %  "
+            f"{r['gpu_mean_mpjpe_m']:>8.4f}/{r['cpu_mean_mpjpe_m']:<8.4f} {r['max_clip_mpjpe_diff_m'] * 1000:>8.1f} mm "
+            f"{r['mean_mpjpe_diff_m'] * 1000:>6.1f} mm  {'ok' if r['passed'] else 'FAIL'}"
+        )
+    lines.append(
+        f"tolerances: outcome agreement >= {tol.min_outcome_agreement:.0%}, per-clip |ΔMPJPE| <= "
+        f"{tol.max_clip_mpjpe_diff_m * 1000:g} mm (clips both tracked to the end), mean |ΔMPJPE| <= "
+        f"{tol.max_mean_mpjpe_diff_m * 1000:g} mm"
+    )
     for name, r in results.items():
         for f in r["failures"]:
             lines.append(f"FAIL {name}: {f}")
         if r["clips_cpu_only"] or r["clips_gpu_only"]:
-            lines.append(f"note {name}: not compared (clip on one side only): {len(r['clips_cpu_only'])} CPU-only "
-                         f"{r['clips_cpu_only'][:3]}..., {len(r['clips_gpu_only'])} GPU-only {r['clips_gpu_only'][:3]}...")  # fmt: skip
+            lines.append(
+                f"note {name}: not compared (clip on one side only): {len(r['clips_cpu_only'])} CPU-only "
+                f"{r['clips_cpu_only'][:3]}..., {len(r['clips_gpu_only'])} GPU-only {r['clips_gpu_only'][:3]}..."
+            )
         flips = [x["clip"] for x in r["rows"] if x["gpu_success"] != x["cpu_success"]]
         if flips:
             lines.append(f"note {name}: outcome differs on {flips}")
     if not all(r["passed"] for r in results.values()):
-        lines.append("a failure means the simulators disagree or the GPU eval was made on other clips of the same "
-                     "names (an older corpus: see the eval notes in checkpoints/MANIFEST.json); the per-clip "
-                     "records tell which")  # fmt: skip
+        lines.append(
+            "a failure means the simulators disagree or the GPU eval was made on other clips of the same "
+            "names (an older corpus: see the eval notes in checkpoints/MANIFEST.json); the per-clip "
+            "records tell which"
+        )
     return "\n".join(lines)
 
 
@@ -220,13 +266,15 @@ def run(args: dict[str, str]) -> dict[str, dict]:
         if not isinstance(gpu.get("episodes"), list):
             raise ValueError(f"{eval_json}: field 'episodes' missing; expected the per-clip list of scripts/eval.py")
         horizon = float(args["horizon_s"]) if args["horizon_s"] else float(gpu["horizon_s"])
-        print(f"[sim2sim] {name}: CPU (C MuJoCo) re-evaluation of {policy}, horizon {horizon:g} s, "
-              f"{args['clips'] if args['clips'] != '0' else 'all'} clips ...", flush=True)
+        print(
+            f"[sim2sim] {name}: CPU (C MuJoCo) re-evaluation of {policy}, horizon {horizon:g} s, "
+            f"{args['clips'] if args['clips'] != '0' else 'all'} clips ...",
+            flush=True,
+        )
         cpu = cpu_reevaluate(policy, args["corpus"] or None, int(args["clips"]), horizon, int(args["num_envs"]))
         write_report(out_dir / f"{name}_cpu.json", {"kind": CPU_KIND, **cpu})
         results[name] = compare_reports(gpu, cpu)
-    write_report(out_dir / "sim2sim.json", {"kind": REPORT_KIND, "tolerances": TOLERANCES.__dict__,
-                                            "experts": results})  # fmt: skip
+    write_report(out_dir / "sim2sim.json", {"kind": REPORT_KIND, "tolerances": TOLERANCES.__dict__, "experts": results})
     return results
 
 

@@ -57,12 +57,22 @@ def main() -> None:
             ref = traj if ref is None else ref
             rows[s]["err"].append(float(np.abs(traj[:, :3] - ref[:, :3]).max()))
             rows[s]["limit"].append(limit)
-    out = {"model": "CHIP G1 + floor (C MuJoCo, pyramidal cone, dt 0.005)", "episodes": args.episodes,
-           "control_steps": args.steps, "reference": "iterations 100, ls_iterations 50",
-           "results": [{"iterations": s[0], "ls_iterations": s[1],
-                        "max_root_pos_drift_m": max(r["err"]), "mean_root_pos_drift_m": float(np.mean(r["err"])),
-                        "fraction_of_steps_at_iteration_limit": float(np.mean(r["limit"]))}
-                       for s, r in rows.items()]}  # fmt: skip
+    out = {
+        "model": "CHIP G1 + floor (C MuJoCo, pyramidal cone, dt 0.005)",
+        "episodes": args.episodes,
+        "control_steps": args.steps,
+        "reference": "iterations 100, ls_iterations 50",
+        "results": [
+            {
+                "iterations": s[0],
+                "ls_iterations": s[1],
+                "max_root_pos_drift_m": max(r["err"]),
+                "mean_root_pos_drift_m": float(np.mean(r["err"])),
+                "fraction_of_steps_at_iteration_limit": float(np.mean(r["limit"])),
+            }
+            for s, r in rows.items()
+        ],
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out["results"], indent=1))

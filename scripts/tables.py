@@ -13,8 +13,14 @@ from chip.baselines.tables import MARKER, render
 from chip.utils.checkpoint import atomic_write_text
 from chip.utils.config import ConfigError, key_value_args
 
-DEFAULTS = {"results_dir": "docs/results/tables", "output": "docs/results/tables.md", "seeds": "0",
-            "stage2": "$STAGE2", "iterations": "1000", "reason": "no GPU hold yet"}
+DEFAULTS = {
+    "results_dir": "docs/results/tables",
+    "output": "docs/results/tables.md",
+    "seeds": "0",
+    "stage2": "$STAGE2",
+    "iterations": "1000",
+    "reason": "no GPU hold yet",
+}
 
 
 def main(argv: list[str]) -> None:
@@ -29,8 +35,10 @@ def main(argv: list[str]) -> None:
     except ConfigError as e:
         sys.exit(f"error: {e}")
     except ValueError:
-        sys.exit(f"error: seeds={args['seeds']!r} iterations={args['iterations']!r}: expected seeds=0,1,2 and "
-                 "iterations >= 1")
+        sys.exit(
+            f"error: seeds={args['seeds']!r} iterations={args['iterations']!r}: expected seeds=0,1,2 and "
+            "iterations >= 1"
+        )
     try:
         text = render(args["results_dir"], seeds, args["reason"], args["stage2"], iterations)
     except (ValueError, KeyError, OSError) as e:

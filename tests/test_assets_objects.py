@@ -78,12 +78,8 @@ def test_box_sdf_and_face_sampling_against_hand_computation():
 
 def test_cylinder_and_capsule_sdf_hand_values():
     cyl = Primitive("cylinder", (0.2, 0.5), pos=(1.0, 0.0, 0.0))
-    assert np.allclose(
-        sdf(cyl, np.array([[1.0, 0.5, 0.0], [1.0, 0.0, 0.8], [1.0, 0.0, 0.0]])), [0.3, 0.3, -0.2]
-    )
-    cap = Primitive(
-        "capsule", (0.1, 0.3), quat=(np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0)
-    )  # axis -> -y
+    assert np.allclose(sdf(cyl, np.array([[1.0, 0.5, 0.0], [1.0, 0.0, 0.8], [1.0, 0.0, 0.0]])), [0.3, 0.3, -0.2])
+    cap = Primitive("capsule", (0.1, 0.3), quat=(np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0))  # axis -> -y
     assert np.allclose(sdf(cap, np.array([[0.0, 0.6, 0.0], [0.5, 0.0, 0.0]])), [0.2, 0.4])
     pts = sample_surface((cyl, cap), 500, seed=1)
     assert np.abs(union_sdf((cyl, cap), pts)).max() < 1e-9

@@ -42,9 +42,7 @@ def test_box_budget_room_extent_and_floor():
         c, si = np.abs(np.cos(s.box_yaw)), np.abs(np.sin(s.box_yaw))
         ext_x = c * s.box_half[:, 0] + si * s.box_half[:, 1]
         ext_y = si * s.box_half[:, 0] + c * s.box_half[:, 1]
-        assert np.all(np.abs(s.box_pos[:, 0]) + ext_x <= 4.0) and np.all(
-            np.abs(s.box_pos[:, 1]) + ext_y <= 4.0
-        )
+        assert np.all(np.abs(s.box_pos[:, 0]) + ext_x <= 4.0) and np.all(np.abs(s.box_pos[:, 1]) + ext_y <= 4.0)
         assert s.box_kind.count("wall") == 4 and "partition" in s.box_kind
 
 
@@ -80,9 +78,7 @@ def test_height_at_matches_hand_computation_for_a_rotated_box():
 def test_to_arrays_pads_with_invalid_slots():
     layouts = [get_scene("room_000"), get_scene("room_001")]
     pos, half, yaw, valid = to_arrays(layouts, MAX_SCENE_BOXES)
-    assert (
-        pos.shape == (2, 32, 3) and half.shape == (2, 32, 3) and yaw.shape == (2, 32) and valid.dtype == bool
-    )
+    assert pos.shape == (2, 32, 3) and half.shape == (2, 32, 3) and yaw.shape == (2, 32) and valid.dtype == bool
     for i, lay in enumerate(layouts):
         assert valid[i].sum() == lay.num_boxes and valid[i, : lay.num_boxes].all()
         assert np.array_equal(pos[i, : lay.num_boxes], lay.box_pos)

@@ -8,7 +8,7 @@ import textwrap
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-FAKE_TRAIN = '''
+FAKE_TRAIN = """
 import sys, time
 args = dict(a.split("=", 1) for a in sys.argv[1:])
 rate = {"hsi": 3000, "plasticbox": 2000}[args["expert"]]
@@ -18,7 +18,7 @@ try:
         time.sleep(0.02)
 except KeyboardInterrupt:
     sys.exit(130)
-'''
+"""
 
 
 def test_per_expert_and_summed_rates_skip_the_warmup_reports(tmp_path):
@@ -27,12 +27,28 @@ def test_per_expert_and_summed_rates_skip_the_warmup_reports(tmp_path):
     (repo / "scripts" / "train.py").write_text(textwrap.dedent(FAKE_TRAIN))
     (repo / "scripts" / "gpu").mkdir()
     (repo / "scripts" / "gpu" / "bench_concurrency.py").symlink_to(ROOT / "scripts" / "gpu" / "bench_concurrency.py")
-    spec = importlib.util.spec_from_file_location("bench_concurrency", repo / "scripts" / "gpu" / "bench_concurrency.py")
+    spec = importlib.util.spec_from_file_location(
+        "bench_concurrency", repo / "scripts" / "gpu" / "bench_concurrency.py"
+    )
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "c.json"
-    rc = bench.main(["--counts", "1,2", "--experts", "hsi,plasticbox", "--seconds", "3", "--warmup", "2",
-                     "--device", "cpu", "--out", str(out)])  # fmt: skip
+    rc = bench.main(
+        [
+            "--counts",
+            "1,2",
+            "--experts",
+            "hsi,plasticbox",
+            "--seconds",
+            "3",
+            "--warmup",
+            "2",
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     report = json.loads(out.read_text())
     one, two = report["counts"]["1"], report["counts"]["2"]

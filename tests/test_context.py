@@ -56,9 +56,7 @@ def test_bps_of_sphere_matches_analytic_distance():
     bps, shapes = BPS(), sphere_shapes(r)
     root_pos, root_quat = torch.randn(n, 3, generator=g), random_quat(n, g)
     obj_pos, obj_quat = root_pos + 0.5 * torch.randn(n, 3, generator=g), random_quat(n, g)
-    world = root_pos.unsqueeze(1) + torch.einsum(
-        "nij,pj->npi", quat_to_matrix(root_quat), bps.points
-    )  # (n, P, 3)
+    world = root_pos.unsqueeze(1) + torch.einsum("nij,pj->npi", quat_to_matrix(root_quat), bps.points)  # (n, P, 3)
     want = ((world - obj_pos.unsqueeze(1)).norm(dim=-1) - r).abs()  # (n, P)
     got = bps.from_shapes(root_pos, root_quat, shapes, torch.zeros(n, dtype=torch.long), obj_pos, obj_quat)
     torch.testing.assert_close(got, want, atol=1e-5, rtol=0)
@@ -66,9 +64,7 @@ def test_bps_of_sphere_matches_analytic_distance():
     sampled = bps.from_samples(root_pos, root_quat, samples)
     assert float((sampled - want).abs().max()) < 0.02  # 4000 samples on a 0.3 m sphere: spacing ≈ 1.7 cm
     assert bool((sampled >= want - 1e-5).all())  # a sampled surface is never closer than the true one
-    far = bps.from_shapes(
-        root_pos, root_quat, shapes, torch.zeros(n, dtype=torch.long), obj_pos + 50.0, obj_quat
-    )
+    far = bps.from_shapes(root_pos, root_quat, shapes, torch.zeros(n, dtype=torch.long), obj_pos + 50.0, obj_quat)
     assert torch.equal(far, torch.full_like(far, 10.0))
     none = bps.from_shapes(root_pos, root_quat, shapes, torch.full((n,), -1), obj_pos, obj_quat)
     assert torch.equal(none, torch.full_like(none, 10.0))
@@ -103,9 +99,7 @@ def test_shapes_from_assets_sdf_is_zero_on_sampled_surface():
 
 def test_prox_of_a_known_point():
     body = torch.tensor([[[0.0, 0.0, 1.0], [10.0, 0.0, 1.0]]])  # (1, 2, 3): one near, one far body
-    samples = torch.tensor(
-        [[[0.5, 0.0, 1.0], [0.9, 0.0, 1.0], [0.5, 3.0, 1.0]]]
-    )  # nearest to body 0: (0.5, 0, 1)
+    samples = torch.tensor([[[0.5, 0.0, 1.0], [0.9, 0.0, 1.0], [0.5, 3.0, 1.0]]])  # nearest to body 0: (0.5, 0, 1)
     tilt = torch.tensor([[math.cos(0.2), math.sin(0.2), 0.0, 0.0]])  # roll must not matter: heading frame
     root_quat = quat_mul(quat_from_yaw(torch.tensor([math.pi / 2])), tilt)  # facing +y
     got = proximity(body, root_quat, samples)  # (1, 2, 3)

@@ -20,8 +20,13 @@ def sphere() -> ObjectShapes:
     z = 1 - 2 * i / 2000
     phi = math.pi * (1 + 5**0.5) * i
     pts = torch.stack((torch.sqrt(1 - z * z) * torch.cos(phi), torch.sqrt(1 - z * z) * torch.sin(phi), z), -1)
-    return ObjectShapes(torch.tensor([[SPHERE]]), torch.tensor([[[R, 0.0, 0.0]]]), torch.zeros(1, 1, 3),
-                        torch.tensor([[[1.0, 0, 0, 0]]]), R * pts.unsqueeze(0))  # fmt: skip
+    return ObjectShapes(
+        torch.tensor([[SPHERE]]),
+        torch.tensor([[[R, 0.0, 0.0]]]),
+        torch.zeros(1, 1, 3),
+        torch.tensor([[[1.0, 0, 0, 0]]]),
+        R * pts.unsqueeze(0),
+    )
 
 
 def test_availability_and_values_per_env():
@@ -36,12 +41,18 @@ def test_availability_and_values_per_env():
     text = torch.zeros(n, 384)
     text[2, 0] = 1.0
     ctx, avail = obs(
-        root_pos, root_quat, body_pos,
-        heightmap=torch.ones(n, 16, 16), height_valid=torch.tensor([True, False, True]),
-        object_index=torch.tensor([0, -1, -1]), object_pos=obj_pos, object_quat=torch.tensor([[1.0, 0, 0, 0]] * n),
+        root_pos,
+        root_quat,
+        body_pos,
+        heightmap=torch.ones(n, 16, 16),
+        height_valid=torch.tensor([True, False, True]),
+        object_index=torch.tensor([0, -1, -1]),
+        object_pos=obj_pos,
+        object_quat=torch.tensor([[1.0, 0, 0, 0]] * n),
         goal_kind=torch.tensor([GOAL_NONE, GOAL_HUMAN, GOAL_OBJECT]),
-        goal_target=torch.tensor([[0.0, 0, 0], [2.0, 3.0, 0.0], [1.0, 2.0, 1.0]]), text=text,
-    )  # fmt: skip
+        goal_target=torch.tensor([[0.0, 0, 0], [2.0, 3.0, 0.0], [1.0, 2.0, 1.0]]),
+        text=text,
+    )
     names = list(schema.names)
     assert avail.tolist() == [
         [name in ("height", "bps", "prox") for name in names],
@@ -55,8 +66,9 @@ def test_availability_and_values_per_env():
     torch.testing.assert_close(ctx["prox"][0, 5], torch.tensor([math.exp(-1.25), 0.0, 0.0]), atol=0.03, rtol=0)
     assert abs(float(ctx["prox"][0, 5].norm()) - math.exp(-1.25)) < 2e-3
     # BPS point at the root: distance to the sphere surface 1.5 − R (the basis is centred on the root)
-    d_root = obs.bps.from_shapes(root_pos[:1], root_quat[:1], obs.shapes, torch.tensor([0]), obj_pos[:1],
-                                 torch.tensor([[1.0, 0, 0, 0]]))  # fmt: skip
+    d_root = obs.bps.from_shapes(
+        root_pos[:1], root_quat[:1], obs.shapes, torch.tensor([0]), obj_pos[:1], torch.tensor([[1.0, 0, 0, 0]])
+    )
     torch.testing.assert_close(ctx["bps"][0], d_root[0])
     # human goal of env 1 (at x = 1, yaw 90°): target +3 m in y = straight ahead, +1 m in x = 1 m to its right
     torch.testing.assert_close(ctx["human_goal"][1, :3], torch.tensor([3.0, -1.0, 0.0]), atol=1e-5, rtol=0)

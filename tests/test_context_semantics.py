@@ -69,17 +69,33 @@ def clip_env(categories: list[str], times: list[float], length: float = 2.0):
         return (torch.stack((frame.t, torch.zeros(n), torch.full((n,), 0.4)), -1)[:, None],)  # (N, M=1, 3)
 
     quat = torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1)
-    sim = SimpleNamespace(body_pos_w=torch.zeros(n, 30, 3) + torch.tensor([0.0, 0.0, 0.8]),
-                          body_quat_w=quat[:, None].repeat(1, 30, 1), object_pos_w=torch.zeros(n, 1, 3),
-                          object_quat_w=quat[:, None])  # fmt: skip
-    cmd = SimpleNamespace(obs_present=lambda: has_obj[:, None], to_obs_slots=lambda x: x,
-                          objects_in_slots=objects_in_slots)  # fmt: skip
-    lib = SimpleNamespace(query=query, clip_length_s=torch.full((n,), length),
-                          clip_category=torch.tensor([category_index(c) for c in categories]),
-                          clip_text_embedding=torch.zeros(n, 384))  # fmt: skip
-    return SimpleNamespace(object_assets=("trashcan",), num_objects=1, device="cpu", num_envs=n, sim=sim,
-                           heightmap=lambda: torch.ones(n, 16, 16),
-                           command=cmd, lib=lib, clip_ids=torch.arange(n), times=t_now)  # fmt: skip
+    sim = SimpleNamespace(
+        body_pos_w=torch.zeros(n, 30, 3) + torch.tensor([0.0, 0.0, 0.8]),
+        body_quat_w=quat[:, None].repeat(1, 30, 1),
+        object_pos_w=torch.zeros(n, 1, 3),
+        object_quat_w=quat[:, None],
+    )
+    cmd = SimpleNamespace(
+        obs_present=lambda: has_obj[:, None], to_obs_slots=lambda x: x, objects_in_slots=objects_in_slots
+    )
+    lib = SimpleNamespace(
+        query=query,
+        clip_length_s=torch.full((n,), length),
+        clip_category=torch.tensor([category_index(c) for c in categories]),
+        clip_text_embedding=torch.zeros(n, 384),
+    )
+    return SimpleNamespace(
+        object_assets=("trashcan",),
+        num_objects=1,
+        device="cpu",
+        num_envs=n,
+        sim=sim,
+        heightmap=lambda: torch.ones(n, 16, 16),
+        command=cmd,
+        lib=lib,
+        clip_ids=torch.arange(n),
+        times=t_now,
+    )
 
 
 def test_stage2_goals_and_scene_availability_per_clip():

@@ -48,9 +48,7 @@ def test_generated_clip_passes_quality(clips, group):
         moved = np.linalg.norm(clip.object_pos[0, -1] - clip.object_pos[0, 0])
         assert moved > 0.5  # the object was transported
         still_before = clip.object_active[0].argmax()
-        assert np.allclose(
-            clip.object_pos[0, :still_before], clip.object_pos[0, 0]
-        )  # untouched until grasped
+        assert np.allclose(clip.object_pos[0, :still_before], clip.object_pos[0, 0])  # untouched until grasped
 
 
 def test_generation_is_deterministic_by_seed():
@@ -74,9 +72,7 @@ def test_floor_penetration_fails(clips):
     sunk = clip.root_pos - np.array([0.0, 0.0, 0.05])
     m = check_clip_quality(clip.replace(root_pos=sunk))
     assert "floor_penetration_max" in m["failures"]
-    assert m["floor_penetration_max"] == pytest.approx(
-        0.05 - 0.0005, abs=0.004
-    )  # sole sat 0.5 mm above z = 0
+    assert m["floor_penetration_max"] == pytest.approx(0.05 - 0.0005, abs=0.004)  # sole sat 0.5 mm above z = 0
 
 
 def test_joint_limit_violation_fails(clips):

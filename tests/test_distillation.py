@@ -22,8 +22,9 @@ OBS, PROP, HIST, ACT, N, T = 12, 6, 5, 29, 16, 8
 def tiny(cfg: DistillationConfig) -> Distillation:
     torch.manual_seed(0)
     student = VQStudent(StudentConfig(OBS, PROP, ACT, (64,), (64,), VQConfig(n_codes=16, dim=8)))
-    prior = InteractionPrior(PriorConfig(PROP, HIST, n_codes=16, d_model=32, n_layers=1, n_heads=2, d_ff=64,
-                                         tokenizer_hidden=32), SCHEMA)  # fmt: skip
+    prior = InteractionPrior(
+        PriorConfig(PROP, HIST, n_codes=16, d_model=32, n_layers=1, n_heads=2, d_ff=64, tokenizer_hidden=32), SCHEMA
+    )
     return Distillation(student, prior, cfg)
 
 

@@ -39,8 +39,9 @@ def _free_port() -> int:
 
 
 def _rank_main(rank: int, fn, world: int, port: int, args: tuple) -> None:
-    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1",
-                      MASTER_PORT=str(port))  # fmt: skip
+    os.environ.update(
+        RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port)
+    )
     torch.set_num_threads(1)
     with distributed.process_group("cpu"):
         fn(rank, *args)
@@ -104,8 +105,16 @@ def _utils_rank(rank: int) -> dict:
     distributed.all_reduce_gradients(net.parameters())
     mean, std = distributed.global_mean_std(x)
     loss = distributed.all_reduce_mean({"a": float(rank), "b": 2.0 * rank})
-    return {"state": state, "local": local, "grad": [p.grad for p in net.parameters()], "x": x, "mean": mean,
-            "std": std, "loss": loss, "main": distributed.is_main_process()}  # fmt: skip
+    return {
+        "state": state,
+        "local": local,
+        "grad": [p.grad for p in net.parameters()],
+        "x": x,
+        "mean": mean,
+        "std": std,
+        "loss": loss,
+        "main": distributed.is_main_process(),
+    }
 
 
 def _rank(rank: int, ppo_cfg: dict, runner_cfg, out: Path) -> None:
@@ -125,8 +134,10 @@ def ranks(corpus, tmp_path_factory) -> tuple[list[dict], dict, object]:
 
     register_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        runner_cfg = compose(config_name="train", overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003",
-                                                               "ppo.minibatch_size=4"])  # fmt: skip
+        runner_cfg = compose(
+            config_name="train",
+            overrides=[*TINY, f"corpus={corpus}", "ppo.learning_rate=0.003", "ppo.minibatch_size=4"],
+        )
     out = tmp_path_factory.mktemp("ranks")
     ppo_cfg = _ppo_config()
     spawn(_rank, ppo_cfg, runner_cfg, out)
@@ -151,9 +162,14 @@ def _runner_rank(cfg) -> dict:
 
     runner = make_runner(cfg, "cpu", None, None)
     runner.learn(num_learning_iterations=2)
-    return {"actor": _state(runner.alg.actor), "critic": _state(runner.alg.critic), "lr": runner.alg.learning_rate,
-            "obs": runner.env.get_observations()["proprio"].clone(), "multi_gpu": runner.cfg["multi_gpu"],
-            "mini_batches": runner.alg.num_mini_batches}  # fmt: skip
+    return {
+        "actor": _state(runner.alg.actor),
+        "critic": _state(runner.alg.critic),
+        "lr": runner.alg.learning_rate,
+        "obs": runner.env.get_observations()["proprio"].clone(),
+        "multi_gpu": runner.cfg["multi_gpu"],
+        "mini_batches": runner.alg.num_mini_batches,
+    }
 
 
 def test_after_updates_weights_normalisers_and_lr_are_bit_identical_across_ranks(ranks):
@@ -180,11 +196,20 @@ def _rollouts(iterations: int = 2) -> list[dict]:
     g = torch.Generator().manual_seed(123)
     out = []
     for _ in range(iterations):
-        obs = [TensorDict({k: 3.0 + 2.0 * torch.randn(2 * ENVS, d, generator=g) for k, d in GROUPS.items()},
-                          batch_size=[2 * ENVS]) for _ in range(STEPS + 1)]  # fmt: skip
-        out.append({"obs": obs, "actions": 0.3 * torch.randn(STEPS, 2 * ENVS, 2, generator=g),
-                    "rewards": torch.randn(STEPS, 2 * ENVS, generator=g),
-                    "dones": torch.rand(STEPS, 2 * ENVS, generator=g) < 0.15})  # fmt: skip
+        obs = [
+            TensorDict(
+                {k: 3.0 + 2.0 * torch.randn(2 * ENVS, d, generator=g) for k, d in GROUPS.items()}, batch_size=[2 * ENVS]
+            )
+            for _ in range(STEPS + 1)
+        ]
+        out.append(
+            {
+                "obs": obs,
+                "actions": 0.3 * torch.randn(STEPS, 2 * ENVS, 2, generator=g),
+                "rewards": torch.randn(STEPS, 2 * ENVS, generator=g),
+                "dones": torch.rand(STEPS, 2 * ENVS, generator=g) < 0.15,
+            }
+        )
     return out
 
 
@@ -195,8 +220,9 @@ def _ppo_config() -> dict:
     from chip.algorithms.ppo import PPOConfig
     from chip.stages.stage1 import rsl_rl_config
 
-    ppo = OmegaConf.structured(PPOConfig(hidden_dims=[16], num_steps_per_env=STEPS, num_learning_epochs=3,
-                                         learning_rate=0.01))  # fmt: skip
+    ppo = OmegaConf.structured(
+        PPOConfig(hidden_dims=[16], num_steps_per_env=STEPS, num_learning_epochs=3, learning_rate=0.01)
+    )
     return rsl_rl_config(ppo, 2 * ENVS, 1)  # 2·ENVS: all ranks' envs (make_runner: num_envs · world size)
 
 
@@ -256,8 +282,13 @@ def test_torchrun_resume_on_two_ranks_writes_from_rank_zero_only(corpus, tmp_pat
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     train = str(REPO_ROOT / "scripts" / "train.py")
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={WORLD}"]
-    p = subprocess.run([*torchrun, train, *args, f"resume={run_dir / 'model_0.pt'}"], env=env, capture_output=True,
-                       text=True, timeout=300)  # fmt: skip
+    p = subprocess.run(
+        [*torchrun, train, *args, f"resume={run_dir / 'model_0.pt'}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert p.stdout.count("Learning iteration 1/2") == 1  # rank 0 prints, rank 1 does not
     ckpt = torch.load(run_dir / "model_1.pt", weights_only=True)

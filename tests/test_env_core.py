@@ -18,8 +18,13 @@ from chip.motion.library import MotionLibrary
 from chip.motion.synthetic import synthetic_clip
 from chip.robot import g1
 
-OBJECT_CATEGORIES = {"box_transport": "box", "trashcan": "trashcan", "plasticbox": "plasticbox",
-                     "largetable": "largetable", "woodchair": "woodchair"}  # fmt: skip
+OBJECT_CATEGORIES = {
+    "box_transport": "box",
+    "trashcan": "trashcan",
+    "plasticbox": "plasticbox",
+    "largetable": "largetable",
+    "woodchair": "woodchair",
+}
 
 
 # ------------------------------------------------------------------ a toy task: stand at a base height
@@ -44,9 +49,11 @@ class StandCommand:
 
     def resample(self, env_ids):
         e, dev = env_ids.numel(), self.env.device
-        return dict(root_pos=torch.as_tensor(g1.STAND_ROOT_POS, dtype=torch.float32, device=dev).expand(e, 3),
-                    root_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=dev).expand(e, 4),
-                    joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1))
+        return dict(
+            root_pos=torch.as_tensor(g1.STAND_ROOT_POS, dtype=torch.float32, device=dev).expand(e, 3),
+            root_quat=torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=dev).expand(e, 4),
+            joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1),
+        )
 
     def advance(self, dt: float) -> None:
         pass
@@ -68,8 +75,9 @@ class StandCommand:
 @dataclass
 class StandEnvConfig(EnvConfig):
     episode_length_s: float = 1.0
-    rewards: dict = field(default_factory=lambda: {"base_height": TermConfig(base_height, weight=1.0,
-                                                                           params={"sigma": 0.1})})
+    rewards: dict = field(
+        default_factory=lambda: {"base_height": TermConfig(base_height, weight=1.0, params={"sigma": 0.1})}
+    )
     terminations: dict = field(default_factory=lambda: {"bad_world": TermConfig(bad_world)})
     observations: dict = field(default_factory=lambda: {"proprio": {"proprio": TermConfig(proprio)}})
 
@@ -90,8 +98,13 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     """The core's ``history_length`` (mjlab's): group ``hist`` = the last 3 values of ``proprio``; the reference is
     the sequence of plain ``proprio`` observations of the same env (a new episode: its first value 3 times)."""
     h = 3
-    cfg = StandEnvConfig(episode_length_s=0.1, observations={  # 5 control steps per episode
-        "now": {"proprio": TermConfig(proprio)}, "hist": {"proprio": TermConfig(proprio, history_length=h)}})
+    cfg = StandEnvConfig(
+        episode_length_s=0.1,
+        observations={  # 5 control steps per episode
+            "now": {"proprio": TermConfig(proprio)},
+            "hist": {"proprio": TermConfig(proprio, history_length=h)},
+        },
+    )
     env = Env(cfg, StandCommand(), num_envs=2)
     assert env.obs_schema["hist"] == {"terms": ["proprio"], "size": h * 96}
     obs = env.get_observations()
@@ -109,7 +122,11 @@ def test_history_length_keeps_a_terms_last_values_oldest_first_and_refills_after
     again = env.reset_and_observe(torch.zeros(0, dtype=torch.long))  # a refresh without a step: no push
     torch.testing.assert_close(again["hist"], torch.cat(frames[-h:], -1))
     with pytest.raises(ValueError, match=r"observations.hist.proprio.history_length: expected an integer >= 0"):
-        Env(StandEnvConfig(observations={"hist": {"proprio": TermConfig(proprio, history_length=-1)}}), StandCommand(), 1)
+        Env(
+            StandEnvConfig(observations={"hist": {"proprio": TermConfig(proprio, history_length=-1)}}),
+            StandCommand(),
+            1,
+        )
 
 
 def test_an_env_without_reward_terms_rewards_zero():
@@ -158,9 +175,17 @@ def test_object_slot_zero_holds_the_clips_own_object(mixed_env):
     anchor_pos, anchor_quat = env.sim.body_pos_w[:, 0], env.sim.body_quat_w[:, 0]
     slot = torch.tensor([env.object_assets.index(a) for a in OBJECT_CATEGORIES.values()])  # each clip's world slot
     sim_pos, sim_quat = env.sim.object_pos_w[torch.arange(n), slot], env.sim.object_quat_w[torch.arange(n), slot]
-    want = O.object_obs(anchor_pos, anchor_quat, ref.object_pos[:, :1], ref.object_quat[:, :1],
-                        ref.object_lin_vel[:, :1], sim_pos[:, None], sim_quat[:, None],
-                        ref.object_active[:, :1], torch.ones(n, 1, dtype=torch.bool))  # fmt: skip
+    want = O.object_obs(
+        anchor_pos,
+        anchor_quat,
+        ref.object_pos[:, :1],
+        ref.object_quat[:, :1],
+        ref.object_lin_vel[:, :1],
+        sim_pos[:, None],
+        sim_quat[:, None],
+        ref.object_active[:, :1],
+        torch.ones(n, 1, dtype=torch.bool),
+    )
     torch.testing.assert_close(obs, want, rtol=1e-5, atol=1e-5)
     assert torch.all(obs[:, :3].norm(dim=-1) > 0.3) and torch.all(obs[:, -1] == 1.0)  # every clip sees its object
 
@@ -195,5 +220,13 @@ def test_chip_ppo_lives_in_algorithms_and_old_paths_resolve():
     from chip.algorithms.ppo import ChipPPO
 
     assert resolve_callable("chip.algorithms.ppo:ChipPPO") is ChipPPO is stage1.ChipPPO
-    assert stage1.rsl_rl_config(stage1.PPOConfig() if hasattr(stage1, "PPOConfig") else __import__(
-        "chip.algorithms.ppo", fromlist=["PPOConfig"]).PPOConfig(), 4, 1)["algorithm"]["class_name"] is ChipPPO
+    assert (
+        stage1.rsl_rl_config(
+            stage1.PPOConfig()
+            if hasattr(stage1, "PPOConfig")
+            else __import__("chip.algorithms.ppo", fromlist=["PPOConfig"]).PPOConfig(),
+            4,
+            1,
+        )["algorithm"]["class_name"]
+        is ChipPPO
+    )

@@ -13,8 +13,10 @@ SCHEMA = ContextSchema(names=("human_goal", "text"))
 
 def test_accuracy_per_subset_follows_the_informative_modality():
     torch.manual_seed(0)
-    prior = InteractionPrior(PriorConfig(4, 5, n_codes=8, d_model=32, n_layers=1, n_heads=2, d_ff=64,
-                                         tokenizer_hidden=32, p_mask=0.0), SCHEMA)  # fmt: skip
+    prior = InteractionPrior(
+        PriorConfig(4, 5, n_codes=8, d_model=32, n_layers=1, n_heads=2, d_ff=64, tokenizer_hidden=32, p_mask=0.0),
+        SCHEMA,
+    )
     n = 512
     codes = torch.randint(0, 8, (n,))
     ctx = {"human_goal": torch.nn.functional.one_hot(codes, 10).float(), "text": torch.randn(n, 384)}  # goal decides

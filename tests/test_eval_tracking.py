@@ -20,8 +20,11 @@ class ScriptedEnv:
     num_envs, device, dt = 2, "cpu", 0.25
 
     def __init__(self) -> None:
-        self.lib = SimpleNamespace(num_clips=3, clip_names=["stand", "fall", "slip"],
-                                   clip_length_s=torch.tensor([CLIPS[c][0] for c in range(3)]))  # fmt: skip
+        self.lib = SimpleNamespace(
+            num_clips=3,
+            clip_names=["stand", "fall", "slip"],
+            clip_length_s=torch.tensor([CLIPS[c][0] for c in range(3)]),
+        )
         self.actions = []
 
     def reset_to(self, env_ids, clips, times):
@@ -38,8 +41,11 @@ class ScriptedEnv:
         at_first = t == first
         fall = torch.tensor([CLIPS[int(c)][2] == "anchor_height" for c in self.clips]) & at_first
         self.last_reasons = {"anchor_height": fall, "body_pos": self.last_terminated & ~fall}
-        self.last_errors = {"body_pos": err[:, None].expand(n, 14), "body_pos_global": 2 * err[:, None].expand(n, 14),
-                            "anchor_pos": 0.5 * err}  # fmt: skip
+        self.last_errors = {
+            "body_pos": err[:, None].expand(n, 14),
+            "body_pos_global": 2 * err[:, None].expand(n, 14),
+            "anchor_pos": 0.5 * err,
+        }
         self.t += 1
         return torch.zeros(n, 3), torch.zeros(n), self.last_terminated.clone(), {}
 
@@ -50,7 +56,10 @@ def test_success_fall_and_errors_match_a_hand_count():
     # clip 0: 4 steps, no termination; clip 1: falls at its 2nd step; clip 2: body_pos termination at its 1st
     eps = report["episodes"]
     assert [(e["clip"], e["success"], e["fell"], e["termination"], e["steps"]) for e in eps] == [
-        ("stand", True, False, None, 4), ("fall", False, True, "anchor_height", 2), ("slip", False, False, "body_pos", 1)]  # fmt: skip
+        ("stand", True, False, None, 4),
+        ("fall", False, True, "anchor_height", 2),
+        ("slip", False, False, "body_pos", 1),
+    ]
     mpjpe = [(0.1 + 0.2 + 0.3 + 0.4) / 4, (0.11 + 0.21) / 2, 0.12]
     assert [e["mpjpe_m"] for e in eps] == pytest.approx(mpjpe, rel=1e-5)
     assert [e["anchor_error_m"] for e in eps] == pytest.approx([0.5 * m for m in mpjpe], rel=1e-5)
@@ -87,7 +96,8 @@ def test_video_renders_at_most_25_fps_of_simulated_time(monkeypatch, tmp_path):
     env = ScriptedEnv()
     env.dt, env.sim = 0.02, None  # 50 Hz control: every 2nd step rendered; clip 0 ends at the 1 s horizon = 50 steps
     env.lib.clip_length_s = torch.tensor([4.0, 4.0, 4.0])
-    tracking.evaluate_tracking(env, lambda obs: torch.zeros(obs.shape[0], 29), 1, horizon_s=1.0,
-                               video_path=tmp_path / "v.mp4")  # fmt: skip
+    tracking.evaluate_tracking(
+        env, lambda obs: torch.zeros(obs.shape[0], 29), 1, horizon_s=1.0, video_path=tmp_path / "v.mp4"
+    )
     rec = CountingRecorder.last
     assert rec.frames == 25 and rec.fps == pytest.approx(25.0)  # the video still plays in real time

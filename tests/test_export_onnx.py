@@ -41,14 +41,25 @@ def tiny_checkpoint(tmp_path_factory) -> Path:
     torch.manual_seed(0)
     dummy = TensorDict({g: torch.zeros(1, s) for g, s in SIZES.items()}, batch_size=[1])
     dist = {"class_name": "GaussianDistribution", "init_std": 0.25, "std_type": "scalar"}
-    actor = TanhMLPModel(dummy, {"actor": list(SIZES)}, "actor", g1.NUM_JOINTS, hidden_dims=[16, 8],
-                         activation="elu", obs_normalization=True, distribution_cfg=dist)  # fmt: skip
+    actor = TanhMLPModel(
+        dummy,
+        {"actor": list(SIZES)},
+        "actor",
+        g1.NUM_JOINTS,
+        hidden_dims=[16, 8],
+        activation="elu",
+        obs_normalization=True,
+        distribution_cfg=dist,
+    )
     width = sum(SIZES.values())
     actor.obs_normalizer._mean.copy_(torch.randn(1, width))
     actor.obs_normalizer._std.copy_(torch.rand(1, width) * 2 + 0.1)
     actor.obs_normalizer.count.fill_(100)
-    config = {"expert": "tiny", "ppo": {"hidden_dims": [16, 8], "activation": "elu", "obs_normalization": True},
-              "env": {"action_scale": 0.5, "decimation": 4}}  # fmt: skip
+    config = {
+        "expert": "tiny",
+        "ppo": {"hidden_dims": [16, 8], "activation": "elu", "obs_normalization": True},
+        "env": {"action_scale": 0.5, "decimation": 4},
+    }
     schema = {g: {"terms": [g], "size": s} for g, s in SIZES.items()} | {"privileged": {"terms": ["p"], "size": 4}}
     state = {"actor_state_dict": actor.state_dict(), "obs_schema": schema, "policy_only": True}
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "policy.pt", state, config, STAGE1_KIND, 7)
@@ -87,12 +98,16 @@ def test_metadata_describes_the_deployment(tiny_checkpoint, tmp_path):
     assert meta["kind"] == ONNX_KIND and meta["commit"] == "abc123" and meta["expert"] == "tiny"
     assert meta["iteration"] == 7
     assert meta["inputs"] == [{"name": g, "size": s} for g, s in SIZES.items()]
-    assert list(meta["obs_schema"]) == list(SIZES) and meta["obs_schema"]["reference"] == {"terms": ["reference"], "size": 7}
+    assert list(meta["obs_schema"]) == list(SIZES) and meta["obs_schema"]["reference"] == {
+        "terms": ["reference"],
+        "size": 7,
+    }
     assert meta["joint_names"] == list(g1.JOINT_NAMES) and meta["joint_names"][3] == "left_knee_joint"
     np.testing.assert_allclose(meta["action_scale"], 0.5 * g1.EFFORT_LIMIT / g1.KP)
     np.testing.assert_allclose(meta["default_joint_pos"], g1.DEFAULT_JOINT_POS)
     assert meta["control_rate_hz"] == pytest.approx(50.0) and meta["physics_dt_s"] == pytest.approx(0.005)
-    # recorded from assets/g1/g1.xml: left_hip_pitch (7520-14) kp 40.1792 kv 2.55789, left_knee (7520-22) 99.0984 / 6.3088
+    # recorded from assets/g1/g1.xml: left_hip_pitch (7520-14) kp 40.1792 kv 2.55789, left_knee (7520-22) 99.0984 /
+    # 6.3088
     assert meta["kp"][0] == pytest.approx(40.1792) and meta["kd"][0] == pytest.approx(2.55789)
     assert meta["kp"][3] == pytest.approx(99.0984) and meta["kd"][3] == pytest.approx(6.3088)
     assert len(meta["kd"]) == 29 and meta["effort_limit"][3] == pytest.approx(139.0)
@@ -114,12 +129,19 @@ def test_refuses_to_replace_a_file_it_did_not_write(tiny_checkpoint, tmp_path):
 def test_cli_errors_are_one_line(tiny_checkpoint, tmp_path):
     foreign = tmp_path / "x.onnx"
     foreign.write_bytes(b"\x00\x01")
-    for args, expected in ((["checkpoint=" + str(tmp_path / "missing.pt"), f"output={tmp_path / 'a.onnx'}"], "does not exist"),
-                           ([f"checkpoint={tiny_checkpoint}", f"output={foreign}"], "refusing to replace"),
-                           ([f"checkpoint={tiny_checkpoint}"], "field 'output' is required"),
-                           ([f"checkpoint={tiny_checkpoint}", "out=a.onnx"], "argument 'out=a.onnx'")):  # fmt: skip
-        r = subprocess.run([sys.executable, str(ROOT / "scripts" / "export_onnx.py"), *args], capture_output=True,
-                           text=True, cwd=ROOT, timeout=300)  # fmt: skip
+    for args, expected in (
+        (["checkpoint=" + str(tmp_path / "missing.pt"), f"output={tmp_path / 'a.onnx'}"], "does not exist"),
+        ([f"checkpoint={tiny_checkpoint}", f"output={foreign}"], "refusing to replace"),
+        ([f"checkpoint={tiny_checkpoint}"], "field 'output' is required"),
+        ([f"checkpoint={tiny_checkpoint}", "out=a.onnx"], "argument 'out=a.onnx'"),
+    ):
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "scripts" / "export_onnx.py"), *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=300,
+        )
         assert r.returncode == 1, r.stderr
         assert r.stderr.strip().count("\n") == 0 and r.stderr.startswith("error: ") and expected in r.stderr, r.stderr
     assert foreign.read_bytes() == b"\x00\x01"
@@ -149,10 +171,13 @@ def tiny_skill_policy(seed: int):
     from chip.policies.skill_token import SkillTokenPolicy
 
     torch.manual_seed(seed)
-    student = VQStudent(StudentConfig(obs_dim=7, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,),
-                                      vq=VQConfig(n_codes=K, dim=3)))  # fmt: skip
-    head = InteractionPrior(PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32,
-                                        tokenizer_hidden=16), ContextSchema())  # fmt: skip
+    student = VQStudent(
+        StudentConfig(obs_dim=7, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,), vq=VQConfig(n_codes=K, dim=3))
+    )
+    head = InteractionPrior(
+        PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32, tokenizer_hidden=16),
+        ContextSchema(),
+    )
     for norm in (student.prop_norm, head.prop_norm):
         norm._mean.copy_(torch.randn(1, P))
         norm._std.copy_(torch.rand(1, P) * 2 + 0.1)
@@ -172,16 +197,39 @@ def skill_checkpoints(tmp_path_factory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("skill")
     prior = tiny_skill_policy(0)
     proprio = {"proprio": {"terms": ["base_ang_vel", "joint_pos"], "size": P}}
-    p2 = save_stage2(d / "s2.pt", prior.student, prior.head, BPS(), ContextSchema(), proprio, ["locomotion"],
-                     {"corpus": "none", "env": {"action_scale": 0.25, "decimation": 4}}, 3,
-                     trained_modalities=dict.fromkeys(ContextSchema().names, 1), trained_objects={})  # fmt: skip
+    p2 = save_stage2(
+        d / "s2.pt",
+        prior.student,
+        prior.head,
+        BPS(),
+        ContextSchema(),
+        proprio,
+        ["locomotion"],
+        {"corpus": "none", "env": {"action_scale": 0.25, "decimation": 4}},
+        3,
+        trained_modalities=dict.fromkeys(ContextSchema().names, 1),
+        trained_objects={},
+    )
     critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
     pi_phi = tiny_skill_policy(9)
-    alg = PostTraining(prior.head, critic, PostTrainingConfig(), type(prior)(pi_phi.head, prior.student, ContextSchema()))
-    obs_schema = {**proprio, "proprio_history": {"terms": ["stored"], "size": H * P},
-                  "context": {"terms": ["skill_context"], "size": 1268}}  # fmt: skip
-    p3 = save_stage3(d / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), obs_schema, "navigation", None,
-                     {"prior_checkpoint": str(p2), "env": {"action_scale": 0.5, "decimation": 4}}, 11)  # fmt: skip
+    alg = PostTraining(
+        prior.head, critic, PostTrainingConfig(), type(prior)(pi_phi.head, prior.student, ContextSchema())
+    )
+    obs_schema = {
+        **proprio,
+        "proprio_history": {"terms": ["stored"], "size": H * P},
+        "context": {"terms": ["skill_context"], "size": 1268},
+    }
+    p3 = save_stage3(
+        d / "s3.pt",
+        alg,
+        load_checkpoint(p2, "chip.stage2"),
+        obs_schema,
+        "navigation",
+        None,
+        {"prior_checkpoint": str(p2), "env": {"action_scale": 0.5, "decimation": 4}},
+        11,
+    )
     return {"stage2": p2, "stage3": p3}
 
 
@@ -247,7 +295,9 @@ def test_skill_token_graph_equals_the_policy_token_for_token(skill_checkpoints, 
     r = compare_with_torch(skill_graph, policy, inputs)
     assert r["token_mismatches"] == 0 and r["max_action_diff"] <= 1e-5 and r["samples"] == 4 * 33
     one = {g: v[:1] for g, v in inputs.items()}
-    np.testing.assert_array_equal(run_graph(skill_graph, one, 2.5, 0.3)[1], run_graph(skill_graph, inputs, 2.5, 0.3)[1][:1])
+    np.testing.assert_array_equal(
+        run_graph(skill_graph, one, 2.5, 0.3)[1], run_graph(skill_graph, inputs, 2.5, 0.3)[1][:1]
+    )
 
 
 def test_skill_token_samples_follow_softmax_over_temperature(skill_checkpoints, skill_graph):
@@ -264,8 +314,11 @@ def test_skill_token_samples_follow_softmax_over_temperature(skill_checkpoints, 
     one = random_inputs(policy, 1, seed=4)
     n = 10000
     rng = np.random.default_rng(5)
-    inputs = {"proprio_history": np.repeat(one["proprio_history"], n, 0), "context": np.repeat(one["context"], n, 0),
-              "uniform": rng.random((n, K)).astype(np.float32)}  # fmt: skip
+    inputs = {
+        "proprio_history": np.repeat(one["proprio_history"], n, 0),
+        "context": np.repeat(one["context"], n, 0),
+        "uniform": rng.random((n, K)).astype(np.float32),
+    }
     for w, t in ((0.0, 0.5), (2.5, 2.0)):
         _, tokens, logits = run_graph(skill_graph, inputs, w, t)
         p = torch.softmax(torch.from_numpy(logits[0]).double() / t, -1).numpy()
@@ -276,8 +329,18 @@ def test_skill_token_samples_follow_softmax_over_temperature(skill_checkpoints, 
 def test_skill_token_metadata_describes_the_deployment(skill_checkpoints, skill_graph, prior_graph):
     meta = read_metadata(skill_graph)
     assert meta["kind"] == "chip.onnx.skill_token" and meta["commit"] == "abc" and meta["iteration"] == 11
-    assert meta["token_head"].startswith("pi_phi") and meta["task"] == "navigation" and meta["source_kind"] == "chip.stage3"
-    assert [i["name"] for i in meta["inputs"]] == ["proprio_history", "context", "guidance_weight", "temperature", "uniform"]
+    assert (
+        meta["token_head"].startswith("pi_phi")
+        and meta["task"] == "navigation"
+        and meta["source_kind"] == "chip.stage3"
+    )
+    assert [i["name"] for i in meta["inputs"]] == [
+        "proprio_history",
+        "context",
+        "guidance_weight",
+        "temperature",
+        "uniform",
+    ]
     assert [i["shape"] for i in meta["inputs"]] == [["batch", 15], ["batch", 1268], [], [], ["batch", K]]
     assert [o["name"] for o in meta["outputs"]] == ["actions", "tokens", "logits"]
     hist, ctx = meta["obs_schema"]["proprio_history"], meta["obs_schema"]["context"]
@@ -286,8 +349,13 @@ def test_skill_token_metadata_describes_the_deployment(skill_checkpoints, skill_
     assert ctx["terms"] == ["skill_context"] and ctx["size"] == 1268
     # by hand from ContextSchema(): height 16x16, bps 512, prox 30x3, two goals of 10, text 384, then 6 flags
     assert [(m["name"], m["shape"], m["offset"]) for m in ctx["modalities"]] == [
-        ("height", [16, 16], 0), ("bps", [512], 256), ("prox", [30, 3], 768), ("human_goal", [10], 858),
-        ("object_goal", [10], 868), ("text", [384], 878)]  # fmt: skip
+        ("height", [16, 16], 0),
+        ("bps", [512], 256),
+        ("prox", [30, 3], 768),
+        ("human_goal", [10], 858),
+        ("object_goal", [10], 868),
+        ("text", [384], 878),
+    ]
     assert ctx["availability"]["offset"] == 1262 and ctx["availability"]["size"] == 6
     bps = torch.load(skill_checkpoints["stage3"], weights_only=True)["bps_state_dict"]["points"]  # (512, 3)
     np.testing.assert_allclose(ctx["bps"]["points"], bps.double().numpy(), rtol=0, atol=0)
@@ -306,8 +374,9 @@ def test_skill_token_metadata_describes_the_deployment(skill_checkpoints, skill_
     np.testing.assert_allclose(m2["action_scale"], 0.25 * g1.EFFORT_LIMIT / g1.KP)
 
 
-def test_stage2_export_is_the_prior_and_outputs_are_guarded(skill_checkpoints, prior_graph, skill_graph,
-                                                           tiny_checkpoint, tmp_path):  # fmt: skip
+def test_stage2_export_is_the_prior_and_outputs_are_guarded(
+    skill_checkpoints, prior_graph, skill_graph, tiny_checkpoint, tmp_path
+):
     from chip.export.onnx import refuse_foreign_output
     from chip.export.skill_token import export_skill_token, random_inputs
     from chip.policies.skill_token import SkillTokenPolicy
@@ -316,8 +385,9 @@ def test_stage2_export_is_the_prior_and_outputs_are_guarded(skill_checkpoints, p
     prior = SkillTokenPolicy.from_checkpoint(skill_checkpoints["stage2"], temperature=0.0)
     inputs = random_inputs(prior, 17, seed=2)
     actions, _, _ = run_graph(prior_graph, inputs, 0.0, 0.0)
-    np.testing.assert_allclose(actions, prior.act({g: torch.from_numpy(inputs[g]) for g in ("proprio_history", "context")}),
-                               atol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        actions, prior.act({g: torch.from_numpy(inputs[g]) for g in ("proprio_history", "context")}), atol=1e-5
+    )
     foreign = tmp_path / "notes.onnx"
     foreign.write_text("someone's notes\n")
     with pytest.raises(OutputExists, match="refusing to replace"):
@@ -330,8 +400,18 @@ def test_stage2_export_is_the_prior_and_outputs_are_guarded(skill_checkpoints, p
 
 
 def test_cli_exports_and_verifies_a_stage3_checkpoint(skill_checkpoints, tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "export_onnx.py"), f"checkpoint={skill_checkpoints['stage3']}",
-                        f"output={tmp_path / 's3.onnx'}"], capture_output=True, text=True, cwd=ROOT, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "export_onnx.py"),
+            f"checkpoint={skill_checkpoints['stage3']}",
+            f"output={tmp_path / 's3.onnx'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "pi_phi (Stage III" in r.stdout and "tokens equal 1024/1024" in r.stdout, r.stdout
     assert read_metadata(tmp_path / "s3.onnx")["kind"] == "chip.onnx.skill_token"

@@ -25,9 +25,14 @@ from tests.test_pipeline import FAKE_TRAIN, fake_repo  # noqa: F401 (a fixture)
 ROOT = Path(__file__).resolve().parents[1]
 # the stand-in stage without a SIGINT handler of its own: it stops on SIGINT only where SIGINT is at its default
 # (Python's KeyboardInterrupt), so it tells whether the hold gave its runners SIGINT back when started ignoring it
-FAKE_TRAIN_DEFAULT_SIGINT = FAKE_TRAIN.replace("signal.signal(signal.SIGINT, on_int)\n", "").replace(
-    "while it < last", "try:\n  while it < last").replace("    time.sleep(0.05); it += 1\n    if it % 5 == 4: save(it)",
-    "      time.sleep(0.05); it += 1\n      if it % 5 == 4: save(it)\nexcept KeyboardInterrupt:\n  on_int()")
+FAKE_TRAIN_DEFAULT_SIGINT = (
+    FAKE_TRAIN.replace("signal.signal(signal.SIGINT, on_int)\n", "")
+    .replace("while it < last", "try:\n  while it < last")
+    .replace(
+        "    time.sleep(0.05); it += 1\n    if it % 5 == 4: save(it)",
+        "      time.sleep(0.05); it += 1\n      if it % 5 == 4: save(it)\nexcept KeyboardInterrupt:\n  on_int()",
+    )
+)
 
 
 @pytest.fixture()
@@ -39,8 +44,16 @@ def hold_repo(fake_repo):  # noqa: F811 (the fixture imported above)
 
 
 def hold_env() -> dict[str, str]:
-    return {"PYTHONPATH": str(ROOT), "DEVICE": "cpu", "NUM_ENVS": "2", "SAVE_EVERY_S": "0.5",
-            "EVAL_RESERVE_S": "5", "MIN_STEP_S": "1", "FAKE_ITERS": "100000", "CHIP_COMMIT": "abc1234"}  # fmt: skip
+    return {
+        "PYTHONPATH": str(ROOT),
+        "DEVICE": "cpu",
+        "NUM_ENVS": "2",
+        "SAVE_EVERY_S": "0.5",
+        "EVAL_RESERVE_S": "5",
+        "MIN_STEP_S": "1",
+        "FAKE_ITERS": "100000",
+        "CHIP_COMMIT": "abc1234",
+    }
 
 
 def start_ignoring_sigint(cfg: HoldConfig) -> dict:
@@ -66,8 +79,15 @@ def test_detached_hold_trains_two_experts_until_the_deadline(hold_repo, tmp_path
     hold_dir = tmp_path / "hold"
     hold_dir.mkdir()
     (hold_dir / "t0").write_text(f"{time.time():.0f}\n")
-    cfg = HoldConfig(repo=hold_repo, hold_dir=hold_dir, experts=("hsi", "plasticbox"), hold_s=60.0,
-                     end_margin_s=4.0, stagger_s=0.0, min_budget_s=5.0)  # fmt: skip
+    cfg = HoldConfig(
+        repo=hold_repo,
+        hold_dir=hold_dir,
+        experts=("hsi", "plasticbox"),
+        hold_s=60.0,
+        end_margin_s=4.0,
+        stagger_s=0.0,
+        min_budget_s=5.0,
+    )
     info = start_ignoring_sigint(cfg)
     try:
         with pytest.raises(RuntimeError, match="started already"):
@@ -79,8 +99,11 @@ def test_detached_hold_trains_two_experts_until_the_deadline(hold_repo, tmp_path
             time.sleep(0.1)
         lines = collect(hold_dir, tmp_path / "c1", wait_s=0.0)
         assert sorted(running(hold_dir)) == ["hsi", "plasticbox"], lines  # still training after the call
-        assert sorted(p.name for p in (tmp_path / "c1").iterdir()) == ["hold.log", "hold_hsi.tar",
-                                                                     "hold_plasticbox.tar"]  # fmt: skip
+        assert sorted(p.name for p in (tmp_path / "c1").iterdir()) == [
+            "hold.log",
+            "hold_hsi.tar",
+            "hold_plasticbox.tar",
+        ]
         for e in ("hsi", "plasticbox"):
             assert any(f"{e}: running, snapshot" in ln for ln in lines), lines
             with tarfile.open(tmp_path / "c1" / f"hold_{e}.tar") as t:
@@ -114,8 +137,12 @@ def test_collect_refuses_a_host_without_a_hold(tmp_path):
 
 def test_hold_cli_collect_on_a_host_without_a_hold_is_one_line(hold_repo, tmp_path):
     env = dict(os.environ, **hold_env(), HOLD_DIR=str(tmp_path / "h"))
-    r = subprocess.run([sys.executable, str(hold_repo / "scripts" / "gpu" / "hold.py"), "collect", "0"], env=env,
-                       capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(hold_repo / "scripts" / "gpu" / "hold.py"), "collect", "0"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode != 0 and "no hold was started" in r.stderr
 
 
@@ -123,7 +150,9 @@ def test_train_progress_reads_the_newest_rsl_rl_report(tmp_path):
     from chip.pipeline.hold import train_progress
 
     log = tmp_path / "train.log"
-    log.write_text("\x1b[1m Learning iteration 12/100 \x1b[0m\n   Steps per second: 123456 \n Mean episode length: 40.50\n"
-                   "\x1b[1m Learning iteration 13/100 \x1b[0m\n   Steps per second: 120000 \n")  # fmt: skip
+    log.write_text(
+        "\x1b[1m Learning iteration 12/100 \x1b[0m\n   Steps per second: 123456 \n Mean episode length: 40.50\n"
+        "\x1b[1m Learning iteration 13/100 \x1b[0m\n   Steps per second: 120000 \n"
+    )
     assert train_progress(log) == {"iteration": 13.0, "steps_per_s": 120000.0, "episode_length": 40.5}
     assert train_progress(tmp_path / "missing.log") == {}

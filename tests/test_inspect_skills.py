@@ -62,11 +62,19 @@ def test_histograms_per_category_and_per_modality_on_a_crafted_batch():
     names = ["locomotion", "box_transport", "scene", "trashcan", "plasticbox", "largetable", "woodchair"]
     by_cat = skills.histograms_by_group(codes, category, names, 4)
     assert {n: c.tolist() for n, c in by_cat.items()} == {
-        "locomotion": [1, 1, 0, 1], "trashcan": [0, 1, 1, 1], "woodchair": [0, 0, 0, 1]}  # fmt: skip
-    avail = torch.tensor([[1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 0]], dtype=torch.bool)
+        "locomotion": [1, 1, 0, 1],
+        "trashcan": [0, 1, 1, 1],
+        "woodchair": [0, 0, 0, 1],
+    }
+    avail = torch.tensor(
+        [[1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 0]], dtype=torch.bool
+    )
     by_mod = skills.histograms_by_modality(codes, avail, ["height", "bps", "text"], 4)
     assert {n: c.tolist() for n, c in by_mod.items()} == {
-        "height": [1, 1, 0, 1], "bps": [0, 2, 0, 2], skills.NO_CONTEXT: [0, 0, 1, 1]}  # text never present: left out
+        "height": [1, 1, 0, 1],
+        "bps": [0, 2, 0, 2],
+        skills.NO_CONTEXT: [0, 0, 1, 1],
+    }  # text never present: left out
 
 
 def test_ema_usage_counts_the_codes_restarted_at_the_last_update():
@@ -109,8 +117,13 @@ def test_token_motion_on_a_crafted_rollout():
     body[2, 1, 0, 2] = 0.2  # world 1 drops below the fall height once
     quat = torch.tensor([1.0, 0.0, 0.0, 0.0]).repeat(t + 1, n, 1)
     quat[-1, 0] = torch.tensor([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])  # +90° yaw
-    rollout = {"body_pos": body, "root_quat": quat, "joint_vel": torch.full((t, n, 29), -2.0),
-               "actions": torch.full((t, n, 29), 0.5), "failed": torch.tensor([False, False])}  # fmt: skip
+    rollout = {
+        "body_pos": body,
+        "root_quat": quat,
+        "joint_vel": torch.full((t, n, 29), -2.0),
+        "actions": torch.full((t, n, 29), 0.5),
+        "failed": torch.tensor([False, False]),
+    }
     m = skills.token_motion(rollout, 0.02, fall_height=0.4)
     assert m[0]["displacement_xy_m"] == pytest.approx(0.5) and m[0]["heading_change_rad"] == pytest.approx(math.pi / 2)
     assert not m[0]["fell"] and m[1]["fell"] and m[1]["min_pelvis_height_m"] == pytest.approx(0.2)
@@ -139,24 +152,59 @@ def stage2_run(tmp_path_factory):
     corpus = write_synthetic_corpus(root / "corpus", TEACHERS, 2, 0.4)  # 0.4 s clips: they end within the rollout
     lib = stage2.load_mixed_library(str(corpus), TEACHERS, "cpu")
     schema, bps = context_schema(lib), BPS(seed=0)
-    env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=4, device="cpu",
-                      context=(schema, bps, 2.0), history=PriorConfig().history)  # the Stage-II env's groups
+    env = TrackingEnv(
+        TrackingEnvConfig(sim_backend="mujoco"),
+        lib,
+        num_envs=4,
+        device="cpu",
+        context=(schema, bps, 2.0),
+        history=PriorConfig().history,
+    )  # the Stage-II env's groups
     obs = env.get_observations()
     o_e, prop = student_input(obs), obs["proprio"]
     torch.manual_seed(0)
-    student = VQStudent(StudentConfig(obs_dim=o_e.shape[-1], prop_dim=prop.shape[-1], encoder_hidden=(32,),
-                                      decoder_hidden=(32,), vq=VQConfig(n_codes=K, dim=8)))  # fmt: skip
-    prior = InteractionPrior(PriorConfig(prop_dim=prop.shape[-1], n_codes=K, d_model=32, n_layers=1, n_heads=2,
-                                         d_ff=64, tokenizer_hidden=32), schema)  # fmt: skip
+    student = VQStudent(
+        StudentConfig(
+            obs_dim=o_e.shape[-1],
+            prop_dim=prop.shape[-1],
+            encoder_hidden=(32,),
+            decoder_hidden=(32,),
+            vq=VQConfig(n_codes=K, dim=8),
+        )
+    )
+    prior = InteractionPrior(
+        PriorConfig(
+            prop_dim=prop.shape[-1], n_codes=K, d_model=32, n_layers=1, n_heads=2, d_ff=64, tokenizer_hidden=32
+        ),
+        schema,
+    )
     run = root / "run"
-    config = {"corpus": str(corpus), "env": {"sim_backend": "auto"}, "teachers": list(TEACHERS),
-              "human_goal_horizon_s": 2.0, "experts": "unused"}  # fmt: skip
+    config = {
+        "corpus": str(corpus),
+        "env": {"sim_backend": "auto"},
+        "teachers": list(TEACHERS),
+        "human_goal_horizon_s": 2.0,
+        "experts": "unused",
+    }
     student.train()
     for it in range(2):
         for _ in range(3):  # training-mode passes: k-means++ init, EMA updates
-            student.loss(o_e.repeat(4, 1) + 0.3 * torch.randn(16, o_e.shape[-1]), prop.repeat(4, 1), torch.zeros(16, 29))
-        stage2.save(run / f"model_{it}.pt", student.eval(), prior.eval(), bps, schema, env.obs_schema, TEACHERS,
-                    config, it, trained_modalities=dict.fromkeys(schema.names, 1), trained_objects={})  # fmt: skip
+            student.loss(
+                o_e.repeat(4, 1) + 0.3 * torch.randn(16, o_e.shape[-1]), prop.repeat(4, 1), torch.zeros(16, 29)
+            )
+        stage2.save(
+            run / f"model_{it}.pt",
+            student.eval(),
+            prior.eval(),
+            bps,
+            schema,
+            env.obs_schema,
+            TEACHERS,
+            config,
+            it,
+            trained_modalities=dict.fromkeys(schema.names, 1),
+            trained_objects={},
+        )
         student.train()
     w = SummaryWriter(str(run))
     for it, (ppl, used) in enumerate([(7.5, 8.0), (5.25, 6.0)]):
@@ -181,7 +229,9 @@ def test_decoding_a_token_starts_from_the_stand_and_holds_that_token(stage2_run)
     stand = torch.zeros(96)
     stand[2] = -1.0  # s^prop at the stand keyframe at rest: gravity straight down, no offset, velocity or action
     assert torch.allclose(rollout["prop"][0], stand.expand(3, -1), atol=1e-5)
-    assert torch.allclose(rollout["body_pos"][0, :, 0], torch.tensor(g1.STAND_ROOT_POS, dtype=torch.float32).expand(3, 3))
+    assert torch.allclose(
+        rollout["body_pos"][0, :, 0], torch.tensor(g1.STAND_ROOT_POS, dtype=torch.float32).expand(3, 3)
+    )
     for t in range(5):  # every step's action is D_ψ(s^prop_t, e_token) of that world's own token
         assert torch.allclose(rollout["actions"][t], student.decode(rollout["prop"][t], tokens), atol=1e-6)
     assert not torch.allclose(rollout["actions"][0, 0], rollout["actions"][0, 1])  # tokens 5 and 2 differ
@@ -189,8 +239,17 @@ def test_decoding_a_token_starts_from_the_stand_and_holds_that_token(stage2_run)
 
 def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     out_dir = tmp_path / "skills"
-    argv = [f"checkpoint={stage2_run / 'model_1.pt'}", f"out_dir={out_dir}", "clips=0", "steps=25", "num_envs=3",
-            "num_tokens=3", "decode_s=0.2", "frames=3", "render=false"]  # fmt: skip
+    argv = [
+        f"checkpoint={stage2_run / 'model_1.pt'}",
+        f"out_dir={out_dir}",
+        "clips=0",
+        "steps=25",
+        "num_envs=3",
+        "num_tokens=3",
+        "decode_s=0.2",
+        "frames=3",
+        "render=false",
+    ]
     assert inspect_skills.main(argv) == 0
     printed = capsys.readouterr().out
     report = json.loads((out_dir / "skills.json").read_text())
@@ -212,7 +271,9 @@ def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     # trashcan clips the object goal (chip.envs.tracking.context.ClipContext), so those histograms coincide
     cats, mods = report["by_category"], report["by_modality"]
     assert set(cats) == {"locomotion", "trashcan"} and cats["locomotion"]["samples"] == 50
-    assert (torch.tensor(cats["locomotion"]["counts"]) + torch.tensor(cats["trashcan"]["counts"])).tolist() == counts.tolist()
+    assert (
+        torch.tensor(cats["locomotion"]["counts"]) + torch.tensor(cats["trashcan"]["counts"])
+    ).tolist() == counts.tolist()
     assert mods["human_goal"]["counts"] == cats["locomotion"]["counts"]
     assert mods["object_goal"]["counts"] == cats["trashcan"]["counts"] == mods["bps"]["counts"]
 
@@ -226,8 +287,14 @@ def test_cli_end_to_end_on_a_tiny_checkpoint(stage2_run, tmp_path, capsys):
     assert [t["token"] for t in dec["tokens"]] == [e["code"] for e in student["top_codes"][:3]]
     assert dec["duration_s"] == pytest.approx(0.2) and dec["frame_times_s"] == pytest.approx([0.0, 0.1, 0.2])
     assert not dec["rendered"] and dec["render_note"] == "render=false"
-    for name in ("usage", "tokens_by_category", "tokens_by_modality", "prior_tokens_by_modality", "training_history",
-                 "token_rollouts"):  # fmt: skip
+    for name in (
+        "usage",
+        "tokens_by_category",
+        "tokens_by_modality",
+        "prior_tokens_by_modality",
+        "training_history",
+        "token_rollouts",
+    ):
         assert Image.open(report["figures"][name]).size[0] > 300, name
     assert "token_contact_sheet" not in report["figures"]
 
@@ -248,8 +315,17 @@ def test_cli_without_logs_says_so(stage2_run, tmp_path, capsys):
     lone = tmp_path / "lone"
     lone.mkdir()
     shutil.copy(stage2_run / "model_1.pt", lone / "model_1.pt")
-    argv = [f"checkpoint={lone / 'model_1.pt'}", "clips=2", "steps=2", "num_envs=2", "num_tokens=1", "decode_s=0.04",
-            "frames=2", "render=false", "prior=false"]  # fmt: skip
+    argv = [
+        f"checkpoint={lone / 'model_1.pt'}",
+        "clips=2",
+        "steps=2",
+        "num_envs=2",
+        "num_tokens=1",
+        "decode_s=0.04",
+        "frames=2",
+        "render=false",
+        "prior=false",
+    ]
     assert inspect_skills.main(argv) == 0
     printed = capsys.readouterr().out
     report = json.loads((lone / "skills_model_1" / "skills.json").read_text())
@@ -259,15 +335,24 @@ def test_cli_without_logs_says_so(stage2_run, tmp_path, capsys):
 
 @pytest.mark.parametrize("case", ["stage1", "missing", "bad_arg", "bad_token"])
 def test_cli_refusals_are_one_line(case, stage2_run, tmp_path, capsys):
-    argv = {"stage1": [f"checkpoint={ROOT / 'checkpoints' / 'trashcan' / 'policy.pt'}"],
-            "missing": [f"checkpoint={stage2_run / 'model_9.pt'}"],
-            "bad_arg": [f"checkpoint={stage2_run / 'model_1.pt'}", "steps=-3"],
-            "bad_token": [f"checkpoint={stage2_run / 'model_1.pt'}", f"out_dir={tmp_path / 'o'}", "tokens=3,8",
-                          "render=false"]}[case]  # fmt: skip
+    argv = {
+        "stage1": [f"checkpoint={ROOT / 'checkpoints' / 'trashcan' / 'policy.pt'}"],
+        "missing": [f"checkpoint={stage2_run / 'model_9.pt'}"],
+        "bad_arg": [f"checkpoint={stage2_run / 'model_1.pt'}", "steps=-3"],
+        "bad_token": [
+            f"checkpoint={stage2_run / 'model_1.pt'}",
+            f"out_dir={tmp_path / 'o'}",
+            "tokens=3,8",
+            "render=false",
+        ],
+    }[case]
     assert inspect_skills.main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: "), err
-    expect = {"stage1": "is a Stage-I expert (kind 'chip.stage1'); inspect_skills reads a Stage-II checkpoint",
-              "missing": "model_9.pt not found; checkpoints in", "bad_arg": "field 'steps': expected an integer >= 1",
-              "bad_token": "codes [8] outside [0, 8)"}[case]  # fmt: skip
+    expect = {
+        "stage1": "is a Stage-I expert (kind 'chip.stage1'); inspect_skills reads a Stage-II checkpoint",
+        "missing": "model_9.pt not found; checkpoints in",
+        "bad_arg": "field 'steps': expected an integer >= 1",
+        "bad_token": "codes [8] outside [0, 8)",
+    }[case]
     assert expect in err[0]

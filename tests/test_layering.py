@@ -1,7 +1,8 @@
 """The package layering of docs/architecture.md, checked on the source (every import, also inside functions):
 
 utils import nothing of chip; robot/assets/sim/motion/context/models never import envs, policies, algorithms,
-stages, baselines, eval or pipeline; models never import sim or envs; policies never import algorithms (issue 32); policies and algorithms never import stages;
+stages, baselines, eval or pipeline; models never import sim or envs; policies never import algorithms (issue 32);
+policies and algorithms never import stages;
 the baselines sit at the level of the stages (they may import stages, envs, policies, algorithms, models, ...,
 never pipeline or export); the pipeline runner imports none of the layers it launches as subprocesses (of the
 baselines only their names and kinds, ``chip.baselines``, and the tables' run ids, ``chip.baselines.tables``).
@@ -18,7 +19,11 @@ CHIP = Path(__file__).parents[1] / "chip"
 HIGH = {"envs", "policies", "algorithms", "stages", "baselines", "eval", "pipeline", "export"}
 FORBIDDEN = {
     "utils": {"*"},
-    "robot": HIGH, "assets": HIGH, "sim": HIGH, "motion": HIGH, "context": HIGH,
+    "robot": HIGH,
+    "assets": HIGH,
+    "sim": HIGH,
+    "motion": HIGH,
+    "context": HIGH,
     "models": HIGH | {"sim"},
     "policies": {"algorithms", "stages", "baselines", "eval", "pipeline", "export"},
     "algorithms": {"stages", "baselines", "eval", "envs", "pipeline", "export"},
@@ -31,15 +36,20 @@ FORBIDDEN = {
     "export": {"sim", "envs", "algorithms", "stages", "baselines", "eval", "pipeline"},
     # the runner launches the stages as subprocesses: it imports none of the layers that run them
     "pipeline": {"sim", "envs", "models", "policies", "algorithms", "stages", "eval", "export"},
-}  # fmt: skip
+}
 
 
 def chip_imports(path: Path) -> set[str]:
     """First sub-package of every ``chip.X`` module the file imports."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
-        names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-            [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []  # fmt: skip
+        names = (
+            [a.name for a in node.names]
+            if isinstance(node, ast.Import)
+            else [node.module or ""]
+            if isinstance(node, ast.ImportFrom) and node.level == 0
+            else []
+        )
         for name in names:
             parts = name.split(".")
             if parts[0] == "chip" and len(parts) > 1:
@@ -65,8 +75,13 @@ PIPELINE_MAY_READ = {"chip.baselines", "chip.baselines.tables"}  # names, kinds,
 
 def test_the_pipeline_reads_only_the_baselines_names_and_table_ids():
     graph = module_graph()
-    reached = {m for mod, deps in graph.items() if mod.startswith("chip.pipeline") for m in deps
-               if m.startswith("chip.baselines")}  # fmt: skip
+    reached = {
+        m
+        for mod, deps in graph.items()
+        if mod.startswith("chip.pipeline")
+        for m in deps
+        if m.startswith("chip.baselines")
+    }
     assert reached and reached <= PIPELINE_MAY_READ, reached
     for mod in PIPELINE_MAY_READ:  # and those import nothing of chip but utils
         assert all(d.startswith("chip.utils") for d in graph[mod]), (mod, graph[mod])
@@ -102,9 +117,11 @@ def test_scripts_use_only_the_stages_public_names():
     public = {}
     for path in (CHIP / "stages").glob("stage[0-9].py"):
         tree = ast.parse(path.read_text())
-        public[f"chip.stages.{path.stem}"] = next(set(ast.literal_eval(n.value)) for n in tree.body
-                                                  if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "__all__"
-                                                                                       for t in n.targets))  # fmt: skip
+        public[f"chip.stages.{path.stem}"] = next(
+            set(ast.literal_eval(n.value))
+            for n in tree.body
+            if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "__all__" for t in n.targets)
+        )
     bad = {}
     for path in sorted((CHIP.parent / "scripts").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -116,8 +133,10 @@ def test_scripts_use_only_the_stages_public_names():
 
 def module_graph() -> dict[str, set[str]]:
     """``{module: modules of chip it imports}`` over every file of chip/ (imports inside functions included)."""
-    mods = {".".join(p.relative_to(CHIP.parent).with_suffix("").parts).removesuffix(".__init__"): p
-            for p in CHIP.rglob("*.py")}  # fmt: skip
+    mods = {
+        ".".join(p.relative_to(CHIP.parent).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in CHIP.rglob("*.py")
+    }
     graph = {}
     for mod, path in mods.items():
         found = set()
@@ -125,8 +144,9 @@ def module_graph() -> dict[str, set[str]]:
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0:  # ``from pkg import submodule``: the submodule
-                names = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in mods else node.module
-                         for a in node.names]  # fmt: skip
+                names = [
+                    f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in mods else node.module for a in node.names
+                ]
             else:
                 continue
             found |= {n for n in names if n in mods and n != mod and not mod.startswith(n + ".")}

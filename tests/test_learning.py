@@ -2,7 +2,8 @@
 
 Untrained, the tanh mean is ~0, i.e. PD targets on the default pose: the G1 tips over after ~1.3 s (67 steps,
 ``test_sanity_baselines``). Measured on the 2-core dev box: 100 iterations → 181 steps, 182 → the whole
-10 s clip (499 steps, 0.036 m MPJPE). The test trains ``ITERATIONS`` (measured: 64 → 86 steps) and asserts the survival grew by a quarter.
+10 s clip (499 steps, 0.036 m MPJPE). The test trains ``ITERATIONS`` (measured: 64 → 86 steps) and asserts the survival
+grew by a quarter.
 """
 
 from __future__ import annotations

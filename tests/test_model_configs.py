@@ -34,19 +34,50 @@ def test_unfilled_sizes_are_refused_in_one_line():
 
 # the student_config layout every Stage-II / Stage-III checkpoint carries (written before issue 20's leftovers and
 # after): the quantiser's settings nested under "vq", VQConfig's names
-OLD_STUDENT_CONFIG = {"obs_dim": 12, "prop_dim": 7, "action_dim": 29, "encoder_hidden": [8], "decoder_hidden": [8],
-                      "vq": {"n_codes": 16, "dim": 4, "decay": 0.9, "beta": 0.5, "eps": 1e-05, "dead_threshold": 2.0},
-                      "obs_normalization": True}  # fmt: skip
+OLD_STUDENT_CONFIG = {
+    "obs_dim": 12,
+    "prop_dim": 7,
+    "action_dim": 29,
+    "encoder_hidden": [8],
+    "decoder_hidden": [8],
+    "vq": {"n_codes": 16, "dim": 4, "decay": 0.9, "beta": 0.5, "eps": 1e-05, "dead_threshold": 2.0},
+    "obs_normalization": True,
+}
 # a Stage-II run config's ``student`` / ``prior`` entries as saved before (StudentNetConfig / PriorNetConfig)
-OLD_RUN_MODELS = {"student": {"encoder_hidden": [8], "decoder_hidden": [8], "n_codes": 16, "code_dim": 4, "decay": 0.9,
-                              "beta": 0.5, "dead_threshold": 2.0},
-                  "prior": {"history": 3, "d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32, "p_mask": 0.3,
-                            "tokenizer_hidden": 16}}  # fmt: skip
+OLD_RUN_MODELS = {
+    "student": {
+        "encoder_hidden": [8],
+        "decoder_hidden": [8],
+        "n_codes": 16,
+        "code_dim": 4,
+        "decay": 0.9,
+        "beta": 0.5,
+        "dead_threshold": 2.0,
+    },
+    "prior": {
+        "history": 3,
+        "d_model": 16,
+        "n_layers": 1,
+        "n_heads": 2,
+        "d_ff": 32,
+        "p_mask": 0.3,
+        "tokenizer_hidden": 16,
+    },
+}
 
 
 def test_student_config_flat_fields_are_the_quantizer_settings_and_checkpoints_keep_their_layout():
-    flat = StudentConfig(obs_dim=12, prop_dim=7, encoder_hidden=(8,), decoder_hidden=(8,), n_codes=16, code_dim=4,
-                         decay=0.9, beta=0.5, dead_threshold=2.0)  # fmt: skip
+    flat = StudentConfig(
+        obs_dim=12,
+        prop_dim=7,
+        encoder_hidden=(8,),
+        decoder_hidden=(8,),
+        n_codes=16,
+        code_dim=4,
+        decay=0.9,
+        beta=0.5,
+        dead_threshold=2.0,
+    )
     assert flat.vq == VQConfig(n_codes=16, dim=4, decay=0.9, beta=0.5, dead_threshold=2.0)
     nested = StudentConfig(12, 7, 29, (8,), (8,), VQConfig(n_codes=16, dim=4, decay=0.9, beta=0.5, dead_threshold=2.0))
     assert nested == flat == StudentConfig.from_dict(OLD_STUDENT_CONFIG)  # positional, vq=, a checkpoint's dict
@@ -73,14 +104,29 @@ def test_stage2_run_config_is_the_model_configs_with_the_users_keys_and_fills_th
     from chip.stages.stage2 import build_models
 
     register_configs()
-    keys = ["stage=2", "num_envs=4", "student.encoder_hidden=[8]", "student.decoder_hidden=[8]", "student.n_codes=16",
-            "student.code_dim=4", "student.decay=0.9", "student.beta=0.5", "student.dead_threshold=2.0",
-            "prior.history=3", "prior.d_model=16", "prior.n_layers=1", "prior.n_heads=2", "prior.d_ff=32",
-            "prior.tokenizer_hidden=16"]  # fmt: skip
+    keys = [
+        "stage=2",
+        "num_envs=4",
+        "student.encoder_hidden=[8]",
+        "student.decoder_hidden=[8]",
+        "student.n_codes=16",
+        "student.code_dim=4",
+        "student.decay=0.9",
+        "student.beta=0.5",
+        "student.dead_threshold=2.0",
+        "prior.history=3",
+        "prior.d_model=16",
+        "prior.n_layers=1",
+        "prior.n_heads=2",
+        "prior.d_ff=32",
+        "prior.tokenizer_hidden=16",
+    ]
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         cfg = compose(config_name="train_stage2", overrides=keys)
-        bad = {k: compose(config_name="train_stage2", overrides=[*keys, k]) for k in
-               ("student.obs_dim=5", "prior.prop_dim=7", "prior.n_codes=8")}  # fmt: skip
+        bad = {
+            k: compose(config_name="train_stage2", overrides=[*keys, k])
+            for k in ("student.obs_dim=5", "prior.prop_dim=7", "prior.n_codes=8")
+        }
         same = compose(config_name="train_stage2", overrides=[*keys, "prior.n_codes=16"])
     validate_stage2_config(cfg)
     validate_stage2_config(same)  # the prior's codes named as the student's: fine
@@ -92,8 +138,9 @@ def test_stage2_run_config_is_the_model_configs_with_the_users_keys_and_fills_th
     assert prior.cfg == PriorConfig(prop_dim=7, n_codes=16, **OLD_RUN_MODELS["prior"])
     # a run config saved before (StudentNetConfig / PriorNetConfig entries) still merges into the schema
     merged = OmegaConf.merge(OmegaConf.structured(Stage2Config), OLD_RUN_MODELS)
-    assert OmegaConf.to_object(merged.student) == StudentConfig.from_dict({**OLD_STUDENT_CONFIG, "obs_dim": 0,
-                                                                           "prop_dim": 0})  # fmt: skip
+    assert OmegaConf.to_object(merged.student) == StudentConfig.from_dict(
+        {**OLD_STUDENT_CONFIG, "obs_dim": 0, "prop_dim": 0}
+    )
 
 
 def test_stage3_critic_sizes_are_the_critics_own_config():
@@ -108,13 +155,23 @@ def test_stage3_critic_sizes_are_the_critics_own_config():
 
     register_stage3_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="train_stage3", overrides=["stage=3", "critic.d_model=16", "critic.n_layers=1",
-                                                              "critic.n_heads=2", "critic.d_ff=24", "critic.head=[12]"])  # fmt: skip
+        cfg = compose(
+            config_name="train_stage3",
+            overrides=[
+                "stage=3",
+                "critic.d_model=16",
+                "critic.n_layers=1",
+                "critic.n_heads=2",
+                "critic.d_ff=24",
+                "critic.head=[12]",
+            ],
+        )
     typed = OmegaConf.to_object(cfg.critic)
     assert type(typed) is TaskCriticConfig and typed == TaskCriticConfig(16, 1, 2, 24, [12])
     critic = TaskCritic({"privileged": 5, "goal": 3}, typed)
     assert len(critic.transformer.layers) == 1 and critic.transformer.layers[0].linear1.out_features == 24
     assert [m.out_features for m in critic.head if isinstance(m, torch.nn.Linear)] == [12, 1]
     assert critic(  # the value of a batch of 4
-        {"privileged": torch.randn(4, 5), "goal": torch.randn(4, 3)}).shape == (4, 1)
+        {"privileged": torch.randn(4, 5), "goal": torch.randn(4, 3)}
+    ).shape == (4, 1)
     assert TaskCritic({"privileged": 5}).transformer.layers[0].linear1.out_features == 1024  # the paper's default

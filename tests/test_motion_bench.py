@@ -22,8 +22,25 @@ def test_bench_writes_json(tmp_path):
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     out = tmp_path / "motion.json"
-    bench.main(["--device", "cpu", "--clips", "3", "--seconds", "1", "--queries", "8", "32",
-                "--iters", "3", "--warmup", "1", "--out", str(out)])  # fmt: skip
+    bench.main(
+        [
+            "--device",
+            "cpu",
+            "--clips",
+            "3",
+            "--seconds",
+            "1",
+            "--queries",
+            "8",
+            "32",
+            "--iters",
+            "3",
+            "--warmup",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     report = json.loads(out.read_text())
     assert report["device"].startswith("cpu") and report["date"]
     assert [r["num_queries"] for r in report["results"]] == [8, 32]

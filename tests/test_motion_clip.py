@@ -52,7 +52,12 @@ def test_load_independently_written_file(tmp_path):
     np.testing.assert_allclose(clip.joint_pos, a["joint_pos"])
     np.testing.assert_allclose(clip.object_pos, a["object_pos"])
     np.testing.assert_array_equal(clip.object_active, a["object_active"])
-    assert (clip.scene_id, clip.text, clip.category, clip.license) == ("room_007", "carry a box", "box_transport", "CC0")
+    assert (clip.scene_id, clip.text, clip.category, clip.license) == (
+        "room_007",
+        "carry a box",
+        "box_transport",
+        "CC0",
+    )
     np.testing.assert_allclose(clip.qpos()[:, 7:], a["joint_pos"])
 
 
@@ -67,8 +72,17 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_no_objects_defaults(tmp_path):
-    path = _write(tmp_path, object_names=None, object_assets=None, object_pos=None, object_quat=None,
-                  object_active=None, scene_id=None, text=None, category=np.array("locomotion"))  # fmt: skip
+    path = _write(
+        tmp_path,
+        object_names=None,
+        object_assets=None,
+        object_pos=None,
+        object_quat=None,
+        object_active=None,
+        scene_id=None,
+        text=None,
+        category=np.array("locomotion"),
+    )
     clip = MotionClip.load(path)
     assert clip.object_pos.shape == (0, T, 3) and clip.object_quat.shape == (0, T, 4)
     assert clip.object_active.shape == (0, T) and clip.scene_id == ""
@@ -99,20 +113,37 @@ BAD = {
     "fps nan": (dict(fps=np.array(np.nan)), "fps", "within [2.5, 1000] Hz"),
     # 6 frames at 500 Hz = 0.01 s < one 0.02 s control step; 3e5 frames at 2.5 Hz would be 33 h (not built here)
     "shorter than a control step": (dict(fps=np.array(500.0)), "fps", "6 frames at 500 Hz last 0.01 s"),
-    "joint in degrees": (dict(joint_pos=np.rad2deg(DEFAULT_JOINT_POS) + np.zeros((T, 29))), "joint_pos",
-                         "left_knee_joint = 38.331 rad at frame 0 is outside the G1's range [-0.087, 2.880]"),
+    "joint in degrees": (
+        dict(joint_pos=np.rad2deg(DEFAULT_JOINT_POS) + np.zeros((T, 29))),
+        "joint_pos",
+        "left_knee_joint = 38.331 rad at frame 0 is outside the G1's range [-0.087, 2.880]",
+    ),
     "root far away": (dict(root_pos=np.tile([2e3, 0.0, 0.75], (T, 1))), "root_pos", "|x|, |y| <= 1000 m"),
     "root under the floor": (dict(root_pos=np.tile([0.0, 0.0, -3.0], (T, 1))), "root_pos", "z in [-1, 5] m"),
     "root in the sky": (dict(root_pos=np.tile([0.0, 0.0, 50.0], (T, 1))), "root_pos", "[0.0, 0.0, 50.0] at index [0]"),
     "object far away": (dict(object_pos=np.full((1, T, 3), 1e4)), "object_pos", "not a plausible position"),
-    "unknown object asset": (dict(object_assets=np.array(["dustbin"])), "object_assets",
-                             "unknown object asset(s) ['dustbin']; registered ids: ['box', 'largetable'"),
-    "object category without object": (dict(category=np.array("trashcan"), object_names=np.array([], dtype=str),
-                                            object_assets=np.array([], dtype=str), object_pos=np.zeros((0, T, 3)),
-                                            object_quat=np.zeros((0, T, 4)), object_active=np.zeros((0, T), bool)),
-                                       "object_assets", "a 'trashcan' clip must carry its object 'trashcan'; got []"),
-    "another category's object": (dict(category=np.array("trashcan")), "object_assets",
-                                  "a 'trashcan' clip carries ['box'], the object of another category"),
+    "unknown object asset": (
+        dict(object_assets=np.array(["dustbin"])),
+        "object_assets",
+        "unknown object asset(s) ['dustbin']; registered ids: ['box', 'largetable'",
+    ),
+    "object category without object": (
+        dict(
+            category=np.array("trashcan"),
+            object_names=np.array([], dtype=str),
+            object_assets=np.array([], dtype=str),
+            object_pos=np.zeros((0, T, 3)),
+            object_quat=np.zeros((0, T, 4)),
+            object_active=np.zeros((0, T), bool),
+        ),
+        "object_assets",
+        "a 'trashcan' clip must carry its object 'trashcan'; got []",
+    ),
+    "another category's object": (
+        dict(category=np.array("trashcan")),
+        "object_assets",
+        "a 'trashcan' clip carries ['box'], the object of another category",
+    ),
     "nan joint": (dict(joint_pos=np.full((T, 29), np.nan)), "joint_pos", "finite"),
     "inf root": (dict(root_pos=np.full((T, 3), np.inf)), "root_pos", "finite"),
     "wrong joint count": (dict(joint_pos=np.zeros((T, 23))), "joint_pos", "shape"),
@@ -167,14 +198,21 @@ def test_limits_follow_the_mjcf_and_admit_the_tolerance(tmp_path):
     with pytest.raises(MotionFormatError, match="left_knee_joint = 3.190 rad at frame 2"):
         MotionClip.load(_write(tmp_path, joint_pos=q))
     # exactly one control step (2 frames at 50 Hz) is the shortest clip
-    two = {k: v[..., :2, :] if k in ("object_pos", "object_quat") else v[:2] for k, v in _arrays().items()
-           if k in ("root_pos", "root_quat", "joint_pos", "object_pos", "object_quat")}  # fmt: skip
+    two = {
+        k: v[..., :2, :] if k in ("object_pos", "object_quat") else v[:2]
+        for k, v in _arrays().items()
+        if k in ("root_pos", "root_quat", "joint_pos", "object_pos", "object_quat")
+    }
     two["object_active"] = np.ones((1, 2), bool)
     assert MotionClip.load(_write(tmp_path, **two)).duration == pytest.approx(0.02)
     # the longest: 1 h (9001 frames at 2.5 Hz); one frame more is refused (a wrong frame rate)
     n = 9001
-    ok = dict(root_pos=np.tile([0.0, 0.0, 0.75], (n, 1)), root_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
-              joint_pos=np.tile(DEFAULT_JOINT_POS, (n, 1)), category="locomotion")  # fmt: skip
+    ok = dict(
+        root_pos=np.tile([0.0, 0.0, 0.75], (n, 1)),
+        root_quat=np.tile([1.0, 0, 0, 0], (n, 1)),
+        joint_pos=np.tile(DEFAULT_JOINT_POS, (n, 1)),
+        category="locomotion",
+    )
     assert MotionClip(fps=2.5, **ok).duration == pytest.approx(3600.0)
     with pytest.raises(MotionFormatError, match="9002 frames at 2.5 Hz last 3600 s; expected between 0.02 s"):
         MotionClip(fps=2.5, **{k: np.concatenate([v, v[-1:]]) if k != "category" else v for k, v in ok.items()})
@@ -182,5 +220,10 @@ def test_limits_follow_the_mjcf_and_admit_the_tolerance(tmp_path):
 
 def test_construction_validates_too():
     with pytest.raises(MotionFormatError, match="fps"):
-        MotionClip(fps=-1, root_pos=np.zeros((2, 3)), root_quat=np.tile([1.0, 0, 0, 0], (2, 1)),
-                   joint_pos=np.zeros((2, 29)), category="locomotion")  # fmt: skip
+        MotionClip(
+            fps=-1,
+            root_pos=np.zeros((2, 3)),
+            root_quat=np.tile([1.0, 0, 0, 0], (2, 1)),
+            joint_pos=np.zeros((2, 29)),
+            category="locomotion",
+        )

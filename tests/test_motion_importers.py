@@ -78,10 +78,16 @@ def test_beyondmimic_29_joints_named_and_permuted_bodies(tmp_path):
     body_pos, body_quat = _mj_bodies(pos, quat, joints)
     jperm, bperm = RNG.permutation(29), np.roll(np.arange(30), 5)  # pelvis is not the first body on file
     path = tmp_path / "bm.npz"
-    np.savez(path, fps=np.array([50]), joint_pos=joints[:, jperm].astype(np.float32),
-             joint_vel=np.gradient(joints, axis=0)[:, jperm], joint_names=np.array(g1.JOINT_NAMES)[jperm],
-             body_pos_w=body_pos[:, bperm], body_quat_w=body_quat[:, bperm],
-             body_names=np.array(g1.BODY_NAMES)[bperm])  # fmt: skip
+    np.savez(
+        path,
+        fps=np.array([50]),
+        joint_pos=joints[:, jperm].astype(np.float32),
+        joint_vel=np.gradient(joints, axis=0)[:, jperm],
+        joint_names=np.array(g1.JOINT_NAMES)[jperm],
+        body_pos_w=body_pos[:, bperm],
+        body_quat_w=body_quat[:, bperm],
+        body_names=np.array(g1.BODY_NAMES)[bperm],
+    )
     clip = import_file(path, "beyondmimic", ClipMeta(category="locomotion", source="bm"))
     assert clip.fps == 50.0 and clip.num_frames == 40  # 50 Hz frames kept
     _assert_matches(clip, pos, quat, joints, atol=1e-6)
@@ -98,8 +104,14 @@ def test_beyondmimic_isaaclab_joint_order_detected_by_fk(tmp_path):
     body_pos, body_quat = _mj_bodies(pos, quat, joints)
     isaac = [g1.JOINT_NAMES.index(n) for n in ISAACLAB_JOINT_ORDER]
     path = tmp_path / "isaac.npz"
-    np.savez(path, fps=50, joint_pos=joints[:, isaac], body_pos_w=body_pos, body_quat_w=body_quat,
-             body_names=np.array(g1.BODY_NAMES))  # fmt: skip
+    np.savez(
+        path,
+        fps=50,
+        joint_pos=joints[:, isaac],
+        body_pos_w=body_pos,
+        body_quat_w=body_quat,
+        body_names=np.array(g1.BODY_NAMES),
+    )
     with pytest.raises(MotionFormatError, match="do not reproduce body_pos_w") as e:
         import_file(path, "beyondmimic")  # read as Unitree order: FK misses the stored bodies
     assert e.value.field == "joint_pos"
@@ -112,8 +124,15 @@ def test_beyondmimic_body_order_reordered_by_name_established_or_refused(tmp_pat
     for j in g1.JOINT_NAMES:  # each joint moves the body JOINT_BODY names (read off the MuJoCo model)
         assert model.body(model.jnt_bodyid[model.joint(j).id]).name == JOINT_BODY[j]
     # PhysX / IsaacLab breadth-first body order of the G1 (as IsaacLab's articulation lists it)
-    assert ISAACLAB_BODY_ORDER[:7] == ("pelvis", "left_hip_pitch_link", "right_hip_pitch_link", "waist_yaw_link",
-                                       "left_hip_roll_link", "right_hip_roll_link", "waist_roll_link")  # fmt: skip
+    assert ISAACLAB_BODY_ORDER[:7] == (
+        "pelvis",
+        "left_hip_pitch_link",
+        "right_hip_pitch_link",
+        "waist_yaw_link",
+        "left_hip_roll_link",
+        "right_hip_roll_link",
+        "waist_roll_link",
+    )
     assert ISAACLAB_BODY_ORDER[-2:] == ("left_wrist_yaw_link", "right_wrist_yaw_link")
     assert sorted(ISAACLAB_BODY_ORDER) == sorted(g1.BODY_NAMES)
     pos, quat, joints = _truth(50.0, 30)
@@ -123,13 +142,20 @@ def test_beyondmimic_body_order_reordered_by_name_established_or_refused(tmp_pat
 
     def save(name, bodies, jcols=None, **extra):
         path = tmp_path / f"{name}.npz"
-        np.savez(path, fps=50.0, joint_pos=joints[:, jcols if jcols is not None else slice(None)],
-                 body_pos_w=body_pos[:, bodies], body_quat_w=body_quat[:, bodies], **extra)  # fmt: skip
+        np.savez(
+            path,
+            fps=50.0,
+            joint_pos=joints[:, jcols if jcols is not None else slice(None)],
+            body_pos_w=body_pos[:, bodies],
+            body_quat_w=body_quat[:, bodies],
+            **extra,
+        )
         return path
 
     # named: PhysX body order and PhysX joint order, reordered by the names
-    named = save("named", isaac_b, isaac_j, body_names=np.array(ISAACLAB_BODY_ORDER),
-                 joint_names=np.array(ISAACLAB_JOINT_ORDER))  # fmt: skip
+    named = save(
+        "named", isaac_b, isaac_j, body_names=np.array(ISAACLAB_BODY_ORDER), joint_names=np.array(ISAACLAB_JOINT_ORDER)
+    )
     _assert_matches(import_file(named, "beyondmimic"), pos, quat, joints, atol=1e-9)
     # unnamed: PhysX body order established by FK (Unitree joint order), and both PhysX orders
     _assert_matches(import_file(save("physx_bodies", isaac_b), "beyondmimic"), pos, quat, joints, atol=1e-9)
@@ -145,7 +171,13 @@ def test_beyondmimic_body_order_reordered_by_name_established_or_refused(tmp_pat
     assert e.value.field == "body_names" and "mujoco" in str(e.value) and "isaaclab" in str(e.value)
     extra_body = np.concatenate([body_pos, body_pos[:, :1]], axis=1)  # 31 columns: no known order has 31
     path = tmp_path / "b31.npz"
-    np.savez(path, fps=50.0, joint_pos=joints, body_pos_w=extra_body, body_quat_w=np.concatenate([body_quat, body_quat[:, :1]], 1))
+    np.savez(
+        path,
+        fps=50.0,
+        joint_pos=joints,
+        body_pos_w=extra_body,
+        body_quat_w=np.concatenate([body_quat, body_quat[:, :1]], 1),
+    )
     with pytest.raises(MotionFormatError, match="has 31 bodies, not the G1's 30: cannot establish"):
         import_file(path, "beyondmimic")
 
@@ -155,8 +187,15 @@ def test_beyondmimic_full_qpos_with_object_resampled(tmp_path):
     obj_pos = pos + [0.5, 0.0, -0.3]
     path = tmp_path / "bm36.npz"
     body_pos, body_quat = _mj_bodies(pos, quat, joints)  # unnamed bodies in MuJoCo order: FK-checked
-    np.savez(path, fps=30.0, joint_pos=np.concatenate([pos, quat, joints], axis=1),
-             body_pos_w=body_pos, body_quat_w=body_quat, object_pos_w=obj_pos, object_quat_w=quat)  # fmt: skip
+    np.savez(
+        path,
+        fps=30.0,
+        joint_pos=np.concatenate([pos, quat, joints], axis=1),
+        body_pos_w=body_pos,
+        body_quat_w=body_quat,
+        object_pos_w=obj_pos,
+        object_quat_w=quat,
+    )
     clip = import_file(path, "beyondmimic", ClipMeta(category="box_transport", object_assets=("box",)))
     assert clip.fps == 50.0 and clip.num_frames == 51
     _assert_matches(clip, pos[::3], quat[::3], joints[::3], every=5, atol=1e-9)  # shared instants 0.1 s apart
@@ -190,8 +229,14 @@ def test_omniretarget_needs_fps(tmp_path):
 # ---------------------------------------------------------------------------------------------- gmr
 def _gmr_file(tmp_path, name="m.pkl", drop=(), **over):
     pos, quat, joints = _truth(30.0, 31)
-    data = {"fps": 30, "root_pos": pos, "root_rot": _xyzw(quat), "dof_pos": joints,
-            "local_body_pos": None, "link_body_list": None}  # fmt: skip
+    data = {
+        "fps": 30,
+        "root_pos": pos,
+        "root_rot": _xyzw(quat),
+        "dof_pos": joints,
+        "local_body_pos": None,
+        "link_body_list": None,
+    }
     data.update(over)
     for k in drop:
         del data[k]
@@ -245,8 +290,19 @@ def _crafted_object_array_pickle(path):
 def test_gmr_refuses_crafted_object_dtype_without_crashing(tmp_path):
     evil = _crafted_object_array_pickle(tmp_path / "evil.pkl")
     # in a child process: the unsafe behaviour is a segfault, which must fail this test, not kill pytest
-    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "import_motion.py"), "--format", "gmr",
-                           str(evil), str(tmp_path / "out.npz")], capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(REPO_ROOT / "scripts" / "import_motion.py"),
+            "--format",
+            "gmr",
+            str(evil),
+            str(tmp_path / "out.npz"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {evil}: field '<file>'"), proc.stderr
@@ -268,8 +324,14 @@ def test_gmr_refuses_crafted_object_dtype_without_crashing(tmp_path):
 @pytest.mark.parametrize("protocol", range(6))
 def test_gmr_reads_numeric_arrays_of_every_pickle_protocol(tmp_path, protocol):
     pos, quat, joints = _truth(30.0, 31)
-    data = {"fps": np.float64(30.0), "root_pos": pos.astype(">f8"), "root_rot": _xyzw(quat).astype(np.float32),
-            "dof_pos": np.asfortranarray(joints), "link_body_list": ["pelvis"], "local_body_pos": np.zeros((0, 3))}  # fmt: skip
+    data = {
+        "fps": np.float64(30.0),
+        "root_pos": pos.astype(">f8"),
+        "root_rot": _xyzw(quat).astype(np.float32),
+        "dof_pos": np.asfortranarray(joints),
+        "link_body_list": ["pelvis"],
+        "local_body_pos": np.zeros((0, 3)),
+    }
     path = tmp_path / "m.pkl"
     path.write_bytes(pickle.dumps(data, protocol=protocol))
     clip = import_file(path, "gmr")
@@ -300,8 +362,13 @@ def _csv_rows(frames=4):
 
 def _bm_file(tmp_path, **over):
     pos, quat, joints = _truth(50.0, 6)
-    data = {"fps": 50.0, "joint_pos": joints, "body_pos_w": np.tile(pos[:, None], (1, 30, 1)),
-            "body_quat_w": np.tile(quat[:, None], (1, 30, 1)), "joint_names": np.array(g1.JOINT_NAMES)}  # fmt: skip
+    data = {
+        "fps": 50.0,
+        "joint_pos": joints,
+        "body_pos_w": np.tile(pos[:, None], (1, 30, 1)),
+        "body_quat_w": np.tile(quat[:, None], (1, 30, 1)),
+        "joint_names": np.array(g1.JOINT_NAMES),
+    }
     data.update(over)
     path = tmp_path / "bm.npz"
     np.savez(path, **{k: v for k, v in data.items() if v is not None})
@@ -310,28 +377,59 @@ def _bm_file(tmp_path, **over):
 
 ERRORS = {
     "gmr wrong joint count": (lambda p: _gmr_file(p, dof_pos=np.zeros((31, 23)))[0], "gmr", "dof_pos", "29"),
-    "gmr non-unit quat": (lambda p: _gmr_file(p, root_rot=np.tile([0, 0, 0, 0.5], (31, 1)))[0], "gmr", "root_rot", "unit"),
+    "gmr non-unit quat": (
+        lambda p: _gmr_file(p, root_rot=np.tile([0, 0, 0, 0.5], (31, 1)))[0],
+        "gmr",
+        "root_rot",
+        "unit",
+    ),
     "gmr fps zero": (lambda p: _gmr_file(p, fps=0)[0], "gmr", "fps", "> 0"),
     "gmr nan": (lambda p: _gmr_file(p, root_pos=np.full((31, 3), np.nan))[0], "gmr", "root_pos", "finite"),
     "gmr missing field": (lambda p: _gmr_file(p, drop=("dof_pos",))[0], "gmr", "dof_pos", "missing"),
-    "gmr length mismatch": (lambda p: _gmr_file(p, dof_pos=np.zeros((30, 29)))[0], "gmr", "root_pos,root_rot,dof_pos", "same number"),
-    "csv nan": (lambda p: _csv_file(p, np.where(np.eye(4, 36) > 0, np.nan, _csv_rows())), "unitree_csv", "<values>", "finite"),
+    "gmr length mismatch": (
+        lambda p: _gmr_file(p, dof_pos=np.zeros((30, 29)))[0],
+        "gmr",
+        "root_pos,root_rot,dof_pos",
+        "same number",
+    ),
+    "csv nan": (
+        lambda p: _csv_file(p, np.where(np.eye(4, 36) > 0, np.nan, _csv_rows())),
+        "unitree_csv",
+        "<values>",
+        "finite",
+    ),
     "csv columns": (lambda p: _csv_file(p, _csv_rows()[:, :35]), "unitree_csv", "<columns>", "36"),
     "csv header": (lambda p: _csv_file(p, [["x"] * 36] + _csv_rows().tolist()), "unitree_csv", "<values>", "header"),
-    "csv quat": (lambda p: _csv_file(p, _csv_rows() * np.r_[1, 1, 1, 2, 2, 2, 2, np.ones(29)]), "unitree_csv",
-                 "columns 3:7 (quat xyzw)", "stored xyzw"),
+    "csv quat": (
+        lambda p: _csv_file(p, _csv_rows() * np.r_[1, 1, 1, 2, 2, 2, 2, np.ones(29)]),
+        "unitree_csv",
+        "columns 3:7 (quat xyzw)",
+        "stored xyzw",
+    ),
     "bm missing joint_pos": (lambda p: _bm_file(p, joint_pos=None), "beyondmimic", "joint_pos", "missing"),
-    "bm wrong joint names": (lambda p: _bm_file(p, joint_names=np.array([f"j{i}" for i in range(29)])), "beyondmimic",
-                             "joint_names", "permutation"),
+    "bm wrong joint names": (
+        lambda p: _bm_file(p, joint_names=np.array([f"j{i}" for i in range(29)])),
+        "beyondmimic",
+        "joint_names",
+        "permutation",
+    ),
     "bm joint count": (lambda p: _bm_file(p, joint_pos=np.zeros((6, 30))), "beyondmimic", "joint_pos", "29"),
     "bm fps negative": (lambda p: _bm_file(p, fps=-50.0), "beyondmimic", "fps", "> 0"),
-    "bm no pelvis": (lambda p: _bm_file(p, body_names=np.array([f"b{i}" for i in range(30)])), "beyondmimic",
-                     "body_names", "pelvis"),
+    "bm no pelvis": (
+        lambda p: _bm_file(p, body_names=np.array([f"b{i}" for i in range(30)])),
+        "beyondmimic",
+        "body_names",
+        "pelvis",
+    ),
     "bm body quat": (lambda p: _bm_file(p, body_quat_w=np.ones((6, 30, 4))), "beyondmimic", "body_quat_w", "unit"),
-    "omni columns": (lambda p: (np.savez(p / "o.npz", qpos=np.zeros((5, 40)), fps=50), p / "o.npz")[1],
-                     "omniretarget", "qpos", "36 + 7"),
+    "omni columns": (
+        lambda p: (np.savez(p / "o.npz", qpos=np.zeros((5, 40)), fps=50), p / "o.npz")[1],
+        "omniretarget",
+        "qpos",
+        "36 + 7",
+    ),
     "not a file": (lambda p: p / "absent.npz", "beyondmimic", "<file>", "existing"),
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("case", list(ERRORS))
@@ -357,7 +455,9 @@ def test_directory_import_reports_bad_files_and_converts_rest(tmp_path, capsys):
     assert list(failed) == [bad] and "fps" in failed[bad]
     assert MotionClip.load(tmp_path / "out" / "sub" / "b.npz").name == "b"
 
-    rc = import_main(["--format", "gmr", str(src), str(tmp_path / "cli"), "--category", "scene", "--scene-id", "room_001"])
+    rc = import_main(
+        ["--format", "gmr", str(src), str(tmp_path / "cli"), "--category", "scene", "--scene-id", "room_001"]
+    )
     out = capsys.readouterr()
     assert rc == 1 and "FAILED" in out.err and "bad.pkl" in out.err and "converted 2" in out.out
     clip = MotionClip.load(tmp_path / "cli" / "a.npz")

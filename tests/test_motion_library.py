@@ -28,17 +28,23 @@ def _clip(frames: int, seed: int, category="locomotion", objects=0, scene="", fp
     root_quat = quat_mul(quat_from_axis_angle(w / np.linalg.norm(w), 0.9 * t), np.array([1.0, 0, 0, 0]))
     obj = {}
     if objects:
-        obj = dict(object_names=tuple(f"o{i}" for i in range(objects)), object_assets=(CATEGORY_OBJECT.get(category, "box"),) * objects,
-                   object_pos=rng.normal(size=(objects, 1, 3)) + 0.3 * t[None, :, None],
-                   object_quat=np.stack([quat_from_axis_angle(np.array([0, 0, 1.0]), 0.5 * t + i) for i in range(objects)]),
-                   object_active=np.stack([np.arange(frames) % 4 < 2] * objects))  # fmt: skip
+        obj = dict(
+            object_names=tuple(f"o{i}" for i in range(objects)),
+            object_assets=(CATEGORY_OBJECT.get(category, "box"),) * objects,
+            object_pos=rng.normal(size=(objects, 1, 3)) + 0.3 * t[None, :, None],
+            object_quat=np.stack([quat_from_axis_angle(np.array([0, 0, 1.0]), 0.5 * t + i) for i in range(objects)]),
+            object_active=np.stack([np.arange(frames) % 4 < 2] * objects),
+        )
     return MotionClip(
-        fps=fps, category=category, scene_id=scene, name=f"c{seed}",
+        fps=fps,
+        category=category,
+        scene_id=scene,
+        name=f"c{seed}",
         root_pos=np.stack([0.7 * t, np.sin(t), 0.75 + 0.05 * np.cos(2 * t)], axis=1) + rng.normal(size=3),
         root_quat=root_quat,
         joint_pos=g1.DEFAULT_JOINT_POS + 0.4 * np.sin(3 * t[:, None] + rng.uniform(0, 6, 29)),
         **obj,
-    )  # fmt: skip
+    )
 
 
 def _mj_bodies(clip: MotionClip) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +90,9 @@ def test_query_at_frame_times_returns_stored_frames(clips, device):
     lib = MotionLibrary(clips, device, progress=False)
     for cid, clip in enumerate(clips):
         k = np.arange(clip.num_frames)
-        fr = lib.query(torch.full((len(k),), cid, device=device), torch.tensor(k / clip.fps, dtype=torch.float32, device=device))
+        fr = lib.query(
+            torch.full((len(k),), cid, device=device), torch.tensor(k / clip.fps, dtype=torch.float32, device=device)
+        )
         np.testing.assert_allclose(fr.root_pos.cpu().numpy(), clip.root_pos, atol=2e-5)
         np.testing.assert_allclose(fr.joint_pos.cpu().numpy(), clip.joint_pos, atol=2e-5)
         np.testing.assert_allclose(np.abs(np.sum(fr.root_quat.cpu().numpy() * clip.root_quat, -1)), 1, atol=1e-5)
@@ -145,8 +153,11 @@ def _write_corpus(root, specs):
 def test_sampling_matches_source_weights_and_durations(tmp_path):
     # source a: clips of 1 s and 3 s (weight 0.2); source b: one 2 s clip (weight 0.8)
     _write_corpus(tmp_path, {"a": [(51, "locomotion"), (151, "locomotion")], "b/deep": [(101, "scene")]})
-    (tmp_path / "corpus.yaml").write_text(yaml.safe_dump({"sources": [
-        {"name": "a", "path": "a", "weight": 0.2}, {"name": "b", "path": "b/", "weight": 0.8}]}))  # fmt: skip
+    (tmp_path / "corpus.yaml").write_text(
+        yaml.safe_dump(
+            {"sources": [{"name": "a", "path": "a", "weight": 0.2}, {"name": "b", "path": "b/", "weight": 0.8}]}
+        )
+    )
     lib = MotionLibrary(tmp_path, "cpu", progress=False)
     assert lib.source_names == ["a", "b"] and lib.clip_source.tolist() == [0, 0, 1]
     gen = torch.Generator().manual_seed(0)
@@ -198,14 +209,17 @@ def test_symlinked_subdirectory_followed_inside_the_corpus_refused_outside(tmp_p
     from chip.motion.library import CorpusError
 
     corpus = tmp_path / "corpus"
-    _write_corpus(corpus, {"store/a": [(11, "locomotion"), (21, "locomotion")], "c": [(51, "locomotion")],
-                           "b": [(31, "locomotion")]})  # fmt: skip
+    _write_corpus(
+        corpus,
+        {"store/a": [(11, "locomotion"), (21, "locomotion")], "c": [(51, "locomotion")], "b": [(31, "locomotion")]},
+    )
     (corpus / "linked").symlink_to(corpus / "store" / "a", target_is_directory=True)  # inside: followed
     (corpus / "store" / "a" / "loop").symlink_to(corpus / "store", target_is_directory=True)  # cycle: walked once
     (corpus / ".hidden").mkdir()
     _clip(5, 1).save(corpus / ".hidden" / "skip.npz")
-    (corpus / "corpus.yaml").write_text(yaml.safe_dump({"sources": [{"name": "l", "path": "linked"},
-                                                                     {"name": "b", "path": "b"}]}))  # fmt: skip
+    (corpus / "corpus.yaml").write_text(
+        yaml.safe_dump({"sources": [{"name": "l", "path": "linked"}, {"name": "b", "path": "b"}]})
+    )
     (corpus / "b" / "more").symlink_to(corpus / "store" / "a", target_is_directory=True)  # the clips of 'l' again
     with pytest.raises(CorpusError, match=r"sources\[1\]\.path.*shares 2 clip\(s\) with sources\[0\] \('l'\)"):
         MotionLibrary(corpus, "cpu", progress=False)
@@ -239,8 +253,11 @@ def test_corpus_yaml_paths_may_not_leave_the_corpus(tmp_path, escape):
     _write_corpus(outside, {"x": [(21, "locomotion")]})
     (corpus / "out_link").symlink_to(outside / "x", target_is_directory=True)
     path = str(outside / "x") if escape == "ABS" else escape
-    (corpus / "corpus.yaml").write_text(yaml.safe_dump({"sources": [{"name": "a", "path": "a"},
-                                                                     {"name": "e", "path": path}]}))  # fmt: skip
-    with pytest.raises(CorpusError, match=r"corpus.yaml: field 'sources\[1\].path': .* outside the corpus directory") as e:
+    (corpus / "corpus.yaml").write_text(
+        yaml.safe_dump({"sources": [{"name": "a", "path": "a"}, {"name": "e", "path": path}]})
+    )
+    with pytest.raises(
+        CorpusError, match=r"corpus.yaml: field 'sources\[1\].path': .* outside the corpus directory"
+    ) as e:
         MotionLibrary(corpus, "cpu", progress=False)
     assert "\n" not in str(e.value)

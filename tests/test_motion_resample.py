@@ -23,10 +23,13 @@ def _clip(fps: float, frames: int) -> MotionClip:
         root_pos=np.stack([t, 2 * t, 0.75 + 0 * t], axis=1),
         root_quat=quat_mul(quat_from_axis_angle(AXIS, RATE * t), q0),
         joint_pos=DEFAULT_JOINT_POS + AMP * np.sin(OMEGA * t[:, None] + np.arange(29)),
-        object_names=("box_0",), object_assets=("box",),
-        object_pos=np.stack([t, 0 * t, 0 * t], axis=1)[None], object_quat=quat_from_axis_angle(AXIS, -RATE * t)[None],
-        object_active=(np.arange(frames) >= 10)[None], category="box_transport",
-    )  # fmt: skip
+        object_names=("box_0",),
+        object_assets=("box",),
+        object_pos=np.stack([t, 0 * t, 0 * t], axis=1)[None],
+        object_quat=quat_from_axis_angle(AXIS, -RATE * t)[None],
+        object_active=(np.arange(frames) >= 10)[None],
+        category="box_transport",
+    )
 
 
 def test_sample_points_cover_clip():

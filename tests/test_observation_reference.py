@@ -29,8 +29,15 @@ def tracking_env():
     clips = [synthetic_clip("trashcan", 2.0, name="t"), synthetic_clip("locomotion", 2.0, yaw=0.4, name="l")]
     lib = MotionLibrary(clips, "cpu", progress=False)
     schema = dataclasses.replace(context_schema(lib), bps=(8,))
-    env = TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=2, device="cpu", seed=0,
-                      context=(schema, BPS(n_points=8, seed=0), 1.0), history=2)
+    env = TrackingEnv(
+        TrackingEnvConfig(sim_backend="mujoco"),
+        lib,
+        num_envs=2,
+        device="cpu",
+        seed=0,
+        context=(schema, BPS(n_points=8, seed=0), 1.0),
+        history=2,
+    )
     env.reset_to(torch.arange(2), torch.arange(2), torch.tensor([1.2, 0.3]))  # the trashcan active: m_o = 1
     return env
 

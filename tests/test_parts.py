@@ -84,7 +84,8 @@ def test_parts_of_lists_exactly_the_parts(tmp_path):
     (index.parent / "other.bin").write_bytes(b"x")
     assert parts.parts_of(index) == [index.parent / f"prior.pt.part{i:03d}" for i in range(3)]
     assert sorted(p.name for p in index.parent.iterdir()) == sorted(
-        [index.name, "other.bin", *(p.name for p in parts.parts_of(index))])
+        [index.name, "other.bin", *(p.name for p in parts.parts_of(index))]
+    )
 
 
 def test_a_shorter_resplit_removes_the_stale_parts(tmp_path):
@@ -134,15 +135,18 @@ def test_a_part_outside_the_store_is_refused_naming_the_field(tmp_path):
     assert msg == f"{index}: field 'parts[1].name' is '../x', not a flat file name"
 
 
-@pytest.mark.parametrize("changes, field", [
-    ({"schema_version": 2}, "'schema_version' is 2, expected 1"),
-    ({"part1_size": -5}, "'parts[1].size' is -5, not a byte count"),
-    ({"size": -1}, "'size' is -1"),
-    ({"part1_name": "a/b"}, "'parts[1].name' is 'a/b', not a flat"),
-    ({"name": ".."}, "'name' is '..', not a flat"),
-    ({"part1_sha256": "xyz"}, "'parts[1].sha256' is 'xyz', not a sha256"),
-    ({"part1_name": "prior.pt.part000"}, "'parts[1].name' is 'prior.pt.part000', named twice"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"schema_version": 2}, "'schema_version' is 2, expected 1"),
+        ({"part1_size": -5}, "'parts[1].size' is -5, not a byte count"),
+        ({"size": -1}, "'size' is -1"),
+        ({"part1_name": "a/b"}, "'parts[1].name' is 'a/b', not a flat"),
+        ({"name": ".."}, "'name' is '..', not a flat"),
+        ({"part1_sha256": "xyz"}, "'parts[1].sha256' is 'xyz', not a sha256"),
+        ({"part1_name": "prior.pt.part000"}, "'parts[1].name' is 'prior.pt.part000', named twice"),
+    ],
+)
 def test_a_bad_index_is_refused_naming_the_field(tmp_path, changes, field):
     index, _ = three_parts(tmp_path)
     edit_index(index, **changes)
@@ -166,11 +170,14 @@ def tiny_stage2():
     from chip.models.vq import VQConfig
 
     torch.manual_seed(0)
-    student = VQStudent(StudentConfig(obs_dim=12, prop_dim=7, encoder_hidden=(16,), decoder_hidden=(16,),
-                                      vq=VQConfig(n_codes=8, dim=4)))  # fmt: skip
+    student = VQStudent(
+        StudentConfig(obs_dim=12, prop_dim=7, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(n_codes=8, dim=4))
+    )
     schema = ContextSchema(names=("height", "human_goal"))
-    prior = InteractionPrior(PriorConfig(prop_dim=7, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2,
-                                         d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
+    prior = InteractionPrior(
+        PriorConfig(prop_dim=7, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2, d_ff=32, tokenizer_hidden=16),
+        schema,
+    )
     student.train()
     student(3.0 + 0.1 * torch.randn(64, 12), 2.0 + torch.randn(64, 7))  # codebook init, normalisers, EMA counts
     prior.train()
@@ -202,11 +209,17 @@ def test_stage2_bf16_checkpoint_drops_the_optimizer_and_stage3_loads_it(tmp_path
     from chip.policies.skill import load_stage2_models
 
     student, prior, schema = tiny_stage2()
-    state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
-             "bps_state_dict": {"points": torch.randn(512, 3)}, "context_schema": schema.to_dict(),
-             "student_config": {**student.cfg.to_dict(), "encoder_hidden": [16], "decoder_hidden": [16]},
-             "prior_config": prior.cfg.to_dict(), "teachers": ["t"], "text_trained": False,
-             "optimizer_state_dict": {"state": {0: {"exp_avg": torch.randn(1000)}}, "param_groups": []}}  # fmt: skip
+    state = {
+        "student_state_dict": student.state_dict(),
+        "prior_state_dict": prior.state_dict(),
+        "bps_state_dict": {"points": torch.randn(512, 3)},
+        "context_schema": schema.to_dict(),
+        "student_config": {**student.cfg.to_dict(), "encoder_hidden": [16], "decoder_hidden": [16]},
+        "prior_config": prior.cfg.to_dict(),
+        "teachers": ["t"],
+        "text_trained": False,
+        "optimizer_state_dict": {"state": {0: {"exp_avg": torch.randn(1000)}}, "param_groups": []},
+    }
     f32 = save_checkpoint(tmp_path / "model_5.pt", state, {"a": 1}, "chip.stage2", 5)
     ckpt = load_checkpoint(f32, "chip.stage2")
     bf16 = parts.save_stage2_bf16(ckpt, tmp_path / "bf16.pt")

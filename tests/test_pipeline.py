@@ -98,8 +98,12 @@ def full_checkpoint(path: Path, iteration: int = 7) -> dict:
     opt = torch.optim.AdamW(net.parameters(), lr=3e-4, weight_decay=1e-6)
     net(torch.randn(4, 300)).square().sum().backward()
     opt.step()
-    state = {"actor_state_dict": net.state_dict(), "critic_state_dict": net.state_dict(),
-             "optimizer_state_dict": opt.state_dict(), "learning_rate": 3e-4}  # fmt: skip
+    state = {
+        "actor_state_dict": net.state_dict(),
+        "critic_state_dict": net.state_dict(),
+        "optimizer_state_dict": opt.state_dict(),
+        "learning_rate": 3e-4,
+    }
     save_checkpoint(path, state, {"expert": "hsi"}, KIND, iteration)
     return state
 
@@ -123,9 +127,10 @@ def test_compact_state_drops_only_the_optimizer_moments(tmp_path):
 def test_pack_unpack_round_trip_and_refuses_unsafe_members(tmp_path):
     (tmp_path / "a.bin").write_bytes(b"\x00\x01" * 1000)
     (tmp_path / "b.json").write_text('{"x": 1}')
-    archive = pack(tmp_path / "out" / "stage1_hsi.tar.gz", {"policy.pt": tmp_path / "a.bin",
-                                                              "eval.json": tmp_path / "b.json",
-                                                              "missing.pt": tmp_path / "nope"})  # fmt: skip
+    archive = pack(
+        tmp_path / "out" / "stage1_hsi.tar.gz",
+        {"policy.pt": tmp_path / "a.bin", "eval.json": tmp_path / "b.json", "missing.pt": tmp_path / "nope"},
+    )
     got = unpack(archive, tmp_path / "back")
     assert sorted(got) == ["eval.json", "policy.pt"]
     assert (tmp_path / "back" / "policy.pt").read_bytes() == b"\x00\x01" * 1000
@@ -141,7 +146,7 @@ def test_pack_unpack_round_trip_and_refuses_unsafe_members(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------- runner
-FAKE_TRAIN = '''
+FAKE_TRAIN = """
 import os, signal, sys, time
 from pathlib import Path
 import torch
@@ -165,8 +170,8 @@ while it < last and time.time() - born < 120:  # ends by itself (also when orpha
     time.sleep(0.05); it += 1
     if it % 5 == 4: save(it)
 save(it); sys.exit(0)
-'''
-FAKE_EVAL = '''
+"""
+FAKE_EVAL = """
 import json, os, sys
 from chip.utils.checkpoint import load_checkpoint
 args = dict(a.split("=", 1) for a in sys.argv[1:])
@@ -174,7 +179,7 @@ it = load_checkpoint(args["checkpoint"], "chip.stage1")["iteration"]
 success = float(os.environ.get("FAKE_SUCCESS", "0.5"))
 json.dump({"success_rate": success, "mean_body_pos_error_m": 0.05, "num_clips": 3, "iteration": it,
            "fall_rate": 0.0}, open(args["output"], "w"))
-'''
+"""
 
 
 @pytest.fixture()
@@ -188,9 +193,21 @@ def fake_repo(tmp_path):
 
 
 def runner_cfg(repo: Path, tmp: Path, name: str, budget_s: float, **kw) -> RunnerConfig:
-    return RunnerConfig(repo=repo, out=tmp / f"out_{name}", work=tmp / f"work_{name}", device="cpu", num_envs=2,
-                        budget_s=budget_s, eval_reserve_s=20.0, min_step_s=1.0, save_every_s=0.5,
-                        only=("stage1/hsi",), commit="abc1234", device_name="test", **kw)  # fmt: skip
+    return RunnerConfig(
+        repo=repo,
+        out=tmp / f"out_{name}",
+        work=tmp / f"work_{name}",
+        device="cpu",
+        num_envs=2,
+        budget_s=budget_s,
+        eval_reserve_s=20.0,
+        min_step_s=1.0,
+        save_every_s=0.5,
+        only=("stage1/hsi",),
+        commit="abc1234",
+        device_name="test",
+        **kw,
+    )
 
 
 def test_run_unpack_resume_until_goal(fake_repo, tmp_path, monkeypatch):
@@ -236,10 +253,12 @@ def test_killed_run_keeps_its_last_packed_state(fake_repo, tmp_path, monkeypatch
     monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parents[1]))
     monkeypatch.setenv("FAKE_ITERS", "100000")
     cfg = runner_cfg(fake_repo, tmp_path, "k", budget_s=600.0)
-    code = (f"from pathlib import Path; from chip.pipeline.runner import RunnerConfig, run_pipeline; "
-            f"run_pipeline(RunnerConfig(repo=Path({str(fake_repo)!r}), out=Path({str(cfg.out)!r}), "
-            f"work=Path({str(cfg.work)!r}), device='cpu', budget_s=600, save_every_s=0.5, min_step_s=1, "
-            f"only=('stage1/hsi',)))")  # fmt: skip
+    code = (
+        f"from pathlib import Path; from chip.pipeline.runner import RunnerConfig, run_pipeline; "
+        f"run_pipeline(RunnerConfig(repo=Path({str(fake_repo)!r}), out=Path({str(cfg.out)!r}), "
+        f"work=Path({str(cfg.work)!r}), device='cpu', budget_s=600, save_every_s=0.5, min_step_s=1, "
+        f"only=('stage1/hsi',)))"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=fake_repo, start_new_session=True)
     manifest = cfg.out / "MANIFEST.json"
     try:  # kill the runner once it has packed a partial state (at most 120 s on a loaded machine)

@@ -31,7 +31,7 @@ from chip.pipeline.runner import RunnerConfig, run_pipeline
 from chip.utils.checkpoint import load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).parents[1]
-FAKE_TRAIN = '''
+FAKE_TRAIN = """
 import os, signal, sys, time
 stop = []
 signal.signal(signal.SIGINT, lambda *_: stop.append(1))  # before the imports: a SIGINT is never lost
@@ -56,8 +56,8 @@ while not stop and time.time() - born < 120:
     time.sleep(0.05); it += 1
     if it % 4 == 3: save(it)
 save(it); sys.exit(130 if stop else 0)
-'''
-FAKE_EVAL = '''
+"""
+FAKE_EVAL = """
 import json, sys
 from chip.baselines import KINDS, baseline_method
 from chip.utils.checkpoint import load_checkpoint
@@ -69,7 +69,7 @@ json.dump({"kind": "chip.eval.stage3", "task": args["task"], "split": "train", "
            "seed": 0, "device": "cpu", "iteration": it, "episodes": rows,
            "summary": {"episodes": 4, "succ_pct": 50.0, "dist_m": 0.4, "coll": 0.1, "fail_pct": 25.0}},
           open(args["output"], "w"))
-'''
+"""
 
 
 def chip_run(train_s: float, partial: bool = False, **extra) -> dict:
@@ -81,8 +81,11 @@ def chip_manifest(stage2_s: float | None = 8.0, stage3_s: dict[str, float] | Non
     m = Manifest()
     for e in EXPERTS:
         rec = m.entry(1, e)
-        rec["files"], rec["eval"], rec["at_goal"] = {"policy": f"checkpoints/{e}/policy.pt"}, {
-            "success_rate": 0.95, "mpjpe_m": 0.05}, True  # fmt: skip
+        rec["files"], rec["eval"], rec["at_goal"] = (
+            {"policy": f"checkpoints/{e}/policy.pt"},
+            {"success_rate": 0.95, "mpjpe_m": 0.05},
+            True,
+        )
     if stage2_s is not None:
         rec = m.entry(2, "stage2")
         rec.update(files={"policy": "checkpoints/stage2/stage2_stage2.state.pt.parts.json"}, at_goal=True)
@@ -106,8 +109,13 @@ def test_baselines_come_after_the_tasks_blocked_until_chip_ran_with_chip_s_train
     m.record_run(3, "navigation", chip_run(999.0, partial=True))  # a partial run is not (yet) CHIP's training
     steps, notes = plan(m)
     keys = [s.key for s in steps]
-    assert keys == ["stage3/navigation", "stage3/relocation", "stage3/compositional", "baseline/tokenhsi-navigation",
-                    "baseline/maskedmimic"], keys  # fmt: skip  # after every Stage-III task; one MaskedMimic
+    assert keys == [
+        "stage3/navigation",
+        "stage3/relocation",
+        "stage3/compositional",
+        "baseline/tokenhsi-navigation",
+        "baseline/maskedmimic",
+    ], keys  # after every Stage-III task; one MaskedMimic
     budget = {s.key: s.budget_s for s in steps}
     assert budget["baseline/tokenhsi-navigation"] == 170.0 and budget["baseline/maskedmimic"] == 300.0
     assert any(n.startswith("baseline/tokenhsi-relocation: blocked") for n in notes)
@@ -142,9 +150,20 @@ def repo(tmp_path, monkeypatch):
 
 
 def cfg_for(repo: Path, tmp: Path, tag: str, only: tuple[str, ...], budget_s: float = 300.0) -> RunnerConfig:
-    return RunnerConfig(repo=repo, out=tmp / f"out_{tag}", work=tmp / f"work_{tag}", device="cpu", num_envs=2,
-                        budget_s=budget_s, eval_reserve_s=30.0, min_step_s=1.0, save_every_s=0.5, only=only,
-                        commit="abc1234", device_name="test")  # fmt: skip
+    return RunnerConfig(
+        repo=repo,
+        out=tmp / f"out_{tag}",
+        work=tmp / f"work_{tag}",
+        device="cpu",
+        num_envs=2,
+        budget_s=budget_s,
+        eval_reserve_s=30.0,
+        min_step_s=1.0,
+        save_every_s=0.5,
+        only=only,
+        commit="abc1234",
+        device_name="test",
+    )
 
 
 def cell(text: str, label: str, col: int) -> str:
@@ -161,8 +180,10 @@ def test_baselines_train_chip_s_seconds_land_in_the_manifest_and_fill_table_1(re
     log = (cfg.work / "train_maskedmimic.log").read_text()
     assert f"experts={repo / 'checkpoints'}" in log and "method=maskedmimic" in log
     arts = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"]
-    for key, budget, tasks in (("baseline/tokenhsi-navigation", 8.0, ["navigation"]),
-                               ("baseline/maskedmimic", 6.0, list(STAGE3_TASKS))):  # fmt: skip
+    for key, budget, tasks in (
+        ("baseline/tokenhsi-navigation", 8.0, ["navigation"]),
+        ("baseline/maskedmimic", 6.0, list(STAGE3_TASKS)),
+    ):
         rec = arts[key]
         run = rec["runs"][-1]
         # budget parity: trained CHIP's training seconds (not the invocation's 300 s), stopped by the runner
@@ -180,18 +201,24 @@ def test_baselines_train_chip_s_seconds_land_in_the_manifest_and_fill_table_1(re
     ckpt = load_checkpoint(joined, KINDS["tokenhsi"])
     assert ckpt["optimizer_state_dict"]["state"] == {} and ckpt["disc_optimizer_state_dict"]["state"] == {}
     assert sorted(p.name for p in (base / "maskedmimic").glob("eval_*.json")) == [
-        f"eval_{t}.json" for t in sorted(STAGE3_TASKS)]  # fmt: skip
+        f"eval_{t}.json" for t in sorted(STAGE3_TASKS)
+    ]
     committed = Manifest.load(repo / "checkpoints" / "MANIFEST.json")
     assert committed.get("baseline", "maskedmimic")["eval"]["relocation"]["success_rate"] == 0.5
-    assert not [s for s in plan(committed)[0] if s.stage == "baseline" and s.name != "tokenhsi-relocation"
-                and s.name != "tokenhsi-compositional"]  # spent: not planned again  # fmt: skip
+    assert not [
+        s
+        for s in plan(committed)[0]
+        if s.stage == "baseline" and s.name != "tokenhsi-relocation" and s.name != "tokenhsi-compositional"
+    ]  # spent: not planned again
 
     reports = sorted(p.name for p in (tmp_path / "tables").iterdir())
     assert reports == sorted(["tokenhsi_navigation_s0.json", *(f"maskedmimic_{t}_s0.json" for t in STAGE3_TASKS)])
     text = render(tmp_path / "tables")
     assert cell(text, "TokenHSI-style", 1).startswith("50.0 (") and cell(text, "TokenHSI-style", 2) == "0.40"
     assert cell(text, "TokenHSI-style", 5).startswith("not run")  # relocation: its CHIP run does not exist yet
-    assert cell(text, "MaskedMimic-style", 1).startswith("50.0 (") and cell(text, "MaskedMimic-style", 5).startswith("50.0 (")
+    assert cell(text, "MaskedMimic-style", 1).startswith("50.0 (") and cell(text, "MaskedMimic-style", 5).startswith(
+        "50.0 ("
+    )
 
 
 def test_a_baseline_is_not_started_without_its_whole_budget(repo, tmp_path):
@@ -267,14 +294,25 @@ def test_unpack_refuses_an_unknown_baseline_archive(repo, baseline_out, tmp_path
 def test_hold_start_with_steps_naming_a_baseline(repo, tmp_path):
     (repo / "scripts" / "gpu").symlink_to(ROOT / "scripts" / "gpu")
     hold_dir = tmp_path / "hold"
-    env = dict(os.environ, PYTHONPATH=str(ROOT), HOLD_DIR=str(hold_dir), DEVICE="cpu", NUM_ENVS="2",
-               SAVE_EVERY_S="0.5", EVAL_RESERVE_S="30", MIN_STEP_S="1", HOLD_S="200", END_MARGIN_S="5",
-               CHIP_COMMIT="abc1234")  # fmt: skip
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(ROOT),
+        HOLD_DIR=str(hold_dir),
+        DEVICE="cpu",
+        NUM_ENVS="2",
+        SAVE_EVERY_S="0.5",
+        EVAL_RESERVE_S="30",
+        MIN_STEP_S="1",
+        HOLD_S="200",
+        END_MARGIN_S="5",
+        CHIP_COMMIT="abc1234",
+    )
     hold_py = [sys.executable, str(repo / "scripts" / "gpu" / "hold.py")]
     bad = subprocess.run([*hold_py, "start"], env={**env, "STEPS": "baseline/dance"}, capture_output=True, text=True)
     assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "'baseline/dance' is not a step" in bad.stderr
-    r = subprocess.run([*hold_py, "start"], env={**env, "STEPS": "baseline/tokenhsi-navigation"}, capture_output=True,
-                       text=True)  # fmt: skip
+    r = subprocess.run(
+        [*hold_py, "start"], env={**env, "STEPS": "baseline/tokenhsi-navigation"}, capture_output=True, text=True
+    )
     assert r.returncode == 0 and "tokenhsi-navigation runner pid" in r.stdout, r.stderr
     pid = json.loads((hold_dir / "hold.json").read_text())["runners"]["tokenhsi-navigation"]["pid"]
     try:
@@ -287,8 +325,9 @@ def test_hold_start_with_steps_naming_a_baseline(repo, tmp_path):
         except ProcessLookupError:
             pass
     got = sorted(p.name for p in out.iterdir())
-    assert "hold_tokenhsi-navigation.tar" in got and any(n.startswith("baseline_tokenhsi-navigation.state.pt.part")
-                                                         for n in got), got  # fmt: skip
+    assert "hold_tokenhsi-navigation.tar" in got and any(
+        n.startswith("baseline_tokenhsi-navigation.state.pt.part") for n in got
+    ), got
     u = subprocess.run([*hold_py, "unpack", str(out)], env=env, capture_output=True, text=True)
     assert u.returncode == 0 and "baseline/tokenhsi-navigation: iteration" in u.stdout, u.stdout + u.stderr
     rec = Manifest.load(repo / "checkpoints" / "MANIFEST.json").get("baseline", "tokenhsi-navigation")
@@ -307,10 +346,21 @@ def test_the_real_tiny_tokenhsi_through_the_runner(corpus, tmp_path, monkeypatch
     (repo / "scripts").symlink_to(ROOT / "scripts")
     chip_manifest(stage3_s={"navigation": 40.0}).save(repo / "checkpoints" / "MANIFEST.json")
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
-    cfg = RunnerConfig(repo=repo, out=tmp_path / "out", work=tmp_path / "work", corpus=str(corpus), device="cpu",
-                       num_envs=4, budget_s=600.0, eval_reserve_s=240.0, min_step_s=1.0, save_every_s=10.0,
-                       only=("baseline/tokenhsi-navigation",), train_args=tuple(TOKENHSI),
-                       eval_args=("num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]"))  # fmt: skip
+    cfg = RunnerConfig(
+        repo=repo,
+        out=tmp_path / "out",
+        work=tmp_path / "work",
+        corpus=str(corpus),
+        device="cpu",
+        num_envs=4,
+        budget_s=600.0,
+        eval_reserve_s=240.0,
+        min_step_s=1.0,
+        save_every_s=10.0,
+        only=("baseline/tokenhsi-navigation",),
+        train_args=tuple(TOKENHSI),
+        eval_args=("num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]"),
+    )
     run_pipeline(cfg)
     log = (cfg.work / "train_tokenhsi-navigation.log").read_text()
     rec = json.loads((cfg.out / "MANIFEST.json").read_text())["artefacts"].get("baseline/tokenhsi-navigation")

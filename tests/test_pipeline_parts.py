@@ -18,7 +18,7 @@ from chip.pipeline.runner import RunnerConfig, run_pipeline
 from chip.utils.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).parents[1]
-FAKE_TRAIN = '''
+FAKE_TRAIN = """
 import signal, sys, time
 from pathlib import Path
 import torch
@@ -43,8 +43,8 @@ while it < last and time.time() - born < 120:
     time.sleep(0.05); it += 1
     if it % 3 == 2: save(it)
 save(it); sys.exit(0)
-'''
-FAKE_EVAL = '''
+"""
+FAKE_EVAL = """
 import json, sys
 from chip.utils.checkpoint import load_checkpoint
 args = dict(a.split("=", 1) for a in sys.argv[1:])
@@ -59,7 +59,7 @@ else:
     rep = {"task": args["task"], "split": "train", "seed": 0, "protocol": "quick", "device": "cpu",
            "summary": {"episodes": 4, "succ_pct": 50.0, "dist_m": 0.4, "coll": 0.1, "fail_pct": 25.0}}
 json.dump(rep, open(args["output"], "w"))
-'''
+"""
 
 
 @pytest.fixture()
@@ -72,8 +72,11 @@ def repo(tmp_path, monkeypatch):
     m = Manifest()
     for e in EXPERTS:  # every expert at goal: Stage II is next
         rec = m.entry(1, e)
-        rec["files"], rec["eval"], rec["at_goal"] = {"policy": f"checkpoints/{e}/policy.pt"}, {"success_rate": 0.95,
-                                                                                              "mpjpe_m": 0.05}, True
+        rec["files"], rec["eval"], rec["at_goal"] = (
+            {"policy": f"checkpoints/{e}/policy.pt"},
+            {"success_rate": 0.95, "mpjpe_m": 0.05},
+            True,
+        )
     m.save(repo / "checkpoints" / "MANIFEST.json")
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
     monkeypatch.setattr(parts, "PART_BYTES", 300 * 1024)  # a 1.2 MB state: 4+ parts
@@ -81,9 +84,20 @@ def repo(tmp_path, monkeypatch):
 
 
 def cfg_for(repo: Path, tmp: Path, tag: str, only: str) -> RunnerConfig:
-    return RunnerConfig(repo=repo, out=tmp / f"out_{tag}", work=tmp / f"work_{tag}", device="cpu", num_envs=2,
-                        budget_s=300.0, eval_reserve_s=20.0, min_step_s=1.0, save_every_s=0.3, only=(only,),
-                        commit="abc1234", device_name="test")  # fmt: skip
+    return RunnerConfig(
+        repo=repo,
+        out=tmp / f"out_{tag}",
+        work=tmp / f"work_{tag}",
+        device="cpu",
+        num_envs=2,
+        budget_s=300.0,
+        eval_reserve_s=20.0,
+        min_step_s=1.0,
+        save_every_s=0.3,
+        only=(only,),
+        commit="abc1234",
+        device_name="test",
+    )
 
 
 def tree(repo: Path) -> dict[str, bytes]:
@@ -169,8 +183,11 @@ def test_a_bad_part_refuses_the_whole_folder(repo, tmp_path, damage):
     with pytest.raises(ResultError) as e:
         unpack_outputs(cfg.out, repo, logs_dir=tmp_path / "logs")
     msg = str(e.value)
-    assert "\n" not in msg and part.name in msg and {"corrupt": "sha256", "missing": "missing",
-                                                     "truncated": "bytes"}[damage] in msg, msg  # fmt: skip
+    assert (
+        "\n" not in msg
+        and part.name in msg
+        and {"corrupt": "sha256", "missing": "missing", "truncated": "bytes"}[damage] in msg
+    ), msg
     assert tree(repo) == before  # nothing applied
 
 
@@ -203,8 +220,9 @@ def test_hold_collect_brings_parts_as_files_and_names_what_does_not_fit(repo, tm
     dead.wait()
     hold_dir = tmp_path / "hold"
     hold_dir.mkdir()
-    (hold_dir / "hold.json").write_text(json.dumps({"t0": 0, "deadline": 1e12, "runners": {
-        "stage2": {"pid": dead.pid, "out": str(cfg.out)}}}))  # fmt: skip
+    (hold_dir / "hold.json").write_text(
+        json.dumps({"t0": 0, "deadline": 1e12, "runners": {"stage2": {"pid": dead.pid, "out": str(cfg.out)}}})
+    )
     out = tmp_path / "call"
     lines = hold.collect(hold_dir, out, 0.0)
     got = sorted(p.name for p in out.iterdir())

@@ -14,9 +14,20 @@ plot_training = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(plot_training)
 
 # tags as the three stages log them (chip.stages.stage1 / stage2 / stage3), values exact in float32
-STAGE_TAGS = ["Train/mean_reward", "Train/mean_episode_length", *[f"Reward/term{i}" for i in range(6)],
-              "Error/body_pos", "Termination/any", "Stage2/perplexity", "Stage2/codes_used", "Stage3/kl_prior",
-              "Task/success", "Perf/total_fps", "Custom/thing", "lonely"]  # fmt: skip
+STAGE_TAGS = [
+    "Train/mean_reward",
+    "Train/mean_episode_length",
+    *[f"Reward/term{i}" for i in range(6)],
+    "Error/body_pos",
+    "Termination/any",
+    "Stage2/perplexity",
+    "Stage2/codes_used",
+    "Stage3/kl_prior",
+    "Task/success",
+    "Perf/total_fps",
+    "Custom/thing",
+    "lonely",
+]
 
 
 def write_run(run: Path, tags: list[str], steps: range, offset: float = 0.0) -> None:
@@ -46,8 +57,18 @@ def test_reads_every_tag_exactly_and_keeps_the_newest_value_of_a_resumed_step(tm
 
 def test_groups_in_the_documented_order():
     groups = plot_training.grouped_tags(STAGE_TAGS)
-    assert [g for g, _ in groups] == ["Train", "Task", "Reward", "Error", "Termination", "Stage2", "Stage3",
-                                      "Perf", "Custom", "other"]  # fmt: skip
+    assert [g for g, _ in groups] == [
+        "Train",
+        "Task",
+        "Reward",
+        "Error",
+        "Termination",
+        "Stage2",
+        "Stage3",
+        "Perf",
+        "Custom",
+        "other",
+    ]
     assert dict(groups)["Train"] == ["Train/mean_episode_length", "Train/mean_reward"]
     assert dict(groups)["other"] == ["lonely"]
     assert [g for g, _ in plot_training.grouped_tags(STAGE_TAGS, ["Stage2", "Reward"])] == ["Reward", "Stage2"]
@@ -75,10 +96,12 @@ def test_cli_default_output_and_one_line_errors(tmp_path, capsys):
     assert (run / "curves.png").is_file() and "2 curves in 2 groups (Reward, Loss)" in capsys.readouterr().out
     empty = tmp_path / "empty"
     empty.mkdir()
-    for argv, expected in (([str(empty)], "no TensorBoard event file"), ([str(tmp_path / "nope")], "not a directory"),
-                           ([str(run), "--groups", "Stage2"], "groups found: ['Loss', 'Reward']"),
-                           ([str(run), "--labels", "x", "y"], "2 labels for 1 runs")):  # fmt: skip
+    for argv, expected in (
+        ([str(empty)], "no TensorBoard event file"),
+        ([str(tmp_path / "nope")], "not a directory"),
+        ([str(run), "--groups", "Stage2"], "groups found: ['Loss', 'Reward']"),
+        ([str(run), "--labels", "x", "y"], "2 labels for 1 runs"),
+    ):
         assert plot_training.main(argv) == 1
         err = capsys.readouterr().err
         assert err.startswith("error: ") and err.count("\n") == 1 and expected in err, err
-

@@ -25,8 +25,17 @@ register_configs()
 
 
 def train_overrides(root: Path, corpus: Path) -> list[str]:
-    return ["stage=1", "expert=trashcan", "num_envs=4", "max_iterations=2", "device=cpu", f"corpus={corpus}",
-            f"run_dir={root / 'run'}", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[32,16]"]  # fmt: skip
+    return [
+        "stage=1",
+        "expert=trashcan",
+        "num_envs=4",
+        "max_iterations=2",
+        "device=cpu",
+        f"corpus={corpus}",
+        f"run_dir={root / 'run'}",
+        "ppo.num_steps_per_env=4",
+        "ppo.hidden_dims=[32,16]",
+    ]
 
 
 @pytest.fixture(scope="module")

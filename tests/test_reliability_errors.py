@@ -44,8 +44,10 @@ def test_a_seed_beyond_64_bits_or_negative_is_one_line(seed, tmp_path):
     assert f"stage-3 eval config: field 'seed': expected an integer in [0, 2**63 - 1], got {seed}" in err
 
 
-@pytest.mark.parametrize("field,value", [("env.rewards.body_pos.weight", "1e308"), ("ppo.value_loss_coef", "inf"),
-                                         ("ppo.entropy_coef", "nan")])  # fmt: skip
+@pytest.mark.parametrize(
+    "field,value",
+    [("env.rewards.body_pos.weight", "1e308"), ("ppo.value_loss_coef", "inf"), ("ppo.entropy_coef", "nan")],
+)
 def test_a_weight_that_would_overflow_is_refused_naming_the_field(field, value, tmp_path):
     err = one_line("train.py", *TINY1, f"{field}={value}", f"run_dir={tmp_path}/run")
     assert f"train config: field '{field}': expected a finite number of magnitude <= 1e+12" in err
@@ -73,7 +75,9 @@ def test_an_output_name_too_long_is_refused_before_the_rollout(tmp_path, monkeyp
     name = "e" * 245 + ".json"
     err = one_line("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{name}")
     assert "eval output" in err and "with its temp file's '.' and '.<pid>.tmp', over the file system's limit" in err
-    err = one_line("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{'e' * 300}/e.json")
+    err = one_line(
+        "eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", f"output={tmp_path}/{'e' * 300}/e.json"
+    )
     assert "is 300 bytes, over the file system's limit of 255 bytes" in err
 
 
@@ -82,9 +86,14 @@ def interrupted(script: str, *argv: str, after_s: float = 0.0, marker: str | Non
     a terminal, whatever this process inherited), sent SIGINT ``after_s`` seconds after its start or once
     ``marker`` shows on its stderr."""
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    p = subprocess.Popen([sys.executable, str(REPO_ROOT / "scripts" / script), *argv], cwd=REPO_ROOT, env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, str(REPO_ROOT / "scripts" / script), *argv],
+        cwd=REPO_ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     err = b""
     try:
         if marker is not None:
@@ -103,8 +112,10 @@ def interrupted(script: str, *argv: str, after_s: float = 0.0, marker: str | Non
 
 
 def test_sigint_during_the_imports_is_one_line_and_exit_130(tmp_path):
-    for script, argv in (("eval.py", ["stage=1", f"checkpoint={COMMITTED}", "device=cpu"]),
-                         ("train.py", [*TINY1, f"run_dir={tmp_path}/run"])):  # fmt: skip
+    for script, argv in (
+        ("eval.py", ["stage=1", f"checkpoint={COMMITTED}", "device=cpu"]),
+        ("train.py", [*TINY1, f"run_dir={tmp_path}/run"]),
+    ):
         code, err = interrupted(script, *argv, after_s=1.0)  # the first output comes after ~5 s of imports
         assert code == 130 and classify(1, err) == "one line", err[-3000:]
         assert "error: interrupted (SIGINT)" in err
@@ -116,9 +127,19 @@ def test_sigint_mid_eval_is_one_line_and_writes_no_report(tmp_path):
 
     out = tmp_path / "e.json"
     corpus = write_synthetic_corpus(tmp_path / "corpus", ("trashcan",), 2, 20.0)  # a clean clone has no data/corpus
-    code, err = interrupted("eval.py", "stage=1", f"checkpoint={COMMITTED}", "device=cpu", "num_envs=2",
-                            "num_episodes=2", "horizon_s=20", f"corpus={corpus}", f"output={out}",
-                            marker="evaluating:", after_s=0.5)  # fmt: skip
+    code, err = interrupted(
+        "eval.py",
+        "stage=1",
+        f"checkpoint={COMMITTED}",
+        "device=cpu",
+        "num_envs=2",
+        "num_episodes=2",
+        "horizon_s=20",
+        f"corpus={corpus}",
+        f"output={out}",
+        marker="evaluating:",
+        after_s=0.5,
+    )
     assert code == 130 and classify(1, err) == "one line", err[-3000:]
     assert "error: interrupted (SIGINT); the eval report was not written" in err and not out.exists()
 
@@ -166,8 +187,12 @@ def test_a_stage1_resume_checkpoint_without_critic_or_with_swapped_shapes_is_one
         bad = resaved(src, tmp_path / "a" / "model_0.pt", "chip.stage1", lambda c: c.pop("critic_state_dict"))
         want = [f"checkpoint {bad}: critic_state_dict missing or empty; a resume needs"]
     else:
-        bad = resaved(src, tmp_path / "a" / "model_0.pt", "chip.stage1",
-                      lambda c: c.update(actor_state_dict=transposed(c["actor_state_dict"])))  # fmt: skip
+        bad = resaved(
+            src,
+            tmp_path / "a" / "model_0.pt",
+            "chip.stage1",
+            lambda c: c.update(actor_state_dict=transposed(c["actor_state_dict"])),
+        )
         want = [f"checkpoint {bad}: its weights do not fit the model this run builds: size mismatch for ", "(and "]
     err = one_line("train.py", *args, f"resume={bad}")
     assert all(w in err for w in want), err
@@ -203,10 +228,14 @@ def test_a_stage3_resume_checkpoint_without_critic_or_with_swapped_shapes_is_one
         bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.pop("critic_state_dict"))
         want = "critic_state_dict missing or empty; a resume needs"
     elif case == "swapped critic":
-        bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.update(critic_state_dict=transposed(c["critic_state_dict"])))
+        bad = resaved(
+            stage3_run, dst, "chip.stage3", lambda c: c.update(critic_state_dict=transposed(c["critic_state_dict"]))
+        )
         want = "its weights do not fit the model this run builds: size mismatch for"
     else:
-        bad = resaved(stage3_run, dst, "chip.stage3", lambda c: c.update(policy_state_dict=transposed(c["policy_state_dict"])))
+        bad = resaved(
+            stage3_run, dst, "chip.stage3", lambda c: c.update(policy_state_dict=transposed(c["policy_state_dict"]))
+        )
         want = "'policy_state_dict' does not fit the prior its config describes (size mismatch for"
     err = one_line("train.py", *TINY3, f"resume={bad}")
     assert f"checkpoint {bad}: {want}" in err, err
@@ -234,7 +263,9 @@ def test_a_stage2_resume_checkpoint_without_a_part_or_with_swapped_shapes_is_one
     if case == "prior-less":
         bad, want = resaved(src, dst, "chip.stage2", lambda c: c.pop("prior_state_dict")), "prior_state_dict missing"
     elif case == "swapped student":
-        bad = resaved(src, dst, "chip.stage2", lambda c: c.update(student_state_dict=transposed(c["student_state_dict"])))
+        bad = resaved(
+            src, dst, "chip.stage2", lambda c: c.update(student_state_dict=transposed(c["student_state_dict"]))
+        )
         want = "Stage-II weights do not fit the models their configs describe (size mismatch for"
     else:
         bad, want = resaved(src, dst, "chip.stage2", swap_moments), "optimizer_state_dict 'exp_avg' of parameter"
@@ -244,26 +275,40 @@ def test_a_stage2_resume_checkpoint_without_a_part_or_with_swapped_shapes_is_one
 
 
 BAD_SCHEMAS = [  # (edit of the stored context_schema, what the line says)
-    (lambda s: {**s, "names": ["height", "bogus"]},
-     "field 'context_schema.names': expected distinct names among ['height', 'bps', 'prox', 'human_goal', "
-     "'object_goal', 'text'], got ['height', 'bogus']"),
+    (
+        lambda s: {**s, "names": ["height", "bogus"]},
+        "field 'context_schema.names': expected distinct names among ['height', 'bps', 'prox', 'human_goal', "
+        "'object_goal', 'text'], got ['height', 'bogus']",
+    ),
     (lambda s: {**s, "colour": [3]}, "field 'context_schema': unknown keys ['colour'], expected keys among ['height',"),
     (lambda s: "height,bps", "field 'context_schema': expected a dict of the keys ['height', 'bps'"),
-    (lambda s: {**s, "height": [-1, 16]}, "field 'context_schema.height': expected a shape of positive integers, "
-                                          "got [-1, 16]"),
-]  # fmt: skip
+    (
+        lambda s: {**s, "height": [-1, 16]},
+        "field 'context_schema.height': expected a shape of positive integers, got [-1, 16]",
+    ),
+]
 
 
 @pytest.mark.parametrize("i", range(len(BAD_SCHEMAS)))
 def test_a_bad_context_schema_names_the_field_and_the_expected_values(i, stage2_checkpoint, tmp_path):
     edit, want = BAD_SCHEMAS[i]
-    bad = resaved(stage2_checkpoint, tmp_path / "model_0.pt", "chip.stage2",
-                  lambda c: c.update(context_schema=edit(c["context_schema"])))  # fmt: skip
+    bad = resaved(
+        stage2_checkpoint,
+        tmp_path / "model_0.pt",
+        "chip.stage2",
+        lambda c: c.update(context_schema=edit(c["context_schema"])),
+    )
     err = one_line("train.py", *TINY3, f"prior_checkpoint={bad}", f"run_dir={tmp_path / 'run'}")
     assert f"checkpoint {bad}: {want}" in err, err
     if i == 0:  # eval of the pretrained prior reads it the same way
-        err = one_line("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={bad}", "device=cpu",
-                       f"output={tmp_path / 'e.json'}")  # fmt: skip
+        err = one_line(
+            "eval.py",
+            "stage=3",
+            "task=navigation",
+            f"prior_checkpoint={bad}",
+            "device=cpu",
+            f"output={tmp_path / 'e.json'}",
+        )
         assert want in err, err
 
 
@@ -285,8 +330,15 @@ def test_an_interrupt_that_surfaces_as_another_exception_is_still_one_line(inher
     """The SIGINT landing inside an import (seen as a RecursionError from numpy's): one line, exit 130; a process
     that inherited SIGINT ignored (a background start) keeps ignoring it and finishes."""
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    out = subprocess.run([sys.executable, "-c", GUARDED], cwd=REPO_ROOT, env=env, capture_output=True, text=True,
-                         timeout=120, preexec_fn=lambda: signal.signal(signal.SIGINT, inherited))  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", GUARDED],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, inherited),
+    )
     if inherited == signal.SIG_DFL:
         assert (out.returncode, out.stderr, out.stdout) == (130, "error: interrupted (SIGINT); nothing written\n", "")
     else:

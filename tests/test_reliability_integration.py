@@ -50,8 +50,21 @@ def trained(corpus, tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("run") / "r"
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        run(config("train", "stage=1", "expert=locomotion", "num_envs=2", "max_iterations=1", "device=cpu",
-                   "ppo.hidden_dims=[16]", "log_git_diff=false", f"corpus={corpus}", f"run_dir={run_dir}"), "train")  # fmt: skip
+        run(
+            config(
+                "train",
+                "stage=1",
+                "expert=locomotion",
+                "num_envs=2",
+                "max_iterations=1",
+                "device=cpu",
+                "ppo.hidden_dims=[16]",
+                "log_git_diff=false",
+                f"corpus={corpus}",
+                f"run_dir={run_dir}",
+            ),
+            "train",
+        )
     return run_dir, stdout.getvalue()
 
 
@@ -60,13 +73,33 @@ def test_training_never_sees_the_reserved_clip_and_real_heldout_eval_reports_onl
     run_dir, stdout = trained
     assert "clips=2 " in stdout  # locomotion_00 and _02: the reserved clip left out of training
     policy = run_dir / "policy.pt"
-    held = run(config("eval", "stage=1", "expert=locomotion", f"checkpoint={policy}", "split=real_heldout",
-                      "device=cpu", "horizon_s=1.0"), "eval")  # fmt: skip
+    held = run(
+        config(
+            "eval",
+            "stage=1",
+            "expert=locomotion",
+            f"checkpoint={policy}",
+            "split=real_heldout",
+            "device=cpu",
+            "horizon_s=1.0",
+        ),
+        "eval",
+    )
     assert held["split"] == "real_heldout" and held["clips"] == [HELD] and held["num_episodes"] == 1
     assert [e["clip"] for e in held["episodes"]] == [HELD]
     assert json.loads((run_dir / "eval_locomotion_real_heldout.json").read_text())["split"] == "real_heldout"
-    train = run(config("eval", "stage=1", "expert=locomotion", f"checkpoint={policy}", "device=cpu",
-                       "horizon_s=1.0", f"output={tmp_path / 'train.json'}"), "eval")  # fmt: skip
+    train = run(
+        config(
+            "eval",
+            "stage=1",
+            "expert=locomotion",
+            f"checkpoint={policy}",
+            "device=cpu",
+            "horizon_s=1.0",
+            f"output={tmp_path / 'train.json'}",
+        ),
+        "eval",
+    )
     assert train["split"] == "train" and sorted(train["clips"]) == ["locomotion_00", "locomotion_02"]
     assert HELD not in {e["clip"] for e in train["episodes"]}
 
@@ -76,8 +109,20 @@ def test_eval_split_is_validated_and_training_refuses_real_heldout(corpus, tmp_p
         validate_eval_config(config("eval", "split=real"))
     assert "field 'split': expected one of ['train', 'real_heldout'], got 'real'" in str(e.value)
     with pytest.raises(ConfigError) as e:
-        run(config("train", "stage=1", "expert=locomotion", "split=real_heldout", "device=cpu", "num_envs=2",
-                   "max_iterations=1", f"corpus={corpus}", f"run_dir={tmp_path / 'r'}"), "train")  # fmt: skip
+        run(
+            config(
+                "train",
+                "stage=1",
+                "expert=locomotion",
+                "split=real_heldout",
+                "device=cpu",
+                "num_envs=2",
+                "max_iterations=1",
+                f"corpus={corpus}",
+                f"run_dir={tmp_path / 'r'}",
+            ),
+            "train",
+        )
     assert "field 'split': training uses only split=train" in str(e.value) and "\n" not in str(e.value)
     assert not (tmp_path / "r").exists()  # refused before any work
     s2 = config("train_stage2", "stage=2", "num_envs=4", "split=real_heldout")
@@ -100,8 +145,17 @@ def test_every_stage1_checkpoint_is_hashed_and_a_corrupted_finite_copy_is_refuse
         load_checkpoint(bad, CHECKPOINT_KIND)
     assert str(bad) in str(e.value) and "sha256" in str(e.value) and "\n" not in str(e.value)
     with pytest.raises(CheckpointError, match="does not match its sha256"):  # eval refuses it too
-        run(config("eval", "stage=1", "expert=locomotion", f"checkpoint={bad}", "device=cpu",
-                   f"output={tmp_path / 'e.json'}"), "eval")  # fmt: skip
+        run(
+            config(
+                "eval",
+                "stage=1",
+                "expert=locomotion",
+                f"checkpoint={bad}",
+                "device=cpu",
+                f"output={tmp_path / 'e.json'}",
+            ),
+            "eval",
+        )
     del raw[CONTENT_HASH_KEY]  # a file from before hashes: loads unverified
     torch.save(raw, bad)
     assert load_checkpoint(bad, CHECKPOINT_KIND)["iteration"] == 0
@@ -161,11 +215,23 @@ def test_stage2_fresh_run_into_a_run_dir_with_a_run_is_refused(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.yaml").write_text("old: run\n")
-    tiny = ["num_envs=2", "max_iterations=1", "distill.num_steps_per_env=2", "distill.minibatch_size=4",
-            "student.encoder_hidden=[16]", "student.decoder_hidden=[16]", "student.n_codes=8", "prior.d_model=16",
-            "prior.n_heads=2", "prior.d_ff=16", "prior.n_layers=1", "prior.tokenizer_hidden=16"]  # fmt: skip
-    cfg = config("train_stage2", "stage=2", "experts=checkpoints", f"corpus={corpus}", f"run_dir={run_dir}",
-                 "device=cpu", *tiny)  # fmt: skip
+    tiny = [
+        "num_envs=2",
+        "max_iterations=1",
+        "distill.num_steps_per_env=2",
+        "distill.minibatch_size=4",
+        "student.encoder_hidden=[16]",
+        "student.decoder_hidden=[16]",
+        "student.n_codes=8",
+        "prior.d_model=16",
+        "prior.n_heads=2",
+        "prior.d_ff=16",
+        "prior.n_layers=1",
+        "prior.tokenizer_hidden=16",
+    ]
+    cfg = config(
+        "train_stage2", "stage=2", "experts=checkpoints", f"corpus={corpus}", f"run_dir={run_dir}", "device=cpu", *tiny
+    )
     with pytest.raises(OutputExists, match="already holds a run"):
         run(cfg, "train")
     assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written, nothing locked
@@ -174,8 +240,7 @@ def test_stage2_fresh_run_into_a_run_dir_with_a_run_is_refused(tmp_path):
 def test_stage2_eval_output_of_another_kind_is_refused_before_anything_loads(tmp_path):
     other = save_checkpoint(tmp_path / "model_3.pt", {"w": torch.zeros(1)}, {}, "chip.stage2", 3)
     before = other.read_bytes()
-    cfg = config("eval_stage2", "stage=2", f"checkpoint={tmp_path / 'missing.pt'}", f"output={other}",
-                 "device=cpu")  # fmt: skip
+    cfg = config("eval_stage2", "stage=2", f"checkpoint={tmp_path / 'missing.pt'}", f"output={other}", "device=cpu")
     with pytest.raises(OutputExists, match="is a CHIP 'chip.stage2' file"):  # not "checkpoint does not exist"
         run(cfg, "eval")
     assert other.read_bytes() == before
@@ -191,8 +256,10 @@ def test_stage2_eval_output_of_another_kind_is_refused_before_anything_loads(tmp
 def test_unquoted_path_with_spaces_is_one_error_line(script, tmp_path):
     out = run_script(script, "stage=1", f"corpus={tmp_path}/my", "clips", full_error=False)
     assert out.returncode == 1
-    assert out.stderr == (f"error: argument 'clips' is not key=value; if it belongs to 'corpus={tmp_path}/my' "
-                          f"(a path with spaces), quote it: corpus='{tmp_path}/my clips'\n")  # fmt: skip
+    assert out.stderr == (
+        f"error: argument 'clips' is not key=value; if it belongs to 'corpus={tmp_path}/my' "
+        f"(a path with spaces), quote it: corpus='{tmp_path}/my clips'\n"
+    )
 
 
 def _recorder():

@@ -93,9 +93,16 @@ def test_gmr_shared_nodes_stay_shared_and_depth_is_bounded(tmp_path):
     assert time.time() - t0 < 2.0
     shallow = tmp_path / "ok.pkl"  # a real file's depth (a dict of arrays) still loads
     frames = 20
-    shallow.write_bytes(pickle.dumps({"fps": 30.0, "root_pos": np.zeros((frames, 3)) + [0, 0, 0.8],
-                                      "root_rot": np.tile([0.0, 0, 0, 1], (frames, 1)),
-                                      "dof_pos": np.zeros((frames, 29))}))  # fmt: skip
+    shallow.write_bytes(
+        pickle.dumps(
+            {
+                "fps": 30.0,
+                "root_pos": np.zeros((frames, 3)) + [0, 0, 0.8],
+                "root_rot": np.tile([0.0, 0, 0, 1], (frames, 1)),
+                "dof_pos": np.zeros((frames, 29)),
+            }
+        )
+    )
     assert read_gmr(shallow, ClipMeta()).joint_pos.shape == (frames, 29)
 
 
@@ -119,8 +126,13 @@ def _with_nan(src: Path, dst: Path, kind: str, group: str) -> str:
     ckpt[group][name] = ckpt[group][name].clone()
     ckpt[group][name].view(-1)[0] = float("nan")
     dst.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(dst, {k: v for k, v in ckpt.items() if k not in (*META_KEYS, CONTENT_HASH_KEY)}, ckpt["config"], kind,
-                    ckpt["iteration"])  # fmt: skip
+    save_checkpoint(
+        dst,
+        {k: v for k, v in ckpt.items() if k not in (*META_KEYS, CONTENT_HASH_KEY)},
+        ckpt["config"],
+        kind,
+        ckpt["iteration"],
+    )
     return f"{group}.{name}"
 
 
@@ -143,12 +155,25 @@ def test_non_finite_weights_are_refused_at_load_by_every_consumer(tmp_path):
     bad2 = tmp_path / "s2bad" / "model_0.pt"
     name2 = _with_nan(s2, bad2, "chip.stage2", "prior_state_dict")
     cases = [
-        ("eval.py", ["stage=1", "expert=trashcan", f"checkpoint={bad1}", "device=cpu",
-                     f"output={tmp_path / 'e1.json'}"], name1),  # fmt: skip
+        (
+            "eval.py",
+            ["stage=1", "expert=trashcan", f"checkpoint={bad1}", "device=cpu", f"output={tmp_path / 'e1.json'}"],
+            name1,
+        ),
         ("export_onnx.py", [f"checkpoint={bad1}", f"output={tmp_path / 'p.onnx'}"], name1),
         ("inspect_skills.py", [f"checkpoint={bad2}", "render=false"], name2),
-        ("train.py", ["stage=3", "task=navigation", f"prior_checkpoint={bad2}", "device=cpu", "num_envs=2",
-                      f"run_dir={tmp_path / 's3'}"], name2),  # fmt: skip
+        (
+            "train.py",
+            [
+                "stage=3",
+                "task=navigation",
+                f"prior_checkpoint={bad2}",
+                "device=cpu",
+                "num_envs=2",
+                f"run_dir={tmp_path / 's3'}",
+            ],
+            name2,
+        ),
     ]
     for script, args, name in cases:
         line = _one_error_line(run_script(script, *args, full_error=False))
@@ -179,19 +204,43 @@ def test_a_stage2_checkpoint_whose_sizes_disagree_is_refused(tmp_path):
 
     torch.manual_seed(0)
     schema = ContextSchema()
-    student = VQStudent(StudentConfig(obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,),
-                                      vq=VQConfig(n_codes=8, dim=4)))  # fmt: skip
-    prior = InteractionPrior(PriorConfig(prop_dim=96, history=2, n_codes=16, d_model=16, n_layers=1, n_heads=2,
-                                         d_ff=32, tokenizer_hidden=16), schema)  # 16 codes over an 8-code codebook
-    path = save_stage2(tmp_path / "model_0.pt", student, prior, BPS(), schema,
-                       {"proprio": {"terms": ["proprio"], "size": 96}}, ["locomotion"], {"corpus": "none"}, 0,
-                       **all_trained(schema))  # fmt: skip
+    student = VQStudent(
+        StudentConfig(
+            obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(n_codes=8, dim=4)
+        )
+    )
+    prior = InteractionPrior(
+        PriorConfig(
+            prop_dim=96, history=2, n_codes=16, d_model=16, n_layers=1, n_heads=2, d_ff=32, tokenizer_hidden=16
+        ),
+        schema,
+    )  # 16 codes over an 8-code codebook
+    path = save_stage2(
+        tmp_path / "model_0.pt",
+        student,
+        prior,
+        BPS(),
+        schema,
+        {"proprio": {"terms": ["proprio"], "size": 96}},
+        ["locomotion"],
+        {"corpus": "none"},
+        0,
+        **all_trained(schema),
+    )
     from chip.policies.skill import load_stage2_models
 
     with pytest.raises(CheckpointError, match="prior_config n_codes=16 .* codebook has 8 codes"):
         load_stage2_models(load_checkpoint(path, "chip.stage2"), "cpu")
-    out = run_script("train.py", "stage=3", "task=navigation", f"prior_checkpoint={path}", "device=cpu",
-                     "num_envs=2", f"run_dir={tmp_path / 'run'}", full_error=False)  # fmt: skip
+    out = run_script(
+        "train.py",
+        "stage=3",
+        "task=navigation",
+        f"prior_checkpoint={path}",
+        "device=cpu",
+        "num_envs=2",
+        f"run_dir={tmp_path / 'run'}",
+        full_error=False,
+    )
     assert "codebook has 8 codes" in _one_error_line(out)
 
 
@@ -199,7 +248,14 @@ def test_a_checkpoint_path_that_is_a_device_or_directory_says_what_it_is(tmp_pat
     from tests.cli import run_script
 
     for path, what in (("/dev/zero", "a character device"), (str(tmp_path), "a directory")):
-        out = run_script("eval.py", "stage=1", "expert=trashcan", f"checkpoint={path}", "device=cpu",
-                         f"output={tmp_path / 'e.json'}", full_error=False)  # fmt: skip
+        out = run_script(
+            "eval.py",
+            "stage=1",
+            "expert=trashcan",
+            f"checkpoint={path}",
+            "device=cpu",
+            f"output={tmp_path / 'e.json'}",
+            full_error=False,
+        )
         line = _one_error_line(out)
         assert f"checkpoint {path} is {what}, not a checkpoint file" in line and "does not exist" not in line

@@ -39,8 +39,14 @@ def _dead_pid() -> int:
 
 def _bm_file(path: Path, frames: int = 11, fps: float = 50.0) -> Path:
     """A beyondmimic npz: fps + full qpos (T, 36) of the standing G1."""
-    qpos = np.concatenate([np.tile(g1.STAND_ROOT_POS, (frames, 1)), np.tile([1.0, 0, 0, 0], (frames, 1)),
-                           np.tile(g1.DEFAULT_JOINT_POS, (frames, 1))], axis=1)  # fmt: skip
+    qpos = np.concatenate(
+        [
+            np.tile(g1.STAND_ROOT_POS, (frames, 1)),
+            np.tile([1.0, 0, 0, 0], (frames, 1)),
+            np.tile(g1.DEFAULT_JOINT_POS, (frames, 1)),
+        ],
+        axis=1,
+    )
     np.savez(path, fps=np.array(fps), joint_pos=qpos)
     return path
 
@@ -139,9 +145,22 @@ def test_train_cli_prints_one_line_for_a_bad_corpus(tmp_path):
     bad = tmp_path / "corpus.yaml"
     bad.write_text("sources: [a, b")
     env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
-    out = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=1", "expert=trashcan",
-                          "device=cpu", f"corpus={bad}", f"run_dir={tmp_path / 'run'}"],
-                         capture_output=True, text=True, env=env, cwd=REPO_ROOT, timeout=600)  # fmt: skip
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(REPO_ROOT / "scripts" / "train.py"),
+            "stage=1",
+            "expert=trashcan",
+            "device=cpu",
+            f"corpus={bad}",
+            f"run_dir={tmp_path / 'run'}",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO_ROOT,
+        timeout=600,
+    )
     assert out.returncode == 1, out.stderr
     assert "Traceback" not in out.stderr
     errors = [line for line in out.stderr.splitlines() if line.startswith("error: ")]
@@ -217,9 +236,16 @@ class _Payload:
 def test_gmr_unpickler_allow_list_and_decode_errors(tmp_path):
     ok = tmp_path / "ok.pkl"
     t = 5
-    ok.write_bytes(pickle.dumps({"fps": 50.0, "root_pos": np.tile(g1.STAND_ROOT_POS, (t, 1)),
-                                 "root_rot": np.tile([0.0, 0, 0, 1], (t, 1)),
-                                 "dof_pos": np.tile(g1.DEFAULT_JOINT_POS, (t, 1))}))  # fmt: skip
+    ok.write_bytes(
+        pickle.dumps(
+            {
+                "fps": 50.0,
+                "root_pos": np.tile(g1.STAND_ROOT_POS, (t, 1)),
+                "root_rot": np.tile([0.0, 0, 0, 1], (t, 1)),
+                "dof_pos": np.tile(g1.DEFAULT_JOINT_POS, (t, 1)),
+            }
+        )
+    )
     assert import_file(ok, "gmr").num_frames == t
     evil = tmp_path / "evil.pkl"
     evil.write_bytes(pickle.dumps({"fps": 50.0, "x": _Payload()}))
@@ -274,8 +300,10 @@ def _wheel(path: Path, mesh_file: str) -> Path:
     from chip.robot.g1 import BODY_NAMES
 
     fetch = _script("fetch_g1_meshes")
-    xml = (f'<mujoco><asset><mesh name="m" file="{mesh_file}"/></asset><worldbody>'
-           f'<body name="{BODY_NAMES[0]}"><geom class="visual" mesh="m"/></body></worldbody></mujoco>')  # fmt: skip
+    xml = (
+        f'<mujoco><asset><mesh name="m" file="{mesh_file}"/></asset><worldbody>'
+        f'<body name="{BODY_NAMES[0]}"><geom class="visual" mesh="m"/></body></worldbody></mujoco>'
+    )
     with zipfile.ZipFile(path, "w") as zf:
         zf.writestr(fetch.XML_IN_WHEEL, xml)
         zf.writestr(fetch.MESHES_IN_WHEEL + mesh_file, b"solid x")

@@ -33,8 +33,15 @@ from chip.utils.checkpoint import (
 )
 
 register_configs()
-TINY = ["stage=1", "expert=trashcan", "num_envs=2", "device=cpu", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[16]",
-        "log_git_diff=false"]  # fmt: skip
+TINY = [
+    "stage=1",
+    "expert=trashcan",
+    "num_envs=2",
+    "device=cpu",
+    "ppo.num_steps_per_env=4",
+    "ppo.hidden_dims=[16]",
+    "log_git_diff=false",
+]
 COMMITTED = REPO_ROOT / "checkpoints" / "trashcan" / "policy.pt"
 
 

@@ -32,8 +32,15 @@ from chip.utils.checkpoint import (
 from tests.cli import run_script
 
 register_configs()
-TINY = ["stage=1", "expert=trashcan", "num_envs=2", "device=cpu", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[16]",
-        "log_git_diff=false"]  # fmt: skip
+TINY = [
+    "stage=1",
+    "expert=trashcan",
+    "num_envs=2",
+    "device=cpu",
+    "ppo.num_steps_per_env=4",
+    "ppo.hidden_dims=[16]",
+    "log_git_diff=false",
+]
 
 
 def config(name: str, *overrides: str):
@@ -51,8 +58,18 @@ def two_runs(tmp_path_factory, corpus) -> tuple[Path, Path]:
     """Run A (model_0, model_1) and run B (model_0, model_1), each 2 iterations saved every iteration."""
     root = tmp_path_factory.mktemp("runs")
     for name in ("A", "B"):
-        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={root / name}", "max_iterations=2",
-                   "save_interval=1", f"seed={ord(name)}"), "train")  # fmt: skip
+        run(
+            config(
+                "train",
+                *TINY,
+                f"corpus={corpus}",
+                f"run_dir={root / name}",
+                "max_iterations=2",
+                "save_interval=1",
+                f"seed={ord(name)}",
+            ),
+            "train",
+        )
     return root / "A", root / "B"
 
 
@@ -98,8 +115,18 @@ def test_the_overwrite_check_is_repeated_under_the_lock(two_runs, corpus, monkey
 
     monkeypatch.setattr(ckpt_mod.RunDirLock, "acquire", acquire)
     with pytest.raises(OutputExists, match="newer checkpoints"):
-        run(config("train", *TINY, f"corpus={corpus}", f"resume={a / 'model_0.pt'}", f"run_dir={target}",
-                   "max_iterations=1", "save_interval=1"), "train")  # fmt: skip
+        run(
+            config(
+                "train",
+                *TINY,
+                f"corpus={corpus}",
+                f"resume={a / 'model_0.pt'}",
+                f"run_dir={target}",
+                "max_iterations=1",
+                "save_interval=1",
+            ),
+            "train",
+        )
     assert calls and planted.read_bytes() == (a / "model_1.pt").read_bytes()
 
 
@@ -109,8 +136,18 @@ def test_a_resume_continues_the_step_counter_and_the_random_streams(two_runs, co
     first = load_checkpoint(a / "model_1.pt", CHECKPOINT_KIND)
     assert first["elapsed_steps"] == 2 * 2 * 4  # 2 iterations x 2 envs x 4 steps
     assert "rng_state" in first
-    run(config("train", *TINY, f"corpus={corpus}", f"resume={a / 'model_1.pt'}", f"run_dir={tmp_path / 'c'}",
-               "max_iterations=2", "save_interval=1"), "train")  # fmt: skip
+    run(
+        config(
+            "train",
+            *TINY,
+            f"corpus={corpus}",
+            f"resume={a / 'model_1.pt'}",
+            f"run_dir={tmp_path / 'c'}",
+            "max_iterations=2",
+            "save_interval=1",
+        ),
+        "train",
+    )
     resumed = load_checkpoint(tmp_path / "c" / "model_3.pt", CHECKPOINT_KIND)
     assert resumed["elapsed_steps"] == 4 * 2 * 4  # 4 iterations in all, not 2
     assert load_checkpoint(tmp_path / "c" / "policy.pt", CHECKPOINT_KIND)["elapsed_steps"] == 4 * 2 * 4
@@ -133,8 +170,17 @@ def test_a_changed_learning_rate_is_applied_on_resume(two_runs, corpus, tmp_path
     changed = make_runner(config("train", *base, "ppo.learning_rate=0.0003"), "cpu", first, None)
     assert changed.alg.learning_rate == 0.0003
     assert all(g["lr"] == 0.0003 for g in changed.alg.optimizer.param_groups)
-    run(config("train", *base, "ppo.learning_rate=0.0003", "ppo.schedule=fixed", f"run_dir={tmp_path / 'd'}",
-               "max_iterations=1"), "train")  # fmt: skip
+    run(
+        config(
+            "train",
+            *base,
+            "ppo.learning_rate=0.0003",
+            "ppo.schedule=fixed",
+            f"run_dir={tmp_path / 'd'}",
+            "max_iterations=1",
+        ),
+        "train",
+    )
     resumed = load_checkpoint(tmp_path / "d" / "model_2.pt", CHECKPOINT_KIND)
     assert resumed["learning_rate"] == 0.0003 and resumed["config"]["ppo"]["learning_rate"] == 0.0003
     assert all(g["lr"] == 0.0003 for g in resumed["optimizer_state_dict"]["param_groups"])

@@ -39,8 +39,12 @@ def _spy_restore(monkeypatch, module) -> list[bool]:
     return got
 
 
-def test_stage2_resume_never_overwrites_and_continues_lr_and_random_streams(corpus, experts, tmp_path,  # noqa: F811
-                                                                            monkeypatch):  # fmt: skip
+def test_stage2_resume_never_overwrites_and_continues_lr_and_random_streams(
+    corpus,  # noqa: F811 (the imported fixture)
+    experts,  # noqa: F811
+    tmp_path,
+    monkeypatch,
+):
     r1, r2 = tmp_path / "r1", tmp_path / "r2"
     base = [f"experts={experts}", f"corpus={corpus}", *TINY2]
     run(compose_stage2(*base, f"run_dir={r1}"), "train")  # model_0, model_1
@@ -51,8 +55,16 @@ def test_stage2_resume_never_overwrites_and_continues_lr_and_random_streams(corp
         run(compose_stage2(*no_sizes, f"resume={r1 / 'model_0.pt'}", "max_iterations=1"), "train")
     assert _files(r1) == before
     restored = _spy_restore(monkeypatch, stage2)
-    run(compose_stage2(*no_sizes, f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", "max_iterations=1",
-                       "distill.learning_rate=0.0001"), "train")  # fmt: skip
+    run(
+        compose_stage2(
+            *no_sizes,
+            f"resume={r1 / 'model_1.pt'}",
+            f"run_dir={r2}",
+            "max_iterations=1",
+            "distill.learning_rate=0.0001",
+        ),
+        "train",
+    )
     assert restored == [True]  # the checkpoint's streams, not the seed's
     resumed = load_checkpoint(r2 / "model_2.pt", stage2.CHECKPOINT_KIND)
     assert all(g["lr"] == 0.0001 for g in resumed["optimizer_state_dict"]["param_groups"])  # applied, not ignored
@@ -77,8 +89,12 @@ def test_stage3_resume_keeps_its_stage2_checkpoint_and_never_overwrites(tmp_path
         run(compose_stage3(f"resume={r1 / 'model_0.pt'}", *TINY3, "max_iterations=1"), "train")
     assert _files(r1) == before
     restored = _spy_restore(monkeypatch, stage3)
-    run(compose_stage3(f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", *TINY3, "max_iterations=1",
-                       "ppo.learning_rate=0.00001"), "train")  # fmt: skip
+    run(
+        compose_stage3(
+            f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", *TINY3, "max_iterations=1", "ppo.learning_rate=0.00001"
+        ),
+        "train",
+    )
     assert restored == [True]
     resumed = load_checkpoint(r2 / "model_2.pt", stage3.CHECKPOINT_KIND)
     assert resumed["stage2_checkpoint"] == str(s2)  # not "None": the resume passed no prior_checkpoint=

@@ -15,8 +15,14 @@ from tests.cli import run_script
 
 def _bm_file(path: Path, frames: int = 11) -> Path:
     """A beyondmimic npz: fps + full qpos (T, 36) of the standing G1."""
-    qpos = np.concatenate([np.tile(g1.STAND_ROOT_POS, (frames, 1)), np.tile([1.0, 0, 0, 0], (frames, 1)),
-                           np.tile(g1.DEFAULT_JOINT_POS, (frames, 1))], axis=1)  # fmt: skip
+    qpos = np.concatenate(
+        [
+            np.tile(g1.STAND_ROOT_POS, (frames, 1)),
+            np.tile([1.0, 0, 0, 0], (frames, 1)),
+            np.tile(g1.DEFAULT_JOINT_POS, (frames, 1)),
+        ],
+        axis=1,
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, fps=np.array(50.0), joint_pos=qpos)
     return path
@@ -64,10 +70,10 @@ def test_sim2sim_never_replaces_a_foreign_output_and_names_a_bad_eval(tmp_path):
     out_dir.mkdir()
     for name in ("sim2sim.json", "trashcan_cpu.json"):
         target = out_dir / name
-        target.write_text("{\"notes\": \"mine\"}")
+        target.write_text('{"notes": "mine"}')
         out = run_script("sim2sim.py", f"checkpoints={root}", f"out_dir={out_dir}", full_error=False)
         assert f"output {target} exists and is not a file this command wrote" in _one_error_line(out)
-        assert target.read_text() == "{\"notes\": \"mine\"}"
+        assert target.read_text() == '{"notes": "mine"}'
         target.unlink()
     bad = _checkpoints(tmp_path / "bad", "{not json")
     out = run_script("sim2sim.py", f"checkpoints={bad}", f"out_dir={out_dir}", full_error=False)

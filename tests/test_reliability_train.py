@@ -112,12 +112,18 @@ def test_stale_tmp_files_are_cleaned(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------- config
-@pytest.mark.parametrize("override,field", [
-    ("save_interval=0", "save_interval"), ("ppo.minibatch_size=0", "ppo.minibatch_size"),
-    ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"), ("max_iterations=0", "max_iterations"),
-    ("max_iterations=-3", "max_iterations"), ("env.episode_length_s=0", "env.episode_length_s"),
-    ("env.episode_length_s=-1.5", "env.episode_length_s"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "override,field",
+    [
+        ("save_interval=0", "save_interval"),
+        ("ppo.minibatch_size=0", "ppo.minibatch_size"),
+        ("ppo.num_steps_per_env=0", "ppo.num_steps_per_env"),
+        ("max_iterations=0", "max_iterations"),
+        ("max_iterations=-3", "max_iterations"),
+        ("env.episode_length_s=0", "env.episode_length_s"),
+        ("env.episode_length_s=-1.5", "env.episode_length_s"),
+    ],
+)
 def test_bad_train_config_is_refused_before_any_work(tmp_path, override, field):
     run_dir = tmp_path / "run"
     with pytest.raises(ConfigError, match=f"field '{field}': expected") as e:
@@ -150,7 +156,9 @@ def test_resume_keeps_foreign_checkpoints_history_and_honours_run_dir(tmp_path, 
 
     last = run(config("train", *base, f"resume={r1 / 'model_2.pt'}", "max_iterations=3"), "train")
     names = sorted(p.name for p in r1.glob("model_*.pt"))
-    assert names == ["model_1.pt", "model_2.pt", "model_4.pt", "model_5.pt", "model_best.pt"], names  # resumed-from, older + best kept
+    assert names == ["model_1.pt", "model_2.pt", "model_4.pt", "model_5.pt", "model_best.pt"], (
+        names
+    )  # resumed-from, older + best kept
     assert Path(last) == r1 / "model_5.pt" and Path(last).is_file()
     assert not stale.exists() and not (r1 / ".lock").exists()
     history = yaml.safe_load((r1 / "config_history.yaml").read_text())
@@ -167,13 +175,27 @@ def test_resume_keeps_foreign_checkpoints_history_and_honours_run_dir(tmp_path, 
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_signal_saves_a_checkpoint_and_exits_nonzero(tmp_path, corpus, sig, code):
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *TINY, f"corpus={corpus}",
-           f"run_dir={run_dir}", "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(REPO_ROOT / "scripts" / "train.py"),
+        *TINY,
+        f"corpus={corpus}",
+        f"run_dir={run_dir}",
+        "max_iterations=100000",
+        "save_interval=100000",
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     # the child starts with SIGINT ignored, as under a background `&` start (issue 28): the stage's own handler
     # must still turn the signal into a saved checkpoint
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # fmt: skip
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=REPO_ROOT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
     seen = []
     for line in proc.stdout:  # wait until training runs (an iteration was logged)
         seen.append(line)
@@ -215,7 +237,9 @@ def _states_equal(a: dict, b: dict) -> bool:
     keys = ("actor_state_dict", "critic_state_dict")
     same = all(torch.equal(a[k][n], b[k][n]) for k in keys for n in a[k]) and a[keys[0]].keys() == b[keys[0]].keys()
     adam = lambda c: [t for s in c["optimizer_state_dict"]["state"].values() for t in s.values()]  # noqa: E731
-    return same and all(torch.equal(x, y) for x, y in zip(adam(a), adam(b))) and a["learning_rate"] == b["learning_rate"]
+    return (
+        same and all(torch.equal(x, y) for x, y in zip(adam(a), adam(b))) and a["learning_rate"] == b["learning_rate"]
+    )
 
 
 def test_interrupt_mid_update_saves_the_last_finished_iteration(tmp_path, corpus, monkeypatch, capsys):
@@ -236,11 +260,23 @@ def test_interrupt_mid_update_saves_the_last_finished_iteration(tmp_path, corpus
 
 def test_interrupt_never_replaces_a_clean_checkpoint(tmp_path, corpus, monkeypatch, capsys):
     run_dir, clean = tmp_path / "run", {}
-    _interrupt_after_step(monkeypatch, 2 * STEPS_PER_UPDATE + 3,
-                          lambda: clean.update(bytes=(run_dir / "model_1.pt").read_bytes()))  # fmt: skip
+    _interrupt_after_step(
+        monkeypatch, 2 * STEPS_PER_UPDATE + 3, lambda: clean.update(bytes=(run_dir / "model_1.pt").read_bytes())
+    )
     with pytest.raises(TrainingInterrupted) as e:
-        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=10", "save_interval=1",
-                   "keep_checkpoints=0", "log_git_diff=false"), "train")  # fmt: skip
+        run(
+            config(
+                "train",
+                *TINY,
+                f"corpus={corpus}",
+                f"run_dir={run_dir}",
+                "max_iterations=10",
+                "save_interval=1",
+                "keep_checkpoints=0",
+                "log_git_diff=false",
+            ),
+            "train",
+        )
     assert e.value.checkpoint == run_dir / "model_1.pt"
     assert (run_dir / "model_1.pt").read_bytes() == clean["bytes"]  # untouched
     assert sorted(p.name for p in run_dir.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
@@ -251,8 +287,10 @@ def test_interrupt_before_the_first_iteration_finished_saves_nothing(tmp_path, c
     run_dir = tmp_path / "run"
     _interrupt_after_step(monkeypatch, 2)  # inside iteration 0's update
     with pytest.raises(TrainingInterrupted, match="no checkpoint written") as e:
-        run(config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=10",
-                   "log_git_diff=false"), "train")  # fmt: skip
+        run(
+            config("train", *TINY, f"corpus={corpus}", f"run_dir={run_dir}", "max_iterations=10", "log_git_diff=false"),
+            "train",
+        )
     assert e.value.checkpoint is None and e.value.exit_code == 130
     assert not list(run_dir.glob("*.pt"))  # no model_0.pt "after iteration 0", no policy.pt
     assert "interrupted before iteration 0 finished; nothing saved" in capsys.readouterr().out
@@ -265,7 +303,11 @@ def test_iteration_snapshot_is_a_copy_and_tracks_what_is_on_disk():
     snap.record(4, {"net": {"w": w}, "lr": 1e-3, "groups": [{"m": w}]})
     w += 1.0  # the live tensor moves on (the next update)
     it, state = snap.unsaved()
-    assert it == 4 and torch.equal(state["net"]["w"], torch.zeros(3)) and torch.equal(state["groups"][0]["m"], torch.zeros(3))
+    assert (
+        it == 4
+        and torch.equal(state["net"]["w"], torch.zeros(3))
+        and torch.equal(state["groups"][0]["m"], torch.zeros(3))
+    )
     snap.mark_saved(4, "model_4.pt")
     assert snap.unsaved() is None and snap.saved_path == Path("model_4.pt")
     snap.record(5, {"net": {"w": w}})
@@ -273,12 +315,15 @@ def test_iteration_snapshot_is_a_copy_and_tracks_what_is_on_disk():
 
 
 # ------------------------------------------------------------------------------------------- config (issue 22)
-@pytest.mark.parametrize("override,message", [
-    ("env.sim_backend=physx", "field 'env.sim_backend': expected one of ['auto', 'warp', 'mujoco'], got 'physx'"),
-    ("ppo.activation=relu6", "field 'ppo.activation': expected one of ['elu', 'selu'"),
-    ("env.episode_length_s=-10", "field 'env.episode_length_s': expected a finite number > 0, got -10"),
-    ("num_envs=-1", "field 'num_envs': expected an integer >= 0"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("env.sim_backend=physx", "field 'env.sim_backend': expected one of ['auto', 'warp', 'mujoco'], got 'physx'"),
+        ("ppo.activation=relu6", "field 'ppo.activation': expected one of ['elu', 'selu'"),
+        ("env.episode_length_s=-10", "field 'env.episode_length_s': expected a finite number > 0, got -10"),
+        ("num_envs=-1", "field 'num_envs': expected an integer >= 0"),
+    ],
+)
 def test_meaningless_train_values_are_one_line(tmp_path, override, message):
     with pytest.raises(ConfigError) as e:
         run(config("train", *TINY, f"corpus={tmp_path}", f"run_dir={tmp_path / 'run'}", override), "train")
@@ -302,8 +347,11 @@ def test_num_envs_beyond_memory_is_refused_up_front(tmp_path):
 
     gib = 2**30
     check_memory(1000, 24, "cpu", available=gib)  # 1000 x 0.8 MiB = 0.78 GiB fits in 1 GiB
-    with pytest.raises(ConfigError, match=r"field 'num_envs': 2000 envs need about 1.6 GiB on cpu .* 1.0 GiB are "
-                                          r"free; use num_envs <= 1280"):  # 1 GiB / 0.8 MiB = 1280
+    with pytest.raises(
+        ConfigError,
+        match=r"field 'num_envs': 2000 envs need about 1.6 GiB on cpu .* 1.0 GiB are "
+        r"free; use num_envs <= 1280",
+    ):  # 1 GiB / 0.8 MiB = 1280
         check_memory(2000, 24, "cpu", available=gib)
     with pytest.raises(ConfigError, match="use num_envs <= 640"):  # twice the rollout: twice the memory
         check_memory(1000, 48, "cpu", available=gib)
@@ -322,14 +370,17 @@ def _stage2(*overrides: str):
     return OmegaConf.merge(OmegaConf.structured(Stage2Config), OmegaConf.from_dotlist(["num_envs=64", *overrides]))
 
 
-@pytest.mark.parametrize("override,message", [
-    ("student.code_dim=0", "field 'student.code_dim': expected an integer >= 1, got 0"),
-    ("prior.n_heads=3", "field 'prior.n_heads': 3 attention heads do not divide prior.d_model=512"),
-    ("heldout_fraction=0", "field 'heldout_fraction': expected a finite number in (0, 1), got 0"),
-    ("heldout_fraction=1.5", "field 'heldout_fraction': expected a finite number in (0, 1), got 1.5"),
-    ("env.episode_length_s=-1", "field 'env.episode_length_s': expected a finite number > 0"),
-    ("env.sim_backend=bullet", "field 'env.sim_backend': expected one of"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("student.code_dim=0", "field 'student.code_dim': expected an integer >= 1, got 0"),
+        ("prior.n_heads=3", "field 'prior.n_heads': 3 attention heads do not divide prior.d_model=512"),
+        ("heldout_fraction=0", "field 'heldout_fraction': expected a finite number in (0, 1), got 0"),
+        ("heldout_fraction=1.5", "field 'heldout_fraction': expected a finite number in (0, 1), got 1.5"),
+        ("env.episode_length_s=-1", "field 'env.episode_length_s': expected a finite number > 0"),
+        ("env.sim_backend=bullet", "field 'env.sim_backend': expected one of"),
+    ],
+)
 def test_meaningless_stage2_values_are_one_line(override, message):
     from chip.stages.config import validate_stage2_config
 
@@ -344,6 +395,7 @@ def test_bare_argument_says_to_quote_a_path_with_spaces():
 
     assert bare_argument_error(["stage=1", "corpus=/data/my", "clips"]) == (
         "argument 'clips' is not key=value; if it belongs to 'corpus=/data/my' (a path with spaces), quote it: "
-        "corpus='/data/my clips'")  # fmt: skip
+        "corpus='/data/my clips'"
+    )
     assert bare_argument_error(["stage=1", "--cfg", "job", "-m", "seed=1,2"]) is None
     assert "is not key=value" in bare_argument_error(["trashcan"])

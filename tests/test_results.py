@@ -33,16 +33,29 @@ KIND = "chip.stage1"
 
 
 def run(i: int, to: int, partial: bool = False) -> dict:
-    return {"commit": f"c{i}", "device": "test", "started": f"2026-12-0{i}", "gpu_seconds": 10.0,
-            "iterations_from": 0, "iterations_to": to, "partial": partial}  # fmt: skip
+    return {
+        "commit": f"c{i}",
+        "device": "test",
+        "started": f"2026-12-0{i}",
+        "gpu_seconds": 10.0,
+        "iterations_from": 0,
+        "iterations_to": to,
+        "partial": partial,
+    }
 
 
 def make_record(name: str, iterations: int, runs: list[dict], at_goal: bool = False) -> dict:
     base = f"checkpoints/{name}"
-    return {"stage": 1, "name": name, "iterations": iterations, "gpu_seconds": 10.0 * len(runs), "at_goal": at_goal,
-            "eval": {"success_rate": 0.5, "mpjpe_m": 0.05, "num_clips": 3},
-            "files": {"policy": f"{base}/policy.pt", "state": f"{base}/state.pt", "eval": f"{base}/eval.json"},
-            "runs": runs}  # fmt: skip
+    return {
+        "stage": 1,
+        "name": name,
+        "iterations": iterations,
+        "gpu_seconds": 10.0 * len(runs),
+        "at_goal": at_goal,
+        "eval": {"success_rate": 0.5, "mpjpe_m": 0.05, "num_clips": 3},
+        "files": {"policy": f"{base}/policy.pt", "state": f"{base}/state.pt", "eval": f"{base}/eval.json"},
+        "runs": runs,
+    }
 
 
 def build(out: Path, name: str = "hsi", iterations: int = 10, runs: list[dict] | None = None, **edit) -> Path:
@@ -57,13 +70,20 @@ def build(out: Path, name: str = "hsi", iterations: int = 10, runs: list[dict] |
         (work / "policy.pt").write_bytes(edit["policy_bytes"])
     else:
         save_checkpoint(work / "policy.pt", {"actor_state_dict": {"w": w}}, {"expert": name}, KIND, iterations)
-    save_checkpoint(work / "state.pt", {"actor_state_dict": {"w": w}, "compact": True}, {"expert": name}, KIND,
-                    edit.get("state_it", iterations))  # fmt: skip
+    save_checkpoint(
+        work / "state.pt",
+        {"actor_state_dict": {"w": w}, "compact": True},
+        {"expert": name},
+        KIND,
+        edit.get("state_it", iterations),
+    )
     (work / "eval.json").write_bytes(edit.get("eval_bytes", b'{"success_rate": 0.5, "mean_body_pos_error_m": 0.05}'))
     (work / "record.json").write_text(json.dumps(rec))
     (work / "train.log").write_text(edit.get("train_log", f"Learning iteration {iterations}/100\n"))
-    pack(out / f"stage1_{name}.tar.gz", {m: work / m for m in ("policy.pt", "state.pt", "eval.json", "record.json",
-                                                                "train.log")})  # fmt: skip
+    pack(
+        out / f"stage1_{name}.tar.gz",
+        {m: work / m for m in ("policy.pt", "state.pt", "eval.json", "record.json", "train.log")},
+    )
     m = Manifest.load(out / "MANIFEST.json")
     m.artefacts[Manifest.key(1, name)] = rec
     m.save(out / "MANIFEST.json")
@@ -105,10 +125,11 @@ def refused(folder: Path, repo: Path, match: str) -> str:
 def test_two_experts_are_applied_with_one_manifest(repo, tmp_path):
     out = build(build(tmp_path / "out", "hsi", 10), "plasticbox", 7)
     lines = unpack_outputs(out, repo, tmp_path / "logs")
-    assert lines == [f"stage1/hsi: iteration 10, 10 GPU-s, success 50.0%, MPJPE 0.050 m; logs in {tmp_path}/logs/"
-                     "stage1_hsi",
-                     f"stage1/plasticbox: iteration 7, 10 GPU-s, success 50.0%, MPJPE 0.050 m; logs in {tmp_path}/"
-                     "logs/stage1_plasticbox"]  # fmt: skip
+    assert lines == [
+        f"stage1/hsi: iteration 10, 10 GPU-s, success 50.0%, MPJPE 0.050 m; logs in {tmp_path}/logs/stage1_hsi",
+        f"stage1/plasticbox: iteration 7, 10 GPU-s, success 50.0%, MPJPE 0.050 m; logs in {tmp_path}/"
+        "logs/stage1_plasticbox",
+    ]
     local = Manifest.load(repo / "checkpoints" / "MANIFEST.json")
     assert sorted(local.artefacts) == ["stage1/hsi", "stage1/plasticbox"]
     for name, it in (("hsi", 10), ("plasticbox", 7)):
@@ -139,8 +160,16 @@ def test_a_committed_partial_run_is_replaced_by_the_run_that_continues_it(repo, 
 
 
 # ----------------------------------------------------------------------------------------------- names, file types
-@pytest.mark.parametrize("bad", ["stage1_.tar.gz", "stage1_...tar.gz", "stage1_notanexpert.tar.gz",
-                                 "stage2_hsi.tar.gz", "stage1_hsi.tar.gz.tar.gz"])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "stage1_.tar.gz",
+        "stage1_...tar.gz",
+        "stage1_notanexpert.tar.gz",
+        "stage2_hsi.tar.gz",
+        "stage1_hsi.tar.gz.tar.gz",
+    ],
+)
 def test_bad_archive_names_are_refused(repo, tmp_path, bad):
     out = build(tmp_path / "out")
     (out / "stage1_hsi.tar.gz").rename(out / bad)
@@ -230,8 +259,11 @@ def test_a_file_the_record_names_must_be_in_the_archive(repo, tmp_path):
 
 
 def test_a_state_of_another_iteration_is_refused(repo, tmp_path):
-    refused(build(tmp_path / "out", iterations=10, state_it=9), repo,
-            "member state.pt: iteration 9 is not the record's 'iterations' 10")  # fmt: skip
+    refused(
+        build(tmp_path / "out", iterations=10, state_it=9),
+        repo,
+        "member state.pt: iteration 9 is not the record's 'iterations' 10",
+    )
 
 
 def test_a_truncated_archive_is_refused(repo, tmp_path):
@@ -361,8 +393,13 @@ results.unpack_outputs(Path(sys.argv[1]), Path(sys.argv[2]))
 @pytest.mark.parametrize("point", ["before_manifest", "after_manifest"])
 def test_a_killed_unpack_is_rolled_back_or_finished_by_the_next(repo, tmp_path, committed, point, via):
     out = build(build(tmp_path / "v2", "hsi", 20, runs=[run(1, 10), run(2, 20)]), "plasticbox", 5)
-    r = subprocess.run([sys.executable, "-c", KILLED, str(out), str(repo), point], cwd=ROOT,
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", KILLED, str(out), str(repo), point],
+        cwd=ROOT,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 9, r.stderr
     assert any(p.name.startswith(".unpack-") for p in (repo / "checkpoints").iterdir())  # the journal is left
     if via == "recover":
@@ -410,8 +447,10 @@ def test_a_hold_is_one_transaction(repo, tmp_path, committed):
     hold_tar(build(tmp_path / "h_pb2", "plasticbox", 5), c / "hold_plasticbox.tar")
     lines = unpack_hold(c, repo)
     assert [ln.split(":")[0] for ln in lines] == ["stage1/hsi", "stage1/plasticbox"]
-    assert sorted(Manifest.load(repo / "checkpoints" / "MANIFEST.json").artefacts) == ["stage1/hsi",
-                                                                                        "stage1/plasticbox"]
+    assert sorted(Manifest.load(repo / "checkpoints" / "MANIFEST.json").artefacts) == [
+        "stage1/hsi",
+        "stage1/plasticbox",
+    ]
 
 
 def test_a_hold_tar_with_an_unsafe_member_or_name_is_refused(repo, tmp_path, monkeypatch):
@@ -441,8 +480,12 @@ def test_cli_unpack_of_a_refused_folder_is_one_error_line(repo, tmp_path, script
     if script == "hold.py":
         (tmp_path / "c").mkdir()
         out = hold_tar(out, tmp_path / "c" / "hold_hsi.tar").parent
-    r = subprocess.run([sys.executable, str(repo / "scripts" / "gpu" / script), "unpack", str(out)],
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, str(repo / "scripts" / "gpu" / script), "unpack", str(out)],
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 1 and r.stdout == "", (r.stdout, r.stderr)
     assert r.stderr.count("\n") == 1 and r.stderr.startswith("error: ") and "'iterations'" in r.stderr, r.stderr
     assert snapshot(repo) == {}

@@ -51,27 +51,59 @@ def random_state(n: int = 3, seed: int = 0) -> dict[str, torch.Tensor]:
     }
 
 
-def stub_env(robot: dict, ref: dict, *, mask=None, present=None, action=None, last_action=None, joint_pos=None,
-             force=None, undesired=None, failed=None) -> SimpleNamespace:
+def stub_env(
+    robot: dict,
+    ref: dict,
+    *,
+    mask=None,
+    present=None,
+    action=None,
+    last_action=None,
+    joint_pos=None,
+    force=None,
+    undesired=None,
+    failed=None,
+) -> SimpleNamespace:
     """What the registered terms read: ``env.command`` (``TrackingCommand``), the core's buffers, ``env.sim``."""
     n = robot["body_pos"].shape[0]
     zeros_j = torch.zeros(n, J, dtype=torch.float64)
-    raw = R.tracking_errors(robot["body_pos"], robot["body_quat"], robot["body_lin_vel"], robot["body_ang_vel"],
-                            ref["body_pos"], ref["body_quat"], ref["body_lin_vel"], ref["body_ang_vel"],
-                            robot["obj_pos"], robot["obj_quat"], ref["obj_pos"], ref["obj_quat"])  # fmt: skip
+    raw = R.tracking_errors(
+        robot["body_pos"],
+        robot["body_quat"],
+        robot["body_lin_vel"],
+        robot["body_ang_vel"],
+        ref["body_pos"],
+        ref["body_quat"],
+        ref["body_lin_vel"],
+        ref["body_ang_vel"],
+        robot["obj_pos"],
+        robot["obj_quat"],
+        ref["obj_pos"],
+        ref["obj_quat"],
+    )
     mask = torch.ones(n, M, dtype=torch.bool) if mask is None else mask
-    command = SimpleNamespace(raw_errors=raw, errors=raw.nan_to_num(), object_active=mask,
-                              object_present=mask if present is None else present,
-                              anchor_z=robot["body_pos"][:, 0, 2], ref_anchor_z=ref["body_pos"][:, 0, 2])  # fmt: skip
-    sim = SimpleNamespace(joint_pos=zeros_j if joint_pos is None else joint_pos,
-                          contact_forces=torch.zeros(n, L, C, dtype=torch.float64) if force is None else force)  # fmt: skip
+    command = SimpleNamespace(
+        raw_errors=raw,
+        errors=raw.nan_to_num(),
+        object_active=mask,
+        object_present=mask if present is None else present,
+        anchor_z=robot["body_pos"][:, 0, 2],
+        ref_anchor_z=ref["body_pos"][:, 0, 2],
+    )
+    sim = SimpleNamespace(
+        joint_pos=zeros_j if joint_pos is None else joint_pos,
+        contact_forces=torch.zeros(n, L, C, dtype=torch.float64) if force is None else force,
+    )
     return SimpleNamespace(
-        command=command, sim=sim,
-        actions=zeros_j if action is None else action, last_actions=zeros_j if last_action is None else last_action,
-        joint_low=-torch.ones(J, dtype=torch.float64), joint_high=torch.ones(J, dtype=torch.float64),
+        command=command,
+        sim=sim,
+        actions=zeros_j if action is None else action,
+        last_actions=zeros_j if last_action is None else last_action,
+        joint_low=-torch.ones(J, dtype=torch.float64),
+        joint_high=torch.ones(J, dtype=torch.float64),
         undesired_contact_bodies=torch.ones(L, dtype=torch.bool) if undesired is None else undesired,
         failed=torch.zeros(n, dtype=torch.bool) if failed is None else failed,
-    )  # fmt: skip
+    )
 
 
 def terms_for(robot: dict, ref: dict, **kw) -> tuple[dict, torch.Tensor, object]:
@@ -94,9 +126,18 @@ def test_rbf_known_values():
 def test_env_config_binds_the_paper_table_in_order():
     assert [t.name for t in REWARD_TERMS] == list(R.TERM_NAMES)
     assert {t.name: t.weight for t in REWARD_TERMS} == {
-        "anchor_pos": 0.5, "anchor_rot": 0.5, "body_pos": 1.0, "body_rot": 1.0, "body_lin_vel": 1.0,
-        "body_ang_vel": 1.0, "object_pos": 0.5, "object_rot": 0.5, "action_rate": -0.1, "joint_limit": -10.0,
-        "undesired_contacts": -0.1}  # fmt: skip
+        "anchor_pos": 0.5,
+        "anchor_rot": 0.5,
+        "body_pos": 1.0,
+        "body_rot": 1.0,
+        "body_lin_vel": 1.0,
+        "body_ang_vel": 1.0,
+        "object_pos": 0.5,
+        "object_rot": 0.5,
+        "action_rate": -0.1,
+        "joint_limit": -10.0,
+        "undesired_contacts": -0.1,
+    }
     assert [t.name for t in TERMINATION_TERMS] == ["anchor_height", "body_position", "object_position", "bad_world"]
 
 
@@ -161,8 +202,12 @@ def test_single_body_offsets_give_known_mean_kernels():
     robot["body_ang_vel"][:, 9] += torch.tensor([0.0, 0.0, -e_w], dtype=torch.float64)
     terms, _, err = terms_for(robot, ref)
     np.testing.assert_allclose(err.body_rot[:, 7].numpy(), theta, rtol=1e-9)
-    for name, e, s in (("body_pos", e_p, 0.3), ("body_rot", theta, 0.4), ("body_lin_vel", e_v, 1.0),
-                       ("body_ang_vel", e_w, 3.14)):  # fmt: skip
+    for name, e, s in (
+        ("body_pos", e_p, 0.3),
+        ("body_rot", theta, 0.4),
+        ("body_lin_vel", e_v, 1.0),
+        ("body_ang_vel", e_w, 3.14),
+    ):
         np.testing.assert_allclose(terms[name].numpy(), (13 + math.exp(-((e / s) ** 2))) / 14, rtol=1e-9)
     np.testing.assert_allclose(terms["anchor_pos"].numpy(), 1.0)
 
@@ -178,10 +223,8 @@ def test_object_terms_masked_by_activity():
     terms, _, _ = terms_for(robot, ref, mask=mask)
     kp, kr = math.exp(-((e / 0.3) ** 2)), math.exp(-((theta / 0.4) ** 2))
     far = math.exp(-((10.0 / 0.3) ** 2))
-    np.testing.assert_allclose(terms["object_pos"].numpy(), [kp / (1 + 1e-6), 0.0, (kp + far) / (2 + 1e-6)],
-                               rtol=1e-9)  # fmt: skip
-    np.testing.assert_allclose(terms["object_rot"].numpy(), [kr / (1 + 1e-6), 0.0, (kr + 1.0) / (2 + 1e-6)],
-                               rtol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(terms["object_pos"].numpy(), [kp / (1 + 1e-6), 0.0, (kp + far) / (2 + 1e-6)], rtol=1e-9)
+    np.testing.assert_allclose(terms["object_rot"].numpy(), [kr / (1 + 1e-6), 0.0, (kr + 1.0) / (2 + 1e-6)], rtol=1e-9)
 
 
 def test_penalties_hand_computed():
@@ -199,8 +242,9 @@ def test_penalties_hand_computed():
     force[0, 4, 1] = 0.9  # below threshold
     force[0, 6, 0] = 50.0  # allowed body
     force[0, 8, 0], force[0, 8, 1] = 0.6, 0.6  # categories add up: 1.2 N > 1 N, counted once
-    terms, total, _ = terms_for(clone(ref), ref, action=action, last_action=last, joint_pos=q, force=force,
-                                undesired=undesired)  # fmt: skip
+    terms, total, _ = terms_for(
+        clone(ref), ref, action=action, last_action=last, joint_pos=q, force=force, undesired=undesired
+    )
     np.testing.assert_allclose(terms["action_rate"].numpy(), [0.25 + 1.0 + 1.0])
     np.testing.assert_allclose(terms["joint_limit"].numpy(), [0.3 + 0.2 + 1.0], rtol=1e-9)
     np.testing.assert_allclose(terms["undesired_contacts"].numpy(), [2.0])
@@ -226,8 +270,7 @@ def test_alignment_keeps_reference_height_and_matches_yaw():
     np.testing.assert_allclose(quat_angle(quat[0, 0], robot_q[0]).item(), 0.0, atol=1e-7)
     expected = np.array([5.0, -1.0, 0.8]) + rot_z(yaw - ref_yaw) @ np.array([0.5, 0.0, -0.5])
     np.testing.assert_allclose(pos[0, 1].numpy(), expected, atol=1e-12)
-    np.testing.assert_allclose(quat_angle(quat[0, 1], quat_from_yaw(torch.tensor(yaw + 0.2))).item(), 0.0,
-                               atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(quat_angle(quat[0, 1], quat_from_yaw(torch.tensor(yaw + 0.2))).item(), 0.0, atol=1e-6)
 
 
 def test_alignment_with_tilt_matches_scipy_formula():
@@ -271,8 +314,16 @@ def test_reference_obs_invariant_to_world_translation_and_yaw():
     qz = quat_from_yaw(torch.tensor(1.1, dtype=torch.float64))
     t = torch.tensor([3.0, -2.0, 0.5], dtype=torch.float64)
     rot = lambda x: quat_apply(qz.expand(x.shape[:-1] + (4,)), x)  # noqa: E731
-    o2 = obs.reference_obs(rot(anchor_p) + t, quat_mul(qz.expand(n, 4), anchor_q), rot(p) + t,
-                           quat_mul(qz.expand(n, B, 4), ref_q), rot(v), rot(w), jp, default)  # fmt: skip
+    o2 = obs.reference_obs(
+        rot(anchor_p) + t,
+        quat_mul(qz.expand(n, 4), anchor_q),
+        rot(p) + t,
+        quat_mul(qz.expand(n, B, 4), ref_q),
+        rot(v),
+        rot(w),
+        jp,
+        default,
+    )
     assert o1.shape == (n, 15 * B + J)
     np.testing.assert_allclose(o1.numpy(), o2.numpy(), atol=1e-9)
 
@@ -285,30 +336,53 @@ def test_proprio_obs_gravity_and_frames():
     assert o.shape == (1, 9 + 3 * J)
     np.testing.assert_allclose(o[0, :3].numpy(), [0.0, -1.0, 0.0], atol=1e-12)  # R_x(90°)ᵀ (0, 0, -1)
     np.testing.assert_allclose(o[0, 3:6].numpy(), [1.0, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(o[0, 9:9 + J].numpy(), 0.25)
+    np.testing.assert_allclose(o[0, 9 : 9 + J].numpy(), 0.25)
 
 
 def test_object_obs_zero_when_absent():
     n, k = 2, 1
     qa = torch.tensor([[1.0, 0, 0, 0]] * n)
     objq = torch.tensor([[[1.0, 0, 0, 0]]] * n)
-    f = obs.object_obs(torch.zeros(n, 3), qa, torch.ones(n, k, 3), objq, torch.ones(n, k, 3),
-                       torch.ones(n, k, 3), objq, torch.tensor([[True], [True]]), torch.tensor([[True], [False]]))
+    f = obs.object_obs(
+        torch.zeros(n, 3),
+        qa,
+        torch.ones(n, k, 3),
+        objq,
+        torch.ones(n, k, 3),
+        torch.ones(n, k, 3),
+        objq,
+        torch.tensor([[True], [True]]),
+        torch.tensor([[True], [False]]),
+    )
     assert f.shape == (n, 22 * k)
     assert torch.all(f[1] == 0) and f[0, -1] == 1.0 and torch.allclose(f[0, :3], torch.ones(3))
 
 
-def termination_env(n: int, *, anchor_dz=None, body_err=None, obj_err=None, active=None, present=None,
-                    failed=None) -> SimpleNamespace:
+def termination_env(
+    n: int, *, anchor_dz=None, body_err=None, obj_err=None, active=None, present=None, failed=None
+) -> SimpleNamespace:
     """A stub env whose command carries the given errors (every other error 0)."""
     z = lambda *s: torch.zeros(n, *s)  # noqa: E731
-    err = R.TrackingErrors(anchor_pos=z(), anchor_rot=z(), body_pos=z(B) if body_err is None else body_err,
-                           body_rot=z(B), body_lin_vel=z(B), body_ang_vel=z(B),
-                           object_pos=z(1) if obj_err is None else obj_err, object_rot=z(1), aligned_ref_pos=z(B, 3))  # fmt: skip
+    err = R.TrackingErrors(
+        anchor_pos=z(),
+        anchor_rot=z(),
+        body_pos=z(B) if body_err is None else body_err,
+        body_rot=z(B),
+        body_lin_vel=z(B),
+        body_ang_vel=z(B),
+        object_pos=z(1) if obj_err is None else obj_err,
+        object_rot=z(1),
+        aligned_ref_pos=z(B, 3),
+    )
     ones = torch.ones(n, err.object_pos.shape[-1], dtype=torch.bool)
-    command = SimpleNamespace(errors=err, raw_errors=err, anchor_z=0.75 - (z() if anchor_dz is None else anchor_dz),
-                              ref_anchor_z=torch.full((n,), 0.75), object_active=ones if active is None else active,
-                              object_present=ones if present is None else present)  # fmt: skip
+    command = SimpleNamespace(
+        errors=err,
+        raw_errors=err,
+        anchor_z=0.75 - (z() if anchor_dz is None else anchor_dz),
+        ref_anchor_z=torch.full((n,), 0.75),
+        object_active=ones if active is None else active,
+        object_present=ones if present is None else present,
+    )
     return SimpleNamespace(command=command, failed=torch.zeros(n, dtype=torch.bool) if failed is None else failed)
 
 
@@ -321,20 +395,31 @@ def test_early_termination_fires_on_failure_only():
     body_err = torch.full((5, B), 0.05)
     body_err[2, 10] = 0.6  # env 2: a hand far off its reference
     obj_err = torch.tensor([[0.1], [0.1], [0.1], [0.9], [0.1]])  # env 3 lost its object
-    env = termination_env(5, anchor_dz=torch.tensor([0.01, 0.35, 0.0, 0.0, 0.0]), body_err=body_err,
-                          obj_err=obj_err, failed=torch.tensor([False, False, False, False, True]))  # fmt: skip
+    env = termination_env(
+        5,
+        anchor_dz=torch.tensor([0.01, 0.35, 0.0, 0.0, 0.0]),
+        body_err=body_err,
+        obj_err=obj_err,
+        failed=torch.tensor([False, False, False, False, True]),
+    )
     reasons = reasons_of(env)
-    assert reasons == {"anchor_height": [False, True, False, False, False],  # env 1 fell 0.35 m > 0.25 m
-                       "body_position": [False, False, True, False, False],  # 0.6 m > 0.5 m
-                       "object_position": [False, False, False, True, False],  # 0.9 m > 0.5 m
-                       "bad_world": [False, False, False, False, True]}  # fmt: skip
+    assert reasons == {
+        "anchor_height": [False, True, False, False, False],  # env 1 fell 0.35 m > 0.25 m
+        "body_position": [False, False, True, False, False],  # 0.6 m > 0.5 m
+        "object_position": [False, False, False, True, False],  # 0.9 m > 0.5 m
+        "bad_world": [False, False, False, False, True],
+    }
 
 
 def test_object_termination_checks_present_objects_by_default_and_active_ones_on_request():
     """Before the pick-up (m_o = 0) an object the clip has still ends the episode when 0.9 m off (the default)."""
     obj_err = torch.tensor([[0.9], [0.9], [0.9]])
-    env = termination_env(3, obj_err=obj_err, active=torch.tensor([[True], [False], [False]]),
-                          present=torch.tensor([[True], [True], [False]]))  # fmt: skip
+    env = termination_env(
+        3,
+        obj_err=obj_err,
+        active=torch.tensor([[True], [False], [False]]),
+        present=torch.tensor([[True], [True], [False]]),
+    )
     assert reasons_of(env)["object_position"] == [True, True, False]
     cfg = TrackingEnvConfig().terminations
     cfg["object_position"].params = {"threshold": 0.5, "when": "active"}

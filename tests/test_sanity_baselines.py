@@ -1,4 +1,5 @@
-"""Stage-I sanity baselines without a policy: kinematic playback (~0 error) and PD playback (how long open-loop PD follows)."""
+"""Stage-I sanity baselines without a policy: kinematic playback (~0 error) and PD playback (how long open-loop PD
+follows)."""
 
 from __future__ import annotations
 

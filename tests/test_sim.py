@@ -58,9 +58,12 @@ def test_mjwarp_matches_c_mujoco(sim3):
     np.testing.assert_allclose(sim3.qpos[2].numpy(), sim3.qpos[0].numpy(), atol=1e-6)  # same input, same output
     # derived views agree with C MuJoCo's kinematics of the same qpos
     mujoco.mj_forward(m, d)
-    sim3.reset(None, root_pos=torch.as_tensor(d.qpos[:3]).float().repeat(3, 1),
-               root_quat=torch.as_tensor(d.qpos[3:7]).float().repeat(3, 1),
-               joint_pos=torch.as_tensor(d.qpos[sim3.world.robot_joint_qpos_adr]).float().repeat(3, 1))  # fmt: skip
+    sim3.reset(
+        None,
+        root_pos=torch.as_tensor(d.qpos[:3]).float().repeat(3, 1),
+        root_quat=torch.as_tensor(d.qpos[3:7]).float().repeat(3, 1),
+        joint_pos=torch.as_tensor(d.qpos[sim3.world.robot_joint_qpos_adr]).float().repeat(3, 1),
+    )
     mujoco.mj_kinematics(m, d)
     np.testing.assert_allclose(sim3.body_pos_w[0].numpy(), d.xpos[sim3.world.robot_body_ids], atol=1e-5)
     np.testing.assert_allclose(sim3.body_quat_w[0].numpy(), d.xquat[sim3.world.robot_body_ids], atol=1e-5)
@@ -71,8 +74,13 @@ def test_body_velocity_matches_c_mujoco(sim3):
     n = 3
     lin, ang = torch.tensor([[0.3, -0.2, 0.1]]), torch.tensor([[0.2, 0.5, -0.4]])
     jv = torch.full((1, 29), 0.3)
-    sim3.reset(None, root_pos=torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1), root_lin_vel=lin.repeat(n, 1),
-               root_ang_vel=ang.repeat(n, 1), joint_vel=jv.repeat(n, 1))  # fmt: skip
+    sim3.reset(
+        None,
+        root_pos=torch.tensor([[0.0, 0.0, 1.5]]).repeat(n, 1),
+        root_lin_vel=lin.repeat(n, 1),
+        root_ang_vel=ang.repeat(n, 1),
+        joint_vel=jv.repeat(n, 1),
+    )
     torch.testing.assert_close(sim3.root_ang_vel_w[0], ang[0], atol=1e-5, rtol=0)
     m = sim3.world.model
     d = mujoco.MjData(m)
@@ -96,8 +104,15 @@ def test_masked_reset_changes_only_masked_worlds(sim3):
     jv = torch.linspace(-1.0, 1.0, 29)[None]
     obj_pos, obj_quat = torch.tensor([[[1.5, 2.0, 0.2]]]), torch.tensor([[[1.0, 0.0, 0.0, 0.0]]])
     sim3.set_active_objects(torch.tensor([1]), torch.tensor([[True]]))
-    sim3.reset(torch.tensor([False, True, False]), root_pos=root, root_quat=quat, joint_pos=jp, joint_vel=jv,
-               object_pos=obj_pos, object_quat=obj_quat)  # fmt: skip
+    sim3.reset(
+        torch.tensor([False, True, False]),
+        root_pos=root,
+        root_quat=quat,
+        joint_pos=jp,
+        joint_vel=jv,
+        object_pos=obj_pos,
+        object_quat=obj_quat,
+    )
     for w in (0, 2):
         assert torch.equal(sim3.qpos[w], before[0][w]) and torch.equal(sim3.qvel[w], before[1][w])
     torch.testing.assert_close(sim3.root_pos[1], root[0], atol=0, rtol=0)
@@ -111,12 +126,18 @@ def test_masked_reset_changes_only_masked_worlds(sim3):
 def test_worlds_collide_with_their_own_geometry_only(sim3):
     _stand(sim3)
     # world 0: a 0.3 m platform under the robot; world 1: the test box against the robot's shins; world 2: bare
-    sim3.set_scene(torch.tensor([0]), torch.tensor([[[0.0, 0.0, 0.15]]]), torch.tensor([[[0.4, 0.4, 0.15]]]), torch.zeros(1, 1))
+    sim3.set_scene(
+        torch.tensor([0]), torch.tensor([[[0.0, 0.0, 0.15]]]), torch.tensor([[[0.4, 0.4, 0.15]]]), torch.zeros(1, 1)
+    )
     sim3.set_active_objects(torch.tensor([1]), torch.tensor([[True]]))
     stand = torch.as_tensor(g1.DEFAULT_JOINT_POS).float()[None]
     sim3.reset(torch.tensor([0]), root_pos=torch.tensor([[0.0, 0.0, 1.057]]), joint_pos=stand)
-    sim3.reset(torch.tensor([1]), joint_pos=stand, object_pos=torch.tensor([[[0.26, 0.0, 0.2]]]),
-               object_quat=torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]))  # fmt: skip
+    sim3.reset(
+        torch.tensor([1]),
+        joint_pos=stand,
+        object_pos=torch.tensor([[[0.26, 0.0, 0.2]]]),
+        object_quat=torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]),
+    )
     for _ in range(3):
         sim3.step()
     f = sim3.contact_forces  # (N, 30, 4)
@@ -150,7 +171,9 @@ def test_heightmap_reads_box_height(sim3):
     # a box ahead of the robot in its heading frame, covering local x in [0.3, 0.7], y in [-0.5, 0.5]
     centre = quat_apply(sim3.root_quat[:1], torch.tensor([[0.5, 0.0, 0.0]]))[0]
     centre[2] = top / 2
-    sim3.set_scene(torch.tensor([0]), centre.view(1, 1, 3), torch.tensor([[[0.2, 0.5, top / 2]]]), torch.tensor([[yaw]]))
+    sim3.set_scene(
+        torch.tensor([0]), centre.view(1, 1, 3), torch.tensor([[[0.2, 0.5, top / 2]]]), torch.tensor([[yaw]])
+    )
     hm = sim3.heightmap()  # (3, 16, 16), rows = local x, cols = local y
     grid = torch.as_tensor(sim3.heightmap_grid).view(16, 16, 2)
     base_z = sim3.root_pos[0, 2]
@@ -169,7 +192,9 @@ def test_nan_world_is_reset_and_counted_others_bit_identical(sim3):
         sim3.step()
     reference = sim3.qpos.clone()
     counts = sim3.failure_counts
-    sim3.reset(None, root_pos=start[0][:, :3], root_quat=start[0][:, 3:7], joint_pos=start[0][:, sim3._joint_qadr].clone())
+    sim3.reset(
+        None, root_pos=start[0][:, :3], root_quat=start[0][:, 3:7], joint_pos=start[0][:, sim3._joint_qadr].clone()
+    )
     sim3.qvel[1, 8] = float("nan")
     sim3.step()
     assert sim3.bad_worlds.tolist() == [False, True, False]
@@ -254,7 +279,9 @@ def test_closed_form_heightmap_equals_ray_casting(sim3):
     g = torch.Generator().manual_seed(5)
     yaw = torch.tensor([0.3, -1.2, 2.5])
     root = torch.tensor([[0.1, -0.2, 0.757], [1.0, 0.5, 0.757], [-0.4, 0.3, 0.757]])
-    sim3.reset(None, root_pos=root, root_quat=torch.stack([torch.cos(yaw / 2), 0 * yaw, 0 * yaw, torch.sin(yaw / 2)], -1))
+    sim3.reset(
+        None, root_pos=root, root_quat=torch.stack([torch.cos(yaw / 2), 0 * yaw, 0 * yaw, torch.sin(yaw / 2)], -1)
+    )
     k = 4
     pos = root[:, None, :2] + 0.8 * (torch.rand(3, k, 2, generator=g) - 0.5)
     half = 0.05 + 0.3 * torch.rand(3, k, 3, generator=g)

@@ -40,10 +40,21 @@ def report(horizon_s: float, *episodes: dict) -> dict:
 
 
 def test_comparison_rules_on_hand_made_reports():
-    gpu = report(20.0, episode("a", True, 1000, 0.040), episode("b", False, 100, 0.050),
-                 episode("c", True, 800, 0.030), episode("d", False, 600, 0.060))  # fmt: skip
-    same = report(20.0, episode("a", True, 1000, 0.042), episode("b", False, 120, 0.051),
-                  episode("c", True, 800, 0.031), episode("d", False, 590, 0.070), episode("e", False, 3, 0.1))  # fmt: skip
+    gpu = report(
+        20.0,
+        episode("a", True, 1000, 0.040),
+        episode("b", False, 100, 0.050),
+        episode("c", True, 800, 0.030),
+        episode("d", False, 600, 0.060),
+    )
+    same = report(
+        20.0,
+        episode("a", True, 1000, 0.042),
+        episode("b", False, 120, 0.051),
+        episode("c", True, 800, 0.031),
+        episode("d", False, 590, 0.070),
+        episode("e", False, 3, 0.1),
+    )
     r = sim2sim.compare_reports(gpu, same)
     assert r["passed"] and r["clips_compared"] == 4 and r["outcome_agreement"] == 4 and r["clips_cpu_only"] == ["e"]
     # a; b and d failed on both (d drifted 10 mm after diverging, as chaotic failures do): not per-clip compared
@@ -88,7 +99,8 @@ def test_cpu_reevaluation_matches_the_committed_gpu_eval(trashcan_corpus, tmp_pa
     c = {e["clip"]: e for e in cpu["episodes"]}
     # the GPU record of trashcan_0001 (recorded): body_position at step 196, MPJPE 0.0524 m
     assert (g["trashcan_0001"]["steps"], g["trashcan_0001"]["termination"]) == (196, "body_position")
-    assert c["trashcan_0001"]["termination"] == "body_position" and abs(c["trashcan_0001"]["steps"] - 196) <= 5, \
+    assert c["trashcan_0001"]["termination"] == "body_position" and abs(c["trashcan_0001"]["steps"] - 196) <= 5, (
         "the CPU re-evaluation of trashcan_0001 differs from the committed GPU record (was the generator changed?)"
+    )
     assert c["trashcan_0001"]["mpjpe_m"] == pytest.approx(g["trashcan_0001"]["mpjpe_m"], abs=0.005)
     assert c["trashcan_0000"]["success"] and c["trashcan_0000"]["steps"] == 225

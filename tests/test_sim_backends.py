@@ -41,8 +41,12 @@ def _three_worlds(sim, targets: torch.Tensor) -> None:
         root_pos=torch.tensor([[0.0, 0.0, 1.057], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]]),
         joint_pos=STAND.repeat(n, 1),
     )
-    sim.reset(torch.tensor([1]), joint_pos=STAND[None], object_pos=torch.tensor([[[0.26, 0.0, 0.2]]]),
-              object_quat=torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]))  # fmt: skip
+    sim.reset(
+        torch.tensor([1]),
+        joint_pos=STAND[None],
+        object_pos=torch.tensor([[[0.26, 0.0, 0.2]]]),
+        object_quat=torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]),
+    )
     sim.ctrl[:] = targets
 
 
@@ -121,9 +125,7 @@ def test_solver_iteration_limit_is_counted(test_world):
     spec.option.iterations = 1
     world = dataclasses.replace(test_world, spec=spec, model=spec.compile())
     sim = MujocoSimulator(world, num_worlds=3, torch_threads=None)
-    root = torch.tensor(
-        [[0.0, 0.0, 2.0], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]]
-    )  # world 0 in the air: no contacts
+    root = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 0.757], [0.0, 0.0, 0.757]])  # world 0 in the air: no contacts
     sim.reset(None, root_pos=root, joint_pos=STAND.repeat(3, 1))
     for _ in range(2):
         sim.step()
@@ -165,8 +167,10 @@ def test_backends_are_siblings_over_one_base(test_world):
     guard, heightmap grid and state tables are what each of them runs."""
     assert issubclass(WarpSimulator, SimulatorBase) and issubclass(MujocoSimulator, SimulatorBase)
     assert not issubclass(MujocoSimulator, WarpSimulator) and not issubclass(WarpSimulator, MujocoSimulator)
-    sims = [WarpSimulator(test_world, 2, device="cpu", heightmap_size=4, heightmap_extent=0.8),
-            MujocoSimulator(test_world, 2, heightmap_size=4, heightmap_extent=0.8)]  # fmt: skip
+    sims = [
+        WarpSimulator(test_world, 2, device="cpu", heightmap_size=4, heightmap_extent=0.8),
+        MujocoSimulator(test_world, 2, heightmap_size=4, heightmap_extent=0.8),
+    ]
     for sim in sims:
         np.testing.assert_allclose(sim.heightmap_grid[:4, 0], -0.3)  # cell centres (i + 0.5)·0.2 - 0.4
         np.testing.assert_allclose(sim.heightmap_grid[:4, 1], [-0.3, -0.1, 0.1, 0.3])
@@ -199,10 +203,12 @@ def test_the_c_mujoco_backend_never_loads_warp(test_world):
     import subprocess
     import sys
 
-    code = ("import sys; from chip.sim import WorldConfig, build_world, make_simulator; "
-            "sim = make_simulator(build_world(WorldConfig()), 2, backend='mujoco'); sim.step(); "
-            "assert type(sim).__name__ == 'MujocoSimulator'; "
-            "print(sorted(m for m in sys.modules if m == 'warp' or m.startswith('mujoco_warp')))")  # fmt: skip
+    code = (
+        "import sys; from chip.sim import WorldConfig, build_world, make_simulator; "
+        "sim = make_simulator(build_world(WorldConfig()), 2, backend='mujoco'); sim.step(); "
+        "assert type(sim).__name__ == 'MujocoSimulator'; "
+        "print(sorted(m for m in sys.modules if m == 'warp' or m.startswith('mujoco_warp')))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout

@@ -36,10 +36,19 @@ def rollout() -> dict[str, torch.Tensor]:
     out: dict[str, list[torch.Tensor]] = {}
     for _ in range(STEPS):
         obs, reward, dones, extras = env.step(0.2 * torch.randn(4, 29, generator=gen))
-        rec = {"reward": reward, "dones": dones.float(), "time_outs": extras["time_outs"].float(),
-               "clip_ids": env.clip_ids.float(), **{f"obs/{k}": v for k, v in obs.items()},
-               **{f"reason/{k}": v.float() for k, v in env.last_reasons.items()},
-               **{f"log/{k}": torch.tensor(float(v)) for k, v in extras["log"].items() if k.startswith(("Reward/", "Error/"))}}  # fmt: skip
+        rec = {
+            "reward": reward,
+            "dones": dones.float(),
+            "time_outs": extras["time_outs"].float(),
+            "clip_ids": env.clip_ids.float(),
+            **{f"obs/{k}": v for k, v in obs.items()},
+            **{f"reason/{k}": v.float() for k, v in env.last_reasons.items()},
+            **{
+                f"log/{k}": torch.tensor(float(v))
+                for k, v in extras["log"].items()
+                if k.startswith(("Reward/", "Error/"))
+            },
+        }
         for k, v in rec.items():
             out.setdefault(k, []).append(v.clone())
     return {k: torch.stack(v) for k, v in out.items()}

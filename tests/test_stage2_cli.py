@@ -29,10 +29,25 @@ from chip.utils.config import ConfigError
 
 register_configs()
 EXPERTS = ("locomotion", "trashcan")
-TINY = ["num_envs=4", "max_iterations=2", "device=cpu", "save_interval=1", "distill.num_steps_per_env=4",
-        "distill.minibatch_size=16", "distill.num_learning_epochs=1", "distill.teacher_forcing_iterations=2",
-        "student.encoder_hidden=[32]", "student.decoder_hidden=[32]", "student.n_codes=8", "student.code_dim=8",
-        "prior.d_model=32", "prior.n_layers=1", "prior.n_heads=2", "prior.d_ff=64", "prior.tokenizer_hidden=32"]  # fmt: skip
+TINY = [
+    "num_envs=4",
+    "max_iterations=2",
+    "device=cpu",
+    "save_interval=1",
+    "distill.num_steps_per_env=4",
+    "distill.minibatch_size=16",
+    "distill.num_learning_epochs=1",
+    "distill.teacher_forcing_iterations=2",
+    "student.encoder_hidden=[32]",
+    "student.decoder_hidden=[32]",
+    "student.n_codes=8",
+    "student.code_dim=8",
+    "prior.d_model=32",
+    "prior.n_layers=1",
+    "prior.n_heads=2",
+    "prior.d_ff=64",
+    "prior.tokenizer_hidden=32",
+]
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +61,16 @@ def experts(corpus, tmp_path_factory) -> Path:
     own runner (``make_runner`` + ``ChipRunner.write_checkpoint``, as a training run writes them)."""
     root = tmp_path_factory.mktemp("experts")
     for i, name in enumerate(EXPERTS):
-        overrides = ["stage=1", f"expert={name}", f"corpus={corpus}", "num_envs=2", "device=cpu", f"seed={i}",
-                     "ppo.hidden_dims=[16]", "ppo.minibatch_size=2"]  # fmt: skip
+        overrides = [
+            "stage=1",
+            f"expert={name}",
+            f"corpus={corpus}",
+            "num_envs=2",
+            "device=cpu",
+            f"seed={i}",
+            "ppo.hidden_dims=[16]",
+            "ppo.minibatch_size=2",
+        ]
         with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
             cfg = compose(config_name="train", overrides=overrides)
         runner = make_runner(cfg, "cpu", None, None)
@@ -58,8 +81,15 @@ def experts(corpus, tmp_path_factory) -> Path:
 
 def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, experts, tmp_path):
     run_dir = tmp_path / "run"
-    out = cli("train.py", "stage=2", f"experts={experts}", f"corpus={corpus}", f"run_dir={run_dir}", *TINY,
-              "heldout_fraction=0.5")  # fmt: skip
+    out = cli(
+        "train.py",
+        "stage=2",
+        f"experts={experts}",
+        f"corpus={corpus}",
+        f"run_dir={run_dir}",
+        *TINY,
+        "heldout_fraction=0.5",
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     held = sorted(n for n in MotionLibrary(corpus, progress=False).clip_names if is_heldout(n, 0.5))
     assert held, "the synthetic corpus should hold some clips out at 0.5"
@@ -75,8 +105,17 @@ def test_distillation_iteration_writes_checkpoint_that_eval_loads(corpus, expert
     check_policies_load(run_dir / "model_1.pt", corpus)
 
     report_path = tmp_path / "eval.json"
-    out = cli("eval.py", "stage=2", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu", "num_envs=4",
-              "horizon_s=1.0", "accuracy_steps=3", "prior_horizon_s=1.0", f"output={report_path}")  # fmt: skip
+    out = cli(
+        "eval.py",
+        "stage=2",
+        f"checkpoint={run_dir / 'model_1.pt'}",
+        "device=cpu",
+        "num_envs=4",
+        "horizon_s=1.0",
+        "accuracy_steps=3",
+        "prior_horizon_s=1.0",
+        f"output={report_path}",
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(report_path.read_text())
     assert report["kind"] == "chip.eval.stage2"  # what lets a later eval replace this report (and nothing else)
@@ -111,17 +150,24 @@ def test_goal_distance_by_goal_kind():
     body = torch.zeros(3, 30, 3)
     body[:, 0] = torch.tensor([[1.0, 2.0, 0.8], [0.0, 0.0, 0.8], [5.0, 5.0, 0.8]])
     objects = torch.tensor([[[9.0, 9.0, 9.0]], [[1.0, 0.0, 0.5]], [[0.0, 0.0, 0.0]]])  # (N, M=1, 3)
-    env = SimpleNamespace(sim=SimpleNamespace(body_pos_w=body, object_pos_w=objects), num_objects=1,
-                          command=SimpleNamespace(to_obs_slots=lambda x: x))  # fmt: skip
-    ctx = SimpleNamespace(env=env, goal_kind=torch.tensor([GOAL_HUMAN, GOAL_OBJECT, GOAL_NONE]),
-                          goal_target=torch.tensor([[4.0, 6.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]]))  # fmt: skip
+    env = SimpleNamespace(
+        sim=SimpleNamespace(body_pos_w=body, object_pos_w=objects),
+        num_objects=1,
+        command=SimpleNamespace(to_obs_slots=lambda x: x),
+    )
+    ctx = SimpleNamespace(
+        env=env,
+        goal_kind=torch.tensor([GOAL_HUMAN, GOAL_OBJECT, GOAL_NONE]),
+        goal_target=torch.tensor([[4.0, 6.0, 0.0], [1.0, 2.0, 2.0], [0.0, 0.0, 0.0]]),
+    )
     d = ClipContext.goal_distance(ctx)
     assert torch.allclose(d[:2], torch.tensor([5.0, 2.5])) and torch.isnan(d[2])  # 3-4-5 planar; |(0,2,1.5)|
 
 
 def test_missing_expert_is_a_clear_error(corpus, experts, tmp_path):
-    cfg = compose_stage2(f"experts={experts}", f"corpus={corpus}", "teachers=[locomotion,woodchair]",
-                         f"run_dir={tmp_path / 'r'}", *TINY)  # fmt: skip
+    cfg = compose_stage2(
+        f"experts={experts}", f"corpus={corpus}", "teachers=[locomotion,woodchair]", f"run_dir={tmp_path / 'r'}", *TINY
+    )
     with pytest.raises(FileNotFoundError, match=r"woodchair/policy\.pt"):
         run(cfg, "train")
     out = cli("train.py", "stage=2", f"experts={tmp_path / 'empty'}", f"corpus={corpus}", *TINY, full_error=False)
@@ -170,8 +216,17 @@ def test_sigterm_saves_the_last_finished_iteration(corpus, experts, tmp_path):
     import signal
 
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=2", f"experts={experts}",
-           f"corpus={corpus}", f"run_dir={run_dir}", *TINY, "max_iterations=100000", "save_interval=100000"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(REPO_ROOT / "scripts" / "train.py"),
+        "stage=2",
+        f"experts={experts}",
+        f"corpus={corpus}",
+        f"run_dir={run_dir}",
+        *TINY,
+        "max_iterations=100000",
+        "save_interval=100000",
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
     buf = ""
@@ -202,8 +257,13 @@ def check_policies_load(path: Path, corpus: Path) -> None:
     student = StudentPolicy.from_checkpoint(path)
     prior = SkillTokenPolicy.from_checkpoint(path, temperature=0.0)
     assert list(student.obs_groups) == list(ACTOR_GROUPS)  # the env's actor groups, in its order
-    env = TrackingEnv(TrackingEnvConfig(), MotionLibrary(corpus, progress=False), num_envs=2,
-                      context=(prior.schema, prior.bps, 2.0), history=prior.history)  # fmt: skip
+    env = TrackingEnv(
+        TrackingEnvConfig(),
+        MotionLibrary(corpus, progress=False),
+        num_envs=2,
+        context=(prior.schema, prior.bps, 2.0),
+        history=prior.history,
+    )
     obs = env.get_observations()
     action = student.act(obs)
     assert action.shape == (2, env.num_actions) and torch.isfinite(action).all()
@@ -219,8 +279,10 @@ def test_student_vs_teacher_ratios_by_hand():
     from chip.eval.distillation import student_vs_teacher
 
     row = lambda s, m: {"success_rate": s, "mpjpe_m": m}  # noqa: E731
-    tracking = {"teacher": {"all": row(0.8, 0.05), "trashcan": row(0.0, 0.04), "box": row(1.0, 0.04)},
-                "student": {"all": row(0.72, 0.06), "trashcan": row(0.5, 0.04), "box": row(0.95, 0.05)}}  # fmt: skip
+    tracking = {
+        "teacher": {"all": row(0.8, 0.05), "trashcan": row(0.0, 0.04), "box": row(1.0, 0.04)},
+        "student": {"all": row(0.72, 0.06), "trashcan": row(0.5, 0.04), "box": row(0.95, 0.05)},
+    }
     r = student_vs_teacher(tracking)
     assert r["all"] == {"success_ratio": pytest.approx(0.9), "mpjpe_ratio": pytest.approx(1.2), "meets_goal": True}
     assert r["trashcan"]["success_ratio"] is None and not r["trashcan"]["meets_goal"]  # teacher never succeeds

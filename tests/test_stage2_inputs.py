@@ -26,8 +26,14 @@ def env(tmp_path_factory):
     corpus = write_synthetic_corpus(tmp_path_factory.mktemp("inputs") / "corpus", ("locomotion", "trashcan"), 1, 1.0)
     lib = MotionLibrary(corpus, progress=False)
     schema = dataclasses.replace(context_schema(lib), bps=(64,))  # a small basis: fast on 2 cores
-    return TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), lib, num_envs=2, device="cpu",
-                       context=(schema, BPS(n_points=64, seed=0), 1.0), history=H)  # fmt: skip
+    return TrackingEnv(
+        TrackingEnvConfig(sim_backend="mujoco"),
+        lib,
+        num_envs=2,
+        device="cpu",
+        context=(schema, BPS(n_points=64, seed=0), 1.0),
+        history=H,
+    )
 
 
 def test_context_group_is_the_clip_context_and_history_the_last_frames(env):
@@ -59,8 +65,10 @@ def test_context_group_is_the_clip_context_and_history_the_last_frames(env):
 
 
 def test_a_context_without_history_or_with_another_bps_size_is_refused(env):
-    schema, make = env.command.context.schema, lambda **kw: TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"),
-                                                                         env.lib, num_envs=1, **kw)  # fmt: skip
+    schema, make = (
+        env.command.context.schema,
+        lambda **kw: TrackingEnv(TrackingEnvConfig(sim_backend="mujoco"), env.lib, num_envs=1, **kw),
+    )
     with pytest.raises(ValueError, match="history >= 1"):
         make(context=(schema, BPS(n_points=64), 1.0), history=0)
     with pytest.raises(ValueError, match=r"bps token is \(64,\) but the BPS basis has 8 points"):
@@ -73,7 +81,11 @@ def test_checkpoint_layout_other_groups_or_sizes_are_refused(env):
     now = env.obs_schema
     old = {g: v for g, v in now.items() if g not in ("proprio_history", "context")}  # without the prior's groups
     check_obs_layout(now, now, "model_3.pt", "hint")
-    for bad in ({**now, "proprio": {"size": 95}}, {**now, "context": {"size": 7}},
-                {g: v for g, v in now.items() if g != "context"}, old):  # fmt: skip
+    for bad in (
+        {**now, "proprio": {"size": 95}},
+        {**now, "context": {"size": 7}},
+        {g: v for g, v in now.items() if g != "context"},
+        old,
+    ):
         with pytest.raises(CheckpointError, match=r"model_3\.pt: observation groups .* hint"):
             check_obs_layout(bad, now, "model_3.pt", "hint")

@@ -13,9 +13,7 @@ SCHEMA = ContextSchema()
 
 
 def tiny_prior(**kw) -> InteractionPrior:
-    cfg = dict(
-        prop_dim=12, history=5, n_codes=32, d_model=32, n_layers=2, n_heads=4, d_ff=64, tokenizer_hidden=32
-    )
+    cfg = dict(prop_dim=12, history=5, n_codes=32, d_model=32, n_layers=2, n_heads=4, d_ff=64, tokenizer_hidden=32)
     return InteractionPrior(PriorConfig(**{**cfg, **kw}), SCHEMA)
 
 
@@ -51,9 +49,7 @@ def test_perplexity_and_codes_used():
 
 def test_straight_through_gradient_reaches_encoder():
     torch.manual_seed(0)
-    cfg = StudentConfig(
-        obs_dim=10, prop_dim=6, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(16, 4)
-    )
+    cfg = StudentConfig(obs_dim=10, prop_dim=6, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(16, 4))
     student = VQStudent(cfg).train()
     obs, prop = torch.randn(64, 10), torch.randn(64, 6)
     student(obs, prop)  # the first training batch initialises the codebook
@@ -139,21 +135,14 @@ def test_absent_tokens_are_masked_in_attention():
     def hook(_module, args, kwargs):
         seen.append(kwargs["key_padding_mask"].clone())
 
-    handles = [
-        layer.self_attn.register_forward_pre_hook(hook, with_kwargs=True)
-        for layer in prior.transformer.layers
-    ]
+    handles = [layer.self_attn.register_forward_pre_hook(hook, with_kwargs=True) for layer in prior.transformer.layers]
     g = torch.Generator().manual_seed(0)
     avail = torch.tensor([[1, 0, 1, 0, 1, 1], [0, 0, 0, 0, 0, 0]], dtype=torch.bool)
     prior(torch.randn(2, 5, 12, generator=g), random_context(2, g), avail)
     for h in handles:
         h.remove()
-    want = torch.cat(
-        (torch.zeros(2, 1 + 5, dtype=torch.bool), ~avail), 1
-    )  # readout + 5 frames always attended
-    assert len(seen) == 2 and all(
-        torch.equal(m.bool() if m.dtype == torch.bool else m != 0, want) for m in seen
-    )
+    want = torch.cat((torch.zeros(2, 1 + 5, dtype=torch.bool), ~avail), 1)  # readout + 5 frames always attended
+    assert len(seen) == 2 and all(torch.equal(m.bool() if m.dtype == torch.bool else m != 0, want) for m in seen)
 
 
 def test_modality_dropout_rate_and_support():
@@ -216,16 +205,12 @@ def test_vq_reconstruction_loss_falls_tenfold_on_a_fixed_batch():
     g = torch.Generator().manual_seed(0)
     b, obs_dim, prop_dim = 128, 48, 16
     obs = torch.randn(b, obs_dim, generator=g)
-    obs[:, :prop_dim] = torch.randn(4, prop_dim, generator=g).repeat(
-        b // 4, 1
-    )  # 4 robot states, 32 refs each:
+    obs[:, :prop_dim] = torch.randn(4, prop_dim, generator=g).repeat(b // 4, 1)  # 4 robot states, 32 refs each:
     prop = obs[:, :prop_dim]  # s^prop alone cannot tell the samples apart, the skill code has to
     teacher = torch.nn.Sequential(torch.nn.Linear(obs_dim, 64), torch.nn.ELU(), torch.nn.Linear(64, 29))
     with torch.no_grad():  # a random teacher: tanh actions of the whole observation
         action = torch.tanh(2.0 * teacher(obs))
-    cfg = StudentConfig(
-        obs_dim, prop_dim, encoder_hidden=(128, 128), decoder_hidden=(128, 128), vq=VQConfig(128, 16)
-    )
+    cfg = StudentConfig(obs_dim, prop_dim, encoder_hidden=(128, 128), decoder_hidden=(128, 128), vq=VQConfig(128, 16))
     student = VQStudent(cfg).train()
     opt = torch.optim.AdamW(student.parameters(), lr=2e-3)
     first = None
@@ -243,9 +228,7 @@ def test_vq_reconstruction_loss_falls_tenfold_on_a_fixed_batch():
 
 
 def test_student_and_prior_round_trip_through_state_dict():
-    cfg = StudentConfig(
-        obs_dim=10, prop_dim=6, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(16, 4)
-    )
+    cfg = StudentConfig(obs_dim=10, prop_dim=6, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(16, 4))
     a = VQStudent(cfg).train()
     a.loss(torch.randn(32, 10), torch.randn(32, 6), torch.randn(32, 29))
     b = VQStudent(StudentConfig.from_dict(cfg.to_dict()))

@@ -43,15 +43,38 @@ P, H, A = 4, 3, 3  # s^prop width, history frames, action width
 
 
 def student(n_codes: int = 4, beta: float = 0.4, norm: bool = False, hidden: int = 8) -> VQStudent:
-    return VQStudent(StudentConfig(obs_dim=6, prop_dim=P, action_dim=A, encoder_hidden=(hidden,),
-                                   decoder_hidden=(hidden,), n_codes=n_codes, code_dim=2, beta=beta, dead_threshold=0.0,
-                                   obs_normalization=norm))  # fmt: skip
+    return VQStudent(
+        StudentConfig(
+            obs_dim=6,
+            prop_dim=P,
+            action_dim=A,
+            encoder_hidden=(hidden,),
+            decoder_hidden=(hidden,),
+            n_codes=n_codes,
+            code_dim=2,
+            beta=beta,
+            dead_threshold=0.0,
+            obs_normalization=norm,
+        )
+    )
 
 
 def prior(p_mask: float = 0.0, norm: bool = False, n_codes: int = 4) -> InteractionPrior:
-    return InteractionPrior(PriorConfig(prop_dim=P, history=H, n_codes=n_codes, d_model=8, n_layers=1, n_heads=2,
-                                        d_ff=16, tokenizer_hidden=8, p_mask=p_mask, obs_normalization=norm),
-                            SCHEMA)  # fmt: skip
+    return InteractionPrior(
+        PriorConfig(
+            prop_dim=P,
+            history=H,
+            n_codes=n_codes,
+            d_model=8,
+            n_layers=1,
+            n_heads=2,
+            d_ff=16,
+            tokenizer_hidden=8,
+            p_mask=p_mask,
+            obs_normalization=norm,
+        ),
+        SCHEMA,
+    )
 
 
 def filled_buffer(t: int, n: int, seed: int = 0) -> DistillationBuffer:
@@ -61,8 +84,14 @@ def filled_buffer(t: int, n: int, seed: int = 0) -> DistillationBuffer:
     for _ in range(t):
         ctx = {m: torch.randn(n, *SCHEMA.shape(m), generator=g) for m in SCHEMA.names}
         avail = torch.rand(n, len(SCHEMA.names), generator=g) < 0.6
-        buf.add(torch.randn(n, 6, generator=g), torch.randn(n, H, P, generator=g), ctx, avail,
-                torch.randn(n, A, generator=g), torch.zeros(n, dtype=torch.long))  # fmt: skip
+        buf.add(
+            torch.randn(n, 6, generator=g),
+            torch.randn(n, H, P, generator=g),
+            ctx,
+            avail,
+            torch.randn(n, A, generator=g),
+            torch.zeros(n, dtype=torch.long),
+        )
     return buf
 
 
@@ -80,8 +109,13 @@ def test_one_update_is_the_hand_computed_gradient_of_the_distillation_loss():
     data = {k: getattr(buf, k).flatten(0, 1).clone() for k in ("obs", "prop_hist", "avail", "teacher_action")}
     ctx = {k: v.flatten(0, 1).clone() for k, v in buf.context.items()}
     ref_s, ref_p = copy.deepcopy(s), copy.deepcopy(p)
-    alg = Distillation(s, p, DistillationConfig(minibatch_size=10, num_learning_epochs=1, max_grad_norm=1e9,
-                                                prior_weight=0.7, learning_rate=1e-3))  # fmt: skip
+    alg = Distillation(
+        s,
+        p,
+        DistillationConfig(
+            minibatch_size=10, num_learning_epochs=1, max_grad_norm=1e9, prior_weight=0.7, learning_rate=1e-3
+        ),
+    )
     stats = alg.update(buf)
 
     z = ref_s.encoder(data["obs"])
@@ -120,9 +154,16 @@ class CurrentFrameEnv:
         s_t = self.hist[:, -1]
         ctx = {m: torch.zeros(self.n, *SCHEMA.shape(m)) for m in SCHEMA.names}
         avail = torch.zeros(self.n, len(SCHEMA.names), dtype=torch.bool)
-        return TensorDict({"proprio": s_t.clone(), "reference": torch.zeros(self.n, 1), "object": torch.zeros(self.n, 1),
-                           "proprio_history": self.hist.flatten(1).clone(), "context": pack_context(ctx, avail, SCHEMA)},
-                          batch_size=[self.n])  # fmt: skip
+        return TensorDict(
+            {
+                "proprio": s_t.clone(),
+                "reference": torch.zeros(self.n, 1),
+                "object": torch.zeros(self.n, 1),
+                "proprio_history": self.hist.flatten(1).clone(),
+                "context": pack_context(ctx, avail, SCHEMA),
+            },
+            batch_size=[self.n],
+        )
 
     def step(self, action):
         self.executed = action.clone()
@@ -143,12 +184,18 @@ def test_the_current_proprio_frame_decides_the_students_action():
     torch.manual_seed(0)
     s, p = student(n_codes=2, norm=True, hidden=32), prior(n_codes=2)
     o_dim = 6  # o^E = proprio (4) | reference (1) | object (1)
-    alg = Distillation(s, p, DistillationConfig(minibatch_size=256, num_learning_epochs=1, learning_rate=5e-3,
-                                                teacher_forcing_iterations=10))  # fmt: skip
+    alg = Distillation(
+        s,
+        p,
+        DistillationConfig(
+            minibatch_size=256, num_learning_epochs=1, learning_rate=5e-3, teacher_forcing_iterations=10
+        ),
+    )
     mixture = SimpleNamespace(expert_index=lambda c: torch.zeros_like(c), act=lambda obs, idx: obs["proprio"] @ W)
     env = CurrentFrameEnv(64, seed=1)
-    buf = DistillationBuffer(4, 64, o_dim, H, P, {m: SCHEMA.shape(m) for m in SCHEMA.names}, len(SCHEMA.names), A,
-                             "cpu")  # fmt: skip
+    buf = DistillationBuffer(
+        4, 64, o_dim, H, P, {m: SCHEMA.shape(m) for m in SCHEMA.names}, len(SCHEMA.names), A, "cpu"
+    )
     obs = env.observations()
     for it in range(100):
         for _ in range(4):
@@ -157,8 +204,9 @@ def test_the_current_proprio_frame_decides_the_students_action():
     test = CurrentFrameEnv(512, seed=2)
     obs = test.observations()
     shapes = {m: SCHEMA.shape(m) for m in SCHEMA.names}
-    collect_step(test, mixture, alg, DistillationBuffer(1, 512, o_dim, H, P, shapes, len(SCHEMA.names), A, "cpu"), obs,
-                 10**6)  # β = 0: the env executes the student's action
+    collect_step(
+        test, mixture, alg, DistillationBuffer(1, 512, o_dim, H, P, shapes, len(SCHEMA.names), A, "cpu"), obs, 10**6
+    )  # β = 0: the env executes the student's action
     acted, want = test.executed, obs["proprio"] @ W
     rel = float((acted - want).square().sum(-1).mean() / want.square().sum(-1).mean())
     assert rel < 0.1, f"relative error {rel:.3f}: the student does not act on the current frame"

@@ -20,23 +20,48 @@ from chip.stages.stage3 import CHECKPOINT_KIND
 from chip.utils.checkpoint import load_checkpoint
 
 ROOMS = "env.scenes=[room_000,room_001]"
-TINY = ["num_envs=4", "max_iterations=2", "device=cpu", ROOMS, "env.pool_points=256", "env.text=false",
-        "ppo.num_steps_per_env=4", "ppo.minibatch_size=8", "critic.d_model=16", "critic.n_heads=2", "critic.d_ff=32",
-        "critic.head=[16]"]  # fmt: skip
+TINY = [
+    "num_envs=4",
+    "max_iterations=2",
+    "device=cpu",
+    ROOMS,
+    "env.pool_points=256",
+    "env.text=false",
+    "ppo.num_steps_per_env=4",
+    "ppo.minibatch_size=8",
+    "critic.d_model=16",
+    "critic.n_heads=2",
+    "critic.d_ff=32",
+    "critic.head=[16]",
+]
 
 
 def tiny_stage2_checkpoint(directory: Path) -> Path:
     """A Stage-II checkpoint of a random tiny student (K = 8) and prior (s^prop = 96, H = 2) in ``directory``."""
     torch.manual_seed(0)
     schema = ContextSchema()
-    student = VQStudent(StudentConfig(obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,),
-                                      vq=VQConfig(n_codes=8, dim=4)))  # fmt: skip
-    prior = InteractionPrior(PriorConfig(prop_dim=96, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2,
-                                         d_ff=32, tokenizer_hidden=16), schema)  # fmt: skip
+    student = VQStudent(
+        StudentConfig(
+            obs_dim=20, prop_dim=96, encoder_hidden=(16,), decoder_hidden=(16,), vq=VQConfig(n_codes=8, dim=4)
+        )
+    )
+    prior = InteractionPrior(
+        PriorConfig(prop_dim=96, history=2, n_codes=8, d_model=16, n_layers=1, n_heads=2, d_ff=32, tokenizer_hidden=16),
+        schema,
+    )
     directory.mkdir(parents=True, exist_ok=True)
-    return save_stage2(directory / "model_0.pt", student, prior, BPS(), schema,
-                       {"proprio": {"terms": ["proprio"], "size": 96}}, ["locomotion"], {"corpus": "none"}, 0,
-                       **all_trained(schema))  # fmt: skip
+    return save_stage2(
+        directory / "model_0.pt",
+        student,
+        prior,
+        BPS(),
+        schema,
+        {"proprio": {"terms": ["proprio"], "size": 96}},
+        ["locomotion"],
+        {"corpus": "none"},
+        0,
+        **all_trained(schema),
+    )
 
 
 def all_trained(schema: ContextSchema) -> dict:
@@ -53,23 +78,37 @@ def stage2_checkpoint(tmp_path_factory) -> Path:
 
 def test_train_navigation_then_eval_compositional(stage2_checkpoint, tmp_path):
     run_dir = tmp_path / "run"
-    out = cli("train.py", "stage=3", "task=navigation", f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}",
-              *TINY)  # fmt: skip
+    out = cli(
+        "train.py", "stage=3", "task=navigation", f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}", *TINY
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)  # weights_only
     s2 = load_checkpoint(stage2_checkpoint, "chip.stage2")
     assert ckpt["task"] == "navigation" and ckpt["iteration"] == 1
     assert ckpt["obs_schema"]["proprio"]["size"] == 96 and ckpt["prompts"] is None
-    moved = [k for k, v in ckpt["policy_state_dict"].items() if torch.is_tensor(v)
-             and not torch.equal(v, s2["prior_state_dict"][k])]  # fmt: skip
+    moved = [
+        k
+        for k, v in ckpt["policy_state_dict"].items()
+        if torch.is_tensor(v) and not torch.equal(v, s2["prior_state_dict"][k])
+    ]
     assert moved, "π_φ did not change"
-    assert all(torch.equal(v, s2["prior_state_dict"][k]) for k, v in ckpt["prior_state_dict"].items()
-               if torch.is_tensor(v))  # the frozen reference  # fmt: skip
+    assert all(
+        torch.equal(v, s2["prior_state_dict"][k]) for k, v in ckpt["prior_state_dict"].items() if torch.is_tensor(v)
+    )  # the frozen reference
     assert list(run_dir.glob("events.out.tfevents*")), "no TensorBoard log"
 
     report_path = tmp_path / "eval.json"
-    out = cli("eval.py", "stage=3", "task=compositional", f"checkpoint={run_dir / 'model_1.pt'}", "device=cpu",
-              "num_envs=4", "num_episodes=4", "scenes=[room_000,room_001]", f"output={report_path}")  # fmt: skip
+    out = cli(
+        "eval.py",
+        "stage=3",
+        "task=compositional",
+        f"checkpoint={run_dir / 'model_1.pt'}",
+        "device=cpu",
+        "num_envs=4",
+        "num_episodes=4",
+        "scenes=[room_000,room_001]",
+        f"output={report_path}",
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads(report_path.read_text())
     s = report["summary"]
@@ -90,10 +129,20 @@ def test_pretrained_prior_only_and_clear_errors(stage2_checkpoint, tmp_path):
 
     register_stage3_configs()
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="eval_stage3", overrides=["stage=3", "task=relocation",
-                      f"prior_checkpoint={stage2_checkpoint}",
-                      "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false",
-                      f"output={tmp_path / 'prior.json'}"])  # fmt: skip
+        cfg = compose(
+            config_name="eval_stage3",
+            overrides=[
+                "stage=3",
+                "task=relocation",
+                f"prior_checkpoint={stage2_checkpoint}",
+                "device=cpu",
+                "num_envs=2",
+                "num_episodes=2",
+                "scenes=[room_001]",
+                "text=false",
+                f"output={tmp_path / 'prior.json'}",
+            ],
+        )
         report = run(cfg, "eval")
         assert report["label"] == "Pretrained prior only" and report["summary"]["episodes"] == 2
         assert report["episode_length_s"] == 15.0
@@ -115,9 +164,17 @@ def test_sigterm_saves_the_last_finished_iteration_and_resume_continues(stage2_c
     from chip import REPO_ROOT
 
     run_dir = tmp_path / "run"
-    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "train.py"), "stage=3", "task=navigation",
-           f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}", *TINY, "max_iterations=100000",
-           "save_interval=100000"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        str(REPO_ROOT / "scripts" / "train.py"),
+        "stage=3",
+        "task=navigation",
+        f"prior_checkpoint={stage2_checkpoint}",
+        f"run_dir={run_dir}",
+        *TINY,
+        "max_iterations=100000",
+        "save_interval=100000",
+    ]
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "HYDRA_FULL_ERROR": "1"}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=REPO_ROOT)
     buf = ""
@@ -193,32 +250,52 @@ def test_runs_and_reports_never_replace_what_they_did_not_write(stage2_checkpoin
     base = ["stage=3", "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]", "text=false"]
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         with pytest.raises(OutputExists, match="already holds a run"):
-            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
-                                                                f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
+            run(
+                compose(
+                    config_name="train_stage3",
+                    overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}", *TINY],
+                ),
+                "train",
+            )
         assert sorted(p.name for p in run_dir.iterdir()) == ["config.yaml"]  # nothing written into it
         victim = shutil.copy(stage2_checkpoint, tmp_path / "victim.pt")
         before = Path(victim).read_bytes()
         with pytest.raises(OutputExists, match="refusing to replace it"):
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
-                                                               f"output={victim}"]), "eval")  # fmt: skip
+            run(
+                compose(
+                    config_name="eval_stage3",
+                    overrides=[*base, f"prior_checkpoint={stage2_checkpoint}", f"output={victim}"],
+                ),
+                "eval",
+            )
         assert Path(victim).read_bytes() == before
         md = tmp_path / "table.md"
         for _ in range(2):  # the second run replaces the files the first one wrote
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
-                                                               f"output={md}"]),
-                "eval")  # fmt: skip
+            run(
+                compose(
+                    config_name="eval_stage3",
+                    overrides=[*base, f"prior_checkpoint={stage2_checkpoint}", f"output={md}"],
+                ),
+                "eval",
+            )
             assert json.loads(md.with_suffix(".json").read_text())["kind"] == REPORT_KIND
             assert md.read_text().startswith(MD_MARKER) and "| Method | Compositional:" in md.read_text()
         notes = tmp_path / "notes.md"
         notes.write_text("# my notes\n")
         with pytest.raises(OutputExists, match="not a table this command wrote"):
-            run(compose(config_name="eval_stage3", overrides=[*base, f"prior_checkpoint={stage2_checkpoint}",
-                                                               f"output={notes.with_suffix('.json')}"]), "eval")  # fmt: skip
+            run(
+                compose(
+                    config_name="eval_stage3",
+                    overrides=[*base, f"prior_checkpoint={stage2_checkpoint}", f"output={notes.with_suffix('.json')}"],
+                ),
+                "eval",
+            )
         assert notes.read_text() == "# my notes\n"
 
 
-def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(stage2_checkpoint, tmp_path,
-                                                                               monkeypatch):  # fmt: skip
+def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(
+    stage2_checkpoint, tmp_path, monkeypatch
+):
     """Two fresh Stage-III runs into one run_dir: the one that takes the lock second re-checks under it."""
     from hydra import compose, initialize_config_dir
 
@@ -241,8 +318,13 @@ def test_a_stage3_run_landing_between_the_check_and_the_lock_is_not_overwritten(
     monkeypatch.setattr(stage3, "refuse_existing_run", racing_check)
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         with pytest.raises(OutputExists, match="already holds a run"):
-            run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
-                                                                f"run_dir={run_dir}", *TINY]), "train")  # fmt: skip
+            run(
+                compose(
+                    config_name="train_stage3",
+                    overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}", f"run_dir={run_dir}", *TINY],
+                ),
+                "train",
+            )
     assert (run_dir / "model_0.pt").read_bytes() == b"the other run's checkpoint" and len(calls) == 2
 
 
@@ -262,8 +344,19 @@ def test_eval_task_cfg_is_defaults_then_the_checkpoint_then_the_command_line(sta
     base = ["stage=3", "task=navigation", "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_000]"]
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
         train = [o for o in TINY if not o.startswith("max_iterations")] + ["max_iterations=1"]
-        run(compose(config_name="train_stage3", overrides=["stage=3", f"prior_checkpoint={stage2_checkpoint}",
-                    f"run_dir={run_dir}", "task_cfg.episode_length_s=0.2", *train]), "train")  # fmt: skip
+        run(
+            compose(
+                config_name="train_stage3",
+                overrides=[
+                    "stage=3",
+                    f"prior_checkpoint={stage2_checkpoint}",
+                    f"run_dir={run_dir}",
+                    "task_cfg.episode_length_s=0.2",
+                    *train,
+                ],
+            ),
+            "train",
+        )
         ckpt = run_dir / "model_0.pt"
         lengths = []
         for extra in ([], ["task_cfg.episode_length_s=0.1"]):

@@ -21,10 +21,23 @@ N, H, P, K = 4, 3, 5, 6
 
 def tiny(seed: int = 0) -> SkillTokenPolicy:
     torch.manual_seed(seed)
-    student = VQStudent(StudentConfig(obs_dim=7, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,),
-                                      vq=VQConfig(n_codes=K, dim=3)))  # fmt: skip
-    head = InteractionPrior(PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32,
-                                        tokenizer_hidden=16, obs_normalization=False), SCHEMA)  # fmt: skip
+    student = VQStudent(
+        StudentConfig(obs_dim=7, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,), vq=VQConfig(n_codes=K, dim=3))
+    )
+    head = InteractionPrior(
+        PriorConfig(
+            prop_dim=P,
+            history=H,
+            n_codes=K,
+            d_model=16,
+            n_layers=1,
+            n_heads=2,
+            d_ff=32,
+            tokenizer_hidden=16,
+            obs_normalization=False,
+        ),
+        SCHEMA,
+    )
     return SkillTokenPolicy(head, student, SCHEMA, BPS())
 
 
@@ -105,18 +118,37 @@ def test_from_checkpoint_loads_the_prior_of_stage2_and_pi_phi_of_stage3(tmp_path
     from chip.utils.checkpoint import CheckpointError, load_checkpoint
 
     policy = tiny()
-    p2 = save_stage2(tmp_path / "s2.pt", policy.student, policy.head, BPS(), SCHEMA,
-                     {"proprio": {"terms": ["proprio"], "size": P}}, ["locomotion"], {"corpus": "none"}, 0,
-                     trained_modalities=dict.fromkeys(SCHEMA.names, 1), trained_objects={})  # fmt: skip
+    p2 = save_stage2(
+        tmp_path / "s2.pt",
+        policy.student,
+        policy.head,
+        BPS(),
+        SCHEMA,
+        {"proprio": {"terms": ["proprio"], "size": P}},
+        ["locomotion"],
+        {"corpus": "none"},
+        0,
+        trained_modalities=dict.fromkeys(SCHEMA.names, 1),
+        trained_objects={},
+    )
     from_s2 = SkillTokenPolicy.from_checkpoint(p2)
     ctx, avail = random_context()
     hist = torch.randn(N, H, P)
     torch.testing.assert_close(from_s2.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
     critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
-    alg = PostTraining(policy.head, critic, PostTrainingConfig(), SkillTokenPolicy(tiny(seed=9).head, policy.student,
-                                                                                   SCHEMA))  # fmt: skip
-    p3 = save_stage3(tmp_path / "s3.pt", alg, load_checkpoint(p2, "chip.stage2"), {}, "navigation", None,
-                     {"prior_checkpoint": str(p2)}, 0)  # fmt: skip
+    alg = PostTraining(
+        policy.head, critic, PostTrainingConfig(), SkillTokenPolicy(tiny(seed=9).head, policy.student, SCHEMA)
+    )
+    p3 = save_stage3(
+        tmp_path / "s3.pt",
+        alg,
+        load_checkpoint(p2, "chip.stage2"),
+        {},
+        "navigation",
+        None,
+        {"prior_checkpoint": str(p2)},
+        0,
+    )
     from_s3 = SkillTokenPolicy.from_checkpoint(p3)
     torch.testing.assert_close(from_s3.head(hist, ctx, avail, drop=False), alg.token_head(hist, ctx, avail, drop=False))
     assert not torch.allclose(from_s3.head(hist, ctx, avail, drop=False), policy.head(hist, ctx, avail, drop=False))
@@ -132,12 +164,19 @@ def test_post_training_act_stores_the_token_it_decodes():
 
     policy = tiny()
     critic = TaskCritic({"privileged": 2}, TaskCriticConfig(d_model=8, n_layers=1, n_heads=2, d_ff=16, head=[8]))
-    alg = PostTraining(policy.head, critic, PostTrainingConfig(num_steps_per_env=1), SkillTokenPolicy(
-        InteractionPrior(policy.head.cfg, SCHEMA).eval(), policy.student, SCHEMA))  # fmt: skip
+    alg = PostTraining(
+        policy.head,
+        critic,
+        PostTrainingConfig(num_steps_per_env=1),
+        SkillTokenPolicy(InteractionPrior(policy.head.cfg, SCHEMA).eval(), policy.student, SCHEMA),
+    )
     ctx, avail = random_context()
     hist = torch.randn(N, H, P)
-    obs = {"proprio_history": hist.flatten(1), "context": pack_context(ctx, avail, SCHEMA),
-           "privileged": torch.zeros(N, 2)}  # fmt: skip
+    obs = {
+        "proprio_history": hist.flatten(1),
+        "context": pack_context(ctx, avail, SCHEMA),
+        "privileged": torch.zeros(N, 2),
+    }
     actions = alg.act(obs, torch.Generator().manual_seed(0))
     alg.process_env_step(torch.zeros(N), torch.zeros(N, dtype=torch.bool), torch.zeros(N, dtype=torch.bool))
     tokens = alg.storage.tokens[0]
@@ -156,8 +195,15 @@ def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch
     from chip.envs.tasks.config import TaskEnvConfig
     from chip.envs.tasks.env import make_task_env
 
-    env = make_task_env("compositional", TaskEnvConfig(scenes=["room_000"], pool_points=256), 2, "cpu", 0,
-                        context=(SCHEMA, BPS(), None), history=2)  # fmt: skip
+    env = make_task_env(
+        "compositional",
+        TaskEnvConfig(scenes=["room_000"], pool_points=256),
+        2,
+        "cpu",
+        0,
+        context=(SCHEMA, BPS(), None),
+        history=2,
+    )
     # the s^prop history group: the core's history_length of the common proprio term, the current frame last
     assert env.obs_schema["proprio_history"] == {"terms": ["proprio"], "size": 2 * env.obs_schema["proprio"]["size"]}
     first = env.get_observations()
@@ -190,8 +236,12 @@ def test_one_goal_tensor_per_refresh_feeds_the_critic_and_the_policy(monkeypatch
     env.heightmap(), env.heightmap()  # outside a refresh: cast afresh on each call
     assert calls["heightmap"] == 4
     sim = env.sim
-    want = torch.stack((goal_module.human_goal(sim.root_pos, sim.root_quat, cmd.nav_goal_xy())[0],
-                        goal_module.object_goal(sim.root_pos, sim.root_quat, cmd.target)[1]))  # fmt: skip
+    want = torch.stack(
+        (
+            goal_module.human_goal(sim.root_pos, sim.root_quat, cmd.nav_goal_xy())[0],
+            goal_module.object_goal(sim.root_pos, sim.root_quat, cmd.target)[1],
+        )
+    )
     torch.testing.assert_close(obs["goal"], want)
     ctx, avail = unpack_context(obs["context"], SCHEMA)
     torch.testing.assert_close(ctx["human_goal"] + ctx["object_goal"], obs["goal"])

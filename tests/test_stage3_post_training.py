@@ -24,8 +24,17 @@ B, H, P, K = 6, 2, 7, 8
 
 def tiny_prior(seed: int = 0) -> InteractionPrior:
     torch.manual_seed(seed)
-    cfg = PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32,
-                      tokenizer_hidden=16, obs_normalization=False)  # fmt: skip
+    cfg = PriorConfig(
+        prop_dim=P,
+        history=H,
+        n_codes=K,
+        d_model=16,
+        n_layers=1,
+        n_heads=2,
+        d_ff=32,
+        tokenizer_hidden=16,
+        obs_normalization=False,
+    )
     return InteractionPrior(cfg, SCHEMA).eval()
 
 
@@ -59,8 +68,9 @@ def test_cfg_reference_matches_a_hand_computation_and_the_unconditional_ablation
         expect += w * avail[:, SCHEMA.index(name), None] * (lm - uncond)
     got = reference_log_probs(prior, hist, ctx, avail, w, use_context=True)
     assert torch.allclose(got, F.log_softmax(expect, -1), atol=1e-5)
-    assert torch.allclose(reference_log_probs(prior, hist, ctx, avail, w, use_context=False),
-                          F.log_softmax(uncond, -1), atol=1e-6)  # fmt: skip
+    assert torch.allclose(
+        reference_log_probs(prior, hist, ctx, avail, w, use_context=False), F.log_softmax(uncond, -1), atol=1e-6
+    )
 
 
 def test_categorical_kl_exact_and_zero_at_equality():
@@ -78,9 +88,12 @@ def tensors(m) -> dict[str, torch.Tensor]:
 
 def make_alg(kl_coef: float = 0.01):
     prior = tiny_prior()
-    critic = TaskCritic({"privileged": 5, "goal": 10}, TaskCriticConfig(d_model=16, n_layers=1, n_heads=2, d_ff=32, head=[16]))
-    cfg = PostTrainingConfig(num_steps_per_env=3, minibatch_size=6, num_learning_epochs=2, learning_rate=1e-3,
-                             kl_coef=kl_coef)  # fmt: skip
+    critic = TaskCritic(
+        {"privileged": 5, "goal": 10}, TaskCriticConfig(d_model=16, n_layers=1, n_heads=2, d_ff=32, head=[16])
+    )
+    cfg = PostTrainingConfig(
+        num_steps_per_env=3, minibatch_size=6, num_learning_epochs=2, learning_rate=1e-3, kl_coef=kl_coef
+    )
     return PostTraining(prior, critic, cfg)
 
 
@@ -90,17 +103,22 @@ def fill_rollout(alg, seed: int = 0):
         hist, ctx, avail = inputs(seed + t)
         cobs = {"privileged": torch.randn(B, 5, generator=g), "goal": torch.randn(B, 10, generator=g)}
         alg.act_tokens(hist, ctx, avail, cobs, g)
-        alg.process_env_step(torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.2, torch.zeros(B, dtype=torch.bool))
+        alg.process_env_step(
+            torch.randn(B, generator=g), torch.rand(B, generator=g) < 0.2, torch.zeros(B, dtype=torch.bool)
+        )
     alg.compute_returns(cobs)
 
 
 def test_policy_starts_as_the_prior_and_frozen_parts_get_no_gradient():
     alg = make_alg()
-    student = VQStudent(StudentConfig(obs_dim=4, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,),
-                                      vq=VQConfig(n_codes=K, dim=4))).requires_grad_(False)  # fmt: skip
+    student = VQStudent(
+        StudentConfig(obs_dim=4, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,), vq=VQConfig(n_codes=K, dim=4))
+    ).requires_grad_(False)
     hist, ctx, avail = inputs()
     # equal weights; the frozen prior may take torch's no-grad transformer fast path, hence float-level tolerance
-    assert torch.allclose(alg.token_head(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False), atol=1e-5)
+    assert torch.allclose(
+        alg.token_head(hist, ctx, avail, drop=False), alg.prior(hist, ctx, avail, drop=False), atol=1e-5
+    )
     prior_before = tensors(alg.prior)
     student_before = tensors(student)
     policy_before = tensors(alg.token_head)
@@ -125,9 +143,18 @@ def test_kl_term_pulls_the_policy_to_the_reference():
     kl0 = categorical_kl(F.log_softmax(alg.token_head(hist, ctx, avail, drop=False), -1), ref).mean()
     opt = torch.optim.Adam(alg.token_head.parameters(), lr=1e-2)
     for _ in range(30):
-        loss, _ = alg.loss(hist, ctx, avail, {"privileged": torch.zeros(B, 5), "goal": torch.zeros(B, 10)},
-                           torch.zeros(B, dtype=torch.long), torch.zeros(B), torch.zeros(B), torch.zeros(B),
-                           torch.zeros(B), ref)  # fmt: skip
+        loss, _ = alg.loss(
+            hist,
+            ctx,
+            avail,
+            {"privileged": torch.zeros(B, 5), "goal": torch.zeros(B, 10)},
+            torch.zeros(B, dtype=torch.long),
+            torch.zeros(B),
+            torch.zeros(B),
+            torch.zeros(B),
+            torch.zeros(B),
+            ref,
+        )
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -35,8 +35,11 @@ def episode_outcome(task: str, reached, d_nav, d_obj_xy, fell, radius):
 def test_navigation_position_improvement_and_stillness():
     d = torch.tensor([0.1, 0.15, 1.15])
     assert torch.allclose(R.nav_position(d, 0.15), torch.tensor([1.0, 1.0, math.exp(-2.0)]))
-    imp = R.improvement(torch.tensor([2.0, 1.0, 0.2, 3.0]), torch.tensor([1.9, 1.5, 0.1, 0.5]),
-                        inside=torch.tensor([False, False, True, False]))  # fmt: skip
+    imp = R.improvement(
+        torch.tensor([2.0, 1.0, 0.2, 3.0]),
+        torch.tensor([1.9, 1.5, 0.1, 0.5]),
+        inside=torch.tensor([False, False, True, False]),
+    )
     assert torch.allclose(imp, torch.tensor([0.1, -0.5, 0.0, 1.0]))  # clipped to 1, zero inside the region
     q0 = torch.zeros(3, 29)
     q = q0.clone()
@@ -53,7 +56,9 @@ def test_collision_velocity_energy_and_relocation_terms():
     valid = torch.tensor([[True]])
     assert R.points_in_boxes(pts, **box, box_yaw=torch.tensor([[0.0]]), valid=valid).tolist() == [[False, False]]
     assert R.points_in_boxes(pts, **box, box_yaw=torch.tensor([[math.pi / 2]]), valid=valid).tolist() == [[True, False]]
-    assert R.points_in_boxes(pts, **box, box_yaw=torch.tensor([[math.pi / 2]]), valid=~valid).tolist() == [[False, False]]
+    assert R.points_in_boxes(pts, **box, box_yaw=torch.tensor([[math.pi / 2]]), valid=~valid).tolist() == [
+        [False, False]
+    ]
     force = torch.tensor([[2.0, 0.0], [0.5, 0.0], [0.0, 3.0]])  # (N, L=2)
     undesired = torch.tensor([True, False])
     hit = torch.tensor([[False, False], [False, True], [False, False]])
@@ -70,11 +75,29 @@ def test_collision_velocity_energy_and_relocation_terms():
 def test_task_weights_are_the_papers():
     nav, rel = task_rewards("navigation"), task_rewards("relocation")
     w = lambda r: {k: v.weight for k, v in r.items()}  # noqa: E731
-    assert w(nav) == {"nav_pos": 4.0, "nav_improve": 2.0, "nav_still": 2.0, "nav_collision": -10.0,
-                      "nav_root_velocity": -10.0, "nav_success": 50.0, "nav_failure": -50.0, "action_rate": -0.01,
-                      "energy": -1e-4, "joint_limit": -0.1, "undesired_contacts": -0.1}  # fmt: skip
-    assert w(rel) == {"reloc_target": 4.0, "reloc_improve": 2.0, "reloc_success": 20.0, "reloc_failure": -10.0,
-                      "action_rate": -0.01, "energy": -1e-4, "joint_limit": -0.1, "undesired_contacts": -0.1}  # fmt: skip
+    assert w(nav) == {
+        "nav_pos": 4.0,
+        "nav_improve": 2.0,
+        "nav_still": 2.0,
+        "nav_collision": -10.0,
+        "nav_root_velocity": -10.0,
+        "nav_success": 50.0,
+        "nav_failure": -50.0,
+        "action_rate": -0.01,
+        "energy": -1e-4,
+        "joint_limit": -0.1,
+        "undesired_contacts": -0.1,
+    }
+    assert w(rel) == {
+        "reloc_target": 4.0,
+        "reloc_improve": 2.0,
+        "reloc_success": 20.0,
+        "reloc_failure": -10.0,
+        "action_rate": -0.01,
+        "energy": -1e-4,
+        "joint_limit": -0.1,
+        "undesired_contacts": -0.1,
+    }
     assert set(task_rewards("compositional")) == set(nav) | set(rel)
     assert "reloc_done" not in task_terminations("navigation") and "reloc_done" in task_terminations("compositional")
 
@@ -90,10 +113,14 @@ def test_episode_outcome_bookkeeping():
     assert s.tolist() == [True, True, True, False] and torch.equal(d, d_obj)
     s, _ = episode_outcome("compositional", reached, d_nav, d_obj, fell, 0.15)
     assert s.tolist() == [True, True, False, False]  # both phases needed
-    rows = [{"success": True, "dist_m": 0.1, "coll": 0.0, "fell": False, "bad_world": False},
-            {"success": False, "dist_m": 0.3, "coll": 0.5, "fell": True, "bad_world": False}]  # fmt: skip
+    rows = [
+        {"success": True, "dist_m": 0.1, "coll": 0.0, "fell": False, "bad_world": False},
+        {"success": False, "dist_m": 0.3, "coll": 0.5, "fell": True, "bad_world": False},
+    ]
     out = summarize(rows)
-    assert out["succ_pct"] == 50.0 and abs(out["dist_m"] - 0.2) < 1e-9 and out["coll"] == 0.25 and out["fail_pct"] == 50.0
+    assert (
+        out["succ_pct"] == 50.0 and abs(out["dist_m"] - 0.2) < 1e-9 and out["coll"] == 0.25 and out["fail_pct"] == 50.0
+    )
 
 
 def test_table_columns_come_from_the_task_config():
@@ -108,24 +135,41 @@ def test_table_columns_come_from_the_task_config():
 
 def goal_env() -> SimpleNamespace:
     """3 envs: a stand-in command with the ``GoalCommand`` properties only (no ``metrics``: a term reading the
-    dict fails) and a stand-in sim. Env 0 navigates inside its region (and switches to phase 1 this step), env 1 relocates and fell, env 2 navigates
+    dict fails) and a stand-in sim. Env 0 navigates inside its region (and switches to phase 1 this step), env 1
+    relocates and fell, env 2 navigates
     outside its region, fell, moves fast and pushes furniture."""
     n, j, lb = 3, 29, 30
     cmd = SimpleNamespace(
-        uses_objects=True, step_phase=torch.tensor([NAV, RELOC, NAV]), phase=torch.tensor([RELOC, RELOC, NAV]),
-        nav_distance=torch.tensor([0.1, 1.0, 1.15]), nav_distance_prev=torch.tensor([0.3, 1.0, 1.0]),
-        in_nav_region=torch.tensor([True, False, False]), nav_radius=torch.full((n,), 0.15),
-        object_distance=torch.tensor([0.5, 0.2, 0.0]), object_distance_prev=torch.tensor([0.5, 0.7, 0.0]),
-        nav_success=torch.tensor([True, False, False]), reloc_success=torch.tensor([False, True, False]),
-        fallen=torch.tensor([False, True, True]), scene_force=torch.zeros(n, lb),
-        box_pos=torch.tensor([[[0.0, 0.0, 0.5]]]).repeat(n, 1, 1), box_half=torch.full((n, 1, 3), 0.5),
-        box_yaw=torch.zeros(n, 1), box_valid=torch.tensor([[True], [False], [False]]),
-        object_index=torch.zeros(n, dtype=torch.long), kp=torch.full((j,), 10.0), kd=torch.ones(j),
-        effort=torch.full((j,), 5.0))  # fmt: skip
+        uses_objects=True,
+        step_phase=torch.tensor([NAV, RELOC, NAV]),
+        phase=torch.tensor([RELOC, RELOC, NAV]),
+        nav_distance=torch.tensor([0.1, 1.0, 1.15]),
+        nav_distance_prev=torch.tensor([0.3, 1.0, 1.0]),
+        in_nav_region=torch.tensor([True, False, False]),
+        nav_radius=torch.full((n,), 0.15),
+        object_distance=torch.tensor([0.5, 0.2, 0.0]),
+        object_distance_prev=torch.tensor([0.5, 0.7, 0.0]),
+        nav_success=torch.tensor([True, False, False]),
+        reloc_success=torch.tensor([False, True, False]),
+        fallen=torch.tensor([False, True, True]),
+        scene_force=torch.zeros(n, lb),
+        box_pos=torch.tensor([[[0.0, 0.0, 0.5]]]).repeat(n, 1, 1),
+        box_half=torch.full((n, 1, 3), 0.5),
+        box_yaw=torch.zeros(n, 1),
+        box_valid=torch.tensor([[True], [False], [False]]),
+        object_index=torch.zeros(n, dtype=torch.long),
+        kp=torch.full((j,), 10.0),
+        kd=torch.ones(j),
+        effort=torch.full((j,), 5.0),
+    )
     cmd.scene_force[1:, 3] = 2.0  # body 3 (undesired) pushes furniture in envs 1 and 2
-    sim = SimpleNamespace(root_lin_vel_w=torch.tensor([[0.3, 0.4, 0.0], [3.0, 0.0, 0.0], [3.0, 0.0, 0.0]]),
-                          joint_pos=torch.zeros(n, j), joint_vel=torch.zeros(n, j), ctrl=torch.zeros(n, j),
-                          body_pos_w=torch.full((n, lb, 3), 50.0))  # fmt: skip
+    sim = SimpleNamespace(
+        root_lin_vel_w=torch.tensor([[0.3, 0.4, 0.0], [3.0, 0.0, 0.0], [3.0, 0.0, 0.0]]),
+        joint_pos=torch.zeros(n, j),
+        joint_vel=torch.zeros(n, j),
+        ctrl=torch.zeros(n, j),
+        body_pos_w=torch.full((n, lb, 3), 50.0),
+    )
     sim.joint_pos[0, 0] = 0.5
     sim.ctrl[0, 0], sim.joint_vel[0, 0] = 0.2, 0.5
     sim.body_pos_w[:, 5] = torch.tensor([0.1, 0.1, 0.5])  # inside env 0's box (the only valid one)
@@ -145,13 +189,21 @@ def test_task_terms_read_the_typed_command_properties():
         "nav_still": [e(-0.5 / 0.25) * e(-0.25), 0.0, 0.0],  # only where d < radius: ‖v_xy‖ 0.5, ‖q − q0‖² 0.25
         "nav_collision": [1.0, 0.0, 1.0],  # env 0 intersects its box, env 2 pushes with an undesired body
         "nav_root_velocity": [0.0, 0.0, 1.0],  # 3 m/s > 2 m/s in phase 0 only
-        "nav_success": [1.0, 0.0, 0.0], "nav_failure": [0.0, 0.0, 1.0],
-        "reloc_target": [0.0, e(-0.2 / 0.5), 0.0], "reloc_improve": [0.0, 0.5, 0.0],
-        "reloc_success": [0.0, 1.0, 0.0], "reloc_failure": [0.0, 1.0, 0.0],
+        "nav_success": [1.0, 0.0, 0.0],
+        "nav_failure": [0.0, 0.0, 1.0],
+        "reloc_target": [0.0, e(-0.2 / 0.5), 0.0],
+        "reloc_improve": [0.0, 0.5, 0.0],
+        "reloc_success": [0.0, 1.0, 0.0],
+        "reloc_failure": [0.0, 1.0, 0.0],
         "energy": [abs((10 * (0.2 - 0.5) - 1 * 0.5) * 0.5), 0.0, 0.0],  # |τ q̇|, τ = k_p (q* − q) − k_d q̇
-    }  # fmt: skip
+    }
     assert set(got) == set(expected)
     for name, want in expected.items():
         assert torch.allclose(got[name], torch.tensor(want), atol=1e-6), (name, got[name])
-    terms = {t.name: t(env) for t in bind_terminations({"fall": TermConfig(task_terms.fall), "reloc_done": TermConfig(task_terms.reloc_done)})}
+    terms = {
+        t.name: t(env)
+        for t in bind_terminations(
+            {"fall": TermConfig(task_terms.fall), "reloc_done": TermConfig(task_terms.reloc_done)}
+        )
+    }
     assert terms["fall"].tolist() == [False, True, True] and terms["reloc_done"].tolist() == [False, True, False]

@@ -23,8 +23,12 @@ FIXTURES = Path(__file__).parent / "fixtures" / "task_plugin"
 class KeepAwayConfig(TaskConfig):
     episode_length_s: float = 0.1
     distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # the region to avoid, from the start [m]
-    rewards: dict = field(default_factory=lambda: {
-        "nav_improve": TermConfig("chip.envs.tasks.terms:nav_improve", weight=-1.0), **shared_penalties()})
+    rewards: dict = field(
+        default_factory=lambda: {
+            "nav_improve": TermConfig("chip.envs.tasks.terms:nav_improve", weight=-1.0),
+            **shared_penalties(),
+        }
+    )
     terminations: dict = field(default_factory=base_terminations)
     table_column: str = "Keep away"
     report_collisions: bool = False
@@ -51,8 +55,13 @@ def test_the_fourth_task_is_registered_with_its_typed_config():
     assert isinstance(cfg, KeepAwayConfig) and cfg.episode_length_s == 0.5 and "nav_improve" in cfg.rewards
     with pytest.raises(ValueError, match="task_cfg of task='keep_away'"):
         task_config("keep_away", {"nav_distance": [1.0, 2.0]})  # not a field of its config
-    ep = EpisodeEnd(torch.tensor([True, False, False]), torch.tensor([0.1, 0.3, 2.0]), torch.zeros(3),
-                    torch.tensor([False, False, True]), 0.15)  # fmt: skip
+    ep = EpisodeEnd(
+        torch.tensor([True, False, False]),
+        torch.tensor([0.1, 0.3, 2.0]),
+        torch.zeros(3),
+        torch.tensor([False, False, True]),
+        0.15,
+    )
     assert KeepAwayCommand.outcome(None, ep)[0].tolist() == [False, True, False]
 
 
@@ -70,9 +79,20 @@ def test_eval_runs_the_fourth_task_from_its_yaml(tmp_path):
     register_stage3_configs()
     out = tmp_path / "keep_away.json"
     with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-        cfg = compose(config_name="eval_stage3", overrides=[f"hydra.searchpath=[file://{FIXTURES}]", "stage=3",
-                      "task=keep_away", f"prior_checkpoint={prior}", "device=cpu", "num_envs=2", "num_episodes=2",
-                      "scenes=[room_000]", f"output={out}"])  # fmt: skip
+        cfg = compose(
+            config_name="eval_stage3",
+            overrides=[
+                f"hydra.searchpath=[file://{FIXTURES}]",
+                "stage=3",
+                "task=keep_away",
+                f"prior_checkpoint={prior}",
+                "device=cpu",
+                "num_envs=2",
+                "num_episodes=2",
+                "scenes=[room_000]",
+                f"output={out}",
+            ],
+        )
     assert cfg.task == "keep_away" and OmegaConf.get_type(cfg.task_cfg) is KeepAwayConfig  # its yaml's node
     report = run(cfg, "eval")
     assert report["task"] == "keep_away" and report["episode_length_s"] == 0.1

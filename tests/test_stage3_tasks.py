@@ -23,7 +23,9 @@ class StandInSim:
     """The attributes ``TaskCommand`` reads, as plain tensors the test writes."""
 
     def __init__(self, n: int, m: int):
-        self.world = SimpleNamespace(num_scene_boxes=32, object_park_pose=lambda: np.tile([0, 0, 5, 1, 0, 0, 0.0], (m, 1)))
+        self.world = SimpleNamespace(
+            num_scene_boxes=32, object_park_pose=lambda: np.tile([0, 0, 5, 1, 0, 0, 0.0], (m, 1))
+        )
         self.root_pos = torch.zeros(n, 3)
         self.root_quat = torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(n, 1)
         self.object_pos_w, self.object_quat_w = torch.zeros(n, m, 3), torch.zeros(n, m, 4)
@@ -42,8 +44,13 @@ def command(task: str, n: int = 3) -> tuple[TaskCommand, SimpleNamespace]:
     cfg = resolve(TaskEnvConfig(scenes=ROOMS, pool_points=256), task_cfg)
     cmd = task_class(task)(cfg, task_cfg)
     cmd.world_config(cfg, "cpu")
-    env = SimpleNamespace(device="cpu", num_envs=n, generator=torch.Generator().manual_seed(0), dt=0.02,
-                          sim=StandInSim(n, len(cfg.objects)))  # fmt: skip
+    env = SimpleNamespace(
+        device="cpu",
+        num_envs=n,
+        generator=torch.Generator().manual_seed(0),
+        dt=0.02,
+        sim=StandInSim(n, len(cfg.objects)),
+    )
     cmd.bind(env)
     state = cmd.resample(torch.arange(n))
     env.sim.root_pos[:] = state["root_pos"]
@@ -64,9 +71,17 @@ def test_compositional_switches_once_when_the_base_reaches_the_object():
     from chip.envs.commands import Command, GoalCommand
 
     assert isinstance(cmd, Command) and isinstance(cmd, GoalCommand)  # the typed properties the terms read
-    for key, name in (("phase", "step_phase"), ("d_nav", "nav_distance"), ("d_nav_prev", "nav_distance_prev"),
-                      ("in_nav", "in_nav_region"), ("d_obj", "object_distance"), ("nav_success", "nav_success"),
-                      ("reloc_success", "reloc_success"), ("fallen", "fallen"), ("scene_force", "scene_force")):
+    for key, name in (
+        ("phase", "step_phase"),
+        ("d_nav", "nav_distance"),
+        ("d_nav_prev", "nav_distance_prev"),
+        ("in_nav", "in_nav_region"),
+        ("d_obj", "object_distance"),
+        ("nav_success", "nav_success"),
+        ("reloc_success", "reloc_success"),
+        ("fallen", "fallen"),
+        ("scene_force", "scene_force"),
+    ):
         assert cmd.metrics[key] is getattr(cmd, name), key  # metrics (logs, eval) is a view of the same tensors
     assert cmd.nav_success.tolist() == [True, False, False]
     assert cmd.step_phase.tolist() == [NAV, NAV, NAV]  # the step's rewards are the navigation phase's
@@ -173,7 +188,9 @@ def test_context_masks_object_modalities_until_the_switch():
     col = {n: schema.index(n) for n in schema.names}
     cmd.next_target()  # the env core refreshes the target (and the goal tensor) before the observations
     ctx, avail = context()
-    assert avail[:, col["height"]].all() and avail[:, col["human_goal"]].all() and not avail[:, col["object_goal"]].any()
+    assert (
+        avail[:, col["height"]].all() and avail[:, col["human_goal"]].all() and not avail[:, col["object_goal"]].any()
+    )
     for m in ("bps", "prox", "text"):  # navigation phase: object features and text absent
         assert not avail[:, col[m]].any(), m
     assert not ctx["human_goal"][:, 2:].any() and ctx["human_goal"][:, :2].norm(dim=-1).max() <= 4.0 + 1e-5

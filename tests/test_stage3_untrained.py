@@ -45,9 +45,19 @@ def distilled(tmp_path_factory) -> dict:
     corpus = write_synthetic_corpus(root / "corpus", ("locomotion", "box_transport", "trashcan", "scene"), 2, 1.0)
     for i, name in enumerate(TEACHERS):  # random tiny Stage-I actors, written by Stage I's own runner
         with initialize_config_dir(config_dir=str(CONFIGS_DIR), version_base="1.3"):
-            cfg = compose(config_name="train", overrides=["stage=1", f"expert={name}", f"corpus={corpus}",
-                                                          "num_envs=2", "device=cpu", f"seed={i}",
-                                                          "ppo.hidden_dims=[16]", "ppo.minibatch_size=2"])  # fmt: skip
+            cfg = compose(
+                config_name="train",
+                overrides=[
+                    "stage=1",
+                    f"expert={name}",
+                    f"corpus={corpus}",
+                    "num_envs=2",
+                    "device=cpu",
+                    f"seed={i}",
+                    "ppo.hidden_dims=[16]",
+                    "ppo.minibatch_size=2",
+                ],
+            )
         runner = make_runner(cfg, "cpu", None, None)
         runner.write_checkpoint(root / "experts" / name / "policy.pt", 0, runner.checkpoint_state())
     fed = {"avail": 0, "objects": torch.zeros(len(CATEGORIES), dtype=torch.long), "samples": 0}
@@ -70,9 +80,18 @@ def distilled(tmp_path_factory) -> dict:
         mp.setattr(Distillation, "update", counting)
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
-            compose_run("train_stage2", ["stage=2", f"experts={root / 'experts'}", f"corpus={corpus}",
-                                         f"run_dir={root / 'run'}", "teachers=[locomotion,trashcan]", *TINY2,
-                                         "num_envs=8"])  # fmt: skip
+            compose_run(
+                "train_stage2",
+                [
+                    "stage=2",
+                    f"experts={root / 'experts'}",
+                    f"corpus={corpus}",
+                    f"run_dir={root / 'run'}",
+                    "teachers=[locomotion,trashcan]",
+                    *TINY2,
+                    "num_envs=8",
+                ],
+            )
         out.write_text(buf.getvalue())
     return {"ckpt": root / "run" / "model_1.pt", "out": out.read_text(), "fed": fed}
 
@@ -95,10 +114,12 @@ def test_stage2_records_what_the_prior_was_fed_and_names_the_untrained(distilled
     assert all(objects[c] == 0 for c in UNSEEN) and ckpt["text_trained"] is False
     lines = distilled["out"].splitlines()
     line = next(i for i, s in enumerate(lines) if "not distilled: modalities" in s)
-    assert lines[line] == ("[stage2] experts ['hsi', 'plasticbox', 'largetable', 'woodchair'] not distilled: "
-                           "modalities ['height'] and object categories ['plasticbox', 'largetable', 'woodchair'] get "
-                           "no Stage-II sample and stay untrained (Stage III masks them, or refuses a task that needs "
-                           "them)")  # fmt: skip
+    assert lines[line] == (
+        "[stage2] experts ['hsi', 'plasticbox', 'largetable', 'woodchair'] not distilled: "
+        "modalities ['height'] and object categories ['plasticbox', 'largetable', 'woodchair'] get "
+        "no Stage-II sample and stay untrained (Stage III masks them, or refuses a task that needs "
+        "them)"
+    )
     assert line < next(i for i, s in enumerate(lines) if "collecting the first rollout" in s)  # before training
 
 
@@ -113,8 +134,9 @@ def test_distillation_counts_each_sample_once_not_per_epoch():
     schema = ContextSchema(names=("height", "bps", "human_goal"))
     torch.manual_seed(0)
     student = VQStudent(StudentConfig(6, 4, 29, (8,), (8,), VQConfig(n_codes=4, dim=4)))
-    prior = InteractionPrior(PriorConfig(4, 2, n_codes=4, d_model=8, n_layers=1, n_heads=2, d_ff=16,
-                                         tokenizer_hidden=8), schema)  # fmt: skip
+    prior = InteractionPrior(
+        PriorConfig(4, 2, n_codes=4, d_model=8, n_layers=1, n_heads=2, d_ff=16, tokenizer_hidden=8), schema
+    )
     alg = Distillation(student, prior, DistillationConfig(minibatch_size=5, num_learning_epochs=3))
     buf = DistillationBuffer(3, 4, 6, 2, 4, {m: schema.shape(m) for m in schema.names}, 3, 29, "cpu")
     avail = torch.zeros(3, 4, 3, dtype=torch.bool)
@@ -158,11 +180,22 @@ def test_stage3_masks_height_for_the_policy_the_cfg_reference_and_the_kl(distill
     monkeypatch.setattr(pt, "guided_logits", rec("reference", guided_logits))
     monkeypatch.setattr(SkillTokenPolicy, "inputs", raw_inputs)
     run_dir = tmp_path / "run"
-    compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={distilled['ckpt']}",
-                                 f"run_dir={run_dir}", *TINY3, "max_iterations=1"])  # fmt: skip
+    compose_run(
+        "train_stage3",
+        [
+            "stage=3",
+            "task=navigation",
+            f"prior_checkpoint={distilled['ckpt']}",
+            f"run_dir={run_dir}",
+            *TINY3,
+            "max_iterations=1",
+        ],
+    )
     out = capsys.readouterr().out
-    assert (f"[stage3] modalities ['height'] have no Stage-II sample in {distilled['ckpt']}: masked (δ = 0) for the "
-            "policy, the CFG reference and the KL") in out.splitlines()
+    assert (
+        f"[stage3] modalities ['height'] have no Stage-II sample in {distilled['ckpt']}: masked (δ = 0) for the "
+        "policy, the CFG reference and the KL"
+    ) in out.splitlines()
     assert all(bool(h.all()) for h in seen["obs_height"])  # the env marks height available: masking is needed
     h = load_checkpoint(distilled["ckpt"], "chip.stage2")["context_schema"]["names"].index("height")
     for key in ("act", "reference", "update"):
@@ -173,22 +206,54 @@ def test_stage3_masks_height_for_the_policy_the_cfg_reference_and_the_kl(distill
     assert ckpt["config"]["stage2_coverage"] == {"masked_modalities": ["height"], "unseen_objects": []}
     assert ckpt["trained_modalities"]["height"] == 0 and ckpt["unseen_objects"] == []
     assert SkillTokenPolicy.from_checkpoint(run_dir / "model_0.pt").masked == ("height",)  # eval / export: masked
-    report = compose_run("eval_stage3", ["stage=3", "task=navigation", f"checkpoint={run_dir / 'model_0.pt'}",
-                                         "device=cpu", "num_envs=2", "num_episodes=2", "scenes=[room_001]",
-                                         f"output={tmp_path / 'eval.json'}"], "eval")  # fmt: skip
+    report = compose_run(
+        "eval_stage3",
+        [
+            "stage=3",
+            "task=navigation",
+            f"checkpoint={run_dir / 'model_0.pt'}",
+            "device=cpu",
+            "num_envs=2",
+            "num_episodes=2",
+            "scenes=[room_001]",
+            f"output={tmp_path / 'eval.json'}",
+        ],
+        "eval",
+    )
     assert report["masked_modalities"] == ["height"] and report["unseen_objects"] == []
     assert "[stage3] modalities ['height'] have no Stage-II sample" in capsys.readouterr().out
 
 
 def test_stage3_refuses_a_task_that_requires_an_untrained_modality(distilled, tmp_path):
-    with pytest.raises(ConfigError, match=r"task_cfg.required_modalities: the Stage-II prior of .* never trained "
-                                          r"\['height'\] \(trained_modalities \{'height': 0"):
-        compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={distilled['ckpt']}",
-                                     f"run_dir={tmp_path / 'run'}", *TINY3, "task_cfg.required_modalities=[height]"])
+    with pytest.raises(
+        ConfigError,
+        match=r"task_cfg.required_modalities: the Stage-II prior of .* never trained "
+        r"\['height'\] \(trained_modalities \{'height': 0",
+    ):
+        compose_run(
+            "train_stage3",
+            [
+                "stage=3",
+                "task=navigation",
+                f"prior_checkpoint={distilled['ckpt']}",
+                f"run_dir={tmp_path / 'run'}",
+                *TINY3,
+                "task_cfg.required_modalities=[height]",
+            ],
+        )
     assert not list((tmp_path / "run").iterdir())  # refused before anything was written
-    compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={distilled['ckpt']}",
-                                 f"run_dir={tmp_path / 'ok'}", *TINY3, "max_iterations=1",
-                                 "task_cfg.required_modalities=[human_goal]"])  # a trained one: runs  # fmt: skip
+    compose_run(
+        "train_stage3",
+        [
+            "stage=3",
+            "task=navigation",
+            f"prior_checkpoint={distilled['ckpt']}",
+            f"run_dir={tmp_path / 'ok'}",
+            *TINY3,
+            "max_iterations=1",
+            "task_cfg.required_modalities=[human_goal]",
+        ],
+    )  # a trained one: runs
     with pytest.raises(ValueError, match="required_modalities: \\['heigth'\\] are not modalities"):
         from chip.envs.tasks.registry import task_config
 
@@ -201,8 +266,11 @@ def test_stage3_refuses_unseen_objects_unless_allowed(distilled, tmp_path, capsy
     from chip.stages.stage3 import check_objects
 
     base = ["stage=3", "task=relocation", f"prior_checkpoint={distilled['ckpt']}", *TINY3, "max_iterations=1"]
-    with pytest.raises(ConfigError, match=r"env.objects: the Stage-II prior of .* never saw objects "
-                                          r"\['largetable', 'plasticbox', 'woodchair'\].*allow_unseen_objects=true"):
+    with pytest.raises(
+        ConfigError,
+        match=r"env.objects: the Stage-II prior of .* never saw objects "
+        r"\['largetable', 'plasticbox', 'woodchair'\].*allow_unseen_objects=true",
+    ):
         compose_run("train_stage3", [*base, f"run_dir={tmp_path / 'no'}"])
     assert not list((tmp_path / "no").iterdir())
     ckpt2 = load_checkpoint(distilled["ckpt"], "chip.stage2")
@@ -210,9 +278,10 @@ def test_stage3_refuses_unseen_objects_unless_allowed(distilled, tmp_path, capsy
     assert check_objects("navigation", UNSEEN, ckpt2, False, "x") == []  # no objects in navigation
     capsys.readouterr()
     compose_run("train_stage3", [*base, f"run_dir={tmp_path / 'yes'}", "allow_unseen_objects=true"])
-    assert (f"[stage3] warning: allow_unseen_objects=true: task relocation samples objects {UNSEEN} that the "
-            "Stage-II prior never saw (recorded as unseen_objects in the run config and checkpoint)"
-            ) in capsys.readouterr().out.splitlines()
+    assert (
+        f"[stage3] warning: allow_unseen_objects=true: task relocation samples objects {UNSEEN} that the "
+        "Stage-II prior never saw (recorded as unseen_objects in the run config and checkpoint)"
+    ) in capsys.readouterr().out.splitlines()
     ckpt = load_checkpoint(tmp_path / "yes" / "model_0.pt", "chip.stage3")
     assert ckpt["unseen_objects"] == UNSEEN and ckpt["config"]["allow_unseen_objects"] is True
     assert ckpt["config"]["stage2_coverage"]["unseen_objects"] == UNSEEN
@@ -234,8 +303,17 @@ def test_stage3_text_follows_its_count(tmp_path, capsys):
     ckpt["trained_modalities"]["text"] = 0
     path = resave(ckpt, tmp_path / "no_text" / "model_0.pt")
     with pytest.raises(ConfigError, match="env.text=true but the Stage-II prior never saw text"):
-        compose_run("train_stage3", ["stage=3", "task=relocation", f"prior_checkpoint={path}",
-                                     f"run_dir={tmp_path / 'run'}", *TINY3, "env.text=true"])  # fmt: skip
+        compose_run(
+            "train_stage3",
+            [
+                "stage=3",
+                "task=relocation",
+                f"prior_checkpoint={path}",
+                f"run_dir={tmp_path / 'run'}",
+                *TINY3,
+                "env.text=true",
+            ],
+        )
     assert "[stage3] modalities ['text'] have no Stage-II sample" in capsys.readouterr().out
 
 
@@ -246,11 +324,24 @@ def test_checkpoints_written_before_the_record_are_refused(distilled, tmp_path):
     old = resave(ckpt, tmp_path / "old" / "model_1.pt", ("trained_modalities", "trained_objects"))
     match = r"old/model_1\.pt: the Stage-II checkpoint predates the field 'trained_modalities'"
     with pytest.raises(CheckpointError, match=match):
-        compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={old}",
-                                     f"run_dir={tmp_path / 'run'}", *TINY3])  # fmt: skip
+        compose_run(
+            "train_stage3",
+            ["stage=3", "task=navigation", f"prior_checkpoint={old}", f"run_dir={tmp_path / 'run'}", *TINY3],
+        )
     with pytest.raises(CheckpointError, match=match):
-        compose_run("eval_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={old}", "device=cpu",
-                                    "num_envs=2", "num_episodes=2", "scenes=[room_001]"], "eval")  # fmt: skip
+        compose_run(
+            "eval_stage3",
+            [
+                "stage=3",
+                "task=navigation",
+                f"prior_checkpoint={old}",
+                "device=cpu",
+                "num_envs=2",
+                "num_episodes=2",
+                "scenes=[room_001]",
+            ],
+            "eval",
+        )
     with pytest.raises(CheckpointError, match=match):
         compose_run("train_stage2", ["stage=2", f"resume={old}", *TINY2])
     assert Path(old).parent.is_dir() and sorted(p.name for p in Path(old).parent.iterdir()) == ["model_1.pt"]

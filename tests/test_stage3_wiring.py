@@ -46,8 +46,20 @@ def one_thread():
 def tiny_prior(p_mask: float = 0.3, sharp: float = 1.0) -> InteractionPrior:
     """A random prior with modality dropout (so that dropout left on would show); ``sharp`` scales its logits."""
     torch.manual_seed(0)
-    prior = InteractionPrior(PriorConfig(prop_dim=P, history=H, n_codes=K, d_model=16, n_layers=1, n_heads=2, d_ff=32,
-                                         tokenizer_hidden=16, p_mask=p_mask), SCHEMA)  # fmt: skip
+    prior = InteractionPrior(
+        PriorConfig(
+            prop_dim=P,
+            history=H,
+            n_codes=K,
+            d_model=16,
+            n_layers=1,
+            n_heads=2,
+            d_ff=32,
+            tokenizer_hidden=16,
+            p_mask=p_mask,
+        ),
+        SCHEMA,
+    )
     with torch.no_grad():
         prior.head[1].weight.mul_(sharp)
     return prior
@@ -95,8 +107,9 @@ def test_tokens_are_sampled_at_temperature_one_and_stored_with_their_log_prob():
     hist, ctx, avail, cobs = inputs(4, seed=1)
     rep = lambda x: x.repeat_interleave(3000, 0)  # noqa: E731
     g = torch.Generator().manual_seed(2)
-    tokens = alg.act_tokens(rep(hist), {k: rep(v) for k, v in ctx.items()}, rep(avail),
-                            {k: rep(v) for k, v in cobs.items()}, g)  # fmt: skip
+    tokens = alg.act_tokens(
+        rep(hist), {k: rep(v) for k, v in ctx.items()}, rep(avail), {k: rep(v) for k, v in cobs.items()}, g
+    )
     alg.process_env_step(torch.zeros(12000), torch.zeros(12000, dtype=torch.bool), torch.zeros(12000, dtype=torch.bool))
     with torch.no_grad():
         logits = alg.token_head(hist, ctx, avail, drop=False)
@@ -105,8 +118,9 @@ def test_tokens_are_sampled_at_temperature_one_and_stored_with_their_log_prob():
         assert float((torch.softmax(logits / other, -1) - p).abs().max()) > 0.1
     freq = torch.stack([torch.bincount(t, minlength=K).float() / 3000 for t in tokens.view(4, 3000)])
     assert float((freq - p).abs().max()) < 0.045, (freq, p)
-    torch.testing.assert_close(alg.storage.log_prob[0], rep(p.log()).gather(-1, tokens[:, None])[:, 0], atol=1e-5,
-                               rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        alg.storage.log_prob[0], rep(p.log()).gather(-1, tokens[:, None])[:, 0], atol=1e-5, rtol=0
+    )
 
 
 def fill(alg: PostTraining, n: int = 8, seed: int = 10) -> list[tuple]:
@@ -116,8 +130,9 @@ def fill(alg: PostTraining, n: int = 8, seed: int = 10) -> list[tuple]:
     for t in range(alg.cfg.num_steps_per_env):
         hist, ctx, avail, cobs = inputs(n, seed + t)
         alg.act_tokens(hist, ctx, avail, cobs, g)
-        alg.process_env_step(torch.randn(n, generator=g), torch.rand(n, generator=g) < 0.25,
-                             torch.rand(n, generator=g) < 0.1)  # fmt: skip
+        alg.process_env_step(
+            torch.randn(n, generator=g), torch.rand(n, generator=g) < 0.25, torch.rand(n, generator=g) < 0.1
+        )
         steps.append((hist, ctx, avail, cobs))
     alg.compute_returns(inputs(n, seed + 99)[3])
     return steps
@@ -168,8 +183,13 @@ def test_the_stored_reference_is_the_frozen_priors_cfg_at_the_configured_weight(
     for rollout in range(2):
         steps = fill(alg, seed=10 + 20 * rollout)
         for t, (hist, ctx, avail, _) in enumerate(steps):
-            torch.testing.assert_close(alg.storage.ref_log_prob[t], hand_cfg(frozen, hist, ctx, avail, 2.5), atol=1e-5,
-                                       rtol=0, msg=f"rollout {rollout}, step {t}")  # fmt: skip
+            torch.testing.assert_close(
+                alg.storage.ref_log_prob[t],
+                hand_cfg(frozen, hist, ctx, avail, 2.5),
+                atol=1e-5,
+                rtol=0,
+                msg=f"rollout {rollout}, step {t}",
+            )
         alg.update()
     hist, ctx, avail, _ = steps[0]
     with torch.no_grad():
@@ -193,8 +213,9 @@ def test_the_skill_token_policy_acts_with_a_frozen_head():
 
     head = tiny_prior(p_mask=0.9, sharp=4.0).train()
     frozen = copy.deepcopy(head).eval()
-    student = VQStudent(StudentConfig(obs_dim=3, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,), n_codes=K,
-                                      code_dim=2))  # fmt: skip
+    student = VQStudent(
+        StudentConfig(obs_dim=3, prop_dim=P, encoder_hidden=(8,), decoder_hidden=(8,), n_codes=K, code_dim=2)
+    )
     policy = SkillTokenPolicy(head, student, SCHEMA, temperature=0.0)
     before = {k: v.clone() for k, v in head.state_dict().items() if torch.is_tensor(v)}
     for seed in range(20):
@@ -232,7 +253,9 @@ def test_one_update_is_the_hand_computed_ppo_step():
     for t in range(4):
         hist, ctx, avail, cobs = inputs(8, 40 + t)
         alg.act_tokens(hist, ctx, avail, cobs, g)
-        alg.process_env_step(torch.randn(8, generator=g), torch.rand(8, generator=g) < 0.25, torch.zeros(8, dtype=torch.bool))
+        alg.process_env_step(
+            torch.randn(8, generator=g), torch.rand(8, generator=g) < 0.25, torch.zeros(8, dtype=torch.bool)
+        )
         steps.append((hist, ctx, avail, cobs))
     st = alg.storage
     values0 = st.values.clone()
@@ -294,15 +317,31 @@ def trained(tmp_path_factory) -> dict:
         seen = obs.clone()
         actions = act(self, obs, generator)
         s = self._step
-        steps.append({"obs": seen, "actions": actions.clone(), "tokens": s["tokens"].clone(),
-                      "log_prob": s["log_prob"].clone(), "ref": s["ref"].clone(),
-                      "critic_obs": {k: v.clone() for k, v in s["critic_obs"].items()}})  # fmt: skip
+        steps.append(
+            {
+                "obs": seen,
+                "actions": actions.clone(),
+                "tokens": s["tokens"].clone(),
+                "log_prob": s["log_prob"].clone(),
+                "ref": s["ref"].clone(),
+                "critic_obs": {k: v.clone() for k, v in s["critic_obs"].items()},
+            }
+        )
         return actions
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(PostTraining, "act", recording)
-        compose_run("train_stage3", ["stage=3", "task=navigation", f"prior_checkpoint={ckpt2}",
-                                     f"run_dir={root / 'run'}", *TINY, "ppo.guidance_weight=2.0"])  # fmt: skip
+        compose_run(
+            "train_stage3",
+            [
+                "stage=3",
+                "task=navigation",
+                f"prior_checkpoint={ckpt2}",
+                f"run_dir={root / 'run'}",
+                *TINY,
+                "ppo.guidance_weight=2.0",
+            ],
+        )
     return {"ckpt2": ckpt2, "steps": steps, "ckpt": root / "run" / "model_1.pt"}
 
 
@@ -337,10 +376,16 @@ def test_stage3_train_starts_from_the_prior_and_stores_its_cfg_reference(trained
         if t < 4:
             with torch.no_grad():
                 logp = F.log_softmax(prior(hist, ctx, avail, drop=False), -1)
-            torch.testing.assert_close(s["log_prob"], logp.gather(-1, s["tokens"][:, None])[:, 0], atol=1e-5,
-                                       rtol=0, msg=f"step {t}: π_φ at iteration 0 is not the prior")  # fmt: skip
-        torch.testing.assert_close(s["ref"], hand_cfg(prior, hist, ctx, avail, 2.0), atol=1e-5, rtol=0,
-                                   msg=f"step {t}: reference")  # fmt: skip
+            torch.testing.assert_close(
+                s["log_prob"],
+                logp.gather(-1, s["tokens"][:, None])[:, 0],
+                atol=1e-5,
+                rtol=0,
+                msg=f"step {t}: π_φ at iteration 0 is not the prior",
+            )
+        torch.testing.assert_close(
+            s["ref"], hand_cfg(prior, hist, ctx, avail, 2.0), atol=1e-5, rtol=0, msg=f"step {t}: reference"
+        )
     ckpt = load_checkpoint(trained["ckpt"], "chip.stage3")
     s2 = load_checkpoint(trained["ckpt2"], "chip.stage2")
     pol, pri = ckpt["policy_state_dict"], s2["prior_state_dict"]
@@ -457,8 +502,9 @@ def test_navigation_eval_on_hand_built_episodes():
     assert [r["fell"] for r in rows] == [False, False, True, False, False, False]
     assert [r["steps"] for r in rows] == [10, 6, 5, 10, 4, 3]
     assert [r["nav_reached"] for r in rows] == [True, False, True, True, False, True]
-    torch.testing.assert_close(torch.tensor([r["dist_m"] for r in rows]), torch.tensor([0.5, 0.16, 0.1, 0.14, 2.0, 0.05]),
-                               atol=1e-5, rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        torch.tensor([r["dist_m"] for r in rows]), torch.tensor([0.5, 0.16, 0.1, 0.14, 2.0, 0.05]), atol=1e-5, rtol=0
+    )
     torch.testing.assert_close(torch.tensor([r["coll"] for r in rows]), torch.tensor([0.3, 0, 0, 0, 0, 0.0]))
     s = summarize(rows)
     assert s["episodes"] == 6 and s["succ_pct"] == pytest.approx(50.0) and s["fail_pct"] == pytest.approx(100 / 6)
@@ -489,8 +535,9 @@ def test_relocation_eval_on_hand_built_episodes():
     rows = rollouts(env, NoPolicy(), torch.zeros(4, dtype=torch.long), seed=0)
     assert [r["success"] for r in rows] == [True, False, False, True]
     assert [r["fell"] for r in rows] == [False, False, True, False]
-    torch.testing.assert_close(torch.tensor([r["dist_m"] for r in rows]), torch.tensor([0.10, 0.16, 0.12, 0.14]),
-                               atol=1e-5, rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        torch.tensor([r["dist_m"] for r in rows]), torch.tensor([0.10, 0.16, 0.12, 0.14]), atol=1e-5, rtol=0
+    )
     s = summarize(rows)
     assert s["succ_pct"] == pytest.approx(50.0) and s["fail_pct"] == pytest.approx(25.0)
 
@@ -502,7 +549,7 @@ def compositional_script(wave: int, t: int, env: ScriptedEnv) -> None:
     for i in range(2):
         obj = env.sim.object_pos_w[i, cmd.object_index[i]]
         reach = float(cmd.obj_radius[cmd.object_index[i]] + cmd.task_cfg.reach_margin)
-        near = (i == 0 and t >= 3)
+        near = i == 0 and t >= 3
         env.sim.root_pos[i, :2] = obj[:2] + torch.tensor([reach - 0.05 if near else reach + 0.3, 0.0])
         env.sim.root_pos[i, 2] = 0.75
         if t >= 6:

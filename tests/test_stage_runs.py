@@ -23,7 +23,12 @@ from chip.stages.run_control import (
 def test_announce_resolves_auto_num_envs_like_stage1():
     cfg = OmegaConf.create({"device": "auto", "num_envs": 0, "env": {"sim_backend": "auto"}})
     num_envs, line = announce_setup("stage3", cfg, "cpu")
-    assert num_envs == 64 and cfg.num_envs == 0 and "num_envs=64 (auto for the CPU" in line and "device=cpu (auto: no CUDA" in line
+    assert (
+        num_envs == 64
+        and cfg.num_envs == 0
+        and "num_envs=64 (auto for the CPU" in line
+        and "device=cpu (auto: no CUDA" in line
+    )
     assert "sim backend=mujoco" in line and "GPU" not in line
     cfg = OmegaConf.create({"device": "cpu", "num_envs": 7, "env": {"sim_backend": "auto"}})
     num_envs, line = announce_setup("stage2", cfg, "cpu")
@@ -72,8 +77,11 @@ def test_missing_experts_are_refused_unless_allowed(tmp_path, capsys):
     from chip.utils.config import ConfigError
 
     corpus = write_synthetic_corpus(tmp_path / "c", ("locomotion", "trashcan", "woodchair"), 1, 0.5)
-    with pytest.raises(ConfigError, match=r"categories \['trashcan', 'woodchair'\] whose experts \['trashcan', "
-                                          r"'woodchair'\].*allow_missing_experts=true"):
+    with pytest.raises(
+        ConfigError,
+        match=r"categories \['trashcan', 'woodchair'\] whose experts \['trashcan', "
+        r"'woodchair'\].*allow_missing_experts=true",
+    ):
         check_expert_coverage(str(corpus), str(tmp_path), ("locomotion",), listed=False, allow_missing=False)
     check_expert_coverage(str(corpus), str(tmp_path), ("locomotion",), listed=False, allow_missing=True)
     assert "not distilled (no teacher): categories ['trashcan', 'woodchair']" in capsys.readouterr().out

@@ -41,15 +41,38 @@ def test_stage3_decodes_from_the_current_frame():
     from chip.policies.skill_token import SkillTokenPolicy
 
     torch.manual_seed(0)
-    student = VQStudent(StudentConfig(obs_dim=4, prop_dim=3, encoder_hidden=(8,), decoder_hidden=(8,),
-                                      vq=VQConfig(n_codes=4, dim=2), obs_normalization=False))  # fmt: skip
+    student = VQStudent(
+        StudentConfig(
+            obs_dim=4,
+            prop_dim=3,
+            encoder_hidden=(8,),
+            decoder_hidden=(8,),
+            vq=VQConfig(n_codes=4, dim=2),
+            obs_normalization=False,
+        )
+    )
     schema = ContextSchema()
-    head = InteractionPrior(PriorConfig(prop_dim=3, history=3, n_codes=4, d_model=8, n_layers=1, n_heads=2, d_ff=16,
-                                        tokenizer_hidden=8, obs_normalization=False), schema)  # fmt: skip
+    head = InteractionPrior(
+        PriorConfig(
+            prop_dim=3,
+            history=3,
+            n_codes=4,
+            d_model=8,
+            n_layers=1,
+            n_heads=2,
+            d_ff=16,
+            tokenizer_hidden=8,
+            obs_normalization=False,
+        ),
+        schema,
+    )
     policy = SkillTokenPolicy(head, student, schema, temperature=0.0)  # argmax: a known token
     hist = torch.stack([torch.full((2, 3), float(i)) for i in range(3)], 1)  # (N=2, H=3, P=3): frame i = i
     obs = {"proprio_history": hist.flatten(1), "context": torch.zeros(2, context_width(schema))}
-    ctx, avail = {n: torch.zeros(2, *schema.shape(n)) for n in schema.names}, torch.zeros(2, len(schema.names), dtype=torch.bool)
+    ctx, avail = (
+        {n: torch.zeros(2, *schema.shape(n)) for n in schema.names},
+        torch.zeros(2, len(schema.names), dtype=torch.bool),
+    )
     tokens = head(hist, ctx, avail, drop=False).argmax(-1)
     want = student.decoder(torch.cat((torch.full((2, 3), 2.0), student.quantizer.codebook[tokens]), -1))
     torch.testing.assert_close(policy.act(obs), want)  # the newest frame (value 2)
@@ -66,9 +89,16 @@ class _Recorder:
     def obs(self):
         from tensordict import TensorDict
 
-        return TensorDict({"proprio": torch.zeros(self.n, 3), "reference": torch.zeros(self.n, 2),
-                           "object": torch.zeros(self.n, 1), "proprio_history": torch.zeros(self.n, 2 * 3),
-                           "context": torch.zeros(self.n, 0)}, batch_size=[self.n])  # fmt: skip
+        return TensorDict(
+            {
+                "proprio": torch.zeros(self.n, 3),
+                "reference": torch.zeros(self.n, 2),
+                "object": torch.zeros(self.n, 1),
+                "proprio_history": torch.zeros(self.n, 2 * 3),
+                "context": torch.zeros(self.n, 0),
+            },
+            batch_size=[self.n],
+        )
 
     def step(self, action):
         self.executed = action
@@ -80,13 +110,15 @@ def test_dagger_label_is_the_teachers_action_not_the_executed_one():
     from chip.stages.stage2 import collect_step
 
     env = _Recorder()
-    mixture = SimpleNamespace(expert_index=lambda cat: torch.zeros_like(cat),
-                              act=lambda obs, idx: torch.ones(env.n, env.a))  # fmt: skip
+    mixture = SimpleNamespace(
+        expert_index=lambda cat: torch.zeros_like(cat), act=lambda obs, idx: torch.ones(env.n, env.a)
+    )
     from chip.context import ContextSchema
 
     prior = SimpleNamespace(schema=ContextSchema(names=()), cfg=SimpleNamespace(history=2))  # no context modality
-    alg = SimpleNamespace(act=lambda o_e, prop, teacher, it: -torch.ones_like(teacher),
-                          prior=prior)  # β = 0: the student acts  # fmt: skip
+    alg = SimpleNamespace(
+        act=lambda o_e, prop, teacher, it: -torch.ones_like(teacher), prior=prior
+    )  # β = 0: the student acts
     buffer = DistillationBuffer(1, env.n, 6, 2, 3, {}, 0, env.a, "cpu")
     collect_step(env, mixture, alg, buffer, env.obs(), 7)
     assert torch.equal(env.executed, -torch.ones(env.n, env.a))  # the student's action ran

@@ -177,11 +177,20 @@ def collision_threshold_n() -> float:
         z = torch.zeros(1)
         cmd = SimpleNamespace(
             env=SimpleNamespace(sim=SimpleNamespace(root_pos=torch.tensor([[0.0, 0.0, 0.8]]), contact_forces=f)),
-            cfg=TaskEnvConfig(), phase=torch.zeros(1, dtype=torch.long), object_pose=lambda: (torch.zeros(1, 3), None),
-            nav_goal_xy=lambda obj: torch.ones(1, 2), target=torch.ones(1, 3), nav_radius=0.15,
-            nav_done=torch.zeros(1, dtype=torch.bool), hold=torch.zeros(1, dtype=torch.long), hold_steps=125,
-            nav_prev=z.clone(), obj_prev=z.clone(), foot=torch.tensor([True, False, False]),
-            next_phase=lambda phase, nav_success: phase)  # fmt: skip
+            cfg=TaskEnvConfig(),
+            phase=torch.zeros(1, dtype=torch.long),
+            object_pose=lambda: (torch.zeros(1, 3), None),
+            nav_goal_xy=lambda obj: torch.ones(1, 2),
+            target=torch.ones(1, 3),
+            nav_radius=0.15,
+            nav_done=torch.zeros(1, dtype=torch.bool),
+            hold=torch.zeros(1, dtype=torch.long),
+            hold_steps=125,
+            nav_prev=z.clone(),
+            obj_prev=z.clone(),
+            foot=torch.tensor([True, False, False]),
+            next_phase=lambda phase, nav_success: phase,
+        )
         TaskCommand.compute_metrics(cmd, None)
         return bool(cmd.metrics["collision_frame"][0])
 
@@ -215,228 +224,514 @@ DIST = lambda key: lambda: composed("train_stage2").distill[key]  # noqa: E731
 
 PAPER: list[Row] = [
     # Stage I: PPO motion imitation (the rsl-rl runner dict / ChipPPO built from the composed `train` config)
-    Row("train: ppo -> ChipPPO.optimizer", "AdamW", f"{S1}: Optimizer AdamW",
-        lambda: type(stage1().alg.optimizer).__name__),
-    Row("train: ppo.hidden_dims/activation -> actor MLP", ([512, 256, 128], "elu", "tanh"),
-        f"{S1}: Tracking actor MLP [512,256,128], ELU, tanh output", lambda: mlp_layout(stage1().actor.mlp)),
-    Row("train: ppo.hidden_dims/activation -> critic MLP", ([512, 256, 128], "elu", "linear"),
+    Row(
+        "train: ppo -> ChipPPO.optimizer",
+        "AdamW",
+        f"{S1}: Optimizer AdamW",
+        lambda: type(stage1().alg.optimizer).__name__,
+    ),
+    Row(
+        "train: ppo.hidden_dims/activation -> actor MLP",
+        ([512, 256, 128], "elu", "tanh"),
+        f"{S1}: Tracking actor MLP [512,256,128], ELU, tanh output",
+        lambda: mlp_layout(stage1().actor.mlp),
+    ),
+    Row(
+        "train: ppo.hidden_dims/activation -> critic MLP",
+        ([512, 256, 128], "elu", "linear"),
         f"{S1}: Tracking critic MLP [512,256,128], ELU, linear value output",
-        lambda: mlp_layout(stage1().critic.mlp)),
+        lambda: mlp_layout(stage1().critic.mlp),
+    ),
     Row("train: ppo.learning_rate", 1e-3, f"{S1}: Learning rate 1e-3", lambda: stage1().alg.learning_rate),
     Row("train: ppo.schedule", "adaptive", f"{S1}: Learning-rate schedule Adaptive", lambda: stage1().alg.schedule),
-    Row("train: ppo.weight_decay", 1e-6, f"{S1}: Weight decay 1e-6",
-        lambda: {g["weight_decay"] for g in stage1().alg.optimizer.param_groups}.pop()),
+    Row(
+        "train: ppo.weight_decay",
+        1e-6,
+        f"{S1}: Weight decay 1e-6",
+        lambda: {g["weight_decay"] for g in stage1().alg.optimizer.param_groups}.pop(),
+    ),
     Row("train: ppo.gamma", 0.99, f"{S1}: Discount factor 0.99", lambda: stage1().alg.gamma),
     Row("train: ppo.lam", 0.95, f"{S1}: GAE coefficient 0.95", lambda: stage1().alg.lam),
     Row("train: ppo.clip_param", 0.2, f"{S1}: PPO clipping coefficient 0.2", lambda: stage1().alg.clip_param),
-    Row("train: ppo.value_loss_coef", 1.0, f"{S1}: Critic loss coefficient 1.0",
-        lambda: stage1().alg.value_loss_coef),
+    Row("train: ppo.value_loss_coef", 1.0, f"{S1}: Critic loss coefficient 1.0", lambda: stage1().alg.value_loss_coef),
     Row("train: ppo.entropy_coef", 0.005, f"{S1}: Entropy coefficient 0.005", lambda: stage1().alg.entropy_coef),
-    Row("train: ppo.num_steps_per_env", 24, f"{S1}: PPO rollout horizon 24",
-        lambda: stage1().runner["num_steps_per_env"]),
-    Row("train: ppo.minibatch_size -> num_mini_batches", 24576, f"{S1}: Minibatch size 24,576",
-        lambda: stage1().num_envs * stage1().runner["num_steps_per_env"] // stage1().alg.num_mini_batches),
+    Row(
+        "train: ppo.num_steps_per_env",
+        24,
+        f"{S1}: PPO rollout horizon 24",
+        lambda: stage1().runner["num_steps_per_env"],
+    ),
+    Row(
+        "train: ppo.minibatch_size -> num_mini_batches",
+        24576,
+        f"{S1}: Minibatch size 24,576",
+        lambda: stage1().num_envs * stage1().runner["num_steps_per_env"] // stage1().alg.num_mini_batches,
+    ),
     Row("train: ppo.num_learning_epochs", 5, f"{S1}: Mini-epochs 5", lambda: stage1().alg.num_learning_epochs),
     Row("train: ppo.max_grad_norm", 1.0, f"{S1}: Gradient clipping 1.0", lambda: stage1().alg.max_grad_norm),
-    Row("train: env.terminations (kinematic early termination)", True, f"{S1}: Kinematic early termination Enabled",
-        lambda: all(composed("train").env.terminations[k].params.threshold > 0
-                    for k in ("anchor_height", "body_position"))),
-    Row("WorldConfig.timestep -> simulation Hz", 200.0, f"{S1}: Simulation / control frequency 200/50 Hz",
-        lambda: 1.0 / default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep")),
-    Row("train: env.decimation -> control Hz", 50.0, f"{S1}: Simulation / control frequency 200/50 Hz",
-        lambda: 1.0 / (composed("train").env.decimation
-                       * default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep"))),
-    Row("train_stage3: env.decimation -> control Hz", 50.0, f"{S3}: Control / token frequency 50/50 Hz",
-        lambda: 1.0 / (composed("train_stage3").env.decimation
-                       * default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep"))),
+    Row(
+        "train: env.terminations (kinematic early termination)",
+        True,
+        f"{S1}: Kinematic early termination Enabled",
+        lambda: all(
+            composed("train").env.terminations[k].params.threshold > 0 for k in ("anchor_height", "body_position")
+        ),
+    ),
+    Row(
+        "WorldConfig.timestep -> simulation Hz",
+        200.0,
+        f"{S1}: Simulation / control frequency 200/50 Hz",
+        lambda: 1.0 / default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep"),
+    ),
+    Row(
+        "train: env.decimation -> control Hz",
+        50.0,
+        f"{S1}: Simulation / control frequency 200/50 Hz",
+        lambda: (
+            1.0 / (composed("train").env.decimation * default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep"))
+        ),
+    ),
+    Row(
+        "train_stage3: env.decimation -> control Hz",
+        50.0,
+        f"{S3}: Control / token frequency 50/50 Hz",
+        lambda: (
+            1.0
+            / (
+                composed("train_stage3").env.decimation
+                * default_arg(obj("chip.sim.builder", "WorldConfig"), "timestep")
+            )
+        ),
+    ),
     # Stage I reward weights and bandwidths (the composed `train` env.rewards)
-    *[Row(f"train: env.rewards.{t}.weight", w, f"{RW}: {label} weight {w}", lambda t=t: stage1_reward(t))
-      for t, label, w in (("anchor_pos", "Anchor position", 0.5), ("anchor_rot", "Anchor orientation", 0.5),
-                          ("body_pos", "Relative body position", 1.0), ("body_rot", "Relative body orientation", 1.0),
-                          ("body_lin_vel", "Global body linear velocity", 1.0),
-                          ("body_ang_vel", "Global body angular velocity", 1.0),
-                          ("object_pos", "Object relative position", 0.5),
-                          ("object_rot", "Object global orientation", 0.5), ("action_rate", "Action rate", -0.1),
-                          ("joint_limit", "Joint limit", -10.0), ("undesired_contacts", "Undesired contacts", -0.1))],
-    *[Row(f"train: env.rewards.{t}.params.sigma", s, f"{RW}: {label} sigma {s}",
-          lambda t=t: stage1_reward(t, "sigma"))
-      for t, label, s in (("anchor_pos", "Anchor position", 0.30), ("anchor_rot", "Anchor orientation", 0.40),
-                          ("body_pos", "Relative body position", 0.30), ("body_rot", "Relative body orientation", 0.40),
-                          ("body_lin_vel", "Global body linear velocity", 1.00),
-                          ("body_ang_vel", "Global body angular velocity", 3.14),
-                          ("object_pos", "Object relative position", 0.30),
-                          ("object_rot", "Object global orientation", 0.40))],
-    Row("train: env.rewards.undesired_contacts.params.threshold", 1.0, "Stage I objective: P_contact, ||F|| > 1 N",
-        lambda: stage1_reward("undesired_contacts", "threshold")),
-    Row("g1.TRACKING_BODIES", 14, "Stage I objective: B, the 14 equally weighted tracking bodies",
-        lambda: len(obj("chip.robot.g1", "TRACKING_BODIES"))),
-    Row("train_stage2: student.action_dim", 29, "Sec. 4 Implementation: G1 with 29 actuated joints",
-        lambda: stage2_models()[0].decoder[-1].out_features),
+    *[
+        Row(f"train: env.rewards.{t}.weight", w, f"{RW}: {label} weight {w}", lambda t=t: stage1_reward(t))
+        for t, label, w in (
+            ("anchor_pos", "Anchor position", 0.5),
+            ("anchor_rot", "Anchor orientation", 0.5),
+            ("body_pos", "Relative body position", 1.0),
+            ("body_rot", "Relative body orientation", 1.0),
+            ("body_lin_vel", "Global body linear velocity", 1.0),
+            ("body_ang_vel", "Global body angular velocity", 1.0),
+            ("object_pos", "Object relative position", 0.5),
+            ("object_rot", "Object global orientation", 0.5),
+            ("action_rate", "Action rate", -0.1),
+            ("joint_limit", "Joint limit", -10.0),
+            ("undesired_contacts", "Undesired contacts", -0.1),
+        )
+    ],
+    *[
+        Row(
+            f"train: env.rewards.{t}.params.sigma", s, f"{RW}: {label} sigma {s}", lambda t=t: stage1_reward(t, "sigma")
+        )
+        for t, label, s in (
+            ("anchor_pos", "Anchor position", 0.30),
+            ("anchor_rot", "Anchor orientation", 0.40),
+            ("body_pos", "Relative body position", 0.30),
+            ("body_rot", "Relative body orientation", 0.40),
+            ("body_lin_vel", "Global body linear velocity", 1.00),
+            ("body_ang_vel", "Global body angular velocity", 3.14),
+            ("object_pos", "Object relative position", 0.30),
+            ("object_rot", "Object global orientation", 0.40),
+        )
+    ],
+    Row(
+        "train: env.rewards.undesired_contacts.params.threshold",
+        1.0,
+        "Stage I objective: P_contact, ||F|| > 1 N",
+        lambda: stage1_reward("undesired_contacts", "threshold"),
+    ),
+    Row(
+        "g1.TRACKING_BODIES",
+        14,
+        "Stage I objective: B, the 14 equally weighted tracking bodies",
+        lambda: len(obj("chip.robot.g1", "TRACKING_BODIES")),
+    ),
+    Row(
+        "train_stage2: student.action_dim",
+        29,
+        "Sec. 4 Implementation: G1 with 29 actuated joints",
+        lambda: stage2_models()[0].decoder[-1].out_features,
+    ),
     # data statistics (the corpus builder's default source weights)
-    *[Row(f"categories.SOURCE_WEIGHTS[{c}]", w, f"tab:supp_data_statistics: {label} weight {w}",
-          lambda cs=cs: sum(obj("chip.motion.categories", "SOURCE_WEIGHTS")[c] for c in cs))
-      for c, cs, label, w in (("locomotion", ("locomotion",), "locomotion", 0.05),
-                              ("box_transport", ("box_transport",), "box transport", 0.05),
-                              ("scene", ("scene",), "TRUMANS (idle)", 0.45),
-                              ("objects", ("trashcan", "plasticbox", "largetable", "woodchair"), "OMOMO (subset)",
-                               0.45))],
-    Row("categories.EXPERTS", {"hsi", "largetable", "locomotion", "plasticbox", "trashcan", "woodchair"},
+    *[
+        Row(
+            f"categories.SOURCE_WEIGHTS[{c}]",
+            w,
+            f"tab:supp_data_statistics: {label} weight {w}",
+            lambda cs=cs: sum(obj("chip.motion.categories", "SOURCE_WEIGHTS")[c] for c in cs),
+        )
+        for c, cs, label, w in (
+            ("locomotion", ("locomotion",), "locomotion", 0.05),
+            ("box_transport", ("box_transport",), "box transport", 0.05),
+            ("scene", ("scene",), "TRUMANS (idle)", 0.45),
+            ("objects", ("trashcan", "plasticbox", "largetable", "woodchair"), "OMOMO (subset)", 0.45),
+        )
+    ],
+    Row(
+        "categories.EXPERTS",
+        {"hsi", "largetable", "locomotion", "plasticbox", "trashcan", "woodchair"},
         "Expert Assignment: trashcan, plasticbox, largetable, woodchair; locomotion + box transport; TRUMANS",
-        lambda: set(obj("chip.motion.categories", "EXPERTS"))),
+        lambda: set(obj("chip.motion.categories", "EXPERTS")),
+    ),
     # Stage II: VQ-VAE student (built by chip.stages.stage2.build_models from the composed `train_stage2` config)
-    Row("train_stage2: student.encoder_hidden -> encoder", ([1024, 1024, 768, 512], "relu", "linear"),
-        f"{S2}: VQ-VAE encoder MLP [1024,1024,768,512]; ReLU", lambda: mlp_layout(stage2_models()[0].encoder)),
-    Row("train_stage2: student.decoder_hidden -> decoder", ([1024, 1024, 768, 512], "relu", "linear"),
-        f"{S2}: VQ-VAE decoder MLP [1024,1024,768,512]; ReLU", lambda: mlp_layout(stage2_models()[0].decoder)),
-    Row("train_stage2: student.n_codes, code_dim -> codebook", (1024, 64), f"{S2}: Codebook K=1024; 64-D embeddings",
-        lambda: tuple(stage2_models()[0].quantizer.codebook.shape)),
-    Row("train_stage2: student.beta", 0.25, f"{S2}: Commitment weight 0.25",
-        lambda: stage2_models()[0].quantizer.cfg.beta),
+    Row(
+        "train_stage2: student.encoder_hidden -> encoder",
+        ([1024, 1024, 768, 512], "relu", "linear"),
+        f"{S2}: VQ-VAE encoder MLP [1024,1024,768,512]; ReLU",
+        lambda: mlp_layout(stage2_models()[0].encoder),
+    ),
+    Row(
+        "train_stage2: student.decoder_hidden -> decoder",
+        ([1024, 1024, 768, 512], "relu", "linear"),
+        f"{S2}: VQ-VAE decoder MLP [1024,1024,768,512]; ReLU",
+        lambda: mlp_layout(stage2_models()[0].decoder),
+    ),
+    Row(
+        "train_stage2: student.n_codes, code_dim -> codebook",
+        (1024, 64),
+        f"{S2}: Codebook K=1024; 64-D embeddings",
+        lambda: tuple(stage2_models()[0].quantizer.codebook.shape),
+    ),
+    Row(
+        "train_stage2: student.beta",
+        0.25,
+        f"{S2}: Commitment weight 0.25",
+        lambda: stage2_models()[0].quantizer.cfg.beta,
+    ),
     Row("train_stage2: student.decay", 0.99, f"{S2}: EMA decay 0.99", lambda: stage2_models()[0].quantizer.cfg.decay),
-    Row("VQConfig() (EMAQuantizer's default)", (1024, 64, 0.99, 0.25),
+    Row(
+        "VQConfig() (EMAQuantizer's default)",
+        (1024, 64, 0.99, 0.25),
         f"{S2}: Codebook K=1024, 64-D; commitment 0.25; EMA decay 0.99",
-        lambda: (lambda c: (c.n_codes, c.dim, c.decay, c.beta))(obj("chip.models.vq", "VQConfig")())),
+        lambda: (lambda c: (c.n_codes, c.dim, c.decay, c.beta))(obj("chip.models.vq", "VQConfig")()),
+    ),
     # Stage II: interaction prior (= Stage III's actor and reference prior, tab. S3 lists the same sizes)
-    Row("train_stage2: prior.n_layers", 4, f"{S2}: Prior backbone 4-layer Transformer",
-        lambda: len(stage2_models()[1].transformer.layers)),
-    Row("train_stage2: prior.d_model", 512, f"{S2}: Prior backbone model dimension 512",
-        lambda: prior_layer().self_attn.embed_dim),
-    Row("train_stage2: prior.n_heads", 8, f"{S2}: Prior backbone 8 attention heads",
-        lambda: prior_layer().self_attn.num_heads),
-    Row("train_stage2: prior.d_ff", 1536, f"{S2}: Prior FFN dimension 1536",
-        lambda: prior_layer().linear1.out_features),
+    Row(
+        "train_stage2: prior.n_layers",
+        4,
+        f"{S2}: Prior backbone 4-layer Transformer",
+        lambda: len(stage2_models()[1].transformer.layers),
+    ),
+    Row(
+        "train_stage2: prior.d_model",
+        512,
+        f"{S2}: Prior backbone model dimension 512",
+        lambda: prior_layer().self_attn.embed_dim,
+    ),
+    Row(
+        "train_stage2: prior.n_heads",
+        8,
+        f"{S2}: Prior backbone 8 attention heads",
+        lambda: prior_layer().self_attn.num_heads,
+    ),
+    Row(
+        "train_stage2: prior.d_ff", 1536, f"{S2}: Prior FFN dimension 1536", lambda: prior_layer().linear1.out_features
+    ),
     Row("InteractionPrior FFN activation", "gelu", f"{S2}: Prior FFN GELU", lambda: prior_layer().activation.__name__),
     Row("train_stage2: prior.dropout", 0.0, f"{S2}: Prior FFN dropout 0", lambda: prior_layer().dropout.p),
-    Row("train_stage2: prior.n_codes", 1024, f"{S2}: Codebook K=1024 (the prior predicts the student's codes)",
-        lambda: composed("train_stage2").prior.n_codes),
-    Row("train_stage2: prior.n_codes -> logits", 1024, f"{S3}: Actor output 1024-way categorical skill distribution",
-        lambda: stage2_models()[1].head[-1].out_features),
-    Row("train_stage2: prior.history", 5, f"{S2}: Prior-history input 5 proprioceptive frames",
-        lambda: stage2_models()[1].frame_emb.shape[0]),
-    Row("train_stage2: prior.p_mask", 0.3, f"{S2}: Modality-masking probability 0.3",
-        lambda: stage2_models()[1].cfg.p_mask),
+    Row(
+        "train_stage2: prior.n_codes",
+        1024,
+        f"{S2}: Codebook K=1024 (the prior predicts the student's codes)",
+        lambda: composed("train_stage2").prior.n_codes,
+    ),
+    Row(
+        "train_stage2: prior.n_codes -> logits",
+        1024,
+        f"{S3}: Actor output 1024-way categorical skill distribution",
+        lambda: stage2_models()[1].head[-1].out_features,
+    ),
+    Row(
+        "train_stage2: prior.history",
+        5,
+        f"{S2}: Prior-history input 5 proprioceptive frames",
+        lambda: stage2_models()[1].frame_emb.shape[0],
+    ),
+    Row(
+        "train_stage2: prior.p_mask",
+        0.3,
+        f"{S2}: Modality-masking probability 0.3",
+        lambda: stage2_models()[1].cfg.p_mask,
+    ),
     # Stage II: distillation
-    Row("train_stage2: distill -> Distillation.optimizer", "AdamW", f"{S2}: Optimizer AdamW",
-        lambda: type(stage2_optimizer()).__name__),
+    Row(
+        "train_stage2: distill -> Distillation.optimizer",
+        "AdamW",
+        f"{S2}: Optimizer AdamW",
+        lambda: type(stage2_optimizer()).__name__,
+    ),
     Row("train_stage2: distill.learning_rate", 2e-4, f"{S2}: Learning rate 2e-4", DIST("learning_rate")),
-    Row("train_stage2: distill.num_steps_per_env", 32, f"{S2}: Teacher data-collection horizon 32",
-        DIST("num_steps_per_env")),
+    Row(
+        "train_stage2: distill.num_steps_per_env",
+        32,
+        f"{S2}: Teacher data-collection horizon 32",
+        DIST("num_steps_per_env"),
+    ),
     Row("train_stage2: distill.minibatch_size", 8192, f"{S2}: Minibatch size 8,192", DIST("minibatch_size")),
     Row("train_stage2: distill.num_learning_epochs", 3, f"{S2}: Mini-epochs 3", DIST("num_learning_epochs")),
-    Row("train_stage2: num_envs (auto, CUDA)", 4096, f"{S2}: Teacher data-collection environments 4,096",
-        lambda: auto_num_envs("train_stage2")),
+    Row(
+        "train_stage2: num_envs (auto, CUDA)",
+        4096,
+        f"{S2}: Teacher data-collection environments 4,096",
+        lambda: auto_num_envs("train_stage2"),
+    ),
     Row("train_stage2: distill.max_grad_norm", 1.0, f"{S2}: Gradient clipping 1.0", DIST("max_grad_norm")),
-    Row("eval_stage2: prior_temperature", 0.05, "Sec. 4 Implementation: sampling temperature 0.05 during inference",
-        lambda: composed("eval_stage2").prior_temperature),
+    Row(
+        "eval_stage2: prior_temperature",
+        0.05,
+        "Sec. 4 Implementation: sampling temperature 0.05 during inference",
+        lambda: composed("eval_stage2").prior_temperature,
+    ),
     # Stage III: post-training (composed `train_stage3`)
-    Row("train_stage3: critic -> TaskCritic transformer", (2, 512, 4, 1024),
+    Row(
+        "train_stage3: critic -> TaskCritic transformer",
+        (2, 512, 4, 1024),
         f"{S3}: Critic backbone 2-layer Transformer; model dimension 512; 4 attention heads; FFN dimension 1024",
-        lambda: (len(stage3_critic().transformer.layers), stage3_critic().transformer.layers[0].self_attn.embed_dim,
-                 stage3_critic().transformer.layers[0].self_attn.num_heads,
-                 stage3_critic().transformer.layers[0].linear1.out_features)),
-    Row("train_stage3: critic.head -> TaskCritic head", [512, 256, 1], f"{S3}: Critic head MLP [512,256,1]",
-        lambda: [m.out_features for m in stage3_critic().head if isinstance(m, nn.Linear)]),
-    Row("train_stage3: env.observations (critic inputs)", {"privileged", "goal", "height"},
+        lambda: (
+            len(stage3_critic().transformer.layers),
+            stage3_critic().transformer.layers[0].self_attn.embed_dim,
+            stage3_critic().transformer.layers[0].self_attn.num_heads,
+            stage3_critic().transformer.layers[0].linear1.out_features,
+        ),
+    ),
+    Row(
+        "train_stage3: critic.head -> TaskCritic head",
+        [512, 256, 1],
+        f"{S3}: Critic head MLP [512,256,1]",
+        lambda: [m.out_features for m in stage3_critic().head if isinstance(m, nn.Linear)],
+    ),
+    Row(
+        "train_stage3: env.observations (critic inputs)",
+        {"privileged", "goal", "height"},
         f"{S3}: Critic inputs privileged state, target location, local heightmap",
-        lambda: set(composed("train_stage3").env.observations) - {"proprio"}),
-    Row("train_stage3: ppo -> PostTraining.optimizer", "AdamW", f"{S3}: Optimizer AdamW",
-        lambda: type(stage3_optimizer()).__name__),
+        lambda: set(composed("train_stage3").env.observations) - {"proprio"},
+    ),
+    Row(
+        "train_stage3: ppo -> PostTraining.optimizer",
+        "AdamW",
+        f"{S3}: Optimizer AdamW",
+        lambda: type(stage3_optimizer()).__name__,
+    ),
     Row("train_stage3: ppo.learning_rate", 5e-5, f"{S3}: Learning rate 5e-5", PPO3("learning_rate")),
-    Row("train_stage3: ppo.weight_decay", 1e-6, f"{S3}: Weight decay 1e-6",
-        lambda: {g["weight_decay"] for g in stage3_optimizer().param_groups}.pop()),
+    Row(
+        "train_stage3: ppo.weight_decay",
+        1e-6,
+        f"{S3}: Weight decay 1e-6",
+        lambda: {g["weight_decay"] for g in stage3_optimizer().param_groups}.pop(),
+    ),
     Row("train_stage3: ppo.gamma", 0.99, f"{S3}: Discount factor 0.99", PPO3("gamma")),
     Row("train_stage3: ppo.lam", 0.95, f"{S3}: GAE coefficient 0.95", PPO3("lam")),
     Row("train_stage3: ppo.clip_param", 0.2, f"{S3}: PPO clipping coefficient 0.2", PPO3("clip_param")),
     Row("train_stage3: ppo.num_steps_per_env", 32, f"{S3}: Rollout horizon 32", PPO3("num_steps_per_env")),
     Row("train_stage3: ppo.minibatch_size", 8192, f"{S3}: Minibatch size 8,192", PPO3("minibatch_size")),
     Row("train_stage3: ppo.num_learning_epochs", 2, f"{S3}: Mini-epochs 2", PPO3("num_learning_epochs")),
-    Row("train_stage3: num_envs (auto, CUDA)", 4096, f"{S3}: Number of environments 4,096",
-        lambda: auto_num_envs("train_stage3")),
+    Row(
+        "train_stage3: num_envs (auto, CUDA)",
+        4096,
+        f"{S3}: Number of environments 4,096",
+        lambda: auto_num_envs("train_stage3"),
+    ),
     Row("train_stage3: ppo.max_grad_norm", 1.0, f"{S3}: Gradient clipping 1.0", PPO3("max_grad_norm")),
     Row("train_stage3: ppo.kl_coef", 0.01, f"{S3}: KL coefficient lambda_KL 0.01", PPO3("kl_coef")),
-    Row("train_stage3: ppo.guidance_weight", 1.5, f"{S3}: CFG weight w_m 1.5 for all active modalities",
-        PPO3("guidance_weight")),
-    Row("train_stage3: ppo.prior_context", True, "Sec. 3.5: KL toward the CFG-guided (context) prior",
-        PPO3("prior_context")),
-    Row("eval_stage3: temperature", 0.05, f"{S3}: Inference sampling temperature 0.05",
-        lambda: composed("eval_stage3").temperature),
-    Row("SkillTokenPolicy(temperature=)", 0.05, f"{S3}: Inference sampling temperature 0.05",
-        lambda: default_arg(obj("chip.policies.skill_token", "SkillTokenPolicy"), "temperature")),
-    Row("eval_stage3: guidance_weight", 0.0,
+    Row(
+        "train_stage3: ppo.guidance_weight",
+        1.5,
+        f"{S3}: CFG weight w_m 1.5 for all active modalities",
+        PPO3("guidance_weight"),
+    ),
+    Row(
+        "train_stage3: ppo.prior_context",
+        True,
+        "Sec. 3.5: KL toward the CFG-guided (context) prior",
+        PPO3("prior_context"),
+    ),
+    Row(
+        "eval_stage3: temperature",
+        0.05,
+        f"{S3}: Inference sampling temperature 0.05",
+        lambda: composed("eval_stage3").temperature,
+    ),
+    Row(
+        "SkillTokenPolicy(temperature=)",
+        0.05,
+        f"{S3}: Inference sampling temperature 0.05",
+        lambda: default_arg(obj("chip.policies.skill_token", "SkillTokenPolicy"), "temperature"),
+    ),
+    Row(
+        "eval_stage3: guidance_weight",
+        0.0,
         "Sec. 4 Implementation: at control time a token is sampled from the task policy (CFG only in the KL prior)",
-        lambda: composed("eval_stage3").guidance_weight),
+        lambda: composed("eval_stage3").guidance_weight,
+    ),
     # downstream task rewards (env defaults + the task's, as train.py stage=3 task=… resolves them)
-    *[Row(f"train_stage3 task={task}: rewards.{term}.weight", w, f"{TASKS}: {label}={w}",
-          lambda task=task, term=term: task_reward(task, term))
-      for task, term, label, w in (
-          ("navigation", "nav_pos", "w_pos", 4.0), ("navigation", "nav_improve", "w_improve", 2.0),
-          ("navigation", "nav_collision", "w_collision", -10.0), ("navigation", "nav_root_velocity", "w_vel", -10.0),
-          ("navigation", "nav_success", "w_success", 50.0), ("navigation", "nav_failure", "w_failure", -50.0),
-          ("navigation", "nav_still", "w_still", 2.0), ("relocation", "reloc_target", "w_target", 4.0),
-          ("relocation", "reloc_improve", "w_improve", 2.0), ("relocation", "reloc_success", "w_success", 20.0),
-          ("relocation", "reloc_failure", "w_failure", -10.0),
-          *[(t, "action_rate", "w_action_rate", -0.01) for t in ("navigation", "relocation")],
-          *[(t, "energy", "w_energy", -0.0001) for t in ("navigation", "relocation")],
-          *[(t, "joint_limit", "w_joint_limit", -0.1) for t in ("navigation", "relocation")],
-          *[(t, "undesired_contacts", "w_contact", -0.1) for t in ("navigation", "relocation")])],
-    Row("train_stage3 task=compositional: rewards", "navigation + relocation terms",
+    *[
+        Row(
+            f"train_stage3 task={task}: rewards.{term}.weight",
+            w,
+            f"{TASKS}: {label}={w}",
+            lambda task=task, term=term: task_reward(task, term),
+        )
+        for task, term, label, w in (
+            ("navigation", "nav_pos", "w_pos", 4.0),
+            ("navigation", "nav_improve", "w_improve", 2.0),
+            ("navigation", "nav_collision", "w_collision", -10.0),
+            ("navigation", "nav_root_velocity", "w_vel", -10.0),
+            ("navigation", "nav_success", "w_success", 50.0),
+            ("navigation", "nav_failure", "w_failure", -50.0),
+            ("navigation", "nav_still", "w_still", 2.0),
+            ("relocation", "reloc_target", "w_target", 4.0),
+            ("relocation", "reloc_improve", "w_improve", 2.0),
+            ("relocation", "reloc_success", "w_success", 20.0),
+            ("relocation", "reloc_failure", "w_failure", -10.0),
+            *[(t, "action_rate", "w_action_rate", -0.01) for t in ("navigation", "relocation")],
+            *[(t, "energy", "w_energy", -0.0001) for t in ("navigation", "relocation")],
+            *[(t, "joint_limit", "w_joint_limit", -0.1) for t in ("navigation", "relocation")],
+            *[(t, "undesired_contacts", "w_contact", -0.1) for t in ("navigation", "relocation")],
+        )
+    ],
+    Row(
+        "train_stage3 task=compositional: rewards",
+        "navigation + relocation terms",
         "Compositional Task: the observations and rewards are replaced by those of object relocation",
-        lambda: "navigation + relocation terms" if task_env("compositional").rewards
-        == {**task_env("navigation").rewards, **task_env("relocation").rewards} else "other"),
-    Row("rewards.nav_position(scale=)", 0.5, "Scene Navigation: r_pos = exp(-max(d - d_th, 0) / 0.5)",
-        lambda: default_arg(obj("chip.envs.tasks.rewards", "nav_position"), "scale")),
-    Row("rewards.object_target(scale=)", 0.5, "Object Relocation: r_target = exp(-d / 0.5)",
-        lambda: default_arg(obj("chip.envs.tasks.rewards", "object_target"), "scale")),
-    Row("train_stage3 task=relocation: task_cfg.hold_s", 2.5, "Object Relocation: distance below 0.15 m for 2.5 s",
-        lambda: task_cfg("relocation").hold_s),
+        lambda: (
+            "navigation + relocation terms"
+            if task_env("compositional").rewards == {**task_env("navigation").rewards, **task_env("relocation").rewards}
+            else "other"
+        ),
+    ),
+    Row(
+        "rewards.nav_position(scale=)",
+        0.5,
+        "Scene Navigation: r_pos = exp(-max(d - d_th, 0) / 0.5)",
+        lambda: default_arg(obj("chip.envs.tasks.rewards", "nav_position"), "scale"),
+    ),
+    Row(
+        "rewards.object_target(scale=)",
+        0.5,
+        "Object Relocation: r_target = exp(-d / 0.5)",
+        lambda: default_arg(obj("chip.envs.tasks.rewards", "object_target"), "scale"),
+    ),
+    Row(
+        "train_stage3 task=relocation: task_cfg.hold_s",
+        2.5,
+        "Object Relocation: distance below 0.15 m for 2.5 s",
+        lambda: task_cfg("relocation").hold_s,
+    ),
     # observation / context sizes (the prior's schema and the functions that compute them)
-    Row("ContextSchema.height, SimulatorBase heightmap", ((16, 16), 16, 1.6),
+    Row(
+        "ContextSchema.height, SimulatorBase heightmap",
+        ((16, 16), 16, 1.6),
         f"{TASKS}: local 16x16 heightmap covering 1.6 m x 1.6 m",
-        lambda: (schema().height,
-                 default_arg(obj("chip.sim.base", "SimulatorBase.__init__"), "heightmap_size"),
-                 default_arg(obj("chip.sim.base", "SimulatorBase.__init__"), "heightmap_extent"))),
-    Row("ContextSchema.bps, BPS(n_points=, cap=)", ((512,), 512, 10.0),
+        lambda: (
+            schema().height,
+            default_arg(obj("chip.sim.base", "SimulatorBase.__init__"), "heightmap_size"),
+            default_arg(obj("chip.sim.base", "SimulatorBase.__init__"), "heightmap_extent"),
+        ),
+    ),
+    Row(
+        "ContextSchema.bps, BPS(n_points=, cap=)",
+        ((512,), 512, 10.0),
         "Object Relocation: 512 basis points, distances min(., 10)",
-        lambda: (schema().bps,
-                 default_arg(obj("chip.context.bps", "BPS.__init__"), "n_points"),
-                 default_arg(obj("chip.context.bps", "BPS.__init__"), "cap"))),
-    Row("ObjectShapes.from_assets(n_samples=)", 256, "Object Relocation: 256 points on the object surface",
-        lambda: default_arg(obj("chip.context.shapes", "ObjectShapes.from_assets"), "n_samples")),
-    Row("proximity(decay=)", 5.0, "Object Relocation: I = d / (|d| + eps) exp(-5 |d|)",
-        lambda: default_arg(obj("chip.context.proximity", "proximity"), "decay")),
-    Row("ContextSchema.prox", (32, 3), f"{TASKS}: 96-D body-object interaction geometry (32 robot bodies)",
-        lambda: schema().prox),
-    Row("ContextSchema.human_goal, object_goal", ((10,), (10,)), "Downstream Tasks: a shared padded 10-D target tensor",
-        lambda: (schema().human_goal,
-                 schema().object_goal)),
-    Row("human_goal(max_dist=)", 4.0, "Compositional Task: displacement clipped to a maximum norm of 4 m",
-        lambda: default_arg(obj("chip.context.goal", "human_goal"), "max_dist")),
-    Row("ContextSchema.text", (512,), f"{TASKS}: optional normalized 512-D CLIP text feature",
-        lambda: schema().text),
-    Row("tasks.context.PROMPTS", 4, "Object Relocation: one of four action prompts, sampled uniformly",
-        lambda: len(obj("chip.envs.tasks.context", "PROMPTS"))),
+        lambda: (
+            schema().bps,
+            default_arg(obj("chip.context.bps", "BPS.__init__"), "n_points"),
+            default_arg(obj("chip.context.bps", "BPS.__init__"), "cap"),
+        ),
+    ),
+    Row(
+        "ObjectShapes.from_assets(n_samples=)",
+        256,
+        "Object Relocation: 256 points on the object surface",
+        lambda: default_arg(obj("chip.context.shapes", "ObjectShapes.from_assets"), "n_samples"),
+    ),
+    Row(
+        "proximity(decay=)",
+        5.0,
+        "Object Relocation: I = d / (|d| + eps) exp(-5 |d|)",
+        lambda: default_arg(obj("chip.context.proximity", "proximity"), "decay"),
+    ),
+    Row(
+        "ContextSchema.prox",
+        (32, 3),
+        f"{TASKS}: 96-D body-object interaction geometry (32 robot bodies)",
+        lambda: schema().prox,
+    ),
+    Row(
+        "ContextSchema.human_goal, object_goal",
+        ((10,), (10,)),
+        "Downstream Tasks: a shared padded 10-D target tensor",
+        lambda: (schema().human_goal, schema().object_goal),
+    ),
+    Row(
+        "human_goal(max_dist=)",
+        4.0,
+        "Compositional Task: displacement clipped to a maximum norm of 4 m",
+        lambda: default_arg(obj("chip.context.goal", "human_goal"), "max_dist"),
+    ),
+    Row("ContextSchema.text", (512,), f"{TASKS}: optional normalized 512-D CLIP text feature", lambda: schema().text),
+    Row(
+        "tasks.context.PROMPTS",
+        4,
+        "Object Relocation: one of four action prompts, sampled uniformly",
+        lambda: len(obj("chip.envs.tasks.context", "PROMPTS")),
+    ),
     # evaluation protocol
-    Row("train_stage3 task=navigation: task_cfg.nav_distance", [1.5, 3.0], "Sec. 4 Tasks: target 1.5-3.0 m away",
-        lambda: list(task_cfg("navigation").nav_distance)),
-    Row("train_stage3 task=relocation: task_cfg.reloc_distance", [1.0, 2.0], "Sec. 4 Tasks: target 1.0-2.0 m away",
-        lambda: list(task_cfg("relocation").reloc_distance)),
-    Row("train_stage3 task=compositional: task_cfg.reloc_distance", [1.0, 2.0],
+    Row(
+        "train_stage3 task=navigation: task_cfg.nav_distance",
+        [1.5, 3.0],
+        "Sec. 4 Tasks: target 1.5-3.0 m away",
+        lambda: list(task_cfg("navigation").nav_distance),
+    ),
+    Row(
+        "train_stage3 task=relocation: task_cfg.reloc_distance",
+        [1.0, 2.0],
+        "Sec. 4 Tasks: target 1.0-2.0 m away",
+        lambda: list(task_cfg("relocation").reloc_distance),
+    ),
+    Row(
+        "train_stage3 task=compositional: task_cfg.reloc_distance",
+        [1.0, 2.0],
         "Sec. 4 Tasks: the compositional task relocates the object as Object Relocation",
-        lambda: list(task_cfg("compositional").reloc_distance)),
-    Row("train_stage3: env.success_radius", 0.15, "Sec. 4 Tasks: success within 0.15 m of the target (xy)",
-        lambda: task_env("navigation").success_radius),
-    Row("train_stage3: env.fall_height", 0.2, "Sec. 4 Metrics: falling = base height below 0.2 m",
-        lambda: task_env("navigation").fall_height),
-    Row("TaskCommand.compute_metrics collision_frame", 1.0,
+        lambda: list(task_cfg("compositional").reloc_distance),
+    ),
+    Row(
+        "train_stage3: env.success_radius",
+        0.15,
+        "Sec. 4 Tasks: success within 0.15 m of the target (xy)",
+        lambda: task_env("navigation").success_radius,
+    ),
+    Row(
+        "train_stage3: env.fall_height",
+        0.2,
+        "Sec. 4 Metrics: falling = base height below 0.2 m",
+        lambda: task_env("navigation").fall_height,
+    ),
+    Row(
+        "TaskCommand.compute_metrics collision_frame",
+        1.0,
         "Sec. 4 Metrics: a non-foot body contacts the scene with a force greater than 1.0 N",
-        collision_threshold_n),
-    Row("eval_stage3: episodes per room (CUDA)", 100, "Sec. 4 Evaluation Protocol: each scene-task pair 100 episodes",
-        lambda: episodes_per_room("cuda")),
-    Row("eval_stage3: episodes per room (CPU)", 100, "Sec. 4 Evaluation Protocol: each scene-task pair 100 episodes",
-        lambda: episodes_per_room("cpu")),
-    Row("goals.SPLITS[heldout]", 10, "Sec. 4 Evaluation Protocol: ten scenes excluded from all training stages",
-        lambda: len(obj("chip.envs.tasks.goals", "SPLITS")["heldout"])),
-]  # fmt: skip
+        collision_threshold_n,
+    ),
+    Row(
+        "eval_stage3: episodes per room (CUDA)",
+        100,
+        "Sec. 4 Evaluation Protocol: each scene-task pair 100 episodes",
+        lambda: episodes_per_room("cuda"),
+    ),
+    Row(
+        "eval_stage3: episodes per room (CPU)",
+        100,
+        "Sec. 4 Evaluation Protocol: each scene-task pair 100 episodes",
+        lambda: episodes_per_room("cpu"),
+    ),
+    Row(
+        "goals.SPLITS[heldout]",
+        10,
+        "Sec. 4 Evaluation Protocol: ten scenes excluded from all training stages",
+        lambda: len(obj("chip.envs.tasks.goals", "SPLITS")["heldout"]),
+    ),
+]
 
 
 class Deviation(NamedTuple):
@@ -472,8 +767,9 @@ def test_code_default_is_the_papers_or_the_documented_deviation(row: Row) -> Non
     dev = DEVIATION.get(row.where)
     expected = row.paper if dev is None else dev.code
     got = row.read()
-    what = "the paper's" if dev is None else \
-        f"the documented deviation ({dev.doc}: '{dev.heading}'; paper {dev.paper!r})"  # fmt: skip
+    what = (
+        "the paper's" if dev is None else f"the documented deviation ({dev.doc}: '{dev.heading}'; paper {dev.paper!r})"
+    )
     assert same(got, expected), f"{row.where} = {got!r}; expected {what} {expected!r} [{row.source}]"
 
 

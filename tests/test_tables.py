@@ -14,10 +14,21 @@ from chip.baselines.tables import MARKER, render, runs, tables, wilson
 def report(task: str, split: str, successes: list[bool], device: str = "cuda:0", dist: float = 0.5) -> dict:
     """A Stage-III eval report of episodes with these successes (the fields the tables read)."""
     n = len(successes)
-    return {"kind": "chip.eval.stage3", "task": task, "split": split, "device": device, "protocol": "full",
-            "summary": {"episodes": n, "succ_pct": 100.0 * sum(successes) / n, "dist_m": dist, "coll": 0.1,
-                        "fail_pct": 10.0},
-            "episodes": [{"success": s} for s in successes]}  # fmt: skip
+    return {
+        "kind": "chip.eval.stage3",
+        "task": task,
+        "split": split,
+        "device": device,
+        "protocol": "full",
+        "summary": {
+            "episodes": n,
+            "succ_pct": 100.0 * sum(successes) / n,
+            "dist_m": dist,
+            "coll": 0.1,
+            "fail_pct": 10.0,
+        },
+        "episodes": [{"success": s} for s in successes],
+    }
 
 
 def test_wilson_interval():
@@ -37,8 +48,10 @@ def test_every_cell_not_run_names_its_commands(tmp_path):
         for cmd in run.train:
             assert f"- train: `{cmd}`" in text
     assert text.count("- not run (no GPU hold yet)") == len(runs()) == 20
-    assert "python scripts/train.py stage=3 task=navigation prior_checkpoint=$STAGE2 max_iterations=1000 seed={seed}"\
-        " run_dir=runs/tables/chip_kl0_navigation_s{seed} ppo.kl_coef=0" in text  # fmt: skip
+    assert (
+        "python scripts/train.py stage=3 task=navigation prior_checkpoint=$STAGE2 max_iterations=1000 seed={seed}"
+        " run_dir=runs/tables/chip_kl0_navigation_s{seed} ppo.kl_coef=0" in text
+    )
     assert "python scripts/eval.py task=relocation stage=3 prior_checkpoint=$STAGE2 split=train" in text
 
 
@@ -46,16 +59,19 @@ def test_seeds_pool_and_one_report_fills_every_table_that_names_its_run(tmp_path
     res = tmp_path / "res"
     res.mkdir()
     (res / "chip_navigation_s0.json").write_text(json.dumps(report("navigation", "train", [True] * 6 + [False] * 4)))
-    (res / "chip_navigation_s1.json").write_text(json.dumps(report("navigation", "train", [True] * 4 + [False] * 6,
-                                                                   dist=1.5)))  # fmt: skip
+    (res / "chip_navigation_s1.json").write_text(
+        json.dumps(report("navigation", "train", [True] * 4 + [False] * 6, dist=1.5))
+    )
     text = render(res, (0, 1, 2))
     lo, hi = wilson(10, 20)
     cell = f"50.0 ({100 * lo:.1f}–{100 * hi:.1f}) [r7]"
     rows = [line for line in text.splitlines() if cell in line]
     assert [r.split(" | ")[0] for r in rows] == ["| CHIP", "| In-distribution (40 rooms)", "| Full"]
     assert "| 50.0 (29.9–70.1) [r7] | 1.00 | 0.10 | 10.0 |" in rows[0]  # Dist: the episode mean of both seeds
-    assert "- result: 20 episodes over seeds [0, 1] on cuda:0 (full); Succ. 50.0 % (95 % Wilson 29.9–70.1 %, " \
-        "10/20); seeds [2] not run (no GPU hold yet)" in text  # fmt: skip
+    assert (
+        "- result: 20 episodes over seeds [0, 1] on cuda:0 (full); Succ. 50.0 % (95 % Wilson 29.9–70.1 %, "
+        "10/20); seeds [2] not run (no GPU hold yet)" in text
+    )
 
 
 def test_wrong_report_refused_and_foreign_output_kept(tmp_path):

@@ -152,8 +152,10 @@ def test_actions_are_clamped_to_the_documented_range(env):
     start(env, [0, 1, 2, 3], [0.4] * 4)
     env.step(torch.full((4, 29), 50.0))
     assert float(env.actions.max()) == ACTION_CLIP
-    torch.testing.assert_close(env.sim.ctrl[:, :29] if env.sim.ctrl.shape[1] > 29 else env.sim.ctrl,
-                               env.targets_from_actions(torch.full((4, 29), ACTION_CLIP)))  # fmt: skip
+    torch.testing.assert_close(
+        env.sim.ctrl[:, :29] if env.sim.ctrl.shape[1] > 29 else env.sim.ctrl,
+        env.targets_from_actions(torch.full((4, 29), ACTION_CLIP)),
+    )
 
 
 @pytest.mark.parametrize("when, expected", [("present", True), ("active", False)])
@@ -168,8 +170,14 @@ def test_drift_from_an_inactive_object_terminates_when_present(when, expected):
     f = env.lib.query(clips, times)
     moved = f.root_pos[1:2].clone()
     moved[:, 1] += 0.6
-    env.sim.reset(torch.tensor([1]), root_pos=moved, root_quat=f.root_quat[1:2], joint_pos=f.joint_pos[1:2],
-                  object_pos=f.object_pos[1:2], object_quat=f.object_quat[1:2])  # fmt: skip
+    env.sim.reset(
+        torch.tensor([1]),
+        root_pos=moved,
+        root_quat=f.root_quat[1:2],
+        joint_pos=f.joint_pos[1:2],
+        object_pos=f.object_pos[1:2],
+        object_quat=f.object_quat[1:2],
+    )
     _, _, err, reasons = env._reward_and_terminations(f)
     assert not err["object_mask"].any()  # the reference object is not active yet
     assert reasons["object_position"].tolist() == [False, expected]

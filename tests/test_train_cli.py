@@ -40,8 +40,16 @@ def corpus(tmp_path_factory) -> Path:
 
 def test_train_eval_resume_end_to_end(corpus, tmp_path):
     run_dir = tmp_path / "run"
-    cli("train.py", "stage=1", "expert=trashcan", "num_envs=4", "max_iterations=2", "device=cpu",
-        f"corpus={corpus}", f"run_dir={run_dir}")  # fmt: skip
+    cli(
+        "train.py",
+        "stage=1",
+        "expert=trashcan",
+        "num_envs=4",
+        "max_iterations=2",
+        "device=cpu",
+        f"corpus={corpus}",
+        f"run_dir={run_dir}",
+    )
     ckpt = load_checkpoint(run_dir / "model_1.pt", CHECKPOINT_KIND)
     assert ckpt["iteration"] == 1 and ckpt["config"]["expert"] == "trashcan"
     groups = ckpt["optimizer_state_dict"]["param_groups"]  # the optimizer that trained, not the config echo
@@ -51,8 +59,18 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
     assert (run_dir / "policy.pt").stat().st_size < 4e6
 
     out = tmp_path / "eval.json"
-    res = cli("eval.py", "stage=1", "expert=trashcan", f"checkpoint={run_dir / 'policy.pt'}", "device=cpu",
-              "num_envs=2", "horizon_s=1.0", f"output={out}", "video=true", f"video_path={tmp_path / 'v.mp4'}")  # fmt: skip
+    res = cli(
+        "eval.py",
+        "stage=1",
+        "expert=trashcan",
+        f"checkpoint={run_dir / 'policy.pt'}",
+        "device=cpu",
+        "num_envs=2",
+        "horizon_s=1.0",
+        f"output={out}",
+        "video=true",
+        f"video_path={tmp_path / 'v.mp4'}",
+    )
     report = json.loads(out.read_text())
     if "video" in report:  # a GL backend was available: MP4 (ffmpeg) or GIF fallback with frames
         assert Path(report["video"]).stat().st_size > 1000
@@ -63,8 +81,16 @@ def test_train_eval_resume_end_to_end(corpus, tmp_path):
         assert 0.0 <= report[key] < 10.0, key
     assert all(0 < e["steps"] <= 50 for e in report["episodes"])  # 1 s horizon at 50 Hz
 
-    cli("train.py", "stage=1", "expert=trashcan", "num_envs=4", "max_iterations=1", "device=cpu",
-        f"corpus={corpus}", f"resume={run_dir / 'model_1.pt'}")  # fmt: skip
+    cli(
+        "train.py",
+        "stage=1",
+        "expert=trashcan",
+        "num_envs=4",
+        "max_iterations=1",
+        "device=cpu",
+        f"corpus={corpus}",
+        f"resume={run_dir / 'model_1.pt'}",
+    )
     resumed = load_checkpoint(run_dir / "model_2.pt", CHECKPOINT_KIND)
     assert resumed["iteration"] == 2  # continued the iteration counter
     step = lambda c: max(int(s["step"]) for s in c["optimizer_state_dict"]["state"].values())  # noqa: E731
@@ -122,8 +148,10 @@ def test_corpus_without_the_experts_clips_lists_categories(corpus):
 
 
 def test_checkpoint_from_another_config_is_rejected(tmp_path):
-    ckpt = {"config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}},
-            "obs_schema": {"a": {"terms": ["a"], "size": 1}}}
+    ckpt = {
+        "config": {"expert": "locomotion", "ppo": {"hidden_dims": [512, 256, 128]}},
+        "obs_schema": {"a": {"terms": ["a"], "size": 1}},
+    }
     run_config = {"expert": "trashcan", "ppo": {"hidden_dims": [256, 256]}}
     with pytest.raises(CheckpointError, match="expert: checkpoint 'locomotion' vs this run 'trashcan'") as e:
         check_compatible(ckpt, run_config, {"a": {"terms": ["a"], "size": 1}}, "x.pt")  # the schema fits

@@ -29,11 +29,33 @@ from fs_probe import unwritable_dir
 from chip import REPO_ROOT
 
 COMMITTED = REPO_ROOT / "checkpoints" / "trashcan" / "policy.pt"
-TINY1 = ["stage=1", "expert=trashcan", "num_envs=2", "device=cpu", "ppo.num_steps_per_env=4", "ppo.hidden_dims=[16]",
-         "log_git_diff=false", "max_iterations=1"]  # fmt: skip
-TINY2 = ["stage=2", "experts=checkpoints", "num_envs=2", "device=cpu", "max_iterations=1", "distill.num_steps_per_env=2",
-         "distill.minibatch_size=4", "student.encoder_hidden=[16]", "student.decoder_hidden=[16]", "student.n_codes=8",
-         "prior.d_model=16", "prior.n_heads=2", "prior.d_ff=16", "prior.n_layers=1", "prior.tokenizer_hidden=16"]  # fmt: skip
+TINY1 = [
+    "stage=1",
+    "expert=trashcan",
+    "num_envs=2",
+    "device=cpu",
+    "ppo.num_steps_per_env=4",
+    "ppo.hidden_dims=[16]",
+    "log_git_diff=false",
+    "max_iterations=1",
+]
+TINY2 = [
+    "stage=2",
+    "experts=checkpoints",
+    "num_envs=2",
+    "device=cpu",
+    "max_iterations=1",
+    "distill.num_steps_per_env=2",
+    "distill.minibatch_size=4",
+    "student.encoder_hidden=[16]",
+    "student.decoder_hidden=[16]",
+    "student.n_codes=8",
+    "prior.d_model=16",
+    "prior.n_heads=2",
+    "prior.d_ff=16",
+    "prior.n_layers=1",
+    "prior.tokenizer_hidden=16",
+]
 TINY3 = ["stage=3", "num_envs=2", "device=cpu", "max_iterations=1", "ppo.num_steps_per_env=2"]
 
 
@@ -137,103 +159,286 @@ CASES = [
     ("train stage=4", "train.py", ["stage=4"], ["field 'stage': expected one of [1, 2, 3], got 4"]),
     ("eval stage=4", "eval.py", ["stage=4"], ["field 'stage': expected one of [1, 2, 3], got 4"]),
     ("train stage=abc", "train.py", ["stage=abc"], ["field 'stage': expected one of [1, 2, 3], got 'abc'"]),
-    ("train expert unknown", "train.py", ["stage=1", "expert=trashbin"],
-     ["field 'expert': expected one of ['hsi', 'largetable', 'locomotion', 'plasticbox', 'trashcan', 'woodchair'] "
-      "(configs/expert/*.yaml), got 'trashbin'"]),
+    (
+        "train expert unknown",
+        "train.py",
+        ["stage=1", "expert=trashbin"],
+        [
+            "field 'expert': expected one of ['hsi', 'largetable', 'locomotion', 'plasticbox', 'trashcan', "
+            "'woodchair'] (configs/expert/*.yaml), got 'trashbin'"
+        ],
+    ),
     ("eval expert unknown", "eval.py", ["stage=1", "expert=trashbin"], ["field 'expert'", "got 'trashbin'"]),
-    ("train task unknown", "train.py", ["stage=3", "task=navigate"],
-     ["field 'task': expected one of ['compositional', 'navigation', 'relocation'] (configs/task/*.yaml), "
-      "got 'navigate'"]),
-    ("eval task unknown (no stage)", "eval.py", ["task=navigate"],
-     ["field 'task': expected one of ['compositional', 'navigation', 'relocation']", "got 'navigate'"]),
+    (
+        "train task unknown",
+        "train.py",
+        ["stage=3", "task=navigate"],
+        [
+            "field 'task': expected one of ['compositional', 'navigation', 'relocation'] (configs/task/*.yaml), "
+            "got 'navigate'"
+        ],
+    ),
+    (
+        "eval task unknown (no stage)",
+        "eval.py",
+        ["task=navigate"],
+        ["field 'task': expected one of ['compositional', 'navigation', 'relocation']", "got 'navigate'"],
+    ),
     ("eval stage=3 task unknown", "eval.py", ["stage=3", "task=navigate"], ["field 'task'", "got 'navigate'"]),
-    ("eval stage=1 task=", "eval.py", ["stage=1", "task=compositional"],
-     ["'task' is not a field of the stage-1 eval config (EvalConfig) (a Stage-III field: pass stage=3)"]),
-    ("train unknown field", "train.py", [*TINY1, "num_env=4"],
-     ["'num_env' is not a field of the stage-1 train config (TrainConfig); check its spelling"]),
-    ("train unknown nested field", "train.py", [*TINY1, "ppo.learning_rat=1e-3"],
-     ["'ppo.learning_rat' is not a field of the stage-1 train config"]),
-    ("train field of wrong type", "train.py", [*TINY1, "max_iterations=lots"],
-     ["field 'max_iterations': Value 'lots' of type 'str' could not be converted to Integer"]),
-    ("train stage=2 field of stage 1", "train.py", ["stage=2", "expert=trashcan"],
-     ["'expert' is not a field of the stage-2 train config (Stage2Config)"]),
-    ("train malformed override", "train.py", [*TINY1, "ppo.hidden_dims=[16"],
-     ["argument 'ppo.hidden_dims=[16' is not a valid override"]),
-    ("train +key adds an unknown key", "train.py", [*TINY1, "+foo=1", "corpus={corpus}"],
-     ["'+foo=1': '+' adds a new key to the stage-1 train config (TrainConfig), which the stage never reads"]),
-    ("eval stage=3 +key adds an unknown key", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}",
-                                                         "+ppo.kl=0", "device=cpu"], ["'+ppo.kl=0': '+' adds"]),
-    ("train ++key on no field", "train.py", [*TINY1, "++ppo.learning_rat=1e-3", "corpus={corpus}"],
-     ["'ppo.learning_rat' is not a field of the stage-1 train config (TrainConfig) ('++' adds it)"]),
+    (
+        "eval stage=1 task=",
+        "eval.py",
+        ["stage=1", "task=compositional"],
+        ["'task' is not a field of the stage-1 eval config (EvalConfig) (a Stage-III field: pass stage=3)"],
+    ),
+    (
+        "train unknown field",
+        "train.py",
+        [*TINY1, "num_env=4"],
+        ["'num_env' is not a field of the stage-1 train config (TrainConfig); check its spelling"],
+    ),
+    (
+        "train unknown nested field",
+        "train.py",
+        [*TINY1, "ppo.learning_rat=1e-3"],
+        ["'ppo.learning_rat' is not a field of the stage-1 train config"],
+    ),
+    (
+        "train field of wrong type",
+        "train.py",
+        [*TINY1, "max_iterations=lots"],
+        ["field 'max_iterations': Value 'lots' of type 'str' could not be converted to Integer"],
+    ),
+    (
+        "train stage=2 field of stage 1",
+        "train.py",
+        ["stage=2", "expert=trashcan"],
+        ["'expert' is not a field of the stage-2 train config (Stage2Config)"],
+    ),
+    (
+        "train malformed override",
+        "train.py",
+        [*TINY1, "ppo.hidden_dims=[16"],
+        ["argument 'ppo.hidden_dims=[16' is not a valid override"],
+    ),
+    (
+        "train +key adds an unknown key",
+        "train.py",
+        [*TINY1, "+foo=1", "corpus={corpus}"],
+        ["'+foo=1': '+' adds a new key to the stage-1 train config (TrainConfig), which the stage never reads"],
+    ),
+    (
+        "eval stage=3 +key adds an unknown key",
+        "eval.py",
+        ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "+ppo.kl=0", "device=cpu"],
+        ["'+ppo.kl=0': '+' adds"],
+    ),
+    (
+        "train ++key on no field",
+        "train.py",
+        [*TINY1, "++ppo.learning_rat=1e-3", "corpus={corpus}"],
+        ["'ppo.learning_rat' is not a field of the stage-1 train config (TrainConfig) ('++' adds it)"],
+    ),
     # ---- values that cannot mean anything
-    ("train device=cuda without CUDA", "train.py", [*TINY1, "device=cuda", "corpus={corpus}", "run_dir={root}/r1"],
-     ["field 'device'", "'cuda'", "no CUDA"]),
-    ("eval device=cuda without CUDA", "eval.py", ["stage=1", "checkpoint={policy}", "device=cuda",
-                                                   "output={root}/e1.json", "corpus={corpus}"], ["'cuda'", "no CUDA"]),
-    ("train stage=2 device=cuda", "train.py", [*TINY2, "device=cuda", "corpus={corpus2}", "run_dir={root}/r2"],
-     ["'cuda'", "no CUDA"]),
-    ("train stage=3 device=cuda", "train.py", [*TINY3, "device=cuda", "prior_checkpoint={stage2}", "run_dir={root}/r3"],
-     ["'cuda'", "no CUDA"]),
-    ("train backend unknown", "train.py", [*TINY1, "env.sim_backend=physx", "corpus={corpus}"],
-     ["field 'env.sim_backend'", "'physx'", "expected one of"]),
-    ("train stage=2 backend unknown", "train.py", [*TINY2, "env.sim_backend=bullet", "corpus={corpus2}"],
-     ["field 'env.sim_backend'", "'bullet'", "expected one of"]),
-    ("train activation unknown", "train.py", [*TINY1, "ppo.activation=relu6", "corpus={corpus}"],
-     ["field 'ppo.activation'", "'relu6'", "expected one of"]),
-    ("train stage=2 heldout_fraction=1.5", "train.py", [*TINY2, "heldout_fraction=1.5", "corpus={corpus2}"],
-     ["field 'heldout_fraction'", "1.5", "(0, 1)"]),
-    ("train stage=2 heldout_fraction=0", "train.py", [*TINY2, "heldout_fraction=0", "corpus={corpus2}"],
-     ["field 'heldout_fraction'", "(0, 1)"]),
-    ("train stage=2 heads do not divide", "train.py", [*TINY2, "prior.n_heads=3", "corpus={corpus2}"],
-     ["field 'prior.n_heads'", "3", "prior.d_model=16"]),
-    ("train stage=2 code_dim=0", "train.py", [*TINY2, "student.code_dim=0", "corpus={corpus2}"],
-     ["field 'student.code_dim'", "0"]),
+    (
+        "train device=cuda without CUDA",
+        "train.py",
+        [*TINY1, "device=cuda", "corpus={corpus}", "run_dir={root}/r1"],
+        ["field 'device'", "'cuda'", "no CUDA"],
+    ),
+    (
+        "eval device=cuda without CUDA",
+        "eval.py",
+        ["stage=1", "checkpoint={policy}", "device=cuda", "output={root}/e1.json", "corpus={corpus}"],
+        ["'cuda'", "no CUDA"],
+    ),
+    (
+        "train stage=2 device=cuda",
+        "train.py",
+        [*TINY2, "device=cuda", "corpus={corpus2}", "run_dir={root}/r2"],
+        ["'cuda'", "no CUDA"],
+    ),
+    (
+        "train stage=3 device=cuda",
+        "train.py",
+        [*TINY3, "device=cuda", "prior_checkpoint={stage2}", "run_dir={root}/r3"],
+        ["'cuda'", "no CUDA"],
+    ),
+    (
+        "train backend unknown",
+        "train.py",
+        [*TINY1, "env.sim_backend=physx", "corpus={corpus}"],
+        ["field 'env.sim_backend'", "'physx'", "expected one of"],
+    ),
+    (
+        "train stage=2 backend unknown",
+        "train.py",
+        [*TINY2, "env.sim_backend=bullet", "corpus={corpus2}"],
+        ["field 'env.sim_backend'", "'bullet'", "expected one of"],
+    ),
+    (
+        "train activation unknown",
+        "train.py",
+        [*TINY1, "ppo.activation=relu6", "corpus={corpus}"],
+        ["field 'ppo.activation'", "'relu6'", "expected one of"],
+    ),
+    (
+        "train stage=2 heldout_fraction=1.5",
+        "train.py",
+        [*TINY2, "heldout_fraction=1.5", "corpus={corpus2}"],
+        ["field 'heldout_fraction'", "1.5", "(0, 1)"],
+    ),
+    (
+        "train stage=2 heldout_fraction=0",
+        "train.py",
+        [*TINY2, "heldout_fraction=0", "corpus={corpus2}"],
+        ["field 'heldout_fraction'", "(0, 1)"],
+    ),
+    (
+        "train stage=2 heads do not divide",
+        "train.py",
+        [*TINY2, "prior.n_heads=3", "corpus={corpus2}"],
+        ["field 'prior.n_heads'", "3", "prior.d_model=16"],
+    ),
+    (
+        "train stage=2 code_dim=0",
+        "train.py",
+        [*TINY2, "student.code_dim=0", "corpus={corpus2}"],
+        ["field 'student.code_dim'", "0"],
+    ),
     ("train split=real_heldout", "train.py", [*TINY1, "split=real_heldout", "corpus={corpus}"], ["field 'split'"]),
-    ("eval split unknown", "eval.py", ["stage=1", "checkpoint={policy}", "split=test", "device=cpu"],
-     ["field 'split'", "'test'", "real_heldout"]),
-    ("eval stage=3 split unknown", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "split=test",
-                                                "device=cpu", "output={root}/e3.json"],
-     ["stage-3 eval config: field 'split': expected one of ['heldout', 'train'], got 'test'"]),
-    ("eval stage=3 room unknown", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "scenes=[room_999]",
-                                               "device=cpu", "output={root}/e3.json"],
-     ["field 'scenes': ['room_999'] are not rooms of split 'train'; expected ids among room_000..room_039"]),
-    ("train stage=3 room split unknown", "train.py", [*TINY3, "prior_checkpoint={stage2}", "env.split=test"],
-     ["stage-3 train config: field 'env.split'", "got 'test'"]),
-    ("train stage=3 room not in split", "train.py", [*TINY3, "prior_checkpoint={stage2}", "env.split=heldout",
-                                                     "env.scenes=[room_000]"],
-     ["field 'env.scenes': ['room_000'] are not rooms of split 'heldout'"]),
-    ("train num_envs beyond memory", "train.py", [*TINY1, "num_envs=100000000", "corpus={corpus}"],
-     ["field 'num_envs'", "100000000", "GiB", "use num_envs <="]),
-    ("train stage=2 num_envs beyond memory", "train.py", [*TINY2, "num_envs=100000000", "corpus={corpus2}"],
-     ["field 'num_envs'", "100000000", "use num_envs <="]),
-    ("train stage=3 num_envs beyond memory", "train.py", [*TINY3, "num_envs=100000000", "prior_checkpoint={stage2}"],
-     ["field 'num_envs'", "100000000", "use num_envs <="]),
+    (
+        "eval split unknown",
+        "eval.py",
+        ["stage=1", "checkpoint={policy}", "split=test", "device=cpu"],
+        ["field 'split'", "'test'", "real_heldout"],
+    ),
+    (
+        "eval stage=3 split unknown",
+        "eval.py",
+        [
+            "stage=3",
+            "task=navigation",
+            "prior_checkpoint={stage2}",
+            "split=test",
+            "device=cpu",
+            "output={root}/e3.json",
+        ],
+        ["stage-3 eval config: field 'split': expected one of ['heldout', 'train'], got 'test'"],
+    ),
+    (
+        "eval stage=3 room unknown",
+        "eval.py",
+        [
+            "stage=3",
+            "task=navigation",
+            "prior_checkpoint={stage2}",
+            "scenes=[room_999]",
+            "device=cpu",
+            "output={root}/e3.json",
+        ],
+        ["field 'scenes': ['room_999'] are not rooms of split 'train'; expected ids among room_000..room_039"],
+    ),
+    (
+        "train stage=3 room split unknown",
+        "train.py",
+        [*TINY3, "prior_checkpoint={stage2}", "env.split=test"],
+        ["stage-3 train config: field 'env.split'", "got 'test'"],
+    ),
+    (
+        "train stage=3 room not in split",
+        "train.py",
+        [*TINY3, "prior_checkpoint={stage2}", "env.split=heldout", "env.scenes=[room_000]"],
+        ["field 'env.scenes': ['room_000'] are not rooms of split 'heldout'"],
+    ),
+    (
+        "train num_envs beyond memory",
+        "train.py",
+        [*TINY1, "num_envs=100000000", "corpus={corpus}"],
+        ["field 'num_envs'", "100000000", "GiB", "use num_envs <="],
+    ),
+    (
+        "train stage=2 num_envs beyond memory",
+        "train.py",
+        [*TINY2, "num_envs=100000000", "corpus={corpus2}"],
+        ["field 'num_envs'", "100000000", "use num_envs <="],
+    ),
+    (
+        "train stage=3 num_envs beyond memory",
+        "train.py",
+        [*TINY3, "num_envs=100000000", "prior_checkpoint={stage2}"],
+        ["field 'num_envs'", "100000000", "use num_envs <="],
+    ),
     # ---- files and directories
-    ("train run_dir is a file", "train.py", [*TINY1, "corpus={corpus}", "run_dir={file}"],
-     ["run_dir", "is a file, not a directory"]),
-    ("train run_dir read-only", "train.py", [*TINY1, "corpus={corpus}", "run_dir={ro}/run"],
-     ["run_dir", "is not writable"]),
-    ("train stage=2 run_dir read-only", "train.py", [*TINY2, "corpus={corpus2}", "run_dir={ro}/run"],
-     ["run_dir", "is not writable"]),
-    ("train stage=3 run_dir is a file", "train.py", [*TINY3, "prior_checkpoint={stage2}", "run_dir={file}"],
-     ["run_dir", "is a file"]),
-    ("eval output read-only", "eval.py", ["stage=1", "checkpoint={policy}", "device=cpu", "output={ro}/e.json",
-                                          "corpus={root}/no_corpus"], ["eval output directory", "is not writable"]),
-    ("eval stage=2 output read-only", "eval.py", ["stage=2", "checkpoint={root}/none.pt", "device=cpu",
-                                                  "output={ro}/e.json"], ["is not writable"]),
-    ("eval stage=3 output read-only", "eval.py", ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "device=cpu",
-                                                  "output={ro}/e.json"], ["is not writable"]),
+    (
+        "train run_dir is a file",
+        "train.py",
+        [*TINY1, "corpus={corpus}", "run_dir={file}"],
+        ["run_dir", "is a file, not a directory"],
+    ),
+    (
+        "train run_dir read-only",
+        "train.py",
+        [*TINY1, "corpus={corpus}", "run_dir={ro}/run"],
+        ["run_dir", "is not writable"],
+    ),
+    (
+        "train stage=2 run_dir read-only",
+        "train.py",
+        [*TINY2, "corpus={corpus2}", "run_dir={ro}/run"],
+        ["run_dir", "is not writable"],
+    ),
+    (
+        "train stage=3 run_dir is a file",
+        "train.py",
+        [*TINY3, "prior_checkpoint={stage2}", "run_dir={file}"],
+        ["run_dir", "is a file"],
+    ),
+    (
+        "eval output read-only",
+        "eval.py",
+        ["stage=1", "checkpoint={policy}", "device=cpu", "output={ro}/e.json", "corpus={root}/no_corpus"],
+        ["eval output directory", "is not writable"],
+    ),
+    (
+        "eval stage=2 output read-only",
+        "eval.py",
+        ["stage=2", "checkpoint={root}/none.pt", "device=cpu", "output={ro}/e.json"],
+        ["is not writable"],
+    ),
+    (
+        "eval stage=3 output read-only",
+        "eval.py",
+        ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "device=cpu", "output={ro}/e.json"],
+        ["is not writable"],
+    ),
     ("eval checkpoint missing", "eval.py", ["stage=1", "checkpoint={root}/none.pt", "device=cpu"], ["none.pt"]),
     ("train corpus missing", "train.py", [*TINY1, "corpus={root}/no_corpus", "run_dir={root}/r4"], ["no_corpus"]),
     ("train resume missing", "train.py", [*TINY1, "corpus={corpus}", "resume={root}/none.pt"], ["none.pt"]),
-    ("train unknown object asset in a clip", "train.py", [*TINY1, "corpus={asset}", "run_dir={root}/r5"],
-     ["{asset_clip}", "object_assets", "garbagecan"]),
-    ("train FIFO in the corpus", "train.py", [*TINY1, "corpus={fifo}", "run_dir={root}/r6"],
-     ["pipe.npz", "not a regular file"]),
-    ("train unquoted path with spaces", "train.py", ["stage=1", "corpus={root}/my", "clips"],
-     ["'clips' is not key=value", "corpus='{root}/my clips'"]),
-    ("eval unquoted path with spaces", "eval.py", ["stage=1", "checkpoint={root}/my", "policy.pt"],
-     ["quote it: checkpoint='{root}/my policy.pt'"]),
+    (
+        "train unknown object asset in a clip",
+        "train.py",
+        [*TINY1, "corpus={asset}", "run_dir={root}/r5"],
+        ["{asset_clip}", "object_assets", "garbagecan"],
+    ),
+    (
+        "train FIFO in the corpus",
+        "train.py",
+        [*TINY1, "corpus={fifo}", "run_dir={root}/r6"],
+        ["pipe.npz", "not a regular file"],
+    ),
+    (
+        "train unquoted path with spaces",
+        "train.py",
+        ["stage=1", "corpus={root}/my", "clips"],
+        ["'clips' is not key=value", "corpus='{root}/my clips'"],
+    ),
+    (
+        "eval unquoted path with spaces",
+        "eval.py",
+        ["stage=1", "checkpoint={root}/my", "policy.pt"],
+        ["quote it: checkpoint='{root}/my policy.pt'"],
+    ),
     # ---- make_data
     ("make_data --out read-only", "make_data.py", ["--out", "{ro}/corpus"], ["is not writable"]),
     ("make_data --out is a file", "make_data.py", ["--out", "{file}"], ["--out {file} is a file"]),
@@ -241,17 +446,33 @@ CASES = [
     ("make_data --scale nan", "make_data.py", ["--scale", "nan"], ["--scale must be a finite number > 0, got nan"]),
     ("make_data --scale inf", "make_data.py", ["--scale", "inf"], ["--scale must be a finite number > 0, got inf"]),
     ("make_data --scale abc", "make_data.py", ["--scale", "abc"], ["argument --scale: invalid float value: 'abc'"]),
-    ("make_data --workers 0", "make_data.py", ["--workers", "0", "--out", "{root}/c0"],
-     ["--workers must be >= 1, got 0"]),
+    (
+        "make_data --workers 0",
+        "make_data.py",
+        ["--workers", "0", "--out", "{root}/c0"],
+        ["--workers must be >= 1, got 0"],
+    ),
     ("make_data --seed -1", "make_data.py", ["--seed", "-1", "--out", "{root}/c0"], ["--seed must be >= 0, got -1"]),
     ("make_data unknown flag", "make_data.py", ["--outdir", "x"], ["unrecognized arguments: --outdir x"]),
-    ("make_data unquoted path with spaces", "make_data.py", ["--out", "{root}/my", "corpus"],
-     ["quote it: --out '{root}/my corpus'"]),
+    (
+        "make_data unquoted path with spaces",
+        "make_data.py",
+        ["--out", "{root}/my", "corpus"],
+        ["quote it: --out '{root}/my corpus'"],
+    ),
     # ---- the documented forms still pick their stage
-    ("eval task=compositional is stage 3", "eval.py", ["task=compositional", "device=cpu"],
-     ["eval.py stage=3 task=compositional needs checkpoint=PATH"]),
-    ("eval stage=1 expert=trashcan is stage 1", "eval.py", ["stage=1", "expert=trashcan", "checkpoint={root}/none.pt",
-                                                            "device=cpu"], ["checkpoint {root}/none.pt does not exist"]),
+    (
+        "eval task=compositional is stage 3",
+        "eval.py",
+        ["task=compositional", "device=cpu"],
+        ["eval.py stage=3 task=compositional needs checkpoint=PATH"],
+    ),
+    (
+        "eval stage=1 expert=trashcan is stage 1",
+        "eval.py",
+        ["stage=1", "expert=trashcan", "checkpoint={root}/none.pt", "device=cpu"],
+        ["checkpoint {root}/none.pt does not exist"],
+    ),
 ]
 
 
@@ -274,8 +495,11 @@ def no_corpus_build(monkeypatch):
     monkeypatch.setattr(corpus, "make_jobs", refuse)
 
 
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.xfail(reason=XFAIL[c[0]], strict=True))
-                                  if c[0] in XFAIL else c for c in CASES], ids=[c[0] for c in CASES])  # fmt: skip
+@pytest.mark.parametrize(
+    "case",
+    [pytest.param(c, marks=pytest.mark.xfail(reason=XFAIL[c[0]], strict=True)) if c[0] in XFAIL else c for c in CASES],
+    ids=[c[0] for c in CASES],
+)
 def test_user_error_is_one_line(case, files):
     name, script, args, expected = case
     if "device=cuda" in args and torch.cuda.is_available():
@@ -348,8 +572,15 @@ def test_the_stage_itself_refuses_rooms_outside_the_split():
 
 
 def test_hydra_full_error_shows_the_traceback(files):
-    code, _, stderr = run_here("eval.py", "stage=3", "task=navigation", f"prior_checkpoint={files['stage2']}", "split=test",
-                               "device=cpu", full_error=True)  # fmt: skip
+    code, _, stderr = run_here(
+        "eval.py",
+        "stage=3",
+        "task=navigation",
+        f"prior_checkpoint={files['stage2']}",
+        "split=test",
+        "device=cpu",
+        full_error=True,
+    )
     assert code == 1 and "Traceback" in stderr and "ConfigError: stage-3 eval config: field 'split'" in stderr
     code, _, stderr = run_here("train.py", "stage=1", "expert=trashbin", full_error=True)
     assert code == 1 and "Could not find 'expert/trashbin'" in stderr  # Hydra's own full report
@@ -362,7 +593,8 @@ def test_a_subprocess_gets_the_same_one_line():
     out = run_script("eval.py", "task=navigate", full_error=False)
     assert out.returncode == 1 and out.stderr == (
         "error: field 'task': expected one of ['compositional', 'navigation', 'relocation'] (configs/task/*.yaml), "
-        "got 'navigate'\n")  # fmt: skip
+        "got 'navigate'\n"
+    )
 
 
 def print_table() -> None:  # pragma: no cover - the probe: python tests/test_user_errors.py
@@ -377,8 +609,11 @@ def print_table() -> None:  # pragma: no cover - the probe: python tests/test_us
         kind = classify(code, stderr)
         missing = [t for t in _format(expected, f) if t not in stderr]
         lines = [line for line in stderr.splitlines() if line.strip()]
-        print(f"{name:42s} | {kind:15s} | {'ok' if not missing and kind == 'one line' else 'MISSING ' + str(missing)}"
-              f" | {(lines[-1] if lines else '')[:160]}", flush=True)  # fmt: skip
+        print(
+            f"{name:42s} | {kind:15s} | {'ok' if not missing and kind == 'one line' else 'MISSING ' + str(missing)}"
+            f" | {(lines[-1] if lines else '')[:160]}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -44,16 +44,20 @@ def test_both_scripts_parse_with_it_and_keep_their_error_lines(monkeypatch):
 
     export, sim2sim = script("export_onnx"), script("sim2sim")
     calls = []
-    monkeypatch.setattr(config, "key_value_args", lambda argv, fields: calls.append(list(fields)) or
-                        key_value_args(argv, fields))  # fmt: skip
+    monkeypatch.setattr(
+        config, "key_value_args", lambda argv, fields: calls.append(list(fields)) or key_value_args(argv, fields)
+    )
     with pytest.raises(ValueError) as e:
         export.parse_args(["checkpoint=c.pt", "out=a.onnx"])
-    assert str(e.value) == ("argument 'out=a.onnx': expected one of ['checkpoint=...', 'output=...', 'verify=...', "
-                            "'tolerance=...']")  # fmt: skip
+    assert str(e.value) == (
+        "argument 'out=a.onnx': expected one of ['checkpoint=...', 'output=...', 'verify=...', 'tolerance=...']"
+    )
     with pytest.raises(ValueError) as e:
         sim2sim.parse_args(["x"])
-    assert str(e.value) == ("argument 'x': expected one of ['checkpoints=...', 'clips=...', 'horizon_s=...', "
-                            "'corpus=...', 'out_dir=...', 'num_envs=...']")  # fmt: skip
+    assert str(e.value) == (
+        "argument 'x': expected one of ['checkpoints=...', 'clips=...', 'horizon_s=...', "
+        "'corpus=...', 'out_dir=...', 'num_envs=...']"
+    )
     assert export.parse_args(["checkpoint=a=b", "output=o.onnx"])["checkpoint"] == "a=b"
     assert sim2sim.parse_args(["clips=2", "clips=3"])["clips"] == "3"
     with pytest.raises(ValueError, match="field 'output' is required"):  # each script's own checks stay

@@ -55,9 +55,18 @@ class DistillationBuffer:
     """Fixed (T, N, ...) tensors of one rollout: student input o^E, s^prop history, context, δ, teacher action,
     and each sample's clip category (``chip.motion.categories`` id)."""
 
-    def __init__(self, horizon: int, num_envs: int, obs_dim: int, history: int, prop_dim: int,
-                 context_shapes: dict[str, tuple[int, ...]], num_modalities: int, action_dim: int,
-                 device: str) -> None:  # fmt: skip
+    def __init__(
+        self,
+        horizon: int,
+        num_envs: int,
+        obs_dim: int,
+        history: int,
+        prop_dim: int,
+        context_shapes: dict[str, tuple[int, ...]],
+        num_modalities: int,
+        action_dim: int,
+        device: str,
+    ) -> None:
         t, n, f = horizon, num_envs, dict(device=device)
         self.obs = torch.zeros(t, n, obs_dim, **f)
         self.prop_hist = torch.zeros(t, n, history, prop_dim, **f)  # oldest first; the last frame is s_t
@@ -86,15 +95,22 @@ class DistillationBuffer:
     def minibatches(self, minibatch_size: int, epochs: int, generator: torch.Generator | None = None) -> Iterator[dict]:
         """Shuffled mini-batches over the filled steps; every sample exactly once per epoch."""
         flat = lambda x: x[: self.step].flatten(0, 1)  # noqa: E731
-        data = {"obs": flat(self.obs), "prop_hist": flat(self.prop_hist), "avail": flat(self.avail),
-                "teacher_action": flat(self.teacher_action), "category": flat(self.category),
-                "context": {k: flat(v) for k, v in self.context.items()}}  # fmt: skip
+        data = {
+            "obs": flat(self.obs),
+            "prop_hist": flat(self.prop_hist),
+            "avail": flat(self.avail),
+            "teacher_action": flat(self.teacher_action),
+            "category": flat(self.category),
+            "context": {k: flat(v) for k, v in self.context.items()},
+        }
         total = data["obs"].shape[0]
         for _ in range(epochs):
             perm = torch.randperm(total, device=data["obs"].device, generator=generator)
             for start in range(0, total, minibatch_size):
                 idx = perm[start : start + minibatch_size]
-                yield {k: ({c: x[idx] for c, x in v.items()} if isinstance(v, dict) else v[idx]) for k, v in data.items()}
+                yield {
+                    k: ({c: x[idx] for c, x in v.items()} if isinstance(v, dict) else v[idx]) for k, v in data.items()
+                }
 
 
 def teacher_forcing_probability(iteration: int, cfg: DaggerSchedule) -> float:
@@ -112,7 +128,8 @@ def dagger_transition(obs, prior: nn.Module, teacher_action: torch.Tensor, categ
 
 
 class Distillation:
-    """Student (``chip.models.student.VQStudent``) and prior (``chip.models.prior.InteractionPrior``) trained jointly."""
+    """Student (``chip.models.student.VQStudent``) and prior (``chip.models.prior.InteractionPrior``) trained
+    jointly."""
 
     def __init__(self, student: nn.Module, prior: nn.Module, cfg: DistillationConfig) -> None:
         self.student, self.prior, self.cfg = student, prior, cfg
@@ -124,17 +141,26 @@ class Distillation:
         self._object_index = [names.index(m) for m in OBJECT_MODALITIES if m in names]
         self.storage, self.teacher, self.transition = None, None, None  # ``init_storage``
 
-    def init_storage(self, storage: DistillationBuffer, teacher: Callable[[dict], tuple[torch.Tensor, torch.Tensor]]) -> None:
+    def init_storage(
+        self, storage: DistillationBuffer, teacher: Callable[[dict], tuple[torch.Tensor, torch.Tensor]]
+    ) -> None:
         """The rollout buffer that ``act`` + ``process_env_step`` fill and ``update`` reads; ``teacher(obs)``:
         (the teacher's action (N, A), each env's clip category (N,)) for the state the env is in."""
         self.storage, self.teacher = storage, teacher
 
     @torch.no_grad()
-    def act(self, obs, prop: torch.Tensor | None = None, teacher_action: torch.Tensor | None = None,
-            iteration: int = 0, generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+    def act(
+        self,
+        obs,
+        prop: torch.Tensor | None = None,
+        teacher_action: torch.Tensor | None = None,
+        iteration: int = 0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """The action (N, A) the env executes: the teacher's with probability β_k per env, else the student's.
 
-        ``obs`` the env's observation groups (a TensorDict): one DAgger step of the rollout; the teacher (``init_storage``)
+        ``obs`` the env's observation groups (a TensorDict): one DAgger step of the rollout; the teacher
+        (``init_storage``)
         labels the state and its ``dagger_transition`` is kept for ``process_env_step``. ``obs`` a tensor: o^E,
         with ``prop`` and ``teacher_action`` given."""
         if not isinstance(obs, torch.Tensor):  # the env's observation groups
@@ -155,7 +181,9 @@ class Distillation:
         self.storage.add(*self.transition)
         self.transition = None
 
-    def update(self, buffer: DistillationBuffer | None = None, generator: torch.Generator | None = None) -> dict[str, float]:
+    def update(
+        self, buffer: DistillationBuffer | None = None, generator: torch.Generator | None = None
+    ) -> dict[str, float]:
         """Mini-epochs over the buffer; returns mean losses and codebook / prior statistics (means over the
         mini-batches), plus ``perplexity_iteration`` / ``codes_used_iteration`` of the code histogram summed over
         all of the iteration's mini-batches (not bounded by the mini-batch size as the per-batch means are). Adds the
@@ -201,5 +229,7 @@ class Distillation:
         p = counts / counts.sum()  # (K,)
         entropy = -(p * torch.log(p.clamp(min=1e-30))).sum()  # 0 · log 0 = 0
         names = [*sums, "perplexity_iteration", "codes_used_iteration"]
-        values = torch.cat((torch.stack(list(sums.values())) / n, torch.stack((entropy.exp(), (counts > 0).sum().float()))))
+        values = torch.cat(
+            (torch.stack(list(sums.values())) / n, torch.stack((entropy.exp(), (counts > 0).sum().float())))
+        )
         return dict(zip(names, values.tolist(), strict=True))

@@ -49,8 +49,14 @@ class PostTrainingConfig:
 
 
 # ------------------------------------------------------------------------------------------- reference prior
-def reference_log_probs(prior: InteractionPrior, hist: torch.Tensor, ctx: dict[str, torch.Tensor],
-                        avail: torch.Tensor, guidance_weight: float, use_context: bool) -> torch.Tensor:  # fmt: skip
+def reference_log_probs(
+    prior: InteractionPrior,
+    hist: torch.Tensor,
+    ctx: dict[str, torch.Tensor],
+    avail: torch.Tensor,
+    guidance_weight: float,
+    use_context: bool,
+) -> torch.Tensor:
     """log p_cfg (B, K) of the frozen prior; ``use_context=False``: log softmax(ℓ_uncond).
 
     All 1 + M prior passes run as one batched call (``guided_logits``)."""
@@ -92,8 +98,9 @@ class TaskCritic(nn.Module):
         self.norm = nn.ModuleDict({g: EmpiricalNormalization(n) for g, n in dims.items()})
         self.embed = nn.ModuleDict({g: nn.Linear(n, d_model) for g, n in dims.items()})
         self.type_emb = nn.Parameter(0.02 * torch.randn(len(dims) + 1, d_model))  # readout first
-        layer = nn.TransformerEncoderLayer(d_model, n_heads, d_ff, 0.0, activation="gelu", batch_first=True,
-                                           norm_first=True)  # fmt: skip
+        layer = nn.TransformerEncoderLayer(
+            d_model, n_heads, d_ff, 0.0, activation="gelu", batch_first=True, norm_first=True
+        )
         self.transformer = nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
         layers, d = [nn.LayerNorm(d_model)], d_model
         for h in head:
@@ -141,8 +148,18 @@ class Rollout:
         like = lambda x: torch.zeros((t,) + tuple(x.shape), dtype=x.dtype, device=x.device)  # noqa: E731
         z = lambda dt=torch.float32: torch.zeros(t, n, dtype=dt, device=hist.device)  # noqa: E731
         ref = torch.zeros(t, n, n_codes, device=hist.device) if with_ref else None
-        return cls(like(hist), {k: like(v) for k, v in ctx.items()}, like(avail),
-                   {k: like(v) for k, v in critic_obs.items()}, z(torch.long), z(), z(), z(), z(), ref)  # fmt: skip
+        return cls(
+            like(hist),
+            {k: like(v) for k, v in ctx.items()},
+            like(avail),
+            {k: like(v) for k, v in critic_obs.items()},
+            z(torch.long),
+            z(),
+            z(),
+            z(),
+            z(),
+            ref,
+        )
 
     def flat(self, name: str) -> torch.Tensor | dict[str, torch.Tensor]:
         x = getattr(self, name)
@@ -160,8 +177,13 @@ class PostTraining:
     ``token_head`` (π_φ, the network trained and saved as ``policy_state_dict``) and ``skill_policy`` (the
     ``SkillTokenPolicy`` around it, obs → actions; None without one)."""
 
-    def __init__(self, prior: InteractionPrior, critic: TaskCritic, cfg: PostTrainingConfig,
-                 policy: SkillTokenPolicy | InteractionPrior | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        prior: InteractionPrior,
+        critic: TaskCritic,
+        cfg: PostTrainingConfig,
+        policy: SkillTokenPolicy | InteractionPrior | None = None,
+    ) -> None:
         self.cfg = cfg
         self.prior = prior.eval().requires_grad_(False)  # frozen reference p_θ
         self.skill_policy = policy if isinstance(policy, SkillTokenPolicy) else None
@@ -199,19 +221,36 @@ class PostTraining:
         return self.skill_policy.decode(hist, tokens)
 
     @torch.no_grad()
-    def act_tokens(self, hist: torch.Tensor, ctx: dict, avail: torch.Tensor, critic_obs: dict,
-                   generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+    def act_tokens(
+        self,
+        hist: torch.Tensor,
+        ctx: dict,
+        avail: torch.Tensor,
+        critic_obs: dict,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """Sample tokens (N,) from π_φ (temperature 1) and keep the step's inputs, log-prob, value and reference."""
         logits = self.token_head(hist, ctx, avail, drop=False)  # (N, K)
         tokens = sample_tokens(logits, 1.0, generator)
-        ref = reference_log_probs(self.prior, hist, ctx, avail, self.cfg.guidance_weight, self.cfg.prior_context) \
-            if self.with_kl else None  # fmt: skip
+        ref = (
+            reference_log_probs(self.prior, hist, ctx, avail, self.cfg.guidance_weight, self.cfg.prior_context)
+            if self.with_kl
+            else None
+        )
         if self.storage is None:
-            self.storage = Rollout.empty(self.cfg.num_steps_per_env, hist.shape[0], hist, ctx, avail, critic_obs,
-                                         logits.shape[-1], self.with_kl)  # fmt: skip
-        self._step = dict(hist=hist, ctx=ctx, avail=avail, critic_obs=critic_obs, tokens=tokens, ref=ref,
-                          log_prob=F.log_softmax(logits, -1).gather(-1, tokens[:, None])[:, 0],
-                          values=self.critic(critic_obs)[:, 0])  # fmt: skip
+            self.storage = Rollout.empty(
+                self.cfg.num_steps_per_env, hist.shape[0], hist, ctx, avail, critic_obs, logits.shape[-1], self.with_kl
+            )
+        self._step = dict(
+            hist=hist,
+            ctx=ctx,
+            avail=avail,
+            critic_obs=critic_obs,
+            tokens=tokens,
+            ref=ref,
+            log_prob=F.log_softmax(logits, -1).gather(-1, tokens[:, None])[:, 0],
+            values=self.critic(critic_obs)[:, 0],
+        )
         return tokens
 
     @torch.no_grad()
@@ -250,8 +289,9 @@ class PostTraining:
         st.advantages = (a - a.mean()) / (a.std() + 1e-8)
 
     # ---------------------------------------------------------------- update
-    def loss(self, hist, ctx, avail, critic_obs, tokens, old_log_prob, old_values, returns, advantages,
-             ref_log_prob) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    def loss(
+        self, hist, ctx, avail, critic_obs, tokens, old_log_prob, old_values, returns, advantages, ref_log_prob
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """L_post of one mini-batch and its parts (detached)."""
         c = self.cfg
         logp_all = F.log_softmax(self.token_head(hist, ctx, avail, drop=False), -1)  # (B, K)
@@ -262,8 +302,9 @@ class PostTraining:
         parts["kl_prior"] = kl.detach()
         return loss + c.kl_coef * kl, parts
 
-    def ppo_loss(self, logp, old_log_prob, advantages, critic_obs, old_values, returns,
-                 entropy) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    def ppo_loss(
+        self, logp, old_log_prob, advantages, critic_obs, old_values, returns, entropy
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The clipped surrogate + the (clipped) value loss − the entropy bonus of one mini-batch
         (``logp``: log π(sample) (B,)) and its parts (detached)."""
         c = self.cfg
@@ -276,8 +317,12 @@ class PostTraining:
         else:
             value_loss = (values - returns).square().mean()
         loss = surrogate + c.value_loss_coef * value_loss - c.entropy_coef * entropy
-        parts = {"surrogate": surrogate, "value": value_loss, "entropy": entropy,
-                 "ratio_clipped": ((ratio - 1).abs() > c.clip_param).float().mean()}  # fmt: skip
+        parts = {
+            "surrogate": surrogate,
+            "value": value_loss,
+            "entropy": entropy,
+            "ratio_clipped": ((ratio - 1).abs() > c.clip_param).float().mean(),
+        }
         return loss, {k: v.detach() for k, v in parts.items()}
 
     def update(self) -> dict[str, float]:
@@ -285,8 +330,18 @@ class PostTraining:
         st, c = self.storage, self.cfg
         if st.step != c.num_steps_per_env:
             raise RuntimeError(f"update() after {st.step} of num_steps_per_env={c.num_steps_per_env} steps")
-        names = ("hist", "ctx", "avail", "critic_obs", "tokens", "log_prob", "values", "returns", "advantages",
-                 "ref_log_prob")  # the argument order of ``loss``
+        names = (
+            "hist",
+            "ctx",
+            "avail",
+            "critic_obs",
+            "tokens",
+            "log_prob",
+            "values",
+            "returns",
+            "advantages",
+            "ref_log_prob",
+        )  # the argument order of ``loss``
         flat = [st.flat(k) for k in names]  # (T·N, ...) each
         n = st.tokens.numel()
         num_mb = max(1, n // c.minibatch_size)
@@ -308,8 +363,11 @@ class PostTraining:
 
     # ---------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict:
-        return {"policy_state_dict": self.trained.state_dict(), "critic_state_dict": self.critic.state_dict(),
-                "optimizer_state_dict": self.optimizer.state_dict()}  # fmt: skip
+        return {
+            "policy_state_dict": self.trained.state_dict(),
+            "critic_state_dict": self.critic.state_dict(),
+            "optimizer_state_dict": self.optimizer.state_dict(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.trained.load_state_dict(state["policy_state_dict"])

@@ -44,8 +44,6 @@ class PPOConfig(ActorConfig):
     check_for_nan: bool = False  # rsl-rl's per-step NaN check syncs the device; the sim handles bad worlds
 
 
-
-
 class ChipPPO(PPO):
     """rsl-rl PPO with AdamW and an explicit weight decay (paper: AdamW, weight decay 1e-6)."""
 

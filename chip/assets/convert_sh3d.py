@@ -22,17 +22,42 @@ from chip.assets.objects import OBJECT_ASSETS, OBJECTS_DIR
 
 # asset id -> (catalogue file, OBJ path inside it, yaw [deg] applied after z-up, licence, attribution)
 SOURCES: dict[str, tuple[str, str, float, str, str]] = {
-    "box": ("Scopia.sh3f", "scopia/cardboard-box/cardboard-box.obj", 0.0, "CC-BY-3.0",
-            "Scopia Visual Interfaces Systems, s.l. (http://www.scopia.es), 2010-2012"),
-    "trashcan": ("BlendSwap-CC-0.sh3f", "blendswap-cc-0/dustbin/dustbin.obj", 0.0, "CC0-1.0",
-                 "BlendSwap contributors / eTeks (Sweet Home 3D), CC0"),
-    "plasticbox": ("BlendSwap-CC-0.sh3f", "blendswap-cc-0/crate/crate.obj", 0.0, "CC0-1.0",
-                   "BlendSwap contributors / eTeks (Sweet Home 3D), CC0"),
-    "largetable": ("BlendSwap-CC-0.sh3f", "blendswap-cc-0/table/table.obj", 0.0, "CC0-1.0",
-                   "BlendSwap contributors / eTeks (Sweet Home 3D), CC0"),
-    "woodchair": ("BlendSwap-CC-0.sh3f", "blendswap-cc-0/chair/chair.obj", 90.0, "CC0-1.0",
-                  "BlendSwap contributors / eTeks (Sweet Home 3D), CC0"),
-}  # fmt: skip
+    "box": (
+        "Scopia.sh3f",
+        "scopia/cardboard-box/cardboard-box.obj",
+        0.0,
+        "CC-BY-3.0",
+        "Scopia Visual Interfaces Systems, s.l. (http://www.scopia.es), 2010-2012",
+    ),
+    "trashcan": (
+        "BlendSwap-CC-0.sh3f",
+        "blendswap-cc-0/dustbin/dustbin.obj",
+        0.0,
+        "CC0-1.0",
+        "BlendSwap contributors / eTeks (Sweet Home 3D), CC0",
+    ),
+    "plasticbox": (
+        "BlendSwap-CC-0.sh3f",
+        "blendswap-cc-0/crate/crate.obj",
+        0.0,
+        "CC0-1.0",
+        "BlendSwap contributors / eTeks (Sweet Home 3D), CC0",
+    ),
+    "largetable": (
+        "BlendSwap-CC-0.sh3f",
+        "blendswap-cc-0/table/table.obj",
+        0.0,
+        "CC0-1.0",
+        "BlendSwap contributors / eTeks (Sweet Home 3D), CC0",
+    ),
+    "woodchair": (
+        "BlendSwap-CC-0.sh3f",
+        "blendswap-cc-0/chair/chair.obj",
+        90.0,
+        "CC0-1.0",
+        "BlendSwap contributors / eTeks (Sweet Home 3D), CC0",
+    ),
+}
 MAX_FACES = 3000
 
 

@@ -28,9 +28,7 @@ def load_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
-def to_object_frame(
-    verts: np.ndarray, unit_scale: float = 1.0, up: str = "z", yaw_deg: float = 0.0
-) -> np.ndarray:
+def to_object_frame(verts: np.ndarray, unit_scale: float = 1.0, up: str = "z", yaw_deg: float = 0.0) -> np.ndarray:
     """Scale by ``unit_scale`` (e.g. 0.01 for cm), rotate ``up`` ('y'|'z') to z-up, yaw, centre the bbox."""
     if up not in ("y", "z"):
         raise ValueError(f"up: got {up!r}, expected 'y' or 'z'")
@@ -55,9 +53,7 @@ def decimate(verts: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.n
     import fast_simplification  # optional, only for converting new meshes
 
     ratio = 1.0 - max_faces / len(faces)
-    v, f = fast_simplification.simplify(
-        verts.astype(np.float32), faces.astype(np.int32), target_reduction=ratio
-    )
+    v, f = fast_simplification.simplify(verts.astype(np.float32), faces.astype(np.int32), target_reduction=ratio)
     return np.asarray(v, np.float64), np.asarray(f, np.int64)
 
 

@@ -85,9 +85,7 @@ class ObjectAsset:
             geoms.append(g)
         if mesh is not None:
             mesh_name = f"{prefix}{self.name}_mesh"
-            spec.add_mesh(
-                name=mesh_name, uservert=mesh[0].ravel().tolist(), userface=mesh[1].ravel().tolist()
-            )
+            spec.add_mesh(name=mesh_name, uservert=mesh[0].ravel().tolist(), userface=mesh[1].ravel().tolist())
             body.add_geom(
                 name=f"{prefix}{self.name}_visual",
                 type=mujoco.mjtGeom.mjGEOM_MESH,
@@ -142,9 +140,7 @@ def chair_primitives(
     for sx in (-1, 1):
         for sy in (-1, 1):
             cx, cy = sx * (hx - leg / 2), sy * (hy - leg / 2)
-            prims.append(
-                box_prim((cx - leg / 2, cy - leg / 2, -hz), (cx + leg / 2, cy + leg / 2, z_seat - seat_t))
-            )
+            prims.append(box_prim((cx - leg / 2, cy - leg / 2, -hz), (cx + leg / 2, cy + leg / 2, z_seat - seat_t)))
     return tuple(prims)
 
 
@@ -158,27 +154,56 @@ def _builtin() -> dict[str, ObjectAsset]:
 
     return {
         "box": ObjectAsset(
-            "box", (box_prim((-0.2, -0.2, -0.2), (0.2, 0.2, 0.2)),), 3.0, 0.8, CCBY,
+            "box",
+            (box_prim((-0.2, -0.2, -0.2), (0.2, 0.2, 0.2)),),
+            3.0,
+            0.8,
+            CCBY,
             "Sweet Home 3D furniture, Scopia 'cardboard-box' (CC-BY-3.0, Scopia Visual Interfaces Systems)",
-            vis("box"), (0.76, 0.6, 0.42, 1.0),
+            vis("box"),
+            (0.76, 0.6, 0.42, 1.0),
         ),
         "trashcan": ObjectAsset(
-            "trashcan", (Primitive("cylinder", (0.18, 0.275)),), 4.0, 0.6, CC0,
-            "Sweet Home 3D furniture, BlendSwap-CC-0 'dustbin' (CC0)", vis("trashcan"), (0.35, 0.4, 0.45, 1.0),
+            "trashcan",
+            (Primitive("cylinder", (0.18, 0.275)),),
+            4.0,
+            0.6,
+            CC0,
+            "Sweet Home 3D furniture, BlendSwap-CC-0 'dustbin' (CC0)",
+            vis("trashcan"),
+            (0.35, 0.4, 0.45, 1.0),
         ),
         "plasticbox": ObjectAsset(
-            "plasticbox", (box_prim((-0.275, -0.2, -0.16), (0.275, 0.2, 0.16)),), 2.5, 0.6, CC0,
-            "Sweet Home 3D furniture, BlendSwap-CC-0 'crate' (CC0)", vis("plasticbox"), (0.2, 0.45, 0.8, 1.0),
+            "plasticbox",
+            (box_prim((-0.275, -0.2, -0.16), (0.275, 0.2, 0.16)),),
+            2.5,
+            0.6,
+            CC0,
+            "Sweet Home 3D furniture, BlendSwap-CC-0 'crate' (CC0)",
+            vis("plasticbox"),
+            (0.2, 0.45, 0.8, 1.0),
         ),
         "largetable": ObjectAsset(
-            "largetable", table_primitives((1.2, 0.7, 0.75)), 15.0, 0.5, CC0,
-            "Sweet Home 3D furniture, BlendSwap-CC-0 'table' (CC0)", vis("largetable"), (0.6, 0.45, 0.3, 1.0),
+            "largetable",
+            table_primitives((1.2, 0.7, 0.75)),
+            15.0,
+            0.5,
+            CC0,
+            "Sweet Home 3D furniture, BlendSwap-CC-0 'table' (CC0)",
+            vis("largetable"),
+            (0.6, 0.45, 0.3, 1.0),
         ),
         "woodchair": ObjectAsset(
-            "woodchair", chair_primitives((0.46, 0.46, 0.88)), 5.0, 0.5, CC0,
-            "Sweet Home 3D furniture, BlendSwap-CC-0 'chair' (CC0)", vis("woodchair"), (0.55, 0.38, 0.22, 1.0),
+            "woodchair",
+            chair_primitives((0.46, 0.46, 0.88)),
+            5.0,
+            0.5,
+            CC0,
+            "Sweet Home 3D furniture, BlendSwap-CC-0 'chair' (CC0)",
+            vis("woodchair"),
+            (0.55, 0.38, 0.22, 1.0),
         ),
-    }  # fmt: skip
+    }
 
 
 OBJECT_ASSETS: dict[str, ObjectAsset] = _builtin()

@@ -45,15 +45,9 @@ class SceneLayout:
         self.box_yaw = np.asarray(self.box_yaw, dtype=np.float64).reshape(k)
         self.box_kind = tuple(self.box_kind) or ("box",) * k
         if len(self.box_kind) != k:
-            raise ValueError(
-                f"scene {self.scene_id}: box_kind has {len(self.box_kind)} entries, expected {k}"
-            )
-        self.gaps = (
-            np.zeros((0, 5)) if self.gaps is None else np.asarray(self.gaps, dtype=np.float64).reshape(-1, 5)
-        )
-        self.room_half = (
-            np.full(2, GRID_HALF) if self.room_half is None else np.asarray(self.room_half, float)
-        )
+            raise ValueError(f"scene {self.scene_id}: box_kind has {len(self.box_kind)} entries, expected {k}")
+        self.gaps = np.zeros((0, 5)) if self.gaps is None else np.asarray(self.gaps, dtype=np.float64).reshape(-1, 5)
+        self.room_half = np.full(2, GRID_HALF) if self.room_half is None else np.asarray(self.room_half, float)
 
     @property
     def num_boxes(self) -> int:
@@ -139,9 +133,7 @@ def cell_to_xy(row: np.ndarray, col: np.ndarray) -> np.ndarray:
     return np.stack([-GRID_HALF + GRID_RES * (col + 0.5), -GRID_HALF + GRID_RES * (row + 0.5)], -1)
 
 
-def boxes_contain(
-    pos: np.ndarray, half: np.ndarray, yaw: np.ndarray, xy: np.ndarray, margin: float
-) -> np.ndarray:
+def boxes_contain(pos: np.ndarray, half: np.ndarray, yaw: np.ndarray, xy: np.ndarray, margin: float) -> np.ndarray:
     """(N, K) whether points (N, 2) lie in the xy footprints of K oriented boxes grown by ``margin``."""
     d = xy[:, None, :] - pos[None, :, :2]  # (N, K, 2)
     c, s = np.cos(yaw)[None], np.sin(yaw)[None]
@@ -160,9 +152,7 @@ def _footprint_overlaps(pos, half, yaw, new_pos, new_half, new_yaw, margin) -> b
     pts = new_pos[:2] + loc @ np.array([[c, -s], [s, c]]).T
     hit = boxes_contain(np.asarray(pos), np.asarray(half), np.asarray(yaw), pts, margin).any()
     # and the reverse: existing boxes' centres inside the new one
-    back = boxes_contain(
-        new_pos[None], new_half[None], np.array([new_yaw]), np.asarray(pos)[:, :2], margin
-    ).any()
+    back = boxes_contain(new_pos[None], new_half[None], np.array([new_yaw]), np.asarray(pos)[:, :2], margin).any()
     return bool(hit or back)
 
 
@@ -180,9 +170,7 @@ class _Builder:
         self.yaw.append(float(yaw))
         self.kind.append(kind)
         self.masks.append(
-            boxes_contain(self.pos[-1][None], self.half[-1][None], np.array([yaw]), self._xy, CONNECT_MARGIN)[
-                :, 0
-            ]
+            boxes_contain(self.pos[-1][None], self.half[-1][None], np.array([yaw]), self._xy, CONNECT_MARGIN)[:, 0]
         )
 
     def pop(self, n: int) -> None:
@@ -242,9 +230,7 @@ def _shelf_gap(b: _Builder, rng, room_half: np.ndarray, keep_free: list) -> np.n
         along = np.array([np.cos(yaw), np.sin(yaw)])
         off = half[0] + width / 2
         a, c = centre - off * along, centre + off * along
-        if b.fits(a, half, yaw, 0.3, room_half, keep_free) and b.fits(
-            c, half, yaw, 0.3, room_half, keep_free
-        ):
+        if b.fits(a, half, yaw, 0.3, room_half, keep_free) and b.fits(c, half, yaw, 0.3, room_half, keep_free):
             b.add("shelf", a, half, yaw)
             b.add("shelf", c, half, yaw)
             if not b.connected():
@@ -290,9 +276,7 @@ def _furniture(b: _Builder, rng, room_half: np.ndarray, keep_free: list) -> None
             place("shelf", np.array([rng.uniform(0.3, 0.6), 0.18, rng.uniform(0.7, 0.95)]), near_wall=True)
     for _ in range(int(rng.integers(1, 4))):
         if len(b.pos) < MAX_SCENE_BOXES - 1:
-            place(
-                "cabinet", np.array([rng.uniform(0.2, 0.4), rng.uniform(0.2, 0.3), rng.uniform(0.25, 0.45)])
-            )
+            place("cabinet", np.array([rng.uniform(0.2, 0.4), rng.uniform(0.2, 0.3), rng.uniform(0.25, 0.45)]))
 
 
 def _chair(b: _Builder, rng, room_half, keep_free, t_xy, t_yaw, t_half) -> None:
@@ -354,9 +338,7 @@ def get_scene(scene_id: str) -> SceneLayout:
     """The room ``room_%03d`` (cached); a bad id gets the valid pattern."""
     valid = SCENE_IDS_TRAIN + SCENE_IDS_HELDOUT
     if not (scene_id.startswith("room_") and scene_id[5:].isdigit()):
-        raise KeyError(
-            f"unknown scene id {scene_id!r}; expected 'room_%03d', e.g. {valid[0]!r}..{valid[-1]!r}"
-        )
+        raise KeyError(f"unknown scene id {scene_id!r}; expected 'room_%03d', e.g. {valid[0]!r}..{valid[-1]!r}")
     if scene_id not in _CACHE:
         _CACHE[scene_id] = make_scene(int(scene_id[5:]), scene_id)
     return _CACHE[scene_id]

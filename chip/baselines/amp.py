@@ -24,8 +24,13 @@ from chip.envs.history import push_frame
 from chip.robot import g1
 from chip.utils.rotations import quat_apply_inv, yaw_quat
 
-KEY_BODIES = ("torso_link", "left_ankle_roll_link", "right_ankle_roll_link", "left_wrist_yaw_link",
-              "right_wrist_yaw_link")  # in both g1.BODY_NAMES and g1.TRACKING_BODIES  # fmt: skip
+KEY_BODIES = (
+    "torso_link",
+    "left_ankle_roll_link",
+    "right_ankle_roll_link",
+    "left_wrist_yaw_link",
+    "right_wrist_yaw_link",
+)  # in both g1.BODY_NAMES and g1.TRACKING_BODIES
 FRAME_DIM = 1 + 3 + 3 + 3 + 2 * g1.NUM_JOINTS + 3 * len(KEY_BODIES)  # 83
 
 
@@ -47,16 +52,33 @@ class AMPConfig:
     categories: list[str] | None = None  # corpus categories the style comes from; null = all in the corpus
 
 
-def amp_frame(root_pos: torch.Tensor, root_quat: torch.Tensor, lin_vel_w: torch.Tensor, ang_vel_w: torch.Tensor,
-              joint_pos: torch.Tensor, joint_vel: torch.Tensor, key_pos_w: torch.Tensor) -> torch.Tensor:  # fmt: skip
+def amp_frame(
+    root_pos: torch.Tensor,
+    root_quat: torch.Tensor,
+    lin_vel_w: torch.Tensor,
+    ang_vel_w: torch.Tensor,
+    joint_pos: torch.Tensor,
+    joint_vel: torch.Tensor,
+    key_pos_w: torch.Tensor,
+) -> torch.Tensor:
     """(N, F) of root pose (N, 3), (N, 4) wxyz, world velocities (N, 3), joint offsets q − q₀ and velocities
     (N, J), key bodies (N, K, 3) world; heading-invariant (only h, tilt and body-frame quantities)."""
     g = torch.zeros_like(lin_vel_w)
     g[:, 2] = -1.0
     yaw = yaw_quat(root_quat)[:, None].expand(-1, key_pos_w.shape[1], -1)
     key = quat_apply_inv(yaw, key_pos_w - root_pos[:, None]).flatten(1)  # (N, 3K)
-    return torch.cat((root_pos[:, 2:3], quat_apply_inv(root_quat, g), quat_apply_inv(root_quat, lin_vel_w),
-                      quat_apply_inv(root_quat, ang_vel_w), joint_pos, joint_vel, key), -1)  # fmt: skip
+    return torch.cat(
+        (
+            root_pos[:, 2:3],
+            quat_apply_inv(root_quat, g),
+            quat_apply_inv(root_quat, lin_vel_w),
+            quat_apply_inv(root_quat, ang_vel_w),
+            joint_pos,
+            joint_vel,
+            key,
+        ),
+        -1,
+    )
 
 
 def body_index(names: tuple[str, ...]) -> list[int]:
@@ -66,19 +88,34 @@ def body_index(names: tuple[str, ...]) -> list[int]:
 def sim_frames(sim, default_joint_pos: torch.Tensor) -> torch.Tensor:
     """(N, F) of a simulator's current state."""
     key = sim.body_pos_w[:, body_index(g1.BODY_NAMES)]
-    return amp_frame(sim.root_pos, sim.root_quat, sim.root_lin_vel_w, sim.root_ang_vel_w,
-                     sim.joint_pos - default_joint_pos, sim.joint_vel, key)  # fmt: skip
+    return amp_frame(
+        sim.root_pos,
+        sim.root_quat,
+        sim.root_lin_vel_w,
+        sim.root_ang_vel_w,
+        sim.joint_pos - default_joint_pos,
+        sim.joint_vel,
+        key,
+    )
 
 
 def corpus_frames(frame, default_joint_pos: torch.Tensor) -> torch.Tensor:
     """(B, F) of a ``chip.motion.library.MotionFrame``."""
     key = frame.body_pos[:, body_index(g1.TRACKING_BODIES)]
-    return amp_frame(frame.root_pos, frame.root_quat, frame.root_lin_vel, frame.root_ang_vel,
-                     frame.joint_pos - default_joint_pos, frame.joint_vel, key)  # fmt: skip
+    return amp_frame(
+        frame.root_pos,
+        frame.root_quat,
+        frame.root_lin_vel,
+        frame.root_ang_vel,
+        frame.joint_pos - default_joint_pos,
+        frame.joint_vel,
+        key,
+    )
 
 
-def corpus_windows(lib, n: int, window: int, dt: float, default_joint_pos: torch.Tensor,
-                   generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+def corpus_windows(
+    lib, n: int, window: int, dt: float, default_joint_pos: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """(n, W, F) windows of the corpus ``lib`` (a ``MotionLibrary``): clips by the library's weights, start
     times uniform where the whole window fits (a clip shorter than it repeats its last frame)."""
     clips, t0 = lib.sample(n, generator)
@@ -127,20 +164,27 @@ class AMPDiscriminator(nn.Module):
         self.norm.eval()
 
 
-def discriminator_loss(disc: AMPDiscriminator, real: torch.Tensor, fake: torch.Tensor, grad_penalty: float,
-                       logit_reg: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+def discriminator_loss(
+    disc: AMPDiscriminator, real: torch.Tensor, fake: torch.Tensor, grad_penalty: float, logit_reg: float
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_D of corpus windows ``real`` and policy windows ``fake`` (B, W, F); parts detached."""
     real = real.detach().requires_grad_(True)
     d_real, d_fake = disc(real), disc(fake.detach())
-    bce = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + \
-        F.binary_cross_entropy_with_logits(d_fake, torch.zeros_like(d_fake))  # fmt: skip
+    bce = F.binary_cross_entropy_with_logits(d_real, torch.ones_like(d_real)) + F.binary_cross_entropy_with_logits(
+        d_fake, torch.zeros_like(d_fake)
+    )
     (grad,) = torch.autograd.grad(d_real.sum(), real, create_graph=True)
     gp = grad.flatten(1).square().sum(-1).mean()
     reg = disc.out.weight.square().sum()
     loss = bce + grad_penalty * gp + logit_reg * reg
     acc = 0.5 * ((d_real > 0).float().mean() + (d_fake < 0).float().mean())
-    return loss, {"disc_bce": bce.detach(), "disc_grad_penalty": gp.detach(), "disc_accuracy": acc.detach(),
-                  "disc_real_logit": d_real.mean().detach(), "disc_fake_logit": d_fake.mean().detach()}  # fmt: skip
+    return loss, {
+        "disc_bce": bce.detach(),
+        "disc_grad_penalty": gp.detach(),
+        "disc_accuracy": acc.detach(),
+        "disc_real_logit": d_real.mean().detach(),
+        "disc_fake_logit": d_fake.mean().detach(),
+    }
 
 
 @torch.no_grad()
@@ -162,8 +206,9 @@ class AMP:
         windows ``sample_real(n)`` (n, W, F); mean loss parts."""
         c, sums = self.cfg, {}
         for _ in range(c.updates):
-            idx = torch.randint(fake.shape[0], (min(c.batch_size, fake.shape[0]),), device=fake.device,
-                                generator=generator)  # fmt: skip
+            idx = torch.randint(
+                fake.shape[0], (min(c.batch_size, fake.shape[0]),), device=fake.device, generator=generator
+            )
             real = sample_real(idx.numel())
             self.disc.update_normalization(torch.cat((real, fake[idx])))
             loss, parts = discriminator_loss(self.disc, real, fake[idx], c.grad_penalty, c.logit_reg)

@@ -60,14 +60,25 @@ class BaselineConfig:
     maskedmimic: MaskedMimicConfig = field(default_factory=MaskedMimicConfig)
 
 
-RULES = {"max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
-         "tokenhsi.ppo.num_steps_per_env": (int, ">=", 1), "tokenhsi.ppo.minibatch_size": (int, ">=", 1),
-         "tokenhsi.ppo.learning_rate": (float, ">", 0), "tokenhsi.amp.window": (int, ">=", 2),
-         "tokenhsi.amp.updates": (int, ">=", 0), "tokenhsi.amp.batch_size": (int, ">=", 1),
-         "tokenhsi.amp.style_weight": (float, ">=", 0), "tokenhsi.amp.task_weight": (float, ">=", 0),
-         "maskedmimic.num_steps_per_env": (int, ">=", 1), "maskedmimic.minibatch_size": (int, ">=", 1),
-         "maskedmimic.num_learning_epochs": (int, ">=", 1), "maskedmimic.learning_rate": (float, ">", 0),
-         "maskedmimic.kl_weight": (float, ">=", 0), "maskedmimic.max_speed": (float, ">", 0)}  # fmt: skip
+RULES = {
+    "max_iterations": (int, ">=", 1),
+    "num_envs": (int, ">=", 1),
+    "save_interval": (int, ">=", 1),
+    "tokenhsi.ppo.num_steps_per_env": (int, ">=", 1),
+    "tokenhsi.ppo.minibatch_size": (int, ">=", 1),
+    "tokenhsi.ppo.learning_rate": (float, ">", 0),
+    "tokenhsi.amp.window": (int, ">=", 2),
+    "tokenhsi.amp.updates": (int, ">=", 0),
+    "tokenhsi.amp.batch_size": (int, ">=", 1),
+    "tokenhsi.amp.style_weight": (float, ">=", 0),
+    "tokenhsi.amp.task_weight": (float, ">=", 0),
+    "maskedmimic.num_steps_per_env": (int, ">=", 1),
+    "maskedmimic.minibatch_size": (int, ">=", 1),
+    "maskedmimic.num_learning_epochs": (int, ">=", 1),
+    "maskedmimic.learning_rate": (float, ">", 0),
+    "maskedmimic.kl_weight": (float, ">=", 0),
+    "maskedmimic.max_speed": (float, ">", 0),
+}
 
 
 def validate_baseline_config(cfg) -> None:
@@ -75,12 +86,15 @@ def validate_baseline_config(cfg) -> None:
     check_choice(cfg, "baseline train config", "method", METHODS)
     check_fields(cfg, "baseline train config", RULES)
     if cfg.tokenhsi.ppo.kl_coef != 0:
-        raise ConfigError("baseline train config: field 'tokenhsi.ppo.kl_coef': the TokenHSI-style policy has no "
-                          f"prior to regularise toward; expected 0, got {cfg.tokenhsi.ppo.kl_coef}")  # fmt: skip
+        raise ConfigError(
+            "baseline train config: field 'tokenhsi.ppo.kl_coef': the TokenHSI-style policy has no "
+            f"prior to regularise toward; expected 0, got {cfg.tokenhsi.ppo.kl_coef}"
+        )
     future = list(cfg.maskedmimic.future_s)
     if not future or any(not t > 0 for t in future) or future != sorted(future):
-        raise ConfigError(f"baseline train config: field 'maskedmimic.future_s': expected increasing times > 0 s, "
-                          f"got {future}")  # fmt: skip
+        raise ConfigError(
+            f"baseline train config: field 'maskedmimic.future_s': expected increasing times > 0 s, got {future}"
+        )
 
 
 def register_baseline_configs() -> None:

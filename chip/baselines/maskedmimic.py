@@ -75,8 +75,9 @@ def model_schema(schema: ContextSchema) -> ContextSchema:
 
 
 # ------------------------------------------------------------------------------------------- constraints
-def future_targets(root_pos: torch.Tensor, root_quat: torch.Tensor, fut_root: torch.Tensor,
-                   fut_body: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def future_targets(
+    root_pos: torch.Tensor, root_quat: torch.Tensor, fut_root: torch.Tensor, fut_body: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(root (N, F, 3), bodies (N, F, 3B)) in the heading frame of the current root (N, 3), (N, 4), of world
     future root positions (N, F, 3) and bodies (N, F, B, 3)."""
     n, f, b = fut_body.shape[:3]
@@ -91,8 +92,12 @@ def tracking_future(env, future_s: list[float]) -> tuple[torch.Tensor, torch.Ten
     clip's end)."""
     frames = [env.lib.query(env.clip_ids, env.times + t) for t in future_s]
     sim = env.sim
-    return future_targets(sim.root_pos, sim.root_quat, torch.stack([f.root_pos for f in frames], 1),
-                          torch.stack([f.body_pos for f in frames], 1))  # fmt: skip
+    return future_targets(
+        sim.root_pos,
+        sim.root_quat,
+        torch.stack([f.root_pos for f in frames], 1),
+        torch.stack([f.body_pos for f in frames], 1),
+    )
 
 
 def constraint_available(avail: torch.Tensor, schema: ContextSchema, num_future: int) -> torch.Tensor:
@@ -140,12 +145,14 @@ class MaskedMimicModel(nn.Module):
         self.tokenizer = ContextTokenizer(model_schema(schema), d, cfg.tokenizer_hidden)
         self.prop_in = nn.Linear(cfg.prop_dim, d)
         self.root_in = nn.Linear(3, d)
-        self.body_in = nn.Sequential(nn.Linear(3 * NUM_BODIES, cfg.tokenizer_hidden), nn.GELU(),
-                                     nn.Linear(cfg.tokenizer_hidden, d))  # fmt: skip
+        self.body_in = nn.Sequential(
+            nn.Linear(3 * NUM_BODIES, cfg.tokenizer_hidden), nn.GELU(), nn.Linear(cfg.tokenizer_hidden, d)
+        )
         self.time_emb = nn.Parameter(0.02 * torch.randn(2, f, d))  # root, body × future time
         self.readout = nn.Parameter(0.02 * torch.randn(1, 1, d))
-        layer = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.d_ff, 0.0, activation="gelu", batch_first=True,
-                                           norm_first=True)  # fmt: skip
+        layer = nn.TransformerEncoderLayer(
+            d, cfg.n_heads, cfg.d_ff, 0.0, activation="gelu", batch_first=True, norm_first=True
+        )
         self.transformer = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.prior_head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, 2 * lat))
         enc_in = cfg.prop_dim + f * 3 + f * 3 * NUM_BODIES + 10 + 1
@@ -172,8 +179,11 @@ class MaskedMimicModel(nn.Module):
 
     def encode(self, prop, ctx, avail, root, body) -> tuple[torch.Tensor, torch.Tensor]:
         """(μ_q, log σ²_q) (N, L) of every future target (the object target where δ_object_goal)."""
-        has = avail[:, self.env_schema.index("object_goal")].float()[:, None] if "object_goal" in self.env_schema.names \
-            else prop.new_zeros(prop.shape[0], 1)  # fmt: skip
+        has = (
+            avail[:, self.env_schema.index("object_goal")].float()[:, None]
+            if "object_goal" in self.env_schema.names
+            else prop.new_zeros(prop.shape[0], 1)
+        )
         goal = ctx["object_goal"] * has if "object_goal" in ctx else prop.new_zeros(prop.shape[0], 10)
         x = torch.cat((self.prop_norm(prop), root.flatten(1), body.flatten(1), goal, has), -1)
         mu, logvar = self.encoder(x).chunk(2, -1)
@@ -183,8 +193,18 @@ class MaskedMimicModel(nn.Module):
         """Actions (N, 29)."""
         return self.decoder(torch.cat((self.prop_norm(prop), z), -1))
 
-    def loss(self, prop, ctx, avail, root, body, visible, teacher_action, kl_weight: float,
-             generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    def loss(
+        self,
+        prop,
+        ctx,
+        avail,
+        root,
+        body,
+        visible,
+        teacher_action,
+        kl_weight: float,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """L of one mini-batch and its parts (detached); updates the s^prop statistics in training mode."""
         if self.training and self.cfg.obs_normalization:
             self.prop_norm.update(prop)
@@ -202,8 +222,14 @@ class MaskedMimicModel(nn.Module):
 
 
 # ------------------------------------------------------------------------------------------- zero-shot on tasks
-def task_constraints(ctx: dict[str, torch.Tensor], avail: torch.Tensor, schema: ContextSchema, num_future: int,
-                     horizon_s: float, max_speed: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+def task_constraints(
+    ctx: dict[str, torch.Tensor],
+    avail: torch.Tensor,
+    schema: ContextSchema,
+    num_future: int,
+    horizon_s: float,
+    max_speed: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(root (N, F, 3), bodies (N, F, 3B), visible (N, S)) of a task env's context: the human goal (planar target,
     heading frame) as the root position at the last future time, clipped to ``max_speed`` × ``horizon_s``; the
     object goal, heightmap and text where δ says so; no body targets."""
@@ -231,8 +257,9 @@ class TaskConstraintPolicy(nn.Module):
     def act(self, obs, generator: torch.Generator | None = None) -> torch.Tensor:
         m = self.model
         ctx, avail = unpack_context(obs["context"], m.env_schema)
-        root, body, visible = task_constraints(ctx, avail, m.env_schema, m.num_future, self.future_s[-1],
-                                               self.max_speed)  # fmt: skip
+        root, body, visible = task_constraints(
+            ctx, avail, m.env_schema, m.num_future, self.future_s[-1], self.max_speed
+        )
         prop = obs["proprio"]
         return m.decode(prop, m.prior(prop, ctx, avail, root, body, visible)[0])
 

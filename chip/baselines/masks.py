@@ -26,9 +26,14 @@ class MaskPattern:
 def default_patterns() -> dict[str, MaskPattern]:
     """Choice (docs/baselines.md): full tracking, sparse in time, root only (navigation-like), object only
     (relocation-like), heightmap + text only, unconditional."""
-    return {"full": MaskPattern(0.2), "sparse": MaskPattern(0.3, keep_prob=0.3),
-            "root": MaskPattern(0.2, ["root", "height"], 0.5), "object": MaskPattern(0.15, ["object_goal", "height"]),
-            "scene_text": MaskPattern(0.05, ["height", "text"]), "none": MaskPattern(0.1, [])}  # fmt: skip
+    return {
+        "full": MaskPattern(0.2),
+        "sparse": MaskPattern(0.3, keep_prob=0.3),
+        "root": MaskPattern(0.2, ["root", "height"], 0.5),
+        "object": MaskPattern(0.15, ["object_goal", "height"]),
+        "scene_text": MaskPattern(0.05, ["height", "text"]),
+        "none": MaskPattern(0.1, []),
+    }
 
 
 def slot_groups(num_future: int) -> list[str]:
@@ -36,8 +41,7 @@ def slot_groups(num_future: int) -> list[str]:
     return ["root"] * num_future + ["body"] * num_future + ["object_goal", "height", "text"]
 
 
-def pattern_table(patterns: dict[str, MaskPattern], num_future: int) -> tuple[torch.Tensor, torch.Tensor,
-                                                                               torch.Tensor]:  # fmt: skip
+def pattern_table(patterns: dict[str, MaskPattern], num_future: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(probabilities (P,), kept groups per slot (P, S) bool, keep_prob (P,)) of ``patterns``."""
     bad = {n: [g for g in p.keep if g not in GROUPS] for n, p in patterns.items()}
     bad = {n: g for n, g in bad.items() if g}
@@ -54,8 +58,14 @@ def pattern_table(patterns: dict[str, MaskPattern], num_future: int) -> tuple[to
     return (w / w.sum()).float(), keep, prob
 
 
-def sample_masks(n: int, probs: torch.Tensor, keep: torch.Tensor, keep_prob: torch.Tensor, available: torch.Tensor,
-                 generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def sample_masks(
+    n: int,
+    probs: torch.Tensor,
+    keep: torch.Tensor,
+    keep_prob: torch.Tensor,
+    available: torch.Tensor,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(pattern id (n,) long, visible slots (n, S) bool) for samples whose slots ``available`` (n, S) bool: a
     pattern per sample by ``probs`` (P,), its groups ``keep`` (P, S), each kept slot thinned by ``keep_prob``."""
     dev = available.device

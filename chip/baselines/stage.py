@@ -76,8 +76,9 @@ def train(cfg: DictConfig) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- shared
-def task_env(cfg: DictConfig, env_cfg, task_cfg, schema: ContextSchema, bps: BPS, history: int, num_envs: int,
-             device: str):
+def task_env(
+    cfg: DictConfig, env_cfg, task_cfg, schema: ContextSchema, bps: BPS, history: int, num_envs: int, device: str
+):
     """The env of ``cfg.task`` with a baseline's context (``schema``, ``bps``, no prompts) and s^prop history:
     what TokenHSI-style training and every baseline evaluation act in."""
     from chip.envs.tasks.env import make_task_env
@@ -173,25 +174,42 @@ def train_tokenhsi(cfg: DictConfig, device: str, loop: RunLoop, run_config: dict
     critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, critic_cfg).to(device)
     alg = TokenPPO(policy, critic, PostTrainingConfig(**OmegaConf.to_container(c.ppo)))
     amp = AMP(AMPConfig(**OmegaConf.to_container(c.amp)), device)
-    lib = MotionLibrary(repo_path(cfg.corpus), device, categories=amp.cfg.categories, progress=False,
-                        split="train")
+    lib = MotionLibrary(repo_path(cfg.corpus), device, categories=amp.cfg.categories, progress=False, split="train")
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     rollout = AMPRollout(env, alg, amp, lib, gen, c.ppo.num_steps_per_env)
-    print(f"[baseline:tokenhsi] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} "
-          f"context={list(schema.names)} amp_clips={lib.num_clips} window={amp.cfg.window} "
-          f"run_dir={loop.run_dir}")
-    setup = {"context_schema": schema.to_dict(), "policy_config": asdict(pcfg), "prop_dim": prop_dim,
-             "obs_schema": env.obs_schema}
-    return loop.learn(cfg.max_iterations, cfg.save_interval, rollout.horizon * env.num_envs, rollout.collect,
-                      rollout.update, saver("tokenhsi", rollout, bps, setup, run_config), keys=TOKENHSI_KEYS)
+    print(
+        f"[baseline:tokenhsi] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} "
+        f"context={list(schema.names)} amp_clips={lib.num_clips} window={amp.cfg.window} "
+        f"run_dir={loop.run_dir}"
+    )
+    setup = {
+        "context_schema": schema.to_dict(),
+        "policy_config": asdict(pcfg),
+        "prop_dim": prop_dim,
+        "obs_schema": env.obs_schema,
+    }
+    return loop.learn(
+        cfg.max_iterations,
+        cfg.save_interval,
+        rollout.horizon * env.num_envs,
+        rollout.collect,
+        rollout.update,
+        saver("tokenhsi", rollout, bps, setup, run_config),
+        keys=TOKENHSI_KEYS,
+    )
 
 
 # ------------------------------------------------------------------------------------------ MaskedMimic-style
 def maskedmimic_config(node: DictConfig) -> MaskedMimicConfig:
     """The typed ``maskedmimic`` group (its model config and mask patterns typed too)."""
     c = OmegaConf.to_container(node)
-    return MaskedMimicConfig(**{**c, "model": MaskedMimicModelConfig(**c["model"]),
-                                "masks": {k: MaskPattern(**v) for k, v in c["masks"].items()}})
+    return MaskedMimicConfig(
+        **{
+            **c,
+            "model": MaskedMimicModelConfig(**c["model"]),
+            "masks": {k: MaskPattern(**v) for k, v in c["masks"].items()},
+        }
+    )
 
 
 class MaskedMimicDAgger:
@@ -204,12 +222,20 @@ class MaskedMimicDAgger:
     def __init__(self, model: MaskedMimicModel, cfg: MaskedMimicConfig, env, teacher, obs, gen) -> None:
         self.model, self.cfg, self.env, self.teacher, self.obs, self.gen = model, cfg, env, teacher, obs, gen
         nf, schema, self.horizon = len(cfg.future_s), model.env_schema, cfg.num_steps_per_env
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.learning_rate,
-                                           weight_decay=cfg.weight_decay)
+        self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         self.probs, self.keep, self.keep_prob = pattern_table(cfg.masks, nf)
         shapes, fut_dim = {m: schema.shape(m) for m in schema.names}, nf * 3 * (1 + NUM_BODIES)
-        self.buffer = DistillationBuffer(self.horizon, env.num_envs, fut_dim, 1, model.cfg.prop_dim, shapes,
-                                         len(schema.names), env.num_actions, env.device)
+        self.buffer = DistillationBuffer(
+            self.horizon,
+            env.num_envs,
+            fut_dim,
+            1,
+            model.cfg.prop_dim,
+            shapes,
+            len(schema.names),
+            env.num_actions,
+            env.device,
+        )
 
     def collect(self, it: int) -> dict[str, float]:
         obs, beta, schema = self.obs, teacher_forcing_probability(it, self.cfg), self.model.env_schema
@@ -237,8 +263,17 @@ class MaskedMimicDAgger:
             table = (self.probs, self.keep, self.keep_prob)
             ids, visible = sample_masks(fut.shape[0], *table, available, self.gen)
             counts += torch.bincount(ids, minlength=len(self.probs))
-            loss, parts = model.loss(mb["prop_hist"][:, -1], mb["context"], mb["avail"], root, body, visible,
-                                     mb["teacher_action"], c.kl_weight, self.gen)
+            loss, parts = model.loss(
+                mb["prop_hist"][:, -1],
+                mb["context"],
+                mb["avail"],
+                root,
+                body,
+                visible,
+                mb["teacher_action"],
+                c.kl_weight,
+                self.gen,
+            )
             self.optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), c.max_grad_norm)
@@ -255,8 +290,11 @@ class MaskedMimicDAgger:
 
     def state_dict(self) -> dict:
         """The model's weights and config and the optimizer's state."""
-        return {"model_state_dict": self.model.state_dict(), "model_config": asdict(self.model.cfg),
-                "optimizer_state_dict": self.optimizer.state_dict()}
+        return {
+            "model_state_dict": self.model.state_dict(),
+            "model_config": asdict(self.model.cfg),
+            "optimizer_state_dict": self.optimizer.state_dict(),
+        }
 
 
 def train_maskedmimic(cfg: DictConfig, device: str, loop: RunLoop, run_config: dict) -> Path:
@@ -273,21 +311,42 @@ def train_maskedmimic(cfg: DictConfig, device: str, loop: RunLoop, run_config: d
     lib = stage2.load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     schema = env_schema(bool((lib.clip_text_embedding.norm(dim=-1) > 0).any()))
     bps = BPS(seed=cfg.seed).to(device)
-    env = TrackingEnv(stage2.env_config(cfg.tracking_env), lib, num_envs=cfg.num_envs, device=device,
-                      seed=cfg.seed, context=(schema, bps, cfg.human_goal_horizon_s), history=1)
+    env = TrackingEnv(
+        stage2.env_config(cfg.tracking_env),
+        lib,
+        num_envs=cfg.num_envs,
+        device=device,
+        seed=cfg.seed,
+        context=(schema, bps, cfg.human_goal_horizon_s),
+        history=1,
+    )
     stage2.check_teacher_layout(mixture, env)
     obs = env.get_observations()
     model_cfg = replace(mcfg.model, prop_dim=obs["proprio"].shape[-1])
     model = MaskedMimicModel(model_cfg, schema, len(mcfg.future_s)).to(device).eval()
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     alg = MaskedMimicDAgger(model, mcfg, env, stage2.dagger_teacher(env, mixture), obs, gen)
-    print(f"[baseline:maskedmimic] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} "
-          f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} "
-          f"run_dir={loop.run_dir}")
-    setup = {"context_schema": schema.to_dict(), "future_s": list(mcfg.future_s), "max_speed": mcfg.max_speed,
-             "obs_schema": env.obs_schema, "teachers": list(teachers)}
-    return loop.learn(cfg.max_iterations, cfg.save_interval, alg.horizon * env.num_envs, alg.collect,
-                      alg.update, saver("maskedmimic", alg, bps, setup, run_config), keys=MASKEDMIMIC_KEYS)
+    print(
+        f"[baseline:maskedmimic] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} "
+        f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} "
+        f"run_dir={loop.run_dir}"
+    )
+    setup = {
+        "context_schema": schema.to_dict(),
+        "future_s": list(mcfg.future_s),
+        "max_speed": mcfg.max_speed,
+        "obs_schema": env.obs_schema,
+        "teachers": list(teachers),
+    }
+    return loop.learn(
+        cfg.max_iterations,
+        cfg.save_interval,
+        alg.horizon * env.num_envs,
+        alg.collect,
+        alg.update,
+        saver("maskedmimic", alg, bps, setup, run_config),
+        keys=MASKEDMIMIC_KEYS,
+    )
 
 
 # ------------------------------------------------------------------------------------------- evaluate
@@ -308,8 +367,9 @@ def load_policy(ckpt: dict, method: str, device: str, source: str):
         model.load_state_dict(ckpt["model_state_dict"])
         return TaskConstraintPolicy(model, ckpt["future_s"], ckpt["max_speed"]), schema, bps, 1
     except (RuntimeError, TypeError, KeyError) as e:
-        raise CheckpointError(f"{source}: the {method} weights do not fit the model their config describes "
-                              f"({str(e).splitlines()[0]})") from e  # fmt: skip
+        raise CheckpointError(
+            f"{source}: the {method} weights do not fit the model their config describes ({str(e).splitlines()[0]})"
+        ) from e
 
 
 def eval_env_config(cfg: DictConfig, ckpt: dict, method: str):
@@ -333,11 +393,22 @@ def eval_report(cfg: DictConfig, method: str, ckpt: dict, label: str, device: st
     command."""
     from chip.stages.stage3 import REPORT_KIND
 
-    return {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "protocol": run.protocol,
-            "label": label, "method": method, "checkpoint": str(cfg.checkpoint),
-            "trained_task": ckpt["task"], "device": device, "seed": int(cfg.seed),
-            "command": "python scripts/eval.py " + " ".join(sys.argv[1:]),
-            "episode_length_s": run.env.cfg.episode_length_s, "deterministic": True, **run.report}
+    return {
+        "kind": REPORT_KIND,
+        "task": cfg.task,
+        "split": cfg.split,
+        "protocol": run.protocol,
+        "label": label,
+        "method": method,
+        "checkpoint": str(cfg.checkpoint),
+        "trained_task": ckpt["task"],
+        "device": device,
+        "seed": int(cfg.seed),
+        "command": "python scripts/eval.py " + " ".join(sys.argv[1:]),
+        "episode_length_s": run.env.cfg.episode_length_s,
+        "deterministic": True,
+        **run.report,
+    }
 
 
 def evaluate(cfg: DictConfig) -> dict:
@@ -361,8 +432,18 @@ def evaluate(cfg: DictConfig) -> dict:
     json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_{method}_{cfg.task}_{cfg.split}.json")
     label = f"{LABELS[method]} ({'trained on ' + ckpt['task'] if method == 'tokenhsi' else 'zero-shot'})"
     make_env = lambda n: task_env(cfg, env_cfg, task_cfg, schema, bps, history, n, device)  # noqa: E731
-    run = evaluate_rooms(cfg, env_cfg, device, make_env, policy, f"{label} on {cfg.task}", "baseline",
-                         format_duration, video_path, goal_video(cfg))
+    run = evaluate_rooms(
+        cfg,
+        env_cfg,
+        device,
+        make_env,
+        policy,
+        f"{label} on {cfg.task}",
+        "baseline",
+        format_duration,
+        video_path,
+        goal_video(cfg),
+    )
     report = eval_report(cfg, method, ckpt, label, device, run)
     write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "baseline")
     return report

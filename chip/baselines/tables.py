@@ -16,8 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 MARKER = "<!-- chip.tables: written by scripts/tables.py; edit chip/baselines/tables.py, not this file -->"
-METRICS = {"succ": ("Succ. ↑", "succ_pct", "{:.1f}"), "dist": ("Dist. ↓", "dist_m", "{:.2f}"),
-           "coll": ("Coll. ↓", "coll", "{:.2f}"), "fail": ("Fail. ↓", "fail_pct", "{:.1f}")}  # fmt: skip
+METRICS = {
+    "succ": ("Succ. ↑", "succ_pct", "{:.1f}"),
+    "dist": ("Dist. ↓", "dist_m", "{:.2f}"),
+    "coll": ("Coll. ↓", "coll", "{:.2f}"),
+    "fail": ("Fail. ↓", "fail_pct", "{:.1f}"),
+}
 TASK_NAMES = {"navigation": "Scene Nav.", "relocation": "Object Reloc.", "compositional": "Compositional"}
 ITERATIONS = 1000  # Stage III's default; each baseline gets the same number (its GPU minutes: the runner's job)
 
@@ -48,43 +52,77 @@ def runs(stage2: str = "$STAGE2", iterations: int = ITERATIONS) -> dict[str, Run
     last = f"model_{iterations - 1}.pt"
     out: dict[str, Run] = {}
     mm_dir = "runs/tables/maskedmimic_s{seed}"
-    mm_train = (f"python scripts/train.py stage=baseline method=maskedmimic experts=checkpoints corpus=data/corpus "
-                f"max_iterations={iterations} seed={{seed}} run_dir={mm_dir}",)  # fmt: skip
+    mm_train = (
+        f"python scripts/train.py stage=baseline method=maskedmimic experts=checkpoints corpus=data/corpus "
+        f"max_iterations={iterations} seed={{seed}} run_dir={mm_dir}",
+    )
     for task in TASK_NAMES:
         tok = f"runs/tables/tokenhsi_{task}_s{{seed}}"
-        out[f"tokenhsi_{task}"] = Run(f"tokenhsi_{task}", task, "train", (
-            f"python scripts/train.py stage=baseline method=tokenhsi task={task} corpus=data/corpus "
-            f"max_iterations={iterations} seed={{seed}} run_dir={tok}",), _eval(task, "train", f"checkpoint={tok}/{last}"))
-        out[f"maskedmimic_{task}"] = Run(f"maskedmimic_{task}", task, "train", mm_train,
-                                         _eval(task, "train", f"checkpoint={mm_dir}/{last}"))  # fmt: skip
-        for variant, extra in (("chip", ""), ("chip_kl0", " ppo.kl_coef=0"), ("chip_uncond", " ppo.prior_context=false")):
+        out[f"tokenhsi_{task}"] = Run(
+            f"tokenhsi_{task}",
+            task,
+            "train",
+            (
+                f"python scripts/train.py stage=baseline method=tokenhsi task={task} corpus=data/corpus "
+                f"max_iterations={iterations} seed={{seed}} run_dir={tok}",
+            ),
+            _eval(task, "train", f"checkpoint={tok}/{last}"),
+        )
+        out[f"maskedmimic_{task}"] = Run(
+            f"maskedmimic_{task}", task, "train", mm_train, _eval(task, "train", f"checkpoint={mm_dir}/{last}")
+        )
+        for variant, extra in (
+            ("chip", ""),
+            ("chip_kl0", " ppo.kl_coef=0"),
+            ("chip_uncond", " ppo.prior_context=false"),
+        ):
             d = f"runs/tables/{variant}_{task}_s{{seed}}"
-            train = (f"python scripts/train.py stage=3 task={task} prior_checkpoint={stage2} max_iterations={iterations}"
-                     f" seed={{seed}} run_dir={d}{extra}",)  # fmt: skip
+            train = (
+                f"python scripts/train.py stage=3 task={task} prior_checkpoint={stage2} max_iterations={iterations}"
+                f" seed={{seed}} run_dir={d}{extra}",
+            )
             heldout = variant == "chip" and task != "relocation"  # Table 2: navigation and compositional
             for split in ("train", "heldout") if heldout else ("train",):
                 rid = f"{variant}_{task}" + ("_heldout" if split == "heldout" else "")
                 out[rid] = Run(rid, task, split, train, _eval(task, split, f"checkpoint={d}/{last}"))
-        out[f"prior_{task}"] = Run(f"prior_{task}", task, "train", (),
-                                   _eval(task, "train", f"stage=3 prior_checkpoint={stage2}"))  # fmt: skip
+        out[f"prior_{task}"] = Run(
+            f"prior_{task}", task, "train", (), _eval(task, "train", f"stage=3 prior_checkpoint={stage2}")
+        )
     return out
 
 
 def tables() -> tuple[Table, ...]:
     all4, three = ("succ", "dist", "coll", "fail"), ("succ", "dist", "fail")
-    t1 = Table("Table 1: heterogeneous and compositional tasks (in-distribution rooms)",
-               {"navigation": all4, "relocation": three, "compositional": all4},
-               tuple((label, {t: f"{key}_{t}" for t in TASK_NAMES}) for label, key in
-                     (("TokenHSI-style", "tokenhsi"), ("MaskedMimic-style", "maskedmimic"), ("CHIP", "chip"))),
-               "TokenHSI-style: one policy trained per task; MaskedMimic-style: one task-agnostic policy, zero-shot.")
-    t2 = Table("Table 2: CHIP in-distribution vs the 10 held-out rooms (100 episodes per room–task pair)",
-               {"navigation": ("succ", "fail"), "compositional": ("succ", "fail")},
-               (("In-distribution (40 rooms)", {t: f"chip_{t}" for t in ("navigation", "compositional")}),
-                ("Held-out (10 rooms)", {t: f"chip_{t}_heldout" for t in ("navigation", "compositional")})))
-    t3 = Table("Table 3: component-wise ablation of CHIP (success rates)", {t: ("succ",) for t in TASK_NAMES},
-               tuple((label, {t: f"{key}_{t}" for t in TASK_NAMES}) for label, key in
-                     (("Pretrained prior only (no RL)", "prior"), ("w/o prior reg. (kl_coef=0)", "chip_kl0"),
-                      ("w/o context prior (unconditional prior in the KL)", "chip_uncond"), ("Full", "chip"))))
+    t1 = Table(
+        "Table 1: heterogeneous and compositional tasks (in-distribution rooms)",
+        {"navigation": all4, "relocation": three, "compositional": all4},
+        tuple(
+            (label, {t: f"{key}_{t}" for t in TASK_NAMES})
+            for label, key in (("TokenHSI-style", "tokenhsi"), ("MaskedMimic-style", "maskedmimic"), ("CHIP", "chip"))
+        ),
+        "TokenHSI-style: one policy trained per task; MaskedMimic-style: one task-agnostic policy, zero-shot.",
+    )
+    t2 = Table(
+        "Table 2: CHIP in-distribution vs the 10 held-out rooms (100 episodes per room–task pair)",
+        {"navigation": ("succ", "fail"), "compositional": ("succ", "fail")},
+        (
+            ("In-distribution (40 rooms)", {t: f"chip_{t}" for t in ("navigation", "compositional")}),
+            ("Held-out (10 rooms)", {t: f"chip_{t}_heldout" for t in ("navigation", "compositional")}),
+        ),
+    )
+    t3 = Table(
+        "Table 3: component-wise ablation of CHIP (success rates)",
+        {t: ("succ",) for t in TASK_NAMES},
+        tuple(
+            (label, {t: f"{key}_{t}" for t in TASK_NAMES})
+            for label, key in (
+                ("Pretrained prior only (no RL)", "prior"),
+                ("w/o prior reg. (kl_coef=0)", "chip_kl0"),
+                ("w/o context prior (unconditional prior in the KL)", "chip_uncond"),
+                ("Full", "chip"),
+            )
+        ),
+    )
     return t1, t2, t3
 
 
@@ -114,10 +152,17 @@ def pool(reports: list[dict]) -> dict:
     k = sum(successes(r) for r in reports)
     mean = lambda key: sum(r["summary"][key] * r["summary"]["episodes"] for r in reports) / max(n, 1)  # noqa: E731
     lo, hi = wilson(k, n)
-    return {"episodes": n, "successes": k, "succ_pct": 100.0 * k / max(n, 1), "succ_ci": (100 * lo, 100 * hi),
-            "dist_m": mean("dist_m"), "coll": mean("coll"), "fail_pct": mean("fail_pct"),
-            "devices": sorted({str(r.get("device", "?")) for r in reports}),
-            "protocols": sorted({str(r.get("protocol", "?")) for r in reports})}  # fmt: skip
+    return {
+        "episodes": n,
+        "successes": k,
+        "succ_pct": 100.0 * k / max(n, 1),
+        "succ_ci": (100 * lo, 100 * hi),
+        "dist_m": mean("dist_m"),
+        "coll": mean("coll"),
+        "fail_pct": mean("fail_pct"),
+        "devices": sorted({str(r.get("device", "?")) for r in reports}),
+        "protocols": sorted({str(r.get("protocol", "?")) for r in reports}),
+    }
 
 
 # ------------------------------------------------------------------------------------------- rendering
@@ -133,25 +178,37 @@ def load_reports(results_dir: Path, run: Run, seeds: tuple[int, ...]) -> dict[in
         if p.is_file():
             rep = json.loads(p.read_text())
             if rep.get("task") != run.task or rep.get("split") != run.split:
-                raise ValueError(f"{p}: a report of task={rep.get('task')} split={rep.get('split')}, expected "
-                                 f"task={run.task} split={run.split}")  # fmt: skip
+                raise ValueError(
+                    f"{p}: a report of task={rep.get('task')} split={rep.get('split')}, expected "
+                    f"task={run.task} split={run.split}"
+                )
             out[s] = rep
     return out
 
 
-def render(results_dir: str | Path, seeds: tuple[int, ...] = (0,), reason: str = "no GPU hold yet",
-           stage2: str = "$STAGE2", iterations: int = ITERATIONS) -> str:  # fmt: skip
+def render(
+    results_dir: str | Path,
+    seeds: tuple[int, ...] = (0,),
+    reason: str = "no GPU hold yet",
+    stage2: str = "$STAGE2",
+    iterations: int = ITERATIONS,
+) -> str:
     """The markdown of Tables 1–3 and, per run, its commands, device, seeds, episodes and Succ interval."""
     results_dir, all_runs = Path(results_dir), runs(stage2, iterations)
     cache = {rid: load_reports(results_dir, all_runs[rid], seeds) for rid in all_runs}
     refs: dict[str, int] = {}
-    lines = [MARKER, "# Results: Tables 1–3", "",
-             f"Rendered by `python scripts/tables.py results_dir={results_dir} seeds={','.join(map(str, seeds))}` "
-             "from the eval reports `<results_dir>/<run>_s<seed>.json`. Each value cell carries its run's "
-             "reference `[rN]`; the runs (commands, device, seeds, episodes, 95 % Wilson interval of Succ.) are "
-             "listed below the tables. `$STAGE2` is the Stage-II checkpoint (the pipeline joins the committed "
-             "parts into `$WORK/stage2_prior.pt`); `{output}` in an eval command is "
-             "`<results_dir>/<run>_s<seed>.json`.", ""]  # fmt: skip
+    lines = [
+        MARKER,
+        "# Results: Tables 1–3",
+        "",
+        f"Rendered by `python scripts/tables.py results_dir={results_dir} seeds={','.join(map(str, seeds))}` "
+        "from the eval reports `<results_dir>/<run>_s<seed>.json`. Each value cell carries its run's "
+        "reference `[rN]`; the runs (commands, device, seeds, episodes, 95 % Wilson interval of Succ.) are "
+        "listed below the tables. `$STAGE2` is the Stage-II checkpoint (the pipeline joins the committed "
+        "parts into `$WORK/stage2_prior.pt`); `{output}` in an eval command is "
+        "`<results_dir>/<run>_s<seed>.json`.",
+        "",
+    ]
     for t in tables():
         lines += table_lines(t, cache, refs)
     lines += ["## Runs", ""]
@@ -185,8 +242,9 @@ def table_lines(t: Table, cache: dict[str, dict[int, dict]], refs: dict[str, int
     return lines + ([""] + [t.note] if t.note else []) + [""]
 
 
-def run_lines(results_dir: Path, run: Run, ref: int, got: dict[int, dict], seeds: tuple[int, ...],
-              reason: str) -> list[str]:
+def run_lines(
+    results_dir: Path, run: Run, ref: int, got: dict[int, dict], seeds: tuple[int, ...], reason: str
+) -> list[str]:
     """The ``## Runs`` entry of ``run`` (reference ``[r<ref>]``): its result or why not run, its commands."""
     lines = [f"**[r{ref}] `{run.id}`** — task={run.task}, split={run.split}, seeds {list(seeds)}"]
     if got:
@@ -194,9 +252,11 @@ def run_lines(results_dir: Path, run: Run, ref: int, got: dict[int, dict], seeds
         missing = [s for s in seeds if s not in got]
         tail = f"; seeds {missing} not run ({reason})" if missing else ""
         devices, protocols, (lo, hi) = ", ".join(p["devices"]), "; ".join(p["protocols"]), p["succ_ci"]
-        lines.append(f"- result: {p['episodes']} episodes over seeds {sorted(got)} on {devices} ({protocols}); "
-                     f"Succ. {p['succ_pct']:.1f} % (95 % Wilson {lo:.1f}–{hi:.1f} %, "
-                     f"{p['successes']}/{p['episodes']})" + tail)
+        lines.append(
+            f"- result: {p['episodes']} episodes over seeds {sorted(got)} on {devices} ({protocols}); "
+            f"Succ. {p['succ_pct']:.1f} % (95 % Wilson {lo:.1f}–{hi:.1f} %, "
+            f"{p['successes']}/{p['episodes']})" + tail
+        )
     else:
         lines.append(f"- not run ({reason}); device, episodes and interval come with its reports")
     lines += [f"- train: `{cmd}`" for cmd in run.train]

@@ -47,9 +47,17 @@ class TokenPolicy(nn.Module):
     def __init__(self, cfg: TokenPolicyConfig, prop_dim: int, schema: ContextSchema, deterministic: bool = True):
         super().__init__()
         self.cfg, self.deterministic = cfg, deterministic
-        prior_cfg = PriorConfig(prop_dim=prop_dim, history=cfg.history, n_codes=g1.NUM_JOINTS, d_model=cfg.d_model,
-                                n_layers=cfg.n_layers, n_heads=cfg.n_heads, d_ff=cfg.d_ff, p_mask=0.0,
-                                tokenizer_hidden=cfg.tokenizer_hidden)  # fmt: skip
+        prior_cfg = PriorConfig(
+            prop_dim=prop_dim,
+            history=cfg.history,
+            n_codes=g1.NUM_JOINTS,
+            d_model=cfg.d_model,
+            n_layers=cfg.n_layers,
+            n_heads=cfg.n_heads,
+            d_ff=cfg.d_ff,
+            p_mask=0.0,
+            tokenizer_hidden=cfg.tokenizer_hidden,
+        )
         self.backbone = InteractionPrior(prior_cfg, schema)
         self.log_std = nn.Parameter(torch.full((g1.NUM_JOINTS,), math.log(cfg.init_noise_std)))
 
@@ -127,16 +135,26 @@ class TokenPPO(PostTraining):
         if t < t_max:  # a full storage: process_env_step says so
             self.actions[t * n : (t + 1) * n] = actions
         rows = t * n + torch.arange(n, device=actions.device)
-        self._step = dict(hist=hist, ctx=ctx, avail=avail, critic_obs=critic_obs, tokens=rows, ref=None,
-                          log_prob=dist.log_prob(actions).sum(-1), values=self.critic(critic_obs)[:, 0])  # fmt: skip
+        self._step = dict(
+            hist=hist,
+            ctx=ctx,
+            avail=avail,
+            critic_obs=critic_obs,
+            tokens=rows,
+            ref=None,
+            log_prob=dist.log_prob(actions).sum(-1),
+            values=self.critic(critic_obs)[:, 0],
+        )
         return actions
 
-    def loss(self, hist, ctx, avail, critic_obs, rows, old_log_prob, old_values, returns, advantages,
-             ref_log_prob) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    def loss(
+        self, hist, ctx, avail, critic_obs, rows, old_log_prob, old_values, returns, advantages, ref_log_prob
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The clipped PPO loss of one mini-batch (Gaussian log-probs summed over the 29 joints)."""
         dist = self.policy.distribution(hist, ctx, avail)
         logp = dist.log_prob(self.actions[rows]).sum(-1)  # (B,) of the sampled actions (B, 29)
-        loss, parts = self.ppo_loss(logp, old_log_prob, advantages, critic_obs, old_values, returns,
-                                    dist.entropy().sum(-1).mean())  # fmt: skip
+        loss, parts = self.ppo_loss(
+            logp, old_log_prob, advantages, critic_obs, old_values, returns, dist.entropy().sum(-1).mean()
+        )
         parts["action_std"] = self.policy.log_std.exp().mean().detach()
         return loss, parts

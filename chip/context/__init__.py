@@ -10,5 +10,13 @@ from chip.context.schema import MODALITIES, ContextSchema
 from chip.context.shapes import ObjectShapes
 from chip.context.tokens import ContextTokenizer
 
-__all__ = ["BPS", "MODALITIES", "ContextSchema", "ContextTokenizer", "ObjectShapes", "human_goal", "object_goal",
-           "proximity"]  # fmt: skip
+__all__ = [
+    "BPS",
+    "MODALITIES",
+    "ContextSchema",
+    "ContextTokenizer",
+    "ObjectShapes",
+    "human_goal",
+    "object_goal",
+    "proximity",
+]

@@ -33,9 +33,7 @@ class BPS(nn.Module):
         """World basis points (B, P, 3) for root poses (B, 3), (B, 4)."""
         return from_frame(root_pos, root_quat, self.points.expand(root_pos.shape[0], -1, -1))
 
-    def from_samples(
-        self, root_pos: torch.Tensor, root_quat: torch.Tensor, samples: torch.Tensor
-    ) -> torch.Tensor:
+    def from_samples(self, root_pos: torch.Tensor, root_quat: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
         """Distances (B, P) to the nearest of the world surface samples (B, S, 3), capped."""
         return nearest(self.basis(root_pos, root_quat), samples)[0].clamp(max=self.cap)
 

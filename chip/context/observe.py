@@ -25,8 +25,10 @@ class ContextObserver:
     def __init__(self, schema: ContextSchema, bps: BPS, shapes: ObjectShapes | None) -> None:
         n_points = bps.points.shape[0]
         if "bps" in schema.names and schema.shape("bps") != (n_points,):
-            raise ValueError(f"the context schema's bps token is {schema.shape('bps')} but the BPS basis has "
-                             f"{n_points} points; build both with the same n_points")  # fmt: skip
+            raise ValueError(
+                f"the context schema's bps token is {schema.shape('bps')} but the BPS basis has "
+                f"{n_points} points; build both with the same n_points"
+            )
         self.schema, self.bps, self.shapes = schema, bps, shapes
 
     def __call__(
@@ -55,7 +57,9 @@ class ContextObserver:
         if object_index is not None and self.shapes is not None:
             has = object_index >= 0
             if "bps" in ctx:
-                ctx["bps"] = self.bps.from_shapes(root_pos, root_quat, self.shapes, object_index, object_pos, object_quat)
+                ctx["bps"] = self.bps.from_shapes(
+                    root_pos, root_quat, self.shapes, object_index, object_pos, object_quat
+                )
                 avail["bps"] = has
             if "prox" in ctx:
                 samples = self.shapes.world_samples(object_index.clamp(min=0), object_pos, object_quat)

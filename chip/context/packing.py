@@ -23,13 +23,12 @@ def pack_context(ctx: dict[str, torch.Tensor], avail: torch.Tensor, schema: Cont
     return torch.cat([ctx[name].reshape(n, -1) for name in schema.names] + [avail.float()], -1)
 
 
-def unpack_context(
-    packed: torch.Tensor, schema: ContextSchema
-) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+def unpack_context(packed: torch.Tensor, schema: ContextSchema) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """({modality: (N, *shape)}, δ (N, M) bool) of a packed context (N, C + M); views, no copy."""
     if packed.shape[-1] != context_width(schema):
-        raise ValueError(f"packed context has width {packed.shape[-1]}; schema {list(schema.names)} packs to "
-                         f"{context_width(schema)}")  # fmt: skip
+        raise ValueError(
+            f"packed context has width {packed.shape[-1]}; schema {list(schema.names)} packs to {context_width(schema)}"
+        )
     n, ctx, i = packed.shape[0], {}, 0
     for name in schema.names:
         d = schema.dim(name)

@@ -76,11 +76,18 @@ def check_schema_dict(d) -> None:
     unknown = sorted(str(k) for k in d if k not in keys)
     if unknown:
         raise CheckpointError(f"field 'context_schema': unknown keys {unknown}, expected keys among {keys}")
-    if (not isinstance(names, (list, tuple)) or len(set(map(str, names))) != len(names)
-            or any(n not in MODALITIES for n in names)):  # fmt: skip
-        raise CheckpointError(f"field 'context_schema.names': expected distinct names among {list(MODALITIES)}, "
-                              f"got {names!r}")  # fmt: skip
+    if (
+        not isinstance(names, (list, tuple))
+        or len(set(map(str, names))) != len(names)
+        or any(n not in MODALITIES for n in names)
+    ):
+        raise CheckpointError(
+            f"field 'context_schema.names': expected distinct names among {list(MODALITIES)}, got {names!r}"
+        )
     for k, shape in d.items():
-        if k != "names" and (not isinstance(shape, (list, tuple)) or not shape
-                             or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in shape)):  # fmt: skip
+        if k != "names" and (
+            not isinstance(shape, (list, tuple))
+            or not shape
+            or any(isinstance(n, bool) or not isinstance(n, int) or n < 1 for n in shape)
+        ):
             raise CheckpointError(f"field 'context_schema.{k}': expected a shape of positive integers, got {shape!r}")

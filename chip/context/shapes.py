@@ -28,9 +28,7 @@ def primitive_sdf(kind: torch.Tensor, size: torch.Tensor, p: torch.Tensor) -> to
     axis[..., 2] = torch.minimum(torch.maximum(p[..., 2], -h), h)
     cap = (p - axis).norm(dim=-1) - r
     sph = p.norm(dim=-1) - r
-    out = torch.where(
-        kind == BOX, box, torch.where(kind == CYLINDER, cyl, torch.where(kind == CAPSULE, cap, sph))
-    )
+    out = torch.where(kind == BOX, box, torch.where(kind == CYLINDER, cyl, torch.where(kind == CAPSULE, cap, sph)))
     return torch.where(kind == NONE, torch.full_like(out, torch.inf), out)
 
 
@@ -77,15 +75,11 @@ class ObjectShapes:
                 kind[o, j] = KIND_IDS[p.kind]
                 size[o, j, : len(p.size)] = torch.tensor(p.size, dtype=torch.float32)
                 pos[o, j], quat[o, j] = torch.tensor(p.pos), torch.tensor(p.quat)
-        samples = torch.stack(
-            [torch.as_tensor(a.surface_points(n_samples, seed), dtype=torch.float32) for a in assets]
-        )
+        samples = torch.stack([torch.as_tensor(a.surface_points(n_samples, seed), dtype=torch.float32) for a in assets])
         return cls(kind, size, pos, quat, samples)
 
     def to(self, device) -> ObjectShapes:
-        return ObjectShapes(
-            *(t.to(device) for t in (self.kind, self.size, self.pos, self.quat, self.samples))
-        )
+        return ObjectShapes(*(t.to(device) for t in (self.kind, self.size, self.pos, self.quat, self.samples)))
 
     def surface_distance(self, active: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
         """Unsigned distance (B, P) of object-frame points pts (B, P, 3) to the surface of object ``active`` (B,).
@@ -98,8 +92,6 @@ class ObjectShapes:
         local = quat_apply_inv(q, pts.unsqueeze(1) - self.pos[active].unsqueeze(2))  # (B, M, P, 3)
         return primitive_sdf(kind, size, local).amin(1).abs()
 
-    def world_samples(
-        self, active: torch.Tensor, obj_pos: torch.Tensor, obj_quat: torch.Tensor
-    ) -> torch.Tensor:
+    def world_samples(self, active: torch.Tensor, obj_pos: torch.Tensor, obj_quat: torch.Tensor) -> torch.Tensor:
         """Surface samples (B, S, 3) of each env's active object at its world pose."""
         return from_frame(obj_pos, obj_quat, self.samples[active])

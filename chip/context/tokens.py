@@ -24,7 +24,7 @@ class ContextTokenizer(nn.Module):
             {
                 n: nn.Sequential(nn.Linear(schema.dim(n), hidden), nn.GELU(), nn.Linear(hidden, d_model))
                 for n in schema.names
-            }  # fmt: skip
+            }
         )
         self.type_emb = nn.Parameter(0.02 * torch.randn(len(schema.names), d_model))  # (M, d)
 
@@ -39,9 +39,7 @@ class ContextTokenizer(nn.Module):
                 continue
             x = ctx[n].reshape(b, -1)
             if x.shape[1] != self.schema.dim(n):
-                raise ValueError(
-                    f"context {n!r}: got {tuple(ctx[n].shape[1:])}, schema says {self.schema.shape(n)}"
-                )
+                raise ValueError(f"context {n!r}: got {tuple(ctx[n].shape[1:])}, schema says {self.schema.shape(n)}")
             x = torch.where(avail[:, i : i + 1], x, torch.zeros_like(x))
             tokens.append(self.proj[n](x) + self.type_emb[i])
             present.append(avail[:, i])
@@ -52,6 +50,4 @@ class ContextTokenizer(nn.Module):
 
     def set_extra_state(self, state: dict) -> None:
         if ContextSchema.from_dict(state["schema"]) != self.schema:
-            raise ValueError(
-                f"context schema mismatch: checkpoint {state['schema']}, model {self.schema.to_dict()}"
-            )
+            raise ValueError(f"context schema mismatch: checkpoint {state['schema']}, model {self.schema.to_dict()}")

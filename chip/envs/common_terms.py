@@ -98,5 +98,7 @@ def skill_observations(history: int) -> dict[str, dict[str, TermConfig]]:
     """The groups a skill-token policy (and Stage II's prior) reads: ``proprio_history``, the last ``history``
     s^prop frames (the core's ``history_length`` of the one-frame ``proprio`` term: frame after frame, each
     frame all parts), and ``context``, the packed context."""
-    return {"proprio_history": {"proprio": TermConfig(proprio, history_length=int(history))},
-            "context": {"skill_context": TermConfig(skill_context)}}
+    return {
+        "proprio_history": {"proprio": TermConfig(proprio, history_length=int(history))},
+        "context": {"skill_context": TermConfig(skill_context)},
+    }

@@ -73,7 +73,9 @@ class Env:
         from chip.sim import build_world, make_simulator
 
         if not cfg.action_scale > 0:
-            raise ValueError(f"env.action_scale must be > 0 (PD offset per unit action in τ_max/k_p), got {cfg.action_scale}")
+            raise ValueError(
+                f"env.action_scale must be > 0 (PD offset per unit action in τ_max/k_p), got {cfg.action_scale}"
+            )
         self.cfg = cfg
         self.command = command
         self.num_envs = num_envs
@@ -82,8 +84,14 @@ class Env:
         self.generator = torch.Generator(device=device).manual_seed(seed)
 
         world = build_world(command.world_config(cfg, device))
-        self.sim = make_simulator(world, num_worlds=num_envs, device=device, backend=cfg.sim_backend,
-                                  decimation=cfg.decimation, heightmap_objects=cfg.heightmap_objects)  # fmt: skip
+        self.sim = make_simulator(
+            world,
+            num_worlds=num_envs,
+            device=device,
+            backend=cfg.sim_backend,
+            decimation=cfg.decimation,
+            heightmap_objects=cfg.heightmap_objects,
+        )
         self.dt = float(self.sim.dt)
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
 
@@ -160,8 +168,9 @@ class Env:
         self.target, groups = self._graph_next()
         # the graph's outputs are overwritten by its next replay: the caller gets its own copies (rsl-rl keeps
         # the observation of act() and stores it only after the next env.step())
-        self._obs = TensorDict({k: v.clone() for k, v in groups.items()}, batch_size=[self.num_envs],
-                               device=self.device)  # fmt: skip
+        self._obs = TensorDict(
+            {k: v.clone() for k, v in groups.items()}, batch_size=[self.num_envs], device=self.device
+        )
 
     # ------------------------------------------------------------------ step
     def get_observations(self) -> TensorDict:
@@ -185,7 +194,11 @@ class Env:
         self._steps += 1
 
         out = self._graph_post()
-        self.last_reasons, self.last_terminated, self.last_time_outs = out["reasons"], out["terminated"], out["truncated"]
+        self.last_reasons, self.last_terminated, self.last_time_outs = (
+            out["reasons"],
+            out["terminated"],
+            out["truncated"],
+        )
         self.last_errors = out["err"]  # per-env metrics of this step (before any reset), for evaluation
         log_values = out["log"].clone()  # the logger keeps the step's values: detach them from the graph
         log = dict(zip(self._log_names, log_values.unbind(0)))
@@ -208,8 +221,12 @@ class Env:
         """Reward (N,), weighted contributions {term: (N,)}, metrics, reasons {term: (N,) bool} against ``target``."""
         self.failed = self.sim.bad_worlds | self.bad_actions
         self.command.compute_metrics(target)
-        reward, contrib = weighted_sum(self.reward_terms, [t(self) for t in self.reward_terms], self.dt,
-                                       torch.zeros(self.num_envs, device=self.device))
+        reward, contrib = weighted_sum(
+            self.reward_terms,
+            [t(self) for t in self.reward_terms],
+            self.dt,
+            torch.zeros(self.num_envs, device=self.device),
+        )
         # a failed world's kinematics are from the failed substep (NaN/garbage): no reward, finite logs
         reward = torch.where(self.failed, 0.0, torch.nan_to_num(reward))
         contrib = {k: torch.where(self.failed, 0.0, torch.nan_to_num(v)) for k, v in contrib.items()}
@@ -227,8 +244,15 @@ class Env:
         log["Termination/any"] = terminated.float().mean()
         log["Termination/time_out"] = truncated.float().mean()
         self._log_names = list(log)
-        return {"reward": reward, "terminated": terminated, "truncated": truncated, "dones": terminated | truncated,
-                "reasons": reasons, "err": err, "log": torch.stack(list(log.values()))}  # fmt: skip
+        return {
+            "reward": reward,
+            "terminated": terminated,
+            "truncated": truncated,
+            "dones": terminated | truncated,
+            "reasons": reasons,
+            "err": err,
+            "log": torch.stack(list(log.values())),
+        }
 
     def _next_step(self):
         """Target at t + Δt for every env (what the next action should reach) and the observations."""

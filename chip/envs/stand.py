@@ -51,10 +51,8 @@ class StandEnvConfig(EnvConfig):
     sim_backend: str = "mujoco"
     cuda_graph: bool = False
     rewards: dict[str, TermConfig] = field(default_factory=dict)
-    terminations: dict[str, TermConfig] = field(
-        default_factory=lambda: {"bad_world": TermConfig(C.bad_world)})
-    observations: dict[str, dict[str, TermConfig]] = field(
-        default_factory=lambda: {"proprio": C.proprio_terms()})
+    terminations: dict[str, TermConfig] = field(default_factory=lambda: {"bad_world": TermConfig(C.bad_world)})
+    observations: dict[str, dict[str, TermConfig]] = field(default_factory=lambda: {"proprio": C.proprio_terms()})
 
 
 def stand_env(env_settings: dict, num_envs: int, duration_s: float, seed: int = 0) -> Env:

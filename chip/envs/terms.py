@@ -114,8 +114,9 @@ def bind_observations(cfg: dict[str, dict[str, TermConfig]]) -> dict[str, Observ
                 raise ValueError(f"{where}.history_length: expected an integer >= 0, got {h!r}")
             if not c.noise >= 0:
                 raise ValueError(f"{where}.noise: expected >= 0, got {c.noise!r}")
-            bound.append(_bind(f"observations.{group}", k, c, history=FrameHistory(h) if h else None,
-                               noise=float(c.noise)))
+            bound.append(
+                _bind(f"observations.{group}", k, c, history=FrameHistory(h) if h else None, noise=float(c.noise))
+            )
         groups[group] = ObservationGroup(group, bound)
     return groups
 

@@ -25,16 +25,18 @@ def summarize(episodes: list[dict]) -> dict:
     """Success, fall rate, frame-weighted MPJPE and anchor error of ``episodes`` (``evaluate_tracking`` rows)."""
     n, steps = max(len(episodes), 1), max(sum(e["steps"] for e in episodes), 1)
     fw = lambda k: sum(e[k] * e["steps"] for e in episodes) / steps  # noqa: E731
-    return {"num_episodes": len(episodes), "success_rate": sum(e["success"] for e in episodes) / n,
-            "fall_rate": sum(e["fell"] for e in episodes) / n, "mpjpe_m": fw("mpjpe_m"),
-            "anchor_error_m": fw("anchor_error_m")}  # fmt: skip
+    return {
+        "num_episodes": len(episodes),
+        "success_rate": sum(e["success"] for e in episodes) / n,
+        "fall_rate": sum(e["fell"] for e in episodes) / n,
+        "mpjpe_m": fw("mpjpe_m"),
+        "anchor_error_m": fw("anchor_error_m"),
+    }
 
 
 def per_category(report: dict, lib) -> dict[str, dict]:
     """{category: ``summarize``} of the episodes of ``report`` grouped by their clip's category in ``lib``."""
-    cat_of = {
-        name: CATEGORY_TABLE[int(c)].name for name, c in zip(lib.clip_names, lib.clip_category.tolist())
-    }
+    cat_of = {name: CATEGORY_TABLE[int(c)].name for name, c in zip(lib.clip_names, lib.clip_category.tolist())}
     groups: dict[str, list] = {}
     for e in report["episodes"]:
         groups.setdefault(cat_of[e["clip"]], []).append(e)
@@ -49,9 +51,14 @@ def student_vs_teacher(tracking: dict, min_success_ratio: float = 0.9, max_mpjpe
         s = tracking["student"][cat]
         success = s["success_rate"] / t["success_rate"] if t["success_rate"] > 0 else None
         mpjpe = s["mpjpe_m"] / t["mpjpe_m"] if t["mpjpe_m"] > 0 else None
-        out[cat] = {"success_ratio": success, "mpjpe_ratio": mpjpe,
-                    "meets_goal": success is not None and mpjpe is not None
-                    and success >= min_success_ratio - 1e-9 and mpjpe <= max_mpjpe_ratio + 1e-9}  # fmt: skip
+        out[cat] = {
+            "success_ratio": success,
+            "mpjpe_ratio": mpjpe,
+            "meets_goal": success is not None
+            and mpjpe is not None
+            and success >= min_success_ratio - 1e-9
+            and mpjpe <= max_mpjpe_ratio + 1e-9,
+        }
     return out
 
 
@@ -63,8 +70,11 @@ def prior_accuracy(env, policy, steps: int, clip_ids: torch.Tensor | None = None
     cycled over the envs; default every clip)."""
     n, dev, student = env.num_envs, env.device, policy.student
     clip_ids = torch.arange(env.lib.num_clips, device=dev) if clip_ids is None else clip_ids.to(dev)
-    obs = env.reset_to(torch.arange(n, device=dev), clip_ids[torch.arange(n, device=dev) % clip_ids.numel()],
-                       torch.zeros(n, device=dev))  # fmt: skip
+    obs = env.reset_to(
+        torch.arange(n, device=dev),
+        clip_ids[torch.arange(n, device=dev) % clip_ids.numel()],
+        torch.zeros(n, device=dev),
+    )
     rows = {"hist": [], "avail": [], "codes": [], "ctx": []}
     for _ in range(steps):
         o_e = student_input(obs)
@@ -75,9 +85,7 @@ def prior_accuracy(env, policy, steps: int, clip_ids: torch.Tensor | None = None
         rows["codes"].append(student.codes(o_e))
         obs = env.step(student(o_e, obs["proprio"])[0])[0]
     ctx = {k: torch.cat([c[k] for c in rows["ctx"]]) for k in rows["ctx"][0]}
-    return code_accuracy(
-        policy.head, torch.cat(rows["hist"]), ctx, torch.cat(rows["avail"]), torch.cat(rows["codes"])
-    )
+    return code_accuracy(policy.head, torch.cat(rows["hist"]), ctx, torch.cat(rows["avail"]), torch.cat(rows["codes"]))
 
 
 @torch.inference_mode()
@@ -88,14 +96,13 @@ def prior_alone(env, policy, horizon_s: float, fall_height: float, seed: int) ->
     world). Goal distances: ``env.command.context.goal_distance()`` at each env's last step alive."""
     n, dev, context = env.num_envs, env.device, env.command.context
     gen = torch.Generator(device=dev).manual_seed(seed)
-    obs = env.reset_to(torch.arange(n, device=dev), torch.arange(n, device=dev) % env.lib.num_clips,
-                       torch.zeros(n, device=dev))  # fmt: skip
+    obs = env.reset_to(
+        torch.arange(n, device=dev), torch.arange(n, device=dev) % env.lib.num_clips, torch.zeros(n, device=dev)
+    )
     alive = torch.ones(n, dtype=torch.bool, device=dev)
     fell, steps = torch.zeros_like(alive), torch.zeros(n, device=dev)
     goal_dist = torch.full((n,), float("nan"), device=dev)  # at each env's last alive step
-    kind = (
-        context.goal_kind.clone()
-    )  # the goal of each env's clip (the envs restart only when their rollout ended)
+    kind = context.goal_kind.clone()  # the goal of each env's clip (the envs restart only when their rollout ended)
     for _ in range(max(1, int(horizon_s / env.dt))):
         goal_dist = torch.where(alive, context.goal_distance(), goal_dist)
         obs, _, dones, _ = env.step(policy.act(obs, gen))
@@ -104,11 +111,15 @@ def prior_alone(env, policy, horizon_s: float, fall_height: float, seed: int) ->
         alive &= ~(dones | fell)
         if not bool(alive.any()):
             break
-    by_kind = {
-        name: goal_dist[(kind == k) & ~fell] for name, k in (("human", GOAL_HUMAN), ("object", GOAL_OBJECT))
+    by_kind = {name: goal_dist[(kind == k) & ~fell] for name, k in (("human", GOAL_HUMAN), ("object", GOAL_OBJECT))}
+    return {
+        "num_envs": n,
+        "horizon_s": horizon_s,
+        "temperature": policy.temperature,
+        "fall_height_m": fall_height,
+        "fall_rate": float(fell.float().mean()),
+        "mean_steps": float(steps.mean()),
+        # distance to the goal token's target where the rollout ended, envs that did not fall
+        **{f"goal_distance_{k}_m": float(d.mean()) if d.numel() else None for k, d in by_kind.items()},
+        **{f"goal_envs_{k}": int(d.numel()) for k, d in by_kind.items()},
     }
-    return {"num_envs": n, "horizon_s": horizon_s, "temperature": policy.temperature, "fall_height_m": fall_height,
-            "fall_rate": float(fell.float().mean()), "mean_steps": float(steps.mean()),
-            # distance to the goal token's target where the rollout ended, envs that did not fall
-            **{f"goal_distance_{k}_m": float(d.mean()) if d.numel() else None for k, d in by_kind.items()},
-            **{f"goal_envs_{k}": int(d.numel()) for k, d in by_kind.items()}}  # fmt: skip

@@ -10,8 +10,15 @@ import torch
 
 
 @torch.no_grad()
-def code_accuracy(prior, prop_hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor,
-                  codes: torch.Tensor, ks: tuple[int, ...] = (1, 5), batch: int = 4096) -> dict[str, float]:  # fmt: skip
+def code_accuracy(
+    prior,
+    prop_hist: torch.Tensor,
+    ctx: dict[str, torch.Tensor],
+    avail: torch.Tensor,
+    codes: torch.Tensor,
+    ks: tuple[int, ...] = (1, 5),
+    batch: int = 4096,
+) -> dict[str, float]:
     """{f"{subset}/top{k}": accuracy} over samples prop_hist (B, H, P), ctx, avail (B, M) bool, codes (B,).
 
     ``only_<m>`` is measured on the samples where m is available; subsets without samples are left out.

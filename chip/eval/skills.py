@@ -11,7 +11,8 @@ histograms   per motion category of each sample's clip and per context modality 
 
 Rollouts (given an env built by the caller): ``collect_codes`` steps the reference-conditioned student over clips
 and records its tokens (and the prior's argmax tokens); ``decode_from_stand`` holds one token per world from the
-G1 stand keyframe at rest (an env of ``chip.envs.stand``) and records what the decoder D_ψ does with it. Figures: matplotlib
+G1 stand keyframe at rest (an env of ``chip.envs.stand``) and records what the decoder D_ψ does with it. Figures:
+matplotlib
 (Agg). ``REPORT_KIND`` is the report's ``kind``.
 """
 
@@ -25,9 +26,14 @@ import torch
 REPORT_KIND = "chip.eval.skills"
 NO_CONTEXT = "no context"
 # the codebook statistics Stage II logs per iteration (chip.stages.stage2.train: Distillation.update → TensorBoard)
-HISTORY_TAGS = ("Stage2/perplexity", "Stage2/codes_used", "Stage2/active_codes",
-                "Stage2/restarted_codes",  # codes restarted in the iteration's last VQ update
-                "Stage2/perplexity_iteration", "Stage2/codes_used_iteration")  # the iteration's whole histogram
+HISTORY_TAGS = (
+    "Stage2/perplexity",
+    "Stage2/codes_used",
+    "Stage2/active_codes",
+    "Stage2/restarted_codes",  # codes restarted in the iteration's last VQ update
+    "Stage2/perplexity_iteration",
+    "Stage2/codes_used_iteration",
+)  # the iteration's whole histogram
 
 
 # ------------------------------------------------------------------------------------------- statistics
@@ -61,11 +67,17 @@ def usage_summary(counts: torch.Tensor, top: int = 10) -> dict:
     used = int((counts > 0).sum())
     ppl = perplexity(counts)
     order = torch.argsort(counts, descending=True, stable=True)[: min(top, used)]
-    return {"samples": total, "codes_used": used, "usage_fraction": used / k, "perplexity": ppl,
-            "perplexity_fraction": None if ppl is None else ppl / k, "dead_codes": dead_codes(counts),
-            "num_dead_codes": k - used,
-            "top_codes": [{"code": int(c), "share": int(counts[c]) / total} for c in order.tolist()],
-            "counts": counts.tolist()}  # fmt: skip
+    return {
+        "samples": total,
+        "codes_used": used,
+        "usage_fraction": used / k,
+        "perplexity": ppl,
+        "perplexity_fraction": None if ppl is None else ppl / k,
+        "dead_codes": dead_codes(counts),
+        "num_dead_codes": k - used,
+        "top_codes": [{"code": int(c), "share": int(counts[c]) / total} for c in order.tolist()],
+        "counts": counts.tolist(),
+    }
 
 
 def histograms_by_group(codes: torch.Tensor, groups: torch.Tensor, names: list[str], n_codes: int) -> dict:
@@ -89,8 +101,13 @@ def ema_usage(ema_count: torch.Tensor, dead_threshold: float) -> dict:
     exactly; a code that kept winning has N_k ≠ threshold). Every code is at or above the threshold after an
     update, so ``EMAQuantizer.active_codes()`` (and Stage II's logged ``active_codes``) is always K."""
     restarted = (ema_count == dead_threshold).nonzero().flatten().tolist() if dead_threshold > 0 else []
-    return {"ema_perplexity": perplexity(ema_count.clamp(min=0)), "restarted_last_update": len(restarted),
-            "restarted_codes": restarted, "ema_count_min": float(ema_count.min()), "ema_count_max": float(ema_count.max())}  # fmt: skip
+    return {
+        "ema_perplexity": perplexity(ema_count.clamp(min=0)),
+        "restarted_last_update": len(restarted),
+        "restarted_codes": restarted,
+        "ema_count_min": float(ema_count.min()),
+        "ema_count_max": float(ema_count.max()),
+    }
 
 
 def round_robin(categories: torch.Tensor) -> torch.Tensor:
@@ -175,8 +192,13 @@ def decode_from_stand(env, student, tokens: torch.Tensor, steps: int, capture=No
     if env.num_envs != n:
         raise ValueError(f"decode_from_stand: {n} tokens for an env of {env.num_envs} worlds")
     obs = env.reset_and_observe(torch.arange(n, device=env.device))
-    out = {"prop": [], "actions": [], "body_pos": [env.sim.body_pos_w.clone()], "root_quat": [env.sim.root_quat.clone()],
-           "joint_vel": []}  # fmt: skip
+    out = {
+        "prop": [],
+        "actions": [],
+        "body_pos": [env.sim.body_pos_w.clone()],
+        "root_quat": [env.sim.root_quat.clone()],
+        "joint_vel": [],
+    }
     failed = torch.zeros(n, dtype=torch.bool, device=env.device)
     if capture is not None:
         capture(0)
@@ -210,13 +232,20 @@ def token_motion(rollout: dict, dt: float, fall_height: float = 0.4) -> list[dic
     rows = []
     for i in range(pelvis.shape[1]):
         z, move = pelvis[:, i, 2], pelvis[-1, i, :2] - pelvis[0, i, :2]
-        rows.append({"fell": bool(rollout["failed"][i]) or bool((z < fall_height).any()),
-                     "final_pelvis_height_m": float(z[-1]), "min_pelvis_height_m": float(z.min()),
-                     "displacement_xy_m": float(move.norm()), "displacement_x_m": float(move[0]),
-                     "displacement_y_m": float(move[1]), "heading_change_rad": _wrap(float(yaw[-1, i] - yaw[0, i])),
-                     "mean_joint_speed_rad_s": float(rollout["joint_vel"][:, i].abs().mean()),
-                     "mean_abs_action": float(rollout["actions"][:, i].abs().mean()),
-                     "duration_s": (pelvis.shape[0] - 1) * dt})  # fmt: skip
+        rows.append(
+            {
+                "fell": bool(rollout["failed"][i]) or bool((z < fall_height).any()),
+                "final_pelvis_height_m": float(z[-1]),
+                "min_pelvis_height_m": float(z.min()),
+                "displacement_xy_m": float(move.norm()),
+                "displacement_x_m": float(move[0]),
+                "displacement_y_m": float(move[1]),
+                "heading_change_rad": _wrap(float(yaw[-1, i] - yaw[0, i])),
+                "mean_joint_speed_rad_s": float(rollout["joint_vel"][:, i].abs().mean()),
+                "mean_abs_action": float(rollout["actions"][:, i].abs().mean()),
+                "duration_s": (pelvis.shape[0] - 1) * dt,
+            }
+        )
     return rows
 
 
@@ -248,8 +277,14 @@ def plot_usage(counts: dict[str, torch.Tensor], out: Path) -> Path:
     for name, c in counts.items():
         share = (c.double() / max(int(c.sum()), 1)).sort(descending=True).values
         used = int((c > 0).sum())
-        rank_ax.plot(range(1, used + 1), share[:used].tolist(), lw=1.4, marker="o" if used < 20 else None, ms=3,
-                     label=f"{name}: {used}/{c.numel()} used, perplexity {perplexity(c) or 0:.1f}")  # fmt: skip
+        rank_ax.plot(
+            range(1, used + 1),
+            share[:used].tolist(),
+            lw=1.4,
+            marker="o" if used < 20 else None,
+            ms=3,
+            label=f"{name}: {used}/{c.numel()} used, perplexity {perplexity(c) or 0:.1f}",
+        )
     rank_ax.set(yscale="log", xlabel="code rank", ylabel="share of samples", title="code usage by rank")
     rank_ax.legend(fontsize=8)
     rank_ax.grid(alpha=0.3)
@@ -272,8 +307,11 @@ def plot_histograms(groups: dict[str, torch.Tensor], title: str, out: Path) -> P
     for ax, (name, c) in zip(axes[:, 0], groups.items()):
         _bars(ax, c)
         ax.set_ylabel("share", fontsize=8)
-        ax.set_title(f"{name}: {int(c.sum())} samples, {int((c > 0).sum())} codes used, perplexity "
-                     f"{perplexity(c) or 0:.1f}", fontsize=9, loc="left")  # fmt: skip
+        ax.set_title(
+            f"{name}: {int(c.sum())} samples, {int((c > 0).sum())} codes used, perplexity {perplexity(c) or 0:.1f}",
+            fontsize=9,
+            loc="left",
+        )
         ax.tick_params(labelsize=7)
     axes[-1, 0].set_xlabel("code index")
     axes[-1, 0].set_xlim(-0.5, next(iter(groups.values())).numel() - 0.5)
@@ -288,18 +326,33 @@ def plot_history(history: dict | None, checkpoints: list[dict], n_codes: int, ou
     plt = _pyplot()
     fig, (ppl_ax, used_ax) = plt.subplots(1, 2, figsize=(12, 3.4))
     history = history or {}
-    for tag, ax, label in (("Stage2/perplexity", ppl_ax, "batch perplexity (logged)"),
-                           ("Stage2/codes_used", used_ax, "codes used per batch (logged)"),
-                           ("Stage2/perplexity_iteration", ppl_ax, "perplexity of the iteration's codes (logged)"),
-                           ("Stage2/codes_used_iteration", used_ax, "codes used in the iteration (logged)"),
-                           ("Stage2/restarted_codes", used_ax, "codes restarted at the last update (logged)")):  # fmt: skip
+    for tag, ax, label in (
+        ("Stage2/perplexity", ppl_ax, "batch perplexity (logged)"),
+        ("Stage2/codes_used", used_ax, "codes used per batch (logged)"),
+        ("Stage2/perplexity_iteration", ppl_ax, "perplexity of the iteration's codes (logged)"),
+        ("Stage2/codes_used_iteration", used_ax, "codes used in the iteration (logged)"),
+        ("Stage2/restarted_codes", used_ax, "codes restarted at the last update (logged)"),
+    ):
         if tag in history:
             ax.plot(history[tag]["steps"], history[tag]["values"], lw=1.2, label=label)
     if checkpoints:
         its = [c["iteration"] for c in checkpoints]
-        ppl_ax.plot(its, [c["ema_perplexity"] for c in checkpoints], "o-", ms=3, lw=1, label="EMA-count perplexity (checkpoints)")
-        used_ax.plot(its, [c["restarted_last_update"] for c in checkpoints], "o-", ms=3, lw=1,
-                     label="codes restarted at the last update (checkpoints)")  # fmt: skip
+        ppl_ax.plot(
+            its,
+            [c["ema_perplexity"] for c in checkpoints],
+            "o-",
+            ms=3,
+            lw=1,
+            label="EMA-count perplexity (checkpoints)",
+        )
+        used_ax.plot(
+            its,
+            [c["restarted_last_update"] for c in checkpoints],
+            "o-",
+            ms=3,
+            lw=1,
+            label="codes restarted at the last update (checkpoints)",
+        )
     for ax, name in ((ppl_ax, "perplexity"), (used_ax, "codes")):
         ax.axhline(n_codes, color="grey", lw=0.8, ls="--")
         ax.set(xlabel="iteration", ylabel=name)
@@ -312,8 +365,15 @@ def plot_history(history: dict | None, checkpoints: list[dict], n_codes: int, ou
     return _save(fig, out)
 
 
-def plot_token_rollouts(body_pos: torch.Tensor, parents: list[int], tokens: list[int], motions: list[dict],
-                        frame_steps: list[int], dt: float, out: Path) -> Path:  # fmt: skip
+def plot_token_rollouts(
+    body_pos: torch.Tensor,
+    parents: list[int],
+    tokens: list[int],
+    motions: list[dict],
+    frame_steps: list[int],
+    dt: float,
+    out: Path,
+) -> Path:
     """One panel per token: the G1 skeleton seen from the side (world x–z) at ``frame_steps`` of a
     ``decode_from_stand`` rollout (body_pos (T + 1, N, 30, 3)), coloured purple (start) → yellow (end); the
     pelvis path dashed."""
@@ -334,15 +394,21 @@ def plot_token_rollouts(body_pos: torch.Tensor, parents: list[int], tokens: list
                     ax.plot([p[parent, 0], p[b, 0]], [p[parent, 2], p[b, 2]], color=colour, lw=1.4)
         ax.plot(body_pos[:, i, 0, 0], body_pos[:, i, 0, 2], "k--", lw=0.7)
         m = motions[i]
-        ax.set_title(f"token {tokens[i]}: Δxy {m['displacement_xy_m']:.2f} m, Δyaw "
-                     f"{math.degrees(m['heading_change_rad']):.0f}°{', fell' if m['fell'] else ''}", fontsize=8)  # fmt: skip
+        ax.set_title(
+            f"token {tokens[i]}: Δxy {m['displacement_xy_m']:.2f} m, Δyaw "
+            f"{math.degrees(m['heading_change_rad']):.0f}°{', fell' if m['fell'] else ''}",
+            fontsize=8,
+        )
         ax.set_aspect("equal")
         ax.set_ylim(-0.05, 1.6)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     times = ", ".join(f"{t * dt:.2f}" for t in frame_steps)
-    fig.suptitle(f"each token decoded from the stand keyframe (side view, x forward, z up; frames at {times} s, "
-                 "purple → yellow)", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        f"each token decoded from the stand keyframe (side view, x forward, z up; frames at {times} s, "
+        "purple → yellow)",
+        fontsize=9,
+    )
     fig.tight_layout()
     return _save(fig, out)
 

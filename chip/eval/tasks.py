@@ -23,8 +23,9 @@ from chip.utils.checkpoint import atomic_write_text
 
 
 @torch.inference_mode()
-def rollouts(env, policy, scenes: torch.Tensor, seed: int, video=None,
-             progress: Callable[[int, int, int], None] | None = None) -> list:  # fmt: skip
+def rollouts(
+    env, policy, scenes: torch.Tensor, seed: int, video=None, progress: Callable[[int, int, int], None] | None = None
+) -> list:
     """One episode per entry of ``scenes`` (room indices), ``env.num_envs`` at a time; a row per episode, its
     success and Dist by the task's own metric (``env.command.outcome``). ``policy.act(obs, generator)`` gives the
     actions (a ``SkillTokenPolicy``); ``video`` (a ``GoalVideo`` of world 0) records the first wave's world 0 until
@@ -57,10 +58,18 @@ def rollouts(env, policy, scenes: torch.Tensor, seed: int, video=None,
                 break
         success, dist = cmd.outcome(EpisodeEnd(reached, d_nav, d_obj, fell, env.cfg.success_radius))
         for i in range(e):
-            rows.append({"scene": cmd.pools.scene_ids[int(wave[i])], "success": bool(success[i]),
-                         "dist_m": float(dist[i]), "coll": float(coll[i] / frames[i].clamp(min=1)),
-                         "fell": bool(fell[i]), "bad_world": bool(bad[i]), "steps": int(frames[i]),
-                         "nav_reached": bool(reached[i])})  # fmt: skip
+            rows.append(
+                {
+                    "scene": cmd.pools.scene_ids[int(wave[i])],
+                    "success": bool(success[i]),
+                    "dist_m": float(dist[i]),
+                    "coll": float(coll[i] / frames[i].clamp(min=1)),
+                    "fell": bool(fell[i]),
+                    "bad_world": bool(bad[i]),
+                    "steps": int(frames[i]),
+                    "nav_reached": bool(reached[i]),
+                }
+            )
         if progress is not None:
             progress(w + 1, len(waves), len(rows))
     return rows
@@ -79,10 +88,14 @@ def eval_protocol(num_episodes: int, rooms: int, device: str, full: bool) -> tup
 def summarize(rows: list[dict]) -> dict:
     """The paper's metrics over episodes: Succ (%), Dist (m), Coll (fraction of frames), Fail (%)."""
     k = max(len(rows), 1)
-    return {"episodes": len(rows), "succ_pct": 100.0 * sum(r["success"] for r in rows) / k,
-            "dist_m": sum(r["dist_m"] for r in rows) / k, "coll": sum(r["coll"] for r in rows) / k,
-            "fail_pct": 100.0 * sum(r["fell"] for r in rows) / k,
-            "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k}  # fmt: skip
+    return {
+        "episodes": len(rows),
+        "succ_pct": 100.0 * sum(r["success"] for r in rows) / k,
+        "dist_m": sum(r["dist_m"] for r in rows) / k,
+        "coll": sum(r["coll"] for r in rows) / k,
+        "fail_pct": 100.0 * sum(r["fell"] for r in rows) / k,
+        "bad_world_pct": 100.0 * sum(r["bad_world"] for r in rows) / k,
+    }
 
 
 def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
@@ -90,10 +103,15 @@ def markdown_table(task_cfg: TaskConfig, summary: dict, label: str) -> str:
     ``report_collisions``)."""
     coll = task_cfg.report_collisions
     head = ["Succ. ↑", "Dist. ↓"] + (["Coll. ↓"] if coll else []) + ["Fail. ↓"]
-    vals = [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"] + \
-        ([f"{summary['coll']:.2f}"] if coll else []) + [f"{summary['fail_pct']:.1f}"]  # fmt: skip
-    return (f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
-            f"| {label} | " + " | ".join(vals) + " |\n")  # fmt: skip
+    vals = (
+        [f"{summary['succ_pct']:.1f}", f"{summary['dist_m']:.2f}"]
+        + ([f"{summary['coll']:.2f}"] if coll else [])
+        + [f"{summary['fail_pct']:.1f}"]
+    )
+    return (
+        f"| Method | {task_cfg.table_column}: " + " | ".join(head) + " |\n|" + "---|" * (len(head) + 1) + "\n"
+        f"| {label} | " + " | ".join(vals) + " |\n"
+    )
 
 
 @dataclass
@@ -111,9 +129,18 @@ class TaskEval:
         return self.report["summary"]
 
 
-def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object], policy, what: str,
-                   prefix: str, duration: Callable[[float], str], video_path: Path | None = None,
-                   make_video: Callable[[object], object] | None = None) -> TaskEval:  # fmt: skip
+def evaluate_rooms(
+    cfg,
+    env_cfg,
+    device: str,
+    make_env: Callable[[int], object],
+    policy,
+    what: str,
+    prefix: str,
+    duration: Callable[[float], str],
+    video_path: Path | None = None,
+    make_video: Callable[[object], object] | None = None,
+) -> TaskEval:
     """The evaluation of ``policy`` in the rooms of ``env_cfg`` (``cfg``: the eval config's ``split``,
     ``num_episodes``, ``full_protocol``, ``num_envs``, ``seed``): the protocol (said), ``make_env(num_envs)``,
     one line per wave with its ETA (``duration`` formats it), ``make_video(env)`` saved to ``video_path``."""
@@ -127,8 +154,11 @@ def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object],
 
     def progress(wave: int, waves: int, done: int) -> None:
         per_wave = (time.time() - t0) / wave
-        print(f"[{prefix}] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · "
-              f"{per_wave:.1f} s/wave · ETA {duration(per_wave * (waves - wave))}", flush=True)
+        print(
+            f"[{prefix}] eval wave {wave}/{waves}: {done}/{scenes.numel()} episodes · "
+            f"{per_wave:.1f} s/wave · ETA {duration(per_wave * (waves - wave))}",
+            flush=True,
+        )
 
     rows = rollouts(env, policy, scenes, cfg.seed, video, progress)
     per_scene: dict[str, list[dict]] = {}
@@ -142,13 +172,16 @@ def evaluate_rooms(cfg, env_cfg, device: str, make_env: Callable[[int], object],
     return TaskEval(env, protocol, rows, report)
 
 
-def write_report(report: dict, json_path: Path, md_path: Path, marker: str, task_cfg: TaskConfig, label: str,
-                 prefix: str) -> None:
+def write_report(
+    report: dict, json_path: Path, md_path: Path, marker: str, task_cfg: TaskConfig, label: str, prefix: str
+) -> None:
     """The JSON report and its markdown table (first line ``marker``), then the figures in one line."""
     s, task, split = report["summary"], report["task"], report["split"]
     atomic_write_text(json_path, json.dumps(report, indent=1))
     head = f"{marker}\n{task}, split={split}, {s['episodes']} episodes ({report['protocol']}), "
     head += f"device={report['device']}"
     atomic_write_text(md_path, f"{head}\n\n" + markdown_table(task_cfg, s, label))
-    print(f"[{prefix}] {task} ({split}): Succ {s['succ_pct']:.1f}% Dist {s['dist_m']:.2f} m "
-          f"Coll {s['coll']:.3f} Fail {s['fail_pct']:.1f}%; written to {json_path} and {md_path}")
+    print(
+        f"[{prefix}] {task} ({split}): Succ {s['succ_pct']:.1f}% Dist {s['dist_m']:.2f} m "
+        f"Coll {s['coll']:.3f} Fail {s['fail_pct']:.1f}%; written to {json_path} and {md_path}"
+    )

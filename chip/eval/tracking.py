@@ -27,8 +27,14 @@ def video_frame_stride(control_dt: float, max_fps: float = VIDEO_MAX_FPS) -> int
 
 
 @torch.inference_mode()
-def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_path: Path | None = None,
-                      video_size: tuple[int, int] = (640, 480)) -> dict:  # fmt: skip
+def evaluate_tracking(
+    env,
+    policy,
+    num_episodes: int,
+    horizon_s: float,
+    video_path: Path | None = None,
+    video_size: tuple[int, int] = (640, 480),
+) -> dict:
     """Metrics over ``num_episodes`` episodes (clip ``i % num_clips`` for episode i); see the module docstring."""
     from tqdm import tqdm
 
@@ -85,12 +91,18 @@ def evaluate_tracking(env, policy, num_episodes: int, horizon_s: float, video_pa
             if reason:
                 reasons_total[reason] = reasons_total.get(reason, 0) + 1
             c = max(float(count[i]), 1.0)
-            per_episode.append({
-                "clip": lib.clip_names[int(clips[i])], "success": not bool(failed[i]), "fell": bool(fell[i]),
-                "termination": reason, "steps": int(count[i]),
-                "mpjpe_m": float(sums["mpjpe"][i]) / c, "mpjpe_global_m": float(sums["mpjpe_global"][i]) / c,
-                "anchor_error_m": float(sums["anchor"][i]) / c,
-            })  # fmt: skip
+            per_episode.append(
+                {
+                    "clip": lib.clip_names[int(clips[i])],
+                    "success": not bool(failed[i]),
+                    "fell": bool(fell[i]),
+                    "termination": reason,
+                    "steps": int(count[i]),
+                    "mpjpe_m": float(sums["mpjpe"][i]) / c,
+                    "mpjpe_global_m": float(sums["mpjpe_global"][i]) / c,
+                    "anchor_error_m": float(sums["anchor"][i]) / c,
+                }
+            )
         bar.update(b)
     bar.close()
     mean = lambda k: sum(e[k] for e in per_episode) / max(len(per_episode), 1)  # noqa: E731

@@ -30,8 +30,11 @@ class VideoRecorder:
         try:
             self.renderer = mujoco.Renderer(self.model, height=height, width=width)
         except Exception as e:  # noqa: BLE001 - any GL/context failure means "no video"
-            self.ok, self.reason = False, f"no OpenGL backend for offscreen rendering ({type(e).__name__}: {e}); " \
-                "try MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU)"
+            self.ok, self.reason = (
+                False,
+                f"no OpenGL backend for offscreen rendering ({type(e).__name__}: {e}); "
+                "try MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa (CPU)",
+            )
             return
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 1  # robot (group 3) and object (group 4) collision geoms are the visuals
@@ -69,16 +72,40 @@ class VideoRecorder:
         h, w, _ = self.frames[0].shape
         ffmpeg = shutil.which("ffmpeg")
         if ffmpeg:
-            cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
-                   "-r", f"{fps:g}", "-i", "-", "-pix_fmt", "yuv420p", "-vcodec", "libx264", "-f", "mp4"]  # fmt: skip
+            cmd = [
+                ffmpeg,
+                "-y",
+                "-loglevel",
+                "error",
+                "-f",
+                "rawvideo",
+                "-pix_fmt",
+                "rgb24",
+                "-s",
+                f"{w}x{h}",
+                "-r",
+                f"{fps:g}",
+                "-i",
+                "-",
+                "-pix_fmt",
+                "yuv420p",
+                "-vcodec",
+                "libx264",
+                "-f",
+                "mp4",
+            ]
             frames = np.stack(self.frames).tobytes()
             return _write_atomic(path, lambda tmp: subprocess.run([*cmd, str(tmp)], input=frames, check=True))
         from PIL import Image
 
         gif = path.with_suffix(".gif")
         images = [Image.fromarray(f) for f in self.frames]
-        _write_atomic(gif, lambda tmp: images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
-                                                      duration=int(1000 / fps), loop=0))  # fmt: skip
+        _write_atomic(
+            gif,
+            lambda tmp: images[0].save(
+                tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0
+            ),
+        )
         print(f"[video] ffmpeg not found on PATH; wrote an animated GIF instead: {gif}")
         return gif
 

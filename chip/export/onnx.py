@@ -72,10 +72,15 @@ def git_commit(repo: Path | None = None) -> str:
     """``git rev-parse HEAD`` of the CHIP checkout (suffix ``-dirty`` with local changes), or 'unknown'."""
     repo = repo or Path(__file__).resolve().parents[2]
     try:
-        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True, timeout=10).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
+        head = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, check=True, timeout=10
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return head + ("-dirty" if dirty else "")
@@ -106,8 +111,11 @@ def robot_metadata(ckpt: dict) -> dict[str, object]:
 
 def provenance(ckpt: dict, checkpoint_path: Path, commit: str) -> dict[str, object]:
     """``iteration``, ``checkpoint_sha256`` and ``commit`` of an export."""
-    return {"iteration": int(ckpt.get("iteration", -1)),
-            "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(), "commit": commit}  # fmt: skip
+    return {
+        "iteration": int(ckpt.get("iteration", -1)),
+        "checkpoint_sha256": hashlib.sha256(checkpoint_path.read_bytes()).hexdigest(),
+        "commit": commit,
+    }
 
 
 def export_metadata(ckpt: dict, policy: Policy, checkpoint_path: Path, commit: str) -> dict[str, object]:
@@ -173,17 +181,31 @@ def quiet_exporter():
         log.setLevel(level)
 
 
-def write_graph(module: torch.nn.Module, dummy: tuple[torch.Tensor, ...], input_names: list[str],
-                output_names: list[str], dynamic_shapes: tuple, meta: dict[str, object], doc: str,
-                output: Path) -> Path:  # fmt: skip
+def write_graph(
+    module: torch.nn.Module,
+    dummy: tuple[torch.Tensor, ...],
+    input_names: list[str],
+    output_names: list[str],
+    dynamic_shapes: tuple,
+    meta: dict[str, object],
+    doc: str,
+    output: Path,
+) -> Path:
     """Export ``module`` (eval, CPU) with ``torch.onnx.export(dynamo=True)`` at ``OPSET``, replace its metadata by
     ``meta`` (each value a JSON string), check it and write it to ``output`` atomically."""
     import onnx
 
     with quiet_exporter():
-        program = torch.onnx.export(module, dummy, dynamo=True, opset_version=OPSET, verbose=False,
-                                    input_names=input_names, output_names=output_names,
-                                    dynamic_shapes=dynamic_shapes)  # fmt: skip
+        program = torch.onnx.export(
+            module,
+            dummy,
+            dynamo=True,
+            opset_version=OPSET,
+            verbose=False,
+            input_names=input_names,
+            output_names=output_names,
+            dynamic_shapes=dynamic_shapes,
+        )
     model = program.model_proto
     del model.metadata_props[:]
     for key, value in meta.items():
@@ -206,10 +228,20 @@ def export_stage1(checkpoint: str | Path, output: str | Path, commit: str | None
     dummy = tuple(torch.zeros(2, policy.obs_sizes[g]) for g in policy.obs_groups)
     batch = torch.export.Dim("batch")
     meta = export_metadata(ckpt, policy, checkpoint, git_commit() if commit is None else commit)
-    doc = f"CHIP Stage-I expert '{policy.name}' (iteration {meta['iteration']}): observation groups -> " \
-        "deterministic action; see metadata_props"  # fmt: skip
-    return write_graph(ActorGraph(policy).eval(), dummy, list(policy.obs_groups), [OUTPUT_NAME],
-                       (tuple({0: batch} for _ in dummy),), meta, doc, output)  # fmt: skip
+    doc = (
+        f"CHIP Stage-I expert '{policy.name}' (iteration {meta['iteration']}): observation groups -> "
+        "deterministic action; see metadata_props"
+    )
+    return write_graph(
+        ActorGraph(policy).eval(),
+        dummy,
+        list(policy.obs_groups),
+        [OUTPUT_NAME],
+        (tuple({0: batch} for _ in dummy),),
+        meta,
+        doc,
+        output,
+    )
 
 
 def random_observations(policy: Policy, batch: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -52,8 +52,9 @@ OUTPUT_NAMES = ("actions", "tokens", "logits")
 SKILL_TOKEN_KINDS = (STAGE2_KIND, STAGE3_KIND)  # checkpoints this module exports
 
 
-def guided_logits(head: InteractionPrior, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor,
-                  weight: torch.Tensor) -> torch.Tensor:  # fmt: skip
+def guided_logits(
+    head: InteractionPrior, hist: torch.Tensor, ctx: dict[str, torch.Tensor], avail: torch.Tensor, weight: torch.Tensor
+) -> torch.Tensor:
     """(B, K): ``guided_logits(head, …, weight)`` where ``weight`` () > 0, else ``head(hist, ctx, avail)``; one pass
     over the (2 + M)·B rows [δ, ``cfg_masks(δ)``]. hist (B, H, P), ctx {modality: (B, ...)}, avail δ (B, M)."""
     b, m = avail.shape
@@ -82,8 +83,14 @@ class SkillTokenGraph(torch.nn.Module):
         super().__init__()
         self.policy = copy.deepcopy(policy).cpu().eval()
 
-    def forward(self, proprio_history: torch.Tensor, context: torch.Tensor, guidance_weight: torch.Tensor,
-                temperature: torch.Tensor, uniform: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+    def forward(
+        self,
+        proprio_history: torch.Tensor,
+        context: torch.Tensor,
+        guidance_weight: torch.Tensor,
+        temperature: torch.Tensor,
+        uniform: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         hist, ctx, avail = self.policy.inputs({HISTORY_GROUP: proprio_history, CONTEXT_GROUP: context})
         logits = guided_logits(self.policy.head, hist, ctx, avail, guidance_weight)  # (B, K)
         tokens = gumbel_max_tokens(logits, temperature, uniform)  # (B,)
@@ -95,27 +102,44 @@ def observation_schema(ckpt: dict, policy: SkillTokenPolicy) -> dict[str, dict]:
     a Stage-II checkpoint has not), the history's frame layout, the packed context's layout and the BPS points."""
     stored = ckpt.get("obs_schema") or {}
     schema, h, p = policy.schema, policy.history, policy.prop_dim
-    groups = {HISTORY_GROUP: {"terms": ["proprio"], "size": h * p},  # the proprio term, history_length H
-              CONTEXT_GROUP: {"terms": ["skill_context"], "size": context_width(schema)}}  # fmt: skip
+    groups = {
+        HISTORY_GROUP: {"terms": ["proprio"], "size": h * p},  # the proprio term, history_length H
+        CONTEXT_GROUP: {"terms": ["skill_context"], "size": context_width(schema)},
+    }
     for g, entry in groups.items():
         if g in stored:
             if int(stored[g]["size"]) != entry["size"]:
-                raise CheckpointError(f"checkpoint obs_schema[{g!r}] has size {stored[g]['size']}; the token head "
-                                      f"reads {entry['size']}")  # fmt: skip
+                raise CheckpointError(
+                    f"checkpoint obs_schema[{g!r}] has size {stored[g]['size']}; the token head reads {entry['size']}"
+                )
             entry["terms"] = list(stored[g]["terms"])
     frame = stored.get("proprio", {}).get("terms")
-    groups[HISTORY_GROUP].update(shape=[h, p], frames=h, frame_size=p, frame_terms=list(frame) if frame else None,
-                                 order="oldest frame first; the last is the current s^prop_t")  # fmt: skip
+    groups[HISTORY_GROUP].update(
+        shape=[h, p],
+        frames=h,
+        frame_size=p,
+        frame_terms=list(frame) if frame else None,
+        order="oldest frame first; the last is the current s^prop_t",
+    )
     layout, offset = [], 0
     for name in schema.names:
         layout.append({"name": name, "shape": list(schema.shape(name)), "offset": offset, "size": schema.dim(name)})
         offset += schema.dim(name)
-    groups[CONTEXT_GROUP].update(modalities=layout, availability={
-        "names": list(schema.names), "offset": offset, "size": len(schema.names),
-        "meaning": "delta_m: 1 = modality m present, 0 = absent (its slice is ignored)"})  # fmt: skip
+    groups[CONTEXT_GROUP].update(
+        modalities=layout,
+        availability={
+            "names": list(schema.names),
+            "offset": offset,
+            "size": len(schema.names),
+            "meaning": "delta_m: 1 = modality m present, 0 = absent (its slice is ignored)",
+        },
+    )
     if "bps" in schema.names and policy.bps is not None:  # the points the bps distances are measured from
-        groups[CONTEXT_GROUP]["bps"] = {"points": policy.bps.points.cpu().double().tolist(), "cap": policy.bps.cap,
-                                        "meaning": "B_m = min(min_k |p_root + R(q_root) beta_m - s_k|, cap)"}  # fmt: skip
+        groups[CONTEXT_GROUP]["bps"] = {
+            "points": policy.bps.points.cpu().double().tolist(),
+            "cap": policy.bps.cap,
+            "meaning": "B_m = min(min_k |p_root + R(q_root) beta_m - s_k|, cap)",
+        }
     return groups
 
 
@@ -131,17 +155,25 @@ def skill_token_metadata(ckpt: dict, policy: SkillTokenPolicy, checkpoint_path: 
         "inputs": [
             {"name": HISTORY_GROUP, "shape": [batch, obs[HISTORY_GROUP]["size"]], "dtype": "float32"},
             {"name": CONTEXT_GROUP, "shape": [batch, obs[CONTEXT_GROUP]["size"]], "dtype": "float32"},
-            {"name": "guidance_weight", "shape": [], "dtype": "float32",
-             "meaning": "classifier-free guidance weight w (every active modality); <= 0: conditional logits"},
+            {
+                "name": "guidance_weight",
+                "shape": [],
+                "dtype": "float32",
+                "meaning": "classifier-free guidance weight w (every active modality); <= 0: conditional logits",
+            },
             {"name": "temperature", "shape": [], "dtype": "float32", "meaning": "sampling temperature; <= 0: argmax"},
-            {"name": "uniform", "shape": [batch, k], "dtype": "float32",
-             "meaning": "U(0, 1) noise of the Gumbel-max sample (ignored when temperature <= 0)"},
-        ],  # fmt: skip
+            {
+                "name": "uniform",
+                "shape": [batch, k],
+                "dtype": "float32",
+                "meaning": "U(0, 1) noise of the Gumbel-max sample (ignored when temperature <= 0)",
+            },
+        ],
         "outputs": [
             {"name": "actions", "shape": [batch, 29], "dtype": "float32", "meaning": ACTIONS_MEANING},
             {"name": "tokens", "shape": [batch], "dtype": "int64", "meaning": "the skill token decoded"},
             {"name": "logits", "shape": [batch, k], "dtype": "float32", "meaning": "token logits (guided if w > 0)"},
-        ],  # fmt: skip
+        ],
         **robot_metadata(ckpt),
         "n_codes": k,
         "codebook_size": int(policy.student.cfg.vq.n_codes),
@@ -164,21 +196,40 @@ def export_skill_token(checkpoint: str | Path, output: str | Path, commit: str |
     refuse_foreign_output(output, SKILL_TOKEN_ONNX_KIND)
     kind = written_kind(checkpoint) if checkpoint.is_file() else STAGE3_KIND  # a missing file: load says so
     if kind not in SKILL_TOKEN_KINDS:
-        raise CheckpointError(f"checkpoint {checkpoint} is of kind {kind!r}; the skill-token export reads "
-                              f"{STAGE3_KIND!r} or {STAGE2_KIND!r}")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {checkpoint} is of kind {kind!r}; the skill-token export reads "
+            f"{STAGE3_KIND!r} or {STAGE2_KIND!r}"
+        )
     ckpt = load_checkpoint(checkpoint, kind)
     policy = SkillTokenPolicy.from_state(ckpt, "cpu")
     if policy.head.cfg.n_codes != policy.student.cfg.vq.n_codes:
-        raise CheckpointError(f"checkpoint {checkpoint}: the token head has {policy.head.cfg.n_codes} logits, the "
-                              f"codebook {policy.student.cfg.vq.n_codes} codes")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {checkpoint}: the token head has {policy.head.cfg.n_codes} logits, the "
+            f"codebook {policy.student.cfg.vq.n_codes} codes"
+        )
     meta = skill_token_metadata(ckpt, policy, checkpoint, git_commit() if commit is None else commit)
     k, batch = policy.head.cfg.n_codes, torch.export.Dim("batch")
-    dummy = (torch.zeros(2, policy.history * policy.prop_dim), torch.zeros(2, context_width(policy.schema)),
-             torch.tensor(0.0), torch.tensor(0.0), torch.full((2, k), 0.5))  # fmt: skip
-    doc = f"CHIP skill-token stack, {meta['token_head']} (iteration {meta['iteration']}): proprio_history, " \
-        "context, guidance_weight, temperature, uniform -> actions, tokens, logits; see metadata_props"  # fmt: skip
-    return write_graph(SkillTokenGraph(policy).eval(), dummy, list(INPUT_NAMES), list(OUTPUT_NAMES),
-                       ({0: batch}, {0: batch}, None, None, {0: batch}), meta, doc, output)  # fmt: skip
+    dummy = (
+        torch.zeros(2, policy.history * policy.prop_dim),
+        torch.zeros(2, context_width(policy.schema)),
+        torch.tensor(0.0),
+        torch.tensor(0.0),
+        torch.full((2, k), 0.5),
+    )
+    doc = (
+        f"CHIP skill-token stack, {meta['token_head']} (iteration {meta['iteration']}): proprio_history, "
+        "context, guidance_weight, temperature, uniform -> actions, tokens, logits; see metadata_props"
+    )
+    return write_graph(
+        SkillTokenGraph(policy).eval(),
+        dummy,
+        list(INPUT_NAMES),
+        list(OUTPUT_NAMES),
+        ({0: batch}, {0: batch}, None, None, {0: batch}),
+        meta,
+        doc,
+        output,
+    )
 
 
 # ------------------------------------------------------------------------------------------- verification
@@ -189,12 +240,16 @@ def random_inputs(policy: SkillTokenPolicy, batch: int, seed: int = 0) -> dict[s
     m, k = len(policy.schema.names), policy.head.cfg.n_codes
     context = rng.standard_normal((batch, context_width(policy.schema))).astype(np.float32)
     context[:, -m:] = rng.random((batch, m)) < 0.6
-    return {HISTORY_GROUP: rng.standard_normal((batch, policy.history * policy.prop_dim)).astype(np.float32),
-            CONTEXT_GROUP: context, "uniform": rng.random((batch, k)).astype(np.float32)}  # fmt: skip
+    return {
+        HISTORY_GROUP: rng.standard_normal((batch, policy.history * policy.prop_dim)).astype(np.float32),
+        CONTEXT_GROUP: context,
+        "uniform": rng.random((batch, k)).astype(np.float32),
+    }
 
 
-def torch_reference(policy: SkillTokenPolicy, inputs: dict[str, np.ndarray], guidance_weight: float,
-                    temperature: float) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def torch_reference(
+    policy: SkillTokenPolicy, inputs: dict[str, np.ndarray], guidance_weight: float, temperature: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(actions (B, 29), tokens (B,)) of ``policy`` in torch, not through the graph: ``policy.act`` at
     temperature 0; for T > 0 the textbook Gumbel-max sample argmax(ℓ/T + g) of ``policy.logits`` with the same
     noise."""
@@ -213,9 +268,12 @@ def torch_reference(policy: SkillTokenPolicy, inputs: dict[str, np.ndarray], gui
         policy.temperature, policy.guidance_weight = saved
 
 
-def compare_with_torch(path: str | Path, policy: SkillTokenPolicy, inputs: dict[str, np.ndarray],
-                       cases: tuple[tuple[float, float], ...] = ((0.0, 0.0), (2.0, 0.0), (0.0, 1.0), (2.0, 0.05)),
-                       ) -> dict[str, float]:  # fmt: skip
+def compare_with_torch(
+    path: str | Path,
+    policy: SkillTokenPolicy,
+    inputs: dict[str, np.ndarray],
+    cases: tuple[tuple[float, float], ...] = ((0.0, 0.0), (2.0, 0.0), (0.0, 1.0), (2.0, 0.05)),
+) -> dict[str, float]:
     """onnxruntime (CPU) against ``torch_reference`` for each (guidance_weight, temperature) of ``cases``:
     ``token_mismatches`` (count over cases × batch), ``max_action_diff`` (max |Δaction| where the tokens agree),
     ``samples`` (cases × batch)."""

@@ -39,10 +39,20 @@ def gaussian_distribution(init_std: float) -> dict:
 class TanhMLPModel(MLPModel):
     """``MLPModel`` whose MLP ends in tanh, so the Gaussian mean (the deterministic action) lies in [-1, 1]."""
 
-    def __init__(self, obs, obs_groups, obs_set, output_dim, hidden_dims=(512, 256, 128), activation="elu",
-                 obs_normalization=False, distribution_cfg=None) -> None:  # fmt: skip
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)  # fmt: skip
+    def __init__(
+        self,
+        obs,
+        obs_groups,
+        obs_set,
+        output_dim,
+        hidden_dims=(512, 256, 128),
+        activation="elu",
+        obs_normalization=False,
+        distribution_cfg=None,
+    ) -> None:
+        super().__init__(
+            obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization, distribution_cfg
+        )
         out_dim = self.distribution.input_dim if self.distribution is not None else output_dim
         self.mlp = MLP(self._get_latent_dim(), out_dim, hidden_dims, activation, last_activation="tanh")
         if self.distribution is not None:
@@ -52,6 +62,13 @@ class TanhMLPModel(MLPModel):
 def stage1_actor(sizes: dict[str, int], cfg, num_actions: int) -> TanhMLPModel:
     """The Stage-I actor for observation groups of ``sizes`` and the network of ``cfg`` (an ``ActorConfig``)."""
     dummy = TensorDict({g: torch.zeros(1, sizes[g]) for g in ACTOR_GROUPS}, batch_size=[1])
-    return TanhMLPModel(dummy, {"actor": list(ACTOR_GROUPS)}, "actor", num_actions, hidden_dims=list(cfg.hidden_dims),
-                        activation=cfg.activation, obs_normalization=cfg.obs_normalization,
-                        distribution_cfg=gaussian_distribution(cfg.init_noise_std))  # fmt: skip
+    return TanhMLPModel(
+        dummy,
+        {"actor": list(ACTOR_GROUPS)},
+        "actor",
+        num_actions,
+        hidden_dims=list(cfg.hidden_dims),
+        activation=cfg.activation,
+        obs_normalization=cfg.obs_normalization,
+        distribution_cfg=gaussian_distribution(cfg.init_noise_std),
+    )

@@ -55,15 +55,18 @@ class InteractionPrior(nn.Module):
     def __init__(self, cfg: PriorConfig, schema: ContextSchema | None = None):
         super().__init__()
         if cfg.prop_dim < 1:
-            raise ValueError(f"PriorConfig.prop_dim: expected >= 1 (given by the data: PriorConfig.with_dims), got {cfg.prop_dim}")
+            raise ValueError(
+                f"PriorConfig.prop_dim: expected >= 1 (given by the data: PriorConfig.with_dims), got {cfg.prop_dim}"
+            )
         self.cfg, d = cfg, cfg.d_model
         self.tokenizer = ContextTokenizer(schema, d, cfg.tokenizer_hidden)
         self.prop_norm = EmpiricalNormalization(cfg.prop_dim) if cfg.obs_normalization else nn.Identity()
         self.prop_in = nn.Linear(cfg.prop_dim, d)
         self.frame_emb = nn.Parameter(0.02 * torch.randn(cfg.history, d))  # (H, d)
         self.readout = nn.Parameter(0.02 * torch.randn(1, 1, d))
-        layer = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.d_ff, cfg.dropout, activation="gelu",
-                                           batch_first=True, norm_first=True)  # fmt: skip
+        layer = nn.TransformerEncoderLayer(
+            d, cfg.n_heads, cfg.d_ff, cfg.dropout, activation="gelu", batch_first=True, norm_first=True
+        )
         self.transformer = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.head = nn.Sequential(nn.LayerNorm(d), nn.Linear(d, cfg.n_codes))
 
@@ -124,8 +127,11 @@ def guided_logits(
     """
     names = prior.schema.names
     b, m = avail.shape
-    w = torch.tensor([weights.get(n, 0.0) if isinstance(weights, dict) else weights for n in names],
-                     dtype=prop.dtype, device=prop.device)  # (M,)  # fmt: skip
+    w = torch.tensor(
+        [weights.get(n, 0.0) if isinstance(weights, dict) else weights for n in names],
+        dtype=prop.dtype,
+        device=prop.device,
+    )  # (M,)
     rep = lambda t: t.repeat(1 + m, *([1] * (t.dim() - 1)))  # noqa: E731
     logits = prior(rep(prop), {k: rep(v) for k, v in ctx.items()}, cfg_masks(avail), drop=False).view(1 + m, b, -1)
     return cfg_combine(logits, avail, w)

@@ -25,8 +25,13 @@ def relu_mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequentia
     return nn.Sequential(*layers, nn.Linear(d, out_dim))
 
 
-QUANTIZER_FIELDS = {"n_codes": "n_codes", "code_dim": "dim", "decay": "decay", "beta": "beta",
-                    "dead_threshold": "dead_threshold"}  # StudentConfig field: its VQConfig field
+QUANTIZER_FIELDS = {
+    "n_codes": "n_codes",
+    "code_dim": "dim",
+    "decay": "decay",
+    "beta": "beta",
+    "dead_threshold": "dead_threshold",
+}  # StudentConfig field: its VQConfig field
 POSITIONAL = ("obs_dim", "prop_dim", "action_dim", "encoder_hidden", "decoder_hidden", "vq", "obs_normalization")
 
 
@@ -64,7 +69,9 @@ class StudentConfig:
             default = f.default if f.default is not MISSING else f.default_factory()
             setattr(self, f.name, values.pop(f.name, default))
         if values:
-            raise TypeError(f"StudentConfig: unknown fields {sorted(values)}; expected {[f.name for f in fields(self)]}")
+            raise TypeError(
+                f"StudentConfig: unknown fields {sorted(values)}; expected {[f.name for f in fields(self)]}"
+            )
         self.encoder_hidden, self.decoder_hidden = tuple(self.encoder_hidden), tuple(self.decoder_hidden)
 
     @property
@@ -93,8 +100,10 @@ class VQStudent(nn.Module):
         super().__init__()
         for name in ("obs_dim", "prop_dim"):
             if getattr(cfg, name) < 1:
-                raise ValueError(f"StudentConfig.{name}: expected >= 1 (given by the data: StudentConfig.with_dims), "
-                                 f"got {getattr(cfg, name)}")  # fmt: skip
+                raise ValueError(
+                    f"StudentConfig.{name}: expected >= 1 (given by the data: StudentConfig.with_dims), "
+                    f"got {getattr(cfg, name)}"
+                )
         self.cfg = cfg
         norm = EmpiricalNormalization if cfg.obs_normalization else (lambda _: nn.Identity())
         self.obs_norm, self.prop_norm = norm(cfg.obs_dim), norm(cfg.prop_dim)
@@ -102,9 +111,7 @@ class VQStudent(nn.Module):
         self.quantizer = EMAQuantizer(cfg.vq)
         self.decoder = relu_mlp(cfg.prop_dim + cfg.vq.dim, cfg.decoder_hidden, cfg.action_dim)
 
-    def _normalize(
-        self, obs: torch.Tensor | None, prop: torch.Tensor
-    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+    def _normalize(self, obs: torch.Tensor | None, prop: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
         if self.training and self.cfg.obs_normalization:
             self.prop_norm.update(prop)
             if obs is not None:
@@ -121,8 +128,12 @@ class VQStudent(nn.Module):
         """L_VQ and its parts (detached): bc, commit, perplexity, codes_used."""
         action, vq = self(obs, prop)
         bc = (action - teacher_action).square().sum(-1).mean()
-        stats = {"bc": bc.detach(), "commit": vq.commit_loss.detach(), "perplexity": vq.perplexity,
-                 "codes_used": vq.codes_used}  # fmt: skip
+        stats = {
+            "bc": bc.detach(),
+            "commit": vq.commit_loss.detach(),
+            "perplexity": vq.perplexity,
+            "codes_used": vq.codes_used,
+        }
         return bc + vq.commit_loss, stats
 
     @torch.no_grad()

@@ -97,9 +97,7 @@ class EMAQuantizer(nn.Module):
     def _update(self, z: torch.Tensor, codes: torch.Tensor, counts: torch.Tensor) -> None:
         c = self.cfg
         self.ema_count.mul_(c.decay).add_(counts, alpha=1 - c.decay)
-        self.ema_sum.mul_(c.decay).add_(
-            torch.zeros_like(self.ema_sum).index_add_(0, codes, z), alpha=1 - c.decay
-        )
+        self.ema_sum.mul_(c.decay).add_(torch.zeros_like(self.ema_sum).index_add_(0, codes, z), alpha=1 - c.decay)
         n = self.ema_count.sum()
         smoothed = (self.ema_count + c.eps) / (n + c.n_codes * c.eps) * n  # (K,)
         self.codebook.copy_(self.ema_sum / smoothed.unsqueeze(-1))

@@ -45,7 +45,8 @@ file and field); each catches a clip that is silently wrong rather than merely u
   the corpus' pelvis stays within 0.47 .. 0.85 m).
 - ``object_assets`` registered in ``chip.assets.objects``; a clip of an object category
   (``chip.motion.categories.CATEGORY_OBJECT``) carries its category's object and no other object category's
-  object (a trashcan clip with a box would train the trashcan expert on a box). ``MotionClip.load`` turns every decode problem of a file
+  object (a trashcan clip with a box would train the trashcan expert on a box). ``MotionClip.load`` turns every decode
+  problem of a file
 (truncated or corrupt zip/zlib data, missing or mistyped fields) into one ``MotionFormatError`` naming the
 file; ``save`` writes atomically (a hidden temp file, then a rename).
 """
@@ -81,8 +82,9 @@ ARRAY_FIELDS = ("root_pos", "root_quat", "joint_pos", "object_pos", "object_quat
 # what ``load`` reads of a file: the format's fields only (any other member is never decompressed), each at most
 # FIELD_BYTES (declared uncompressed size, checked before reading): per-frame arrays up to 1 h at 1000 Hz of
 # float64 joint_pos (835 MB) ... in practice 50 Hz float32 (21 MB for 1 h); everything else is small
-CLIP_FIELDS = tuple(dict.fromkeys((*REQUIRED_FIELDS, *ARRAY_FIELDS, "object_names", "object_assets",
-                                   "text_embedding", *STRING_FIELDS)))  # fmt: skip
+CLIP_FIELDS = tuple(
+    dict.fromkeys((*REQUIRED_FIELDS, *ARRAY_FIELDS, "object_names", "object_assets", "text_embedding", *STRING_FIELDS))
+)
 ARRAY_FIELD_BYTES, SMALL_FIELD_BYTES = 1 << 30, 1 << 20
 
 
@@ -126,9 +128,11 @@ def check_joint_range(where: str, joint_pos: np.ndarray, tol: float = JOINT_LIMI
     if excess.size and excess.max() > tol:
         t, j = np.unravel_index(int(np.argmax(excess)), excess.shape)
         raise MotionFormatError(
-            where, "joint_pos", f"{JOINT_NAMES[j]} = {joint_pos[t, j]:.3f} rad at frame {t} is outside the G1's "
-            f"range [{lo[j]:.3f}, {hi[j]:.3f}] by more than {tol} rad (degrees instead of radians? wrong joint order?)"
-        )  # fmt: skip
+            where,
+            "joint_pos",
+            f"{JOINT_NAMES[j]} = {joint_pos[t, j]:.3f} rad at frame {t} is outside the G1's "
+            f"range [{lo[j]:.3f}, {hi[j]:.3f}] by more than {tol} rad (degrees instead of radians? wrong joint order?)",
+        )
 
 
 def check_positions(where: str, name: str, pos: np.ndarray) -> None:
@@ -140,9 +144,11 @@ def check_positions(where: str, name: str, pos: np.ndarray) -> None:
     if np.any(bad):
         idx = np.argwhere(bad)[0].tolist()
         raise MotionFormatError(
-            where, name, f"{np.round(pos[tuple(idx)], 3).tolist()} at index {idx} is not a plausible position "
-            f"(expected |x|, |y| <= {MAX_ABS_XY_M:g} m and z in [{z_lo:g}, {z_hi:g}] m)"
-        )  # fmt: skip
+            where,
+            name,
+            f"{np.round(pos[tuple(idx)], 3).tolist()} at index {idx} is not a plausible position "
+            f"(expected |x|, |y| <= {MAX_ABS_XY_M:g} m and z in [{z_lo:g}, {z_hi:g}] m)",
+        )
 
 
 def check_unit_quats(where: str, name: str, quat: np.ndarray, tol: float = QUAT_NORM_TOL) -> np.ndarray:
@@ -168,7 +174,8 @@ def _string_tuple(where: str, name: str, value, length: int | None = None) -> tu
 
 
 def joint_permutation(where: str, names: tuple[str, ...]) -> np.ndarray:
-    """Column indices ``perm`` so that ``joint_pos[:, perm]`` is in ``JOINT_NAMES`` order; raises if not a permutation."""
+    """Column indices ``perm`` so that ``joint_pos[:, perm]`` is in ``JOINT_NAMES`` order; raises if not a
+    permutation."""
     if len(names) != NUM_JOINTS:
         raise MotionFormatError(where, "joint_names", f"expected {NUM_JOINTS} G1 joint names, got {len(names)}")
     unknown = [n for n in names if n not in JOINT_NAMES]
@@ -224,9 +231,11 @@ class MotionClip:
             raise MotionFormatError(w, "root_pos", "expected at least one frame, got 0")
         if t >= 2 and not MIN_DURATION_S <= (t - 1) / self.fps <= MAX_DURATION_S:
             raise MotionFormatError(
-                w, "fps", f"{t} frames at {self.fps:g} Hz last {(t - 1) / self.fps:.4g} s; expected between "
-                f"{MIN_DURATION_S:g} s (one control step) and {MAX_DURATION_S:g} s (a wrong frame rate?)"
-            )  # fmt: skip
+                w,
+                "fps",
+                f"{t} frames at {self.fps:g} Hz last {(t - 1) / self.fps:.4g} s; expected between "
+                f"{MIN_DURATION_S:g} s (one control step) and {MAX_DURATION_S:g} s (a wrong frame rate?)",
+            )
         check_positions(w, "root_pos", self.root_pos)
         self.root_quat = check_unit_quats(w, "root_quat", _float_array(w, "root_quat", self.root_quat, (t, 4)))
         self.joint_names = _string_tuple(w, "joint_names", self.joint_names)
@@ -262,8 +271,11 @@ class MotionClip:
 
         unknown = [a for a in self.object_assets if a not in OBJECT_ASSETS]
         if unknown:
-            raise MotionFormatError(w, "object_assets", f"unknown object asset(s) {unknown}; registered ids: "
-                                    f"{sorted(OBJECT_ASSETS)} (chip.assets.objects)")  # fmt: skip
+            raise MotionFormatError(
+                w,
+                "object_assets",
+                f"unknown object asset(s) {unknown}; registered ids: {sorted(OBJECT_ASSETS)} (chip.assets.objects)",
+            )
         self.object_pos = _float_array(w, "object_pos", self.object_pos, (o, t, 3))
         check_positions(w, "object_pos", self.object_pos)
         quat = _float_array(w, "object_quat", self.object_quat, (o, t, 4))
@@ -272,7 +284,9 @@ class MotionClip:
             self.object_active = np.ones((o, t), dtype=bool)
         active = np.asarray(self.object_active)
         if active.shape != (o, t) or active.dtype.kind not in "bui":
-            raise MotionFormatError(w, "object_active", f"expected a bool array ({o}, {t}), got {active.dtype} {active.shape}")
+            raise MotionFormatError(
+                w, "object_active", f"expected a bool array ({o}, {t}), got {active.dtype} {active.shape}"
+            )
         self.object_active = active.astype(bool)
 
     def _check_category_objects(self) -> None:
@@ -283,11 +297,17 @@ class MotionClip:
             return
         foreign = sorted({a for a in self.object_assets if a in CATEGORY_OBJECT.values() and a != own})
         if foreign:
-            raise MotionFormatError(self.origin, "object_assets", f"a {self.category!r} clip carries {foreign}, the "
-                                    f"object of another category; expected {[own]}")  # fmt: skip
+            raise MotionFormatError(
+                self.origin,
+                "object_assets",
+                f"a {self.category!r} clip carries {foreign}, the object of another category; expected {[own]}",
+            )
         if own not in self.object_assets:
-            raise MotionFormatError(self.origin, "object_assets", f"a {self.category!r} clip must carry its object "
-                                    f"{own!r}; got {list(self.object_assets)}")  # fmt: skip
+            raise MotionFormatError(
+                self.origin,
+                "object_assets",
+                f"a {self.category!r} clip must carry its object {own!r}; got {list(self.object_assets)}",
+            )
 
     def _check_text_embedding(self) -> None:
         e = np.zeros(0) if self.text_embedding is None else np.asarray(self.text_embedding, dtype=np.float64)
@@ -295,7 +315,9 @@ class MotionClip:
             self.text_embedding = np.zeros(0)
             return
         if e.shape != (TEXT_DIM,) or not np.isfinite(e).all():
-            raise MotionFormatError(self.origin, "text_embedding", f"expected ({TEXT_DIM},) finite values or (0,), got shape {e.shape}")
+            raise MotionFormatError(
+                self.origin, "text_embedding", f"expected ({TEXT_DIM},) finite values or (0,), got shape {e.shape}"
+            )
         if abs(np.linalg.norm(e) - 1.0) > 1e-3:
             raise MotionFormatError(self.origin, "text_embedding", f"expected unit norm, got {np.linalg.norm(e):.4f}")
         self.text_embedding = e
@@ -436,8 +458,9 @@ def read_clip_fields(path: str | Path, fields: tuple[str, ...] = CLIP_FIELDS) ->
                 names = data.zip.namelist()
                 size = data.zip.getinfo(f"{name}.npy" if f"{name}.npy" in names else name).file_size
                 if size > field_bound(name):
-                    raise MotionFormatError(path, name, f"expected at most {field_bound(name)} bytes, the file "
-                                                        f"declares {size}")  # fmt: skip
+                    raise MotionFormatError(
+                        path, name, f"expected at most {field_bound(name)} bytes, the file declares {size}"
+                    )
                 out[name] = data[name]
             return out
     except MotionFormatError:

@@ -229,7 +229,9 @@ def read_beyondmimic(path: Path, meta: ClipMeta) -> RawMotion:
         body_pos = _numeric(path, "body_pos_w", data["body_pos_w"], 3, 3)
         want = (len(jp), len(bodies) if bodies is not None else body_pos.shape[1])
         if body_pos.shape[:2] != want:
-            raise MotionFormatError(path, "body_pos_w", f"expected shape ({want[0]}, {want[1]}, 3), got {body_pos.shape}")
+            raise MotionFormatError(
+                path, "body_pos_w", f"expected shape ({want[0]}, {want[1]}, 3), got {body_pos.shape}"
+            )
     return RawMotion(fps, root_pos, root_quat, jp, names, obj_pos, obj_quat, bodies, body_pos)
 
 
@@ -240,7 +242,9 @@ def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
     extra = qpos.shape[1] - QPOS_DIM
     if extra < 0 or extra % 7:
         raise MotionFormatError(
-            path, "qpos", f"expected {QPOS_DIM} + 7 * num_objects columns (root 7, 29 joints, objects), got {qpos.shape[1]}"
+            path,
+            "qpos",
+            f"expected {QPOS_DIM} + 7 * num_objects columns (root 7, 29 joints, objects), got {qpos.shape[1]}",
         )
     fps = _fps(path, data.get("fps"), meta.fps)
     obj = qpos[:, QPOS_DIM:].reshape(len(qpos), extra // 7, 7).transpose(1, 0, 2)  # (O, T, 7)
@@ -259,8 +263,9 @@ def read_omniretarget(path: Path, meta: ClipMeta) -> RawMotion:
 # ``ndarray.__setstate__`` then reads attacker bytes as object pointers (a segfault, or worse). Each numpy
 # global resolves to a small builder that accepts only a plain numeric dtype (``SAFE_DTYPES``) and builds the
 # array itself with ``np.frombuffer`` from bytes of exactly the declared size.
-SAFE_DTYPES = frozenset(f"{k}{n}" for k, sizes in (("b", (1,)), ("i", (1, 2, 4, 8)), ("u", (1, 2, 4, 8)),
-                                                   ("f", (2, 4, 8))) for n in sizes)  # fmt: skip
+SAFE_DTYPES = frozenset(
+    f"{k}{n}" for k, sizes in (("b", (1,)), ("i", (1, 2, 4, 8)), ("u", (1, 2, 4, 8)), ("f", (2, 4, 8))) for n in sizes
+)
 MAX_PICKLE_DEPTH = 8  # nesting of dicts/lists in a GMR pickle (real files: a dict of arrays, depth 2)
 
 
@@ -274,7 +279,12 @@ class _DTypeSpec:
 
     def __setstate__(self, state):
         """Accepts only a plain dtype's state: (version, byte order, no sub-array/names/fields, sizes -1, flags 0)."""
-        ok = isinstance(state, tuple) and len(state) in (8, 9) and state[0] in (3, 4) and state[1] in ("<", ">", "|", "=")
+        ok = (
+            isinstance(state, tuple)
+            and len(state) in (8, 9)
+            and state[0] in (3, 4)
+            and state[1] in ("<", ">", "|", "=")
+        )
         if not ok or state[2:5] != (None, None, None) or state[5:8] != (-1, -1, 0):
             raise pickle.UnpicklingError(f"refusing dtype state {state!r} (structured, object or sub-array dtype)")
         if state[1] in "<>":
@@ -284,11 +294,14 @@ class _DTypeSpec:
 def _checked_array(buf, spec, shape, fortran=False) -> np.ndarray:
     if not isinstance(spec, _DTypeSpec):
         raise pickle.UnpicklingError(f"refusing array dtype {type(spec).__name__} (only numeric dtypes)")
-    if not isinstance(shape, tuple) or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+    if not isinstance(shape, tuple) or not all(
+        isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape
+    ):
         raise pickle.UnpicklingError(f"refusing array shape {shape!r}")
     if not isinstance(buf, (bytes, bytearray)) or len(buf) != int(np.prod(shape, dtype=np.int64)) * spec.dtype.itemsize:
-        raise pickle.UnpicklingError(f"refusing array data ({type(buf).__name__}) that does not match "
-                                     f"shape {shape} of {spec.dtype}")  # fmt: skip
+        raise pickle.UnpicklingError(
+            f"refusing array data ({type(buf).__name__}) that does not match shape {shape} of {spec.dtype}"
+        )
     return np.frombuffer(bytes(buf), dtype=spec.dtype).reshape(shape, order="F" if fortran else "C").copy()
 
 
@@ -359,13 +372,16 @@ class _ArrayUnpickler(pickle.Unpickler):
     """Unpickles dicts/lists of numeric numpy arrays and plain Python values only (no code, no object dtypes)."""
 
     ALLOWED: dict[tuple[str, str], object] = {
-        ("numpy", "ndarray"): _NDARRAY, ("numpy", "dtype"): _DTypeSpec,
+        ("numpy", "ndarray"): _NDARRAY,
+        ("numpy", "dtype"): _DTypeSpec,
         **{(m, "_reconstruct"): _ArraySpec for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
         **{(m, "scalar"): _scalar for m in ("numpy.core.multiarray", "numpy._core.multiarray")},
         **{(m, "_frombuffer"): _frombuffer for m in ("numpy.core.numeric", "numpy._core.numeric")},
-        ("_codecs", "encode"): _latin1, ("builtins", "bytes"): _latin1, ("__builtin__", "bytes"): _latin1,
+        ("_codecs", "encode"): _latin1,
+        ("builtins", "bytes"): _latin1,
+        ("__builtin__", "bytes"): _latin1,
         ("collections", "OrderedDict"): dict,
-    }  # fmt: skip
+    }
 
     def find_class(self, module: str, name: str):
         if (module, name) not in self.ALLOWED:
@@ -447,7 +463,9 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
     num_obj = 0 if raw.object_pos is None else raw.object_pos.shape[0]
     assets = tuple(meta.object_assets) or ("object",) * num_obj
     if len(assets) != num_obj:
-        raise MotionFormatError(path, "object_assets", f"expected {num_obj} asset ids (one per object track), got {list(assets)}")
+        raise MotionFormatError(
+            path, "object_assets", f"expected {num_obj} asset ids (one per object track), got {list(assets)}"
+        )
     clip = MotionClip(
         fps=raw.fps,
         root_pos=raw.root_pos,
@@ -467,8 +485,12 @@ def to_clip(path: Path, raw: RawMotion, meta: ClipMeta, fps: float = TARGET_FPS)
     )
     out = resample_clip(clip, fps)
     if out.num_frames < MIN_FRAMES:
-        raise MotionFormatError(path, "fps", f"expected at least {MIN_FRAMES} frames at {fps:g} Hz, got "
-                                f"{out.num_frames} from {clip.num_frames} frames at {clip.fps:g} Hz (too short)")  # fmt: skip
+        raise MotionFormatError(
+            path,
+            "fps",
+            f"expected at least {MIN_FRAMES} frames at {fps:g} Hz, got "
+            f"{out.num_frames} from {clip.num_frames} frames at {clip.fps:g} Hz (too short)",
+        )
     return out
 
 
@@ -500,9 +522,11 @@ def check_against_bodies(
         return 0.0
     if err > BODY_CHECK_TOL:
         raise MotionFormatError(
-            path, "joint_pos", f"joints read with the {what} do not reproduce body_pos_w (median FK error {err:.3f} m "
+            path,
+            "joint_pos",
+            f"joints read with the {what} do not reproduce body_pos_w (median FK error {err:.3f} m "
             f"> {BODY_CHECK_TOL} m); pass the right joint order (--joint-order {'/'.join(JOINT_ORDERS)})",
-        )  # fmt: skip
+        )
     return err
 
 
@@ -515,12 +539,19 @@ def establish_body_order(path: Path, raw: RawMotion, perm: np.ndarray, what: str
     """
     num = raw.body_pos.shape[1]
     if num != len(BODY_NAMES):
-        raise MotionFormatError(path, "body_names", f"missing, and body_pos_w has {num} bodies, not the G1's "
-                                f"{len(BODY_NAMES)}: cannot establish the body order; save body_names with the file")  # fmt: skip
+        raise MotionFormatError(
+            path,
+            "body_names",
+            f"missing, and body_pos_w has {num} bodies, not the G1's "
+            f"{len(BODY_NAMES)}: cannot establish the body order; save body_names with the file",
+        )
 
     def errors(p: np.ndarray) -> dict[str, float]:
         joints = raw.joint_pos[:, p]
-        return {k: body_fk_error(raw.root_pos, raw.root_quat, joints, names, raw.body_pos) for k, names in BODY_ORDERS.items()}
+        return {
+            k: body_fk_error(raw.root_pos, raw.root_quat, joints, names, raw.body_pos)
+            for k, names in BODY_ORDERS.items()
+        }
 
     errs = errors(perm)
     fits = [k for k, e in errs.items() if e <= BODY_CHECK_TOL]
@@ -528,8 +559,12 @@ def establish_body_order(path: Path, raw: RawMotion, perm: np.ndarray, what: str
         return BODY_ORDERS[fits[0]]
     shown = ", ".join(f"{k} {e:.3f} m" for k, e in errs.items())
     if len(fits) > 1:
-        raise MotionFormatError(path, "body_names", f"missing, and body_pos_w fits several body orders ({shown}): "
-                                "cannot establish the body order; save body_names with the file")  # fmt: skip
+        raise MotionFormatError(
+            path,
+            "body_names",
+            f"missing, and body_pos_w fits several body orders ({shown}): "
+            "cannot establish the body order; save body_names with the file",
+        )
     hint = ""
     if raw.joint_names is None:
         for order, names in JOINT_ORDERS.items():
@@ -537,10 +572,12 @@ def establish_body_order(path: Path, raw: RawMotion, perm: np.ndarray, what: str
             if order != joint_order and min(other.values()) <= BODY_CHECK_TOL:
                 hint = f"; it fits with --joint-order {order}"
     raise MotionFormatError(
-        path, "body_names", f"missing, and FK of the joints ({what}) reproduces body_pos_w in no known body order "
+        path,
+        "body_names",
+        f"missing, and FK of the joints ({what}) reproduces body_pos_w in no known body order "
         f"(median error {shown}; limit {BODY_CHECK_TOL} m): cannot establish the body order; save body_names and "
         f"joint_names with the file{hint}",
-    )  # fmt: skip
+    )
 
 
 def import_file(path: str | Path, fmt: str, meta: ClipMeta | None = None) -> MotionClip:
@@ -584,8 +621,10 @@ def refuse_foreign_outputs(outputs: list[Path]) -> None:
     foreign = [p for p in outputs if (p.exists() or p.is_symlink()) and not (p.is_file() and is_clip_file(p))]
     if foreign:
         more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
-        raise OutputExists(f"output {foreign[0]}{more} exists and is not a CHIP clip; refusing to replace it: pass "
-                           "another output path or delete it first")  # fmt: skip
+        raise OutputExists(
+            f"output {foreign[0]}{more} exists and is not a CHIP clip; refusing to replace it: pass "
+            "another output path or delete it first"
+        )
 
 
 def import_path(
@@ -595,7 +634,8 @@ def import_path(
 
     Returns (written clip paths, {bad input file: error message}); bad files are reported, the rest converted.
     Refuses (``ValueError``) an output that would overwrite an input, an existing directory as the output of a
-    file input, and (``OutputExists``, before anything is written) an output path holding anything but a clip. Stale ``.*.tmp`` files of killed writes in ``dst`` are removed first.
+    file input, and (``OutputExists``, before anything is written) an output path holding anything but a clip. Stale
+    ``.*.tmp`` files of killed writes in ``dst`` are removed first.
     """
     from chip.utils.checkpoint import clean_stale_tmp
 

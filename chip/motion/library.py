@@ -128,8 +128,10 @@ def _clip_files(path: Path, root: Path) -> list[Path]:
             if entry.name.startswith("."):
                 continue
             if entry.is_symlink() and not (target := entry.resolve()).is_relative_to(root):
-                raise CorpusError(f"{entry}: symlink resolves to {target}, outside the corpus directory {root}; "
-                                  "move or copy the data into the corpus")  # fmt: skip
+                raise CorpusError(
+                    f"{entry}: symlink resolves to {target}, outside the corpus directory {root}; "
+                    "move or copy the data into the corpus"
+                )
             if entry.is_dir():
                 pending.append(entry)
             elif entry.suffix == ".npz":
@@ -171,8 +173,10 @@ def read_corpus_yaml(path: Path) -> list[Source]:
             raise CorpusError(f"{path}: field 'sources[{i}].weight': expected a finite number >= 0, got {raw!r}")
         src_path = (path.parent / str(entry["path"])).resolve()
         if not src_path.is_relative_to(root):
-            raise CorpusError(f"{path}: field 'sources[{i}].path': {entry['path']!r} resolves to {src_path}, outside "
-                              f"the corpus directory {root}")  # fmt: skip
+            raise CorpusError(
+                f"{path}: field 'sources[{i}].path': {entry['path']!r} resolves to {src_path}, outside "
+                f"the corpus directory {root}"
+            )
         held = entry.get("heldout", [])
         if not isinstance(held, list) or not all(isinstance(n, str) for n in held):
             raise CorpusError(f"{path}: field 'sources[{i}].heldout': expected a list of clip names, got {held!r}")
@@ -183,14 +187,18 @@ def read_corpus_yaml(path: Path) -> list[Source]:
         stems = {f.stem for f in files}
         unknown = sorted(n for n in held if n not in stems)
         if unknown:
-            raise CorpusError(f"{path}: field 'sources[{i}].heldout': {unknown} name no clip of {entry['path']!r} "
-                              "(a misspelt name would leave its clip in training)")  # fmt: skip
+            raise CorpusError(
+                f"{path}: field 'sources[{i}].heldout': {unknown} name no clip of {entry['path']!r} "
+                "(a misspelt name would leave its clip in training)"
+            )
         for j, other in enumerate(sources):
             shared = set(map(Path.resolve, files)) & set(map(Path.resolve, other.files))
             if shared:
-                raise CorpusError(f"{path}: field 'sources[{i}].path': {entry['path']!r} shares {len(shared)} clip(s) "
-                                  f"with sources[{j}] ({other.name!r}), e.g. {sorted(shared)[0].name}; list each "
-                                  "clip folder once")  # fmt: skip
+                raise CorpusError(
+                    f"{path}: field 'sources[{i}].path': {entry['path']!r} shares {len(shared)} clip(s) "
+                    f"with sources[{j}] ({other.name!r}), e.g. {sorted(shared)[0].name}; list each "
+                    "clip folder once"
+                )
         sources.append(Source(str(entry.get("name", entry["path"])), weight, files, frozenset(held)))
     return sources
 
@@ -204,8 +212,10 @@ def discover_sources(corpus: str | Path) -> list[Source]:
         return read_corpus_yaml(corpus / CORPUS_YAML)
     if corpus.is_dir() and ((corpus / CORPUS_YAML).is_symlink() or (corpus / CORPUS_YAML).exists()):
         # read as a plain clip folder, its sources' weights and held-out lists would silently be lost
-        raise CorpusError(f"{corpus / CORPUS_YAML}: exists but is not a readable file (a directory or a dangling "
-                          "symlink); fix or remove it")  # fmt: skip
+        raise CorpusError(
+            f"{corpus / CORPUS_YAML}: exists but is not a readable file (a directory or a dangling "
+            "symlink); fix or remove it"
+        )
     if corpus.is_dir():
         return [Source(corpus.resolve().name or "corpus", 1.0, _clip_files(corpus, corpus.resolve()))]
     raise FileNotFoundError(f"{corpus}: expected a corpus directory or a .yaml source list")
@@ -218,12 +228,19 @@ class _Layout:
     def __init__(self, num_objects: int):
         o = num_objects
         lin = [
-            ("root_pos", (3,)), ("root_lin_vel", (3,)), ("root_ang_vel", (3,)),
-            ("joint_pos", (NUM_JOINTS,)), ("joint_vel", (NUM_JOINTS,)),
-            ("body_pos", (NUM_TRACK, 3)), ("body_lin_vel", (NUM_TRACK, 3)), ("body_ang_vel", (NUM_TRACK, 3)),
-            ("object_pos", (o, 3)), ("object_lin_vel", (o, 3)), ("object_ang_vel", (o, 3)),
+            ("root_pos", (3,)),
+            ("root_lin_vel", (3,)),
+            ("root_ang_vel", (3,)),
+            ("joint_pos", (NUM_JOINTS,)),
+            ("joint_vel", (NUM_JOINTS,)),
+            ("body_pos", (NUM_TRACK, 3)),
+            ("body_lin_vel", (NUM_TRACK, 3)),
+            ("body_ang_vel", (NUM_TRACK, 3)),
+            ("object_pos", (o, 3)),
+            ("object_lin_vel", (o, 3)),
+            ("object_ang_vel", (o, 3)),
             ("object_active", (o,)),
-        ]  # fmt: skip
+        ]
         self.slices: dict[str, tuple[slice, tuple[int, ...]]] = {}
         col = 0
         for name, shape in lin:
@@ -306,7 +323,9 @@ class MotionLibrary:
         self._pack(clips, progress)
 
     # ---------------------------------------------------------------------------------------- loading
-    def _load(self, corpus, categories, progress, clip_filter=None) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
+    def _load(
+        self, corpus, categories, progress, clip_filter=None
+    ) -> tuple[list[MotionClip], list[int], list[str], list[float]]:
         if categories is not None:
             for c in categories:
                 category_index(c)  # raises on an unknown name
@@ -314,7 +333,9 @@ class MotionLibrary:
             sources = discover_sources(corpus)
             total = sum(len(s.files) for s in sources)
             per_source = []
-            with tqdm(total=total, desc="loading clips", unit="clip", disable=not progress) as bar:  # closed on a refusal
+            with tqdm(
+                total=total, desc="loading clips", unit="clip", disable=not progress
+            ) as bar:  # closed on a refusal
                 for s in sources:
                     loaded = []  # (clip, file stem)
                     for f in s.files:
@@ -334,8 +355,11 @@ class MotionLibrary:
             reserved = [is_reserved_heldout(c.name, c.source, held, c.joint_pos) or stem in held for c, stem in pairs]
             if not want_reserved:
                 self.excluded_heldout += [c.name for c, r in zip(loaded, reserved) if r]
-            kept = [c for c, r in zip(loaded, reserved) if r == want_reserved
-                    and (clip_filter is None or clip_filter(c.name))]  # fmt: skip
+            kept = [
+                c
+                for c, r in zip(loaded, reserved)
+                if r == want_reserved and (clip_filter is None or clip_filter(c.name))
+            ]
             if not kept:
                 continue
             clip_source += [len(names)] * len(kept)
@@ -344,11 +368,15 @@ class MotionLibrary:
             weights.append(weight)
         where = corpus if isinstance(corpus, (str, Path)) else "<clips>"
         if not clips:
-            raise EmptyCorpusError(f"motion corpus {where}: no clips found (categories filter {categories}, split "
-                                   f"{self.split}{', with a clip filter' if clip_filter else ''})")  # fmt: skip
+            raise EmptyCorpusError(
+                f"motion corpus {where}: no clips found (categories filter {categories}, split "
+                f"{self.split}{', with a clip filter' if clip_filter else ''})"
+            )
         if sum(weights) <= 0:
-            raise CorpusError(f"motion corpus {where}: field 'weight': every source with clips of categories "
-                              f"{categories} has weight 0 ({names}); give at least one a weight > 0")
+            raise CorpusError(
+                f"motion corpus {where}: field 'weight': every source with clips of categories "
+                f"{categories} has weight 0 ({names}); give at least one a weight > 0"
+            )
         total = sum(weights)
         return clips, clip_source, names, [w / total for w in weights]
 

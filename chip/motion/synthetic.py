@@ -26,24 +26,51 @@ def random_clips(num_clips: int, seconds: float, fps: float = 50.0, seed: int = 
     for i in range(num_clips):
         speed, turn, freq = rng.uniform(0.3, 1.5), rng.uniform(-0.5, 0.5), rng.uniform(0.5, 2.0)
         yaw = turn * t
-        root_pos = np.stack([speed * np.cumsum(np.cos(yaw)) / fps, speed * np.cumsum(np.sin(yaw)) / fps,
-                             STAND_ROOT_POS[2] + 0.02 * np.sin(2 * np.pi * freq * t)], axis=1)  # fmt: skip
+        root_pos = np.stack(
+            [
+                speed * np.cumsum(np.cos(yaw)) / fps,
+                speed * np.cumsum(np.sin(yaw)) / fps,
+                STAND_ROOT_POS[2] + 0.02 * np.sin(2 * np.pi * freq * t),
+            ],
+            axis=1,
+        )
         root_quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], axis=1)
         phase = rng.uniform(0, 2 * np.pi, NUM_JOINTS)
         joint_pos = DEFAULT_JOINT_POS + 0.3 * np.sin(2 * np.pi * freq * t[:, None] + phase)
         objects = {}
         if i % 2:
-            objects = dict(object_names=("box_0",), object_assets=("box",), object_pos=(root_pos + [0.4, 0, 0])[None],
-                           object_quat=root_quat[None], object_active=(t > 1.0)[None])  # fmt: skip
-        clips.append(MotionClip(fps=fps, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos,
-                                category="box_transport" if i % 2 else "locomotion", name=f"synthetic_{i:04d}",
-                                scene_id=f"room_{i % 10:03d}" if i % 3 == 0 else "", source="synthetic",
-                                **objects))  # fmt: skip
+            objects = dict(
+                object_names=("box_0",),
+                object_assets=("box",),
+                object_pos=(root_pos + [0.4, 0, 0])[None],
+                object_quat=root_quat[None],
+                object_active=(t > 1.0)[None],
+            )
+        clips.append(
+            MotionClip(
+                fps=fps,
+                root_pos=root_pos,
+                root_quat=root_quat,
+                joint_pos=joint_pos,
+                category="box_transport" if i % 2 else "locomotion",
+                name=f"synthetic_{i:04d}",
+                scene_id=f"room_{i % 10:03d}" if i % 3 == 0 else "",
+                source="synthetic",
+                **objects,
+            )
+        )
     return clips
 
 
-def synthetic_clip(category: str, duration_s: float = 2.0, speed: float = 0.0, yaw: float = 0.0,
-                   fps: float = 50.0, name: str = "", scene_id: str = "") -> MotionClip:  # fmt: skip
+def synthetic_clip(
+    category: str,
+    duration_s: float = 2.0,
+    speed: float = 0.0,
+    yaw: float = 0.0,
+    fps: float = 50.0,
+    name: str = "",
+    scene_id: str = "",
+) -> MotionClip:
     """A clip of the G1 in its default pose, root moving at ``speed`` m/s along heading ``yaw``.
 
     Object categories get one object resting 0.6 m in front of the start pose, active in the second half.
@@ -67,9 +94,18 @@ def synthetic_clip(category: str, duration_s: float = 2.0, speed: float = 0.0, y
             object_quat=np.tile([1.0, 0.0, 0.0, 0.0], (1, t, 1)),
             object_active=(s >= duration_s / 2)[None],
         )
-    return MotionClip(fps=fps, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos, category=category,
-                      name=name or f"synthetic_{category}", scene_id=scene_id, source="synthetic",
-                      license="CC0-1.0", **kw)  # fmt: skip
+    return MotionClip(
+        fps=fps,
+        root_pos=root_pos,
+        root_quat=root_quat,
+        joint_pos=joint_pos,
+        category=category,
+        name=name or f"synthetic_{category}",
+        scene_id=scene_id,
+        source="synthetic",
+        license="CC0-1.0",
+        **kw,
+    )
 
 
 def synthetic_clips(categories: tuple[str, ...], per_category: int = 2, duration_s: float = 2.0) -> list[MotionClip]:
@@ -77,13 +113,22 @@ def synthetic_clips(categories: tuple[str, ...], per_category: int = 2, duration
     clips = []
     for cat in categories:
         for i in range(per_category):
-            clips.append(synthetic_clip(cat, duration_s, speed=0.3 * (i % 2), yaw=0.4 * i,
-                                        name=f"{cat}_{i:02d}", scene_id="room_000" if cat == "scene" else ""))  # fmt: skip
+            clips.append(
+                synthetic_clip(
+                    cat,
+                    duration_s,
+                    speed=0.3 * (i % 2),
+                    yaw=0.4 * i,
+                    name=f"{cat}_{i:02d}",
+                    scene_id="room_000" if cat == "scene" else "",
+                )
+            )
     return clips
 
 
-def write_synthetic_corpus(root: str | Path, categories: tuple[str, ...], per_category: int = 2,
-                           duration_s: float = 2.0) -> Path:  # fmt: skip
+def write_synthetic_corpus(
+    root: str | Path, categories: tuple[str, ...], per_category: int = 2, duration_s: float = 2.0
+) -> Path:
     """Write ``synthetic_clips`` as ``root/<category>/<name>.npz``; returns ``root``."""
     root = Path(root)
     for clip in synthetic_clips(categories, per_category, duration_s):

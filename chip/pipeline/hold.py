@@ -62,8 +62,15 @@ def step_key(runner: str) -> str:
     """The plan key a runner named ``runner`` trains: an expert, ``stage2``, a Stage-III task or a baseline."""
     from chip.pipeline.plan import BASELINES, STAGE3_TASKS
 
-    return "stage2/stage2" if runner == "stage2" else f"stage3/{runner}" if runner in STAGE3_TASKS \
-        else f"baseline/{runner}" if runner in BASELINES else f"stage1/{runner}"  # fmt: skip
+    return (
+        "stage2/stage2"
+        if runner == "stage2"
+        else f"stage3/{runner}"
+        if runner in STAGE3_TASKS
+        else f"baseline/{runner}"
+        if runner in BASELINES
+        else f"stage1/{runner}"
+    )
 
 
 def runner_name(key: str) -> str:
@@ -75,8 +82,10 @@ def runner_name(key: str) -> str:
 
     name = key.split("/", 1)[1] if "/" in key else key
     if name not in (*EXPERTS, "stage2", *STAGE3_TASKS, *BASELINES) or ("/" in key and step_key(name) != key):
-        raise ValueError(f"{key!r} is not a step: expected stage1/<expert>, stage2, stage3/<task> or baseline/<name> "
-                         f"with <name> one of {list(BASELINES)}")  # fmt: skip
+        raise ValueError(
+            f"{key!r} is not a step: expected stage1/<expert>, stage2, stage3/<task> or baseline/<name> "
+            f"with <name> one of {list(BASELINES)}"
+        )
     return name
 
 
@@ -119,8 +128,9 @@ def check_corpus(corpus: Path, expected: str) -> str:
         raise CorpusMismatch(f"{corpus}: content hash {got} is not the expected {expected}; nothing started")
     recorded = recorded_fingerprint(corpus)
     if recorded and got != recorded:
-        raise CorpusMismatch(f"{corpus}: content hash {got} differs from its stats.json content_hash {recorded}; "
-                             "nothing started")  # fmt: skip
+        raise CorpusMismatch(
+            f"{corpus}: content hash {got} differs from its stats.json content_hash {recorded}; nothing started"
+        )
     return got
 
 
@@ -129,8 +139,10 @@ def start(cfg: HoldConfig) -> dict:
     cfg.hold_dir.mkdir(parents=True, exist_ok=True)
     hold_path = cfg.hold_dir / HOLD_FILE
     if hold_path.is_file():
-        raise RuntimeError(f"{hold_path} exists: this host's hold has started already (training is never "
-                           "restarted within a hold; use collect)")  # fmt: skip
+        raise RuntimeError(
+            f"{hold_path} exists: this host's hold has started already (training is never "
+            "restarted within a hold; use collect)"
+        )
     if not cfg.experts:
         raise ValueError("no experts to train in this hold")
     corpus_hash = check_corpus(cfg.corpus, cfg.corpus_hash) if cfg.corpus is not None else None
@@ -148,14 +160,26 @@ def start(cfg: HoldConfig) -> dict:
         env = dict(os.environ, **(cfg.env or {}))
         env.update(ONLY=step_key(e), OUT=str(out), WORK=str(cfg.hold_dir / "work"), BUDGET_S=f"{budget:.0f}")
         log = open(cfg.hold_dir / f"runner_{e}.log", "ab")
-        proc = subprocess.Popen([cfg.python, str(cfg.repo / "scripts" / "gpu" / "pipeline.py"), "run"],
-                                cwd=cfg.repo, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True,
-                                preexec_fn=_default_signals)  # fmt: skip
+        proc = subprocess.Popen(
+            [cfg.python, str(cfg.repo / "scripts" / "gpu" / "pipeline.py"), "run"],
+            cwd=cfg.repo,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            preexec_fn=_default_signals,
+        )
         log.close()
         runners[e] = {"pid": proc.pid, "out": str(out), "budget_s": round(budget)}
-    info = {"t0": t0, "started": time.time(), "deadline": deadline, "hold_s": cfg.hold_s, "corpus_hash": corpus_hash,
-            "runners": runners}  # fmt: skip
+    info = {
+        "t0": t0,
+        "started": time.time(),
+        "deadline": deadline,
+        "hold_s": cfg.hold_s,
+        "corpus_hash": corpus_hash,
+        "runners": runners,
+    }
     hold_path.write_text(json.dumps(info, indent=1) + "\n")
     return info
 
@@ -183,8 +207,11 @@ def running(hold_dir: Path) -> list[str]:
     return [e for e, r in info["runners"].items() if _alive(r["pid"])]
 
 
-_PROGRESS = {"iteration": re.compile(r"Learning iteration (\d+)/"), "steps_per_s": re.compile(r"Steps per second:\s+(\d+)"),
-             "episode_length": re.compile(r"Mean episode length:\s+([\d.]+)")}  # fmt: skip
+_PROGRESS = {
+    "iteration": re.compile(r"Learning iteration (\d+)/"),
+    "steps_per_s": re.compile(r"Steps per second:\s+(\d+)"),
+    "episode_length": re.compile(r"Mean episode length:\s+([\d.]+)"),
+}
 
 
 def train_progress(log: Path, tail_bytes: int = 65536) -> dict[str, float]:
@@ -221,8 +248,10 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0, names
     out.mkdir(parents=True, exist_ok=True)
     alive = set(running(hold_dir))
     now = time.time()
-    lines = [f"hold: {now - info['t0']:.0f} s since the first call, deadline in {info['deadline'] - now:.0f} s; "
-             f"running: {', '.join(sorted(alive)) or 'none'}"]  # fmt: skip
+    lines = [
+        f"hold: {now - info['t0']:.0f} s since the first call, deadline in {info['deadline'] - now:.0f} s; "
+        f"running: {', '.join(sorted(alive)) or 'none'}"
+    ]
     total, total_sps = 0, 0.0
     used = 1  # hold.log
     for e, r in info["runners"].items():
@@ -239,8 +268,10 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0, names
             continue
         part_bytes = sum(p.stat().st_size for p in part_files)
         if used + 1 + len(part_files) > MAX_FILES:
-            lines.append(f"{e}: not packed, its tar and {len(part_files)} parts do not fit the {MAX_FILES} files a "
-                         f"call brings back; a later collect with NAMES={e} brings it")  # fmt: skip
+            lines.append(
+                f"{e}: not packed, its tar and {len(part_files)} parts do not fit the {MAX_FILES} files a "
+                f"call brings back; a later collect with NAMES={e} brings it"
+            )
             continue
         target = out / f"hold_{e}.tar"
         with tempfile.NamedTemporaryFile(dir=out, delete=False, suffix=".tmp") as tmp:
@@ -254,8 +285,10 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0, names
         big = [p.name for p in part_files if p.stat().st_size > MAX_FILE_BYTES]
         if size > MAX_FILE_BYTES or big or total + size + part_bytes > MAX_TOTAL_BYTES:
             os.unlink(tmp.name)
-            lines.append(f"{e}: snapshot of {(size + part_bytes) / 2**20:.1f} MB ({len(part_files)} parts) does not "
-                         f"fit what a call brings back; not packed (a later collect with NAMES={e} brings it)")
+            lines.append(
+                f"{e}: snapshot of {(size + part_bytes) / 2**20:.1f} MB ({len(part_files)} parts) does not "
+                f"fit what a call brings back; not packed (a later collect with NAMES={e} brings it)"
+            )
             continue
         for p in part_files:  # the parts first: a tar in out always has its parts beside it
             data = p.read_bytes()
@@ -268,14 +301,22 @@ def collect(hold_dir: Path, out: Path, wait_s: float, poll_s: float = 2.0, names
         newest = max((p.stat().st_mtime for p in members), default=now)
         prog = train_progress(hold_dir / "work" / f"train_{e}.log")
         total_sps += prog.get("steps_per_s", 0.0) if e in alive else 0.0
-        lines.append(f"{e}: {'running' if e in alive else 'finished'}, snapshot {now - newest:.0f} s old, "
-                     f"{(size + part_bytes) / 2**20:.1f} MB" + (f" with {len(part_files)} parts" if part_files else "")
-                     + "; " + ", ".join(f"{k} {v:g}" for k, v in prog.items()))  # fmt: skip
+        lines.append(
+            f"{e}: {'running' if e in alive else 'finished'}, snapshot {now - newest:.0f} s old, "
+            f"{(size + part_bytes) / 2**20:.1f} MB"
+            + (f" with {len(part_files)} parts" if part_files else "")
+            + "; "
+            + ", ".join(f"{k} {v:g}" for k, v in prog.items())
+        )
     if total_sps:
         lines.append(f"env steps/s of the running experts together: {total_sps:.0f}")
     try:
-        smi = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.used,memory.total,utilization.gpu",
-                              "--format=csv,noheader"], capture_output=True, text=True, timeout=10).stdout.strip()  # fmt: skip
+        smi = subprocess.run(
+            ["nvidia-smi", "--query-gpu=name,memory.used,memory.total,utilization.gpu", "--format=csv,noheader"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         if smi:
             lines.append(f"gpu: {smi}")
     except (OSError, subprocess.TimeoutExpired):
@@ -292,8 +333,9 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     from chip.pipeline.results import ResultError, apply_results, extract_flat, open_regular
 
     def allowed(member: str) -> bool:  # the archives' names are checked by apply_results
-        return member in ("MANIFEST.json", *HOLD_LOGS) or (member.startswith(("stage", "baseline"))
-                                                           and member.endswith(".tar.gz"))  # fmt: skip
+        return member in ("MANIFEST.json", *HOLD_LOGS) or (
+            member.startswith(("stage", "baseline")) and member.endswith(".tar.gz")
+        )
 
     tars = sorted(folder.glob("hold_*.tar"))
     if not tars:
@@ -301,10 +343,12 @@ def unpack_hold(folder: Path, repo: Path) -> list[str]:
     lines, folders, logs = [], [], []
     with tempfile.TemporaryDirectory(prefix="chip_hold_") as d:
         for t in tars:
-            name = t.name[len("hold_"):-len(".tar")]
+            name = t.name[len("hold_") : -len(".tar")]
             if name not in (*EXPERTS, "stage2", *STAGE3_TASKS, *BASELINES):
-                raise ResultError(f"{t}: tar name: expected hold_<name>.tar with <name> one of {sorted(EXPERTS)}, "
-                                  f"stage2, one of {list(STAGE3_TASKS)} or one of {list(BASELINES)}")  # fmt: skip
+                raise ResultError(
+                    f"{t}: tar name: expected hold_<name>.tar with <name> one of {sorted(EXPERTS)}, "
+                    f"stage2, one of {list(STAGE3_TASKS)} or one of {list(BASELINES)}"
+                )
             got = extract_flat(t, Path(d) / name, allowed, gz=False)
             if "MANIFEST.json" not in got:
                 lines.append(f"{name}: no MANIFEST.json in {t.name}; skipped")

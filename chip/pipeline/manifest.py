@@ -37,7 +37,8 @@ class Manifest:
 
     @staticmethod
     def key(stage: int | str, name: str) -> str:
-        """``stage1/hsi``, ``stage2/stage2``, ``stage3/<task>``; a baseline (stage ``"baseline"``): ``baseline/<name>``."""
+        """``stage1/hsi``, ``stage2/stage2``, ``stage3/<task>``; a baseline (stage ``"baseline"``):
+        ``baseline/<name>``."""
         return f"{stage}/{name}" if isinstance(stage, str) else f"stage{stage}/{name}"
 
     def get(self, stage: int | str, name: str) -> dict | None:
@@ -45,9 +46,19 @@ class Manifest:
 
     def entry(self, stage: int | str, name: str) -> dict:
         """The record of (stage, name), created empty if missing."""
-        return self.artefacts.setdefault(self.key(stage, name), {
-            "stage": stage, "name": name, "files": {}, "iterations": 0, "gpu_seconds": 0.0,
-            "at_goal": False, "eval": None, "runs": []})  # fmt: skip
+        return self.artefacts.setdefault(
+            self.key(stage, name),
+            {
+                "stage": stage,
+                "name": name,
+                "files": {},
+                "iterations": 0,
+                "gpu_seconds": 0.0,
+                "at_goal": False,
+                "eval": None,
+                "runs": [],
+            },
+        )
 
     def record_run(self, stage: int | str, name: str, run: dict, iterations: int | None = None) -> dict:
         """Append one run (commit, device, command, gpu_seconds, ...) and add its GPU seconds to the total."""

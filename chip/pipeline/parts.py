@@ -77,8 +77,15 @@ def split(path: str | Path, out_dir: str | Path, part_bytes: int = PART_BYTES) -
         name = part_name(path.name, i)
         atomic_write_bytes(out_dir / name, chunk)
         parts.append({"name": name, "size": len(chunk), "sha256": _sha256(chunk)})
-    index = {"kind": PARTS_KIND, "schema_version": PARTS_SCHEMA_VERSION, "name": path.name, "size": len(data),
-             "sha256": _sha256(data), "part_bytes": part_bytes, "parts": parts}  # fmt: skip
+    index = {
+        "kind": PARTS_KIND,
+        "schema_version": PARTS_SCHEMA_VERSION,
+        "name": path.name,
+        "size": len(data),
+        "sha256": _sha256(data),
+        "part_bytes": part_bytes,
+        "parts": parts,
+    }
     index_path = atomic_write_text(out_dir / index_name(path.name), json.dumps(index, indent=1) + "\n")
     named = {p["name"] for p in parts}
     stale = re.compile(re.escape(path.name) + r"\.part\d{3,}$")
@@ -119,8 +126,9 @@ def read_index(index_path: str | Path) -> dict:
     if not isinstance(index, dict):
         raise PartsError(f"{index_path}: not a parts index (a JSON {type(index).__name__}, expected an object)")
     if index.get("schema_version") != PARTS_SCHEMA_VERSION:
-        raise PartsError(f"{index_path}: field 'schema_version' is {index.get('schema_version')!r}, "
-                         f"expected {PARTS_SCHEMA_VERSION}")  # fmt: skip
+        raise PartsError(
+            f"{index_path}: field 'schema_version' is {index.get('schema_version')!r}, expected {PARTS_SCHEMA_VERSION}"
+        )
     if index.get("kind") != PARTS_KIND:
         raise PartsError(f"{index_path}: field 'kind' is {index.get('kind')!r}, expected {PARTS_KIND!r}")
     _flat_name(index_path, "name", index.get("name"))
@@ -138,8 +146,9 @@ def read_index(index_path: str | Path) -> dict:
         _size(index_path, f"parts[{i}].size", p.get("size"))
         _hex(index_path, f"parts[{i}].sha256", p.get("sha256"))
     if sum(p["size"] for p in parts) != total:
-        raise PartsError(f"{index_path}: field 'size' is {total}, but the parts' sizes sum to "
-                         f"{sum(p['size'] for p in parts)}")  # fmt: skip
+        raise PartsError(
+            f"{index_path}: field 'size' is {total}, but the parts' sizes sum to {sum(p['size'] for p in parts)}"
+        )
     return index
 
 
@@ -175,8 +184,10 @@ def _whole(index_path: Path) -> tuple[dict, bytes]:
     data = b"".join(_checked_parts(index_path, index))
     h = _sha256(data)
     if h != index["sha256"]:
-        raise PartsError(f"{index_path}: field 'sha256': the joined parts hash to {_short(h)}, not the recorded "
-                         f"{_short(index['sha256'])}")  # fmt: skip
+        raise PartsError(
+            f"{index_path}: field 'sha256': the joined parts hash to {_short(h)}, not the recorded "
+            f"{_short(index['sha256'])}"
+        )
     return index, data
 
 
@@ -200,8 +211,15 @@ STAGE2_KIND = "chip.stage2"  # = chip.stages.stage2.CHECKPOINT_KIND (the runner 
 # EmpiricalNormalization statistics: a few hundred floats whose rounding error is amplified by 1 / std
 KEEP_FLOAT32 = ("_mean", "_var", "_std")
 BF16_FIELDS = ("student_state_dict", "prior_state_dict")  # the state dicts stored in bfloat16
-DROPPED_FIELDS = ("optimizer_state_dict", "schema_version", "kind", "iteration", "config", "config_yaml",
-                  "content_sha256")  # fmt: skip  # training-only, or rewritten by save_checkpoint
+DROPPED_FIELDS = (
+    "optimizer_state_dict",
+    "schema_version",
+    "kind",
+    "iteration",
+    "config",
+    "config_yaml",
+    "content_sha256",
+)  # training-only, or rewritten by save_checkpoint
 
 
 def _kept(key: str, keep: tuple[str, ...]) -> bool:
@@ -224,9 +242,14 @@ def to_bfloat16(state: dict, keep: tuple[str, ...] = KEEP_FLOAT32) -> dict:
 
 def to_float32(state: dict) -> dict:
     """``state`` with its bfloat16 tensors cast back to float32 (nested dicts too); everything else as it is."""
-    return {k: to_float32(v) if isinstance(v, dict) else
-            v.to(torch.float32) if torch.is_tensor(v) and v.dtype == torch.bfloat16 else v
-            for k, v in state.items()}  # fmt: skip
+    return {
+        k: to_float32(v)
+        if isinstance(v, dict)
+        else v.to(torch.float32)
+        if torch.is_tensor(v) and v.dtype == torch.bfloat16
+        else v
+        for k, v in state.items()
+    }
 
 
 def save_stage2_bf16(ckpt: dict, path: str | Path, keep: tuple[str, ...] = KEEP_FLOAT32) -> Path:
@@ -252,5 +275,16 @@ def load_stage2_bf16(path: str | Path, map_location: str = "cpu") -> dict:
     return ckpt
 
 
-__all__ = ["PartsError", "split", "join", "verify", "parts_of", "read_index", "to_bfloat16", "to_float32",
-           "save_stage2_bf16", "load_stage2_bf16", "PART_BYTES"]  # fmt: skip
+__all__ = [
+    "PartsError",
+    "split",
+    "join",
+    "verify",
+    "parts_of",
+    "read_index",
+    "to_bfloat16",
+    "to_float32",
+    "save_stage2_bf16",
+    "load_stage2_bf16",
+    "PART_BYTES",
+]

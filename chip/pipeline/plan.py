@@ -39,9 +39,13 @@ class BaselineSpec:
     budget_from: tuple[int, str]  # (stage, name) of the CHIP record whose training seconds it gets
 
 
-BASELINES = {s.name: s for s in (
-    *(BaselineSpec(f"tokenhsi-{t}", "tokenhsi", (t,), (3, t)) for t in STAGE3_TASKS),
-    BaselineSpec("maskedmimic", "maskedmimic", STAGE3_TASKS, (2, "stage2")))}  # fmt: skip
+BASELINES = {
+    s.name: s
+    for s in (
+        *(BaselineSpec(f"tokenhsi-{t}", "tokenhsi", (t,), (3, t)) for t in STAGE3_TASKS),
+        BaselineSpec("maskedmimic", "maskedmimic", STAGE3_TASKS, (2, "stage2")),
+    )
+}
 
 
 @dataclass(frozen=True)
@@ -63,8 +67,11 @@ def expert_order() -> list[str]:
 
 
 def stage1_at_goal(ev: dict | None) -> bool:
-    return bool(ev) and ev.get("success_rate", 0.0) >= STAGE1_GOAL["success_rate"] \
-        and ev.get("mpjpe_m", float("inf")) <= STAGE1_GOAL["mpjpe_m"]  # fmt: skip
+    return (
+        bool(ev)
+        and ev.get("success_rate", 0.0) >= STAGE1_GOAL["success_rate"]
+        and ev.get("mpjpe_m", float("inf")) <= STAGE1_GOAL["mpjpe_m"]
+    )
 
 
 def stage3_at_goal(task: str, ev: dict | None) -> bool:
@@ -103,8 +110,9 @@ def _describe(ev: dict | None) -> str:
     return f"success {ev.get('success_rate', 0.0):.1%}, MPJPE {ev.get('mpjpe_m', float('nan')):.3f} m"
 
 
-def plan(manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, ...] = (),
-         skip: tuple[str, ...] = ()) -> tuple[list[Step], list[str]]:  # fmt: skip
+def plan(
+    manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, ...] = (), skip: tuple[str, ...] = ()
+) -> tuple[list[Step], list[str]]:
     """(steps in the order they should run, notes on what is done, capped or blocked).
 
     ``only`` / ``skip``: step keys (``stage1/hsi``) or stages (``stage1``) to restrict the plan to / leave out.
@@ -135,8 +143,14 @@ def plan(manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, 
     elif s2_done:
         notes.append("stage2/stage2: at goal")
     elif wanted("stage2/stage2"):
-        steps.append(Step(2, "stage2", "all six experts at goal or capped; " + (
-            "continuing" if s2.get("files", {}).get("policy") else "not trained")))  # fmt: skip
+        steps.append(
+            Step(
+                2,
+                "stage2",
+                "all six experts at goal or capped; "
+                + ("continuing" if s2.get("files", {}).get("policy") else "not trained"),
+            )
+        )
     for task in STAGE3_TASKS:
         rec = manifest.get(3, task) or {}
         if not s2.get("files", {}).get("policy"):
@@ -144,8 +158,9 @@ def plan(manifest: Manifest, max_expert_gpu_s: float = 3600.0, only: tuple[str, 
         elif stage3_at_goal(task, rec.get("eval")):
             notes.append(f"stage3/{task}: at goal ({_describe(rec.get('eval'))})")
         elif wanted(f"stage3/{task}"):
-            steps.append(Step(3, task, f"below the paper's {STAGE3_GOAL_SUCCESS[task]:.1%}: "
-                                       f"{_describe(rec.get('eval'))}"))  # fmt: skip
+            steps.append(
+                Step(3, task, f"below the paper's {STAGE3_GOAL_SUCCESS[task]:.1%}: {_describe(rec.get('eval'))}")
+            )
     for spec in BASELINES.values():
         key, src = Manifest.key(BASELINE, spec.name), Manifest.key(*spec.budget_from)
         budget = chip_budget_s(manifest.get(*spec.budget_from))

@@ -71,6 +71,8 @@ def parse_archive(name: str) -> tuple[int | str, str] | None:
 def table_run_id(name: str, task: str) -> str:
     """The ``chip.baselines.tables`` run a baseline's report of ``task`` fills: ``tokenhsi_navigation`` …"""
     return f"{BASELINES[name].method}_{task}"
+
+
 MAX_PARTS = 16
 PART_NAME = re.compile(r"\.part\d{3}$")
 
@@ -135,8 +137,12 @@ def extract_flat(archive: Path, dest: Path, allowed: Callable[[str], bool], gz: 
     try:
         with open_regular(archive, MAX_ARCHIVE_BYTES) as f, tarfile.open(fileobj=f, mode="r|gz" if gz else "r|") as tar:
             for m in tar:
-                if m.type not in (tarfile.REGTYPE, tarfile.AREGTYPE) or "/" in m.name or m.name.startswith(".") \
-                        or not m.name:  # fmt: skip
+                if (
+                    m.type not in (tarfile.REGTYPE, tarfile.AREGTYPE)
+                    or "/" in m.name
+                    or m.name.startswith(".")
+                    or not m.name
+                ):
                     raise ResultError(f"{archive}: member {_short(m.name)} is not a flat regular file; refused")
                 if not allowed(m.name):
                     raise ResultError(f"{archive}: member {_short(m.name)} is not a known result file; refused")
@@ -144,8 +150,10 @@ def extract_flat(archive: Path, dest: Path, allowed: Callable[[str], bool], gz: 
                     raise ResultError(f"{archive}: member {m.name!r} repeated or more than {MAX_MEMBERS} members")
                 total += m.size
                 if m.size > MAX_MEMBER_BYTES or total > MAX_ARCHIVE_BYTES:
-                    raise ResultError(f"{archive}: member {m.name!r} declares {m.size} bytes; limits are "
-                                      f"{MAX_MEMBER_BYTES} a member, {MAX_ARCHIVE_BYTES} an archive")  # fmt: skip
+                    raise ResultError(
+                        f"{archive}: member {m.name!r} declares {m.size} bytes; limits are "
+                        f"{MAX_MEMBER_BYTES} a member, {MAX_ARCHIVE_BYTES} an archive"
+                    )
                 with open(dest / m.name, "wb") as out:  # in 1-MiB chunks; tarfile reads no more than m.size
                     shutil.copyfileobj(tar.extractfile(m), out, 1 << 20)
                 got[m.name] = dest / m.name
@@ -182,12 +190,20 @@ def check_record(rec: object, name: str, where: str, stage: int | str = 1) -> di
     need = ("success_rate", "mpjpe_m") if stage == 1 else ("success_rate",)
     if stage == BASELINE:
         tasks = BASELINES[name].tasks
-        if ev is not None and not (isinstance(ev, dict) and ev and set(ev) <= set(tasks) and all(
-                isinstance(v, dict) and all(number(v.get(k)) for k in need) for v in ev.values())):  # fmt: skip
+        if ev is not None and not (
+            isinstance(ev, dict)
+            and ev
+            and set(ev) <= set(tasks)
+            and all(isinstance(v, dict) and all(number(v.get(k)) for k in need) for v in ev.values())
+        ):
             raise bad("eval", f"null or an object {{task: {{success_rate: number, ...}}}} with tasks of {list(tasks)}")
         budget = rec.get("budget")
-        if not (isinstance(budget, dict) and number(budget.get("train_seconds")) and
-                math.isfinite(budget["train_seconds"]) and budget["train_seconds"] >= 0):  # fmt: skip
+        if not (
+            isinstance(budget, dict)
+            and number(budget.get("train_seconds"))
+            and math.isfinite(budget["train_seconds"])
+            and budget["train_seconds"] >= 0
+        ):
             raise bad("budget", "an object with a finite number 'train_seconds' >= 0")
     elif ev is not None and not (isinstance(ev, dict) and all(number(ev.get(k)) for k in need)):
         raise bad("eval", f"null or an object with numbers {need}")
@@ -196,8 +212,10 @@ def check_record(rec: object, name: str, where: str, stage: int | str = 1) -> di
         want = {k: f"checkpoints/{name}/{m}" for k, m in INSTALLED.items()}
     elif stage == BASELINE:
         base = committed_dir(stage, name)
-        want = {"policy": f"{base}/{parts.index_name(state_stem(stage, name))}",
-                **{f"eval_{t}": f"{base}/eval_{t}.json" for t in BASELINES[name].tasks}}
+        want = {
+            "policy": f"{base}/{parts.index_name(state_stem(stage, name))}",
+            **{f"eval_{t}": f"{base}/eval_{t}.json" for t in BASELINES[name].tasks},
+        }
     else:
         base = committed_dir(stage, name)
         want = {"policy": f"{base}/{parts.index_name(state_stem(stage, name))}", "eval": f"{base}/eval.json"}
@@ -218,8 +236,10 @@ def _check_checkpoints(archive: Path, got: dict[str, Path], rec: dict) -> None:
             except CheckpointError as e:
                 raise ResultError(f"{archive}: member {member}: " + str(e).replace(str(got[member]), member)) from None
             if member == "state.pt" and ckpt["iteration"] != rec["iterations"]:
-                raise ResultError(f"{archive}: member state.pt: iteration {ckpt['iteration']} is not the record's "
-                                  f"'iterations' {rec['iterations']}")  # fmt: skip
+                raise ResultError(
+                    f"{archive}: member state.pt: iteration {ckpt['iteration']} is not the record's "
+                    f"'iterations' {rec['iterations']}"
+                )
     if "eval" in rec["files"]:
         try:
             ok = isinstance(json.loads(got["eval.json"].read_bytes()), dict)
@@ -246,8 +266,10 @@ def _check_report(archive: Path, member: Path, name: str, task: str) -> None:
     if type(rep.get("seed")) is not int:
         raise ResultError(f"{where}: field 'seed': expected an int, got {_short(rep.get('seed'))}")
     s = rep.get("summary")
-    if not isinstance(s, dict) or not all(isinstance(s.get(k), (int, float)) and not isinstance(s.get(k), bool)
-                                          and math.isfinite(s[k]) for k in REPORT_NUMBERS):  # fmt: skip
+    if not isinstance(s, dict) or not all(
+        isinstance(s.get(k), (int, float)) and not isinstance(s.get(k), bool) and math.isfinite(s[k])
+        for k in REPORT_NUMBERS
+    ):
         raise ResultError(f"{where}: field 'summary': expected finite numbers {list(REPORT_NUMBERS)}")
 
 
@@ -267,15 +289,17 @@ def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int | st
     if idx["name"] != stem:
         raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'name' is {idx['name']!r}, expected {stem!r}")
     if not 1 <= len(idx["parts"]) <= MAX_PARTS:
-        raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts': {len(idx['parts'])} parts, expected "
-                          f"1 to {MAX_PARTS}")  # fmt: skip
+        raise ResultError(
+            f"{archive}: member {INDEX_MEMBER}: field 'parts': {len(idx['parts'])} parts, expected 1 to {MAX_PARTS}"
+        )
     files = {index.name: index}
     n = len(idx["parts"])
     for i, rec_part in enumerate(idx["parts"]):
         pn = rec_part["name"]
         if not re.fullmatch(re.escape(stem) + r"\.part\d{3}", pn):
-            raise ResultError(f"{archive}: member {INDEX_MEMBER}: field 'parts[{i}].name' is {pn!r}, "
-                              f"not {stem}.partNNN")  # fmt: skip
+            raise ResultError(
+                f"{archive}: member {INDEX_MEMBER}: field 'parts[{i}].name' is {pn!r}, not {stem}.partNNN"
+            )
         src = archive.parent / pn
         if not os.path.lexists(src):
             raise ResultError(f"{src}: missing (part {i + 1} of {n} of {archive.name}); refused")
@@ -293,8 +317,10 @@ def _check_parts(archive: Path, got: dict[str, Path], rec: dict, stage: int | st
     finally:
         joined.unlink()
     if ckpt["iteration"] != rec["iterations"]:
-        raise ResultError(f"{archive}: joined parts: iteration {ckpt['iteration']} is not the record's 'iterations' "
-                          f"{rec['iterations']}")  # fmt: skip
+        raise ResultError(
+            f"{archive}: joined parts: iteration {ckpt['iteration']} is not the record's 'iterations' "
+            f"{rec['iterations']}"
+        )
     if "eval" in rec["files"]:
         if "eval.json" not in got:
             raise ResultError(f"{archive}: record field 'files' names 'eval' but the archive has no eval.json")
@@ -318,14 +344,18 @@ def _check_progress(archive: Path, rec: dict, old: dict | None) -> bool:
     if rec == old:
         return False
     if rec["iterations"] < old.get("iterations", 0) and rec["stage"] != BASELINE:  # a baseline run starts afresh
-        raise ResultError(f"{archive}: record field 'iterations': {rec['iterations']} is behind the committed "
-                          f"{old.get('iterations')} (an older result); refused")  # fmt: skip
+        raise ResultError(
+            f"{archive}: record field 'iterations': {rec['iterations']} is behind the committed "
+            f"{old.get('iterations')} (an older result); refused"
+        )
     base = list(old.get("runs", []))
     if base and base[-1].get("partial"):
         base.pop()  # a partial run is replaced by the run that continues it
     if rec["runs"][: len(base)] != base:
-        raise ResultError(f"{archive}: record field 'runs': does not extend the committed {len(base)} finished "
-                          "run(s) (an older or forged history); refused")  # fmt: skip
+        raise ResultError(
+            f"{archive}: record field 'runs': does not extend the committed {len(base)} finished "
+            "run(s) (an older or forged history); refused"
+        )
     return True
 
 
@@ -372,16 +402,23 @@ def validate_folder(folder: Path, committed: Manifest, scratch: Path, logs_dir: 
     archives = sorted([*archives, *folder.glob("baseline*.tar.gz")])
     for a in archives:
         if parse_archive(a.name) is None:
-            raise ResultError(f"{a}: archive name: expected stage1_<expert>.tar.gz with <expert> one of "
-                              f"{sorted(EXPERTS)}, stage2_stage2.tar.gz, stage3_<task>.tar.gz with <task> one of "
-                              f"{list(STAGE3_TASKS)} or baseline_<name>.tar.gz with <name> one of "
-                              f"{list(BASELINES)}; refused")  # fmt: skip
+            raise ResultError(
+                f"{a}: archive name: expected stage1_<expert>.tar.gz with <expert> one of "
+                f"{sorted(EXPERTS)}, stage2_stage2.tar.gz, stage3_<task>.tar.gz with <task> one of "
+                f"{list(STAGE3_TASKS)} or baseline_<name>.tar.gz with <name> one of "
+                f"{list(BASELINES)}; refused"
+            )
     accepted = []
     for a in archives:
         stage, name = parse_archive(a.name)
         where = scratch / a.name.removesuffix(".tar.gz")
-        allowed = stage_member_allowed if stage == 1 else baseline_member_allowed(name) if stage == BASELINE \
-            else parts_member_allowed  # fmt: skip
+        allowed = (
+            stage_member_allowed
+            if stage == 1
+            else baseline_member_allowed(name)
+            if stage == BASELINE
+            else parts_member_allowed
+        )
         got = extract_flat(a, where, allowed)
         if RECORD_FILE in got:
             try:
@@ -446,8 +483,10 @@ def recover(ckpt: Path) -> list[str]:
         if pid == os.getpid() or pid < 0:
             continue
         if pid_alive(pid):
-            raise ResultError(f"{j}: another unpack (pid {pid}) is applying results; wait for it to end (or, if "
-                              "none runs, its pid was reused: delete this file)")  # fmt: skip
+            raise ResultError(
+                f"{j}: another unpack (pid {pid}) is applying results; wait for it to end (or, if "
+                "none runs, its pid was reused: delete this file)"
+            )
         try:
             journal, now = json.loads(j.read_text()), Manifest.load(ckpt / MANIFEST_FILE)
         except (OSError, ValueError) as e:
@@ -517,12 +556,20 @@ def _summary(a: Accepted) -> str:
     if a.stage == BASELINE:
         tasks = "; ".join(f"{t} success {v['success_rate']:.1%}" for t, v in ev.items()) or "no eval"
         b = rec["budget"]["train_seconds"]
-        return (f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, budget {b:.0f} s "
-                f"({'spent' if rec['at_goal'] else 'not spent'}); {tasks}; logs in {a.logs}")
-    return (f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, "
-            + (f"success {ev['success_rate']:.1%}" + (f", MPJPE {ev['mpjpe_m']:.3f} m" if "mpjpe_m" in ev else "")
-               if ev else "no eval")
-            + (" (at goal)" if rec["at_goal"] else "") + f"; logs in {a.logs}")  # fmt: skip
+        return (
+            f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, budget {b:.0f} s "
+            f"({'spent' if rec['at_goal'] else 'not spent'}); {tasks}; logs in {a.logs}"
+        )
+    return (
+        f"{a.key}: iteration {rec['iterations']}, {rec['gpu_seconds']:.0f} GPU-s{parts_note}, "
+        + (
+            f"success {ev['success_rate']:.1%}" + (f", MPJPE {ev['mpjpe_m']:.3f} m" if "mpjpe_m" in ev else "")
+            if ev
+            else "no eval"
+        )
+        + (" (at goal)" if rec["at_goal"] else "")
+        + f"; logs in {a.logs}"
+    )
 
 
 def write_table_reports(accepted: list[Accepted], tables_dir: Path) -> list[str]:
@@ -537,8 +584,9 @@ def write_table_reports(accepted: list[Accepted], tables_dir: Path) -> list[str]
             data = a.installed["eval.json"].read_bytes()
             rep = json.loads(data)
             if rep.get("task") != a.name or rep.get("split") != "train" or not isinstance(rep.get("seed"), int):
-                lines.append(f"{a.key}: not written to the tables (its eval.json is not task={a.name} split=train "
-                             "with a seed)")  # fmt: skip
+                lines.append(
+                    f"{a.key}: not written to the tables (its eval.json is not task={a.name} split=train with a seed)"
+                )
                 continue
             dst = report_path(tables_dir, f"chip_{a.name}", rep["seed"])
             dst.parent.mkdir(parents=True, exist_ok=True)
@@ -560,8 +608,9 @@ def write_table_reports(accepted: list[Accepted], tables_dir: Path) -> list[str]
     return lines
 
 
-def apply_results(folders: list[Path], repo: Path, logs_dirs: list[Path | None] | None = None,
-                  tables_dir: Path | None = None) -> list[str]:  # fmt: skip
+def apply_results(
+    folders: list[Path], repo: Path, logs_dirs: list[Path | None] | None = None, tables_dir: Path | None = None
+) -> list[str]:
     """Validate every folder, then apply them all in one transaction; returns one line per archive.
 
     ``logs_dirs[i]``: where folder ``i``'s logs go, ``<logs_dir>/<archive stem>`` (default ``repo/runs/pipeline``);

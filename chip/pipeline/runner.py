@@ -73,6 +73,8 @@ def kind_of(stage: int | str, name: str) -> str:
 
         return BASELINE_KINDS[BASELINES[name].method]
     return KINDS[stage]
+
+
 MAX_OUT_FILES = 8  # what one device call brings back
 MAX_OUT_BYTES = 16 * 2**20
 MAX_OUT_TOTAL = 64 * 2**20
@@ -128,8 +130,11 @@ def resume_source(cfg: RunnerConfig, step: Step, run_dir: Path) -> Path | None:
     local = newest_model(run_dir)
     if local is not None and committed.is_file():
         try:
-            return local if checkpoint_iteration(local, STAGE1_KIND) >= checkpoint_iteration(committed, STAGE1_KIND) \
-                else committed  # fmt: skip
+            return (
+                local
+                if checkpoint_iteration(local, STAGE1_KIND) >= checkpoint_iteration(committed, STAGE1_KIND)
+                else committed
+            )
         except CheckpointError:
             return committed
     return local or (committed if committed.is_file() else None)
@@ -137,10 +142,16 @@ def resume_source(cfg: RunnerConfig, step: Step, run_dir: Path) -> Path | None:
 
 def eval_figures(report: dict) -> dict:
     """The manifest's summary of a Stage-I eval JSON."""
-    return {"success_rate": report["success_rate"], "mpjpe_m": report["mean_body_pos_error_m"],
-            "anchor_m": report.get("mean_anchor_error_m"), "fall_rate": report.get("fall_rate"),
-            "num_clips": report.get("num_clips"), "horizon_s": report.get("horizon_s"),
-            "iteration": report.get("iteration"), "terminations": report.get("terminations")}  # fmt: skip
+    return {
+        "success_rate": report["success_rate"],
+        "mpjpe_m": report["mean_body_pos_error_m"],
+        "anchor_m": report.get("mean_anchor_error_m"),
+        "fall_rate": report.get("fall_rate"),
+        "num_clips": report.get("num_clips"),
+        "horizon_s": report.get("horizon_s"),
+        "iteration": report.get("iteration"),
+        "terminations": report.get("terminations"),
+    }
 
 
 def _stop(proc: subprocess.Popen, grace_s: float = 60.0) -> int:
@@ -175,13 +186,29 @@ class Stage1Step:
 
     def command(self, resume: Path | None) -> list[str]:
         c = self.cfg
-        cmd = [c.python, str(c.repo / "scripts" / "train.py"), "stage=1", f"expert={self.step.name}",
-               f"device={c.device}", f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25",
-               f"run_dir={self.run_dir}", f"corpus={c.corpus}"]  # fmt: skip
+        cmd = [
+            c.python,
+            str(c.repo / "scripts" / "train.py"),
+            "stage=1",
+            f"expert={self.step.name}",
+            f"device={c.device}",
+            f"num_envs={c.num_envs}",
+            "max_iterations=1000000",
+            "save_interval=25",
+            f"run_dir={self.run_dir}",
+            f"corpus={c.corpus}",
+        ]
         return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
 
-    def snapshot(self, t0: float, it0: int, cmd: list[str], report: dict | None = None, partial: bool = True,
-                 train_seconds: float | None = None) -> None:  # fmt: skip
+    def snapshot(
+        self,
+        t0: float,
+        it0: int,
+        cmd: list[str],
+        report: dict | None = None,
+        partial: bool = True,
+        train_seconds: float | None = None,
+    ) -> None:
         """Pack the newest state (and eval) into ``out``, then write the manifest there. The archive carries its
         own manifest record (``record.json``): a kill between the two writes leaves an archive newer than the
         manifest, and ``chip.pipeline.results`` takes the archive's record, which describes exactly what it holds."""
@@ -192,8 +219,12 @@ class Stage1Step:
             return
         rec = self.record(t0, it0, cmd, report, partial, train_seconds)
         self.record_path.write_text(json.dumps(rec, indent=1) + "\n")
-        files = {**self.state_members(), "train.log": self.log_path, RECORD_FILE: self.record_path,
-                 "config_history.yaml": self.run_dir / "config_history.yaml"}  # fmt: skip
+        files = {
+            **self.state_members(),
+            "train.log": self.log_path,
+            RECORD_FILE: self.record_path,
+            "config_history.yaml": self.run_dir / "config_history.yaml",
+        }
         if report is not None:
             files.update(self.eval_members(report))
         if not partial:
@@ -219,8 +250,11 @@ class Stage1Step:
         resume = self.resume()
         it0 = checkpoint_iteration(resume, self.kind) if resume else -1
         cmd = self.command(resume)
-        say(c, f"{e}: {self.step.why}; training {train_s:.0f} s from "
-               f"{'iteration ' + str(it0) + ' (' + str(resume) + ')' if resume else 'scratch'}")  # fmt: skip
+        say(
+            c,
+            f"{e}: {self.step.why}; training {train_s:.0f} s from "
+            f"{'iteration ' + str(it0) + ' (' + str(resume) + ')' if resume else 'scratch'}",
+        )
         t0 = time.time()
         with open(self.log_path, "a") as log:
             proc = subprocess.Popen(cmd, cwd=c.repo, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
@@ -238,8 +272,16 @@ class Stage1Step:
 
     def eval_command(self, model: Path) -> list[str]:
         c = self.cfg
-        return [c.python, str(c.repo / "scripts" / "eval.py"), "stage=1", f"expert={self.step.name}",
-                f"checkpoint={model}", f"device={c.device}", f"corpus={c.corpus}", f"output={self.eval_path}"]
+        return [
+            c.python,
+            str(c.repo / "scripts" / "eval.py"),
+            "stage=1",
+            f"expert={self.step.name}",
+            f"checkpoint={model}",
+            f"device={c.device}",
+            f"corpus={c.corpus}",
+            f"output={self.eval_path}",
+        ]
 
     def eval_model(self) -> Path | None:
         """The checkpoint the evaluation reads (Stage I: ``policy.pt``; II/III: the newest ``model_<it>.pt``)."""
@@ -275,8 +317,9 @@ class Stage1Step:
         t0 = time.time()
         with open(self.log_path, "a") as log:
             try:
-                rc = subprocess.run(cmd, cwd=c.repo, stdout=log, stderr=subprocess.STDOUT,
-                                    timeout=c.eval_reserve_s).returncode  # fmt: skip
+                rc = subprocess.run(
+                    cmd, cwd=c.repo, stdout=log, stderr=subprocess.STDOUT, timeout=c.eval_reserve_s
+                ).returncode
             except subprocess.TimeoutExpired:
                 rc = "timeout"
         if not path.is_file():
@@ -287,21 +330,42 @@ class Stage1Step:
         report["_command"] = " ".join(["python", "scripts/eval.py", *cmd[2:]])
         return report
 
-    def run_entry(self, t0: float, it0: int, cmd: list[str], eval_seconds: float, partial: bool,
-                  train_seconds: float | None, it: int) -> dict:  # fmt: skip
+    def run_entry(
+        self,
+        t0: float,
+        it0: int,
+        cmd: list[str],
+        eval_seconds: float,
+        partial: bool,
+        train_seconds: float | None,
+        it: int,
+    ) -> dict:
         """One manifest run: ``gpu_seconds`` = training + evaluation wall, ``train_seconds`` = training alone (so far,
         for a partial run): the baselines' budgets are CHIP's training seconds (``chip.pipeline.plan``)."""
         c = self.cfg
         train = (time.time() - t0) if train_seconds is None else train_seconds
-        return {"commit": c.commit, "device": c.device_name,
-                "command": " ".join(["python", str(Path(cmd[1]).relative_to(c.repo)), *cmd[2:]]),
-                "started": datetime.datetime.fromtimestamp(t0).isoformat(timespec="seconds"),
-                "gpu_seconds": round(train + (eval_seconds if train_seconds is not None else 0), 1),
-                "train_seconds": round(train, 1), "iterations_from": it0 + 1, "iterations_to": it,
-                "num_envs": c.num_envs, "partial": partial}  # fmt: skip
+        return {
+            "commit": c.commit,
+            "device": c.device_name,
+            "command": " ".join(["python", str(Path(cmd[1]).relative_to(c.repo)), *cmd[2:]]),
+            "started": datetime.datetime.fromtimestamp(t0).isoformat(timespec="seconds"),
+            "gpu_seconds": round(train + (eval_seconds if train_seconds is not None else 0), 1),
+            "train_seconds": round(train, 1),
+            "iterations_from": it0 + 1,
+            "iterations_to": it,
+            "num_envs": c.num_envs,
+            "partial": partial,
+        }
 
-    def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
-               train_seconds: float | None = None) -> dict:  # fmt: skip
+    def record(
+        self,
+        t0: float,
+        it0: int,
+        cmd: list[str],
+        report: dict | None,
+        partial: bool,
+        train_seconds: float | None = None,
+    ) -> dict:
         """Update the manifest record of this step in memory (a partial run is replaced by the next); returns it."""
         c, e, stage = self.cfg, self.step.name, self.step.stage
         it = checkpoint_iteration(self.packed_model, self.kind)
@@ -320,9 +384,11 @@ class Stage1Step:
             rec["state_dropped"] = list(self.dropped)
         if report is not None:
             rec["eval"] = self.figures(report)
-            rec["eval"]["command"] = (f"python scripts/eval.py stage=1 expert={e} checkpoint={base}/policy.pt "
-                                      f"device={c.device}") if stage == 1 else \
-                report["_command"].replace(str(self.eval_model()), rec["files"]["policy"])  # fmt: skip
+            rec["eval"]["command"] = (
+                (f"python scripts/eval.py stage=1 expert={e} checkpoint={base}/policy.pt device={c.device}")
+                if stage == 1
+                else report["_command"].replace(str(self.eval_model()), rec["files"]["policy"])
+            )
             rec["files"]["eval"] = f"{base}/eval.json"
         elif not partial:
             rec["eval"] = None  # the policy changed: an older evaluation no longer describes it
@@ -348,8 +414,11 @@ def state_stem(stage: int | str, name: str) -> str:
 
 
 def _weight_fields(ckpt: dict) -> list[str]:
-    return [k for k, v in ckpt.items() if k.endswith("_state_dict") and not k.endswith("optimizer_state_dict")
-            and isinstance(v, dict)]  # fmt: skip
+    return [
+        k
+        for k, v in ckpt.items()
+        if k.endswith("_state_dict") and not k.endswith("optimizer_state_dict") and isinstance(v, dict)
+    ]
 
 
 def to_bf16_state(path: Path, kind: str) -> Path:
@@ -381,23 +450,38 @@ def stage2_figures(report: dict) -> dict:
     """The manifest's summary of a Stage-II eval JSON (student vs teachers over all categories)."""
     tr = report["tracking"]
     vs = tr["student_vs_teacher"]["all"]
-    return {"success_ratio": vs["success_ratio"], "mpjpe_ratio": vs["mpjpe_ratio"], "meets_goal": vs["meets_goal"],
-            "success_rate": tr["student"]["all"]["success_rate"], "mpjpe_m": tr["student"]["all"]["mpjpe_m"],
-            "teacher_success_rate": tr["teacher"]["all"]["success_rate"], "iteration": report.get("iteration"),
-            "prior_accuracy": report.get("prior_accuracy")}  # fmt: skip
+    return {
+        "success_ratio": vs["success_ratio"],
+        "mpjpe_ratio": vs["mpjpe_ratio"],
+        "meets_goal": vs["meets_goal"],
+        "success_rate": tr["student"]["all"]["success_rate"],
+        "mpjpe_m": tr["student"]["all"]["mpjpe_m"],
+        "teacher_success_rate": tr["teacher"]["all"]["success_rate"],
+        "iteration": report.get("iteration"),
+        "prior_accuracy": report.get("prior_accuracy"),
+    }
 
 
 def stage3_figures(report: dict) -> dict:
     """The manifest's summary of a Stage-III eval JSON (the paper's Succ/Dist/Coll/Fail)."""
     s = report["summary"]
-    return {"success_rate": s["succ_pct"] / 100.0, "dist_m": s["dist_m"], "coll": s.get("coll"),
-            "fail_pct": s["fail_pct"], "episodes": s["episodes"], "split": report.get("split"),
-            "protocol": report.get("protocol")}  # fmt: skip
+    return {
+        "success_rate": s["succ_pct"] / 100.0,
+        "dist_m": s["dist_m"],
+        "coll": s.get("coll"),
+        "fail_pct": s["fail_pct"],
+        "episodes": s["episodes"],
+        "split": report.get("split"),
+        "protocol": report.get("protocol"),
+    }
 
 
 def stage2_at_goal(ev: dict | None) -> bool:
-    return bool(ev) and (ev.get("success_ratio") or 0.0) >= STAGE2_GOAL["success_ratio"] - 1e-9 \
-        and (ev.get("mpjpe_ratio") or float("inf")) <= STAGE2_GOAL["mpjpe_ratio"] + 1e-9  # fmt: skip
+    return (
+        bool(ev)
+        and (ev.get("success_ratio") or 0.0) >= STAGE2_GOAL["success_ratio"] - 1e-9
+        and (ev.get("mpjpe_ratio") or float("inf")) <= STAGE2_GOAL["mpjpe_ratio"] + 1e-9
+    )
 
 
 class PartsStep(Stage1Step):
@@ -435,8 +519,16 @@ class PartsStep(Stage1Step):
 
     def command(self, resume: Path | None) -> list[str]:
         c, s = self.cfg, self.step
-        cmd = [c.python, str(c.repo / "scripts" / "train.py"), f"stage={s.stage}", f"device={c.device}",
-               f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25", f"run_dir={self.run_dir}"]
+        cmd = [
+            c.python,
+            str(c.repo / "scripts" / "train.py"),
+            f"stage={s.stage}",
+            f"device={c.device}",
+            f"num_envs={c.num_envs}",
+            "max_iterations=1000000",
+            "save_interval=25",
+            f"run_dir={self.run_dir}",
+        ]
         if s.stage == 2:
             cmd += [f"experts={c.checkpoints}", f"corpus={c.corpus}"]
         else:
@@ -446,8 +538,11 @@ class PartsStep(Stage1Step):
     def out_room(self) -> tuple[int, int]:
         """(files, bytes) ``out`` has left for this step's parts, beside everything else there and its archive."""
         mine = (archive_name(self.step.stage, self.step.name).removesuffix("tar.gz"),)
-        others = {p.name: p.stat().st_size for p in self.cfg.out.iterdir()
-                  if p.is_file() and not p.name.startswith(".") and not p.name.startswith(mine)}  # fmt: skip
+        others = {
+            p.name: p.stat().st_size
+            for p in self.cfg.out.iterdir()
+            if p.is_file() and not p.name.startswith(".") and not p.name.startswith(mine)
+        }
         names = set(others) | {MANIFEST_FILE, "pipeline.log"}
         return MAX_OUT_FILES - len(names) - 1, MAX_OUT_TOTAL - sum(others.values()) - ARCHIVE_ROOM
 
@@ -456,15 +551,21 @@ class PartsStep(Stage1Step):
         even that does not fit (nothing written)."""
         self.compact(model)
         files, room = self.out_room()
-        fits = lambda: math.ceil(self.state_path.stat().st_size / parts.PART_BYTES) <= files \
-            and self.state_path.stat().st_size <= room  # noqa: E731  # fmt: skip
+
+        def fits() -> bool:
+            size = self.state_path.stat().st_size
+            return math.ceil(size / parts.PART_BYTES) <= files and size <= room
+
         dropped = ["optimizer moments"]
         if not fits():
             to_bf16_state(self.state_path, self.kind)
             dropped.append("float32 weights (stored in bfloat16; normaliser statistics float32)")
         if not fits():
-            say(self.cfg, f"{self.step.key}: the compact state ({self.state_path.stat().st_size / 2**20:.1f} MB in "
-                          f"bfloat16) does not fit {files} files / {room / 2**20:.0f} MB of out; not packed")
+            say(
+                self.cfg,
+                f"{self.step.key}: the compact state ({self.state_path.stat().st_size / 2**20:.1f} MB in "
+                f"bfloat16) does not fit {files} files / {room / 2**20:.0f} MB of out; not packed",
+            )
             return False
         shutil.rmtree(self.parts_dir, ignore_errors=True)
         self.index = parts.split(self.state_path, self.parts_dir, part_bytes=parts.PART_BYTES)
@@ -494,8 +595,14 @@ class PartsStep(Stage1Step):
 
     def eval_command(self, model: Path) -> list[str]:
         c, s = self.cfg, self.step
-        cmd = [c.python, str(c.repo / "scripts" / "eval.py"), f"stage={s.stage}", f"checkpoint={model}",
-               f"device={c.device}", f"output={self.eval_path}"]  # fmt: skip
+        cmd = [
+            c.python,
+            str(c.repo / "scripts" / "eval.py"),
+            f"stage={s.stage}",
+            f"checkpoint={model}",
+            f"device={c.device}",
+            f"output={self.eval_path}",
+        ]
         return cmd + ([f"task={s.name}"] if s.stage == 3 else [])
 
     def figures(self, report: dict) -> dict:
@@ -531,16 +638,32 @@ class BaselineStep(PartsStep):
 
     def command(self, resume: Path | None) -> list[str]:
         c, spec = self.cfg, self.spec
-        cmd = [c.python, str(c.repo / "scripts" / "train.py"), "stage=baseline", f"method={spec.method}",
-               f"device={c.device}", f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25",
-               f"run_dir={self.run_dir}", f"corpus={c.corpus}"]  # fmt: skip
+        cmd = [
+            c.python,
+            str(c.repo / "scripts" / "train.py"),
+            "stage=baseline",
+            f"method={spec.method}",
+            f"device={c.device}",
+            f"num_envs={c.num_envs}",
+            "max_iterations=1000000",
+            "save_interval=25",
+            f"run_dir={self.run_dir}",
+            f"corpus={c.corpus}",
+        ]
         cmd += [f"task={spec.tasks[0]}"] if spec.method == "tokenhsi" else [f"experts={c.checkpoints}"]
         return cmd + list(c.train_args)
 
     def eval_command(self, model: Path, task: str) -> list[str]:  # type: ignore[override]
         c = self.cfg
-        return [c.python, str(c.repo / "scripts" / "eval.py"), f"task={task}", f"checkpoint={model}",
-                f"device={c.device}", f"output={self.eval_paths[task]}", *c.eval_args]  # fmt: skip
+        return [
+            c.python,
+            str(c.repo / "scripts" / "eval.py"),
+            f"task={task}",
+            f"checkpoint={model}",
+            f"device={c.device}",
+            f"output={self.eval_paths[task]}",
+            *c.eval_args,
+        ]
 
     def evaluate(self) -> dict | None:
         """``{task: report}`` of the tasks whose evaluation wrote a report (each within ``eval_reserve_s``)."""
@@ -563,8 +686,15 @@ class BaselineStep(PartsStep):
     def eval_members(self, report: dict) -> dict[str, Path]:
         return {f"eval_{t}.json": self.eval_paths[t] for t in report}
 
-    def record(self, t0: float, it0: int, cmd: list[str], report: dict | None, partial: bool,
-               train_seconds: float | None = None) -> dict:  # fmt: skip
+    def record(
+        self,
+        t0: float,
+        it0: int,
+        cmd: list[str],
+        report: dict | None,
+        partial: bool,
+        train_seconds: float | None = None,
+    ) -> dict:
         """The baseline's manifest record: files (parts index, ``eval_<task>``), ``eval`` per task (or None: a new
         run's checkpoint has no evaluation until it ends), ``budget``, ``at_goal`` = budget spent and evaluated."""
         name, spec = self.step.name, self.spec
@@ -574,20 +704,27 @@ class BaselineStep(PartsStep):
             rec["gpu_seconds"] = round(rec["gpu_seconds"] - rec["runs"][-1]["gpu_seconds"], 1)
             rec["runs"].pop()
         eval_s = sum(r.get("_eval_seconds", 0) for r in (report or {}).values())
-        self.manifest.record_run(BASELINE, name, self.run_entry(t0, it0, cmd, eval_s, partial, train_seconds, it),
-                                 iterations=it)  # fmt: skip
+        self.manifest.record_run(
+            BASELINE, name, self.run_entry(t0, it0, cmd, eval_s, partial, train_seconds, it), iterations=it
+        )
         base = committed_dir(BASELINE, name)
         rec["files"] = {"policy": f"{base}/{parts.index_name(self.stem)}"}
         rec["state_dropped"] = list(self.dropped)
         rec["method"], rec["tasks"] = spec.method, list(spec.tasks)
-        rec["budget"] = {"train_seconds": self.step.budget_s, "from": Manifest.key(*spec.budget_from),
-                         "rule": "CHIP's training seconds of that record, trained from scratch in one run"}
+        rec["budget"] = {
+            "train_seconds": self.step.budget_s,
+            "from": Manifest.key(*spec.budget_from),
+            "rule": "CHIP's training seconds of that record, trained from scratch in one run",
+        }
         rec["eval"] = None  # a fresh run: the previous run's evaluation does not describe this checkpoint
         if report:
             rec["eval"] = {}
             for task, r in report.items():
-                rec["eval"][task] = {**stage3_figures(r), "seed": r.get("seed"),
-                                     "command": r["_command"].replace(str(self.eval_model()), rec["files"]["policy"])}
+                rec["eval"][task] = {
+                    **stage3_figures(r),
+                    "seed": r.get("seed"),
+                    "command": r["_command"].replace(str(self.eval_model()), rec["files"]["policy"]),
+                }
                 rec["files"][f"eval_{task}"] = f"{base}/eval_{task}.json"
         spent, _ = baseline_status(rec, self.step.budget_s)
         rec["at_goal"] = bool(spent and rec["eval"] and set(rec["eval"]) == set(spec.tasks))
@@ -607,8 +744,11 @@ def run_baseline(cfg: RunnerConfig, step: Step, manifest: Manifest, left: float)
     avail = min(avail, cfg.max_step_s) if cfg.max_step_s > 0 else avail
     if avail < step.budget_s:
         need = step.budget_s + evals * cfg.eval_reserve_s + 15.0
-        say(cfg, f"{step.key}: not started: it must train {step.budget_s:.0f} s in one run (the baselines have no "
-                 f"resume=) and only {avail:.0f} s are left; an invocation with {need:.0f} s left runs it")  # fmt: skip
+        say(
+            cfg,
+            f"{step.key}: not started: it must train {step.budget_s:.0f} s in one run (the baselines have no "
+            f"resume=) and only {avail:.0f} s are left; an invocation with {need:.0f} s left runs it",
+        )
         return
     try:
         BaselineStep(cfg, step, manifest).run(step.budget_s)
@@ -634,8 +774,11 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
             say(cfg, "nothing left to run")
             break
         if left < cfg.min_step_s:
-            say(cfg, f"budget spent ({left:.0f} s of training time left < {cfg.min_step_s:.0f}); next: {steps[0].key}"
-                     f" ({steps[0].why})")  # fmt: skip
+            say(
+                cfg,
+                f"budget spent ({left:.0f} s of training time left < {cfg.min_step_s:.0f}); next: {steps[0].key}"
+                f" ({steps[0].why})",
+            )
             break
         step = steps[0]
         used = {p.name for p in cfg.out.iterdir() if p.is_file() and not p.name.startswith(".")} | {"pipeline.log"}
@@ -656,8 +799,11 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
         runner = Stage1Step(cfg, step, manifest)
         committed = (manifest.get(1, step.name) or {}).get("files", {}).get("policy")
         if committed and resume_source(cfg, step, runner.run_dir) is None and step.key not in cfg.restart:
-            say(cfg, f"{step.key}: the committed policy has no resumable state, and a fresh run would replace it "
-                     f"with a policy trained from scratch; skipped (RESTART={step.key} starts over)")  # fmt: skip
+            say(
+                cfg,
+                f"{step.key}: the committed policy has no resumable state, and a fresh run would replace it "
+                f"with a policy trained from scratch; skipped (RESTART={step.key} starts over)",
+            )
             done.add(step.key)
             continue
         runner.run(min(left, cfg.max_step_s) if cfg.max_step_s > 0 else left)
@@ -667,4 +813,3 @@ def run_pipeline(cfg: RunnerConfig) -> Manifest:
         if p.is_file() and p.stat().st_size > MAX_OUT_BYTES:
             say(cfg, f"warning: {p.name} is {p.stat().st_size / 2**20:.1f} MB > 16 MB and will not come back")
     return manifest
-

@@ -16,11 +16,16 @@ from chip.utils.checkpoint import CheckpointError
 def check_finite_weights(module, path, name: str) -> None:
     """Raise ``CheckpointError`` naming the file and the tensors when a teacher holds NaN/inf weights or
     normaliser statistics (a teacher that would label every state with garbage)."""
-    bad = [k for k, v in module.state_dict().items() if torch.is_tensor(v) and v.is_floating_point()
-           and not bool(torch.isfinite(v).all())]  # fmt: skip
+    bad = [
+        k
+        for k, v in module.state_dict().items()
+        if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
+    ]
     if bad:
-        raise CheckpointError(f"checkpoint {path} of expert '{name}': non-finite values in {bad[:5]}"
-                              f"{' …' if len(bad) > 5 else ''}; retrain or restore that expert")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {path} of expert '{name}': non-finite values in {bad[:5]}"
+            f"{' …' if len(bad) > 5 else ''}; retrain or restore that expert"
+        )
 
 
 class ExpertMixture:
@@ -41,8 +46,10 @@ class ExpertMixture:
             if name not in EXPERTS:
                 raise KeyError(f"unknown expert {name!r}; available experts: {sorted(EXPERTS)}")
             if not Path(path).is_file():
-                raise FileNotFoundError(f"checkpoint of expert '{name}' not found: {path} (train it with "
-                                        f"`python scripts/train.py stage=1 expert={name}`)")  # fmt: skip
+                raise FileNotFoundError(
+                    f"checkpoint of expert '{name}' not found: {path} (train it with "
+                    f"`python scripts/train.py stage=1 expert={name}`)"
+                )
             policy = Policy.from_checkpoint(path, device)
             check_finite_weights(policy.actor, path, name)
             if policy.name and policy.name != name:
@@ -51,8 +58,9 @@ class ExpertMixture:
         return cls(experts)
 
     @classmethod
-    def from_dir(cls, root: str | Path, experts: tuple[str, ...] = tuple(EXPERTS), device: str = "cpu",
-                 file: str = "policy.pt") -> ExpertMixture:  # fmt: skip
+    def from_dir(
+        cls, root: str | Path, experts: tuple[str, ...] = tuple(EXPERTS), device: str = "cpu", file: str = "policy.pt"
+    ) -> ExpertMixture:
         """Load ``root/<expert>/<file>`` for every expert (e.g. ``checkpoints/``)."""
         return cls.from_checkpoints({e: Path(root) / e / file for e in experts}, device)
 

@@ -20,8 +20,14 @@ from chip.policies.policy import ACTOR_GROUPS
 from chip.utils.checkpoint import CheckpointError, load_checkpoint
 from chip.utils.kinds import STAGE2_KIND
 
-MODEL_FIELDS = ("student_state_dict", "prior_state_dict", "bps_state_dict", "context_schema", "student_config",
-                "prior_config")  # fmt: skip
+MODEL_FIELDS = (
+    "student_state_dict",
+    "prior_state_dict",
+    "bps_state_dict",
+    "context_schema",
+    "student_config",
+    "prior_config",
+)
 
 
 def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionPrior, BPS, ContextSchema]:
@@ -37,17 +43,22 @@ def load_stage2_models(ckpt: dict, device: str) -> tuple[VQStudent, InteractionP
         prior.load_state_dict(ckpt["prior_state_dict"])
     except RuntimeError as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
-        raise CheckpointError(f"Stage-II weights do not fit the models their configs describe "
-                              f"({lines[1 if len(lines) > 1 else 0]}{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})"
-                              ) from e  # fmt: skip
+        raise CheckpointError(
+            f"Stage-II weights do not fit the models their configs describe "
+            f"({lines[1 if len(lines) > 1 else 0]}{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})"
+        ) from e
     codes = int(student.quantizer.codebook.shape[0])  # each config matches its weights; they must match each other
     if prior.cfg.n_codes != codes or student.cfg.n_codes != codes:
-        raise CheckpointError(f"Stage-II checkpoint: prior_config n_codes={prior.cfg.n_codes} and student_config "
-                              f"n_codes={student.cfg.n_codes}, but the student's codebook has {codes} codes; the "
-                              "prior would emit codes the decoder does not have")  # fmt: skip
+        raise CheckpointError(
+            f"Stage-II checkpoint: prior_config n_codes={prior.cfg.n_codes} and student_config "
+            f"n_codes={student.cfg.n_codes}, but the student's codebook has {codes} codes; the "
+            "prior would emit codes the decoder does not have"
+        )
     if prior.cfg.prop_dim != student.cfg.prop_dim:
-        raise CheckpointError(f"Stage-II checkpoint: prior_config prop_dim={prior.cfg.prop_dim} but student_config "
-                              f"prop_dim={student.cfg.prop_dim}; the two were not trained together")  # fmt: skip
+        raise CheckpointError(
+            f"Stage-II checkpoint: prior_config prop_dim={prior.cfg.prop_dim} but student_config "
+            f"prop_dim={student.cfg.prop_dim}; the two were not trained together"
+        )
     bps = BPS(n_points=schema.dim("bps")).to(device)
     bps.load_state_dict(ckpt["bps_state_dict"])
     return student.eval(), prior.eval(), bps, schema
@@ -60,8 +71,10 @@ def trained_record(ckpt: dict, source: str = "checkpoint") -> tuple[dict[str, in
     """(``trained_modalities`` {modality: samples}, ``trained_objects`` {object category: samples}) of a Stage-II
     or Stage-III checkpoint dict; one written before these fields is refused (``CheckpointError``, one line)."""
     if any(f not in ckpt for f in TRAINED_FIELDS):
-        raise CheckpointError(f"{source}: the Stage-II checkpoint predates the field 'trained_modalities' (what the "
-                              "prior trained on); distil it again with train.py stage=2")  # fmt: skip
+        raise CheckpointError(
+            f"{source}: the Stage-II checkpoint predates the field 'trained_modalities' (what the "
+            "prior trained on); distil it again with train.py stage=2"
+        )
     return dict(ckpt["trained_modalities"]), dict(ckpt["trained_objects"])
 
 

@@ -37,8 +37,9 @@ from chip.utils.kinds import STAGE2_KIND, STAGE3_KIND
 HISTORY_GROUP, CONTEXT_GROUP = "proprio_history", "context"  # the observation groups the policy reads
 
 
-def token_head_inputs(obs, schema: ContextSchema, history: int) -> tuple[torch.Tensor, dict[str, torch.Tensor],
-                                                                       torch.Tensor]:  # fmt: skip
+def token_head_inputs(
+    obs, schema: ContextSchema, history: int
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
     """(s^prop history (N, H, P), context {modality: (N, ...)}, δ (N, M) bool) of the observation groups
     ``proprio_history`` (N, H·P) and ``context`` (N, C + M): what a token head reads (also Stage II's prior)."""
     flat = obs[HISTORY_GROUP]
@@ -50,9 +51,16 @@ class SkillTokenPolicy(nn.Module):
 
     obs_groups = (HISTORY_GROUP, CONTEXT_GROUP)
 
-    def __init__(self, head: InteractionPrior, student: VQStudent, schema: ContextSchema, bps: BPS | None = None,
-                 temperature: float = 0.05, guidance_weight: float = 0.0,
-                 masked: tuple[str, ...] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        head: InteractionPrior,
+        student: VQStudent,
+        schema: ContextSchema,
+        bps: BPS | None = None,
+        temperature: float = 0.05,
+        guidance_weight: float = 0.0,
+        masked: tuple[str, ...] = (),
+    ) -> None:
         super().__init__()
         self.head = head.eval()  # eval: its s^prop normaliser frozen, modality dropout off (also while training)
         self.student = student.eval().requires_grad_(False)
@@ -78,8 +86,10 @@ class SkillTokenPolicy(nn.Module):
         ``masked`` modality has δ = 0 and a zero input (what every caller, PPO and its CFG reference too, reads)."""
         flat = obs[HISTORY_GROUP]  # (N, H·P)
         if flat.shape[-1] != self.history * self.prop_dim:
-            raise ValueError(f"obs[{HISTORY_GROUP!r}] has width {flat.shape[-1]}; the token head reads "
-                             f"{self.history} frames of {self.prop_dim}")  # fmt: skip
+            raise ValueError(
+                f"obs[{HISTORY_GROUP!r}] has width {flat.shape[-1]}; the token head reads "
+                f"{self.history} frames of {self.prop_dim}"
+            )
         hist, ctx, avail = token_head_inputs(obs, self.schema, self.history)
         if not self.masked:
             return hist, ctx, avail
@@ -125,8 +135,9 @@ class SkillTokenPolicy(nn.Module):
         ``temperature``, ``guidance_weight``."""
         kind = written_kind(path) if Path(path).is_file() else STAGE3_KIND  # a missing file: load_checkpoint says so
         if kind not in (STAGE2_KIND, STAGE3_KIND):
-            raise CheckpointError(f"checkpoint {path} is of kind {kind!r}; a skill-token policy loads "
-                                  f"{STAGE3_KIND!r} or {STAGE2_KIND!r}")  # fmt: skip
+            raise CheckpointError(
+                f"checkpoint {path} is of kind {kind!r}; a skill-token policy loads {STAGE3_KIND!r} or {STAGE2_KIND!r}"
+            )
         return cls.from_state(load_checkpoint(path, kind, map_location=device), device, str(path), **kwargs)
 
 
@@ -138,6 +149,8 @@ def load_token_head(ckpt: dict, key: str) -> InteractionPrior:
         head.load_state_dict(ckpt[key])
     except RuntimeError as e:
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]  # torch: a header, then one per key
-        raise CheckpointError(f"'{key}' does not fit the prior its config describes ({lines[1 if len(lines) > 1 else 0]}"
-                              f"{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})") from e  # fmt: skip
+        raise CheckpointError(
+            f"'{key}' does not fit the prior its config describes ({lines[1 if len(lines) > 1 else 0]}"
+            f"{f' and {len(lines) - 2} more' if len(lines) > 2 else ''})"
+        ) from e
     return head

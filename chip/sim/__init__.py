@@ -21,6 +21,14 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "CONTACT_CATEGORIES", "World", "WorldConfig", "build_world", "WarpSimulator", "resolve_device",
-    "BACKENDS", "MujocoSimulator", "make_simulator", "resolve_backend",
-]  # fmt: skip
+    "CONTACT_CATEGORIES",
+    "World",
+    "WorldConfig",
+    "build_world",
+    "WarpSimulator",
+    "resolve_device",
+    "BACKENDS",
+    "MujocoSimulator",
+    "make_simulator",
+    "resolve_backend",
+]

@@ -14,9 +14,7 @@ def resolve_backend(backend: str, device: str) -> tuple[str, str]:
     if backend not in BACKENDS:
         raise ValueError(f"sim_backend must be one of {BACKENDS}, got {backend!r}")
     if backend == "mujoco" and device != "cpu":
-        raise ValueError(
-            f"sim_backend='mujoco' runs on the CPU only, got device={device!r}; use 'warp' or 'auto'"
-        )
+        raise ValueError(f"sim_backend='mujoco' runs on the CPU only, got device={device!r}; use 'warp' or 'auto'")
     if backend != "auto":
         return backend, "requested"
     if device == "cpu":

@@ -37,9 +37,21 @@ from chip.sim.builder import GROUP_FLOOR, GROUP_OBJECT, GROUP_SCENE, World
 from chip.utils.rotations import quat_apply, quat_apply_inv, quat_from_yaw
 
 VIEW_NAMES = (
-    "qpos", "qvel", "ctrl", "qacc", "qacc_warmstart", "xpos", "xquat", "cvel", "subtree_com",
-    "sensordata", "mocap_pos", "mocap_quat", "contact_forces", "heights",
-)  # fmt: skip
+    "qpos",
+    "qvel",
+    "ctrl",
+    "qacc",
+    "qacc_warmstart",
+    "xpos",
+    "xquat",
+    "cvel",
+    "subtree_com",
+    "sensordata",
+    "mocap_pos",
+    "mocap_quat",
+    "contact_forces",
+    "heights",
+)
 FAILURE_KINDS = ("nonfinite", "runaway", "constraint_overflow", "contact_overflow")
 SOLVER_LIMIT_NAMES = ("solver_iterations", "linesearch_iterations")  # counted, not failures
 RUNAWAY_QVEL, RUNAWAY_ROOT_POS = 1e3, 1e4  # |qvel| [rad/s, m/s], |root position| [m] beyond which a world ran away
@@ -223,7 +235,9 @@ class SimulatorBase:
                 raise ValueError(f"boolean env mask must have shape ({self.num_worlds},), got {tuple(ids.shape)}")
             ids = ids.nonzero().squeeze(-1)
         if ids.dtype not in (torch.int32, torch.int64) or ids.dim() != 1:
-            raise TypeError(f"env_ids must be a 1-D integer tensor or an (N,) bool mask, got {ids.dtype} {tuple(ids.shape)}")
+            raise TypeError(
+                f"env_ids must be a 1-D integer tensor or an (N,) bool mask, got {ids.dtype} {tuple(ids.shape)}"
+            )
         # range check on host-side ids only: on the GPU it would cost a device sync on every reset
         if ids.device.type == "cpu" and ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= self.num_worlds):
             raise IndexError(f"env_ids out of range [0, {self.num_worlds})")
@@ -305,7 +319,9 @@ class SimulatorBase:
         m = self.world.num_objects
         active = torch.as_tensor(active, device=self.device)
         if active.dtype != torch.bool or tuple(active.shape) != (ids.numel(), m):
-            raise ValueError(f"active must be a bool tensor of shape ({ids.numel()}, {m}), got {active.dtype} {tuple(active.shape)}")
+            raise ValueError(
+                f"active must be a bool tensor of shape ({ids.numel()}, {m}), got {active.dtype} {tuple(active.shape)}"
+            )
         if m == 0:
             return
         self._parked_t[ids] = (~active).int()
@@ -331,7 +347,11 @@ class SimulatorBase:
         k = box_pos.shape[1]
         box_half = self._check("box_half", box_half, (e, k, 3))
         box_yaw = self._check("box_yaw", box_yaw, (e, k))
-        valid = torch.ones(e, k, dtype=torch.bool, device=self.device) if valid is None else torch.as_tensor(valid, device=self.device).bool()
+        valid = (
+            torch.ones(e, k, dtype=torch.bool, device=self.device)
+            if valid is None
+            else torch.as_tensor(valid, device=self.device).bool()
+        )
         if tuple(valid.shape) != (e, k):
             raise ValueError(f"valid must have shape ({e}, {k}), got {tuple(valid.shape)}")
         if (box_half[valid] <= 0).any():
@@ -419,7 +439,6 @@ class SimulatorBase:
     @property
     def object_active(self) -> torch.Tensor:  # (N, M) bool
         return self._parked_t[:, : self.world.num_objects] == 0
-
 
 
 __all__ = ["FAILURE_KINDS", "SOLVER_LIMIT_NAMES", "VIEW_NAMES", "SimulatorBase", "resolve_device"]

@@ -53,9 +53,19 @@ def accumulate_contact_forces(
     w = contact_worldid[cid]
     wp.atomic_add(contact_count, w, 1)
     f6 = contact_force_fn(
-        opt_cone, contact_frame, contact_friction, contact_dim, contact_efc_address, contact_adhesion,
-        efc_force, njmax, nacon, w, cid, True,
-    )  # fmt: skip
+        opt_cone,
+        contact_frame,
+        contact_friction,
+        contact_dim,
+        contact_efc_address,
+        contact_adhesion,
+        efc_force,
+        njmax,
+        nacon,
+        w,
+        cid,
+        True,
+    )
     f = wp.spatial_top(f6)  # force of geom[0] on geom[1], world frame
     g = contact_geom[cid]
     b0 = geom_robot_body[g[0]]

@@ -2,7 +2,8 @@
 
 A sibling of the MuJoCo-Warp ``chip.sim.simulator.WarpSimulator`` over ``chip.sim.base.SimulatorBase`` (read its
 step contract): the same float32 torch buffers under the same names and shapes, the same
-``reset``/``set_active_objects``/``set_scene`` (the base's: they only write those buffers), per-world furniture and objects, per-category contact forces, the heightmap and failure
+``reset``/``set_active_objects``/``set_scene`` (the base's: they only write those buffers), per-world furniture and
+objects, per-category contact forces, the heightmap and failure
 handling. What differs is underneath:
 
 * State lives in the batch's float64 rows (``mjSTATE_INTEGRATION``). The public float32 buffers are mirrors:
@@ -23,7 +24,8 @@ handling. What differs is underneath:
 * Failures are what C MuJoCo reports (its bad-qpos/qvel/qacc/ctrl warnings and resets, full arena; the
   warning texts go to this module's logger at DEBUG, not to stdout) plus the same non-finite/runaway checks;
   there are no fixed per-world contact/constraint buffers, so ``nconmax`` and ``njmax`` are accepted and
-  ignored; after a failure the reset worlds' kinematics are recomputed (the warp path leaves them stale). Solver limits: only ``solver_iterations`` is observable
+  ignored; after a failure the reset worlds' kinematics are recomputed (the warp path leaves them stale). Solver
+  limits: only ``solver_iterations`` is observable
   (``solver_niter``); ``linesearch_iterations`` stays 0.
 """
 
@@ -48,9 +50,7 @@ from chip.sim.builder import (
 )
 
 _W = mujoco.mjtWarning
-_NONFINITE_WARNINGS = [
-    int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)
-]
+_NONFINITE_WARNINGS = [int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)]
 _STAGE_VEL = int(mujoco.mjtStage.mjSTAGE_VEL)
 _log = logging.getLogger(__name__)
 
@@ -101,9 +101,7 @@ def contact_sensor_model(world: World) -> tuple[mujoco.MjModel, np.ndarray, np.n
         partners.append((CAT_SELF, subtree, name(world.robot_body_ids[0])))
     total = world.num_scene_boxes > 0
     spec = world.spec.copy()
-    data = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
-        1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE)
-    )
+    data = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (1 << int(mujoco.mjtConDataField.mjCONDATA_FORCE))
     for b in world.robot_body_ids[sensed]:
         for _, reftype, refname in partners + ([(None, mujoco.mjtObj.mjOBJ_UNKNOWN, None)] if total else []):
             s = spec.add_sensor(type=mujoco.mjtSensor.mjSENS_CONTACT, objtype=body, objname=name(b))
@@ -143,7 +141,8 @@ class MujocoSimulator(SimulatorBase):
     ) -> None:
         if device != "cpu":
             raise ValueError(
-                f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} (use backend 'warp' on CUDA)"
+                f"the mujoco sim backend runs on the CPU: device must be 'cpu', got {device!r} "
+                "(use backend 'warp' on CUDA)"
             )
         nthread = available_cpus() if nthread is None else nthread
         if nthread < 1:
@@ -154,9 +153,7 @@ class MujocoSimulator(SimulatorBase):
         _route_warnings()
         self.nthread = nthread
         if self.track_contacts:
-            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(
-                world
-            )
+            self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = contact_sensor_model(world)
         else:
             self.model, self._sensed, self._partner_cat, self._total, self._sensor_adr = (
                 world.model,
@@ -177,12 +174,9 @@ class MujocoSimulator(SimulatorBase):
     def _init_batch(self) -> None:
         b, w = self.batch, self.world
         # state rows (float64, writable views) and outputs (copied out after every call)
-        self._state = {
-            k: b.bind(k) for k in ("qpos", "qvel", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat")
-        }
+        self._state = {k: b.bind(k) for k in ("qpos", "qvel", "qacc_warmstart", "ctrl", "mocap_pos", "mocap_quat")}
         self._out = {
-            k: b.bind(k)
-            for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")
+            k: b.bind(k) for k in ("xpos", "xquat", "cvel", "subtree_com", "sensordata", "qacc", "solver_niter")
         }
         self._xfrc = b.bind("xfrc_applied") if w.num_objects else None
         self._state["ctrl"][:] = g1.DEFAULT_JOINT_POS
@@ -221,9 +215,7 @@ class MujocoSimulator(SimulatorBase):
         if w.num_scene_boxes:
             self._geom_size = torch.from_numpy(self._geom_np["geom_size"])  # (N, ngeom, 3)
             self._geom_rbound = torch.from_numpy(self._geom_np["geom_rbound"])  # (N, ngeom)
-            self._geom_aabb = torch.from_numpy(self._geom_np["geom_aabb"]).view(
-                n, -1, 2, 3
-            )  # (N, ngeom, 2, 3)
+            self._geom_aabb = torch.from_numpy(self._geom_np["geom_aabb"]).view(n, -1, 2, 3)  # (N, ngeom, 2, 3)
         m = max(w.num_objects, 1)
         self._parked_t = torch.ones(n, m, dtype=torch.int32)
         self._limit_hit = np.zeros(n, bool)
@@ -327,16 +319,12 @@ class MujocoSimulator(SimulatorBase):
     def _accumulate_contacts(self, cf: np.ndarray) -> None:
         """Running max over substeps of the net contact-force norm per robot body and category (N, 30, 4)."""
         n, nb, p = self.num_worlds, len(self._sensed), len(self._partner_cat) + self._total
-        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 4].reshape(
-            n, nb, p, 4
-        )
+        block = self._out["sensordata"][:, self._sensor_adr : self._sensor_adr + nb * p * 4].reshape(n, nb, p, 4)
         found, force = block[..., 0], block[..., 1:]  # (N, B, P) contacts, (N, B, P, 3) net force
         cats, starts = self._cats
         f = np.zeros((n, nb, 4, 3))
         f[:, :, cats] = np.add.reduceat(force[:, :, : len(self._partner_cat)], starts, axis=2)
-        if (
-            self._total
-        ):  # furniture = all contacts - the others; zero (not round-off) where none touch furniture
+        if self._total:  # furniture = all contacts - the others; zero (not round-off) where none touch furniture
             scene = force[:, :, -1] - force[:, :, :-1].sum(2)
             scene_found = found[:, :, -1] - found[:, :, :-1].sum(2)  # exact: contact counts
             f[:, :, CAT_SCENE] = np.where(scene_found[..., None] > 0, scene, 0.0)
@@ -361,11 +349,7 @@ class MujocoSimulator(SimulatorBase):
         dx, dy = px[..., None] - centre[:, None, :, 0], py[..., None] - centre[:, None, :, 1]  # (N, R, K)
         c, s = torch.cos(byaw), torch.sin(byaw)
         inside = ((c * dx + s * dy).abs() <= half[..., 0]) & ((c * dy - s * dx).abs() <= half[..., 1])
-        top = (
-            torch.where(inside, (centre[..., 2] + half[..., 2].squeeze(1))[:, None], 0.0)
-            .amax(-1)
-            .clamp_min(0.0)
-        )
+        top = torch.where(inside, (centre[..., 2] + half[..., 2].squeeze(1))[:, None], 0.0).amax(-1).clamp_min(0.0)
         self.heights.view(self.num_worlds, -1).copy_(top - self.qpos[:, 2:3])
 
     def _heightmap_from_rays(self) -> None:

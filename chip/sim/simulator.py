@@ -102,13 +102,21 @@ class WarpSimulator(SimulatorBase):
         t = wp.to_torch
         d = self.d
         views = {
-            "qpos": t(d.qpos), "qvel": t(d.qvel), "ctrl": t(d.ctrl), "qacc": t(d.qacc),
-            "qacc_warmstart": t(d.qacc_warmstart), "xpos": t(d.xpos), "xquat": t(d.xquat),
-            "cvel": t(d.cvel), "subtree_com": t(d.subtree_com), "sensordata": t(d.sensordata),
-            "mocap_pos": t(d.mocap_pos), "mocap_quat": t(d.mocap_quat),
+            "qpos": t(d.qpos),
+            "qvel": t(d.qvel),
+            "ctrl": t(d.ctrl),
+            "qacc": t(d.qacc),
+            "qacc_warmstart": t(d.qacc_warmstart),
+            "xpos": t(d.xpos),
+            "xquat": t(d.xquat),
+            "cvel": t(d.cvel),
+            "subtree_com": t(d.subtree_com),
+            "sensordata": t(d.sensordata),
+            "mocap_pos": t(d.mocap_pos),
+            "mocap_quat": t(d.mocap_quat),
             "contact_forces": t(self._force_max),
             "heights": t(self._heights).view(self.num_worlds, self.heightmap_size, self.heightmap_size),
-        }  # fmt: skip
+        }
         for name, view in views.items():
             object.__setattr__(self, name, view)
         self._nefc = t(d.nefc)
@@ -145,29 +153,69 @@ class WarpSimulator(SimulatorBase):
                 kernels.accumulate_contact_forces,
                 dim=d.naconmax,
                 inputs=[
-                    self.m.opt.cone, d.nacon, d.contact.frame, d.contact.friction, d.contact.dim,
-                    d.contact.efc_address, d.contact.adhesion, d.contact.worldid, d.contact.geom,
-                    d.efc.force, d.njmax, self._geom_robot_body, self._geom_category,
-                    self._force_sum, self._contact_count,
+                    self.m.opt.cone,
+                    d.nacon,
+                    d.contact.frame,
+                    d.contact.friction,
+                    d.contact.dim,
+                    d.contact.efc_address,
+                    d.contact.adhesion,
+                    d.contact.worldid,
+                    d.contact.geom,
+                    d.efc.force,
+                    d.njmax,
+                    self._geom_robot_body,
+                    self._geom_category,
+                    self._force_sum,
+                    self._contact_count,
                 ],
-            )  # fmt: skip
-            wp.launch(kernels.reduce_contact_forces, dim=self._force_sum.shape, inputs=[self._force_sum, self._force_max])
+            )
+            wp.launch(
+                kernels.reduce_contact_forces, dim=self._force_sum.shape, inputs=[self._force_sum, self._force_max]
+            )
         self._kinematics()  # body poses/velocities of the new state (see the step contract)
         if self.heightmap_in_step:
             self._cast_heightmap()
 
     def _heightmap_from_boxes(self) -> None:
         n, r = self._ray_pnt.shape
-        wp.launch(kernels.heightmap_from_boxes, dim=(n, r),
-                  inputs=[self.d.qpos, self._grid, self.d.mocap_pos, self.d.mocap_quat, self.m.geom_size,
-                          self._box_mocap, self._box_geom, self._heights])  # fmt: skip
+        wp.launch(
+            kernels.heightmap_from_boxes,
+            dim=(n, r),
+            inputs=[
+                self.d.qpos,
+                self._grid,
+                self.d.mocap_pos,
+                self.d.mocap_quat,
+                self.m.geom_size,
+                self._box_mocap,
+                self._box_geom,
+                self._heights,
+            ],
+        )
 
     def _heightmap_from_rays(self) -> None:
         n, r = self._ray_pnt.shape
-        wp.launch(kernels.heightmap_ray_origins, dim=(n, r), inputs=[self.d.qpos, self._grid, self._z_top, self._ray_pnt, self._ray_vec])
-        mjw.rays(self.m, self.d, self._ray_pnt, self._ray_vec, self._ray_groups, True, self._ray_exclude,
-                 self._ray_dist, self._ray_geom, self._ray_normal)  # fmt: skip
-        wp.launch(kernels.heightmap_from_hits, dim=(n, r), inputs=[self.d.qpos, self._ray_dist, self._z_top, self._heights])
+        wp.launch(
+            kernels.heightmap_ray_origins,
+            dim=(n, r),
+            inputs=[self.d.qpos, self._grid, self._z_top, self._ray_pnt, self._ray_vec],
+        )
+        mjw.rays(
+            self.m,
+            self.d,
+            self._ray_pnt,
+            self._ray_vec,
+            self._ray_groups,
+            True,
+            self._ray_exclude,
+            self._ray_dist,
+            self._ray_geom,
+            self._ray_normal,
+        )
+        wp.launch(
+            kernels.heightmap_from_hits, dim=(n, r), inputs=[self.d.qpos, self._ray_dist, self._z_top, self._heights]
+        )
 
     def _run(self, fn, graph_attr: str) -> None:
         with wp.ScopedDevice(self.device):
@@ -208,5 +256,6 @@ class WarpSimulator(SimulatorBase):
         bad = kinds.any(0)
         self.bad_worlds.copy_(bad)
         self._send_home(bad)
+
 
 __all__ = ["FAILURE_KINDS", "WarpSimulator", "resolve_device"]

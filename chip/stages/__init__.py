@@ -36,7 +36,8 @@ def _baseline_checkpoint(cfg) -> bool:
 
 def run_cli(cfg, mode: str) -> None:
     """``run`` for ``scripts/train.py`` / ``scripts/eval.py``: an expected error (bad config, corpus, clip,
-    checkpoint; a non-finite training loss) prints one line ``error: ...`` and exits 1 (``HYDRA_FULL_ERROR=1`` re-raises it); an interrupted
+    checkpoint; a non-finite training loss) prints one line ``error: ...`` and exits 1 (``HYDRA_FULL_ERROR=1``
+    re-raises it); an interrupted
     training exits 130 (SIGINT) / 143 (SIGTERM) after its checkpoint is saved."""
     import os
     import sys

@@ -10,7 +10,8 @@
    its config group, an unknown field or a value of the wrong type names the field (Hydra's own report spans
    up to 13 lines);
 4. fields the stages check only after loading checkpoints or building envs (Stage III's room ``split`` and
-   ``scenes``: ``stage3_config.check_rooms``, which ``validate_stage3_*config`` run too), then ``chip.stages.run_cli`` (its ``USER_ERRORS``: one line, exit 1) under ``hydra.main``.
+   ``scenes``: ``stage3_config.check_rooms``, which ``validate_stage3_*config`` run too), then ``chip.stages.run_cli``
+   (its ``USER_ERRORS``: one line, exit 1) under ``hydra.main``.
 ``HYDRA_FULL_ERROR=1`` skips steps 3-4's one-liners (Hydra's full report and tracebacks); with Hydra flags
 (``--cfg job``, ``-m``, ``-cn``) step 3 is left to Hydra.
 """
@@ -25,10 +26,14 @@ from chip.utils.config import ConfigError, bare_argument_error
 
 STAGES = (1, 2, 3)
 BASELINE = "baseline"  # train.py stage=baseline method=…: chip.baselines (its checkpoints: eval.py task=… checkpoint=)
-STAGE_CONFIGS = {"train": {1: "train", 2: "train_stage2", 3: "train_stage3", BASELINE: "train_baseline"},
-                 "eval": {1: "eval", 2: "eval_stage2", 3: "eval_stage3"}}  # fmt: skip
-SCHEMAS = {"train": {1: "TrainConfig", 2: "Stage2Config", 3: "Stage3Config", BASELINE: "BaselineConfig"},
-           "eval": {1: "EvalConfig", 2: "Stage2EvalConfig", 3: "Stage3EvalConfig"}}  # fmt: skip
+STAGE_CONFIGS = {
+    "train": {1: "train", 2: "train_stage2", 3: "train_stage3", BASELINE: "train_baseline"},
+    "eval": {1: "eval", 2: "eval_stage2", 3: "eval_stage3"},
+}
+SCHEMAS = {
+    "train": {1: "TrainConfig", 2: "Stage2Config", 3: "Stage3Config", BASELINE: "BaselineConfig"},
+    "eval": {1: "EvalConfig", 2: "Stage2EvalConfig", 3: "Stage3EvalConfig"},
+}
 
 
 def fail(message: str) -> None:
@@ -50,8 +55,9 @@ def parse_overrides(argv: list[str]) -> list:
     try:
         return parser.parse_overrides(plain)
     except OverrideParseException as e:
-        raise ConfigError(f"argument {e.override!r} is not a valid override ({e.message.splitlines()[0]})"
-                          f"{quoting_hint(e.override)}") from None  # fmt: skip
+        raise ConfigError(
+            f"argument {e.override!r} is not a valid override ({e.message.splitlines()[0]}){quoting_hint(e.override)}"
+        ) from None
 
 
 def quoting_hint(override: str) -> str:
@@ -87,9 +93,11 @@ def added_key_error(overrides: list, mode: str, stage: int) -> str | None:
     key that exists, so every accepted one is a key the stage never reads); ``hydra.*`` keys are Hydra's own."""
     for o in overrides:
         if o.is_add() and not o.key_or_group.startswith("hydra."):
-            return (f"'{o.input_line}': '+' adds a new key to {describe(mode, stage)}, which the stage never reads; "
-                    f"set a field without '+' (`python scripts/{mode}.py stage={stage} --cfg job` prints every "
-                    "field)")  # fmt: skip
+            return (
+                f"'{o.input_line}': '+' adds a new key to {describe(mode, stage)}, which the stage never reads; "
+                f"set a field without '+' (`python scripts/{mode}.py stage={stage} --cfg job` prints every "
+                "field)"
+            )
     return None
 
 
@@ -117,8 +125,7 @@ def composition_error(e: Exception, mode: str, stage: int) -> str:
     first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     if isinstance(e, MissingConfigException) and e.options and "/" in (e.missing_cfg_file or ""):
         group, value = e.missing_cfg_file.rsplit("/", 1)
-        return (f"field '{group}': expected one of {sorted(e.options)} (configs/{group}/*.yaml), "
-                f"got {value!r}")  # fmt: skip
+        return f"field '{group}': expected one of {sorted(e.options)} (configs/{group}/*.yaml), got {value!r}"
     override = re.search(r"(?:Could not override|Error merging override) '?([^'\n]+)'?", str(e))
     arg = override.group(1) if override else None
     key = getattr(cause, "full_key", None) or (arg.split("=", 1)[0] if arg else None)
@@ -126,8 +133,10 @@ def composition_error(e: Exception, mode: str, stage: int) -> str:
         hint = " (a Stage-III field: pass stage=3)" if key == "task" else ""
         return f"'{key}' is not a field of {describe(mode, stage)}{hint}"
     if cause is not None and type(cause).__name__ in ("ConfigAttributeError", "ConfigKeyError"):
-        return (f"'{key}' is not a field of {describe(mode, stage)}; check its spelling (`python scripts/{mode}.py "
-                f"stage={stage} --cfg job` prints every field)")  # fmt: skip
+        return (
+            f"'{key}' is not a field of {describe(mode, stage)}; check its spelling (`python scripts/{mode}.py "
+            f"stage={stage} --cfg job` prints every field)"
+        )
     if cause is not None and getattr(cause, "msg", None):
         return f"field '{key}': {cause.msg.strip().splitlines()[0]}"
     return first
@@ -173,8 +182,10 @@ def chosen_stage(mode: str, argv: list[str]) -> tuple[list, str]:
     except ConfigError as e:
         fail(str(e))
     if stage not in STAGE_CONFIGS[mode]:  # eval.py stage=baseline
-        fail("a baseline checkpoint is evaluated by Stage III's command: python scripts/eval.py task=TASK "
-             "checkpoint=PATH")
+        fail(
+            "a baseline checkpoint is evaluated by Stage III's command: python scripts/eval.py task=TASK "
+            "checkpoint=PATH"
+        )
     return overrides, stage
 
 
@@ -204,8 +215,10 @@ def check_overrides(mode: str, stage: str, config_name: str, argv: list[str], ov
     if any(o.is_force_add() for o in overrides):
         plain = [a for a in argv if not a.startswith("++")]
         if (key := unknown_forced_key(compose(config_name, plain), overrides)) is not None:
-            fail(f"'{key}' is not a field of {describe(mode, stage)} ('++' adds it); check its spelling "
-                 f"(`python scripts/{mode}.py stage={stage} --cfg job` prints every field)")  # fmt: skip
+            fail(
+                f"'{key}' is not a field of {describe(mode, stage)} ('++' adds it); check its spelling "
+                f"(`python scripts/{mode}.py stage={stage} --cfg job` prints every field)"
+            )
 
 
 def main(mode: str, argv: list[str] | None = None) -> None:

@@ -23,8 +23,20 @@ from chip.utils.config import ConfigError, check_choice, check_fields
 # below this an eval can report 100 % success for a policy that does nothing: on the synthetic walking clips the
 # zero-action policy is first terminated after 0.78 s, a random one after 0.22-0.42 s (measured, docs/reliability.md)
 MIN_EVAL_HORIZON_S = 1.0
-ACTIVATIONS = ("elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish", "mish",
-               "identity")  # rsl-rl's resolve_nn_activation (lower-case)  # fmt: skip
+ACTIVATIONS = (
+    "elu",
+    "selu",
+    "relu",
+    "crelu",
+    "lrelu",
+    "tanh",
+    "sigmoid",
+    "softplus",
+    "gelu",
+    "swish",
+    "mish",
+    "identity",
+)  # rsl-rl's resolve_nn_activation (lower-case)
 
 
 @dataclass
@@ -71,20 +83,30 @@ class EvalConfig:
 
 
 TRAIN_RULES = {
-    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 0), "save_interval": (int, ">=", 1),
-    "keep_checkpoints": (int, ">=", 0), "ppo.num_steps_per_env": (int, ">=", 1),
-    "ppo.minibatch_size": (int, ">=", 1), "ppo.num_learning_epochs": (int, ">=", 1),
-    "ppo.learning_rate": (float, ">", 0), "env.episode_length_s": (float, ">", 0),
-}  # fmt: skip
-EVAL_RULES = {"horizon_s": (float, ">=", MIN_EVAL_HORIZON_S), "num_envs": (int, ">=", 1),
-              "num_episodes": (int, ">=", 0)}  # fmt: skip
+    "max_iterations": (int, ">=", 1),
+    "num_envs": (int, ">=", 0),
+    "save_interval": (int, ">=", 1),
+    "keep_checkpoints": (int, ">=", 0),
+    "ppo.num_steps_per_env": (int, ">=", 1),
+    "ppo.minibatch_size": (int, ">=", 1),
+    "ppo.num_learning_epochs": (int, ">=", 1),
+    "ppo.learning_rate": (float, ">", 0),
+    "env.episode_length_s": (float, ">", 0),
+}
+EVAL_RULES = {
+    "horizon_s": (float, ">=", MIN_EVAL_HORIZON_S),
+    "num_envs": (int, ">=", 1),
+    "num_episodes": (int, ">=", 0),
+}
 
 
 def check_train_split(cfg, what: str) -> None:
     """Training sees only the 'train' side of the library: ``split=real_heldout`` is refused (one line)."""
     if cfg.get("split", "train") != "train":
-        raise ConfigError(f"{what}: field 'split': training uses only split=train, got {cfg.split!r}; the "
-                          "reserved held-out real clips are for eval only (scripts/eval.py split=real_heldout)")
+        raise ConfigError(
+            f"{what}: field 'split': training uses only split=train, got {cfg.split!r}; the "
+            "reserved held-out real clips are for eval only (scripts/eval.py split=real_heldout)"
+        )
 
 
 def validate_train_config(cfg) -> None:
@@ -93,8 +115,9 @@ def validate_train_config(cfg) -> None:
     check_train_split(cfg, "train config")
     check_choice(cfg, "train config", "env.sim_backend", BACKENDS)
     if str(cfg.ppo.activation).lower() not in ACTIVATIONS:
-        raise ConfigError(f"train config: field 'ppo.activation': expected one of {list(ACTIVATIONS)}, "
-                          f"got {cfg.ppo.activation!r}")  # fmt: skip
+        raise ConfigError(
+            f"train config: field 'ppo.activation': expected one of {list(ACTIVATIONS)}, got {cfg.ppo.activation!r}"
+        )
 
 
 def validate_eval_config(cfg) -> None:
@@ -157,24 +180,42 @@ class Stage2EvalConfig:
 
 
 STAGE2_TRAIN_RULES = {
-    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
-    "distill.num_steps_per_env": (int, ">=", 1), "distill.minibatch_size": (int, ">=", 1),
-    "distill.num_learning_epochs": (int, ">=", 1), "distill.learning_rate": (float, ">", 0),
-    "student.n_codes": (int, ">=", 1), "prior.history": (int, ">=", 1), "human_goal_horizon_s": (float, ">=", 0),
-    "env.episode_length_s": (float, ">", 0), "student.code_dim": (int, ">=", 1), "prior.d_model": (int, ">=", 1),
-    "prior.n_layers": (int, ">=", 1), "prior.n_heads": (int, ">=", 1), "prior.d_ff": (int, ">=", 1),
-    "prior.tokenizer_hidden": (int, ">=", 1), "heldout_fraction": (float, "in", (0, 1)),
-}  # fmt: skip
+    "max_iterations": (int, ">=", 1),
+    "num_envs": (int, ">=", 1),
+    "save_interval": (int, ">=", 1),
+    "distill.num_steps_per_env": (int, ">=", 1),
+    "distill.minibatch_size": (int, ">=", 1),
+    "distill.num_learning_epochs": (int, ">=", 1),
+    "distill.learning_rate": (float, ">", 0),
+    "student.n_codes": (int, ">=", 1),
+    "prior.history": (int, ">=", 1),
+    "human_goal_horizon_s": (float, ">=", 0),
+    "env.episode_length_s": (float, ">", 0),
+    "student.code_dim": (int, ">=", 1),
+    "prior.d_model": (int, ">=", 1),
+    "prior.n_layers": (int, ">=", 1),
+    "prior.n_heads": (int, ">=", 1),
+    "prior.d_ff": (int, ">=", 1),
+    "prior.tokenizer_hidden": (int, ">=", 1),
+    "heldout_fraction": (float, "in", (0, 1)),
+}
 # Stage II: the same bound as Stage I (a horizon shorter than the first fall reports 100 % success, or no falls)
-STAGE2_EVAL_RULES = {"horizon_s": (float, ">=", MIN_EVAL_HORIZON_S), "num_envs": (int, ">=", 1),
-                     "num_episodes": (int, ">=", 0), "accuracy_steps": (int, ">=", 1),
-                     "prior_horizon_s": (float, ">=", MIN_EVAL_HORIZON_S),
-                     "prior_temperature": (float, ">", 0)}  # fmt: skip
+STAGE2_EVAL_RULES = {
+    "horizon_s": (float, ">=", MIN_EVAL_HORIZON_S),
+    "num_envs": (int, ">=", 1),
+    "num_episodes": (int, ">=", 0),
+    "accuracy_steps": (int, ">=", 1),
+    "prior_horizon_s": (float, ">=", MIN_EVAL_HORIZON_S),
+    "prior_temperature": (float, ">", 0),
+}
 
 
 # the models' sizes that the data gives, filled at build time (``chip.stages.stage2.build_models``)
-DATA_GIVEN = {"student.obs_dim": "the Stage-I actor observation width", "student.prop_dim": "the s^prop width",
-              "prior.prop_dim": "the s^prop width"}  # fmt: skip
+DATA_GIVEN = {
+    "student.obs_dim": "the Stage-I actor observation width",
+    "student.prop_dim": "the s^prop width",
+    "prior.prop_dim": "the s^prop width",
+}
 
 
 def validate_stage2_config(cfg) -> None:
@@ -184,17 +225,23 @@ def validate_stage2_config(cfg) -> None:
     check_choice(cfg, "stage-2 train config", "env.sim_backend", BACKENDS)
     d, h = cfg.prior.d_model, cfg.prior.n_heads
     if d % h:
-        raise ConfigError(f"stage-2 train config: field 'prior.n_heads': {h} attention heads do not divide "
-                          f"prior.d_model={d}; expected a divisor of {d}")  # fmt: skip
+        raise ConfigError(
+            f"stage-2 train config: field 'prior.n_heads': {h} attention heads do not divide "
+            f"prior.d_model={d}; expected a divisor of {d}"
+        )
     for key, what in DATA_GIVEN.items():
         node, name = key.split(".")
         if cfg[node][name]:
-            raise ConfigError(f"stage-2 train config: field '{key}' is given by the data ({what}), got "
-                              f"{cfg[node][name]}; leave it unset")  # fmt: skip
+            raise ConfigError(
+                f"stage-2 train config: field '{key}' is given by the data ({what}), got "
+                f"{cfg[node][name]}; leave it unset"
+            )
     k, default = cfg.prior.n_codes, PriorConfig.n_codes
     if k not in (default, cfg.student.n_codes):
-        raise ConfigError(f"stage-2 train config: field 'prior.n_codes': {k}, but the prior predicts the student's "
-                          f"codes (student.n_codes={cfg.student.n_codes}); set student.n_codes instead")  # fmt: skip
+        raise ConfigError(
+            f"stage-2 train config: field 'prior.n_codes': {k}, but the prior predicts the student's "
+            f"codes (student.n_codes={cfg.student.n_codes}); set student.n_codes instead"
+        )
 
 
 def validate_stage2_eval_config(cfg) -> None:

@@ -1,5 +1,6 @@
 """What the stages share: device choice, the errors the CLIs print as one line, the run's ``config.yaml`` and its
-history, the interrupted-training exception; for Stage II and III training loops also the setup line, per-iteration reports with an ETA, interrupts that
+history, the interrupted-training exception; for Stage II and III training loops also the setup line, per-iteration
+reports with an ETA, interrupts that
 never lose (or mislabel) a finished iteration, and the stop on non-finite losses.
 
 Interrupts: inside ``GracefulInterrupt`` SIGINT and SIGTERM raise ``KeyboardInterrupt`` (with ``signum``) at
@@ -39,8 +40,18 @@ class NonFiniteLoss(RuntimeError):
     """A training loss or statistic became NaN/inf; training stopped without saving it."""
 
 
-USER_ERRORS = (CheckpointError, ConfigError, CorpusError, MotionFormatError, RunDirLocked, FileNotFoundError,
-               distributed.DistributedError, OutputExists, WriteFailed, NonFiniteLoss)  # fmt: skip
+USER_ERRORS = (
+    CheckpointError,
+    ConfigError,
+    CorpusError,
+    MotionFormatError,
+    RunDirLocked,
+    FileNotFoundError,
+    distributed.DistributedError,
+    OutputExists,
+    WriteFailed,
+    NonFiniteLoss,
+)
 
 
 def training_device(device: str, info: distributed.DistInfo | None = None) -> str:
@@ -68,8 +79,7 @@ class TrainingInterrupted(Exception):
         super().__init__(f"training interrupted by {signal.Signals(signum).name}; {saved}")
 
 
-def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None,
-                  stage: str) -> None:
+def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed_from: str | None, stage: str) -> None:
     """Write ``config.yaml`` (this invocation) and append it to ``config_history.yaml`` (one entry per start);
     ``stage``: the prefix of the line that says an unreadable history was kept aside."""
     hist_path, cfg_path = run_dir / "config_history.yaml", run_dir / "config.yaml"
@@ -83,10 +93,22 @@ def record_config(run_dir: Path, run_config: dict, start_iteration: int, resumed
             print(f"[{stage}] {hist_path} was unreadable; kept as {hist_path.name}.unreadable")
             history = []
     elif cfg_path.is_file():  # a run dir from before the history existed: keep its config as the first entry
-        history = [{"started": None, "start_iteration": None, "resumed_from": None,
-                    "config": yaml.safe_load(cfg_path.read_text())}]  # fmt: skip
-    history.append({"started": datetime.datetime.now().isoformat(timespec="seconds"),
-                    "start_iteration": start_iteration, "resumed_from": resumed_from, "config": run_config})  # fmt: skip
+        history = [
+            {
+                "started": None,
+                "start_iteration": None,
+                "resumed_from": None,
+                "config": yaml.safe_load(cfg_path.read_text()),
+            }
+        ]
+    history.append(
+        {
+            "started": datetime.datetime.now().isoformat(timespec="seconds"),
+            "start_iteration": start_iteration,
+            "resumed_from": resumed_from,
+            "config": run_config,
+        }
+    )
     atomic_write_text(hist_path, yaml.safe_dump(history, sort_keys=False))
     atomic_write_text(cfg_path, yaml.safe_dump(run_config, sort_keys=False))
 
@@ -180,18 +202,21 @@ def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: 
         )
 
 
-def announce_setup(prefix: str, cfg, device: str, info=None,
-                   num_steps_per_env: int | None = None) -> tuple[int, str]:
+def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: int | None = None) -> tuple[int, str]:
     """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU; ``cfg`` stays as it is), refuse a ``num_envs``
-    far beyond the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s, as
+    far beyond the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: ``cfg.ppo``'s,
+    as
     in Stage III) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
     num_envs=…`` with the reason for each; returns (num_envs, the line)."""
     from chip.sim.backends import BACKENDS, resolve_backend
 
     if cfg.env.sim_backend not in BACKENDS:  # the same line as the stages' config checks (``check_choice``)
         raise ConfigError(f"field 'env.sim_backend': expected one of {list(BACKENDS)}, got {cfg.env.sim_backend!r}")
-    why_device = "requested" if cfg.device not in ("auto", None) else \
-        ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")  # fmt: skip
+    why_device = (
+        "requested"
+        if cfg.device not in ("auto", None)
+        else ("auto: CUDA available" if device.startswith("cuda") else "auto: no CUDA device")
+    )
     try:
         backend, why_backend = resolve_backend(cfg.env.sim_backend, "cpu" if device == "cpu" else device)
     except ValueError as e:  # e.g. sim_backend=mujoco on CUDA
@@ -206,8 +231,10 @@ def announce_setup(prefix: str, cfg, device: str, info=None,
         num_steps_per_env = cfg.ppo.num_steps_per_env
     if num_steps_per_env is not None:
         check_memory(num_envs, num_steps_per_env, device)
-    line = (f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
-            f"num_envs={num_envs} ({why_envs})")  # fmt: skip
+    line = (
+        f"[{prefix}] device={device} ({why_device}) · sim backend={backend} ({why_backend}) · "
+        f"num_envs={num_envs} ({why_envs})"
+    )
     if info is None or info.is_main:
         print(line, flush=True)
     return num_envs, line
@@ -229,8 +256,10 @@ class IterationReport:
         done = it - self.start + 1
         per_it = (time.time() - self.t0) / max(done, 1)
         vals = " ".join(f"{k}={stats[k]:.4g}" for k in keys if k in stats)
-        return (f"[{self.prefix}] it {done}/{self.count} (iteration {it}) · {per_it:.2f} s/it · "
-                f"ETA {format_duration(per_it * (self.count - done))} · {vals}")  # fmt: skip
+        return (
+            f"[{self.prefix}] it {done}/{self.count} (iteration {it}) · {per_it:.2f} s/it · "
+            f"ETA {format_duration(per_it * (self.count - done))} · {vals}"
+        )
 
     def print(self, it: int, stats: dict[str, float], keys: tuple[str, ...]) -> None:
         print(self.line(it, stats, keys), flush=True)
@@ -240,5 +269,7 @@ def check_finite(stats: dict[str, float], iteration: int, stage: str, last_check
     """Raise ``NonFiniteLoss`` naming the iteration and the bad entries when any value is NaN/inf."""
     bad = {k: v for k, v in stats.items() if not math.isfinite(v)}
     if bad:
-        raise NonFiniteLoss(f"{stage}: non-finite training values in iteration {iteration}: {bad}; stopped without "
-                            f"saving it (last checkpoint: {last_checkpoint})")  # fmt: skip
+        raise NonFiniteLoss(
+            f"{stage}: non-finite training values in iteration {iteration}: {bad}; stopped without "
+            f"saving it (last checkpoint: {last_checkpoint})"
+        )

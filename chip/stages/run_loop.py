@@ -49,8 +49,15 @@ class RunLoop:
     """One Stage-II/III training run in ``run_dir``: constructed before anything is built (the refusals and the
     writability check come first), ``resumed`` after the algorithm holds the checkpoint's state, ``learn``."""
 
-    def __init__(self, stage: str, run_dir: Path, run_config: dict, resume: str | None, ckpt: dict | None,
-                 refuse_existing=refuse_existing_run) -> None:  # fmt: skip
+    def __init__(
+        self,
+        stage: str,
+        run_dir: Path,
+        run_config: dict,
+        resume: str | None,
+        ckpt: dict | None,
+        refuse_existing=refuse_existing_run,
+    ) -> None:
         self.stage, self.run_dir, self.run_config = stage, Path(run_dir), run_config
         self._refuse_existing = refuse_existing  # the stage's name for it (a test races it there)
         self.resume = str(resume) if ckpt is not None and resume else None
@@ -73,10 +80,17 @@ class RunLoop:
             group["lr"] = float(learning_rate)
         print(f"[{self.stage}] resumed {self.resume} at iteration {self.start}")
 
-    def learn(self, iterations: int, save_interval: int, steps_per_iteration: int, collect: Callable[[int], dict],
-              update: Callable[[int], dict], save: Callable[[Path, int], Path],
-              extra: Callable[[int, float, float], dict] | None = None,
-              keys: tuple[str, ...] = ()) -> Path | None:  # fmt: skip
+    def learn(
+        self,
+        iterations: int,
+        save_interval: int,
+        steps_per_iteration: int,
+        collect: Callable[[int], dict],
+        update: Callable[[int], dict],
+        save: Callable[[Path, int], Path],
+        extra: Callable[[int, float, float], dict] | None = None,
+        keys: tuple[str, ...] = (),
+    ) -> Path | None:
         """Run ``iterations`` iterations from ``self.start``; returns the last checkpoint written. TensorBoard:
         the update's statistics (plus ``extra`` and ``env_steps_per_s``) as ``<Stage>/<name>``, the rollout's logs
         under their own names; the iteration line shows ``keys`` of both."""

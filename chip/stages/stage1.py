@@ -71,13 +71,18 @@ EVAL_KIND = STAGE1_EVAL_KIND  # the ``kind`` field of eval reports (an output= m
 POLICY_FILE = "policy.pt"  # actor + normaliser + config only (small; for later stages and for committing)
 # config fields that must match between a checkpoint and the run that resumes it (besides the obs schema)
 NETWORK_FIELDS = ("expert", "ppo.hidden_dims", "ppo.activation", "ppo.obs_normalization")
+
+
 # errors caused by what the user passed; the CLIs print them as one line (scripts/train.py, scripts/eval.py)
 def rsl_rl_config(ppo, num_envs: int, save_interval: int) -> dict:
     """The rsl-rl runner dict for ``ppo`` (a ``PPOConfig``); mini-batches = num_envs·horizon / minibatch size."""
     num_mini_batches = max(1, (num_envs * ppo.num_steps_per_env) // ppo.minibatch_size)
     dist = gaussian_distribution(ppo.init_noise_std)
-    net = {"hidden_dims": list(ppo.hidden_dims), "activation": ppo.activation,
-           "obs_normalization": ppo.obs_normalization}  # fmt: skip
+    net = {
+        "hidden_dims": list(ppo.hidden_dims),
+        "activation": ppo.activation,
+        "obs_normalization": ppo.obs_normalization,
+    }
     return {
         "num_steps_per_env": ppo.num_steps_per_env,
         "save_interval": save_interval,
@@ -121,10 +126,19 @@ class ChipRunner(OnPolicyRunner):
     ``log_git_diff=False`` stops rsl-rl writing ``<log_dir>/git/*.diff`` (commit, status, uncommitted diff).
     """
 
-    def __init__(self, env: TrackingEnv, train_cfg: dict, log_dir: str | None, device: str, run_config: dict,
-                 keep_checkpoints: int = 3, log_git_diff: bool = True) -> None:  # fmt: skip
-        super().__init__(env if isinstance(env, RslRlVecEnv) else RslRlVecEnv(env), train_cfg, log_dir=log_dir,
-                         device=device)  # fmt: skip
+    def __init__(
+        self,
+        env: TrackingEnv,
+        train_cfg: dict,
+        log_dir: str | None,
+        device: str,
+        run_config: dict,
+        keep_checkpoints: int = 3,
+        log_git_diff: bool = True,
+    ) -> None:
+        super().__init__(
+            env if isinstance(env, RslRlVecEnv) else RslRlVecEnv(env), train_cfg, log_dir=log_dir, device=device
+        )
         self.run_config = run_config
         self.keep_checkpoints = keep_checkpoints
         self.last_checkpoint: Path | None = None
@@ -152,12 +166,12 @@ class ChipRunner(OnPolicyRunner):
         if not info.is_distributed:
             self.cfg["multi_gpu"] = None
             return
-        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank,
-                                 "world_size": info.world_size}  # fmt: skip
+        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size}
         expected = distributed.device_for_rank(str(self.device), info)
         if str(self.device) != expected:
-            raise distributed.DistributedError(f"runner device {self.device!r} on LOCAL_RANK={info.local_rank}: "
-                                               f"expected {expected!r}")  # fmt: skip
+            raise distributed.DistributedError(
+                f"runner device {self.device!r} on LOCAL_RANK={info.local_rank}: expected {expected!r}"
+            )
         distributed.init_process_group(expected, info)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
@@ -198,8 +212,13 @@ class ChipRunner(OnPolicyRunner):
         self.last_checkpoint = save_checkpoint(path, state, self.run_config, CHECKPOINT_KIND, iteration)
         policy = {k: state[k] for k in ("actor_state_dict", "obs_schema", "elapsed_steps")}
         policy["actor_state_dict"] = {k: v.cpu() for k, v in policy["actor_state_dict"].items()}  # loads anywhere
-        save_checkpoint(Path(path).parent / POLICY_FILE, {**policy, "policy_only": True}, self.run_config,
-                        CHECKPOINT_KIND, iteration)  # fmt: skip
+        save_checkpoint(
+            Path(path).parent / POLICY_FILE,
+            {**policy, "policy_only": True},
+            self.run_config,
+            CHECKPOINT_KIND,
+            iteration,
+        )
         self.written = [p for p in self.written if p != self.last_checkpoint] + [self.last_checkpoint]
         self.written = prune_checkpoints(self.written, self.keep_checkpoints)
         self.snapshot.mark_saved(iteration, self.last_checkpoint)
@@ -214,8 +233,10 @@ class ChipRunner(OnPolicyRunner):
         self.alg.learning_rate = float(ckpt.get("learning_rate", self.alg.learning_rate))
         was = _get(ckpt.get("config", {}), "ppo.learning_rate")
         if learning_rate is not None and was is not None and float(learning_rate) != float(was):
-            print(f"[stage1] ppo.learning_rate={learning_rate} (the checkpoint's run: {was}, its lr now "
-                  f"{self.alg.learning_rate:.3g}): continuing with {learning_rate}")  # fmt: skip
+            print(
+                f"[stage1] ppo.learning_rate={learning_rate} (the checkpoint's run: {was}, its lr now "
+                f"{self.alg.learning_rate:.3g}): continuing with {learning_rate}"
+            )
             self.alg.learning_rate = float(learning_rate)
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate
@@ -241,9 +262,11 @@ def load_library(corpus: str, expert: str, device: str, split: str = "train"):
         return MotionLibrary(path, device, categories=list(categories), split=split)
     except EmptyCorpusError as e:
         if split != "train":
-            raise EmptyCorpusError(f"corpus {path} has no {split} clips for expert {expert!r} (categories "
-                                   f"{list(categories)}); see chip.motion.split.HELDOUT_CLIPS and the "
-                                   "corpus.yaml heldout lists") from e  # fmt: skip
+            raise EmptyCorpusError(
+                f"corpus {path} has no {split} clips for expert {expert!r} (categories "
+                f"{list(categories)}); see chip.motion.split.HELDOUT_CLIPS and the "
+                "corpus.yaml heldout lists"
+            ) from e
         found = sorted({c for s in discover_sources(path) for f in s.files[:200] if (c := peek_category(f))})
         try:  # only reserved held-out clips of this expert: say so, and how to evaluate on them
             MotionLibrary(path, "cpu", categories=list(categories), split="real_heldout", progress=False)
@@ -251,8 +274,10 @@ def load_library(corpus: str, expert: str, device: str, split: str = "train"):
         except EmptyCorpusError:
             held = False
         if held:
-            raise EmptyCorpusError(f"corpus {path}: every clip of expert {expert!r} there is a reserved held-out clip "
-                                   "(chip.motion.split), never trained on; evaluate them with split=real_heldout") from e  # fmt: skip
+            raise EmptyCorpusError(
+                f"corpus {path}: every clip of expert {expert!r} there is a reserved held-out clip "
+                "(chip.motion.split), never trained on; evaluate them with split=real_heldout"
+            ) from e
         raise EmptyCorpusError(
             f"corpus {path} has no clips for expert {expert!r} (categories {list(categories)}); "
             f"categories present: {found}"
@@ -273,13 +298,17 @@ def _get(d: dict, dotted: str):
 def check_compatible(ckpt: dict, run_config: dict, schema: dict, path: str) -> None:
     """Raise ``CheckpointError`` if the checkpoint's expert, network or observation schema differs."""
     saved = ckpt.get("config", {})
-    diffs = [f"{f}: checkpoint {_get(saved, f)!r} vs this run {_get(run_config, f)!r}"
-             for f in NETWORK_FIELDS if _get(saved, f) != _get(run_config, f)]  # fmt: skip
+    diffs = [
+        f"{f}: checkpoint {_get(saved, f)!r} vs this run {_get(run_config, f)!r}"
+        for f in NETWORK_FIELDS
+        if _get(saved, f) != _get(run_config, f)
+    ]
     if (why := schema_mismatch(ckpt.get("obs_schema"), schema)) is not None:
         diffs.append(f"observation schema: {why}")
     if diffs:
         raise CheckpointError(
-            f"checkpoint {path} was trained with a different config:\n  " + "\n  ".join(diffs)
+            f"checkpoint {path} was trained with a different config:\n  "
+            + "\n  ".join(diffs)
             + f"\nit is a Stage-I '{saved.get('expert')}' checkpoint; pass expert={saved.get('expert')} "
             "(and the same env/ppo settings) or a checkpoint of this expert"
         )
@@ -293,8 +322,10 @@ def resumed_checkpoint(resume: str | None) -> dict | None:
         return None
     ckpt = load_checkpoint(resume, CHECKPOINT_KIND)
     if ckpt.get("policy_only"):
-        raise CheckpointError(f"{resume} is a policy-only export (no critic/optimizer); resume from one of "
-                              f"{sorted(p.name for p in Path(resume).parent.glob('model_*.pt'))}")  # fmt: skip
+        raise CheckpointError(
+            f"{resume} is a policy-only export (no critic/optimizer); resume from one of "
+            f"{sorted(p.name for p in Path(resume).parent.glob('model_*.pt'))}"
+        )
     require_state_dicts(ckpt, resume, ("actor_state_dict", "critic_state_dict", "optimizer_state_dict"))
     return ckpt
 
@@ -305,14 +336,17 @@ def train(cfg: DictConfig) -> Path:
     The run dir is ``run_dir=`` if given, else the resumed checkpoint's directory, else a new timestamped one;
     it is locked for the run (``RunDirLock``); a fresh run (no ``resume=``) refuses one that already holds a run
     (``refuse_existing_run``). SIGINT and SIGTERM save the last finished iteration (if not
-    already on disk; ``save_on_interrupt``), then raise ``TrainingInterrupted`` (the CLI exits 130 / 143). Under torchrun every rank trains (one env each) in one
+    already on disk; ``save_on_interrupt``), then raise ``TrainingInterrupted`` (the CLI exits 130 / 143). Under
+    torchrun every rank trains (one env each) in one
     process group; only rank 0 locks and writes the run dir, the other ranks return None.
     """
     validate_train_config(cfg)
     expert_categories(cfg.expert)  # fail fast on a typo
     info = distributed.dist_info()
     device = training_device(cfg.device, info)
-    cfg.num_envs = announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
+    cfg.num_envs = announce_setup("stage1", cfg, device, info, cfg.ppo.num_steps_per_env)[
+        0
+    ]  # num_envs=0 (auto) resolved
     ckpt = resumed_checkpoint(cfg.resume)
     run_dir = choose_run_dir(cfg.run_dir, cfg.resume if ckpt is not None else None, "stage1", cfg.expert)
     if info.is_main:
@@ -337,8 +371,9 @@ def train(cfg: DictConfig) -> Path:
             raise TrainingInterrupted(signal_number(e), None) from None
 
 
-def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path | None,
-                info: distributed.DistInfo | None = None) -> ChipRunner:  # fmt: skip
+def make_runner(
+    cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path | None, info: distributed.DistInfo | None = None
+) -> ChipRunner:
     """This rank's env (``cfg.num_envs`` worlds, seed ``cfg.seed + rank``) and runner, restored from ``ckpt``.
 
     The mini-batch count is computed for all ranks' envs together, so N ranks take the same gradient steps on
@@ -346,8 +381,10 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     """
     info = distributed.dist_info() if info is None else info
     if cfg.num_envs < 1:
-        raise ConfigError(f"num_envs={cfg.num_envs}: 0 (auto) is resolved by train() (announce_setup); "
-                          "make_runner needs num_envs >= 1")  # fmt: skip
+        raise ConfigError(
+            f"num_envs={cfg.num_envs}: 0 (auto) is resolved by train() (announce_setup); "
+            "make_runner needs num_envs >= 1"
+        )
     train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
     per_rank = cfg.num_envs * cfg.ppo.num_steps_per_env
     if train_cfg["algorithm"]["num_mini_batches"] > per_rank:
@@ -363,8 +400,15 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
     env = TrackingEnv(env_config(cfg), lib, num_envs=cfg.num_envs, device=device, seed=seed)
     if ckpt is not None:
         check_compatible(ckpt, run_config, env.obs_schema, cfg.resume)
-    runner = ChipRunner(env, train_cfg, None if log_dir is None else str(log_dir), device, run_config,
-                        cfg.keep_checkpoints, cfg.log_git_diff)  # fmt: skip
+    runner = ChipRunner(
+        env,
+        train_cfg,
+        None if log_dir is None else str(log_dir),
+        device,
+        run_config,
+        cfg.keep_checkpoints,
+        cfg.log_git_diff,
+    )
     if ckpt is not None:
         try:  # every rank loads the same file (rank 0's weights); a swapped or resized tensor: one line
             runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)
@@ -373,28 +417,39 @@ def make_runner(cfg: DictConfig, device: str, ckpt: dict | None, log_dir: Path |
         check_optimizer_state(runner.alg.optimizer, cfg.resume)
         # the random streams continue where the checkpoint's run left them (rank 0's; other ranks: reseeded
         # from (seed + rank, iteration)), never restart at the seed
-        restore_rng_state(ckpt.get("rng_state") if info.rank == 0 else None, seed, int(ckpt["iteration"]),
-                          env.generator)  # fmt: skip
+        restore_rng_state(
+            ckpt.get("rng_state") if info.rank == 0 else None, seed, int(ckpt["iteration"]), env.generator
+        )
     return runner
 
 
-def _train_locked(cfg: DictConfig, device: str, ckpt: dict | None, run_dir: Path | None, stop: GracefulInterrupt,
-                  info: distributed.DistInfo) -> Path | None:  # fmt: skip
+def _train_locked(
+    cfg: DictConfig,
+    device: str,
+    ckpt: dict | None,
+    run_dir: Path | None,
+    stop: GracefulInterrupt,
+    info: distributed.DistInfo,
+) -> Path | None:
     runner = make_runner(cfg, device, ckpt, run_dir, info)
     env = runner.env.unwrapped
     if info.is_main:
         run_config = runner.run_config
         if ckpt is not None:
             print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
-        record_config(run_dir, run_config, runner.current_learning_iteration,
-                      str(cfg.resume) if cfg.resume else None, "stage1")  # fmt: skip
+        record_config(
+            run_dir, run_config, runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None, "stage1"
+        )
         ranks = f" x {info.world_size} ranks" if info.is_distributed else ""
-        print(f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
-              f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}")  # fmt: skip
+        print(
+            f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
+            f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}"
+        )
     if info.is_main:
         compiles = " (a fresh GPU host compiles its kernels first, ~1-2 min)" if device.startswith("cuda") else ""
-        print(f"[stage1] collecting the first rollout{compiles}; then one report per iteration with its ETA",
-              flush=True)  # fmt: skip
+        print(
+            f"[stage1] collecting the first rollout{compiles}; then one report per iteration with its ETA", flush=True
+        )
     start = time.time()
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
@@ -428,8 +483,10 @@ def save_on_interrupt(runner: ChipRunner, run_dir: Path, resumed_from: str | Non
         kept = f"; the run's last checkpoint is still {resumed_from}" if resumed_from else ""
         print(f"[stage1] interrupted before iteration {runner._next_iteration} finished; nothing saved{kept}")
         return Path(resumed_from) if resumed_from else None
-    print(f"[stage1] interrupted after iteration {snap.iteration}; saved {snap.saved_path} (already on disk; "
-          "nothing new written)")  # fmt: skip
+    print(
+        f"[stage1] interrupted after iteration {snap.iteration}; saved {snap.saved_path} (already on disk; "
+        "nothing new written)"
+    )
     return snap.saved_path
 
 
@@ -461,8 +518,10 @@ def eval_env(cfg: DictConfig, ckpt: dict, lib, num_episodes: int, device: str) -
     env_cfg.episode_length_s = cfg.horizon_s + 1.0  # the evaluation ends episodes itself
     env = TrackingEnv(env_cfg, lib, num_envs=min(cfg.num_envs, num_episodes), device=device, seed=cfg.seed)
     if (why := schema_mismatch(ckpt.get("obs_schema"), env.obs_schema)) is not None:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
-                              "(different env.obs_objects or code version)")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {cfg.checkpoint}: observation schema does not match this env: {why} "
+            "(different env.obs_objects or code version)"
+        )
     return env
 
 
@@ -480,18 +539,29 @@ def evaluate(cfg: DictConfig) -> dict:
     ckpt = load_checkpoint(cfg.checkpoint, CHECKPOINT_KIND, map_location=device)
     saved = ckpt["config"]
     if saved.get("expert") != cfg.expert:
-        raise CheckpointError(f"checkpoint {cfg.checkpoint} is a Stage-I '{saved.get('expert')}' expert, not "
-                              f"'{cfg.expert}'; pass expert={saved.get('expert')}")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {cfg.checkpoint} is a Stage-I '{saved.get('expert')}' expert, not "
+            f"'{cfg.expert}'; pass expert={saved.get('expert')}"
+        )
     corpus = cfg.corpus or saved.get("corpus")
     lib = load_library(corpus, cfg.expert, device, cfg.split)
     num_episodes = cfg.num_episodes or lib.num_clips
     env = eval_env(cfg, ckpt, lib, num_episodes, device)
     policy = Policy.from_checkpoint(cfg.checkpoint, device)
-    report = evaluate_tracking(env, policy, num_episodes, cfg.horizon_s, video_path=video,
-                               video_size=(cfg.video_width, cfg.video_height))  # fmt: skip
-    report = {"kind": EVAL_KIND, **report, "expert": cfg.expert, "checkpoint": str(cfg.checkpoint),
-              "iteration": ckpt["iteration"], "corpus": str(corpus), "split": cfg.split,
-              "clips": list(lib.clip_names), "device": device}  # fmt: skip
+    report = evaluate_tracking(
+        env, policy, num_episodes, cfg.horizon_s, video_path=video, video_size=(cfg.video_width, cfg.video_height)
+    )
+    report = {
+        "kind": EVAL_KIND,
+        **report,
+        "expert": cfg.expert,
+        "checkpoint": str(cfg.checkpoint),
+        "iteration": ckpt["iteration"],
+        "corpus": str(corpus),
+        "split": cfg.split,
+        "clips": list(lib.clip_names),
+        "device": device,
+    }
     write_report(out, report)
     print(f"[stage1] eval written to {out}")
     return report
@@ -499,5 +569,13 @@ def evaluate(cfg: DictConfig) -> dict:
 
 # the public functions (scripts use these, never the rest): the stage's commands, its runner and rsl-rl config,
 # its library and the checkpoint observation-schema check
-__all__ = ["CHECKPOINT_KIND", "ChipRunner", "evaluate", "load_library", "make_runner", "rsl_rl_config",
-           "schema_mismatch", "train"]
+__all__ = [
+    "CHECKPOINT_KIND",
+    "ChipRunner",
+    "evaluate",
+    "load_library",
+    "make_runner",
+    "rsl_rl_config",
+    "schema_mismatch",
+    "train",
+]

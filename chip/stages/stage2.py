@@ -69,13 +69,16 @@ def find_teachers(experts_dir: str, teachers) -> tuple[str, ...]:
             raise ConfigError(f"teachers: unknown experts {unknown}; available experts: {sorted(EXPERTS)}")
         missing = [f"{root / t / POLICY_FILE}" for t in teachers if not (root / t / POLICY_FILE).is_file()]
         if missing:
-            raise FileNotFoundError(f"expert checkpoint(s) not found: {missing} (train them with `python "
-                                    "scripts/train.py stage=1 expert=NAME` and copy policy.pt there)")  # fmt: skip
+            raise FileNotFoundError(
+                f"expert checkpoint(s) not found: {missing} (train them with `python "
+                "scripts/train.py stage=1 expert=NAME` and copy policy.pt there)"
+            )
         return tuple(teachers)
     found = tuple(e for e in EXPERTS if (root / e / POLICY_FILE).is_file())
     if not found:
-        raise FileNotFoundError(f"no expert checkpoints in {root}: expected {root}/<expert>/{POLICY_FILE} for some "
-                                f"of {list(EXPERTS)}")  # fmt: skip
+        raise FileNotFoundError(
+            f"no expert checkpoints in {root}: expected {root}/<expert>/{POLICY_FILE} for some of {list(EXPERTS)}"
+        )
     return found
 
 
@@ -90,8 +93,9 @@ def corpus_categories(corpus: str) -> set[str]:
     return {c for s in discover_sources(path) for f in s.files if (c := peek_category(f))}
 
 
-def check_expert_coverage(corpus: str, experts_dir: str, teachers: tuple[str, ...], listed: bool,
-                          allow_missing: bool) -> None:  # fmt: skip
+def check_expert_coverage(
+    corpus: str, experts_dir: str, teachers: tuple[str, ...], listed: bool, allow_missing: bool
+) -> None:
     """Refuse (``ConfigError``) when the corpus holds categories whose expert is not distilled, naming them,
     unless ``allow_missing`` or the teachers were listed explicitly (``teachers=``: a deliberate subset); the
     categories left out are printed either way."""
@@ -102,9 +106,11 @@ def check_expert_coverage(corpus: str, experts_dir: str, teachers: tuple[str, ..
         return
     need = sorted({get_category(c).expert for c in left})
     if not (allow_missing or listed):
-        raise ConfigError(f"the corpus holds categories {left} whose experts {need} have no "
-                          f"{experts_root(experts_dir)}/<expert>/{POLICY_FILE}; add them, list the experts to "
-                          "distil with teachers=[...], or pass allow_missing_experts=true")  # fmt: skip
+        raise ConfigError(
+            f"the corpus holds categories {left} whose experts {need} have no "
+            f"{experts_root(experts_dir)}/<expert>/{POLICY_FILE}; add them, list the experts to "
+            "distil with teachers=[...], or pass allow_missing_experts=true"
+        )
     print(f"[stage2] not distilled (no teacher): categories {left} (experts {need})")
 
 
@@ -125,8 +131,10 @@ def announce_untrained(teachers: tuple[str, ...]) -> None:
     """One line, before training, naming what stays untrained because experts are missing (nothing if none)."""
     missing, modalities, objects = untrained_without(teachers)
     if missing:
-        print(f"[stage2] experts {missing} not distilled: modalities {modalities} and object categories {objects} "
-              "get no Stage-II sample and stay untrained (Stage III masks them, or refuses a task that needs them)")
+        print(
+            f"[stage2] experts {missing} not distilled: modalities {modalities} and object categories {objects} "
+            "get no Stage-II sample and stay untrained (Stage III masks them, or refuses a task that needs them)"
+        )
 
 
 def trained_counts(alg: Distillation, schema: ContextSchema) -> dict[str, dict[str, int]]:
@@ -135,8 +143,10 @@ def trained_counts(alg: Distillation, schema: ContextSchema) -> dict[str, dict[s
     from chip.motion.categories import CATEGORIES, CATEGORY_OBJECT
 
     per_cat = dict(zip(CATEGORIES, alg.trained_categories.tolist(), strict=True))
-    return {"trained_modalities": dict(zip(schema.names, alg.trained_modalities.tolist(), strict=True)),
-            "trained_objects": {c: per_cat[c] for c in CATEGORY_OBJECT}}  # fmt: skip
+    return {
+        "trained_modalities": dict(zip(schema.names, alg.trained_modalities.tolist(), strict=True)),
+        "trained_objects": {c: per_cat[c] for c in CATEGORY_OBJECT},
+    }
 
 
 def restore_counts(alg: Distillation, ckpt: dict, schema: ContextSchema) -> None:
@@ -152,8 +162,9 @@ def experts_root(experts_dir: str) -> Path:
     return repo_path(experts_dir)
 
 
-def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, split: str = "all",
-                       heldout_fraction: float = 0.0):  # fmt: skip
+def load_mixed_library(
+    corpus: str, teachers: tuple[str, ...], device: str, split: str = "all", heldout_fraction: float = 0.0
+):
     """One motion library over every category of ``teachers`` (the corpus's source weights, as in Stage I);
     ``split`` 'train' / 'heldout' keeps the clips of that side of ``chip.motion.split`` at ``heldout_fraction``.
     The library is always the ``MotionLibrary(split="train")`` side: the reserved held-out real clips never
@@ -166,11 +177,14 @@ def load_mixed_library(corpus: str, teachers: tuple[str, ...], device: str, spli
         raise FileNotFoundError(f"motion corpus {corpus!r} not found; build it with `python scripts/make_data.py`")
     categories = [c for t in teachers for c in expert_categories(t)]
     try:
-        return MotionLibrary(path, device, categories=categories, clip_filter=split_filter(split, heldout_fraction),
-                             split="train")  # fmt: skip
+        return MotionLibrary(
+            path, device, categories=categories, clip_filter=split_filter(split, heldout_fraction), split="train"
+        )
     except EmptyCorpusError as e:
-        raise EmptyCorpusError(f"corpus {path} has no {'' if split == 'all' else split + ' '}clips for experts "
-                               f"{list(teachers)} ({categories}; held-out fraction {heldout_fraction})") from e
+        raise EmptyCorpusError(
+            f"corpus {path} has no {'' if split == 'all' else split + ' '}clips for experts "
+            f"{list(teachers)} ({categories}; held-out fraction {heldout_fraction})"
+        ) from e
 
 
 def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
@@ -179,8 +193,10 @@ def check_teacher_layout(mixture: ExpertMixture, env: TrackingEnv) -> None:
     for name, policy in zip(mixture.names, mixture.experts, strict=True):
         bad = {g: (n, sizes.get(g)) for g, n in policy.obs_sizes.items() if sizes.get(g) != n}
         if bad:
-            raise CheckpointError(f"expert '{name}' was trained on other observation sizes than this env "
-                                  f"(group: (checkpoint, env)) {bad}; use the env settings it was trained with")  # fmt: skip
+            raise CheckpointError(
+                f"expert '{name}' was trained on other observation sizes than this env "
+                f"(group: (checkpoint, env)) {bad}; use the env settings it was trained with"
+            )
 
 
 def check_obs_layout(saved: dict, current: dict, path, hint: str) -> None:
@@ -223,19 +239,38 @@ def build_models(cfg, obs_dim: int, prop_dim: int, schema: ContextSchema) -> tup
     return VQStudent(student_cfg), InteractionPrior(prior_cfg, schema)
 
 
-def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_config, iteration: int,
-         optimizer: torch.optim.Optimizer | None = None, *, trained_modalities: dict[str, int],
-         trained_objects: dict[str, int], rng: dict | None = None) -> Path:  # fmt: skip
+def save(
+    path: Path,
+    student,
+    prior,
+    bps,
+    schema,
+    obs_schema,
+    teachers,
+    run_config,
+    iteration: int,
+    optimizer: torch.optim.Optimizer | None = None,
+    *,
+    trained_modalities: dict[str, int],
+    trained_objects: dict[str, int],
+    rng: dict | None = None,
+) -> Path:
     """The Stage-II checkpoint (weights-only loadable): student, prior, BPS points, context schema, configs, the
     optimizer state (for ``resume``) and what the prior trained on (``trained_counts``; ``text_trained`` is
     derived from it)."""
-    state = {"student_state_dict": student.state_dict(), "prior_state_dict": prior.state_dict(),
-             "bps_state_dict": bps.state_dict(), "context_schema": schema.to_dict(),
-             "student_config": student.cfg.to_dict(), "prior_config": prior.cfg.to_dict(),
-             "obs_schema": obs_schema, "teachers": list(teachers),
-             "trained_modalities": {m: int(trained_modalities.get(m, 0)) for m in schema.names},
-             "trained_objects": {c: int(v) for c, v in trained_objects.items()},
-             "text_trained": int(trained_modalities.get("text", 0)) > 0}  # fmt: skip
+    state = {
+        "student_state_dict": student.state_dict(),
+        "prior_state_dict": prior.state_dict(),
+        "bps_state_dict": bps.state_dict(),
+        "context_schema": schema.to_dict(),
+        "student_config": student.cfg.to_dict(),
+        "prior_config": prior.cfg.to_dict(),
+        "obs_schema": obs_schema,
+        "teachers": list(teachers),
+        "trained_modalities": {m: int(trained_modalities.get(m, 0)) for m in schema.names},
+        "trained_objects": {c: int(v) for c, v in trained_objects.items()},
+        "text_trained": int(trained_modalities.get("text", 0)) > 0,
+    }
     if optimizer is not None:
         state["optimizer_state_dict"] = optimizer.state_dict()
     if rng is not None:  # the random streams, continued by a resume (``rng_state``)
@@ -243,8 +278,6 @@ def save(path: Path, student, prior, bps, schema, obs_schema, teachers, run_conf
     state["student_config"]["encoder_hidden"] = list(state["student_config"]["encoder_hidden"])
     state["student_config"]["decoder_hidden"] = list(state["student_config"]["decoder_hidden"])
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
-
-
 
 
 # ------------------------------------------------------------------------------------------- train
@@ -263,8 +296,10 @@ def check_resumed_model_sizes(cfg: DictConfig, saved: dict, path: str) -> None:
         was, default = saved.get(group, {}), defaults[group]
         for key, value in OmegaConf.to_container(cfg[group], resolve=True).items():
             if key in was and value != was[key] and value != default.get(key):
-                raise ConfigError(f"{group}.{key}={value} but {path} was trained with {group}.{key}={was[key]}: a "
-                                  "resume continues the checkpoint's models; drop the override or start a new run")
+                raise ConfigError(
+                    f"{group}.{key}={value} but {path} was trained with {group}.{key}={was[key]}: a "
+                    "resume continues the checkpoint's models; drop the override or start a new run"
+                )
 
 
 def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
@@ -283,8 +318,7 @@ def choose_teachers(cfg: DictConfig, ckpt: dict | None) -> tuple[str, ...]:
     untrained said; a resume's ``teachers=`` and model sizes must be the checkpoint's."""
     teachers = find_teachers(cfg.experts, cfg.teachers if ckpt is None else ckpt["teachers"])
     if ckpt is None:
-        check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers),
-                              bool(cfg.allow_missing_experts))  # fmt: skip
+        check_expert_coverage(cfg.corpus, cfg.experts, teachers, bool(cfg.teachers), bool(cfg.allow_missing_experts))
     announce_untrained(teachers)
     if ckpt is not None and cfg.teachers and list(cfg.teachers) != list(ckpt["teachers"]):
         raise ConfigError(f"teachers={list(cfg.teachers)} but {cfg.resume} distils {ckpt['teachers']}")
@@ -322,15 +356,25 @@ def env_and_models(cfg: DictConfig, ckpt: dict | None, lib, mixture: ExpertMixtu
     context) and the models: fresh ones sized by the env, or a resume's (their context schema, BPS points and
     history length). Returns (env, student, prior, bps, schema)."""
     try:
-        student, prior, bps, schema = (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib)) \
-            if ckpt is None else load_stage2_models(ckpt, device)  # fmt: skip
+        student, prior, bps, schema = (
+            (None, None, BPS(seed=cfg.seed).to(device), context_schema(lib))
+            if ckpt is None
+            else load_stage2_models(ckpt, device)
+        )
     except CheckpointError as e:  # a resume's models: name its file
         if ckpt is None:
             raise
         raise CheckpointError(f"checkpoint {cfg.resume}: {e}") from e
     hist_len = int(cfg.prior.history) if ckpt is None else prior.cfg.history
-    env = TrackingEnv(env_config(cfg.env), lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed,
-                      context=(schema, bps, cfg.human_goal_horizon_s), history=hist_len)  # fmt: skip
+    env = TrackingEnv(
+        env_config(cfg.env),
+        lib,
+        num_envs=cfg.num_envs,
+        device=device,
+        seed=cfg.seed,
+        context=(schema, bps, cfg.human_goal_horizon_s),
+        history=hist_len,
+    )
     check_teacher_layout(mixture, env)
     obs = env.get_observations()
     if ckpt is None:
@@ -349,9 +393,20 @@ class DaggerRollout:
         self.env, self.alg, self.horizon, self.obs = env, alg, horizon, env.get_observations()
         self.obs_dim, self.prop_dim = student_input(self.obs).shape[-1], self.obs["proprio"].shape[-1]
         schema = alg.prior.schema
-        alg.init_storage(DistillationBuffer(horizon, env.num_envs, self.obs_dim, alg.prior.cfg.history, self.prop_dim,
-                                            {m: schema.shape(m) for m in schema.names}, len(schema.names),
-                                            env.num_actions, env.device), dagger_teacher(env, mixture))  # fmt: skip
+        alg.init_storage(
+            DistillationBuffer(
+                horizon,
+                env.num_envs,
+                self.obs_dim,
+                alg.prior.cfg.history,
+                self.prop_dim,
+                {m: schema.shape(m) for m in schema.names},
+                len(schema.names),
+                env.num_actions,
+                env.device,
+            ),
+            dagger_teacher(env, mixture),
+        )
 
     def collect(self, it: int) -> dict:
         for _ in range(self.horizon):
@@ -365,14 +420,22 @@ class DaggerRollout:
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
     device = training_device(cfg.device)
-    cfg.num_envs = announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
+    cfg.num_envs = announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)[
+        0
+    ]  # num_envs=0 (auto) resolved
     validate_stage2_config(cfg)
     ckpt = resumed_checkpoint(cfg, device)
     teachers = choose_teachers(cfg, ckpt)
     torch.manual_seed(cfg.seed)
     torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
-    loop = RunLoop("stage2", choose_run_dir(cfg.run_dir, cfg.resume, "stage2"), run_config_of(cfg, teachers, ckpt),
-                   cfg.resume, ckpt, refuse_existing_run)  # fmt: skip
+    loop = RunLoop(
+        "stage2",
+        choose_run_dir(cfg.run_dir, cfg.resume, "stage2"),
+        run_config_of(cfg, teachers, ckpt),
+        cfg.resume,
+        ckpt,
+        refuse_existing_run,
+    )
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     env, student, prior, bps, schema = env_and_models(cfg, ckpt, lib, mixture, device)
@@ -380,16 +443,38 @@ def train(cfg: DictConfig) -> Path:
     if ckpt is not None:
         restore(alg, ckpt, cfg, env, loop)
     rollout = DaggerRollout(env, mixture, alg, cfg.distill.num_steps_per_env)
-    print(f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
-          f"o^E={rollout.obs_dim} s^prop={rollout.prop_dim} run_dir={loop.run_dir}")  # fmt: skip
-    path = loop.learn(cfg.max_iterations, cfg.save_interval, rollout.horizon * env.num_envs, rollout.collect,
-                      rollout.update, lambda p, it: save(p, student, prior, bps, schema, env.obs_schema, teachers,
-                                                         loop.run_config, it, alg.optimizer, **trained_counts(alg, schema),
-                                                         rng=rng_state(env.generator)),
-                      lambda it, collect_s, update_s: iteration_stats(alg, it, collect_s, update_s), REPORT_KEYS)  # fmt: skip
+    print(
+        f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
+        f"o^E={rollout.obs_dim} s^prop={rollout.prop_dim} run_dir={loop.run_dir}"
+    )
+    path = loop.learn(
+        cfg.max_iterations,
+        cfg.save_interval,
+        rollout.horizon * env.num_envs,
+        rollout.collect,
+        rollout.update,
+        lambda p, it: save(
+            p,
+            student,
+            prior,
+            bps,
+            schema,
+            env.obs_schema,
+            teachers,
+            loop.run_config,
+            it,
+            alg.optimizer,
+            **trained_counts(alg, schema),
+            rng=rng_state(env.generator),
+        ),
+        lambda it, collect_s, update_s: iteration_stats(alg, it, collect_s, update_s),
+        REPORT_KEYS,
+    )
     counts = trained_counts(alg, schema)
-    print(f"[stage2] done; checkpoint {path}; samples per modality {counts['trained_modalities']}, per object "
-          f"category {counts['trained_objects']}")  # fmt: skip
+    print(
+        f"[stage2] done; checkpoint {path}; samples per modality {counts['trained_modalities']}, per object "
+        f"category {counts['trained_objects']}"
+    )
     return path
 
 
@@ -398,8 +483,12 @@ REPORT_KEYS = ("bc", "loss_prior", "prior_top1", "perplexity", "teacher_forcing_
 
 def iteration_stats(alg: Distillation, it: int, collect_s: float, update_s: float) -> dict[str, float]:
     """Stage II's statistics beside the update's: timings, β_k, codes restarted in the iteration's last VQ update."""
-    return {"collect_s": collect_s, "update_s": update_s, "teacher_forcing_beta": teacher_forcing_probability(it, alg.cfg),
-            "restarted_codes": float(alg.student.quantizer.last_restarts)}  # fmt: skip
+    return {
+        "collect_s": collect_s,
+        "update_s": update_s,
+        "teacher_forcing_beta": teacher_forcing_probability(it, alg.cfg),
+        "restarted_codes": float(alg.student.quantizer.last_restarts),
+    }
 
 
 # ------------------------------------------------------------------------------------------- evaluate
@@ -415,8 +504,9 @@ def eval_output(cfg: DictConfig) -> Path:
     return out
 
 
-def eval_env(cfg: DictConfig, ckpt: dict, lib, models, episode_s: float, num_envs: int, device: str,
-             free: bool = False) -> TrackingEnv:
+def eval_env(
+    cfg: DictConfig, ckpt: dict, lib, models, episode_s: float, num_envs: int, device: str, free: bool = False
+) -> TrackingEnv:
     """The checkpoint's env with the prior's groups, episodes of ``episode_s``; ``free``: no reference to
     deviate from, so only a failed (bad) world ends an episode (falls are measured by ``prior_alone``)."""
     _, prior, bps, schema = models
@@ -425,8 +515,9 @@ def eval_env(cfg: DictConfig, ckpt: dict, lib, models, episode_s: float, num_env
     if free:
         env_cfg.terminations = {k: v for k, v in env_cfg.terminations.items() if k == "bad_world"}
     context = (schema, bps, ckpt["config"]["human_goal_horizon_s"])
-    return TrackingEnv(env_cfg, lib, num_envs=num_envs, device=device, seed=cfg.seed, context=context,
-                       history=prior.cfg.history)  # fmt: skip
+    return TrackingEnv(
+        env_cfg, lib, num_envs=num_envs, device=device, seed=cfg.seed, context=context, history=prior.cfg.history
+    )
 
 
 def tracking_tables(env: TrackingEnv, student, mixture: ExpertMixture, lib, cfg: DictConfig, num_episodes: int):
@@ -447,8 +538,11 @@ def heldout_accuracy(env: TrackingEnv, policy: SkillTokenPolicy, lib, fraction: 
 
     held = [i for i, name in enumerate(lib.clip_names) if is_heldout(name, fraction)]
     accuracy = prior_accuracy(env, policy, steps, torch.tensor(held or list(range(lib.num_clips))))
-    clips = {"split": "heldout" if held else "all (no held-out clips of these experts)",
-             "heldout_fraction": fraction, "clips": [lib.clip_names[i] for i in held]}  # fmt: skip
+    clips = {
+        "split": "heldout" if held else "all (no held-out clips of these experts)",
+        "heldout_fraction": fraction,
+        "clips": [lib.clip_names[i] for i in held],
+    }
     return accuracy, clips
 
 
@@ -473,18 +567,37 @@ def evaluate(cfg: DictConfig) -> dict:
     accuracy, accuracy_clips = heldout_accuracy(env, policy, lib, fraction, cfg.accuracy_steps)
     free_env = eval_env(cfg, ckpt, lib, models, cfg.prior_horizon_s + 1.0, env.num_envs, device, free=True)
     free = prior_alone(free_env, policy, cfg.prior_horizon_s, cfg.fall_height_m, cfg.seed)
-    report = {"kind": EVAL_KIND, "checkpoint": str(cfg.checkpoint), "iteration": ckpt["iteration"],
-              "teachers": list(teachers), "device": device, "horizon_s": cfg.horizon_s, "tracking": tracking,
-              "prior_accuracy": accuracy, "prior_accuracy_clips": accuracy_clips, "prior_alone": free,
-              "student_episodes": reps["student"]["episodes"], "teacher_episodes": reps["teacher"]["episodes"]}  # fmt: skip
+    report = {
+        "kind": EVAL_KIND,
+        "checkpoint": str(cfg.checkpoint),
+        "iteration": ckpt["iteration"],
+        "teachers": list(teachers),
+        "device": device,
+        "horizon_s": cfg.horizon_s,
+        "tracking": tracking,
+        "prior_accuracy": accuracy,
+        "prior_accuracy_clips": accuracy_clips,
+        "prior_alone": free,
+        "student_episodes": reps["student"]["episodes"],
+        "teacher_episodes": reps["teacher"]["episodes"],
+    }
     write_report(out, report)
-    print(f"[stage2] student success {tracking['student']['all']['success_rate']:.2f} vs teacher "
-          f"{tracking['teacher']['all']['success_rate']:.2f}; prior top1 {accuracy.get('all/top1', float('nan')):.2f};"
-          f" prior-alone fall rate {free['fall_rate']:.2f}; eval written to {out}")  # fmt: skip
+    print(
+        f"[stage2] student success {tracking['student']['all']['success_rate']:.2f} vs teacher "
+        f"{tracking['teacher']['all']['success_rate']:.2f}; prior top1 {accuracy.get('all/top1', float('nan')):.2f};"
+        f" prior-alone fall rate {free['fall_rate']:.2f}; eval written to {out}"
+    )
     return report
 
 
 # the public functions (scripts use these, never the rest): the stage's commands, the teachers, the mixed
 # library and env config, the checkpoint's observation-layout check
-__all__ = ["CHECKPOINT_KIND", "check_obs_layout", "env_config", "evaluate", "find_teachers", "load_mixed_library",
-           "train"]  # fmt: skip
+__all__ = [
+    "CHECKPOINT_KIND",
+    "check_obs_layout",
+    "env_config",
+    "evaluate",
+    "find_teachers",
+    "load_mixed_library",
+    "train",
+]

@@ -2,7 +2,8 @@
 
 Wiring only: the Stage-II parts (``chip.policies.skill``), the registered task's env (``chip.envs.tasks``), one
 ``SkillTokenPolicy`` (token head π_φ + frozen decoder), ``chip.algorithms.post_training``, the checkpoint, then
-``evaluate`` (the loop and the paper's Succ / Dist / Coll / Fail: ``chip.eval.tasks``; the report files here). Choices are listed in docs/stage3.md.
+``evaluate`` (the loop and the paper's Succ / Dist / Coll / Fail: ``chip.eval.tasks``; the report files here). Choices
+are listed in docs/stage3.md.
 
 One control step, training and evaluation alike (the env provides the context tokens and the s^prop history as
 its observation groups ``context`` and ``proprio_history``):
@@ -54,8 +55,14 @@ from chip.utils.kinds import STAGE2_KIND, STAGE3_EVAL_KIND, STAGE3_KIND
 CHECKPOINT_KIND = STAGE3_KIND
 REPORT_KIND = STAGE3_EVAL_KIND  # the ``kind`` of the eval's JSON report (``refuse_to_replace`` recognises it)
 MD_MARKER = f"<!-- {REPORT_KIND} -->"  # first line of the eval's markdown table (its own file, never the JSON)
-STAGE2_KEYS = ("student_state_dict", "student_config", "prior_state_dict", "prior_config", "bps_state_dict",
-               "context_schema")  # fmt: skip
+STAGE2_KEYS = (
+    "student_state_dict",
+    "student_config",
+    "prior_state_dict",
+    "prior_config",
+    "bps_state_dict",
+    "context_schema",
+)
 
 
 # ------------------------------------------------------------------------------------------- Stage II + env
@@ -66,11 +73,20 @@ def env_config(node) -> TaskEnvConfig:
     return typed_config(TaskEnvConfig, node)
 
 
-def build_env(task: str, task_cfg: TaskConfig, env_cfg: TaskEnvConfig, policy: SkillTokenPolicy, prompts,
-              num_envs: int, device: str, seed: int):  # fmt: skip
+def build_env(
+    task: str,
+    task_cfg: TaskConfig,
+    env_cfg: TaskEnvConfig,
+    policy: SkillTokenPolicy,
+    prompts,
+    num_envs: int,
+    device: str,
+    seed: int,
+):
     """The task env with the observation groups ``policy`` reads (its context schema, BPS and history length)."""
-    env = make_task_env(task, env_cfg, num_envs, device, seed, task_cfg, (policy.schema, policy.bps, prompts),
-                        policy.history)  # fmt: skip
+    env = make_task_env(
+        task, env_cfg, num_envs, device, seed, task_cfg, (policy.schema, policy.bps, prompts), policy.history
+    )
     size = env.obs_schema["proprio"]["size"]
     if size != policy.prop_dim:
         raise CheckpointError(f"the prior reads s^prop of size {policy.prop_dim}, the task env gives {size}")
@@ -100,12 +116,16 @@ def check_modalities(ckpt2: dict, schema, task_cfg: TaskConfig, source: str) -> 
     untrained = untrained_modalities(ckpt2, schema, source)
     bad = [m for m in task_cfg.required_modalities if m in untrained or m not in schema.names]
     if bad:
-        raise ConfigError(f"task_cfg.required_modalities: the Stage-II prior of {source} never trained {bad} "
-                          f"(trained_modalities {trained_record(ckpt2, source)[0]}); distil with the experts that "
-                          "provide them, or drop them from task_cfg.required_modalities")  # fmt: skip
+        raise ConfigError(
+            f"task_cfg.required_modalities: the Stage-II prior of {source} never trained {bad} "
+            f"(trained_modalities {trained_record(ckpt2, source)[0]}); distil with the experts that "
+            "provide them, or drop them from task_cfg.required_modalities"
+        )
     if untrained:
-        print(f"[stage3] modalities {list(untrained)} have no Stage-II sample in {source}: masked (δ = 0) for the "
-              "policy, the CFG reference and the KL")  # fmt: skip
+        print(
+            f"[stage3] modalities {list(untrained)} have no Stage-II sample in {source}: masked (δ = 0) for the "
+            "policy, the CFG reference and the KL"
+        )
     return untrained
 
 
@@ -124,12 +144,16 @@ def check_objects(task: str, objects, ckpt2: dict, allow: bool, source: str) -> 
     """``unseen_objects``: a ``ConfigError`` line naming them, or with ``allow`` one warning line; returns them."""
     unseen = unseen_objects(task, objects, ckpt2, source)
     if unseen and not allow:
-        raise ConfigError(f"env.objects: the Stage-II prior of {source} never saw objects {unseen} (trained_objects "
-                          f"{trained_record(ckpt2, source)[1]}); pass env.objects=[...] without them, or "
-                          "allow_unseen_objects=true")  # fmt: skip
+        raise ConfigError(
+            f"env.objects: the Stage-II prior of {source} never saw objects {unseen} (trained_objects "
+            f"{trained_record(ckpt2, source)[1]}); pass env.objects=[...] without them, or "
+            "allow_unseen_objects=true"
+        )
     if unseen:
-        print(f"[stage3] warning: allow_unseen_objects=true: task {task} samples objects {unseen} that the Stage-II "
-              "prior never saw (recorded as unseen_objects in the run config and checkpoint)")  # fmt: skip
+        print(
+            f"[stage3] warning: allow_unseen_objects=true: task {task} samples objects {unseen} that the Stage-II "
+            "prior never saw (recorded as unseen_objects in the run config and checkpoint)"
+        )
     return unseen
 
 
@@ -164,8 +188,10 @@ def resumed_stage2_source(ckpt: dict, cfg) -> str | None:
     if came_from in (None, "None"):
         came_from = ckpt.get("config", {}).get("prior_checkpoint")
     if cfg.prior_checkpoint and came_from and str(cfg.prior_checkpoint) != str(came_from):
-        print(f"[stage3] prior_checkpoint={cfg.prior_checkpoint} is not used by a resume: the Stage-II parts come "
-              f"from {cfg.resume} (post-trained from {came_from})")  # fmt: skip
+        print(
+            f"[stage3] prior_checkpoint={cfg.prior_checkpoint} is not used by a resume: the Stage-II parts come "
+            f"from {cfg.resume} (post-trained from {came_from})"
+        )
     return came_from
 
 
@@ -174,8 +200,9 @@ def stage2_parts(cfg: DictConfig, ckpt: dict | None, task_cfg: TaskConfig, run_c
     """The Stage-II parts (a Stage-III checkpoint carries them too), what Stage II never trained (said, recorded)
     and the policy: the token head π_φ a copy of the prior, or the checkpoint's post-trained weights. Returns
     (Stage-II checkpoint, policy, prior, env config, unseen objects)."""
-    ckpt2 = ckpt if ckpt is not None else load_checkpoint(repo_path(cfg.prior_checkpoint), STAGE2_KIND,
-                                                             map_location=device)  # fmt: skip
+    ckpt2 = (
+        ckpt if ckpt is not None else load_checkpoint(repo_path(cfg.prior_checkpoint), STAGE2_KIND, map_location=device)
+    )
     source = str(cfg.resume or cfg.prior_checkpoint)
     student, prior, bps, schema = load_stage2_models(ckpt2, device)
     masked = check_modalities(ckpt2, schema, task_cfg, source)
@@ -230,32 +257,59 @@ def train(cfg: DictConfig) -> Path:
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
     device = training_device(cfg.device)
-    cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)[0]  # num_envs=0 (auto) resolved
+    cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)[
+        0
+    ]  # num_envs=0 (auto) resolved
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg_record(task_cfg)}
     ckpt = resumed_checkpoint(cfg, device)
-    loop = RunLoop("stage3", choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task), run_config, cfg.resume, ckpt,
-                   refuse_existing_run)  # fmt: skip
+    loop = RunLoop(
+        "stage3",
+        choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task),
+        run_config,
+        cfg.resume,
+        ckpt,
+        refuse_existing_run,
+    )
     if ckpt is not None:
         run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
     ckpt2, policy, prior, env_cfg, unseen = named_stage2_parts(cfg, ckpt, task_cfg, run_config, device)
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, policy.schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
-    critic = TaskCritic({g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS},
-                        TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)  # fmt: skip
+    critic = TaskCritic(
+        {g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, TaskCriticConfig(**OmegaConf.to_container(cfg.critic))
+    ).to(device)
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
     if ckpt is not None:
         resume_training(ckpt, cfg, alg, loop, env.generator, gen)
     rollout, horizon = TaskRollout(env, alg, gen, cfg.ppo.num_steps_per_env), cfg.ppo.num_steps_per_env
-    print(f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
-          f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
-          f"prior_context={cfg.ppo.prior_context} run_dir={loop.run_dir}")  # fmt: skip
-    path = loop.learn(cfg.max_iterations, cfg.save_interval, horizon * env.num_envs, rollout.collect, rollout.update,
-                      lambda p, it: save(p, alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it,
-                                         unseen_objects=unseen, rng=rng_state(env.generator, gen)),
-                      keys=REPORT_KEYS)  # fmt: skip
+    print(
+        f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
+        f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
+        f"prior_context={cfg.ppo.prior_context} run_dir={loop.run_dir}"
+    )
+    path = loop.learn(
+        cfg.max_iterations,
+        cfg.save_interval,
+        horizon * env.num_envs,
+        rollout.collect,
+        rollout.update,
+        lambda p, it: save(
+            p,
+            alg,
+            ckpt2,
+            env.obs_schema,
+            cfg.task,
+            prompts,
+            run_config,
+            it,
+            unseen_objects=unseen,
+            rng=rng_state(env.generator, gen),
+        ),
+        keys=REPORT_KEYS,
+    )
     print(f"[stage3] done; checkpoint {path}")
     return path
 
@@ -268,7 +322,9 @@ def resumed_checkpoint(cfg: DictConfig, device: str) -> dict | None:
     ckpt = load_checkpoint(repo_path(cfg.resume), CHECKPOINT_KIND, map_location=device)
     require_state_dicts(ckpt, cfg.resume, ("policy_state_dict", "critic_state_dict", "optimizer_state_dict"))
     if ckpt["task"] != cfg.task:
-        raise ConfigError(f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}")
+        raise ConfigError(
+            f"task={cfg.task} but {cfg.resume} was post-trained on {ckpt['task']}; pass task={ckpt['task']}"
+        )
     return ckpt
 
 
@@ -296,8 +352,18 @@ def resume_training(ckpt: dict, cfg: DictConfig, alg: PostTraining, loop: RunLoo
     restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), *generators)
 
 
-def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str, prompts, run_config: dict,
-         iteration: int, unseen_objects: list[str] | tuple[str, ...] = (), rng: dict | None = None) -> Path:  # fmt: skip
+def save(
+    path: Path,
+    alg: PostTraining,
+    ckpt2: dict,
+    obs_schema: dict,
+    task: str,
+    prompts,
+    run_config: dict,
+    iteration: int,
+    unseen_objects: list[str] | tuple[str, ...] = (),
+    rng: dict | None = None,
+) -> Path:
     """The Stage-III checkpoint (weights-only loadable): π_φ, critic, optimizer + the frozen Stage-II parts and
     what Stage II trained on (``trained_modalities`` / ``trained_objects``: the masking is rebuilt from them),
     ``unseen_objects`` accepted by ``allow_unseen_objects``; ``SkillTokenPolicy.from_checkpoint`` rebuilds the
@@ -305,9 +371,17 @@ def save(path: Path, alg: PostTraining, ckpt2: dict, obs_schema: dict, task: str
     stage2 = {k: ckpt2[k] for k in STAGE2_KEYS}  # the frozen parts, in the current schema layout (the prior's)
     stage2.update(prior_state_dict=alg.prior.state_dict(), context_schema=alg.prior.schema.to_dict())
     modalities, objects = trained_record(ckpt2, str(run_config.get("prior_checkpoint")))
-    state = {**alg.state_dict(), **stage2, "obs_schema": obs_schema, "task": task, "prompts": prompts,
-             "trained_modalities": modalities, "trained_objects": objects, "unseen_objects": list(unseen_objects),
-             "stage2_checkpoint": str(run_config.get("prior_checkpoint"))}  # fmt: skip
+    state = {
+        **alg.state_dict(),
+        **stage2,
+        "obs_schema": obs_schema,
+        "task": task,
+        "prompts": prompts,
+        "trained_modalities": modalities,
+        "trained_objects": objects,
+        "unseen_objects": list(unseen_objects),
+        "stage2_checkpoint": str(run_config.get("prior_checkpoint")),
+    }
     if rng is not None:  # the random streams, continued by a resume (``rng_state``)
         state["rng_state"] = rng
     return save_checkpoint(path, state, run_config, CHECKPOINT_KIND, iteration)
@@ -328,8 +402,10 @@ def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | No
 
     refuse_to_replace(json_path, REPORT_KIND, "output", legacy_keys=("task", "split", "summary", "episodes"))
     if md_path.exists() and not (md_path.is_file() and md_path.read_text(errors="replace").startswith(MD_MARKER)):
-        raise OutputExists(f"output {md_path} exists and is not a table this command wrote (its first line is not "
-                           f"{MD_MARKER}); refusing to replace it: pass another output= or delete it first")  # fmt: skip
+        raise OutputExists(
+            f"output {md_path} exists and is not a table this command wrote (its first line is not "
+            f"{MD_MARKER}); refusing to replace it: pass another output= or delete it first"
+        )
     if video_path is not None:
         refuse_to_replace(video_path, VIDEO_KIND, "video_path")
     for d in {json_path.parent, md_path.parent}:
@@ -341,8 +417,9 @@ def evaluated_policy(cfg: DictConfig, device: str) -> tuple[dict, SkillTokenPoli
     prior); the modalities Stage II never trained are masked."""
     path, kind = (cfg.checkpoint, CHECKPOINT_KIND) if cfg.checkpoint else (cfg.prior_checkpoint, STAGE2_KIND)
     ckpt = load_checkpoint(repo_path(path), kind, map_location=device)
-    policy = SkillTokenPolicy.from_state(ckpt, device, str(path), temperature=cfg.temperature,
-                                         guidance_weight=float(cfg.get("guidance_weight", 0.0)))  # fmt: skip
+    policy = SkillTokenPolicy.from_state(
+        ckpt, device, str(path), temperature=cfg.temperature, guidance_weight=float(cfg.get("guidance_weight", 0.0))
+    )
     label = f"CHIP (post-trained on {ckpt['task']})" if cfg.checkpoint else "Pretrained prior only"
     return ckpt, policy, label
 
@@ -397,7 +474,8 @@ def goal_video(cfg: DictConfig):
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of ``cfg.split``."""
+    """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of
+    ``cfg.split``."""
     validate_stage3_eval_config(cfg)
     task_class(cfg.task)  # an unknown task: one line naming the registered ones
     device = training_device(cfg.device)
@@ -414,15 +492,30 @@ def evaluate(cfg: DictConfig) -> dict:
     prompts = eval_text(cfg, env_cfg, policy, ckpt.get("prompts") if cfg.checkpoint else None)
     out_dir = Path(source).resolve().parent
     json_path, md_path, video_path = eval_outputs(cfg, out_dir / f"eval_stage3_{cfg.task}_{cfg.split}.json")
-    make_env = lambda n: build_env(cfg.task, task_cfg, env_cfg, policy, prompts, n, device,  # noqa: E731
-                                   cfg.seed)  # fmt: skip
-    run = evaluate_rooms(cfg, env_cfg, device, make_env, policy, cfg.task, "stage3", format_duration,
-                         video_path, goal_video(cfg))
-    report = {"kind": REPORT_KIND, "task": cfg.task, "split": cfg.split, "seed": cfg.seed,
-              "protocol": run.protocol, "label": label, "checkpoint": cfg.checkpoint,
-              "prior_checkpoint": cfg.prior_checkpoint, "device": device, "temperature": cfg.temperature,
-              "guidance_weight": policy.guidance_weight, "episode_length_s": run.env.cfg.episode_length_s,
-              "masked_modalities": list(policy.masked), "unseen_objects": unseen, **run.report}
+
+    def make_env(n: int):
+        return build_env(cfg.task, task_cfg, env_cfg, policy, prompts, n, device, cfg.seed)
+
+    run = evaluate_rooms(
+        cfg, env_cfg, device, make_env, policy, cfg.task, "stage3", format_duration, video_path, goal_video(cfg)
+    )
+    report = {
+        "kind": REPORT_KIND,
+        "task": cfg.task,
+        "split": cfg.split,
+        "seed": cfg.seed,
+        "protocol": run.protocol,
+        "label": label,
+        "checkpoint": cfg.checkpoint,
+        "prior_checkpoint": cfg.prior_checkpoint,
+        "device": device,
+        "temperature": cfg.temperature,
+        "guidance_weight": policy.guidance_weight,
+        "episode_length_s": run.env.cfg.episode_length_s,
+        "masked_modalities": list(policy.masked),
+        "unseen_objects": unseen,
+        **run.report,
+    }
     write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "stage3")
     return report
 

@@ -17,7 +17,8 @@ from chip.utils.config import ConfigError, check_choice, check_fields
 
 @dataclass
 class Stage3Config:
-    """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior_checkpoint=STAGE2.pt [num_envs=…]``."""
+    """``python scripts/train.py stage=3 task=navigation|relocation|compositional prior_checkpoint=STAGE2.pt
+    [num_envs=…]``."""
 
     stage: int = 3
     task: str = "navigation"  # a registered task (chip.envs.tasks.registry), chosen by the Hydra group configs/task/
@@ -68,13 +69,23 @@ class Stage3EvalConfig:
 
 
 STAGE3_TRAIN_RULES = {
-    "max_iterations": (int, ">=", 1), "num_envs": (int, ">=", 1), "save_interval": (int, ">=", 1),
-    "ppo.num_steps_per_env": (int, ">=", 1), "ppo.minibatch_size": (int, ">=", 1),
-    "ppo.num_learning_epochs": (int, ">=", 1), "ppo.learning_rate": (float, ">", 0), "ppo.kl_coef": (float, ">=", 0),
-    "ppo.guidance_weight": (float, ">=", 0), "env.success_radius": (float, ">", 0),
-}  # fmt: skip
-STAGE3_EVAL_RULES = {"num_envs": (int, ">=", 1), "num_episodes": (int, ">=", 0), "temperature": (float, ">=", 0),
-                     "guidance_weight": (float, ">=", 0)}  # fmt: skip
+    "max_iterations": (int, ">=", 1),
+    "num_envs": (int, ">=", 1),
+    "save_interval": (int, ">=", 1),
+    "ppo.num_steps_per_env": (int, ">=", 1),
+    "ppo.minibatch_size": (int, ">=", 1),
+    "ppo.num_learning_epochs": (int, ">=", 1),
+    "ppo.learning_rate": (float, ">", 0),
+    "ppo.kl_coef": (float, ">=", 0),
+    "ppo.guidance_weight": (float, ">=", 0),
+    "env.success_radius": (float, ">", 0),
+}
+STAGE3_EVAL_RULES = {
+    "num_envs": (int, ">=", 1),
+    "num_episodes": (int, ">=", 0),
+    "temperature": (float, ">=", 0),
+    "guidance_weight": (float, ">=", 0),
+}
 
 
 def check_rooms(cfg, train: bool) -> None:
@@ -86,16 +97,19 @@ def check_rooms(cfg, train: bool) -> None:
     ids = SPLITS[node.split]
     bad = [s for s in node.scenes or () if s not in ids]
     if bad:
-        raise ConfigError(f"{what}: field '{prefix}scenes': {bad} are not rooms of split {node.split!r}; expected "
-                          f"ids among {ids[0]}..{ids[-1]}")  # fmt: skip
+        raise ConfigError(
+            f"{what}: field '{prefix}scenes': {bad} are not rooms of split {node.split!r}; expected "
+            f"ids among {ids[0]}..{ids[-1]}"
+        )
 
 
 def validate_stage3_config(cfg) -> None:
     check_fields(cfg, "stage-3 train config", STAGE3_TRAIN_RULES)
     check_rooms(cfg, train=True)
     if not cfg.prior_checkpoint and not cfg.get("resume"):
-        raise ConfigError("train.py stage=3 needs prior_checkpoint=PATH (a Stage-II model_*.pt written by train.py "
-                          "stage=2)")  # fmt: skip
+        raise ConfigError(
+            "train.py stage=3 needs prior_checkpoint=PATH (a Stage-II model_*.pt written by train.py stage=2)"
+        )
 
 
 COMMITTED_STAGE3 = "checkpoints/stage3/{task}/policy.pt"  # the committed Stage-III checkpoint of a task, if any
@@ -115,9 +129,11 @@ def validate_stage3_eval_config(cfg, repo_root=None) -> None:
             cfg.checkpoint = str(committed)
             print(f"[stage3] no checkpoint= given: evaluating the committed {committed}")
             return
-        raise ConfigError(f"eval.py stage=3 task={cfg.task} needs checkpoint=PATH (a model_*.pt of train.py "
-                          f"stage=3; none is committed at {COMMITTED_STAGE3.format(task=cfg.task)}) or "
-                          "prior_checkpoint=PATH (a Stage-II model_*.pt: the pretrained-prior-only baseline)")  # fmt: skip
+        raise ConfigError(
+            f"eval.py stage=3 task={cfg.task} needs checkpoint=PATH (a model_*.pt of train.py "
+            f"stage=3; none is committed at {COMMITTED_STAGE3.format(task=cfg.task)}) or "
+            "prior_checkpoint=PATH (a Stage-II model_*.pt: the pretrained-prior-only baseline)"
+        )
 
 
 def register_stage3_configs() -> None:

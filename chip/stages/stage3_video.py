@@ -27,8 +27,14 @@ class MarkerRenderer:
         for pos, radius, rgba in self.markers:
             if scene.ngeom >= scene.maxgeom:
                 break
-            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], mujoco.mjtGeom.mjGEOM_SPHERE, np.array([radius, 0, 0]),
-                                np.asarray(pos, dtype=np.float64), np.eye(3).ravel(), np.asarray(rgba, np.float32))  # fmt: skip
+            mujoco.mjv_initGeom(
+                scene.geoms[scene.ngeom],
+                mujoco.mjtGeom.mjGEOM_SPHERE,
+                np.array([radius, 0, 0]),
+                np.asarray(pos, dtype=np.float64),
+                np.eye(3).ravel(),
+                np.asarray(rgba, np.float32),
+            )
             scene.geoms[scene.ngeom].category = mujoco.mjtCatBit.mjCAT_DECOR
             scene.ngeom += 1
 

@@ -62,10 +62,16 @@ class OutputExists(ValueError):
 
 
 # errno -> what to tell the user (the write failures that are not bugs)
-_WRITE_ERRNO = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
-                errno.EROFS: "read-only file system", errno.EACCES: "permission denied",
-                errno.EPERM: "operation not permitted", errno.ENOTDIR: "a parent is a file, not a directory",
-                errno.EEXIST: "a file is in the way of a directory", errno.EISDIR: "it is a directory"}  # fmt: skip
+_WRITE_ERRNO = {
+    errno.ENOSPC: "no space left on device",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EROFS: "read-only file system",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "operation not permitted",
+    errno.ENOTDIR: "a parent is a file, not a directory",
+    errno.EEXIST: "a file is in the way of a directory",
+    errno.EISDIR: "it is a directory",
+}
 
 
 def _write_failed(path: Path, e: OSError, what: str = "writing") -> WriteFailed:
@@ -265,8 +271,17 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
         import stat
 
         mode = path.stat().st_mode
-        what = "a directory" if stat.S_ISDIR(mode) else "a character device" if stat.S_ISCHR(mode) else \
-            "a FIFO" if stat.S_ISFIFO(mode) else "a block device" if stat.S_ISBLK(mode) else "not a regular file"  # fmt: skip
+        what = (
+            "a directory"
+            if stat.S_ISDIR(mode)
+            else "a character device"
+            if stat.S_ISCHR(mode)
+            else "a FIFO"
+            if stat.S_ISFIFO(mode)
+            else "a block device"
+            if stat.S_ISBLK(mode)
+            else "not a regular file"
+        )
         raise CheckpointError(f"checkpoint {path} is {what}, not a checkpoint file; pass a model_*.pt or policy.pt")
     if not path.is_file():
         near = sorted(p.name for p in path.parent.glob("*.pt")) if path.parent.is_dir() else []
@@ -294,8 +309,10 @@ def load_checkpoint(path: str | Path, kind: str, map_location: str = "cpu") -> d
     bad = nonfinite_tensors(ckpt)
     if bad:  # a diverged run saved as it was, or values edited and re-hashed: never acted on or trained on
         more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
-        raise CheckpointError(f"checkpoint {path}: non-finite values (NaN/inf) in {', '.join(bad[:3])}{more}; "
-                              "use an earlier checkpoint of that run")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {path}: non-finite values (NaN/inf) in {', '.join(bad[:3])}{more}; "
+            "use an earlier checkpoint of that run"
+        )
     return ckpt
 
 
@@ -304,8 +321,10 @@ def require_state_dicts(ckpt: dict, path: str | Path, fields: tuple[str, ...], w
     critic-less or optimizer-less checkpoint cannot continue a run)."""
     bad = [f for f in fields if not isinstance(ckpt.get(f), dict) or not ckpt[f]]
     if bad:
-        raise CheckpointError(f"checkpoint {path}: {', '.join(bad)} missing or empty; {what} needs {list(fields)} "
-                              "(a model_*.pt that train.py wrote)")  # fmt: skip
+        raise CheckpointError(
+            f"checkpoint {path}: {', '.join(bad)} missing or empty; {what} needs {list(fields)} "
+            "(a model_*.pt that train.py wrote)"
+        )
 
 
 def weights_mismatch(path: str | Path, e: Exception, what: str = "the model this run builds") -> CheckpointError:
@@ -323,8 +342,10 @@ def check_optimizer_state(optimizer: torch.optim.Optimizer, path: str | Path) ->
         for i, param in enumerate(group["params"]):
             for key, value in optimizer.state.get(param, {}).items():
                 if isinstance(value, torch.Tensor) and value.dim() and value.shape != param.shape:
-                    raise CheckpointError(f"checkpoint {path}: optimizer_state_dict '{key}' of parameter {i} has "
-                                          f"shape {list(value.shape)}, the parameter {list(param.shape)}")  # fmt: skip
+                    raise CheckpointError(
+                        f"checkpoint {path}: optimizer_state_dict '{key}' of parameter {i} has "
+                        f"shape {list(value.shape)}, the parameter {list(param.shape)}"
+                    )
 
 
 def nonfinite_tensors(obj, prefix: str = "") -> list[str]:
@@ -529,8 +550,9 @@ def written_kind(path: str | Path) -> str | None:
     return None
 
 
-def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output",
-                      legacy_keys: tuple[str, ...] = ()) -> Path:  # fmt: skip
+def refuse_to_replace(
+    path: str | Path, expected_kind: str, what: str = "output", legacy_keys: tuple[str, ...] = ()
+) -> Path:
     """Raise ``OutputExists`` unless ``path`` is absent or a file of ``expected_kind`` (``written_kind``).
 
     ``legacy_keys``: a JSON object without a ``kind`` field but with all these keys also counts (files written
@@ -591,13 +613,19 @@ def check_name_lengths(path: str | Path, what: str = "output", atomic: bool = Fa
     for i, (part, n) in enumerate(names):
         if n > name_max:
             extra = " with its temp file's '.' and '.<pid>.tmp'" if atomic and i == len(names) - 1 else ""
-            raise WriteFailed(errno.ENAMETOOLONG, f"{what} {short(str(path), 80)}: the name {short(part, 24)} is {n} "
-                              f"bytes{extra}, over the file system's limit of {name_max} bytes for one name; pass a "
-                              "shorter name")  # fmt: skip
+            raise WriteFailed(
+                errno.ENAMETOOLONG,
+                f"{what} {short(str(path), 80)}: the name {short(part, 24)} is {n} "
+                f"bytes{extra}, over the file system's limit of {name_max} bytes for one name; pass a "
+                "shorter name",
+            )
     path_max = _fs_limit(path, "PC_PATH_MAX", 4096)
     if len(os.fsencode(str(path))) + (len(str(os.getpid())) + 6 if atomic else 0) >= path_max:
-        raise WriteFailed(errno.ENAMETOOLONG, f"{what} {short(str(path), 80)}: the path is over the file system's "
-                          f"limit of {path_max} bytes; pass a shorter path")  # fmt: skip
+        raise WriteFailed(
+            errno.ENAMETOOLONG,
+            f"{what} {short(str(path), 80)}: the path is over the file system's "
+            f"limit of {path_max} bytes; pass a shorter path",
+        )
     return path
 
 
@@ -613,6 +641,7 @@ def check_writable_dir(directory: str | Path, what: str = "output directory") ->
         with tempfile.NamedTemporaryFile(dir=directory, prefix=".write_probe.", suffix=f".{os.getpid()}.tmp"):
             pass
     except OSError as e:
-        raise WriteFailed(e.errno, f"{what} {directory} is not writable ({_WRITE_ERRNO.get(e.errno, e.strerror)})"
-                          ) from e  # fmt: skip
+        raise WriteFailed(
+            e.errno, f"{what} {directory} is not writable ({_WRITE_ERRNO.get(e.errno, e.strerror)})"
+        ) from e
     return directory

@@ -53,8 +53,10 @@ def check_numbers(cfg, what: str) -> None:
             if not SEED_RANGE[0] <= v <= SEED_RANGE[1]:
                 raise ConfigError(f"{what}: field '{name}': expected an integer in [0, 2**63 - 1], got {v}")
         elif isinstance(v, float) and not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
-            raise ConfigError(f"{what}: field '{name}': expected a finite number of magnitude <= {MAX_MAGNITUDE:g} "
-                              f"(beyond it float32 arithmetic overflows), got {v!r}")  # fmt: skip
+            raise ConfigError(
+                f"{what}: field '{name}': expected a finite number of magnitude <= {MAX_MAGNITUDE:g} "
+                f"(beyond it float32 arithmetic overflows), got {v!r}"
+            )
 
 
 def check_fields(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> None:
@@ -62,7 +64,7 @@ def check_fields(cfg, what: str, rules: dict[str, tuple[type, str, float]]) -> N
     "in" an open interval ``(lo, hi)``; then for any seed or float of ``cfg`` out of range (``check_numbers``)."""
     for name, (kind, op, bound) in rules.items():
         v = _get(cfg, name)
-        typed = (isinstance(v, int) if kind is int else isinstance(v, (int, float)) and math.isfinite(v))
+        typed = isinstance(v, int) if kind is int else isinstance(v, (int, float)) and math.isfinite(v)
         if isinstance(v, bool) or not typed or not _holds(v, op, bound):
             num = "an integer" if kind is int else "a finite number"
             want = f"in ({bound[0]}, {bound[1]})" if op == "in" else f"{op} {bound}"
@@ -90,8 +92,10 @@ def bare_argument_error(argv: list[str]) -> str | None:
         prev = argv[i - 1] if i > 0 and "=" in argv[i - 1] else None
         if prev is not None:
             key, value = prev.split("=", 1)
-            return (f"argument {arg!r} is not key=value; if it belongs to {prev!r} (a path with spaces), quote "
-                    f"it: {key}='{value} {arg}'")
+            return (
+                f"argument {arg!r} is not key=value; if it belongs to {prev!r} (a path with spaces), quote "
+                f"it: {key}='{value} {arg}'"
+            )
         return f"argument {arg!r} is not key=value (Hydra overrides look like expert=trashcan)"
     return None
 

@@ -55,6 +55,8 @@ def verify_content_hash(ckpt: dict, path) -> bool:
     if stored is None:
         return False
     if content_hash(ckpt) != stored:
-        raise ContentHashError(f"checkpoint {path}: content does not match its sha256 {stored[:12]}… (corrupted "
-                               "or modified after writing); use another checkpoint or retrain")  # fmt: skip
+        raise ContentHashError(
+            f"checkpoint {path}: content does not match its sha256 {stored[:12]}… (corrupted "
+            "or modified after writing); use another checkpoint or retrain"
+        )
     return True

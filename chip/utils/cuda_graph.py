@@ -46,8 +46,9 @@ def _copy_tree(dst, src) -> None:
 class GraphedFn:
     """``fn()`` captured on its first call (after a warm-up on a side stream), replayed on later calls."""
 
-    def __init__(self, fn: Callable[[], object], device: str, enabled: bool = True, warmup: int = 2,
-                 static_outputs: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self, fn: Callable[[], object], device: str, enabled: bool = True, warmup: int = 2, static_outputs: bool = False
+    ) -> None:
         self.fn = fn
         self.enabled = enabled and str(device).startswith("cuda")
         self.static_outputs = static_outputs
@@ -69,8 +70,10 @@ class GraphedFn:
             try:
                 self._capture()
             except RuntimeError as e:  # an op that cannot be captured: keep working, eagerly
-                warnings.warn(f"CUDA graph capture of {getattr(self.fn, '__name__', self.fn)} failed "
-                              f"({e}); running eagerly", stacklevel=2)  # fmt: skip
+                warnings.warn(
+                    f"CUDA graph capture of {getattr(self.fn, '__name__', self.fn)} failed ({e}); running eagerly",
+                    stacklevel=2,
+                )
                 self.enabled, self.graph = False, None
                 torch.cuda.synchronize()
                 return self.fn()

@@ -43,8 +43,10 @@ def _int_env(env: Mapping[str, str], name: str, default: int | None) -> int:
     raw = env.get(name)
     if raw is None:
         if default is None:
-            raise DistributedError(f"WORLD_SIZE={env.get('WORLD_SIZE')} but {name} is not set; launch with "
-                                   "`torchrun --nproc_per_node=N scripts/train.py ...` (it sets RANK, LOCAL_RANK)")  # fmt: skip
+            raise DistributedError(
+                f"WORLD_SIZE={env.get('WORLD_SIZE')} but {name} is not set; launch with "
+                "`torchrun --nproc_per_node=N scripts/train.py ...` (it sets RANK, LOCAL_RANK)"
+            )
         return default
     try:
         return int(raw)
@@ -82,8 +84,10 @@ def device_for_rank(device: str, info: DistInfo | None = None) -> str:
     if device == "cuda":
         device = f"cuda:{info.local_rank}"
     elif info.is_distributed and device != f"cuda:{info.local_rank}":
-        raise DistributedError(f"device={device} but this process has LOCAL_RANK={info.local_rank}; pass "
-                               "device=cuda (or auto): each rank then uses cuda:LOCAL_RANK")  # fmt: skip
+        raise DistributedError(
+            f"device={device} but this process has LOCAL_RANK={info.local_rank}; pass "
+            "device=cuda (or auto): each rank then uses cuda:LOCAL_RANK"
+        )
     index = torch.device(device).index or 0
     if torch.cuda.is_available() and index >= torch.cuda.device_count():
         raise DistributedError(
@@ -99,8 +103,10 @@ def backend_for(device: str) -> str:
     backend = "nccl" if device.startswith("cuda") else "gloo"
     available = dist.is_available() and (dist.is_nccl_available() if backend == "nccl" else dist.is_gloo_available())
     if not available:
-        raise DistributedError(f"device={device} needs the torch.distributed '{backend}' backend, which this torch "
-                               f"build ({torch.__version__}) does not have")  # fmt: skip
+        raise DistributedError(
+            f"device={device} needs the torch.distributed '{backend}' backend, which this torch "
+            f"build ({torch.__version__}) does not have"
+        )
     return backend
 
 
@@ -115,8 +121,10 @@ def init_process_group(device: str, info: DistInfo | None = None) -> bool:
     backend = backend_for(device)
     if dist.is_initialized():
         if dist.get_backend() != backend or dist.get_world_size() != info.world_size:
-            raise DistributedError(f"a '{dist.get_backend()}' process group of size {dist.get_world_size()} exists; "
-                                   f"device={device} with WORLD_SIZE={info.world_size} needs '{backend}'")  # fmt: skip
+            raise DistributedError(
+                f"a '{dist.get_backend()}' process group of size {dist.get_world_size()} exists; "
+                f"device={device} with WORLD_SIZE={info.world_size} needs '{backend}'"
+            )
         return False
     missing = [k for k in ("MASTER_ADDR", "MASTER_PORT") if k not in os.environ]
     if missing:

@@ -47,12 +47,30 @@ def run_count(experts: list[str], args: argparse.Namespace, work: Path) -> dict:
     for e in experts:
         run_dir = work / f"n{len(experts)}_{e}"
         log = work / f"n{len(experts)}_{e}.log"
-        cmd = [sys.executable, str(REPO / "scripts" / "train.py"), "stage=1", f"expert={e}", f"device={args.device}",
-               f"num_envs={args.num_envs}", "max_iterations=1000000", "save_interval=1000000", f"run_dir={run_dir}",
-               f"corpus={args.corpus}"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            str(REPO / "scripts" / "train.py"),
+            "stage=1",
+            f"expert={e}",
+            f"device={args.device}",
+            f"num_envs={args.num_envs}",
+            "max_iterations=1000000",
+            "save_interval=1000000",
+            f"run_dir={run_dir}",
+            f"corpus={args.corpus}",
+        ]
         with open(log, "wb") as f:
-            procs.append(subprocess.Popen(cmd, cwd=REPO, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                          start_new_session=True, preexec_fn=_default_signals))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    cmd,
+                    cwd=REPO,
+                    stdout=f,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,
+                    preexec_fn=_default_signals,
+                )
+            )
         logs.append(log)
     time.sleep(args.seconds)
     for p in procs:
@@ -86,8 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     experts = [e for e in args.experts.split(",") if e]
     counts = [int(c) for c in args.counts.split(",") if c]
     if not counts or min(counts) < 1 or max(counts) > len(experts):
-        print(f"error: --counts {args.counts}: each count must be in [1, {len(experts)}] (the --experts given)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"error: --counts {args.counts}: each count must be in [1, {len(experts)}] (the --experts given)",
+            file=sys.stderr,
+        )
         return 1
     device_name = args.device
     try:
@@ -101,15 +121,24 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="chip_concurrency_") as tmp:
         for n in counts:
             results[str(n)] = run_count(experts[:n], args, Path(tmp))
-            print(f"{n} expert(s): {results[str(n)]['total_env_steps_per_s']} env steps/s together; "
-                  + ", ".join(f"{e} {v['env_steps_per_s']}" for e, v in results[str(n)]["experts"].items()),
-                  flush=True)  # fmt: skip
+            print(
+                f"{n} expert(s): {results[str(n)]['total_env_steps_per_s']} env steps/s together; "
+                + ", ".join(f"{e} {v['env_steps_per_s']}" for e, v in results[str(n)]["experts"].items()),
+                flush=True,
+            )
     complete = {n: r for n, r in results.items() if r["complete"]}
     best = max(complete, key=lambda n: complete[n]["total_env_steps_per_s"]) if complete else None
-    report = {"device": device_name, "commit": os.environ.get("CHIP_COMMIT", ""), "date": time.strftime("%Y-%m-%d"),
-              "command": "python scripts/gpu/bench_concurrency.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "num_envs": args.num_envs, "seconds_per_count": args.seconds, "warmup_reports": args.warmup,
-              "counts": results, "best_count": int(best) if best else None}  # fmt: skip
+    report = {
+        "device": device_name,
+        "commit": os.environ.get("CHIP_COMMIT", ""),
+        "date": time.strftime("%Y-%m-%d"),
+        "command": "python scripts/gpu/bench_concurrency.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "num_envs": args.num_envs,
+        "seconds_per_count": args.seconds,
+        "warmup_reports": args.warmup,
+        "counts": results,
+        "best_count": int(best) if best else None,
+    }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=1) + "\n")

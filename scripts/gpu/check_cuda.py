@@ -83,8 +83,9 @@ def check_env(dev: str, num_envs: int = 256, steps: int = 30) -> list[str]:
     from chip.stages.stage1 import ChipRunner, rsl_rl_config
     from chip.utils.cuda_graph import _clone_tree
 
-    lib = MotionLibrary(synthetic_clips(("locomotion", "box_transport"), per_category=4, duration_s=4.0), dev,
-                        progress=False)  # fmt: skip
+    lib = MotionLibrary(
+        synthetic_clips(("locomotion", "box_transport"), per_category=4, duration_s=4.0), dev, progress=False
+    )
     env = TrackingEnv(TrackingEnvConfig(cuda_graph=True), lib, num_envs=num_envs, device=dev, seed=0)
     gen = torch.Generator(device=dev).manual_seed(1)
     worst = {"post": 0.0, "next": 0.0}
@@ -97,8 +98,10 @@ def check_env(dev: str, num_envs: int = 256, steps: int = 30) -> list[str]:
         _, graphed_obs = env._graph_next()
         graphed_obs = _clone_tree(graphed_obs)
         worst["next"] = max(worst["next"], _max_diff(graphed_obs, env._next_step()[1]))
-    print(f"[env] graph vs eager on the same state, max |diff| over {steps} steps: reward/terminations/errors "
-          f"{worst['post']:.2e}, observations {worst['next']:.2e}")  # fmt: skip
+    print(
+        f"[env] graph vs eager on the same state, max |diff| over {steps} steps: reward/terminations/errors "
+        f"{worst['post']:.2e}, observations {worst['next']:.2e}"
+    )
     bad = [f"env graph vs eager ({k}) {v:.2e}" for k, v in worst.items() if not v < 1e-4]
 
     # rsl-rl stores the observation each action was computed from
@@ -126,10 +129,18 @@ def check_prior_env(dev: str, num_envs: int = 64, steps: int = 20) -> list[str]:
     from chip.motion.library import MotionLibrary
     from chip.motion.synthetic import synthetic_clips
 
-    lib = MotionLibrary(synthetic_clips(("locomotion", "trashcan"), per_category=4, duration_s=4.0), dev,
-                        progress=False)  # fmt: skip
-    env = TrackingEnv(TrackingEnvConfig(cuda_graph=True), lib, num_envs=num_envs, device=dev, seed=0,
-                      context=(context_schema(lib), BPS().to(dev), 2.0), history=5)  # fmt: skip
+    lib = MotionLibrary(
+        synthetic_clips(("locomotion", "trashcan"), per_category=4, duration_s=4.0), dev, progress=False
+    )
+    env = TrackingEnv(
+        TrackingEnvConfig(cuda_graph=True),
+        lib,
+        num_envs=num_envs,
+        device=dev,
+        seed=0,
+        context=(context_schema(lib), BPS().to(dev), 2.0),
+        history=5,
+    )
     gen = torch.Generator(device=dev).manual_seed(2)
     worst = {"context": 0.0, "proprio_history": 0.0}
     for _ in range(steps):
@@ -137,8 +148,10 @@ def check_prior_env(dev: str, num_envs: int = 64, steps: int = 20) -> list[str]:
         eager = env._next_step()[1]  # the same refresh, eagerly (its heightmap cast on the spot)
         for g in worst:
             worst[g] = max(worst[g], _max_diff(obs[g], eager[g]))
-    print(f"[prior env] step() vs eager refresh, max |diff| over {steps} steps: context {worst['context']:.2e}, "
-          f"proprio_history {worst['proprio_history']:.2e}")  # fmt: skip
+    print(
+        f"[prior env] step() vs eager refresh, max |diff| over {steps} steps: context {worst['context']:.2e}, "
+        f"proprio_history {worst['proprio_history']:.2e}"
+    )
     return [f"prior env graph vs eager ({k}) {v:.2e}" for k, v in worst.items() if not v < 1e-4]
 
 

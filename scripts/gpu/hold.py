@@ -7,14 +7,16 @@
 
 ``start`` reads env vars: EXPERTS (comma-separated; default: the plan's Stage-I steps, see below), HOLD_S (1800),
 END_MARGIN_S (150), CORPUS (the host's corpus; its content hash is checked against CORPUS_SHA256 when given,
-and against its own stats.json), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` written by the first call sets the hold's start),
+and against its own stats.json), HOLD_DIR (/tmp/chip_hold; ``$HOLD_DIR/t0`` written by the first call sets the hold's
+start),
 and passes the runner's own (CORPUS, RESTART, EVAL_RESERVE_S, NUM_ENVS, CHIP_COMMIT, ...) through. Without
 EXPERTS, every Stage-I step of the plan is trained, except a committed policy without a resumable state that
 RESTART does not name (the runner would skip it anyway); when the plan has no Stage-I step left (every expert
 at goal or capped), its next step: ``stage2``, a Stage-III task or a baseline. STEPS (e.g. ``stage2``,
 ``navigation,relocation`` or ``baseline/tokenhsi-navigation,baseline/maskedmimic``: plan keys or runner names)
 names Stage-II/III and baseline runners explicitly; a baseline runner trains only if the hold has its whole
-budget left (the baselines have no resume; the runner says so in its log otherwise). ``collect`` reads NAMES: collect only these runners (a
+budget left (the baselines have no resume; the runner says so in its log otherwise). ``collect`` reads NAMES: collect
+only these runners (a
 runner whose tar and parts did not fit an earlier call is named in that call's hold.log).
 """
 
@@ -48,8 +50,10 @@ def default_experts() -> tuple[str, ...]:
             continue
         files = (manifest.get(1, s.name) or {}).get("files", {})
         if files.get("policy") and not files.get("state") and s.key not in restart:
-            print(f"hold: {s.key} has a committed policy without a resumable state; not trained "
-                  f"(RESTART={s.key} starts it over)")  # fmt: skip
+            print(
+                f"hold: {s.key} has a committed policy without a resumable state; not trained "
+                f"(RESTART={s.key} starts it over)"
+            )
             continue
         chosen.append(s.name)
     return tuple(chosen)
@@ -65,9 +69,15 @@ def main(argv: list[str]) -> int:
             print(f"error: STEPS: {e}", file=sys.stderr)
             return 1
         corpus = env("CORPUS")
-        cfg = HoldConfig(repo=REPO, hold_dir=hold_dir, experts=experts, hold_s=float(env("HOLD_S", "1800")),
-                         end_margin_s=float(env("END_MARGIN_S", "150")), corpus=Path(corpus) if corpus else None,
-                         corpus_hash=env("CORPUS_SHA256", ""))  # fmt: skip
+        cfg = HoldConfig(
+            repo=REPO,
+            hold_dir=hold_dir,
+            experts=experts,
+            hold_s=float(env("HOLD_S", "1800")),
+            end_margin_s=float(env("END_MARGIN_S", "150")),
+            corpus=Path(corpus) if corpus else None,
+            corpus_hash=env("CORPUS_SHA256", ""),
+        )
         try:
             info = start(cfg)
         except (RuntimeError, ValueError, FileNotFoundError) as e:

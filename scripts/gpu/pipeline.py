@@ -10,7 +10,8 @@
 MIN_STEP_S (90: no step starts with less training time),
 SAVE_EVERY_S (60), ONLY / SKIP (comma-separated step keys such as stage1/hsi, or stages such as stage1),
 RESTART (step keys whose committed policy has no resumable state and may be replaced by a fresh run),
-TRAIN_ARGS (extra train.py overrides), EVAL_ARGS (extra eval.py overrides of the baselines' evaluations), CHIP_COMMIT (the commit, when the host has no .git).
+TRAIN_ARGS (extra train.py overrides), EVAL_ARGS (extra eval.py overrides of the baselines' evaluations), CHIP_COMMIT
+(the commit, when the host has no .git).
 """
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ def _commit() -> str:
     if os.environ.get("CHIP_COMMIT"):
         return os.environ["CHIP_COMMIT"]
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True,
-                              check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                               capture_output=True, text=True).stdout.strip()  # fmt: skip
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, capture_output=True, text=True
+        ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -63,8 +66,7 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     if argv[0] == "plan":
-        steps, notes = plan(Manifest.load(REPO / "checkpoints" / MANIFEST_FILE), only=_keys("ONLY"),
-                            skip=_keys("SKIP"))  # fmt: skip
+        steps, notes = plan(Manifest.load(REPO / "checkpoints" / MANIFEST_FILE), only=_keys("ONLY"), skip=_keys("SKIP"))
         for n in notes:
             print(f"  {n}")
         for i, s in enumerate(steps):
@@ -84,14 +86,26 @@ def main(argv: list[str]) -> int:
         return 0
     env = os.environ.get
     device = env("DEVICE", "cuda")
-    cfg = RunnerConfig(repo=REPO, out=Path(env("OUT", "/tmp/out")), work=Path(env("WORK", "/tmp/chip_pipeline")),
-                       corpus=env("CORPUS", "data/corpus"), device=device, num_envs=int(env("NUM_ENVS", "4096")),
-                       budget_s=float(env("BUDGET_S", "540")), max_step_s=float(env("MAX_STEP_S", "0")),
-                       eval_reserve_s=float(env("EVAL_RESERVE_S", "100")), min_step_s=float(env("MIN_STEP_S", "90")),
-                       save_every_s=float(env("SAVE_EVERY_S", "60")), only=_keys("ONLY"), skip=_keys("SKIP"),
-                       restart=_keys("RESTART"), train_args=tuple(env("TRAIN_ARGS", "").split()),
-                       eval_args=tuple(env("EVAL_ARGS", "").split()), commit=_commit(),
-                       device_name=_device_name(device))  # fmt: skip
+    cfg = RunnerConfig(
+        repo=REPO,
+        out=Path(env("OUT", "/tmp/out")),
+        work=Path(env("WORK", "/tmp/chip_pipeline")),
+        corpus=env("CORPUS", "data/corpus"),
+        device=device,
+        num_envs=int(env("NUM_ENVS", "4096")),
+        budget_s=float(env("BUDGET_S", "540")),
+        max_step_s=float(env("MAX_STEP_S", "0")),
+        eval_reserve_s=float(env("EVAL_RESERVE_S", "100")),
+        min_step_s=float(env("MIN_STEP_S", "90")),
+        save_every_s=float(env("SAVE_EVERY_S", "60")),
+        only=_keys("ONLY"),
+        skip=_keys("SKIP"),
+        restart=_keys("RESTART"),
+        train_args=tuple(env("TRAIN_ARGS", "").split()),
+        eval_args=tuple(env("EVAL_ARGS", "").split()),
+        commit=_commit(),
+        device_name=_device_name(device),
+    )
     run_pipeline(cfg)
     return 0
 

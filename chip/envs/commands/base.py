@@ -59,7 +59,8 @@ class TrackingCommand(Command, Protocol):
 class GoalCommand(Command, Protocol):
     """The typed inputs of the Stage-III task terms. Per step (set by ``compute_metrics``, for the step just
     simulated): the distances, events and the phase it started in; per refresh (``next_target``): the goal tensor;
-    per episode (``resample``): the furniture and the object; fixed (``bind``): the PD gains. N envs, L = 30 bodies, K furniture slots, J = 29 joints."""
+    per episode (``resample``): the furniture and the object; fixed (``bind``): the PD gains. N envs, L = 30 bodies, K
+    furniture slots, J = 29 joints."""
 
     uses_objects: bool  # one of env.objects per env (a relocation phase)
     phase: torch.Tensor  # (N,) long: the phase of the next step (this step's switch applied); observations
@@ -84,4 +85,5 @@ class GoalCommand(Command, Protocol):
     effort: torch.Tensor  # (J,) torque limits
 
     def object_pose(self) -> tuple[torch.Tensor, torch.Tensor]: ...  # (N, 3), (N, 4) world; zeros / identity
+
     goal: torch.Tensor  # (N, 10) padded goal of each env's phase, built once per refresh by next_target

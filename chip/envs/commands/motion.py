@@ -83,8 +83,9 @@ class MotionCommand:
         self.times = torch.zeros(n, dtype=torch.float32, device=dev)
         self.present = torch.zeros(n, self.num_objects, dtype=torch.bool, device=dev)
         if self.num_objects and not self._mixed_presence:  # every clip has every object: activate them once
-            env.sim.set_active_objects(torch.arange(n, device=dev),
-                                       torch.ones(n, self.num_objects, dtype=torch.bool, device=dev))  # fmt: skip
+            env.sim.set_active_objects(
+                torch.arange(n, device=dev), torch.ones(n, self.num_objects, dtype=torch.bool, device=dev)
+            )
         if self.context_spec is not None:
             from chip.envs.tracking.context import ClipContext
 
@@ -122,8 +123,14 @@ class MotionCommand:
             return z3, quat, z3, z3, present, present
         g = lambda x: torch.gather(x, 1, idx[..., None].expand(-1, -1, x.shape[-1]))  # noqa: E731
         active = torch.gather(frame.object_active, 1, idx) & present
-        return (g(frame.object_pos), g(frame.object_quat), g(frame.object_lin_vel), g(frame.object_ang_vel),
-                active, present)  # fmt: skip
+        return (
+            g(frame.object_pos),
+            g(frame.object_quat),
+            g(frame.object_lin_vel),
+            g(frame.object_ang_vel),
+            active,
+            present,
+        )
 
     def to_obs_slots(self, x: torch.Tensor, fill=0.0, identity_quat: bool = False) -> torch.Tensor:
         """World-slot values (N, M, ...) → the clip's own objects in observation slots (N, K, ...)."""
@@ -168,17 +175,26 @@ class MotionCommand:
         if self._scene_pos is not None:
             s = torch.where(f.scene_index >= 0, f.scene_index, self._scene_pos.shape[0] - 1)
             sim.set_scene(env_ids, self._scene_pos[s], self._scene_half[s], self._scene_yaw[s], self._scene_valid[s])
-        state = dict(root_pos=f.root_pos, root_quat=f.root_quat, joint_pos=f.joint_pos, root_lin_vel=f.root_lin_vel,
-                     root_ang_vel=f.root_ang_vel, joint_vel=f.joint_vel)  # fmt: skip
+        state = dict(
+            root_pos=f.root_pos,
+            root_quat=f.root_quat,
+            joint_pos=f.joint_pos,
+            root_lin_vel=f.root_lin_vel,
+            root_ang_vel=f.root_ang_vel,
+            joint_vel=f.joint_vel,
+        )
         if self.num_objects:
             pos, quat, lin, ang, _, present = self.objects_in_slots(f, clip_ids)
             self.present[env_ids] = present
             if self._mixed_presence:
                 sim.set_active_objects(env_ids, present)
             m = present[..., None]
-            state.update(object_pos=torch.where(m, pos, self._park[:, :3]),
-                         object_quat=torch.where(m, quat, self._park[:, 3:]),
-                         object_lin_vel=lin * m, object_ang_vel=ang * m)  # fmt: skip
+            state.update(
+                object_pos=torch.where(m, pos, self._park[:, :3]),
+                object_quat=torch.where(m, quat, self._park[:, 3:]),
+                object_lin_vel=lin * m,
+                object_ang_vel=ang * m,
+            )
         return state
 
     def advance(self, dt: float) -> None:
@@ -202,8 +218,20 @@ class MotionCommand:
         body_pos, body_quat, body_lin, body_ang = self.tracked_state()
         obj_pos, obj_quat, _, _ = self.object_state()
         r_pos, r_quat, _, _, r_active, r_present = self.objects_in_slots(ref, self.clip_ids)
-        self.raw_errors = tracking_errors(body_pos, body_quat, body_lin, body_ang, ref.body_pos, ref.body_quat,
-                                          ref.body_lin_vel, ref.body_ang_vel, obj_pos, obj_quat, r_pos, r_quat)  # fmt: skip
+        self.raw_errors = tracking_errors(
+            body_pos,
+            body_quat,
+            body_lin,
+            body_ang,
+            ref.body_pos,
+            ref.body_quat,
+            ref.body_lin_vel,
+            ref.body_ang_vel,
+            obj_pos,
+            obj_quat,
+            r_pos,
+            r_quat,
+        )
         self.errors = self.raw_errors.nan_to_num()
         self.object_active, self.object_present = r_active, r_present  # (N, M)
         self.anchor_z, self.ref_anchor_z = body_pos[:, 0, 2], ref.body_pos[:, 0, 2]  # (N,)
@@ -214,8 +242,10 @@ class MotionCommand:
 
     def metrics_log(self) -> dict[str, torch.Tensor]:
         err = self.metrics
-        log = {f"Error/{k}": err[k].mean() for k in
-               ("anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel")}  # fmt: skip
+        log = {
+            f"Error/{k}": err[k].mean()
+            for k in ("anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel")
+        }
         m = err["object_mask"]
         if m.shape[-1]:
             log["Error/object_pos"] = (err["object_pos"] * m).sum() / m.sum().clamp(min=1)

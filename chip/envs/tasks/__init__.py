@@ -1,6 +1,7 @@
 """Stage-III task envs: tasks registered by name (``registry``; navigation, relocation, compositional), each a
 ``TaskCommand`` subclass with its typed config on the env core; their terms (``rewards``: pure functions;
-``terms``: the adapters their config entries hold), free-floor goal sampling, the policy's context group (its s^prop history is
+``terms``: the adapters their config entries hold), free-floor goal sampling, the policy's context group (its s^prop
+history is
 the core's ``history_length``)."""
 
 from chip.envs.tasks.config import TaskEnvConfig

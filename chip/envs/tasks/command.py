@@ -72,8 +72,13 @@ class TaskCommand:
     uses_objects: ClassVar[bool] = False  # one of env.objects per env (its relocation phase carries text)
     start_phase: ClassVar[int] = NAV
 
-    def __init__(self, cfg: TaskEnvConfig, task_cfg: TaskConfig | None = None, seed: int = 0, context=None,
-                 ) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: TaskEnvConfig,
+        task_cfg: TaskConfig | None = None,
+        seed: int = 0,
+        context=None,
+    ) -> None:
         self.cfg, self.seed = cfg, seed
         self.task_cfg = task_cfg if task_cfg is not None else self.config_cls()
         self.context_spec = context  # (schema, bps, prompts) of the policy's ``context`` group, or None
@@ -104,8 +109,14 @@ class TaskCommand:
 
         self.env = env
         c, dev, n = self.cfg, env.device, env.num_envs
-        self.pools = ScenePools.build(split_scenes(c.split, c.scenes), c.pool_points, c.robot_clearance, dev,
-                                      self.seed, env.sim.world.num_scene_boxes)  # fmt: skip
+        self.pools = ScenePools.build(
+            split_scenes(c.split, c.scenes),
+            c.pool_points,
+            c.robot_clearance,
+            dev,
+            self.seed,
+            env.sim.world.num_scene_boxes,
+        )
         assets = [get_object(o) for o in self.objects]
         f32 = dict(dtype=torch.float32, device=dev)
         self.obj_radius = torch.tensor([object_radius_xy(a) for a in assets], **f32)  # (O,)
@@ -129,8 +140,9 @@ class TaskCommand:
         self.box_pos, self.box_half, self.box_yaw = z(k, 3), z(k, 3), z(k)
         self.box_valid = z(k, dtype=torch.bool, device=dev)
         if not self.uses_objects and self.objects:  # navigation: every object parked, once
-            env.sim.set_active_objects(torch.arange(n, device=dev),
-                                       torch.zeros(n, len(self.objects), dtype=torch.bool, device=dev))  # fmt: skip
+            env.sim.set_active_objects(
+                torch.arange(n, device=dev), torch.zeros(n, len(self.objects), dtype=torch.bool, device=dev)
+            )
         self.context = None
         if self.context_spec is not None:
             from chip.envs.tasks.context import TaskContext
@@ -167,11 +179,18 @@ class TaskCommand:
         """New episodes in ``env_ids`` (rooms ``scene_ids`` (E,) indices into the pools, default uniform)."""
         env, p, dev = self.env, self.pools, self.device
         e, gen = env_ids.numel(), env.generator
-        scene = torch.randint(p.num_scenes, (e,), device=dev, generator=gen) if scene_ids is None else \
-            scene_ids.to(dev).long()  # fmt: skip
+        scene = (
+            torch.randint(p.num_scenes, (e,), device=dev, generator=gen)
+            if scene_ids is None
+            else scene_ids.to(dev).long()
+        )
         self.scene[env_ids] = scene
-        for buf, src in ((self.box_pos, p.box_pos), (self.box_half, p.box_half), (self.box_yaw, p.box_yaw),
-                         (self.box_valid, p.box_valid)):  # fmt: skip
+        for buf, src in (
+            (self.box_pos, p.box_pos),
+            (self.box_half, p.box_half),
+            (self.box_yaw, p.box_yaw),
+            (self.box_valid, p.box_valid),
+        ):
             buf[env_ids] = src[scene]
         env.sim.set_scene(env_ids, p.box_pos[scene], p.box_half[scene], p.box_yaw[scene], p.box_valid[scene])
         pts, clear, ok = p.points[scene], p.clearance[scene], p.point_valid[scene]  # (E, P, 2), (E, P), (E, P)
@@ -201,8 +220,11 @@ class TaskCommand:
         self.nav_prev[env_ids] = (start - nav_goal).norm(dim=-1)
         self.obj_prev[env_ids] = (obj_pos - self.target[env_ids]).norm(dim=-1)
         root = torch.cat((start, torch.full((e, 1), float(g1.STAND_ROOT_POS[2]), device=dev)), -1)
-        state.update(root_pos=root, root_quat=quat_from_yaw(yaw),
-                     joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1))
+        state.update(
+            root_pos=root,
+            root_quat=quat_from_yaw(yaw),
+            joint_pos=torch.as_tensor(g1.DEFAULT_JOINT_POS, dtype=torch.float32, device=dev).expand(e, -1),
+        )
         return state
 
     # ------------------------------------------------------------------ the task's part
@@ -210,8 +232,14 @@ class TaskCommand:
         """Planar navigation goal (B, 2) of targets (B, 2) and object positions (B, 3); default: the target."""
         return target_xy
 
-    def place(self, env_ids: torch.Tensor, points: torch.Tensor, admissible: torch.Tensor, clearance: torch.Tensor,
-              generator: torch.Generator) -> Placement:  # fmt: skip
+    def place(
+        self,
+        env_ids: torch.Tensor,
+        points: torch.Tensor,
+        admissible: torch.Tensor,
+        clearance: torch.Tensor,
+        generator: torch.Generator,
+    ) -> Placement:
         """Start, target (and object) of new episodes in ``env_ids`` (E,), on the free-floor pool points (E, P, 2)
         of their rooms (``admissible`` (E, P) bool, ``clearance`` (E, P) [m])."""
         raise NotImplementedError(f"task {self.name!r}: TaskCommand subclasses implement place()")
@@ -225,8 +253,9 @@ class TaskCommand:
         raise NotImplementedError(f"task {self.name!r}: TaskCommand subclasses implement outcome()")
 
     # helpers the tasks compose
-    def place_object(self, points, admissible, clearance, generator, target_distance, start_range,
-                     reach_margin: float) -> Placement:  # fmt: skip
+    def place_object(
+        self, points, admissible, clearance, generator, target_distance, start_range, reach_margin: float
+    ) -> Placement:
         """One of ``env.objects`` per episode on floor where it fits, its target ``target_distance`` (lo, hi) [m]
         away, the start at ``start_range(object radius) -> (lo, hi)`` [m] from the object; the navigation radius
         around it: its xy radius + ``reach_margin``."""
@@ -241,8 +270,9 @@ class TaskCommand:
         lo, hi = start_range(r)
         start = sample_point(points, admissible, obj_xy, lo, hi, generator)
         rest = self.obj_rest[obj]
-        return Placement(start, torch.cat((tgt_xy, rest[:, None]), -1), r + reach_margin, obj,
-                         torch.cat((obj_xy, rest[:, None]), -1))  # fmt: skip
+        return Placement(
+            start, torch.cat((tgt_xy, rest[:, None]), -1), r + reach_margin, obj, torch.cat((obj_xy, rest[:, None]), -1)
+        )
 
     def place_navigation(self, points, admissible, generator, distance=(0.0, float("inf"))) -> Placement:
         """A start anywhere on the free floor, the target ``distance`` (lo, hi) [m] away (z = 0)."""
@@ -250,8 +280,11 @@ class TaskCommand:
         start = sample_point(points, admissible, torch.zeros(e, 2, device=self.device), 0.0, float("inf"), generator)
         lo, hi = distance
         tgt_xy = sample_point(points, admissible, start, lo, hi, generator)
-        return Placement(start, torch.cat((tgt_xy, torch.zeros(e, 1, device=self.device)), -1),
-                         torch.full((e,), self.cfg.success_radius, device=self.device))  # fmt: skip
+        return Placement(
+            start,
+            torch.cat((tgt_xy, torch.zeros(e, 1, device=self.device)), -1),
+            torch.full((e,), self.cfg.success_radius, device=self.device),
+        )
 
     def advance(self, dt: float) -> None:
         pass
@@ -285,13 +318,19 @@ class TaskCommand:
         self.fallen = base[:, 2] < c.fall_height
         self.scene_force = sim.contact_forces[..., 1]  # (N, L) against furniture
         self.metrics = {
-            "phase": phase, "d_nav": d_nav, "d_nav_prev": self.nav_distance_prev, "in_nav": in_nav,
-            "d_obj": d_obj, "d_obj_prev": self.object_distance_prev,
+            "phase": phase,
+            "d_nav": d_nav,
+            "d_nav_prev": self.nav_distance_prev,
+            "in_nav": in_nav,
+            "d_obj": d_obj,
+            "d_obj_prev": self.object_distance_prev,
             "d_obj_xy": (obj_pos[:, :2] - self.target[:, :2]).norm(dim=-1),
-            "nav_success": nav_success, "reloc_success": self.reloc_success, "fallen": self.fallen,
+            "nav_success": nav_success,
+            "reloc_success": self.reloc_success,
+            "fallen": self.fallen,
             "scene_force": self.scene_force,
             "collision_frame": ((self.scene_force > 1.0) & ~self.foot).any(-1),  # the paper's Coll. frame
-        }  # fmt: skip
+        }
         # state for the next step (in place: persistent buffers)
         self.nav_done |= in_nav & (phase == NAV)
         self.phase.copy_(self.next_phase(self.phase, nav_success))
@@ -301,7 +340,10 @@ class TaskCommand:
 
     def metrics_log(self) -> dict[str, torch.Tensor]:
         m = self.metrics
-        log = {"Task/nav_distance": self.nav_distance.mean(), "Task/collision_frames": m["collision_frame"].float().mean()}
+        log = {
+            "Task/nav_distance": self.nav_distance.mean(),
+            "Task/collision_frames": m["collision_frame"].float().mean(),
+        }
         if self.uses_objects:
             log["Task/object_distance"] = self.object_distance.mean()
             log["Task/relocation_phase"] = (self.step_phase == RELOC).float().mean()

@@ -21,8 +21,9 @@ class CompositionalConfig(TaskConfig):
     reloc_distance: list[float] = field(default_factory=lambda: [1.0, 2.0])  # object target from its start [m]
     comp_distance: list[float] = field(default_factory=lambda: [1.5, 3.0])  # start → object [m] (choice)
     reach_margin: float = 0.45  # the switch: base within the object's xy radius + this [m] (choice)
-    rewards: dict = field(default_factory=lambda: {**navigation_rewards(), **relocation_rewards(),
-                                                   **shared_penalties()})  # each gated by its phase  # fmt: skip
+    rewards: dict = field(
+        default_factory=lambda: {**navigation_rewards(), **relocation_rewards(), **shared_penalties()}
+    )  # each gated by its phase
     terminations: dict = field(default_factory=relocation_terminations)
     table_column: str = "Compositional"
     report_collisions: bool = True
@@ -38,8 +39,9 @@ class CompositionalCommand(TaskCommand):
 
     def place(self, env_ids, points, admissible, clearance, generator) -> Placement:
         c = self.task_cfg
-        return self.place_object(points, admissible, clearance, generator, c.reloc_distance,
-                                 lambda r: tuple(c.comp_distance), c.reach_margin)  # fmt: skip
+        return self.place_object(
+            points, admissible, clearance, generator, c.reloc_distance, lambda r: tuple(c.comp_distance), c.reach_margin
+        )
 
     def navigation_goal(self, target_xy: torch.Tensor, obj_pos: torch.Tensor) -> torch.Tensor:
         return obj_pos[:, :2]

@@ -20,31 +20,35 @@ T, C = "chip.envs.tasks.terms:", "chip.envs.common_terms:"  # the term functions
 
 def shared_penalties() -> dict[str, TermConfig]:
     """Action rate −0.01, energy −1e-4 (Σ|τ q̇|), joint limit −0.1, undesired contact −0.1 (all tasks)."""
-    return {"action_rate": TermConfig(C + "action_rate", weight=-0.01),
-            "energy": TermConfig(T + "energy", weight=-1.0e-4),
-            "joint_limit": TermConfig(C + "joint_limit", weight=-0.1),
-            "undesired_contacts": TermConfig(C + "undesired_contacts", weight=-0.1,
-                                             params={"threshold": 1.0})}  # fmt: skip
+    return {
+        "action_rate": TermConfig(C + "action_rate", weight=-0.01),
+        "energy": TermConfig(T + "energy", weight=-1.0e-4),
+        "joint_limit": TermConfig(C + "joint_limit", weight=-0.1),
+        "undesired_contacts": TermConfig(C + "undesired_contacts", weight=-0.1, params={"threshold": 1.0}),
+    }
 
 
 def navigation_rewards() -> dict[str, TermConfig]:
-    return {"nav_pos": TermConfig(T + "nav_pos", weight=4.0),
-            "nav_improve": TermConfig(T + "nav_improve", weight=2.0),
-            "nav_still": TermConfig(T + "nav_still", weight=2.0,
-                                    params={"sigma_v": 0.25, "sigma_q": 1.0}),  # σ: choice
-            "nav_collision": TermConfig(T + "nav_collision", weight=-10.0,
-                                        params={"threshold": 1.0, "margin": 0.02}),
-            "nav_root_velocity": TermConfig(T + "nav_root_velocity", weight=-10.0,
-                                            params={"threshold": 2.0}),  # m/s: choice
-            "nav_success": TermConfig(T + "nav_success", weight=50.0),
-            "nav_failure": TermConfig(T + "nav_failure", weight=-50.0)}  # fmt: skip
+    return {
+        "nav_pos": TermConfig(T + "nav_pos", weight=4.0),
+        "nav_improve": TermConfig(T + "nav_improve", weight=2.0),
+        "nav_still": TermConfig(T + "nav_still", weight=2.0, params={"sigma_v": 0.25, "sigma_q": 1.0}),  # σ: choice
+        "nav_collision": TermConfig(T + "nav_collision", weight=-10.0, params={"threshold": 1.0, "margin": 0.02}),
+        "nav_root_velocity": TermConfig(
+            T + "nav_root_velocity", weight=-10.0, params={"threshold": 2.0}
+        ),  # m/s: choice
+        "nav_success": TermConfig(T + "nav_success", weight=50.0),
+        "nav_failure": TermConfig(T + "nav_failure", weight=-50.0),
+    }
 
 
 def relocation_rewards() -> dict[str, TermConfig]:
-    return {"reloc_target": TermConfig(T + "reloc_target", weight=4.0),
-            "reloc_improve": TermConfig(T + "reloc_improve", weight=2.0),
-            "reloc_success": TermConfig(T + "reloc_success", weight=20.0),
-            "reloc_failure": TermConfig(T + "reloc_failure", weight=-10.0)}  # fmt: skip
+    return {
+        "reloc_target": TermConfig(T + "reloc_target", weight=4.0),
+        "reloc_improve": TermConfig(T + "reloc_improve", weight=2.0),
+        "reloc_success": TermConfig(T + "reloc_success", weight=20.0),
+        "reloc_failure": TermConfig(T + "reloc_failure", weight=-10.0),
+    }
 
 
 def base_terminations() -> dict[str, TermConfig]:
@@ -54,10 +58,12 @@ def base_terminations() -> dict[str, TermConfig]:
 
 def task_observations() -> dict[str, dict[str, TermConfig]]:
     """Groups: the prior's s^prop (``proprio``, Stage I's layout) and the critic's inputs."""
-    return {"proprio": proprio_terms(),
-            "privileged": {"task_privileged": TermConfig(T + "task_privileged")},
-            "goal": {"task_goal": TermConfig(T + "task_goal")},
-            "height": {"task_height": TermConfig(T + "task_height")}}  # fmt: skip
+    return {
+        "proprio": proprio_terms(),
+        "privileged": {"task_privileged": TermConfig(T + "task_privileged")},
+        "goal": {"task_goal": TermConfig(T + "task_goal")},
+        "height": {"task_height": TermConfig(T + "task_height")},
+    }
 
 
 @dataclass

@@ -14,8 +14,12 @@ from chip.context import BPS, ContextSchema, ObjectShapes
 from chip.context.observe import ContextObserver
 from chip.context.packing import context_width, pack_context
 
-PROMPTS: tuple[str, ...] = ("push the object to the target", "lift and move the object to the target",
-                            "pull the object to the target", "kick the object to the target")  # fmt: skip
+PROMPTS: tuple[str, ...] = (
+    "push the object to the target",
+    "lift and move the object to the target",
+    "pull the object to the target",
+    "kick the object to the target",
+)
 
 
 def prompt_embeddings(dim: int = 384) -> torch.Tensor:
@@ -35,8 +39,9 @@ class TaskContext:
         from chip.assets.objects import get_object
 
         cmd = env.command
-        shapes = ObjectShapes.from_assets([get_object(o) for o in cmd.objects]).to(env.device) \
-            if cmd.uses_objects else None  # fmt: skip
+        shapes = (
+            ObjectShapes.from_assets([get_object(o) for o in cmd.objects]).to(env.device) if cmd.uses_objects else None
+        )
         self.env, self.schema, self.observer = env, schema, ContextObserver(schema, bps, shapes)
         self.prompts = None if prompts is None else prompts.to(env.device)
 
@@ -50,8 +55,9 @@ class TaskContext:
         text = None
         if self.prompts is not None:
             text = self.prompts[cmd.prompt] * reloc[:, None]
-        ctx, avail = self.observer(sim.root_pos, sim.root_quat, sim.body_pos_w, heightmap=self.env.heightmap(), text=text,
-                                   **obj)  # fmt: skip
+        ctx, avail = self.observer(
+            sim.root_pos, sim.root_quat, sim.body_pos_w, heightmap=self.env.heightmap(), text=text, **obj
+        )
         # the goal modalities: the command's goal tensor of this refresh (built once, the critic reads it too), as
         # the human goal in phase 0 and the object goal in phase 1
         for name, on in (("human_goal", ~reloc), ("object_goal", reloc)):

@@ -11,8 +11,16 @@ from chip.envs.tasks.config import TaskEnvConfig, resolve
 from chip.envs.tasks.registry import TaskConfig, task_class, task_config
 
 
-def make_task_env(task: str, cfg: TaskEnvConfig, num_envs: int, device: str = "cpu", seed: int = 0,
-                  task_cfg: TaskConfig | dict | None = None, context=None, history: int = 0) -> Env:  # fmt: skip
+def make_task_env(
+    task: str,
+    cfg: TaskEnvConfig,
+    num_envs: int,
+    device: str = "cpu",
+    seed: int = 0,
+    task_cfg: TaskConfig | dict | None = None,
+    context=None,
+    history: int = 0,
+) -> Env:
     """The env core with task ``task``'s command; ``cfg`` gets the task's defaults where it leaves them open.
 
     ``task_cfg``: the task's typed config (or overrides of its defaults); ``context`` = (schema, bps, prompts)

@@ -54,8 +54,15 @@ class ScenePools:
     point_valid: torch.Tensor  # (S, P) bool (rooms with fewer than P free cells are padded)
 
     @classmethod
-    def build(cls, scene_ids, num_points: int, min_clearance: float, device: str, seed: int = 0,
-              max_boxes: int = MAX_SCENE_BOXES) -> ScenePools:  # fmt: skip
+    def build(
+        cls,
+        scene_ids,
+        num_points: int,
+        min_clearance: float,
+        device: str,
+        seed: int = 0,
+        max_boxes: int = MAX_SCENE_BOXES,
+    ) -> ScenePools:
         layouts = [get_scene(s) for s in scene_ids]
         pos, half, yaw, valid = to_arrays(layouts, max_boxes)
         half = np.where(valid[..., None], half, 0.1)  # the sim refuses zero half sizes; unused slots are parked
@@ -80,8 +87,14 @@ class ScenePools:
         return len(self.scene_ids)
 
 
-def sample_point(points: torch.Tensor, admissible: torch.Tensor, centre: torch.Tensor, d_min: float | torch.Tensor,
-                 d_max: float | torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:  # fmt: skip
+def sample_point(
+    points: torch.Tensor,
+    admissible: torch.Tensor,
+    centre: torch.Tensor,
+    d_min: float | torch.Tensor,
+    d_max: float | torch.Tensor,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
     """One pool point per row (E, 2): uniform among ``admissible`` (E, P) points of ``points`` (E, P, 2) at planar
     distance [d_min, d_max] from ``centre`` (E, 2); where none is in range, the admissible point nearest the range."""
     d = (points - centre[:, None]).norm(dim=-1)  # (E, P)

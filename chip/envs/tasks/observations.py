@@ -34,8 +34,21 @@ def privileged_obs(
     g[:, 2] = -1.0
     rel_bodies = quat_apply_inv(yaw[:, None].expand(-1, body_pos.shape[1], -1), body_pos - root_pos[:, None])
     m = has_object[:, None].float()
-    return torch.cat((root_pos[:, 2:3], quat_apply_inv(root_quat, g), quat_apply_inv(root_quat, root_lin_vel),
-                      quat_apply_inv(root_quat, root_ang_vel), joint_pos, joint_vel, rel_bodies.reshape(n, -1),
-                      torch.log1p(scene_force.clamp(min=0)), m * quat_apply_inv(yaw, obj_pos - root_pos),
-                      m * quat_mul(quat_conj(yaw), obj_quat), m * quat_apply_inv(yaw, obj_lin_vel), m,
-                      phase[:, None].float()), -1)  # fmt: skip
+    return torch.cat(
+        (
+            root_pos[:, 2:3],
+            quat_apply_inv(root_quat, g),
+            quat_apply_inv(root_quat, root_lin_vel),
+            quat_apply_inv(root_quat, root_ang_vel),
+            joint_pos,
+            joint_vel,
+            rel_bodies.reshape(n, -1),
+            torch.log1p(scene_force.clamp(min=0)),
+            m * quat_apply_inv(yaw, obj_pos - root_pos),
+            m * quat_mul(quat_conj(yaw), obj_quat),
+            m * quat_apply_inv(yaw, obj_lin_vel),
+            m,
+            phase[:, None].float(),
+        ),
+        -1,
+    )

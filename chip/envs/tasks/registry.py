@@ -86,8 +86,10 @@ def task_class(name: str):
     """The command class registered as ``name``; ``ValueError`` naming the registered tasks."""
     _load_builtin()
     if name not in _TASKS:
-        raise ValueError(f"task={name!r}; expected one of {list(_TASKS)} (a task registers with "
-                         "chip.envs.tasks.registry.register_task and has a file configs/task/<name>.yaml)")  # fmt: skip
+        raise ValueError(
+            f"task={name!r}; expected one of {list(_TASKS)} (a task registers with "
+            "chip.envs.tasks.registry.register_task and has a file configs/task/<name>.yaml)"
+        )
     return _TASKS[name]
 
 

@@ -43,8 +43,9 @@ class RelocationCommand(TaskCommand):
     def place(self, env_ids, points, admissible, clearance, generator) -> Placement:
         c = self.task_cfg
         lo, hi = c.reloc_start_gap
-        return self.place_object(points, admissible, clearance, generator, c.reloc_distance, lambda r: (r + lo, r + hi),
-                                 c.reach_margin)  # fmt: skip
+        return self.place_object(
+            points, admissible, clearance, generator, c.reloc_distance, lambda r: (r + lo, r + hi), c.reach_margin
+        )
 
     def outcome(self, ep: EpisodeEnd) -> tuple[torch.Tensor, torch.Tensor]:
         return relocation_outcome(ep)

@@ -21,16 +21,30 @@ def improvement(d_prev: torch.Tensor, d: torch.Tensor, inside: torch.Tensor | No
     return r if inside is None else torch.where(inside, 0.0, r)
 
 
-def stillness(d: torch.Tensor, d_th: torch.Tensor | float, v_xy: torch.Tensor, q: torch.Tensor,
-              q_default: torch.Tensor, sigma_v: float, sigma_q: float) -> torch.Tensor:  # fmt: skip
+def stillness(
+    d: torch.Tensor,
+    d_th: torch.Tensor | float,
+    v_xy: torch.Tensor,
+    q: torch.Tensor,
+    q_default: torch.Tensor,
+    sigma_v: float,
+    sigma_q: float,
+) -> torch.Tensor:
     """r_still = I[d < d_th] exp(−‖v_xy‖/σ_v) exp(−‖q − q_default‖²/σ_q) (N,); v_xy (N, 2), q (N, J)."""
     still = torch.exp(-v_xy.norm(dim=-1) / sigma_v) * torch.exp(-(q - q_default).square().sum(-1) / sigma_q)
     return torch.where(d < d_th, still, 0.0)
 
 
-def points_in_boxes(points: torch.Tensor, box_pos: torch.Tensor, box_half: torch.Tensor, box_yaw: torch.Tensor,
-                    valid: torch.Tensor, margin: float = 0.0) -> torch.Tensor:  # fmt: skip
-    """(N, L) bool: point l (N, L, 3) lies inside one of the valid (N, K) yaw-rotated boxes (N, K, 3) grown by margin."""
+def points_in_boxes(
+    points: torch.Tensor,
+    box_pos: torch.Tensor,
+    box_half: torch.Tensor,
+    box_yaw: torch.Tensor,
+    valid: torch.Tensor,
+    margin: float = 0.0,
+) -> torch.Tensor:
+    """(N, L) bool: point l (N, L, 3) lies inside one of the valid (N, K) yaw-rotated boxes (N, K, 3) grown by
+    margin."""
     d = points[:, :, None] - box_pos[:, None]  # (N, L, K, 3)
     c, s = torch.cos(box_yaw)[:, None], torch.sin(box_yaw)[:, None]  # (N, 1, K)
     local = torch.stack((c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]), -1)
@@ -38,8 +52,9 @@ def points_in_boxes(points: torch.Tensor, box_pos: torch.Tensor, box_half: torch
     return inside.any(-1)
 
 
-def scene_collision(scene_force: torch.Tensor, undesired: torch.Tensor, intersect: torch.Tensor,
-                    threshold: float = 1.0) -> torch.Tensor:  # fmt: skip
+def scene_collision(
+    scene_force: torch.Tensor, undesired: torch.Tensor, intersect: torch.Tensor, threshold: float = 1.0
+) -> torch.Tensor:
     """1 where a non-allowed body (undesired (L,) bool) pushes the scene with > threshold N (scene_force (N, L))
     or any body intersects the furniture geometrically (intersect (N, L) bool), else 0 (N,)."""
     contact = ((scene_force > threshold) & undesired).any(-1)
@@ -56,8 +71,9 @@ def energy(torque: torch.Tensor, joint_vel: torch.Tensor) -> torch.Tensor:
     return (torque * joint_vel).abs().sum(-1)
 
 
-def pd_torque(target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, kp: torch.Tensor, kd: torch.Tensor,
-              limit: torch.Tensor) -> torch.Tensor:  # fmt: skip
+def pd_torque(
+    target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, kp: torch.Tensor, kd: torch.Tensor, limit: torch.Tensor
+) -> torch.Tensor:
     """Position-servo torque clip(k_p (q* − q) − k_d q̇, ±τ_max) (N, J); gains and limits (J,)."""
     return torch.maximum(torch.minimum(kp * (target - q) - kd * qd, limit), -limit)
 
@@ -65,4 +81,3 @@ def pd_torque(target: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, kp: torch
 def object_target(d3: torch.Tensor, scale: float = 0.5) -> torch.Tensor:
     """r_target = exp(−d_3D / 0.5) (N,) of the 3-D object–target distance (N,)."""
     return torch.exp(-d3 / scale)
-

@@ -32,8 +32,9 @@ def nav_improve(env) -> torch.Tensor:
 
 def nav_still(env, sigma_v: float, sigma_q: float) -> torch.Tensor:
     c, sim = env.command, env.sim
-    r = R.stillness(c.nav_distance, c.nav_radius, sim.root_lin_vel_w[:, :2], sim.joint_pos, env.default_joint_pos,
-                    sigma_v, sigma_q)  # fmt: skip
+    r = R.stillness(
+        c.nav_distance, c.nav_radius, sim.root_lin_vel_w[:, :2], sim.joint_pos, env.default_joint_pos, sigma_v, sigma_q
+    )
     return _gate(env, NAV) * r
 
 
@@ -99,9 +100,21 @@ def task_privileged(env) -> torch.Tensor:
         obj_vel = sim.object_lin_vel_w[torch.arange(env.num_envs, device=env.device), i]
     else:
         obj_vel = torch.zeros_like(obj_pos)
-    return privileged_obs(sim.root_pos, sim.root_quat, sim.root_lin_vel_w, sim.root_ang_vel_w,
-                          sim.joint_pos - env.default_joint_pos, sim.joint_vel, sim.body_pos_w,
-                          sim.contact_forces[..., 1], obj_pos, obj_quat, obj_vel, c.object_index >= 0, c.phase)  # fmt: skip
+    return privileged_obs(
+        sim.root_pos,
+        sim.root_quat,
+        sim.root_lin_vel_w,
+        sim.root_ang_vel_w,
+        sim.joint_pos - env.default_joint_pos,
+        sim.joint_vel,
+        sim.body_pos_w,
+        sim.contact_forces[..., 1],
+        obj_pos,
+        obj_quat,
+        obj_vel,
+        c.object_index >= 0,
+        c.phase,
+    )
 
 
 def task_goal(env) -> torch.Tensor:
@@ -111,4 +124,3 @@ def task_goal(env) -> torch.Tensor:
 
 def task_height(env) -> torch.Tensor:
     return env.heightmap().reshape(env.num_envs, -1)
-

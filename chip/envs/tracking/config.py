@@ -16,8 +16,16 @@ from chip.envs.tracking.rewards import TERM_NAMES, RewardConfig
 from chip.envs.tracking.terminations import TerminationConfig
 
 # the rewards whose term is an RBF kernel of an error (parameter sigma), then the penalties: the paper's order
-KERNEL_TERMS = (T.anchor_pos, T.anchor_rot, T.body_pos, T.body_rot, T.body_lin_vel, T.body_ang_vel,
-                T.object_pos, T.object_rot)
+KERNEL_TERMS = (
+    T.anchor_pos,
+    T.anchor_rot,
+    T.body_pos,
+    T.body_rot,
+    T.body_lin_vel,
+    T.body_ang_vel,
+    T.object_pos,
+    T.object_rot,
+)
 PENALTY_TERMS = (C.action_rate, C.joint_limit, C.undesired_contacts)
 
 
@@ -26,8 +34,7 @@ def reward_terms(r: RewardConfig) -> dict[str, TermConfig]:
     params = {f.__name__: {"sigma": getattr(r, f"sigma_{f.__name__}")} for f in KERNEL_TERMS}
     params["undesired_contacts"] = {"threshold": r.contact_threshold}
     terms = {f.__name__: f for f in KERNEL_TERMS + PENALTY_TERMS}
-    return {k: TermConfig(terms[k], weight=getattr(r, f"w_{k}"), params=params.get(k, {}))
-            for k in TERM_NAMES}
+    return {k: TermConfig(terms[k], weight=getattr(r, f"w_{k}"), params=params.get(k, {})) for k in TERM_NAMES}
 
 
 def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
@@ -35,8 +42,9 @@ def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
     return {
         "anchor_height": TermConfig(T.anchor_height, params={"threshold": t.anchor_height}),
         "body_position": TermConfig(T.body_position, params={"threshold": t.body_position}),
-        "object_position": TermConfig(T.object_position, params={"threshold": t.object_position,
-                                                                 "when": t.object_position_when}),
+        "object_position": TermConfig(
+            T.object_position, params={"threshold": t.object_position, "when": t.object_position_when}
+        ),
         "bad_world": TermConfig(C.bad_world),
     }
 
@@ -44,9 +52,12 @@ def termination_terms(t: TerminationConfig) -> dict[str, TermConfig]:
 def observation_groups() -> dict[str, dict[str, TermConfig]]:
     """Stage-I observation groups (layout in ``chip.envs.tracking.observations``): s^prop and the reference as
     their parts, each a term of its own name; the object slots and the critic's state one term each."""
-    return {"proprio": C.proprio_terms(), "reference": {f.__name__: TermConfig(f) for f in T.REFERENCE_PARTS},
-            "object": {"object": TermConfig(T.object_)},
-            "privileged": {"privileged": TermConfig(T.privileged)}}
+    return {
+        "proprio": C.proprio_terms(),
+        "reference": {f.__name__: TermConfig(f) for f in T.REFERENCE_PARTS},
+        "object": {"object": TermConfig(T.object_)},
+        "privileged": {"privileged": TermConfig(T.privileged)},
+    }
 
 
 @dataclass

@@ -44,13 +44,14 @@ class ClipContext:
     def __init__(self, env, schema: ContextSchema, bps: BPS, horizon_s: float) -> None:
         from chip.assets.objects import get_object
 
-        shapes = ObjectShapes.from_assets([get_object(a) for a in env.object_assets]).to(env.device) \
-            if env.num_objects else None  # fmt: skip
+        shapes = (
+            ObjectShapes.from_assets([get_object(a) for a in env.object_assets]).to(env.device)
+            if env.num_objects
+            else None
+        )
         self.env, self.schema, self.horizon_s = env, schema, float(horizon_s)
         self.observer = ContextObserver(schema, bps, shapes)
-        self.scene_category = torch.tensor(
-            [c.scene for c in CATEGORY_TABLE], device=env.device
-        )  # (categories,)
+        self.scene_category = torch.tensor([c.scene for c in CATEGORY_TABLE], device=env.device)  # (categories,)
 
     def goal(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Each env's goal kind (N,) long and world target (N, 3) (the module docstring)."""
@@ -76,18 +77,32 @@ class ClipContext:
             has = cmd.obs_present()[:, 0]
             slots = torch.arange(env.num_objects, device=env.device).expand(n, -1)
             index = torch.where(has, cmd.to_obs_slots(slots)[:, 0], -1)
-            obj = dict(object_index=index, object_pos=cmd.to_obs_slots(sim.object_pos_w)[:, 0],
-                       object_quat=cmd.to_obs_slots(sim.object_quat_w)[:, 0])  # fmt: skip
+            obj = dict(
+                object_index=index,
+                object_pos=cmd.to_obs_slots(sim.object_pos_w)[:, 0],
+                object_quat=cmd.to_obs_slots(sim.object_quat_w)[:, 0],
+            )
         names = self.schema.names
-        kind = torch.where(((kind == GOAL_HUMAN) & ("human_goal" in names)) |
-                           ((kind == GOAL_OBJECT) & ("object_goal" in names)), kind, GOAL_NONE)  # fmt: skip
+        kind = torch.where(
+            ((kind == GOAL_HUMAN) & ("human_goal" in names)) | ((kind == GOAL_OBJECT) & ("object_goal" in names)),
+            kind,
+            GOAL_NONE,
+        )
         self.goal_kind, self.goal_target = (
             kind,
             target,
         )  # (N,), (N, 3) world frame: read by the prior-alone eval
-        return self.observer(root_pos, root_quat, body_pos, heightmap=env.heightmap(),
-                             height_valid=self.scene_category[lib.clip_category[clips]], goal_kind=kind,
-                             goal_target=target, text=lib.clip_text_embedding[clips], **obj)  # fmt: skip
+        return self.observer(
+            root_pos,
+            root_quat,
+            body_pos,
+            heightmap=env.heightmap(),
+            height_valid=self.scene_category[lib.clip_category[clips]],
+            goal_kind=kind,
+            goal_target=target,
+            text=lib.clip_text_embedding[clips],
+            **obj,
+        )
 
     @property
     def width(self) -> int:

@@ -1,6 +1,7 @@
 """Stage-I motion-tracking env: the env core (``chip.envs.core.Env``) + ``MotionCommand`` + the Stage-I terms.
 
-One control step (50 Hz): PD targets ``q_default + s·(τ_max/k_p)·u`` (``chip.envs.actions``) → ``sim.step()`` (4 physics steps) →
+One control step (50 Hz): PD targets ``q_default + s·(τ_max/k_p)·u`` (``chip.envs.actions``) → ``sim.step()`` (4
+physics steps) →
 advance the clip time → reward r^E and kinematic early termination against the reference frame at the new
 time → reference-state initialisation (RSI) of the finished worlds → observations with the *next* reference
 frame (the core's step contract). Contact history H for P_contact: the 4 physics substeps of the control step
@@ -22,8 +23,7 @@ from chip.models.actor_critic import ACTOR_GROUPS, CRITIC_GROUPS  # the Stage-I 
 
 OBS_GROUPS = ("proprio", "reference", "object", "privileged")
 
-__all__ = ["ACTION_CLIP", "ACTOR_GROUPS", "CRITIC_GROUPS", "OBS_CLIP", "OBS_GROUPS", "TrackingEnv",
-           "object_slot_table"]  # fmt: skip
+__all__ = ["ACTION_CLIP", "ACTOR_GROUPS", "CRITIC_GROUPS", "OBS_CLIP", "OBS_GROUPS", "TrackingEnv", "object_slot_table"]
 
 
 class TrackingEnv(Env):
@@ -34,12 +34,21 @@ class TrackingEnv(Env):
     observation groups ``proprio_history`` (H s^prop frames) and ``context`` (``chip.envs.tracking.context``).
     """
 
-    def __init__(self, cfg: TrackingEnvConfig, library, num_envs: int, device: str = "cpu", seed: int = 0,
-                 context=None, history: int = 0):  # fmt: skip
+    def __init__(
+        self,
+        cfg: TrackingEnvConfig,
+        library,
+        num_envs: int,
+        device: str = "cpu",
+        seed: int = 0,
+        context=None,
+        history: int = 0,
+    ):
         when = cfg.terminations.get("object_position")
         if when is not None and when.params.get("when", "present") not in ("present", "active"):
-            raise ValueError(f"env.terminations.object_position.params.when={when.params['when']!r}; "
-                             "expected 'present' or 'active'")  # fmt: skip
+            raise ValueError(
+                f"env.terminations.object_position.params.when={when.params['when']!r}; expected 'present' or 'active'"
+            )
         if context is not None:
             if history < 1:
                 raise ValueError(f"a tracking env with the prior's context needs history >= 1, got {history}")

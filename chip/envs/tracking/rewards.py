@@ -18,9 +18,18 @@ from chip.utils.rotations import quat_angle, quat_apply, quat_conj, quat_mul, ya
 
 # Term names in the order of the paper's table.
 TERM_NAMES: tuple[str, ...] = (
-    "anchor_pos", "anchor_rot", "body_pos", "body_rot", "body_lin_vel", "body_ang_vel",
-    "object_pos", "object_rot", "action_rate", "joint_limit", "undesired_contacts",
-)  # fmt: skip
+    "anchor_pos",
+    "anchor_rot",
+    "body_pos",
+    "body_rot",
+    "body_lin_vel",
+    "body_ang_vel",
+    "object_pos",
+    "object_rot",
+    "action_rate",
+    "joint_limit",
+    "undesired_contacts",
+)
 
 
 @dataclass

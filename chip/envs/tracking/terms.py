@@ -64,7 +64,7 @@ def object_rot(env, sigma: float) -> torch.Tensor:
     return R.masked_mean(R.rbf(c.raw_errors.object_rot, sigma), c.object_active)
 
 
-# ------------------------------------------------------------------ terminations (each (N,) bool; threshold <= 0 disables)
+# -------------------------------------------------------------- terminations (each (N,) bool; threshold <= 0 disables)
 def _never(env) -> torch.Tensor:
     return torch.zeros_like(env.failed, dtype=torch.bool)
 
@@ -135,17 +135,35 @@ def object_(env) -> torch.Tensor:
     r_pos, r_quat, r_lin, _, r_active, _ = c.objects_in_slots(c.target_next, c.clip_ids)
     o_pos, o_quat, _, _ = c.object_state()
     s = c.to_obs_slots
-    return O.object_obs(body_pos[:, 0], body_quat[:, 0], s(r_pos), s(r_quat, identity_quat=True), s(r_lin),
-                        s(o_pos), s(o_quat, identity_quat=True), s(r_active, False), c.obs_present())  # fmt: skip
+    return O.object_obs(
+        body_pos[:, 0],
+        body_quat[:, 0],
+        s(r_pos),
+        s(r_quat, identity_quat=True),
+        s(r_lin),
+        s(o_pos),
+        s(o_quat, identity_quat=True),
+        s(r_active, False),
+        c.obs_present(),
+    )
 
 
 def privileged(env) -> torch.Tensor:
     c = _command(env)
     body_pos, body_quat, body_lin, body_ang = c.tracked_state()
     ref = c.target_next
-    aligned, _ = R.align_reference(body_pos[:, 0], body_quat[:, 0], ref.body_pos[:, 0], ref.body_quat[:, 0],
-                                   ref.body_pos, ref.body_quat)  # fmt: skip
+    aligned, _ = R.align_reference(
+        body_pos[:, 0], body_quat[:, 0], ref.body_pos[:, 0], ref.body_quat[:, 0], ref.body_pos, ref.body_quat
+    )
     _, _, o_lin, o_ang = c.object_state()
-    return O.privileged_obs(body_pos, body_quat, body_lin, body_ang, aligned, env.sim.contact_forces,
-                            c.to_obs_slots(o_lin), c.to_obs_slots(o_ang), c.obs_present())  # fmt: skip
-
+    return O.privileged_obs(
+        body_pos,
+        body_quat,
+        body_lin,
+        body_ang,
+        aligned,
+        env.sim.contact_forces,
+        c.to_obs_slots(o_lin),
+        c.to_obs_slots(o_ang),
+        c.obs_present(),
+    )

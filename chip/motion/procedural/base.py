@@ -112,9 +112,7 @@ def follow_path(
     if offset.ndim == 0:
         offset = np.full(k, float(offset))
     if len(offset) != k:
-        raise ValueError(
-            f"follow_path: heading_offset has {len(offset)} values, expected {k} (1 cm resampling)"
-        )
+        raise ValueError(f"follow_path: heading_offset has {len(offset)} values, expected {k} (1 cm resampling)")
     tangent = np.diff(path, axis=0, append=path[-1:] + (path[-1:] - path[-2:-1]))
     tang_yaw = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
     tang_yaw = moving_average(tang_yaw, 31)

@@ -109,11 +109,21 @@ def kept_sources(out: Path) -> list[dict]:
         if not isinstance(e, dict) or (e.get("name") in CATEGORIES and e.get("path") == f"{e.get('name')}/"):
             continue  # a procedural source: rebuilt
         folder = str(e.get("path", "")).rstrip("/")
-        if not folder or "/" in folder or folder in (".", "..") or folder in CATEGORIES or folder in OUTPUT_FILES \
-                or folder.startswith(".") or not (out / folder).is_dir() or (out / folder).is_symlink():  # fmt: skip
-            raise OutputExists(f"{path}: field 'sources[{i}].path': {e.get('path')!r} is not a plain folder of "
-                               f"{out} a rebuild can keep (expected '<name>/' beside the category folders); move "
-                               "it or pass another --out")  # fmt: skip
+        if (
+            not folder
+            or "/" in folder
+            or folder in (".", "..")
+            or folder in CATEGORIES
+            or folder in OUTPUT_FILES
+            or folder.startswith(".")
+            or not (out / folder).is_dir()
+            or (out / folder).is_symlink()
+        ):
+            raise OutputExists(
+                f"{path}: field 'sources[{i}].path': {e.get('path')!r} is not a plain folder of "
+                f"{out} a rebuild can keep (expected '<name>/' beside the category folders); move "
+                "it or pass another --out"
+            )
         kept.append(e)
     return kept
 
@@ -129,8 +139,11 @@ def foreign_entries(out: Path, keep: tuple[str, ...] = ()) -> list[str]:
             continue
         if p.name in CATEGORIES and p.is_dir() and not p.is_symlink():
             clip = re.compile(rf"^{p.name}_\d+\.npz$")
-            foreign += [f"{p.name}/{q.name}" for q in sorted(p.iterdir())
-                        if not (_HIDDEN_TMP.match(q.name) or (clip.match(q.name) and q.is_file()))]  # fmt: skip
+            foreign += [
+                f"{p.name}/{q.name}"
+                for q in sorted(p.iterdir())
+                if not (_HIDDEN_TMP.match(q.name) or (clip.match(q.name) and q.is_file()))
+            ]
             continue
         foreign.append(p.name)
     return foreign
@@ -172,8 +185,10 @@ def check_out(out: Path, keep: tuple[str, ...] = ()) -> None:
         raise OutputExists(f"--out {out} is a file; pass a directory for the corpus")
     if out.is_dir() and (foreign := foreign_entries(out, keep)):
         shown = ", ".join(foreign[:5]) + (f", ... ({len(foreign)} entries)" if len(foreign) > 5 else "")
-        raise OutputExists(f"--out {out} holds files a corpus build did not write ({shown}); a build replaces "
-                           "the directory whole: pass another --out or move them")  # fmt: skip
+        raise OutputExists(
+            f"--out {out} holds files a corpus build did not write ({shown}); a build replaces "
+            "the directory whole: pass another --out or move them"
+        )
     check_writable_dir(out.parent, "--out's parent directory")  # the build and the swap happen there
     if out.is_dir() and not os.access(out, os.W_OK):
         raise WriteFailed(13, f"--out {out} is not writable")
@@ -262,9 +277,7 @@ def stats_markdown(stats: dict) -> str:
             f"| {yn[r['has_scene']]} | {r['total_h']:.2f} |"
         )
     t = stats["total"]
-    lines.append(
-        f"| Total | {t['files']} | {t['weight']:.2f} | {t['avg_len_s']:.2f} | -- | -- | {t['total_h']:.2f} |"
-    )
+    lines.append(f"| Total | {t['files']} | {t['weight']:.2f} | {t['avg_len_s']:.2f} | -- | -- | {t['total_h']:.2f} |")
     lines.append("")
     lines.append(f"Regenerated after a failed quality check: {t['regenerated']}; dropped: {t['dropped']}.")
     return "\n".join(lines) + "\n"

@@ -46,9 +46,7 @@ def locomotion_commands(rng: np.random.Generator, duration: float) -> tuple[list
     """Random (duration, vx, vy, wz) segments starting and ending at rest, with their descriptions."""
     cmds, words, total = [(1.0, 0.0, 0.0, 0.0)], [], 1.0
     while total < duration - 2.0:
-        kind = rng.choice(
-            ["walk", "walk_turn", "turn", "side", "back", "stop"], p=[0.3, 0.2, 0.15, 0.15, 0.1, 0.1]
-        )
+        kind = rng.choice(["walk", "walk_turn", "turn", "side", "back", "stop"], p=[0.3, 0.2, 0.15, 0.15, 0.1, 0.1])
         d = float(rng.uniform(2.0, 4.0))
         if kind == "walk":
             c = (d, rng.uniform(0.3, 1.5), 0.0, 0.0)
@@ -84,9 +82,7 @@ def _side_of(gap: np.ndarray, p: np.ndarray) -> float:
     return float(np.sign((p - gap[:2]) @ gap[3:5]))
 
 
-def gen_scene(
-    rng: np.random.Generator, scene_ids: tuple[str, ...] = SCENE_IDS_TRAIN, legs: int = 2
-) -> MotionClip:
+def gen_scene(rng: np.random.Generator, scene_ids: tuple[str, ...] = SCENE_IDS_TRAIN, legs: int = 2) -> MotionClip:
     """Walk between free spots of a room, crossing its partition gap on every leg."""
     scene = get_scene(str(rng.choice(scene_ids)))
     gap = scene.gaps[0]
@@ -139,12 +135,8 @@ INTERACTIONS = {
         "plasticbox", ((-0.2, 0.215, 0.12), (-0.2, -0.215, 0.12)), 0.62, 0.45, 0.7, True, (0.42, 0.86)
     ),
     "trashcan": Interaction("trashcan", ((-0.19, 0.1, 0.2), (-0.19, -0.1, 0.2)), 0.52, 0.68, 0.5, False),
-    "largetable": Interaction(
-        "largetable", ((-0.62, 0.25, 0.35), (-0.62, -0.25, 0.35)), 0.93, 0.74, 0.1, False
-    ),
-    "woodchair": Interaction(
-        "woodchair", ((-0.23, 0.16, 0.44), (-0.23, -0.16, 0.44)), 0.52, 0.74, 0.1, False
-    ),
+    "largetable": Interaction("largetable", ((-0.62, 0.25, 0.35), (-0.62, -0.25, 0.35)), 0.93, 0.74, 0.1, False),
+    "woodchair": Interaction("woodchair", ((-0.23, 0.16, 0.44), (-0.23, -0.16, 0.44)), 0.52, 0.74, 0.1, False),
 }
 
 
@@ -153,9 +145,7 @@ def _pose_world(bxy, byaw, local_xyz, local_yaw=0.0):
     c, s = np.cos(byaw), np.sin(byaw)
     lx, lz = local_xyz[..., 0], local_xyz[..., 2]
     ly = local_xyz[..., 1]
-    pos = np.stack(
-        [bxy[:, 0] + c * lx - s * ly, bxy[:, 1] + s * lx + c * ly, np.broadcast_to(lz, c.shape)], -1
-    )
+    pos = np.stack([bxy[:, 0] + c * lx - s * ly, bxy[:, 1] + s * lx + c * ly, np.broadcast_to(lz, c.shape)], -1)
     return pos, byaw + local_yaw
 
 
@@ -238,8 +228,9 @@ def gen_object(rng: np.random.Generator, asset_id: str) -> MotionClip:
     for k in range(2):
         nat, _ = _pose_world(xy, yaw, NATURAL_HAND[k])
         c, s = np.cos(obj_yaw), np.sin(obj_yaw)
-        gp = obj_pos + np.stack([c * grasp[k, 0] - s * grasp[k, 1], s * grasp[k, 0] + c * grasp[k, 1],
-                                 np.full(t_len, grasp[k, 2])], -1)  # fmt: skip
+        gp = obj_pos + np.stack(
+            [c * grasp[k, 0] - s * grasp[k, 1], s * grasp[k, 0] + c * grasp[k, 1], np.full(t_len, grasp[k, 2])], -1
+        )
         hands[:, k] = (1 - reach)[:, None] * nat + reach[:, None] * gp
     squat = reach * (1 - lift) if it.lift else reach
     z = STAND_Z + squat * (it.grasp_z - STAND_Z) - (lift * 0.02 if it.lift else 0.0)
@@ -247,9 +238,16 @@ def gen_object(rng: np.random.Generator, asset_id: str) -> MotionClip:
     back_shift = squat * np.clip((STAND_Z - it.grasp_z) * 0.35, 0, 0.12)
     z, pitch, back_shift = (base.moving_average(a, 9) for a in (z, pitch, back_shift))
     qpos, _ = solve_motion(
-        xy, yaw, FPS, z=z, pitch=pitch, back_shift=back_shift, hand_pos=hands, swing_height=0.06,
+        xy,
+        yaw,
+        FPS,
+        z=z,
+        pitch=pitch,
+        back_shift=back_shift,
+        hand_pos=hands,
+        swing_height=0.06,
         pelvis_weight=1.0 - 0.8 * squat,
-    )  # fmt: skip
+    )
     obj_quat = np.stack([np.cos(obj_yaw / 2), 0 * obj_yaw, 0 * obj_yaw, np.sin(obj_yaw / 2)], -1)
     category = OBJECT_CATEGORY[asset_id]
     verb = "lifts, carries and places" if it.lift else ("drags" if tl["backwards"] else "pushes")

@@ -39,22 +39,16 @@ class G1IK:
         self.conf = mink.Configuration(self.model)
         self.iters, self.max_iters = iters, 3 * iters
         self.hand_cost = hand_cost
-        self.feet = [
-            mink.FrameTask(s, "site", position_cost=foot_cost, orientation_cost=40.0) for s in FOOT_SITES
-        ]
+        self.feet = [mink.FrameTask(s, "site", position_cost=foot_cost, orientation_cost=40.0) for s in FOOT_SITES]
         self.pelvis = mink.FrameTask("pelvis", "body", position_cost=30.0, orientation_cost=10.0)
         self.torso = mink.FrameTask("torso_link", "body", position_cost=0.0, orientation_cost=2.0)
-        self.hands = [
-            mink.FrameTask(s, "site", position_cost=hand_cost, orientation_cost=0.0) for s in g1.HAND_SITES
-        ]
+        self.hands = [mink.FrameTask(s, "site", position_cost=hand_cost, orientation_cost=0.0) for s in g1.HAND_SITES]
         self.posture = mink.PostureTask(self.model, cost=0.3)
         self.limits = [mink.ConfigurationLimit(self.model, gain=0.95)]
 
     @staticmethod
     def _se3(pos: np.ndarray, quat: np.ndarray) -> mink.SE3:
-        return mink.SE3.from_rotation_and_translation(
-            mink.SO3(np.asarray(quat, float)), np.asarray(pos, float)
-        )
+        return mink.SE3.from_rotation_and_translation(mink.SO3(np.asarray(quat, float)), np.asarray(pos, float))
 
     def solve(self, tg: IKTargets, q0: np.ndarray | None = None) -> np.ndarray:
         """qpos (T, 36) for the targets; frame 0 starts from ``q0`` or the stand pose at the pelvis target."""
@@ -79,9 +73,7 @@ class G1IK:
     def _foot_error(self, tg: IKTargets, t: int) -> float:
         """Largest foot-site position error [m] of the current configuration at frame t."""
         data = self.conf.data
-        return max(
-            float(np.linalg.norm(data.site(s).xpos - tg.foot_pos[t, k])) for k, s in enumerate(FOOT_SITES)
-        )
+        return max(float(np.linalg.norm(data.site(s).xpos - tg.foot_pos[t, k])) for k, s in enumerate(FOOT_SITES))
 
     def _set_targets(self, tg: IKTargets, t: int) -> list:
         for k in range(2):

@@ -13,9 +13,7 @@ MIN_CLEARANCE = 0.22  # m from the robot's path to any box: sideways passage (ha
 FRONTAL_CLEARANCE = 0.42  # m needed to walk facing forward (half shoulder width incl. arms + margin)
 
 
-def astar(
-    free_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
-) -> list[tuple[int, int]] | None:
+def astar(free_cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]] | None:
     """8-connected A* on a cost grid (H, W) (inf = blocked); cells (row, col) from start to goal or None."""
     h, w = free_cost.shape
     moves = [(dr, dc, np.hypot(dr, dc)) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
@@ -53,9 +51,7 @@ def plan_path(scene: SceneLayout, start: np.ndarray, goal: np.ndarray) -> np.nda
     The cost grows where clearance is below FRONTAL_CLEARANCE, so paths keep away from furniture when they can.
     """
     clear = scene.clearance()
-    cost = np.where(
-        clear >= MIN_CLEARANCE, 1.0 + 4.0 * np.maximum(FRONTAL_CLEARANCE + 0.1 - clear, 0.0), np.inf
-    )
+    cost = np.where(clear >= MIN_CLEARANCE, 1.0 + 4.0 * np.maximum(FRONTAL_CLEARANCE + 0.1 - clear, 0.0), np.inf)
     (r0,), (c0,) = xy_to_cell(np.asarray(start)[None])
     (r1,), (c1,) = xy_to_cell(np.asarray(goal)[None])
     if not (np.isfinite(cost[r0, c0]) and np.isfinite(cost[r1, c1])):

@@ -2,7 +2,8 @@
 
 Checks (thresholds in ``LIMITS``): stance-foot slip, robot/object penetration into floor and scene,
 robot bodies other than the grasping wrists/hands inside an object (legs or forearms through a box cannot be
-followed by a physical robot), joint limits, balance (COM over the support polygon when both feet are planted and the robot is still),
+followed by a physical robot), joint limits, balance (COM over the support polygon when both feet are planted and the
+robot is still),
 and hands on the object whenever it moves (both hands while it is lifted off the floor).
 """
 
@@ -76,9 +77,7 @@ def _inside_hull(points: np.ndarray, p: np.ndarray) -> float:
     return float(np.max(hull.equations[:, :2] @ p + hull.equations[:, 2]))
 
 
-def check_clip_quality(
-    clip: MotionClip, scene: SceneLayout | None = None, object: ObjectAsset | None = None
-) -> dict:
+def check_clip_quality(clip: MotionClip, scene: SceneLayout | None = None, object: ObjectAsset | None = None) -> dict:
     """Quality metrics and verdict for one clip: a dict of the ``LIMITS`` metrics, ``passed`` and ``failures``.
 
     ``scene`` defaults to ``get_scene(clip.scene_id)`` when the clip names one; ``object`` overrides the

@@ -27,9 +27,7 @@ def build_world_spec(
     """
     spec = g1.load_spec()
     wb = spec.worldbody
-    floor = wb.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[20, 20, 0.1], rgba=[0.8, 0.8, 0.8, 1]
-    )
+    floor = wb.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[20, 20, 0.1], rgba=[0.8, 0.8, 0.8, 1])
     floor.contype, floor.conaffinity = FLOOR, ROBOT | OBJECT
     if scene is not None:
         for k in range(scene.num_boxes):
@@ -40,9 +38,7 @@ def build_world_spec(
                 size=scene.box_half[k].tolist(),
                 pos=scene.box_pos[k].tolist(),
                 quat=[np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)],
-                rgba=[0.55, 0.5, 0.45, 1.0]
-                if scene.box_kind[k] in ("wall", "partition")
-                else [0.45, 0.6, 0.7, 1.0],
+                rgba=[0.55, 0.5, 0.45, 1.0] if scene.box_kind[k] in ("wall", "partition") else [0.45, 0.6, 0.7, 1.0],
             )
             g.contype, g.conaffinity = SCENE, ROBOT | OBJECT
     for i, asset in enumerate(object_assets):
@@ -58,9 +54,7 @@ def build_world_spec(
     return spec
 
 
-def set_frame(
-    model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, obj_pos=None, obj_quat=None
-) -> None:
+def set_frame(model: mujoco.MjModel, data: mujoco.MjData, qpos: np.ndarray, obj_pos=None, obj_quat=None) -> None:
     """Write robot qpos (36,) and object poses (O, 3)/(O, 4) into ``data`` (no kinematics run)."""
     n = len(qpos)
     data.qpos[:n] = qpos
