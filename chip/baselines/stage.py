@@ -182,20 +182,11 @@ def train_tokenhsi(cfg: DictConfig, device: str, loop: RunLoop, run_config: dict
         f"context={list(schema.names)} amp_clips={lib.num_clips} window={amp.cfg.window} "
         f"run_dir={loop.run_dir}"
     )
-    setup = {
-        "context_schema": schema.to_dict(),
-        "policy_config": asdict(pcfg),
-        "prop_dim": prop_dim,
-        "obs_schema": env.obs_schema,
-    }
+    setup = {"context_schema": schema.to_dict(), "policy_config": asdict(pcfg), "prop_dim": prop_dim}
+    write = saver("tokenhsi", rollout, bps, {**setup, "obs_schema": env.obs_schema}, run_config)
+    steps = rollout.horizon * env.num_envs
     return loop.learn(
-        cfg.max_iterations,
-        cfg.save_interval,
-        rollout.horizon * env.num_envs,
-        rollout.collect,
-        rollout.update,
-        saver("tokenhsi", rollout, bps, setup, run_config),
-        keys=TOKENHSI_KEYS,
+        cfg.max_iterations, cfg.save_interval, steps, rollout.collect, rollout.update, write, keys=TOKENHSI_KEYS
     )
 
 
@@ -311,15 +302,9 @@ def train_maskedmimic(cfg: DictConfig, device: str, loop: RunLoop, run_config: d
     lib = stage2.load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     schema = env_schema(bool((lib.clip_text_embedding.norm(dim=-1) > 0).any()))
     bps = BPS(seed=cfg.seed).to(device)
-    env = TrackingEnv(
-        stage2.env_config(cfg.tracking_env),
-        lib,
-        num_envs=cfg.num_envs,
-        device=device,
-        seed=cfg.seed,
-        context=(schema, bps, cfg.human_goal_horizon_s),
-        history=1,
-    )
+    context = (schema, bps, cfg.human_goal_horizon_s)
+    env_cfg = stage2.env_config(cfg.tracking_env)
+    env = TrackingEnv(env_cfg, lib, num_envs=cfg.num_envs, device=device, seed=cfg.seed, context=context, history=1)
     stage2.check_teacher_layout(mixture, env)
     obs = env.get_observations()
     model_cfg = replace(mcfg.model, prop_dim=obs["proprio"].shape[-1])
@@ -331,21 +316,13 @@ def train_maskedmimic(cfg: DictConfig, device: str, loop: RunLoop, run_config: d
         f"context={list(schema.names)} future_s={mcfg.future_s} masks={list(mcfg.masks)} "
         f"run_dir={loop.run_dir}"
     )
-    setup = {
-        "context_schema": schema.to_dict(),
-        "future_s": list(mcfg.future_s),
-        "max_speed": mcfg.max_speed,
-        "obs_schema": env.obs_schema,
-        "teachers": list(teachers),
-    }
+    setup = {"context_schema": schema.to_dict(), "future_s": list(mcfg.future_s), "max_speed": mcfg.max_speed}
+    write = saver(
+        "maskedmimic", alg, bps, {**setup, "obs_schema": env.obs_schema, "teachers": list(teachers)}, run_config
+    )
+    steps = alg.horizon * env.num_envs
     return loop.learn(
-        cfg.max_iterations,
-        cfg.save_interval,
-        alg.horizon * env.num_envs,
-        alg.collect,
-        alg.update,
-        saver("maskedmimic", alg, bps, setup, run_config),
-        keys=MASKEDMIMIC_KEYS,
+        cfg.max_iterations, cfg.save_interval, steps, alg.collect, alg.update, write, keys=MASKEDMIMIC_KEYS
     )
 
 

@@ -47,6 +47,23 @@ def _eval(task: str, split: str, checkpoint: str) -> str:
     return f"python scripts/eval.py task={task} {checkpoint} split={split} seed={{seed}} output={{output}}"
 
 
+def chip_runs(task: str, stage2: str, iterations: int, last: str) -> dict[str, Run]:
+    """CHIP's runs of one task: full, without the KL (kl_coef 0), without the prior's context; Table 2's held-out
+    evaluations for navigation and compositional."""
+    out = {}
+    for variant, extra in (("chip", ""), ("chip_kl0", " ppo.kl_coef=0"), ("chip_uncond", " ppo.prior_context=false")):
+        d = f"runs/tables/{variant}_{task}_s{{seed}}"
+        train = (
+            f"python scripts/train.py stage=3 task={task} prior_checkpoint={stage2} max_iterations={iterations}"
+            f" seed={{seed}} run_dir={d}{extra}",
+        )
+        heldout = variant == "chip" and task != "relocation"  # Table 2: navigation and compositional
+        for split in ("train", "heldout") if heldout else ("train",):
+            rid = f"{variant}_{task}" + ("_heldout" if split == "heldout" else "")
+            out[rid] = Run(rid, task, split, train, _eval(task, split, f"checkpoint={d}/{last}"))
+    return out
+
+
 def runs(stage2: str = "$STAGE2", iterations: int = ITERATIONS) -> dict[str, Run]:
     """Every run of the tables; ``stage2``: the Stage-II checkpoint CHIP's runs start from."""
     last = f"model_{iterations - 1}.pt"
@@ -58,33 +75,17 @@ def runs(stage2: str = "$STAGE2", iterations: int = ITERATIONS) -> dict[str, Run
     )
     for task in TASK_NAMES:
         tok = f"runs/tables/tokenhsi_{task}_s{{seed}}"
+        tok_train = (
+            f"python scripts/train.py stage=baseline method=tokenhsi task={task} corpus=data/corpus "
+            f"max_iterations={iterations} seed={{seed}} run_dir={tok}",
+        )
         out[f"tokenhsi_{task}"] = Run(
-            f"tokenhsi_{task}",
-            task,
-            "train",
-            (
-                f"python scripts/train.py stage=baseline method=tokenhsi task={task} corpus=data/corpus "
-                f"max_iterations={iterations} seed={{seed}} run_dir={tok}",
-            ),
-            _eval(task, "train", f"checkpoint={tok}/{last}"),
+            f"tokenhsi_{task}", task, "train", tok_train, _eval(task, "train", f"checkpoint={tok}/{last}")
         )
         out[f"maskedmimic_{task}"] = Run(
             f"maskedmimic_{task}", task, "train", mm_train, _eval(task, "train", f"checkpoint={mm_dir}/{last}")
         )
-        for variant, extra in (
-            ("chip", ""),
-            ("chip_kl0", " ppo.kl_coef=0"),
-            ("chip_uncond", " ppo.prior_context=false"),
-        ):
-            d = f"runs/tables/{variant}_{task}_s{{seed}}"
-            train = (
-                f"python scripts/train.py stage=3 task={task} prior_checkpoint={stage2} max_iterations={iterations}"
-                f" seed={{seed}} run_dir={d}{extra}",
-            )
-            heldout = variant == "chip" and task != "relocation"  # Table 2: navigation and compositional
-            for split in ("train", "heldout") if heldout else ("train",):
-                rid = f"{variant}_{task}" + ("_heldout" if split == "heldout" else "")
-                out[rid] = Run(rid, task, split, train, _eval(task, split, f"checkpoint={d}/{last}"))
+        out.update(chip_runs(task, stage2, iterations, last))
         out[f"prior_{task}"] = Run(
             f"prior_{task}", task, "train", (), _eval(task, "train", f"stage=3 prior_checkpoint={stage2}")
         )

@@ -97,19 +97,11 @@ class RunLoop:
         start = self.start
         with RunDirLock(self.run_dir), GracefulInterrupt() as stop:
             report = self.open_run(iterations)
-            path, done, saved = None, start - 1, None  # done: the last iteration whose update completed
+            path, saved, self.done = None, None, start - 1  # done: the last iteration whose update completed
             print(f"[{self.stage}] collecting the first rollout; then one line per iteration with its ETA", flush=True)
             try:
                 for it in range(start, start + iterations):
-                    t = time.time()
-                    logs = collect(it)  # an interrupt here drops this partial rollout
-                    collect_s, t = time.time() - t, time.time()
-                    with stop.critical():  # the update and the counter advance together
-                        stats = update(it)
-                        check_finite(stats, it, self.stage, path)
-                        done = it
-                    stats.update(extra(it, collect_s, time.time() - t) if extra else {})
-                    stats["env_steps_per_s"] = steps_per_iteration / max(collect_s, 1e-9)
+                    stats, logs = self.iteration(it, stop, collect, update, extra, steps_per_iteration, path)
                     self.write_scalars(it, stats, logs)
                     report.print(it, {**stats, **logs}, keys)
                     if (it + 1) % save_interval == 0 or it + 1 == start + iterations:
@@ -117,12 +109,26 @@ class RunLoop:
                             path, saved = save(self.run_dir / f"model_{it}.pt", it), it
             except KeyboardInterrupt as e:  # Ctrl-C / SIGTERM: keep the last finished iteration
                 stop.restore()  # a second signal during the save takes the previous behaviour; the write is atomic
-                if done >= start and saved != done:
-                    path = save(self.run_dir / f"model_{done}.pt", done)
-                self.interrupted(e, path, done)
+                if self.done >= start and saved != self.done:
+                    path = save(self.run_dir / f"model_{self.done}.pt", self.done)
+                self.interrupted(e, path, self.done)
             finally:
                 self.writer.close()
         return path
+
+    def iteration(self, it: int, stop: GracefulInterrupt, collect, update, extra, steps_per_iteration: int, path):
+        """One rollout, then the update; the update and the counter advance (``self.done``) are one critical block
+        (an interrupt during the rollout drops that partial rollout). Returns (statistics, rollout logs)."""
+        t = time.time()
+        logs = collect(it)
+        collect_s, t = time.time() - t, time.time()
+        with stop.critical():
+            stats = update(it)
+            check_finite(stats, it, self.stage, path)
+            self.done = it
+        stats.update(extra(it, collect_s, time.time() - t) if extra else {})
+        stats["env_steps_per_s"] = steps_per_iteration / max(collect_s, 1e-9)
+        return stats, logs
 
     def open_run(self, iterations: int) -> IterationReport:
         """Under the lock: the refusals again (a run started beside this one may have written since), stale

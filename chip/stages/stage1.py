@@ -380,19 +380,7 @@ def make_runner(
     the same global batch as one process with N·``num_envs`` envs. ``log_dir=None``: no files (ranks > 0).
     """
     info = distributed.dist_info() if info is None else info
-    if cfg.num_envs < 1:
-        raise ConfigError(
-            f"num_envs={cfg.num_envs}: 0 (auto) is resolved by train() (announce_setup); "
-            "make_runner needs num_envs >= 1"
-        )
-    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
-    per_rank = cfg.num_envs * cfg.ppo.num_steps_per_env
-    if train_cfg["algorithm"]["num_mini_batches"] > per_rank:
-        raise ConfigError(
-            f"ppo.minibatch_size={cfg.ppo.minibatch_size} is split over WORLD_SIZE={info.world_size} ranks: each "
-            f"rank's {per_rank} samples would make {train_cfg['algorithm']['num_mini_batches']} empty mini-batches; "
-            f"use ppo.minibatch_size >= {info.world_size}"
-        )
+    train_cfg = runner_config(cfg, info)
     seed = distributed.seed_for_rank(cfg.seed, info)
     torch.manual_seed(seed)
     run_config = OmegaConf.to_container(cfg, resolve=True)
@@ -410,17 +398,40 @@ def make_runner(
         cfg.log_git_diff,
     )
     if ckpt is not None:
-        try:  # every rank loads the same file (rank 0's weights); a swapped or resized tensor: one line
-            runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)
-        except (RuntimeError, ValueError) as e:
-            raise weights_mismatch(cfg.resume, e) from e
-        check_optimizer_state(runner.alg.optimizer, cfg.resume)
-        # the random streams continue where the checkpoint's run left them (rank 0's; other ranks: reseeded
-        # from (seed + rank, iteration)), never restart at the seed
-        restore_rng_state(
-            ckpt.get("rng_state") if info.rank == 0 else None, seed, int(ckpt["iteration"]), env.generator
-        )
+        restore_runner(runner, ckpt, cfg, seed, info)
     return runner
+
+
+def runner_config(cfg: DictConfig, info: distributed.DistInfo) -> dict:
+    """rsl-rl's train config for all ranks' envs together; ``num_envs`` < 1 or a mini-batch count above one
+    rank's samples is one ``ConfigError`` line."""
+    if cfg.num_envs < 1:
+        raise ConfigError(
+            f"num_envs={cfg.num_envs}: 0 (auto) is resolved by train() (announce_setup); "
+            "make_runner needs num_envs >= 1"
+        )
+    train_cfg = rsl_rl_config(cfg.ppo, cfg.num_envs * info.world_size, cfg.save_interval)
+    per_rank = cfg.num_envs * cfg.ppo.num_steps_per_env
+    if train_cfg["algorithm"]["num_mini_batches"] > per_rank:
+        raise ConfigError(
+            f"ppo.minibatch_size={cfg.ppo.minibatch_size} is split over WORLD_SIZE={info.world_size} ranks: each "
+            f"rank's {per_rank} samples would make {train_cfg['algorithm']['num_mini_batches']} empty mini-batches; "
+            f"use ppo.minibatch_size >= {info.world_size}"
+        )
+    return train_cfg
+
+
+def restore_runner(runner: ChipRunner, ckpt: dict, cfg: DictConfig, seed: int, info: distributed.DistInfo) -> None:
+    """Every rank loads the same file (rank 0's weights; a swapped or resized tensor: one line), the optimizer
+    state is checked, and the random streams continue where the checkpoint's run left them (rank 0's; other
+    ranks: reseeded from (seed + rank, iteration)), never restarting at the seed."""
+    try:
+        runner.load_checkpoint(ckpt, cfg.ppo.learning_rate)
+    except (RuntimeError, ValueError) as e:
+        raise weights_mismatch(cfg.resume, e) from e
+    check_optimizer_state(runner.alg.optimizer, cfg.resume)
+    rng = ckpt.get("rng_state") if info.rank == 0 else None
+    restore_rng_state(rng, seed, int(ckpt["iteration"]), runner.env.unwrapped.generator)
 
 
 def _train_locked(
@@ -434,18 +445,15 @@ def _train_locked(
     runner = make_runner(cfg, device, ckpt, run_dir, info)
     env = runner.env.unwrapped
     if info.is_main:
-        run_config = runner.run_config
+        it, resumed = runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None
         if ckpt is not None:
-            print(f"[stage1] resumed {cfg.resume} at iteration {runner.current_learning_iteration}")
-        record_config(
-            run_dir, run_config, runner.current_learning_iteration, str(cfg.resume) if cfg.resume else None, "stage1"
-        )
+            print(f"[stage1] resumed {cfg.resume} at iteration {it}")
+        record_config(run_dir, runner.run_config, it, resumed, "stage1")
         ranks = f" x {info.world_size} ranks" if info.is_distributed else ""
         print(
             f"[stage1] expert={cfg.expert} clips={env.lib.num_clips} envs={cfg.num_envs}{ranks} "
             f"device={device} obs={ {g: s['size'] for g, s in env.obs_schema.items()} } run_dir={run_dir}"
         )
-    if info.is_main:
         compiles = " (a fresh GPU host compiles its kernels first, ~1-2 min)" if device.startswith("cuda") else ""
         print(
             f"[stage1] collecting the first rollout{compiles}; then one report per iteration with its ETA", flush=True

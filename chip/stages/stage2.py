@@ -11,6 +11,7 @@ the state; the env executes ``Distillation.act`` (the teacher's action with prob
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -417,58 +418,44 @@ class DaggerRollout:
         return self.alg.update(self.alg.storage)
 
 
+def checkpoint_writer(alg: Distillation, env: TrackingEnv, loop: RunLoop, bps, schema, teachers):
+    """``save(path, it)`` for the run loop: the models, the optimizer, what the prior trained on, the random streams."""
+
+    def write(path: Path, it: int) -> Path:
+        models, counts = (alg.student, alg.prior, bps, schema), trained_counts(alg, schema)
+        rng = rng_state(env.generator)
+        return save(path, *models, env.obs_schema, teachers, loop.run_config, it, alg.optimizer, **counts, rng=rng)
+
+    return write
+
+
 def train(cfg: DictConfig) -> Path:
     """Distil the experts in ``cfg.experts`` into student + prior; returns the last checkpoint path."""
     device = training_device(cfg.device)
-    cfg.num_envs = announce_setup("stage2", cfg, device, num_steps_per_env=cfg.distill.num_steps_per_env)[
-        0
-    ]  # num_envs=0 (auto) resolved
+    horizon = cfg.distill.num_steps_per_env
+    cfg.num_envs = announce_setup("stage2", cfg, device, num_steps_per_env=horizon)[0]  # num_envs=0 (auto) resolved
     validate_stage2_config(cfg)
     ckpt = resumed_checkpoint(cfg, device)
     teachers = choose_teachers(cfg, ckpt)
     torch.manual_seed(cfg.seed)
     torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = bool(cfg.tf32)
-    loop = RunLoop(
-        "stage2",
-        choose_run_dir(cfg.run_dir, cfg.resume, "stage2"),
-        run_config_of(cfg, teachers, ckpt),
-        cfg.resume,
-        ckpt,
-        refuse_existing_run,
-    )
+    run_dir = choose_run_dir(cfg.run_dir, cfg.resume, "stage2")
+    loop = RunLoop("stage2", run_dir, run_config_of(cfg, teachers, ckpt), cfg.resume, ckpt, refuse_existing_run)
     mixture = ExpertMixture.from_dir(experts_root(cfg.experts), teachers, device)
     lib = load_mixed_library(cfg.corpus, teachers, device, "train", cfg.heldout_fraction)
     env, student, prior, bps, schema = env_and_models(cfg, ckpt, lib, mixture, device)
     alg = Distillation(student, prior, DistillationConfig(**OmegaConf.to_container(cfg.distill)))
     if ckpt is not None:
         restore(alg, ckpt, cfg, env, loop)
-    rollout = DaggerRollout(env, mixture, alg, cfg.distill.num_steps_per_env)
+    rollout = DaggerRollout(env, mixture, alg, horizon)
     print(
         f"[stage2] teachers={list(teachers)} clips={lib.num_clips} envs={env.num_envs} device={device} "
         f"o^E={rollout.obs_dim} s^prop={rollout.prop_dim} run_dir={loop.run_dir}"
     )
+    write = checkpoint_writer(alg, env, loop, bps, schema, teachers)
+    steps, stats = horizon * env.num_envs, partial(iteration_stats, alg)
     path = loop.learn(
-        cfg.max_iterations,
-        cfg.save_interval,
-        rollout.horizon * env.num_envs,
-        rollout.collect,
-        rollout.update,
-        lambda p, it: save(
-            p,
-            student,
-            prior,
-            bps,
-            schema,
-            env.obs_schema,
-            teachers,
-            loop.run_config,
-            it,
-            alg.optimizer,
-            **trained_counts(alg, schema),
-            rng=rng_state(env.generator),
-        ),
-        lambda it, collect_s, update_s: iteration_stats(alg, it, collect_s, update_s),
-        REPORT_KEYS,
+        cfg.max_iterations, cfg.save_interval, steps, rollout.collect, rollout.update, write, stats, REPORT_KEYS
     )
     counts = trained_counts(alg, schema)
     print(
@@ -563,8 +550,7 @@ def evaluate(cfg: DictConfig) -> dict:
     check_teacher_layout(mixture, env)
     tracking, reps = tracking_tables(env, student, mixture, lib, cfg, num_episodes)
     policy = SkillTokenPolicy(prior, student, schema, bps, temperature=cfg.prior_temperature)
-    fraction = float(saved["heldout_fraction"])
-    accuracy, accuracy_clips = heldout_accuracy(env, policy, lib, fraction, cfg.accuracy_steps)
+    accuracy, accuracy_clips = heldout_accuracy(env, policy, lib, float(saved["heldout_fraction"]), cfg.accuracy_steps)
     free_env = eval_env(cfg, ckpt, lib, models, cfg.prior_horizon_s + 1.0, env.num_envs, device, free=True)
     free = prior_alone(free_env, policy, cfg.prior_horizon_s, cfg.fall_height_m, cfg.seed)
     report = {
@@ -578,8 +564,7 @@ def evaluate(cfg: DictConfig) -> dict:
         "prior_accuracy": accuracy,
         "prior_accuracy_clips": accuracy_clips,
         "prior_alone": free,
-        "student_episodes": reps["student"]["episodes"],
-        "teacher_episodes": reps["teacher"]["episodes"],
+        **{f"{who}_episodes": rep["episodes"] for who, rep in reps.items()},  # student_, teacher_episodes
     }
     write_report(out, report)
     print(

@@ -255,60 +255,40 @@ REPORT_KEYS = ("episode_return", "surrogate", "value", "kl_prior", "entropy", "e
 def train(cfg: DictConfig) -> Path:
     """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
-    task_cfg = typed_task_config(cfg.task, cfg.get("task_cfg"))
-    device = training_device(cfg.device)
-    cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=cfg.ppo.num_steps_per_env)[
-        0
-    ]  # num_envs=0 (auto) resolved
+    task_cfg, device = typed_task_config(cfg.task, cfg.get("task_cfg")), training_device(cfg.device)
+    horizon = cfg.ppo.num_steps_per_env
+    cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=horizon)[0]  # num_envs=0 (auto) resolved
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
     run_config = {**OmegaConf.to_container(cfg, resolve=True), "task_cfg": task_cfg_record(task_cfg)}
     ckpt = resumed_checkpoint(cfg, device)
-    loop = RunLoop(
-        "stage3",
-        choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task),
-        run_config,
-        cfg.resume,
-        ckpt,
-        refuse_existing_run,
-    )
+    run_dir = choose_run_dir(cfg.run_dir, cfg.resume, "stage3", cfg.task)
+    loop = RunLoop("stage3", run_dir, run_config, cfg.resume, ckpt, refuse_existing_run)
     if ckpt is not None:
         run_config["prior_checkpoint"] = resumed_stage2_source(ckpt, cfg)  # the Stage-II checkpoint it came from
     ckpt2, policy, prior, env_cfg, unseen = named_stage2_parts(cfg, ckpt, task_cfg, run_config, device)
     prompts = ckpt.get("prompts") if ckpt is not None and env_cfg.text else task_prompts(env_cfg, policy.schema)
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
-    critic = TaskCritic(
-        {g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}, TaskCriticConfig(**OmegaConf.to_container(cfg.critic))
-    ).to(device)
+    critic_sizes = {g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}
+    critic = TaskCritic(critic_sizes, TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)
     alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
     if ckpt is not None:
         resume_training(ckpt, cfg, alg, loop, env.generator, gen)
-    rollout, horizon = TaskRollout(env, alg, gen, cfg.ppo.num_steps_per_env), cfg.ppo.num_steps_per_env
+    rollout = TaskRollout(env, alg, gen, horizon)
     print(
         f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
         f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
         f"prior_context={cfg.ppo.prior_context} run_dir={loop.run_dir}"
     )
+
+    def write(p: Path, it: int) -> Path:
+        rng = rng_state(env.generator, gen)
+        return save(p, alg, ckpt2, env.obs_schema, cfg.task, prompts, run_config, it, unseen_objects=unseen, rng=rng)
+
+    steps = horizon * env.num_envs
     path = loop.learn(
-        cfg.max_iterations,
-        cfg.save_interval,
-        horizon * env.num_envs,
-        rollout.collect,
-        rollout.update,
-        lambda p, it: save(
-            p,
-            alg,
-            ckpt2,
-            env.obs_schema,
-            cfg.task,
-            prompts,
-            run_config,
-            it,
-            unseen_objects=unseen,
-            rng=rng_state(env.generator, gen),
-        ),
-        keys=REPORT_KEYS,
+        cfg.max_iterations, cfg.save_interval, steps, rollout.collect, rollout.update, write, keys=REPORT_KEYS
     )
     print(f"[stage3] done; checkpoint {path}")
     return path
@@ -473,6 +453,27 @@ def goal_video(cfg: DictConfig):
     return lambda env: GoalVideo(env, 0, cfg.video_width, cfg.video_height)
 
 
+def eval_report(cfg: DictConfig, run, label: str, device: str, policy: SkillTokenPolicy, unseen: list) -> dict:
+    """The evaluation's JSON: what was evaluated and how (task, split, seed, protocol, policy), then the results."""
+    return {
+        "kind": REPORT_KIND,
+        "task": cfg.task,
+        "split": cfg.split,
+        "seed": cfg.seed,
+        "protocol": run.protocol,
+        "label": label,
+        "checkpoint": cfg.checkpoint,
+        "prior_checkpoint": cfg.prior_checkpoint,
+        "device": device,
+        "temperature": cfg.temperature,
+        "guidance_weight": policy.guidance_weight,
+        "episode_length_s": run.env.cfg.episode_length_s,
+        "masked_modalities": list(policy.masked),
+        "unseen_objects": unseen,
+        **run.report,
+    }
+
+
 def evaluate(cfg: DictConfig) -> dict:
     """Roll out π_φ (or, with ``prior_checkpoint=`` only, the Stage-II prior) on ``cfg.task`` in the rooms of
     ``cfg.split``."""
@@ -499,23 +500,7 @@ def evaluate(cfg: DictConfig) -> dict:
     run = evaluate_rooms(
         cfg, env_cfg, device, make_env, policy, cfg.task, "stage3", format_duration, video_path, goal_video(cfg)
     )
-    report = {
-        "kind": REPORT_KIND,
-        "task": cfg.task,
-        "split": cfg.split,
-        "seed": cfg.seed,
-        "protocol": run.protocol,
-        "label": label,
-        "checkpoint": cfg.checkpoint,
-        "prior_checkpoint": cfg.prior_checkpoint,
-        "device": device,
-        "temperature": cfg.temperature,
-        "guidance_weight": policy.guidance_weight,
-        "episode_length_s": run.env.cfg.episode_length_s,
-        "masked_modalities": list(policy.masked),
-        "unseen_objects": unseen,
-        **run.report,
-    }
+    report = eval_report(cfg, run, label, device, policy, unseen)
     write_report(report, json_path, md_path, MD_MARKER, task_cfg, label, "stage3")
     return report
 
