@@ -34,6 +34,7 @@ import os
 import re
 import shutil
 import stat
+import sys
 import tarfile
 import tempfile
 import zlib
@@ -649,3 +650,16 @@ def apply_results(
 def unpack_outputs(out: Path, repo: Path, logs_dir: Path | None = None, tables_dir: Path | None = None) -> list[str]:
     """``apply_results`` of one runner's ``out`` folder."""
     return apply_results([out], repo, [logs_dir], tables_dir)
+
+
+def print_unpack(unpack: Callable[[Path, Path], list[str]], directory: Path, repo: Path) -> int:
+    """The ``unpack DIR`` command of ``scripts/gpu/*.py``: its lines, or one ``error:`` line (exit 1) when the
+    results are refused (nothing applied)."""
+    try:
+        lines = unpack(directory, repo)
+    except (ResultError, WriteFailed) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    for line in lines:
+        print(line)
+    return 0

@@ -92,17 +92,9 @@ def main(argv: list[str]) -> int:
             print(line)
         return 0
     if argv[:1] == ["unpack"] and len(argv) == 2:
-        from chip.pipeline.results import ResultError
-        from chip.utils.checkpoint import WriteFailed
+        from chip.pipeline.results import print_unpack
 
-        try:
-            lines = unpack_hold(Path(argv[1]), REPO)
-        except (ResultError, WriteFailed) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 1
-        for line in lines:
-            print(line)
-        return 0
+        return print_unpack(unpack_hold, Path(argv[1]), REPO)
     print(__doc__)
     return 2
 

@@ -26,9 +26,8 @@ sys.path.insert(0, str(REPO))
 
 from chip.pipeline.manifest import MANIFEST_FILE, Manifest  # noqa: E402
 from chip.pipeline.plan import plan  # noqa: E402
-from chip.pipeline.results import ResultError, unpack_outputs  # noqa: E402
+from chip.pipeline.results import print_unpack, unpack_outputs  # noqa: E402
 from chip.pipeline.runner import RunnerConfig, run_pipeline  # noqa: E402
-from chip.utils.checkpoint import WriteFailed  # noqa: E402
 
 
 def _keys(var: str) -> tuple[str, ...]:
@@ -76,14 +75,7 @@ def main(argv: list[str]) -> int:
         if len(argv) != 2:
             print("error: usage: scripts/gpu/pipeline.py unpack DIR", file=sys.stderr)
             return 2
-        try:
-            lines = unpack_outputs(Path(argv[1]), REPO)
-        except (ResultError, WriteFailed) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 1
-        for line in lines:
-            print(line)
-        return 0
+        return print_unpack(unpack_outputs, Path(argv[1]), REPO)
     env = os.environ.get
     device = env("DEVICE", "cuda")
     cfg = RunnerConfig(
