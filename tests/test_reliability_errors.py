@@ -55,8 +55,8 @@ def test_a_weight_that_would_overflow_is_refused_naming_the_field(field, value, 
 
 
 def test_a_stage3_coefficient_that_would_overflow_is_refused():
-    err = one_line("train.py", *TINY3, "prior_checkpoint=x.pt", "ppo.kl_coef=1e308")
-    assert "stage-3 train config: field 'ppo.kl_coef': expected a finite number of magnitude <= 1e+12" in err
+    err = one_line("train.py", *TINY3, "prior_checkpoint=x.pt", "post_training.kl_coef=1e308")
+    assert "stage-3 train config: field 'post_training.kl_coef': expected a finite number of magnitude <= 1e+12" in err
 
 
 def test_a_run_dir_name_too_long_for_the_file_system_is_one_line(tmp_path):

@@ -91,7 +91,11 @@ def test_stage3_resume_keeps_its_stage2_checkpoint_and_never_overwrites(tmp_path
     restored = _spy_restore(monkeypatch, stage3)
     run(
         compose_stage3(
-            f"resume={r1 / 'model_1.pt'}", f"run_dir={r2}", *TINY3, "max_iterations=1", "ppo.learning_rate=0.00001"
+            f"resume={r1 / 'model_1.pt'}",
+            f"run_dir={r2}",
+            *TINY3,
+            "max_iterations=1",
+            "post_training.learning_rate=0.00001",
         ),
         "train",
     )

@@ -3,14 +3,14 @@
 - Rollouts: tokens are sampled from softmax(π_φ logits) at temperature 1 and the stored log-prob is that
   distribution's; π_φ reads the full δ (no modality dropout) while acting and updating, so the update's first
   mini-batch has ratio 1; the stored KL reference is the hand CFG of the *frozen* prior at
-  ``ppo.guidance_weight``, also after π_φ moved.
+  ``post_training.guidance_weight``, also after π_φ moved.
 - One update is the hand-computed PPO step: every gradient the optimizer received (AdamW's first moment after one
   step is (1 − β₁)·g) = ∇ of the clipped surrogate + c_v · clipped value loss − c_H · entropy + λ_KL · KL(π ‖ p_cfg)
   on hand GAE advantages, with clipped ratios and values of both signs.
 - ``chip.stages.stage3.train`` end to end: at iteration 0 π_φ is the Stage-II prior (its log-probs = the
   checkpoint's prior on the env's observation groups), the references are the checkpoint prior's CFG at
-  ``ppo.guidance_weight=2``, the actions are D_ψ of the current ``proprio`` frame, and the critic reads exactly the
-  paper's inputs (privileged state, target, heightmap) of the step acted on.
+  ``post_training.guidance_weight=2``, the actions are D_ψ of the current ``proprio`` frame, and the critic reads
+  exactly the paper's inputs (privileged state, target, heightmap) of the step acted on.
 - The evaluation (``chip.eval.tasks.rollouts``, the tasks' outcomes, ``TaskCommand.compute_metrics``) on
   hand-built episodes of a stand-in env with known Succ / Dist / Coll / Fail.
 
@@ -304,7 +304,8 @@ PAPER_CRITIC_INPUTS = {"privileged": 200, "goal": 10, "height": 256}  # supp.: p
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> dict:
     """``chip.stages.stage3.train`` on a tiny random Stage-II checkpoint (navigation, 4 envs, 2 iterations of 4 steps,
-    ``ppo.guidance_weight=2``), recording per step the env's observations, the actions and what ``act_tokens`` kept."""
+    ``post_training.guidance_weight=2``), recording per step the env's observations, the actions and what
+    ``act_tokens`` kept."""
     from test_stage3_cli import TINY, tiny_stage2_checkpoint
     from test_stage3_untrained import compose_run
 
@@ -339,7 +340,7 @@ def trained(tmp_path_factory) -> dict:
                 f"prior_checkpoint={ckpt2}",
                 f"run_dir={root / 'run'}",
                 *TINY,
-                "ppo.guidance_weight=2.0",
+                "post_training.guidance_weight=2.0",
             ],
         )
     return {"ckpt2": ckpt2, "steps": steps, "ckpt": root / "run" / "model_1.pt"}
@@ -363,8 +364,8 @@ def head_inputs(obs, schema, history: int):
 def test_stage3_train_starts_from_the_prior_and_stores_its_cfg_reference(trained):
     """Iteration 0 (4 steps): the stored log-probs are those of the Stage-II checkpoint's prior (loaded here, no
     dropout, T = 1) on the env's observation groups — π_φ is a copy, not a fresh network. Both iterations: the
-    stored KL reference is the hand CFG of the checkpoint's prior at w = 2 (``ppo.guidance_weight``), the frozen
-    one, also after π_φ moved; π_φ did move, and its s^prop normaliser is the prior's (eval mode)."""
+    stored KL reference is the hand CFG of the checkpoint's prior at w = 2 (``post_training.guidance_weight``), the
+    frozen one, also after π_φ moved; π_φ did move, and its s^prop normaliser is the prior's (eval mode)."""
     from chip.utils.checkpoint import load_checkpoint
 
     student, prior, _, schema = stage2_parts(trained["ckpt2"])

@@ -125,7 +125,7 @@ def stage3_optimizer() -> torch.optim.Optimizer:
     tiny = PriorConfig(prop_dim=3, n_codes=4, d_model=8, n_layers=1, n_heads=2, d_ff=8, tokenizer_hidden=8)
     prior = InteractionPrior(tiny, ContextSchema(names=("human_goal",)))
     critic = TaskCritic({"goal": 3}, TaskCriticConfig(8, 1, 2, 8, [8]))
-    return PostTraining(prior, critic, OmegaConf.to_object(composed("train_stage3").ppo)).optimizer
+    return PostTraining(prior, critic, OmegaConf.to_object(composed("train_stage3").post_training)).optimizer
 
 
 def task_env(task: str):
@@ -219,7 +219,7 @@ class Row(NamedTuple):
 
 S1, S2, S3 = "tab:supp_stage1_hyperparameters", "tab:supp_stage2_hyperparameters", "tab:supp_stage3_hyperparameters"
 RW, TASKS = "tab:supp_tracking_rewards", "tab:supp_task_obs_rewards"
-PPO3 = lambda key: lambda: composed("train_stage3").ppo[key]  # noqa: E731
+POST3 = lambda key: lambda: composed("train_stage3").post_training[key]  # noqa: E731
 DIST = lambda key: lambda: composed("train_stage2").distill[key]  # noqa: E731
 
 PAPER: list[Row] = [
@@ -508,43 +508,43 @@ PAPER: list[Row] = [
         lambda: set(composed("train_stage3").env.observations) - {"proprio"},
     ),
     Row(
-        "train_stage3: ppo -> PostTraining.optimizer",
+        "train_stage3: post_training -> PostTraining.optimizer",
         "AdamW",
         f"{S3}: Optimizer AdamW",
         lambda: type(stage3_optimizer()).__name__,
     ),
-    Row("train_stage3: ppo.learning_rate", 5e-5, f"{S3}: Learning rate 5e-5", PPO3("learning_rate")),
+    Row("train_stage3: post_training.learning_rate", 5e-5, f"{S3}: Learning rate 5e-5", POST3("learning_rate")),
     Row(
-        "train_stage3: ppo.weight_decay",
+        "train_stage3: post_training.weight_decay",
         1e-6,
         f"{S3}: Weight decay 1e-6",
         lambda: {g["weight_decay"] for g in stage3_optimizer().param_groups}.pop(),
     ),
-    Row("train_stage3: ppo.gamma", 0.99, f"{S3}: Discount factor 0.99", PPO3("gamma")),
-    Row("train_stage3: ppo.lam", 0.95, f"{S3}: GAE coefficient 0.95", PPO3("lam")),
-    Row("train_stage3: ppo.clip_param", 0.2, f"{S3}: PPO clipping coefficient 0.2", PPO3("clip_param")),
-    Row("train_stage3: ppo.num_steps_per_env", 32, f"{S3}: Rollout horizon 32", PPO3("num_steps_per_env")),
-    Row("train_stage3: ppo.minibatch_size", 8192, f"{S3}: Minibatch size 8,192", PPO3("minibatch_size")),
-    Row("train_stage3: ppo.num_learning_epochs", 2, f"{S3}: Mini-epochs 2", PPO3("num_learning_epochs")),
+    Row("train_stage3: post_training.gamma", 0.99, f"{S3}: Discount factor 0.99", POST3("gamma")),
+    Row("train_stage3: post_training.lam", 0.95, f"{S3}: GAE coefficient 0.95", POST3("lam")),
+    Row("train_stage3: post_training.clip_param", 0.2, f"{S3}: PPO clipping coefficient 0.2", POST3("clip_param")),
+    Row("train_stage3: post_training.num_steps_per_env", 32, f"{S3}: Rollout horizon 32", POST3("num_steps_per_env")),
+    Row("train_stage3: post_training.minibatch_size", 8192, f"{S3}: Minibatch size 8,192", POST3("minibatch_size")),
+    Row("train_stage3: post_training.num_learning_epochs", 2, f"{S3}: Mini-epochs 2", POST3("num_learning_epochs")),
     Row(
         "train_stage3: num_envs (auto, CUDA)",
         4096,
         f"{S3}: Number of environments 4,096",
         lambda: auto_num_envs("train_stage3"),
     ),
-    Row("train_stage3: ppo.max_grad_norm", 1.0, f"{S3}: Gradient clipping 1.0", PPO3("max_grad_norm")),
-    Row("train_stage3: ppo.kl_coef", 0.01, f"{S3}: KL coefficient lambda_KL 0.01", PPO3("kl_coef")),
+    Row("train_stage3: post_training.max_grad_norm", 1.0, f"{S3}: Gradient clipping 1.0", POST3("max_grad_norm")),
+    Row("train_stage3: post_training.kl_coef", 0.01, f"{S3}: KL coefficient lambda_KL 0.01", POST3("kl_coef")),
     Row(
-        "train_stage3: ppo.guidance_weight",
+        "train_stage3: post_training.guidance_weight",
         1.5,
         f"{S3}: CFG weight w_m 1.5 for all active modalities",
-        PPO3("guidance_weight"),
+        POST3("guidance_weight"),
     ),
     Row(
-        "train_stage3: ppo.prior_context",
+        "train_stage3: post_training.prior_context",
         True,
         "Sec. 3.5: KL toward the CFG-guided (context) prior",
-        PPO3("prior_context"),
+        POST3("prior_context"),
     ),
     Row(
         "eval_stage3: temperature",

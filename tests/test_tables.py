@@ -50,7 +50,7 @@ def test_every_cell_not_run_names_its_commands(tmp_path):
     assert text.count("- not run (no GPU hold yet)") == len(runs()) == 20
     assert (
         "python scripts/train.py stage=3 task=navigation prior_checkpoint=$STAGE2 max_iterations=1000 seed={seed}"
-        " run_dir=runs/tables/chip_kl0_navigation_s{seed} ppo.kl_coef=0" in text
+        " run_dir=runs/tables/chip_kl0_navigation_s{seed} post_training.kl_coef=0" in text
     )
     assert "python scripts/eval.py task=relocation stage=3 prior_checkpoint=$STAGE2 split=train" in text
 

@@ -56,7 +56,7 @@ TINY2 = [
     "prior.n_layers=1",
     "prior.tokenizer_hidden=16",
 ]
-TINY3 = ["stage=3", "num_envs=2", "device=cpu", "max_iterations=1", "ppo.num_steps_per_env=2"]
+TINY3 = ["stage=3", "num_envs=2", "device=cpu", "max_iterations=1", "post_training.num_steps_per_env=2"]
 
 
 def run_here(script: str, *argv: str, timeout_s: int = 120, full_error: bool = False) -> tuple[int, str, str]:
@@ -204,6 +204,12 @@ CASES = [
         ["'ppo.learning_rat' is not a field of the stage-1 train config"],
     ),
     (
+        "train stage=3 Stage I's ppo group",
+        "train.py",
+        [*TINY3, "prior_checkpoint={stage2}", "ppo.kl_coef=0"],
+        ["'ppo' is not a field of the stage-3 train config (Stage3Config); check its spelling"],
+    ),
+    (
         "train field of wrong type",
         "train.py",
         [*TINY1, "max_iterations=lots"],
@@ -230,8 +236,8 @@ CASES = [
     (
         "eval stage=3 +key adds an unknown key",
         "eval.py",
-        ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "+ppo.kl=0", "device=cpu"],
-        ["'+ppo.kl=0': '+' adds"],
+        ["stage=3", "task=navigation", "prior_checkpoint={stage2}", "+post_training.kl=0", "device=cpu"],
+        ["'+post_training.kl=0': '+' adds"],
     ),
     (
         "train ++key on no field",

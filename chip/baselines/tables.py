@@ -51,7 +51,11 @@ def chip_runs(task: str, stage2: str, iterations: int, last: str) -> dict[str, R
     """CHIP's runs of one task: full, without the KL (kl_coef 0), without the prior's context; Table 2's held-out
     evaluations for navigation and compositional."""
     out = {}
-    for variant, extra in (("chip", ""), ("chip_kl0", " ppo.kl_coef=0"), ("chip_uncond", " ppo.prior_context=false")):
+    for variant, extra in (
+        ("chip", ""),
+        ("chip_kl0", " post_training.kl_coef=0"),
+        ("chip_uncond", " post_training.prior_context=false"),
+    ):
         d = f"runs/tables/{variant}_{task}_s{{seed}}"
         train = (
             f"python scripts/train.py stage=3 task={task} prior_checkpoint={stage2} max_iterations={iterations}"

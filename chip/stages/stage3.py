@@ -256,7 +256,7 @@ def train(cfg: DictConfig) -> Path:
     """Post-train the prior of ``cfg.prior_checkpoint`` on ``cfg.task`` (or continue ``cfg.resume``); returns the last
     checkpoint path. SIGINT/SIGTERM save the last finished iteration and raise ``TrainingInterrupted``."""
     task_cfg, device = typed_task_config(cfg.task, cfg.get("task_cfg")), training_device(cfg.device)
-    horizon = cfg.ppo.num_steps_per_env
+    horizon = cfg.post_training.num_steps_per_env
     cfg.num_envs = announce_setup("stage3", cfg, device, num_steps_per_env=horizon)[0]  # num_envs=0 (auto) resolved
     validate_stage3_config(cfg)
     torch.manual_seed(cfg.seed)
@@ -271,15 +271,15 @@ def train(cfg: DictConfig) -> Path:
     env = build_env(cfg.task, task_cfg, env_cfg, policy, prompts, cfg.num_envs, device, cfg.seed)
     critic_sizes = {g: env.obs_schema[g]["size"] for g in CRITIC_GROUPS}
     critic = TaskCritic(critic_sizes, TaskCriticConfig(**OmegaConf.to_container(cfg.critic))).to(device)
-    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.ppo)), policy)
+    alg = PostTraining(prior, critic, PostTrainingConfig(**OmegaConf.to_container(cfg.post_training)), policy)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + loop.start)
     if ckpt is not None:
         resume_training(ckpt, cfg, alg, loop, env.generator, gen)
     rollout = TaskRollout(env, alg, gen, horizon)
     print(
         f"[stage3] task={cfg.task} envs={env.num_envs} rooms={env.command.pools.num_scenes} ({env_cfg.split}) "
-        f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.ppo.kl_coef} "
-        f"prior_context={cfg.ppo.prior_context} run_dir={loop.run_dir}"
+        f"context={list(policy.schema.names)} text={env_cfg.text} kl_coef={cfg.post_training.kl_coef} "
+        f"prior_context={cfg.post_training.prior_context} run_dir={loop.run_dir}"
     )
 
     def write(p: Path, it: int) -> Path:
@@ -328,7 +328,7 @@ def resume_training(ckpt: dict, cfg: DictConfig, alg: PostTraining, loop: RunLoo
     except (RuntimeError, ValueError) as e:
         raise weights_mismatch(cfg.resume, e) from e
     check_optimizer_state(alg.optimizer, cfg.resume)
-    loop.resumed(alg.optimizer, cfg.ppo.learning_rate)
+    loop.resumed(alg.optimizer, cfg.post_training.learning_rate)
     restore_rng_state(ckpt.get("rng_state"), cfg.seed, int(ckpt["iteration"]), *generators)
 
 

@@ -1,7 +1,8 @@
 """Typed Hydra configs of Stage III (``python scripts/train.py stage=3 …`` / ``scripts/eval.py stage=3 …``).
 
-Ablations are overrides: ``ppo.kl_coef=0`` (w/o prior regularisation), ``ppo.prior_context=false`` (KL to the
-unconditional prior), ``eval.py stage=3 prior_checkpoint=STAGE2.pt`` without ``checkpoint`` (pretrained prior only).
+Ablations are overrides: ``post_training.kl_coef=0`` (w/o prior regularisation), ``post_training.prior_context=false``
+(KL to the unconditional prior), ``eval.py stage=3 prior_checkpoint=STAGE2.pt`` without ``checkpoint`` (pretrained
+prior only).
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ class Stage3Config:
     save_interval: int = 50
     allow_unseen_objects: bool = False  # true: post-train on env.objects the prior never saw (warned, recorded)
     env: TaskEnvConfig = field(default_factory=TaskEnvConfig)
-    ppo: PostTrainingConfig = field(default_factory=PostTrainingConfig)
+    # PPO with the KL to the CFG-guided prior (Sec. 3.5): kl_coef, guidance_weight, prior_context, PPO coefficients
+    post_training: PostTrainingConfig = field(default_factory=PostTrainingConfig)
     critic: TaskCriticConfig = field(default_factory=TaskCriticConfig)
 
 
@@ -72,12 +74,12 @@ STAGE3_TRAIN_RULES = {
     "max_iterations": (int, ">=", 1),
     "num_envs": (int, ">=", 1),
     "save_interval": (int, ">=", 1),
-    "ppo.num_steps_per_env": (int, ">=", 1),
-    "ppo.minibatch_size": (int, ">=", 1),
-    "ppo.num_learning_epochs": (int, ">=", 1),
-    "ppo.learning_rate": (float, ">", 0),
-    "ppo.kl_coef": (float, ">=", 0),
-    "ppo.guidance_weight": (float, ">=", 0),
+    "post_training.num_steps_per_env": (int, ">=", 1),
+    "post_training.minibatch_size": (int, ">=", 1),
+    "post_training.num_learning_epochs": (int, ">=", 1),
+    "post_training.learning_rate": (float, ">", 0),
+    "post_training.kl_coef": (float, ">=", 0),
+    "post_training.guidance_weight": (float, ">=", 0),
     "env.success_radius": (float, ">", 0),
 }
 STAGE3_EVAL_RULES = {
