@@ -82,8 +82,9 @@ def test_refuse_to_replace_allows_only_its_own_kind(tmp_path):
         refuse_to_replace(tmp_path / "notes.json", EVAL_KIND)
     with pytest.raises(OutputExists, match="is a directory"):
         refuse_to_replace(tmp_path, EVAL_KIND)
-    (tmp_path / "legacy.json").write_text(json.dumps({"expert": "trashcan", "success_rate": 0.5, "episodes": []}))
-    refuse_to_replace(tmp_path / "legacy.json", EVAL_KIND, legacy_keys=("expert", "success_rate", "episodes"))
+    (tmp_path / "old.json").write_text(json.dumps({"expert": "trashcan", "success_rate": 0.5, "episodes": []}))
+    with pytest.raises(OutputExists, match="not a file this command wrote"):  # a report without kind: no exception
+        refuse_to_replace(tmp_path / "old.json", EVAL_KIND)
 
 
 def test_refuse_existing_run_names_the_files(tmp_path):

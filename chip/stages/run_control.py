@@ -204,8 +204,8 @@ def check_memory(num_envs: int, num_steps_per_env: int, device: str, available: 
 
 def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: int | None = None) -> tuple[int, str]:
     """Resolve ``num_envs=0`` (auto: 4096 on CUDA, 64 on the CPU; ``cfg`` stays as it is), refuse a ``num_envs``
-    far beyond the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; default: a Stage-I
-    ``cfg.ppo``'s) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
+    far beyond the free memory (``check_memory`` for a rollout of ``num_steps_per_env`` steps; None: not
+    checked) and print (``info`` None or rank 0) one line ``[prefix] device=… · sim backend=… ·
     num_envs=…`` with the reason for each; returns (num_envs, the line)."""
     from chip.sim.backends import BACKENDS, resolve_backend
 
@@ -226,8 +226,6 @@ def announce_setup(prefix: str, cfg, device: str, info=None, num_steps_per_env: 
         why_envs = f"auto for {'the CPU' if device == 'cpu' else 'CUDA'}; num_envs=N overrides"
     else:
         why_envs = "requested"
-    if num_steps_per_env is None and "ppo" in cfg and "num_steps_per_env" in cfg.ppo:
-        num_steps_per_env = cfg.ppo.num_steps_per_env
     if num_steps_per_env is not None:
         check_memory(num_envs, num_steps_per_env, device)
     line = (

@@ -380,7 +380,7 @@ def refuse_foreign_outputs(json_path: Path, md_path: Path, video_path: Path | No
     checkpoint, a corpus file, someone's notes); ``WriteFailed`` if its directory cannot take files."""
     from chip.utils.checkpoint import VIDEO_KIND
 
-    refuse_to_replace(json_path, REPORT_KIND, "output", legacy_keys=("task", "split", "summary", "episodes"))
+    refuse_to_replace(json_path, REPORT_KIND, "output")
     if md_path.exists() and not (md_path.is_file() and md_path.read_text(errors="replace").startswith(MD_MARKER)):
         raise OutputExists(
             f"output {md_path} exists and is not a table this command wrote (its first line is not "

@@ -550,13 +550,10 @@ def written_kind(path: str | Path) -> str | None:
     return None
 
 
-def refuse_to_replace(
-    path: str | Path, expected_kind: str, what: str = "output", legacy_keys: tuple[str, ...] = ()
-) -> Path:
+def refuse_to_replace(path: str | Path, expected_kind: str, what: str = "output") -> Path:
     """Raise ``OutputExists`` unless ``path`` is absent or a file of ``expected_kind`` (``written_kind``).
 
-    ``legacy_keys``: a JSON object without a ``kind`` field but with all these keys also counts (files written
-    before the field existed). Call it before the work that produces the output (e.g. an eval's rollout), so a
+    Call it before the work that produces the output (e.g. an eval's rollout), so a
     wrong ``output=`` (a checkpoint, a corpus file, a directory) is refused at once and never replaced.
     """
     path = Path(path)
@@ -566,8 +563,6 @@ def refuse_to_replace(
     if path.is_dir():
         raise OutputExists(f"{what} {path} is a directory; pass a file path")
     found = written_kind(path) if path.is_file() else None
-    if found is None and legacy_keys and _json_has_keys(path, legacy_keys):
-        found = expected_kind
     if found != expected_kind:
         looks = f"a CHIP '{found}' file" if found else "not a file this command wrote"
         raise OutputExists(
@@ -575,14 +570,6 @@ def refuse_to_replace(
             "another path or delete it first"
         )
     return path
-
-
-def _json_has_keys(path: Path, keys: tuple[str, ...]) -> bool:
-    try:
-        doc = json.loads(path.read_text())
-    except Exception:  # noqa: BLE001 - not JSON
-        return False
-    return isinstance(doc, dict) and "kind" not in doc and all(k in doc for k in keys)
 
 
 def _fs_limit(path: Path, name: str, default: int) -> int:
