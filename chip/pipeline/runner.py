@@ -83,6 +83,14 @@ INDEX_MEMBER = "state.pt.parts.json"  # in a Stage-II/III archive: the parts ind
 RECORD_FILE = "record.json"  # inside each archive: the manifest record of what the archive holds
 
 
+def train_command(c: RunnerConfig, run_dir: Path, stage: str, *args: str, resume: Path | None = None) -> list[str]:
+    """``python scripts/train.py stage=STAGE ARGS`` of a runner step: iterations unbounded (the hold's clock ends the
+    run), a checkpoint every 25, ``resume=`` when continuing, the runner's ``TRAIN_ARGS`` last."""
+    common = [f"device={c.device}", f"num_envs={c.num_envs}", "max_iterations=1000000", "save_interval=25"]
+    cmd = [c.python, str(c.repo / "scripts" / "train.py"), f"stage={stage}", *args, *common, f"run_dir={run_dir}"]
+    return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
+
+
 @dataclass
 class RunnerConfig:
     repo: Path  # repository root (scripts/, checkpoints/)
@@ -185,20 +193,9 @@ class Stage1Step:
         return resume_source(self.cfg, self.step, self.run_dir)
 
     def command(self, resume: Path | None) -> list[str]:
-        c = self.cfg
-        cmd = [
-            c.python,
-            str(c.repo / "scripts" / "train.py"),
-            "stage=1",
-            f"expert={self.step.name}",
-            f"device={c.device}",
-            f"num_envs={c.num_envs}",
-            "max_iterations=1000000",
-            "save_interval=25",
-            f"run_dir={self.run_dir}",
-            f"corpus={c.corpus}",
-        ]
-        return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
+        return train_command(
+            self.cfg, self.run_dir, "1", f"expert={self.step.name}", f"corpus={self.cfg.corpus}", resume=resume
+        )
 
     def snapshot(
         self,
@@ -519,21 +516,11 @@ class PartsStep(Stage1Step):
 
     def command(self, resume: Path | None) -> list[str]:
         c, s = self.cfg, self.step
-        cmd = [
-            c.python,
-            str(c.repo / "scripts" / "train.py"),
-            f"stage={s.stage}",
-            f"device={c.device}",
-            f"num_envs={c.num_envs}",
-            "max_iterations=1000000",
-            "save_interval=25",
-            f"run_dir={self.run_dir}",
-        ]
         if s.stage == 2:
-            cmd += [f"experts={c.checkpoints}", f"corpus={c.corpus}"]
+            args = [f"experts={c.checkpoints}", f"corpus={c.corpus}"]
         else:
-            cmd += [f"task={s.name}", f"prior_checkpoint={self.prior_path}"]
-        return cmd + ([f"resume={resume}"] if resume else []) + list(c.train_args)
+            args = [f"task={s.name}", f"prior_checkpoint={self.prior_path}"]
+        return train_command(c, self.run_dir, str(s.stage), *args, resume=resume)
 
     def out_room(self) -> tuple[int, int]:
         """(files, bytes) ``out`` has left for this step's parts, beside everything else there and its archive."""
@@ -638,20 +625,8 @@ class BaselineStep(PartsStep):
 
     def command(self, resume: Path | None) -> list[str]:
         c, spec = self.cfg, self.spec
-        cmd = [
-            c.python,
-            str(c.repo / "scripts" / "train.py"),
-            "stage=baseline",
-            f"method={spec.method}",
-            f"device={c.device}",
-            f"num_envs={c.num_envs}",
-            "max_iterations=1000000",
-            "save_interval=25",
-            f"run_dir={self.run_dir}",
-            f"corpus={c.corpus}",
-        ]
-        cmd += [f"task={spec.tasks[0]}"] if spec.method == "tokenhsi" else [f"experts={c.checkpoints}"]
-        return cmd + list(c.train_args)
+        method = [f"task={spec.tasks[0]}"] if spec.method == "tokenhsi" else [f"experts={c.checkpoints}"]
+        return train_command(c, self.run_dir, "baseline", f"method={spec.method}", f"corpus={c.corpus}", *method)
 
     def eval_command(self, model: Path, task: str) -> list[str]:  # type: ignore[override]
         c = self.cfg
