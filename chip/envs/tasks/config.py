@@ -10,59 +10,65 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from chip.envs import common_terms
 from chip.envs.common_terms import proprio_terms
 from chip.envs.core import EnvConfig
 from chip.envs.term_config import TermConfig
 
 RELOCATION_OBJECTS: tuple[str, ...] = ("box", "largetable", "plasticbox", "trashcan", "woodchair")
-T, C = "chip.envs.tasks.terms:", "chip.envs.common_terms:"  # the term functions' modules ("module:function")
+# the task terms by "module:function" (that module imports the task command, which imports this config)
+TASK_TERMS = "chip.envs.tasks.terms:"
 
 
 def shared_penalties() -> dict[str, TermConfig]:
     """Action rate −0.01, energy −1e-4 (Σ|τ q̇|), joint limit −0.1, undesired contact −0.1 (all tasks)."""
     return {
-        "action_rate": TermConfig(C + "action_rate", weight=-0.01),
-        "energy": TermConfig(T + "energy", weight=-1.0e-4),
-        "joint_limit": TermConfig(C + "joint_limit", weight=-0.1),
-        "undesired_contacts": TermConfig(C + "undesired_contacts", weight=-0.1, params={"threshold": 1.0}),
+        "action_rate": TermConfig(common_terms.action_rate, weight=-0.01),
+        "energy": TermConfig(TASK_TERMS + "energy", weight=-1.0e-4),
+        "joint_limit": TermConfig(common_terms.joint_limit, weight=-0.1),
+        "undesired_contacts": TermConfig(common_terms.undesired_contacts, weight=-0.1, params={"threshold": 1.0}),
     }
 
 
 def navigation_rewards() -> dict[str, TermConfig]:
     return {
-        "nav_pos": TermConfig(T + "nav_pos", weight=4.0),
-        "nav_improve": TermConfig(T + "nav_improve", weight=2.0),
-        "nav_still": TermConfig(T + "nav_still", weight=2.0, params={"sigma_v": 0.25, "sigma_q": 1.0}),  # σ: choice
-        "nav_collision": TermConfig(T + "nav_collision", weight=-10.0, params={"threshold": 1.0, "margin": 0.02}),
+        "nav_pos": TermConfig(TASK_TERMS + "nav_pos", weight=4.0),
+        "nav_improve": TermConfig(TASK_TERMS + "nav_improve", weight=2.0),
+        "nav_still": TermConfig(
+            TASK_TERMS + "nav_still", weight=2.0, params={"sigma_v": 0.25, "sigma_q": 1.0}
+        ),  # σ: choice
+        "nav_collision": TermConfig(
+            TASK_TERMS + "nav_collision", weight=-10.0, params={"threshold": 1.0, "margin": 0.02}
+        ),
         "nav_root_velocity": TermConfig(
-            T + "nav_root_velocity", weight=-10.0, params={"threshold": 2.0}
+            TASK_TERMS + "nav_root_velocity", weight=-10.0, params={"threshold": 2.0}
         ),  # m/s: choice
-        "nav_success": TermConfig(T + "nav_success", weight=50.0),
-        "nav_failure": TermConfig(T + "nav_failure", weight=-50.0),
+        "nav_success": TermConfig(TASK_TERMS + "nav_success", weight=50.0),
+        "nav_failure": TermConfig(TASK_TERMS + "nav_failure", weight=-50.0),
     }
 
 
 def relocation_rewards() -> dict[str, TermConfig]:
     return {
-        "reloc_target": TermConfig(T + "reloc_target", weight=4.0),
-        "reloc_improve": TermConfig(T + "reloc_improve", weight=2.0),
-        "reloc_success": TermConfig(T + "reloc_success", weight=20.0),
-        "reloc_failure": TermConfig(T + "reloc_failure", weight=-10.0),
+        "reloc_target": TermConfig(TASK_TERMS + "reloc_target", weight=4.0),
+        "reloc_improve": TermConfig(TASK_TERMS + "reloc_improve", weight=2.0),
+        "reloc_success": TermConfig(TASK_TERMS + "reloc_success", weight=20.0),
+        "reloc_failure": TermConfig(TASK_TERMS + "reloc_failure", weight=-10.0),
     }
 
 
 def base_terminations() -> dict[str, TermConfig]:
     """Fall (base below ``fall_height``) and failed worlds: every task's; a relocation phase adds ``reloc_done``."""
-    return {"fall": TermConfig(T + "fall"), "bad_world": TermConfig(C + "bad_world")}
+    return {"fall": TermConfig(TASK_TERMS + "fall"), "bad_world": TermConfig(common_terms.bad_world)}
 
 
 def task_observations() -> dict[str, dict[str, TermConfig]]:
     """Groups: the prior's s^prop (``proprio``, Stage I's layout) and the critic's inputs."""
     return {
         "proprio": proprio_terms(),
-        "privileged": {"task_privileged": TermConfig(T + "task_privileged")},
-        "goal": {"task_goal": TermConfig(T + "task_goal")},
-        "height": {"task_height": TermConfig(T + "task_height")},
+        "privileged": {"task_privileged": TermConfig(TASK_TERMS + "task_privileged")},
+        "goal": {"task_goal": TermConfig(TASK_TERMS + "task_goal")},
+        "height": {"task_height": TermConfig(TASK_TERMS + "task_height")},
     }
 
 
